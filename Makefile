@@ -1,0 +1,42 @@
+# Two entry points: `make demo` and `make test`. Both do all set-up first and
+# are idempotent: a finished set-up is detected by stamp files and skipped.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.transplant-installed
+SYSSTAMP := $(VENV)/.system-packages-ok
+CORES ?= 2
+
+.PHONY: setup system-packages demo test bench clean-results
+
+setup: $(STAMP)
+
+# Debian packages: SuiteSparse headers (CHOLMOD for scikit-sparse) and libGL (pymeshlab).
+$(SYSSTAMP):
+	@bash scripts/system-packages.sh
+	@mkdir -p $(VENV) && touch $@
+
+$(STAMP): $(SYSSTAMP) pyproject.toml requirements.lock
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip setuptools wheel
+	$(BIN)/python -m pip install --quiet -r requirements.lock
+	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	@touch $@
+
+demo: $(STAMP)
+	@start=$$(date +%s); \
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/snakemake --cores $(CORES) --quiet rules && \
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/snakemake --cores $(CORES) --report results/report.html --quiet && \
+	echo "demo finished in $$(( $$(date +%s) - start )) s" && \
+	echo "Table 1: results/demo/report/table1.md (html: results/report.html)" && \
+	cat results/demo/report/table1.md
+
+test: $(STAMP)
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python bench/run_all.py
+
+clean-results:
+	rm -rf results logs benchmarks .snakemake

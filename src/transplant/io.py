@@ -1,0 +1,276 @@
+"""Reading and writing meshes and point clouds; natural frame ordering.
+
+Meshes: PLY (ascii or binary), OBJ, OFF. Point clouds: PLY (with or without
+per-vertex normals ``nx, ny, nz``), XYZ text (3 or 6 columns), NPY ((n, 3) or
+(n, 6)). Every writer is atomic: it writes a temporary file beside the target
+and renames it, so an interrupted job never leaves a truncated artifact.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import tempfile
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+MESH_SUFFIXES = {".ply", ".obj", ".off"}
+POINT_SUFFIXES = {".ply", ".xyz", ".txt", ".npy"}
+
+
+class Mesh(NamedTuple):
+    """A triangle mesh.
+
+    Attributes
+    ----------
+    V : (n, 3) float64
+        Vertex positions.
+    F : (m, 3) int64
+        Triangle vertex indices.
+    """
+
+    V: np.ndarray
+    F: np.ndarray
+
+
+class PointSet(NamedTuple):
+    """A point cloud, optionally with normals.
+
+    Attributes
+    ----------
+    points : (n, 3) float64
+    normals : (n, 3) float64 or None
+    """
+
+    points: np.ndarray
+    normals: np.ndarray | None
+
+
+def natural_key(text: str) -> list:
+    """Sort key that orders embedded integers numerically (``2`` before ``10``).
+
+    Examples
+    --------
+    >>> sorted(["f10", "f2", "f1"], key=natural_key)
+    ['f1', 'f2', 'f10']
+    """
+    return [int(tok) if tok.isdigit() else tok for tok in re.split(r"(\d+)", str(text))]
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike, suffix: str | None = None):
+    """Yield a temporary path beside ``path``; rename it onto ``path`` on success.
+
+    Parameters
+    ----------
+    path : path-like
+        Final destination. Its parent directory is created.
+    suffix : str, optional
+        Suffix of the temporary file (defaults to that of ``path``, so that
+        writers which dispatch on the extension keep working).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=suffix or path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _check_file(path: Path, kind: str) -> None:
+    if not path.exists():
+        raise ValueError(f"{kind} file {path} does not exist; check the path or pattern in the config")
+    if not path.is_file():
+        raise ValueError(f"{kind} path {path} is not a file")
+    if path.stat().st_size == 0:
+        raise ValueError(f"{kind} file {path} is empty (0 bytes); re-export it")
+
+
+def read_mesh(path: str | os.PathLike) -> Mesh:
+    """Read a triangle mesh, keeping the file's vertex order.
+
+    Parameters
+    ----------
+    path : path-like
+        A ``.ply``, ``.obj`` or ``.off`` file.
+
+    Returns
+    -------
+    Mesh
+        ``V`` (n, 3) float64 and ``F`` (m, 3) int64. Quads and polygons are
+        triangulated by the loader.
+
+    Raises
+    ------
+    ValueError
+        When the file is missing, unreadable, has no triangles, or has
+        non-finite coordinates. The message names the file.
+    """
+    path = Path(path)
+    _check_file(path, "mesh")
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise ValueError(f"mesh file {path}: unsupported format {path.suffix!r}; use one of {sorted(MESH_SUFFIXES)}")
+    import trimesh
+
+    try:
+        tm = trimesh.load(str(path), process=False, maintain_order=True, force="mesh")
+    except Exception as exc:  # the loaders raise many exception types
+        raise ValueError(f"mesh file {path} could not be read ({exc}); check that it is a valid {path.suffix} file") from exc
+    V = np.asarray(getattr(tm, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    F = np.asarray(getattr(tm, "faces", np.zeros((0, 3))), dtype=np.int64)
+    if len(V) == 0 or F.ndim != 2 or len(F) == 0:
+        raise ValueError(f"mesh file {path} has no triangles; a triangle mesh is needed here")
+    if not np.isfinite(V).all():
+        bad = int((~np.isfinite(V).all(axis=1)).sum())
+        raise ValueError(f"mesh file {path} has {bad} vertices with NaN or infinite coordinates; repair the mesh")
+    return Mesh(V, F)
+
+
+def load_trimesh(path: str | os.PathLike):
+    """Load a mesh as a ``trimesh.Trimesh`` with vertex order and attributes kept.
+
+    Used where the file's own attributes (UVs, colours) must survive a
+    round trip, e.g. the transplanted target frames.
+    """
+    path = Path(path)
+    read_mesh(path)  # validation with clear messages
+    import trimesh
+
+    return trimesh.load(str(path), process=False, maintain_order=True, force="mesh")
+
+
+def write_mesh(path: str | os.PathLike, V: np.ndarray, F: np.ndarray) -> None:
+    """Write a triangle mesh atomically (binary PLY, or OBJ/OFF by extension).
+
+    Parameters
+    ----------
+    path : path-like
+    V : (n, 3) float
+    F : (m, 3) int
+    """
+    import trimesh
+
+    tm = trimesh.Trimesh(np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64), process=False)
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        tm.export(tmp, file_type=path.suffix.lower().lstrip("."))
+
+
+def _read_ply_points(path: Path) -> PointSet:
+    import trimesh
+
+    try:
+        obj = trimesh.load(str(path), process=False, maintain_order=True)
+    except Exception as exc:
+        raise ValueError(f"point cloud {path} could not be read ({exc}); check that it is a valid PLY file") from exc
+    P = np.asarray(getattr(obj, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    normals = None
+    raw = getattr(obj, "metadata", {}).get("_ply_raw", {})
+    vert = raw.get("vertex", {}).get("data") if isinstance(raw, dict) else None
+    if vert is not None and getattr(vert, "dtype", None) is not None and vert.dtype.names:
+        names = vert.dtype.names
+        if all(c in names for c in ("nx", "ny", "nz")):
+            normals = np.column_stack([np.asarray(vert[c], dtype=np.float64).ravel() for c in ("nx", "ny", "nz")])
+    return PointSet(P, normals)
+
+
+def read_points(path: str | os.PathLike) -> PointSet:
+    """Read a point cloud (a range scan) with optional normals.
+
+    Rows with a non-finite coordinate (scanners write NaN for invalid pixels)
+    are dropped; normals of zero length are treated as missing for the whole
+    file.
+
+    Parameters
+    ----------
+    path : path-like
+        ``.ply`` (vertices; normals from ``nx, ny, nz``), ``.xyz``/``.txt``
+        (3 or 6 whitespace-separated columns) or ``.npy`` ((n, 3) or (n, 6)).
+
+    Returns
+    -------
+    PointSet
+
+    Raises
+    ------
+    ValueError
+        Missing or unreadable file, unsupported format, no points, or no
+        finite point. The message names the file and the fix.
+    """
+    path = Path(path)
+    _check_file(path, "point cloud")
+    suffix = path.suffix.lower()
+    if suffix == ".ply":
+        ps = _read_ply_points(path)
+        P, N = ps.points, ps.normals
+    elif suffix in (".xyz", ".txt", ".npy"):
+        try:
+            A = np.load(path) if suffix == ".npy" else np.loadtxt(path, ndmin=2)
+        except Exception as exc:
+            raise ValueError(f"point cloud {path} could not be read ({exc}); expected 3 or 6 numeric columns") from exc
+        A = np.asarray(A, dtype=np.float64)
+        if A.ndim != 2 or A.shape[1] not in (3, 6):
+            raise ValueError(f"point cloud {path} has shape {A.shape}; expected (n, 3) points or (n, 6) points and normals")
+        P, N = A[:, :3], (A[:, 3:6] if A.shape[1] == 6 else None)
+    else:
+        raise ValueError(f"point cloud {path}: unsupported format {path.suffix!r}; use one of {sorted(POINT_SUFFIXES)}")
+    if len(P) == 0:
+        raise ValueError(f"scan {path} has 0 points; remove the frame or fix the scanner export")
+    ok = np.isfinite(P).all(axis=1)
+    if N is not None:
+        ok &= np.isfinite(N).all(axis=1)
+    if not ok.any():
+        raise ValueError(f"scan {path} has no finite point (all {len(P)} are NaN or infinite); remove the frame or fix the scanner export")
+    P = np.ascontiguousarray(P[ok])
+    if N is not None:
+        N = N[ok]
+        length = np.linalg.norm(N, axis=1)
+        N = None if (length < 1e-12).any() else np.ascontiguousarray(N / length[:, None])
+    return PointSet(P, N)
+
+
+def write_points(path: str | os.PathLike, points: np.ndarray, normals: np.ndarray | None = None) -> None:
+    """Write a point cloud atomically: binary PLY, ``.xyz`` text or ``.npy``.
+
+    Parameters
+    ----------
+    path : path-like
+    points : (n, 3) float
+    normals : (n, 3) float, optional
+    """
+    path = Path(path)
+    P = np.asarray(points, dtype=np.float64)
+    suffix = path.suffix.lower()
+    with atomic_path(path) as tmp:
+        if suffix == ".npy":
+            A = P if normals is None else np.hstack([P, normals])
+            with open(tmp, "wb") as fh:
+                np.save(fh, A)
+        elif suffix in (".xyz", ".txt"):
+            A = P if normals is None else np.hstack([P, normals])
+            np.savetxt(tmp, A, fmt="%.9g")
+        elif suffix == ".ply":
+            fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+            cols = [P[:, 0], P[:, 1], P[:, 2]]
+            if normals is not None:
+                fields += [("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
+                cols += [normals[:, 0], normals[:, 1], normals[:, 2]]
+            rec = np.empty(len(P), dtype=fields)
+            for (name, _), col in zip(fields, cols):
+                rec[name] = col
+            header = "ply\nformat binary_little_endian 1.0\n"
+            header += f"element vertex {len(P)}\n"
+            header += "".join(f"property float {name}\n" for name, _ in fields)
+            header += "end_header\n"
+            with open(tmp, "wb") as fh:
+                fh.write(header.encode("ascii"))
+                fh.write(rec.tobytes())
+        else:
+            raise ValueError(f"cannot write point cloud {path}: unsupported format {path.suffix!r}")

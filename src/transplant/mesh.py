@@ -1,0 +1,124 @@
+"""Mesh operators: cotangent weights and Laplacian, vertex normals, validation.
+
+Thin layers over libigl's operators (``igl.cotmatrix_entries``) so the
+kernels that need only weights can take them precomputed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+
+def bbox_diagonal(V: np.ndarray) -> float:
+    """Length of the axis-aligned bounding-box diagonal of ``V`` (n, 3)."""
+    V = np.asarray(V)
+    return float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+
+
+def edges(F: np.ndarray) -> np.ndarray:
+    """Unique undirected edges ``(e, 2)`` int64 of a triangle mesh, ``i < j``."""
+    F = np.asarray(F, dtype=np.int64)
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    E.sort(axis=1)
+    return np.unique(E, axis=0)
+
+
+def cotangent_weights(V: np.ndarray, F: np.ndarray, *, clamp: tuple[float, float] = (0.0, 1e3)) -> sp.csr_matrix:
+    """Symmetric cotangent edge weights w_ij = (cot a_ij + cot b_ij) / 2.
+
+    Negative weights (obtuse opposite angles) and huge weights (degenerate
+    triangles) make the ARAP system indefinite or ill-conditioned, so weights
+    are clamped to ``clamp`` after being scaled relative to their mean.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+    clamp : (float, float)
+        Bounds, in units of the mean positive weight, applied to every w_ij.
+
+    Returns
+    -------
+    W : (n, n) scipy.sparse.csr_matrix
+        Symmetric, zero diagonal, non-negative.
+
+    References
+    ----------
+    Sorkine & Alexa 2007, "As-rigid-as-possible surface modeling", Sec. 3.
+    """
+    import igl
+
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    C = np.asarray(igl.cotmatrix_entries(V, F))  # (m, 3): half-cotangents for edges [1,2],[2,0],[0,1]
+    C = np.where(np.isfinite(C), C, 0.0)
+    I = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
+    J = np.concatenate([F[:, 2], F[:, 0], F[:, 1]])
+    w = np.concatenate([C[:, 0], C[:, 1], C[:, 2]])
+    n = len(V)
+    W = sp.coo_matrix((w, (I, J)), shape=(n, n)).tocsr()
+    W = W + W.T
+    pos = W.data[W.data > 0]
+    scale = float(pos.mean()) if len(pos) else 1.0
+    W.data = np.clip(W.data, clamp[0] * scale, clamp[1] * scale)
+    # an edge with clamped-to-zero weight still couples its vertices a little,
+    # so the Laplacian of a connected mesh stays connected
+    W.data = np.maximum(W.data, 1e-6 * scale)
+    W.eliminate_zeros()
+    return W.tocsr()
+
+
+def laplacian(W: sp.spmatrix) -> sp.csc_matrix:
+    """Graph Laplacian ``L = diag(W 1) - W`` (positive semi-definite) from edge weights."""
+    W = sp.csr_matrix(W)
+    d = np.asarray(W.sum(axis=1)).ravel()
+    return (sp.diags(d) - W).tocsc()
+
+
+def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals (n, 3)."""
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    N = np.zeros_like(V)
+    for k in range(3):
+        np.add.at(N, F[:, k], fn)
+    length = np.linalg.norm(N, axis=1, keepdims=True)
+    return N / np.maximum(length, 1e-300)
+
+
+def validate_mesh(V: np.ndarray, F: np.ndarray, name: str = "mesh") -> None:
+    """Check a mesh is usable as a deformation template.
+
+    Raises
+    ------
+    ValueError
+        NaN/infinite coordinates, face indices out of range, isolated
+        vertices, or degenerate (zero-area) faces making up more than 1% of
+        the faces. The message names ``name`` and the fix.
+    """
+    V = np.asarray(V)
+    F = np.asarray(F)
+    if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0:
+        raise ValueError(f"{name}: vertices must be a non-empty (n, 3) array, got shape {V.shape}")
+    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
+        raise ValueError(f"{name}: faces must be a non-empty (m, 3) triangle array, got shape {F.shape}")
+    if not np.isfinite(V).all():
+        raise ValueError(f"{name}: {int((~np.isfinite(V)).any(axis=1).sum())} vertices have NaN or infinite coordinates")
+    if F.min() < 0 or F.max() >= len(V):
+        raise ValueError(f"{name}: face indices out of range [0, {len(V)})")
+    used = np.zeros(len(V), dtype=bool)
+    used[F.ravel()] = True
+    if not used.all():
+        raise ValueError(
+            f"{name}: {int((~used).sum())} isolated vertices (in no triangle); remove them "
+            "(e.g. pymeshlab meshing_remove_unreferenced_vertices) before using it as a template"
+        )
+    area2 = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    tiny = area2 <= 1e-12 * max(bbox_diagonal(V), 1e-300) ** 2
+    if tiny.mean() > 0.01:
+        raise ValueError(
+            f"{name}: {int(tiny.sum())} of {len(F)} triangles are degenerate (zero area); "
+            "remesh it (pymeshlab meshing_isotropic_explicit_remeshing) before use"
+        )

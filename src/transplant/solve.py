@@ -1,0 +1,57 @@
+"""Sparse symmetric positive-definite solves with CHOLMOD.
+
+A :class:`SPDSolver` analyses a sparsity pattern once and refactorises numeric
+values as they change; all right-hand-side columns are solved in one call.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+
+class SPDSolver:
+    """Cholesky solver for a fixed sparsity pattern (CHOLMOD via scikit-sparse).
+
+    Parameters
+    ----------
+    A : (n, n) scipy.sparse matrix
+        Symmetric positive definite. Its pattern is analysed (fill-reducing
+        ordering, symbolic factorisation) once.
+
+    Examples
+    --------
+    >>> import scipy.sparse as sp, numpy as np
+    >>> A = sp.csc_matrix(np.array([[4.0, 1.0], [1.0, 3.0]]))
+    >>> s = SPDSolver(A)
+    >>> np.allclose(A @ s.solve(np.ones(2)), 1.0)
+    True
+    """
+
+    def __init__(self, A: sp.spmatrix):
+        from sksparse.cholmod import analyze
+
+        A = sp.csc_matrix(A, dtype=np.float64)
+        self.shape = A.shape
+        self._factor = analyze(A)
+        self.refactor(A)
+
+    def refactor(self, A: sp.spmatrix) -> None:
+        """Numeric refactorisation with the stored symbolic analysis.
+
+        Raises
+        ------
+        RuntimeError
+            If ``A`` is not positive definite.
+        """
+        from sksparse.cholmod import CholmodNotPositiveDefiniteError
+
+        A = sp.csc_matrix(A, dtype=np.float64)
+        try:
+            self._factor.cholesky_inplace(A)
+        except CholmodNotPositiveDefiniteError as exc:
+            raise RuntimeError(f"system matrix is not positive definite ({exc}); the problem is under-constrained") from exc
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """Solve ``A x = b`` for ``b`` of shape (n,) or (n, k)."""
+        return self._factor(np.asarray(b, dtype=np.float64))
