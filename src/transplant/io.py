@@ -174,8 +174,9 @@ def _read_ply_points(path: Path) -> PointSet:
     normals = None
     raw = getattr(obj, "metadata", {}).get("_ply_raw", {})
     vert = raw.get("vertex", {}).get("data") if isinstance(raw, dict) else None
-    if vert is not None and getattr(vert, "dtype", None) is not None and vert.dtype.names:
-        names = vert.dtype.names
+    # binary PLY gives a structured array, ascii PLY a dict of columns
+    names = vert.keys() if isinstance(vert, dict) else (getattr(getattr(vert, "dtype", None), "names", None) or ())
+    if vert is not None:
         if all(c in names for c in ("nx", "ny", "nz")):
             normals = np.column_stack([np.asarray(vert[c], dtype=np.float64).ravel() for c in ("nx", "ny", "nz")])
     return PointSet(P, normals)

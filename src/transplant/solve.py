@@ -51,6 +51,9 @@ class SPDSolver:
             self._factor.cholesky_inplace(A)
         except CholmodNotPositiveDefiniteError as exc:
             raise RuntimeError(f"system matrix is not positive definite ({exc}); the problem is under-constrained") from exc
+        # the simplicial LDL^T factorisation does not fail on indefinite matrices
+        if self._factor.D().min() <= 0:
+            raise RuntimeError("system matrix is not positive definite (a non-positive pivot); the problem is under-constrained")
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         """Solve ``A x = b`` for ``b`` of shape (n,) or (n, k)."""

@@ -1,0 +1,25 @@
+# transplant: range scans -> animated mesh -> animation transplanted onto a target mesh.
+# Süßmuth, Zollhöfer & Greiner, "Animation Transplantation", CAVW 2010.
+from snakemake.utils import min_version
+
+min_version("8.0")
+
+
+include: "workflow/rules/common.smk"
+include: "workflow/rules/demo.smk"
+include: "workflow/rules/hrbf.smk"
+include: "workflow/rules/template.smk"
+include: "workflow/rules/track.smk"
+include: "workflow/rules/register.smk"
+include: "workflow/rules/retarget.smk"
+include: "workflow/rules/transplant.smk"
+include: "workflow/rules/report.smk"
+
+
+report: "workflow/report/workflow.rst"
+
+
+rule all:
+    input:
+        all_outputs(),
+    default_target: True

@@ -1,0 +1,24 @@
+# Default configuration: the embedded demo (synthetic scans with ground truth).
+# Run your own data with `snakemake -s <checkout>/Snakefile --cores 2 --configfile my.yaml`;
+# a config file that has `datasets:` replaces this one's datasets. Every
+# setting and its default is described in workflow/schemas/config.schema.yaml.
+datasets:
+  demo:
+    demo:
+      seed: 0
+      n_frames: 40
+      source_vertices: 3000
+      target_factor: 3.0
+      cameras: 2
+      noise: 0.001
+    reference_frame: first
+
+hrbf:
+  frames_per_job: 10
+track:
+  frames_per_job: 10
+  alpha: 1.0
+retarget:
+  frames_per_job: 20
+transplant:
+  frames_per_job: 20

@@ -1,0 +1,413 @@
+"""Command-line interface: ``transplant <command> ...``, one command per workflow stage.
+
+The Snakemake rules call these commands; each reads its inputs, runs one
+stage of the package on a batch of frames (so the interpreter start-up is
+paid once per job) and writes its outputs atomically. Settings arrive as a
+JSON object (``--params``) holding the stage's section of the validated
+config. Errors in the input end the command with exit status 2 and one
+line that names the file or key and the fix.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger("transplant")
+
+
+def _params(args, drop=("frames_per_job",)) -> dict:
+    p = json.loads(args.params) if getattr(args, "params", None) else {}
+    return {k: v for k, v in p.items() if k not in drop}
+
+
+def _checked(func, settings: dict, stage: str) -> dict:
+    """``settings`` after checking each is a keyword argument of ``func``."""
+    import inspect
+
+    sig = inspect.signature(func)
+    if any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values()):
+        return settings
+    known = [n for n, p in sig.parameters.items() if p.kind is p.KEYWORD_ONLY or p.default is not p.empty]
+    unknown = sorted(set(settings) - set(known))
+    if unknown:
+        raise ValueError(f"unknown setting(s) {', '.join(map(repr, unknown))} for stage {stage!r}; known settings: {', '.join(known)}")
+    return settings
+
+
+def _same_length(args, a: str, b: str) -> None:
+    if len(getattr(args, a)) != len(getattr(args, b)):
+        raise ValueError(f"--{a} has {len(getattr(args, a))} entries but --{b} has {len(getattr(args, b))}; give one per frame")
+
+
+def _write_metrics(path: str | None, rows: list[dict]) -> None:
+    if not path:
+        return
+    import pandas as pd
+
+    from .io import atomic_path
+
+    with atomic_path(path) as tmp:
+        pd.DataFrame(rows).to_csv(tmp, index=False)
+
+
+# --- commands -------------------------------------------------------------------------
+
+
+def cmd_demo_data(args) -> None:
+    from .demo import make_demo, write_demo
+
+    p = _params(args, drop=())
+    t = time.perf_counter()
+    d = make_demo(
+        seed=p.get("seed", 0),
+        n_frames=p.get("n_frames", 40),
+        source_vertices=p.get("source_vertices", 3000),
+        target_factor=p.get("target_factor", 3.0),
+    )
+    write_demo(args.out, d, cameras=p.get("cameras", 2), noise=p.get("noise", 0.001), seed=p.get("seed", 0))
+    log.info("demo data written to %s in %.2f s", args.out, time.perf_counter() - t)
+
+
+def _points_with_normals(path: str, k: int):
+    from .io import read_points
+    from .pointcloud import estimate_normals
+
+    ps = read_points(path)
+    normals = ps.normals
+    if normals is None:
+        log.info("%s has no normals; estimating them from %d neighbours", path, k)
+        normals = estimate_normals(ps.points, k=k)
+    return ps.points, normals
+
+
+def cmd_hrbf(args) -> None:
+    from .hrbf import HRBF
+
+    p = _checked(HRBF.fit, _params(args, drop=("frames_per_job", "normals_k")), "hrbf")
+    k = json.loads(args.params).get("normals_k", 12) if args.params else 12
+    if args.mesh:
+        from .io import read_mesh
+        from .mesh import vertex_normals
+
+        m = read_mesh(args.mesh)
+        t = time.perf_counter()
+        model = HRBF.fit(m.V, vertex_normals(m.V, m.F), **p)
+        model.save(args.out[0])
+        log.info("fitted HRBF to mesh %s (%d vertices) in %.2f s", args.mesh, len(m.V), time.perf_counter() - t)
+        return
+    _same_length(args, "scans", "out")
+    frames = args.frames or [Path(s).stem for s in args.scans]
+    # read and check every scan of the job first: a bad file fails the job
+    # before anything is computed
+    clouds = [_points_with_normals(scan, k) for scan in args.scans]
+    rows = []
+    for frame, (P, N), out in zip(frames, clouds, args.out):
+        t = time.perf_counter()
+        model = HRBF.fit(P, N, **p)
+        model.save(out)
+        dt = time.perf_counter() - t
+        rows.append({"frame": frame, "n_points": len(P), "seconds": dt})
+        log.info("frame %s: %d points, HRBF fitted in %.2f s", frame, len(P), dt)
+    _write_metrics(args.metrics, rows)
+
+
+def cmd_template(args) -> None:
+    from .io import write_mesh
+
+    p = _params(args)
+    if args.given:
+        from .template import load_template
+
+        m = load_template(args.given)
+        log.info("using the given template %s (%d vertices)", args.given, len(m.V))
+    else:
+        from .template import build_template
+
+        P, N = _points_with_normals(args.scan, 12)
+        t = time.perf_counter()
+        m = build_template(P, N, **_checked(build_template, p, "template"))
+        log.info("template reconstructed from %s: %d vertices, %d faces in %.2f s", args.scan, len(m.V), len(m.F), time.perf_counter() - t)
+    write_mesh(args.out, m.V, m.F)
+
+
+def cmd_track(args) -> None:
+    from .hrbf import HRBF
+    from .io import read_mesh, write_mesh
+    from .track import Tracker
+
+    _same_length(args, "hrbf", "out")
+    template = read_mesh(args.template)
+    V = template.V
+    if args.init:
+        init = read_mesh(args.init)
+        if init.V.shape != V.shape or not np.array_equal(init.F, template.F):
+            raise ValueError(f"tracked frame {args.init} does not have the template's connectivity; delete it and rerun the tracking")
+        V = init.V
+    tracker = Tracker(template.V, template.F, **_checked(Tracker, _params(args), "track"))
+    frames = args.frames or [Path(h).stem for h in args.hrbf]
+    sdfs = [HRBF.load(path) for path in args.hrbf]  # fail early on a corrupt fit
+    rows = []
+    for frame, sdf, out in zip(frames, sdfs, args.out):
+        t = time.perf_counter()
+        r = tracker.step(sdf, V)
+        V = r.V
+        write_mesh(out, V, template.F)
+        dt = time.perf_counter() - t
+        rows.append({
+            "frame": frame, "iterations": r.iterations, "rms": r.rms, "pruned_distance": r.pruned_distance,
+            "pruned_angle": r.pruned_angle, "seconds": dt,
+        })
+        log.info("frame %s: %d iterations, rms %.3g, pruned %d (distance) %d (angle), %.3f s",
+                 frame, r.iterations, r.rms, r.pruned_distance, r.pruned_angle, dt)
+    _write_metrics(args.metrics, rows)
+
+
+def cmd_import_animation(args) -> None:
+    from .io import read_mesh, write_mesh
+    from .mesh import validate_mesh
+
+    _same_length(args, "frames", "out")
+    ref = read_mesh(args.reference)
+    validate_mesh(ref.V, ref.F, args.reference)
+    for src, out in zip(args.frames, args.out):
+        m = read_mesh(src)
+        if m.V.shape != ref.V.shape or not np.array_equal(m.F, ref.F):
+            raise ValueError(
+                f"animation frame {src} has {len(m.V)} vertices / {len(m.F)} faces or other connectivity than the first frame "
+                f"{args.reference} ({len(ref.V)} / {len(ref.F)}); an animation needs the same connectivity in every frame"
+            )
+        write_mesh(out, m.V, m.F)
+
+
+def cmd_register(args) -> None:
+    from .hrbf import HRBF
+    from .io import atomic_path, read_mesh, write_mesh
+    from .register import register
+
+    p = _params(args, drop=("frames_per_job", "target_transform"))
+    transform = json.loads(args.params).get("target_transform") if args.params else None
+    src = read_mesh(args.source)
+    tgt = read_mesh(args.target)
+    sdf = HRBF.load(args.target_hrbf)
+    if transform is not None:
+        transform = np.asarray(transform, dtype=np.float64)
+    r = register(src.V, src.F, tgt.V, tgt.F, target_sdf=sdf, transform=transform, **_checked(register, p, "register"))
+    write_mesh(args.out, r.V, src.F)
+    if args.metrics:
+        with atomic_path(args.metrics) as tmp, open(tmp, "w") as fh:
+            json.dump(_jsonable(r.metrics), fh, indent=2)
+    log.info("registered %s onto %s: %s", args.source, args.target, json.dumps(_jsonable(r.metrics))[:2000])
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def cmd_retarget(args) -> None:
+    from .deformation_transfer import DeformationTransfer
+    from .io import read_mesh, write_mesh
+
+    _same_length(args, "input", "out")
+    ref = read_mesh(args.reference)
+    reg = read_mesh(args.registered)
+    if reg.V.shape != ref.V.shape:
+        raise ValueError(f"registered mesh {args.registered} does not have the reference frame's {len(ref.V)} vertices; rerun the registration")
+    t = time.perf_counter()
+    dt_solver = DeformationTransfer(ref.V, ref.F, reg.V)
+    log.info("deformation transfer set up in %.3f s", time.perf_counter() - t)
+    frames = args.frames or [Path(f).stem for f in args.input]
+    rows = []
+    for frame, src, out in zip(frames, args.input, args.out):
+        t = time.perf_counter()
+        m = read_mesh(src)
+        V = dt_solver.transfer(m.V)
+        write_mesh(out, V, ref.F)
+        rows.append({"frame": frame, "seconds": time.perf_counter() - t})
+    _write_metrics(args.metrics, rows)
+
+
+def cmd_bind(args) -> None:
+    from .binding import bind
+    from .io import read_mesh
+
+    reg = read_mesh(args.registered)
+    tgt = read_mesh(args.target)
+    b = bind(reg.V, reg.F, tgt.V)
+    b.save(args.out)
+    log.info("bound %d of %d target vertices to %s", len(b.vertices), len(tgt.V), args.registered)
+
+
+def cmd_transplant(args) -> None:
+    from .binding import Binding
+    from .io import load_trimesh, read_mesh
+    from .transfer import TargetTransfer, write_like
+
+    _same_length(args, "input", "out")
+    target = load_trimesh(args.target)
+    reg = read_mesh(args.registered)
+    binding = Binding.load(args.binding)
+    t = time.perf_counter()
+    solver = TargetTransfer(np.asarray(target.vertices), np.asarray(target.faces), binding, reg.V, **_checked(TargetTransfer, _params(args), "transplant"))
+    log.info("transfer set up in %.3f s", time.perf_counter() - t)
+    frames = args.frames or [Path(f).stem for f in args.input]
+    rows, V = [], None
+    for frame, src, out in zip(frames, args.input, args.out):
+        t = time.perf_counter()
+        m = read_mesh(src)
+        r = solver.frame(m.V, V_init=V)
+        V = r.V
+        write_like(out, target, V)
+        rows.append({"frame": frame, "iterations": r.iterations, "seconds": time.perf_counter() - t})
+    _write_metrics(args.metrics, rows)
+
+
+def cmd_report(args) -> None:
+    from .io import atomic_path, read_mesh
+    from .report import dataset_column, frame_timings, table1, to_markdown
+
+    results = Path(args.results or f"results/{args.dataset}")
+    bench = Path(args.benchmarks or f"benchmarks/{args.dataset}")
+    n_src = len(read_mesh(args.source_mesh).V) if args.source_mesh and Path(args.source_mesh).exists() else None
+    n_tgt = len(read_mesh(args.target).V) if args.target and Path(args.target).exists() else None
+    col = dataset_column(results, bench, kind=args.kind, n_vert_source=n_src, n_vert_target=n_tgt)
+    display, numeric = table1({args.dataset: col})
+    out = Path(args.out_dir)
+    with atomic_path(out / "table1.md") as tmp:
+        Path(tmp).write_text(to_markdown(display, f"Table 1: {args.dataset}"))
+    table = display.copy()
+    table[f"{args.dataset} [s]"] = numeric[args.dataset]
+    with atomic_path(out / "table1.csv") as tmp:
+        table.to_csv(tmp)
+    with atomic_path(out / "frame_timings.csv") as tmp:
+        frame_timings(results).to_csv(tmp, index=False)
+    print(to_markdown(display, f"Table 1: {args.dataset}"))
+
+
+# --- parser ---------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="transplant", description=__doc__.split("\n")[0])
+    ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    def add(name, func, help):
+        p = sub.add_parser(name, help=help)
+        p.set_defaults(func=func)
+        p.add_argument("--params", default=None, help="stage settings as a JSON object")
+        p.add_argument("--log", default=None, help="also write the log to this file")
+        return p
+
+    p = add("demo-data", cmd_demo_data, "generate the synthetic demo data with ground truth")
+    p.add_argument("--out", required=True)
+
+    p = add("hrbf", cmd_hrbf, "fit the HRBF signed distance to scans (or to a mesh)")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--scans", nargs="+")
+    g.add_argument("--mesh")
+    p.add_argument("--out", nargs="+", required=True)
+    p.add_argument("--frames", nargs="+")
+    p.add_argument("--metrics")
+
+    p = add("template", cmd_template, "reconstruct (or validate) the template mesh")
+    p.add_argument("--scan", required=True)
+    p.add_argument("--given")
+    p.add_argument("--out", required=True)
+
+    p = add("track", cmd_track, "track the template through frames (paper Sec. 2)")
+    p.add_argument("--template", required=True)
+    p.add_argument("--hrbf", nargs="+", required=True)
+    p.add_argument("--init", help="the tracked previous frame (default: the template)")
+    p.add_argument("--out", nargs="+", required=True)
+    p.add_argument("--frames", nargs="+")
+    p.add_argument("--metrics")
+
+    p = add("import-animation", cmd_import_animation, "check and copy a given animation's frames")
+    p.add_argument("--frames", nargs="+", required=True)
+    p.add_argument("--reference", required=True)
+    p.add_argument("--out", nargs="+", required=True)
+
+    p = add("register", cmd_register, "register the reference frame onto the target (paper Sec. 3)")
+    p.add_argument("--source", required=True)
+    p.add_argument("--target", required=True)
+    p.add_argument("--target-hrbf", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--metrics")
+
+    p = add("retarget", cmd_retarget, "deformation transfer onto the registered reference (paper Sec. 4.1)")
+    p.add_argument("--reference", required=True)
+    p.add_argument("--registered", required=True)
+    p.add_argument("--input", nargs="+", required=True)
+    p.add_argument("--out", nargs="+", required=True)
+    p.add_argument("--frames", nargs="+")
+    p.add_argument("--metrics")
+
+    p = add("bind", cmd_bind, "bind the target mesh to the registered reference (paper Sec. 4.2)")
+    p.add_argument("--registered", required=True)
+    p.add_argument("--target", required=True)
+    p.add_argument("--out", required=True)
+
+    p = add("transplant", cmd_transplant, "transfer retargeted frames onto the target mesh (paper Sec. 4.2)")
+    p.add_argument("--target", required=True)
+    p.add_argument("--binding", required=True)
+    p.add_argument("--registered", required=True)
+    p.add_argument("--input", nargs="+", required=True)
+    p.add_argument("--out", nargs="+", required=True)
+    p.add_argument("--frames", nargs="+")
+    p.add_argument("--metrics")
+
+    p = add("report", cmd_report, "write Table 1 from benchmarks and metrics")
+    p.add_argument("--dataset", required=True)
+    p.add_argument("--kind", default="scans", choices=["scans", "animation", "demo"])
+    p.add_argument("--target")
+    p.add_argument("--source-mesh")
+    p.add_argument("--results")
+    p.add_argument("--benchmarks")
+    p.add_argument("--out-dir", required=True)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    fmt = logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
+    handlers = [logging.StreamHandler(sys.stderr)]
+    if args.log:
+        Path(args.log).parent.mkdir(parents=True, exist_ok=True)
+        handlers.append(logging.FileHandler(args.log, mode="w"))
+    for h in list(log.handlers):
+        log.removeHandler(h)
+        h.close()
+    for h in handlers:
+        h.setFormatter(fmt)
+        log.addHandler(h)
+    log.setLevel(logging.DEBUG if args.verbose else logging.INFO)
+    t = time.perf_counter()
+    try:
+        args.func(args)
+    except ValueError as exc:
+        log.error("transplant %s: error: %s", args.command, exc)
+        return 2
+    except RuntimeError as exc:
+        log.error("transplant %s: failed: %s", args.command, exc)
+        return 3
+    log.info("%s done in %.2f s", args.command, time.perf_counter() - t)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

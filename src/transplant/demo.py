@@ -1,0 +1,756 @@
+"""Procedural test data with ground truth: an animated source creature and a target.
+
+The creature is a closed genus-0 surface of revolution around a centreline,
+parameterised by ``s`` in [0, 1] (normalised meridian arc length from the pole
+at ``s = 0`` to the pole at ``s = 1``) and ``theta`` in [0, 2 pi) around the
+axis. Its shape is a strictly convex *base* surface (the meridian's tangent
+angle ``psi(s) = (pi / 2) (1 + (1 - e) x + e x^5)``, ``x = 2 s - 1``, strictly
+increasing for elongation ``e`` in [0, 1): a sphere at ``e = 0``, a capsule
+about 3 times longer than wide at ``e = 0.9``; scaled to meridian length ``M``), multiplied by a radius modulation (a neck)
+and small-scale detail (wrinkle rings along ``s`` and ridges in ``theta``, a
+few percent of the radius) whose preservation can be checked by eye.
+
+Triangulation. Vertices are placed on the base surface at area-uniform
+spiral positions (a Fibonacci spiral generalised to surfaces of revolution:
+the ``k``-th of ``N`` points at cumulative area ``(k + 1/2) / N`` and azimuth
+``k`` times the golden angle), mapped conformally to the unit sphere and
+triangulated there by their convex hull (spherical Delaunay): a closed,
+manifold, well-shaped triangulation with no pole slivers. The
+same connectivity is then carried by the detailed shape and by every frame.
+The target uses its own spiral (another count and azimuth offset), so its
+triangulation is not a refinement of the source's.
+
+Motion. Defined in the parameter domain, so it applies to any creature: the
+centreline bends (total bend angle up to ``bend`` radians, in a slowly
+turning plane, plus an S-shaped wave), the cross-sections twist, a bulge
+travels along ``s``, a Gaussian "expression" bump rises and falls at
+``(s0, theta0)``, and a global rigid motion (rotation about the origin and a
+translation) is applied last. Frame ``0`` is the rest pose. The target's
+ground-truth animation is the same motion applied to the target shape; as in
+the paper (Sec. 4) the rigid part is transferred unchanged.
+
+References
+----------
+Süßmuth, Zollhöfer & Greiner 2010, "Animation Transplantation", CAVW 21:
+Sec. 2 (input: range scans of a deforming object), Sec. 3 (registration of
+one frame to a target in the same pose), Sec. 4 (transfer; the rigid part of
+the source motion positions the target).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "CreatureShape",
+    "Motion",
+    "DemoData",
+    "make_demo",
+    "write_demo",
+    "creature_mesh",
+    "spiral_param",
+    "frame_names",
+]
+
+_GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
+# 24-point Gauss-Legendre rule on [0, 1]: the meridian and centreline
+# integrands are smooth (analytic), so this is accurate to round-off.
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(24)
+_GL_X = 0.5 * (_GL_X + 1.0)
+_GL_W = 0.5 * _GL_W
+
+
+def _integrate_from_zero(f, upper: np.ndarray) -> np.ndarray:
+    """``int_0^upper f(x) dx`` for each entry of ``upper`` (vectorised Gauss rule).
+
+    ``f`` maps an array of abscissae (n, q) to values of the same shape (or
+    (n, q, k) for vector integrands).
+    """
+    upper = np.asarray(upper, dtype=np.float64)
+    x = upper[:, None] * _GL_X[None, :]
+    vals = f(x)
+    if vals.ndim == 2:
+        return upper * (vals @ _GL_W)
+    return upper[:, None] * np.einsum("nqk,q->nk", vals, _GL_W)
+
+
+@dataclass(frozen=True)
+class CreatureShape:
+    """A creature of the demo family: a detailed surface of revolution.
+
+    Attributes
+    ----------
+    meridian_length : float
+        Length ``M`` of the meridian curve from pole to pole.
+    elongation : float
+        ``e`` in [0, 1): 0 is a sphere, values near 1 a long capsule (the
+        meridian's tangent angle is ``(pi / 2) (1 + (1 - e) x + e x^5)``,
+        ``x = 2 s - 1``).
+    neck_depth, neck_s, neck_width : float
+        Gaussian narrowing of the radius, relative depth at ``s = neck_s``.
+    wrinkle_amp, wrinkle_freq, wrinkle_phase : float
+        Rings along ``s``: relative radius change ``amp sin(2 pi freq s + phase)``.
+    ridge_amp, ridge_count, ridge_phase : float / int / float
+        Ridges around the axis: ``amp cos(count theta + phase)``.
+    """
+
+    meridian_length: float = 3.6
+    elongation: float = 0.9
+    neck_depth: float = 0.18
+    neck_s: float = 0.3
+    neck_width: float = 0.06
+    wrinkle_amp: float = 0.025
+    wrinkle_freq: float = 7.0
+    wrinkle_phase: float = 0.0
+    ridge_amp: float = 0.02
+    ridge_count: int = 5
+    ridge_phase: float = 0.0
+
+    def __post_init__(self):
+        if not (0.0 <= self.elongation < 1.0):
+            raise ValueError(f"elongation={self.elongation} must be in [0, 1) so the base surface stays convex")
+        if not self.meridian_length > 0:
+            raise ValueError(f"meridian_length={self.meridian_length} must be positive")
+        if not (0.0 <= self.neck_depth < 0.9):
+            raise ValueError(f"neck_depth={self.neck_depth} must be in [0, 0.9) to keep the radius positive")
+
+    # --- base (convex) surface -------------------------------------------
+    def _psi(self, s: np.ndarray) -> np.ndarray:
+        x = 2.0 * s - 1.0
+        e = self.elongation
+        return 0.5 * np.pi * (1.0 + (1.0 - e) * x + e * x**5)
+
+    def base_profile(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Radius and axial coordinate of the convex base meridian.
+
+        Parameters
+        ----------
+        s : (n,) float64
+            Normalised arc length in [0, 1].
+
+        Returns
+        -------
+        r : (n,) float64
+            Distance to the axis (0 at both poles).
+        z : (n,) float64
+            Axial coordinate, centred so that ``z(0.5) = 0``.
+        """
+        s = np.asarray(s, dtype=np.float64)
+        M = self.meridian_length
+        r = M * _integrate_from_zero(lambda x: np.cos(self._psi(x)), s)
+        # The meridian is symmetric (psi(1 - s) = pi - psi(s)); integrate
+        # sin(psi) from the middle so z(0.5) = 0 exactly.
+        z = M * (_integrate_from_zero(lambda x: np.sin(self._psi(x)), s) - self._z_half())
+        return np.maximum(r, 0.0), z
+
+    def _z_half(self) -> float:
+        return float(_integrate_from_zero(lambda x: np.sin(self._psi(x)), np.array([0.5]))[0])
+
+    @property
+    def radius(self) -> float:
+        """Largest base radius ``r(1/2)``."""
+        return float(self.base_profile(np.array([0.5]))[0][0])
+
+    @property
+    def half_length(self) -> float:
+        """Half the pole-to-pole length of the base surface."""
+        return float(self.meridian_length * self._z_half())
+
+    def base_points(self, param: np.ndarray) -> np.ndarray:
+        """Points (n, 3) of the convex base surface at ``param`` (n, 2) = (s, theta)."""
+        r, z = self.base_profile(param[:, 0])
+        th = param[:, 1]
+        return np.column_stack([r * np.cos(th), r * np.sin(th), z])
+
+    def conformal_latitude(self, s: np.ndarray) -> np.ndarray:
+        """Isothermal (Mercator-like) coordinate ``w(s) = int_{1/2}^s M / r(u) du`` (n,).
+
+        ``(w, theta)`` are conformal coordinates of the base surface of
+        revolution; ``w`` diverges logarithmically at the poles. The
+        ``1/u`` and ``1/(1 - u)`` singularities are integrated analytically,
+        the smooth remainder numerically.
+        """
+        s = np.asarray(s, dtype=np.float64)
+        # The regular part is tabulated on a fine grid (it is smooth and
+        # bounded) and integrated by the trapezoidal rule from s = 1/2.
+        g = np.linspace(0.0, 1.0, 4097)[1:-1]
+        r = self.base_profile(g)[0]
+        regular = self.meridian_length / r - 1.0 / g - 1.0 / (1.0 - g)
+        cum = np.concatenate([[0.0], np.cumsum(0.5 * (regular[1:] + regular[:-1]) * np.diff(g))])
+        cum -= cum[len(g) // 2]  # g[len(g) // 2] == 0.5
+        return np.interp(s, g, cum) + np.log(s / 0.5) - np.log((1.0 - s) / 0.5)
+
+    def sphere_points(self, param: np.ndarray) -> np.ndarray:
+        """Conformal image (n, 3) of ``param`` on the unit sphere (the pole ``s = 0`` at ``-e_z``)."""
+        w = self.conformal_latitude(param[:, 0])
+        polar = 2.0 * np.arctan(np.exp(w))  # inverse Mercator
+        th = param[:, 1]
+        return np.column_stack([np.sin(polar) * np.cos(th), np.sin(polar) * np.sin(th), -np.cos(polar)])
+
+    # --- detailed shape ---------------------------------------------------
+    def radius_factor(self, param: np.ndarray) -> np.ndarray:
+        """Relative radius (n,) of the detailed shape over the base: neck and detail."""
+        s, th = param[:, 0], param[:, 1]
+        envelope = np.sin(np.pi * s) ** 2  # detail fades out towards the poles
+        neck = self.neck_depth * np.exp(-(((s - self.neck_s) / self.neck_width) ** 2))
+        wrinkles = self.wrinkle_amp * np.sin(2.0 * np.pi * self.wrinkle_freq * s + self.wrinkle_phase)
+        ridges = self.ridge_amp * np.cos(self.ridge_count * th + self.ridge_phase)
+        return 1.0 - neck + envelope * (wrinkles + ridges)
+
+    def cumulative_area(self, grid: np.ndarray) -> np.ndarray:
+        """Base-surface area between the pole ``s = 0`` and each ``s`` of an increasing ``grid``.
+
+        ``dA = 2 pi r(s) M ds``, integrated by the trapezoidal rule on
+        ``grid`` (which must start at 0); used only to place sample points.
+        """
+        grid = np.asarray(grid, dtype=np.float64)
+        r = self.base_profile(grid)[0]
+        dA = 0.5 * (r[1:] + r[:-1]) * np.diff(grid)
+        return 2.0 * np.pi * self.meridian_length * np.concatenate([[0.0], np.cumsum(dA)])
+
+
+@dataclass(frozen=True)
+class Motion:
+    """A procedural, parameter-domain animation of a creature.
+
+    Time ``tau`` runs from 0 (rest) to 1 over ``duration`` frames. All angles
+    in radians; amplitudes relative to the creature's radius unless noted.
+
+    Attributes
+    ----------
+    bend : float
+        Peak total bend angle of the centreline (end to end).
+    bend_plane, bend_plane_sweep : float
+        Azimuth of the bending plane at ``tau = 0`` and its change over the sequence.
+    wave : float
+        Amplitude of an S-shaped (second-mode) bend, oscillating once.
+    twist : float
+        Peak end-to-end twist of the cross-sections.
+    bulge, bulge_width, bulge_start, bulge_end : float
+        A radius bulge of relative height ``bulge`` and width ``bulge_width`` in
+        ``s`` that travels from ``bulge_start`` to ``bulge_end``.
+    bump, bump_s, bump_theta, bump_width_s, bump_width_theta : float
+        The "expression": a Gaussian radial bump of height ``bump`` x radius,
+        rising and falling twice over the sequence.
+    rotation : float
+        Global rotation angle reached at the end, about ``rotation_axis``
+        through the origin.
+    rotation_axis : (3,) tuple
+    translation : (3,) tuple
+        Global translation reached at the end, in absolute units.
+    """
+
+    bend: float = np.deg2rad(80.0)
+    bend_plane: float = 0.0
+    bend_plane_sweep: float = np.deg2rad(60.0)
+    wave: float = np.deg2rad(20.0)
+    twist: float = np.deg2rad(20.0)
+    bulge: float = 0.2
+    bulge_width: float = 0.07
+    bulge_start: float = 0.35
+    bulge_end: float = 0.85
+    bump: float = 0.3
+    bump_s: float = 0.16
+    bump_theta: float = 0.5 * np.pi
+    bump_width_s: float = 0.05
+    bump_width_theta: float = 0.5
+    rotation: float = np.deg2rad(20.0)
+    rotation_axis: tuple = (0.2, 1.0, 0.3)
+    translation: tuple = (0.25, -0.1, 0.15)
+
+    def rigid(self, tau: float) -> tuple[np.ndarray, np.ndarray]:
+        """Global rotation (3, 3) and translation (3,) at time ``tau``."""
+        w = _smoothstep(tau)
+        axis = np.asarray(self.rotation_axis, dtype=np.float64)
+        axis = axis / np.linalg.norm(axis)
+        angle = self.rotation * w
+        K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        R = np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
+        return R, w * np.asarray(self.translation, dtype=np.float64)
+
+    def pose(self, shape: CreatureShape, param: np.ndarray, tau: float, *, rest: "RestSample | None" = None) -> np.ndarray:
+        """Positions (n, 3) of ``shape`` at parameter points ``param`` (n, 2) at time ``tau``.
+
+        ``tau = 0`` gives the rest shape exactly. ``rest`` (from
+        :func:`rest_sample`) holds the time-independent quantities when many
+        frames of the same points are posed.
+        """
+        if rest is None:
+            rest = rest_sample(shape, param)
+        s, th = rest.param[:, 0], rest.param[:, 1]
+        # Cross-section radius: detail, travelling bulge, expression bump.
+        sb = self.bulge_start + (self.bulge_end - self.bulge_start) * tau
+        bulge = 1.0 + self.bulge * np.sin(np.pi * tau) * np.exp(-(((s - sb) / self.bulge_width) ** 2))
+        dth = np.angle(np.exp(1j * (th - self.bump_theta)))
+        bump = (self.bump * np.sin(2.0 * np.pi * tau) ** 2) * np.exp(
+            -((s - self.bump_s) / self.bump_width_s) ** 2 - (dth / self.bump_width_theta) ** 2
+        )
+        rho = rest.r_base * (rest.factor * bulge + bump)
+        # Twist grows linearly along the normalised axis xi in [-1, 1].
+        xi = rest.z / rest.half_length
+        th_t = th + 0.5 * self.twist * np.sin(np.pi * tau) * xi
+        x, y = rho * np.cos(th_t), rho * np.sin(th_t)
+        # Bending in the plane spanned by e_z and d = (cos b, sin b, 0).
+        beta = self.bend_plane + self.bend_plane_sweep * tau
+        d = np.array([np.cos(beta), np.sin(beta), 0.0])
+        b = np.array([-np.sin(beta), np.cos(beta), 0.0])
+        a_d = x * d[0] + y * d[1]
+        a_b = x * b[0] + y * b[1]
+        alpha = self.bend * np.sin(0.75 * np.pi * tau) ** 2
+        alpha2 = self.wave * np.sin(2.0 * np.pi * tau)
+
+        def phi(u):  # tangent angle of the centreline at normalised axis u
+            return 0.5 * alpha * np.sin(0.5 * np.pi * u) + 0.5 * alpha2 * np.sin(np.pi * u)
+
+        # Centreline C(xi) = H int_0^xi (sin phi d + cos phi e_z) du.
+        cs, cc = _centreline(phi, xi)
+        cs, cc = cs * rest.half_length, cc * rest.half_length
+        p = phi(xi)
+        # In-plane normal n = cos(phi) d - sin(phi) e_z carries the d-offset.
+        P = (cs + a_d * np.cos(p))[:, None] * d[None, :] + a_b[:, None] * b[None, :]
+        P[:, 2] += cc - a_d * np.sin(p)
+        R, t = self.rigid(tau)
+        return P @ R.T + t
+
+
+@dataclass(frozen=True)
+class RestSample:
+    """Time-independent per-point quantities of a creature (see :func:`rest_sample`).
+
+    Attributes
+    ----------
+    param : (n, 2) float64
+    r_base, z, factor : (n,) float64
+        Base radius, axial coordinate, and detail/neck radius factor.
+    half_length : float
+    """
+
+    param: np.ndarray
+    r_base: np.ndarray
+    z: np.ndarray
+    factor: np.ndarray
+    half_length: float
+
+
+def rest_sample(shape: CreatureShape, param: np.ndarray) -> RestSample:
+    """Evaluate the time-independent part of ``shape`` at ``param`` (n, 2)."""
+    param = np.asarray(param, dtype=np.float64)
+    r, z = shape.base_profile(param[:, 0])
+    return RestSample(param, r, z, shape.radius_factor(param), shape.half_length)
+
+
+_XI_GRID = np.linspace(-1.0, 1.0, 2049)
+
+
+def _centreline(phi, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``int_0^xi (sin phi, cos phi) du`` for each entry of ``xi`` (n,).
+
+    Integrated exactly (Gauss rule per cell) on a fine grid of [-1, 1], then
+    interpolated: the interpolation error is below 1e-7 of the length.
+    """
+    g = _XI_GRID
+    h = np.diff(g)
+    u = g[:-1, None] + h[:, None] * _GL_X[None, :]
+    ph = phi(u)
+    cell_s = h * (np.sin(ph) @ _GL_W)
+    cell_c = h * (np.cos(ph) @ _GL_W)
+    mid = len(g) // 2  # g[mid] == 0
+    S = np.concatenate([[0.0], np.cumsum(cell_s)])
+    C = np.concatenate([[0.0], np.cumsum(cell_c)])
+    S -= S[mid]
+    C -= C[mid]
+    return np.interp(xi, g, S), np.interp(xi, g, C)
+
+
+def _smoothstep(x: float) -> float:
+    x = min(max(float(x), 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def spiral_param(shape: CreatureShape, n: int, *, theta_offset: float = 0.0) -> np.ndarray:
+    """Area-uniform spiral sampling (n, 2) of ``(s, theta)`` on ``shape``'s base surface.
+
+    The ``k``-th point lies at cumulative base area ``(k + 1/2) / n`` of the
+    total and at azimuth ``k`` times the golden angle plus ``theta_offset``
+    (the spherical Fibonacci lattice when the base is a sphere).
+
+    Parameters
+    ----------
+    shape : CreatureShape
+    n : int
+        Number of points, at least 8.
+    theta_offset : float
+        Azimuth of the first point.
+
+    Returns
+    -------
+    param : (n, 2) float64
+        ``s`` in (0, 1) increasing with ``k``, ``theta`` in [0, 2 pi).
+    """
+    if int(n) < 8:
+        raise ValueError(f"n={n} spiral points are too few for a closed mesh; use at least 8")
+    n = int(n)
+    grid = np.linspace(0.0, 1.0, 4097)
+    area = shape.cumulative_area(grid)
+    q = (np.arange(n) + 0.5) / n * area[-1]
+    s = np.interp(q, area, grid)
+    theta = np.mod(np.arange(n) * _GOLDEN_ANGLE + theta_offset, 2.0 * np.pi)
+    return np.column_stack([s, theta])
+
+
+def creature_mesh(shape: CreatureShape, param: np.ndarray) -> np.ndarray:
+    """Triangulate the points ``param`` (n, 2) of ``shape``.
+
+    The points are mapped conformally to the unit sphere
+    (:meth:`CreatureShape.sphere_points`) and triangulated by their convex
+    hull, i.e. the spherical Delaunay triangulation. Because the map
+    preserves angles, the triangles keep their shape on the creature (a hull
+    of the elongated surface itself would produce slivers along its axis).
+
+    Returns
+    -------
+    F : (m, 3) int64
+        Outward-oriented triangles of a closed genus-0 manifold with every
+        point as a vertex (``m = 2 n - 4``).
+
+    Raises
+    ------
+    RuntimeError
+        If some point is not a hull vertex (coincident points).
+    """
+    from scipy.spatial import ConvexHull
+
+    S = shape.sphere_points(param)
+    hull = ConvexHull(S)
+    F = np.asarray(hull.simplices, dtype=np.int64)
+    if len(np.unique(F)) != len(S):
+        raise RuntimeError(
+            f"{len(S) - len(np.unique(F))} of {len(S)} points are not hull vertices (coincident points); "
+            "use fewer points"
+        )
+    fn = np.cross(S[F[:, 1]] - S[F[:, 0]], S[F[:, 2]] - S[F[:, 0]])
+    flip = np.einsum("ij,ij->i", fn, hull.equations[:, :3]) < 0
+    F[flip] = F[flip][:, [0, 2, 1]]
+    return F
+
+
+def frame_names(n_frames: int) -> list[str]:
+    """Zero-padded frame names ``"000"``, ``"001"``, ... (at least 3 digits)."""
+    width = max(3, len(str(max(n_frames - 1, 0))))
+    return [f"{i:0{width}d}" for i in range(n_frames)]
+
+
+@dataclass
+class DemoData:
+    """A procedural source animation, a target mesh and their ground truth.
+
+    Attributes
+    ----------
+    source_faces : (m, 3) int64
+    source_frames : (T, n, 3) float64
+        True source vertex positions; frame 0 is the rest pose.
+    source_param : (n, 2) float64
+        ``(s, theta)`` of every source vertex.
+    target_faces : (mt, 3) int64
+    target_rest : (nt, 3) float64
+        The target in the pose of ``reference_frame``.
+    target_frames : (T, nt, 3) float64
+        The target driven by the same motion (ground truth of the transplant).
+    target_param : (nt, 2) float64
+    reference_frame : int
+    source_shape, target_shape : CreatureShape
+    motion : Motion
+    seed : int
+    duration : int
+        Number of frames over which the motion script plays.
+    """
+
+    source_faces: np.ndarray
+    source_frames: np.ndarray
+    source_param: np.ndarray
+    target_faces: np.ndarray
+    target_rest: np.ndarray
+    target_frames: np.ndarray
+    target_param: np.ndarray
+    reference_frame: int
+    source_shape: CreatureShape = field(repr=False)
+    target_shape: CreatureShape = field(repr=False)
+    motion: Motion = field(repr=False)
+    seed: int = 0
+    duration: int = 40
+
+    @property
+    def n_frames(self) -> int:
+        """Number of frames ``T``."""
+        return int(self.source_frames.shape[0])
+
+    def true_correspondence(self) -> np.ndarray:
+        """Ground-truth registration: target surface points (n, 3) matching the source vertices.
+
+        For every source vertex, the point on the target mesh (reference
+        pose) with the same ``(s, theta)``: the source parameters are mapped
+        to the target's conformal sphere (:meth:`CreatureShape.sphere_points`),
+        projected onto the target's spherical triangulation (a convex hull,
+        so the projection is unique), and the barycentric coordinates found
+        there are applied to ``target_rest``. The result lies exactly on the target mesh; its
+        parameters agree with the source vertex's up to the piecewise-linear
+        interpolation error (second order in the target's edge length).
+
+        Returns
+        -------
+        (n, 3) float64
+        """
+        import igl
+
+        Bt = self.target_shape.sphere_points(self.target_param)
+        Q = self.target_shape.sphere_points(self.source_param)
+        F = np.ascontiguousarray(self.target_faces, dtype=np.int64)
+        _, I, C = igl.point_mesh_squared_distance(Q, Bt, F)
+        W = barycentric(C, Bt[F[I, 0]], Bt[F[I, 1]], Bt[F[I, 2]])
+        T = self.target_rest
+        return np.einsum("nk,nkj->nj", W, T[F[I]])
+
+
+def barycentric(P: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates (n, 3) of points ``P`` in triangles ``(A, B, C)``, all (n, 3).
+
+    Points off the plane are treated by their orthogonal projection; the
+    coordinates are clipped to the triangle and renormalised.
+    """
+    v0, v1, v2 = B - A, C - A, P - A
+    d00 = np.einsum("ij,ij->i", v0, v0)
+    d01 = np.einsum("ij,ij->i", v0, v1)
+    d11 = np.einsum("ij,ij->i", v1, v1)
+    d20 = np.einsum("ij,ij->i", v2, v0)
+    d21 = np.einsum("ij,ij->i", v2, v1)
+    den = d00 * d11 - d01 * d01
+    den = np.where(np.abs(den) > 0, den, 1.0)
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    W = np.clip(np.column_stack([1.0 - v - w, v, w]), 0.0, None)
+    return W / W.sum(axis=1, keepdims=True)
+
+
+def _shapes(rng: np.random.Generator) -> tuple[CreatureShape, CreatureShape]:
+    """Source and target shapes: same family, other proportions and detail."""
+    j = rng.uniform(-1.0, 1.0, size=6)
+    source = CreatureShape(
+        meridian_length=3.6,
+        elongation=0.9 + 0.02 * j[0],
+        neck_depth=0.18,
+        neck_s=0.3,
+        neck_width=0.06,
+        wrinkle_amp=0.025,
+        wrinkle_freq=7.0,
+        wrinkle_phase=float(np.pi * j[1]),
+        ridge_amp=0.02,
+        ridge_count=5,
+        ridge_phase=float(np.pi * j[2]),
+    )
+    target = CreatureShape(
+        meridian_length=4.4,  # longer
+        elongation=0.78 + 0.02 * j[3],  # relatively thicker
+        neck_depth=0.12,
+        neck_s=0.33,
+        neck_width=0.08,
+        wrinkle_amp=0.02,
+        wrinkle_freq=11.0,
+        wrinkle_phase=float(np.pi * j[4]),
+        ridge_amp=0.015,
+        ridge_count=8,
+        ridge_phase=float(np.pi * j[5]),
+    )
+    return source, target
+
+
+def _motion(rng: np.random.Generator) -> Motion:
+    j = rng.uniform(-1.0, 1.0, size=6)
+    axis = np.array([0.2, 1.0, 0.3]) + 0.2 * rng.uniform(-1.0, 1.0, size=3)
+    return Motion(
+        bend=float(np.deg2rad(80.0 + 5.0 * j[0])),
+        bend_plane=float(np.pi * j[1]),
+        bump_theta=float(np.pi * (1.0 + j[2])),
+        bulge_start=float(0.35 + 0.03 * j[3]),
+        rotation=float(np.deg2rad(20.0 + 2.0 * j[4])),
+        rotation_axis=tuple(float(a) for a in axis),
+        translation=tuple(float(a) for a in np.array([0.25, -0.1, 0.15]) * (1.0 + 0.2 * j[5])),
+    )
+
+
+def make_demo(
+    seed: int = 0,
+    n_frames: int = 40,
+    source_vertices: int = 3000,
+    target_factor: float = 3.0,
+    reference_frame: int = 0,
+    *,
+    duration: int | None = None,
+) -> DemoData:
+    """Build the demo: source animation, target mesh in the reference pose, ground truth.
+
+    Parameters
+    ----------
+    seed : int
+        Seeds the small random variations of shapes (detail phases,
+        proportions) and motion (bend plane, bump position, rigid motion).
+        Same seed, bit-identical arrays.
+    n_frames : int
+        Number of frames ``T`` (at least 1).
+    source_vertices : int
+        Vertex count ``n`` of the source mesh (at least 50).
+    target_factor : float
+        The target has ``round(target_factor * n)`` vertices (its own
+        triangulation).
+    reference_frame : int
+        Frame in ``[0, T)`` whose pose the target is given in.
+    duration : int, optional
+        Frames over which the motion script runs from rest (``tau = 0``) to
+        its end (``tau = 1``); defaults to ``n_frames``. With the default 40
+        frames most vertices move less than 2% of the bounding-box diagonal
+        per frame; a shorter ``duration`` gives faster motion.
+
+    Returns
+    -------
+    DemoData
+
+    Examples
+    --------
+    >>> d = make_demo(seed=1, n_frames=3, source_vertices=200)
+    >>> d.source_frames.shape, d.target_rest.shape
+    ((3, 200, 3), (600, 3))
+    """
+    if int(n_frames) < 1:
+        raise ValueError(f"n_frames={n_frames} must be at least 1")
+    if int(source_vertices) < 50:
+        raise ValueError(f"source_vertices={source_vertices} is too coarse for the creature; use at least 50")
+    if not target_factor > 0 or int(round(target_factor * source_vertices)) < 50:
+        raise ValueError(f"target_factor={target_factor} gives fewer than 50 target vertices; use a larger factor")
+    n_frames = int(n_frames)
+    if not (0 <= int(reference_frame) < n_frames):
+        raise ValueError(f"reference_frame={reference_frame} is outside [0, {n_frames}); pick an existing frame")
+    duration = n_frames if duration is None else int(duration)
+    if duration < 1:
+        raise ValueError(f"duration={duration} must be at least 1 frame")
+
+    rng = np.random.default_rng(seed)
+    source_shape, target_shape = _shapes(rng)
+    motion = _motion(rng)
+    offsets = rng.uniform(0.0, 2.0 * np.pi, size=2)
+    n = int(source_vertices)
+    nt = int(round(target_factor * n))
+    source_param = spiral_param(source_shape, n, theta_offset=float(offsets[0]))
+    target_param = spiral_param(target_shape, nt, theta_offset=float(offsets[1]))
+    source_faces = creature_mesh(source_shape, source_param)
+    target_faces = creature_mesh(target_shape, target_param)
+
+    taus = np.arange(n_frames) / max(duration - 1, 1)
+    rs, rt = rest_sample(source_shape, source_param), rest_sample(target_shape, target_param)
+    source_frames = np.stack([motion.pose(source_shape, source_param, t, rest=rs) for t in taus])
+    target_frames = np.stack([motion.pose(target_shape, target_param, t, rest=rt) for t in taus])
+    return DemoData(
+        source_faces=source_faces,
+        source_frames=source_frames,
+        source_param=source_param,
+        target_faces=target_faces,
+        target_rest=target_frames[int(reference_frame)].copy(),
+        target_frames=target_frames,
+        target_param=target_param,
+        reference_frame=int(reference_frame),
+        source_shape=source_shape,
+        target_shape=target_shape,
+        motion=motion,
+        seed=int(seed),
+        duration=duration,
+    )
+
+
+def write_demo(
+    out_dir: str | os.PathLike,
+    d: DemoData,
+    *,
+    cameras: int = 2,
+    noise: float = 0.001,
+    seed: int = 0,
+    normals: bool = True,
+    resolution: tuple[int, int] | None = None,
+) -> dict:
+    """Write the demo's scans, ground truth and metadata.
+
+    Layout of ``out_dir``: ``scans/{frame}.ply`` (virtual range scans, point
+    clouds with normals when ``normals``), ``truth/{frame}.ply`` (true source
+    meshes), ``template_true.ply`` (true first-frame mesh), ``target.ply``
+    (target in the reference pose), ``target_truth/{frame}.ply`` (true
+    target animation), ``correspondence.ply`` (points of
+    :meth:`DemoData.true_correspondence`, one per source vertex) and
+    ``meta.json``. Frames are named ``"000"``, ``"001"``, ...
+
+    The cameras are fixed for the whole sequence, placed around the bounding
+    box of all frames (:func:`transplant.scanner.default_cameras`).
+
+    Parameters
+    ----------
+    out_dir : path-like
+    d : DemoData
+    cameras : int
+        Number of cameras, ``{1, 2, 3}``.
+    noise : float
+        Depth noise, a fraction of the bounding-box diagonal (>= 0).
+    seed : int
+        Seeds the scan noise.
+    normals : bool
+        Write scan normals.
+    resolution : (int, int), optional
+        Image size ``(W, H)`` of every camera; scanner default if omitted.
+
+    Returns
+    -------
+    dict
+        The metadata written to ``meta.json``.
+    """
+    from transplant.io import atomic_path, write_mesh, write_points
+    from transplant.scanner import DEFAULT_RESOLUTION, default_cameras, scan
+
+    out = Path(out_dir)
+    names = frame_names(d.n_frames)
+    cams = default_cameras(d.source_frames.reshape(-1, 3), n=cameras)
+    resolution = DEFAULT_RESOLUTION if resolution is None else tuple(int(x) for x in resolution)
+    rng = np.random.default_rng(seed)
+    counts = []
+    for name, V in zip(names, d.source_frames):
+        res = scan(V, d.source_faces, cams, noise=noise, rng=rng, normals=normals, resolution=resolution)
+        write_points(out / "scans" / f"{name}.ply", res.points, res.normals)
+        counts.append(int(len(res.points)))
+        write_mesh(out / "truth" / f"{name}.ply", V, d.source_faces)
+    for name, V in zip(names, d.target_frames):
+        write_mesh(out / "target_truth" / f"{name}.ply", V, d.target_faces)
+    write_mesh(out / "template_true.ply", d.source_frames[0], d.source_faces)
+    write_mesh(out / "target.ply", d.target_rest, d.target_faces)
+    write_points(out / "correspondence.ply", d.true_correspondence())
+    meta = {
+        "seed": d.seed,
+        "scan_seed": int(seed),
+        "n_frames": d.n_frames,
+        "duration": d.duration,
+        "frames": names,
+        "reference_frame": d.reference_frame,
+        "source_vertices": int(d.source_frames.shape[1]),
+        "target_vertices": int(d.target_rest.shape[0]),
+        "noise": float(noise),
+        "normals": bool(normals),
+        "resolution": list(resolution),
+        "scan_points": counts,
+        "cameras": [c.to_dict() for c in cams],
+        "source_shape": asdict(d.source_shape),
+        "target_shape": asdict(d.target_shape),
+        "motion": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(d.motion).items()},
+    }
+    with atomic_path(out / "meta.json") as tmp:
+        with open(tmp, "w") as fh:
+            json.dump(meta, fh, indent=2)
+    return meta
+

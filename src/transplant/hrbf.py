@@ -1,0 +1,496 @@
+"""Hierarchical, compactly supported Hermite RBF implicit f_P (paper Eq. 1).
+
+The per-frame signed distance ``f_P`` of Süßmuth, Zollhöfer & Greiner (2010),
+Eq. (1), fitted to an unordered point cloud with normals. The fit combines
+
+* **Hermite RBF interpolation** (Macêdo, Gois & Velho 2011): at every centre
+  ``c_j`` both the value (``f(c_j) = 0``) and the gradient
+  (``grad f(c_j) = n_j``) are prescribed, so no off-surface points are
+  needed and the normals fix the sign and the slope of ``f``;
+* a **coarse-to-fine hierarchy of compactly supported kernels** in the
+  spirit of the hierarchical floating RBFs of Süßmuth, Meyer & Greiner (2010):
+  level ``l`` uses the centres of a voxel subsample of the points with spacing
+  ``h_l = base_spacing / 2**l`` and a Wendland C4 kernel with support
+  ``s_l = support * h_l``; it interpolates the *residual* left by levels
+  ``0..l-1``. Every level is a sparse symmetric positive definite system with
+  four unknowns per centre, solved by a sparse Cholesky factorisation
+  (CHOLMOD).
+
+The fitted function is
+
+.. math::
+
+    f(x) = \\sum_l \\sum_{j \\in C_l} \\alpha_j \\phi_l(x - c_j)
+           + \\langle \\beta_j, \\nabla \\phi_l(x - c_j) \\rangle,
+    \\qquad \\phi_l(d) = \\psi(|d| / s_l),
+
+with the Wendland C4 function
+``psi(t) = (1 - t)^6 (35 t^2 + 18 t + 3)`` for ``t < 1`` and 0 otherwise.
+
+Behaviour away from the data: ``f`` is C4-smooth everywhere. Within a band of
+a few finest spacings it approximates the signed distance (positive on the
+side the normals point to). Further out only the coarse levels contribute;
+``f`` keeps the correct sign and grows roughly linearly up to about
+``s_0 / 4`` (with the defaults half a bounding-box diagonal) from the data,
+then flattens and decays smoothly to exactly 0 at distance ``s_0`` (1.5
+diagonals) from the coarsest centres; beyond that ``f = 0`` and
+``grad f = 0``. Callers that may be far from the data should test
+:meth:`HRBF.nearest_point_distance`.
+
+References
+----------
+.. [1] C. Süßmuth, M. Zollhöfer, G. Greiner, "Animation transplantation",
+   Computer Animation and Virtual Worlds 21 (2010), Eq. (1).
+.. [2] I. Macêdo, J. P. Gois, L. Velho, "Hermite radial basis functions
+   implicits", Computer Graphics Forum 30(1) (2011).
+.. [3] J. Süßmuth, Q. Meyer, G. Greiner, "Surface reconstruction based on
+   hierarchical floating radial basis functions", Computer Graphics Forum
+   29(6) (2010).
+.. [4] H. Wendland, "Piecewise polynomial, positive definite and compactly
+   supported radial functions of minimal degree", Adv. Comput. Math. 4 (1995).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from transplant.pointcloud import as_points, mean_spacing, voxel_subsample
+
+try:  # CHOLMOD supernodal Cholesky; scipy's SuperLU is the fallback
+    from sksparse.cholmod import cholesky as _cholmod
+except ImportError:  # pragma: no cover - scikit-sparse is a hard dependency
+    _cholmod = None
+
+__all__ = ["HRBF", "Evaluation", "fit_hrbf", "wendland_c4"]
+
+_FORMAT_VERSION = 1
+_CHUNK = 16384  # query points per vectorised block (bounds temporary memory)
+
+
+class Evaluation(NamedTuple):
+    """Value and gradient of ``f`` at query points."""
+
+    value: np.ndarray  #: (m,) float64
+    gradient: np.ndarray  #: (m, 3) float64
+
+
+def wendland_c4(t: np.ndarray):
+    """Wendland C4 profile and the two derivative factors the Hermite fit needs.
+
+    For ``phi(d) = psi(|d| / s)`` with ``x = d / s`` and ``t = |x|``:
+    ``grad phi = A(t) x / s`` and ``hess phi = (B(t) x x^T + A(t) I) / s**2``.
+
+    Parameters
+    ----------
+    t : array_like
+        Normalised distances ``|d| / s``; values ``>= 1`` give 0.
+
+    Returns
+    -------
+    psi, A, B : ndarray
+        ``psi = (1-t)^6 (35 t^2 + 18 t + 3)``, ``A = psi'(t) / t =
+        -56 (1-t)^5 (5 t + 1)``, ``B = (psi'' - psi'/t) / t^2 = 1680 (1-t)^4``.
+
+    Examples
+    --------
+    >>> [float(v) for v in wendland_c4(np.array(0.0))]
+    [3.0, -56.0, 1680.0]
+    """
+    t = np.minimum(t, 1.0)
+    u = 1.0 - t
+    u2 = u * u
+    u4 = u2 * u2
+    u5 = u4 * u
+    psi = u5 * u * ((35.0 * t + 18.0) * t + 3.0)
+    A = -56.0 * u5 * (5.0 * t + 1.0)
+    B = 1680.0 * u4
+    return psi, A, B
+
+
+@dataclass
+class _Level:
+    """One level of the hierarchy: centres, coefficients, kernel support."""
+
+    centres: np.ndarray  # (m, 3)
+    coef: np.ndarray  # (m, 4): alpha, b with beta = s * b
+    support: float  # s_l
+    kmax: int  # neighbour cap for the dense k-NN query
+    _tree: cKDTree | None = field(default=None, repr=False)
+    _padded: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def tree(self) -> cKDTree:
+        if self._tree is None:
+            self._tree = cKDTree(self.centres)
+        return self._tree
+
+    @property
+    def padded(self) -> np.ndarray:
+        # centres and coefficients with a zero dummy row for missing neighbours
+        if self._padded is None:
+            m = self.centres.shape[0]
+            pad = np.zeros((m + 1, 7))
+            pad[:m, :3] = self.centres
+            pad[:m, 3:] = self.coef
+            pad[m, :3] = np.inf
+            self._padded = pad
+        return self._padded
+
+    def evaluate(self, X: np.ndarray, out_f: np.ndarray, out_g: np.ndarray) -> None:
+        """Add this level's value and gradient at ``X`` into ``out_f``/``out_g``."""
+        s = self.support
+        m = self.centres.shape[0]
+        k = min(self.kmax, m)
+        d, idx = self.tree.query(X, k=k, distance_upper_bound=s, workers=-1)
+        if k == 1:
+            d, idx = d[:, None], idx[:, None]
+        if k < m:  # a saturated row may have lost neighbours: redo it wider
+            sat = np.flatnonzero(np.isfinite(d[:, -1]))
+            if sat.size:
+                wide = _Level(self.centres, self.coef, s, 2 * k, self._tree, self._padded)
+                fs = np.zeros(sat.size)
+                gs = np.zeros((sat.size, 3))
+                wide.evaluate(X[sat], fs, gs)
+                self._tree, self._padded = wide._tree, wide._padded
+                # rows in ``sat`` are computed by the wide pass; mask them here
+                d[sat] = np.inf
+                idx[sat] = m
+                out_f[sat] += fs
+                out_g[sat] += gs
+        P = self.padded[idx]  # (q, k, 7)
+        x = (X[:, None, :] - P[:, :, :3]) / s
+        x[~np.isfinite(d)] = 0.0
+        t = np.minimum(d / s, 1.0)
+        psi, A, B = wendland_c4(t)
+        a = P[:, :, 3]
+        b = P[:, :, 4:]
+        xb = np.einsum("qki,qki->qk", x, b)
+        out_f += np.einsum("qk,qk->q", a, psi) + np.einsum("qk,qk->q", A, xb)
+        w = a * A + B * xb
+        out_g += (np.einsum("qk,qki->qi", w, x) + np.einsum("qk,qki->qi", A, b)) / s
+
+
+def _normalise(normals: np.ndarray) -> np.ndarray:
+    N = as_points(normals, "normals")
+    nrm = np.linalg.norm(N, axis=1)
+    bad = nrm < 1e-12
+    if np.any(bad):
+        raise ValueError(
+            f"normals hold {int(bad.sum())} zero-length vector(s) "
+            f"(first at index {int(np.flatnonzero(bad)[0])}); drop those points "
+            "or re-estimate normals"
+        )
+    return N / nrm[:, None]
+
+
+def _assemble(C: np.ndarray, s: float, reg: float):
+    """Symmetric Hermite interpolation matrix of one level (BSR, 4x4 blocks).
+
+    Unknowns per centre are ``(alpha_j, g_j)`` with ``beta_j = -s g_j``;
+    constraint rows are ``f(c_i)`` and ``s grad f(c_i)``. With
+    ``x = (c_i - c_j) / s`` the block is
+    ``[[psi, -A x^T], [A x, -(B x x^T + A I)]]``, which is the Gram matrix of
+    the point and derivative functionals and therefore symmetric positive
+    definite for the positive definite Wendland kernel (Macêdo et al. 2011).
+    """
+    m = C.shape[0]
+    tree = cKDTree(C)
+    pairs = tree.query_pairs(s, output_type="ndarray")
+    i = np.concatenate([np.arange(m), pairs[:, 0], pairs[:, 1]])
+    j = np.concatenate([np.arange(m), pairs[:, 1], pairs[:, 0]])
+    x = (C[i] - C[j]) / s
+    t = np.sqrt(np.einsum("ij,ij->i", x, x))
+    psi, A, B = wendland_c4(t)
+    blk = np.empty((i.size, 4, 4))
+    blk[:, 0, 0] = psi
+    blk[:, 0, 1:] = -A[:, None] * x
+    blk[:, 1:, 0] = A[:, None] * x
+    blk[:, 1:, 1:] = -B[:, None, None] * x[:, :, None] * x[:, None, :]
+    blk[:, 1:, 1:] -= A[:, None, None] * np.eye(3)
+    # Tikhonov regularisation relative to the diagonal (3 and 56)
+    blk[:m] += reg * np.diag([3.0, 56.0, 56.0, 56.0])
+    order = np.lexsort((j, i))
+    i, j, blk = i[order], j[order], blk[order]
+    indptr = np.searchsorted(i, np.arange(m + 1))
+    M = sp.bsr_matrix((blk, j, indptr), shape=(4 * m, 4 * m)).tocsr()
+    # M is symmetric, so its CSR arrays are also its CSC arrays
+    M = sp.csc_matrix((M.data, M.indices, M.indptr), shape=M.shape)
+    kmax = int(np.bincount(i, minlength=m).max())
+    return M, kmax, tree
+
+
+def _solve_spd(M: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray:
+    if _cholmod is not None:
+        return _cholmod(M)(rhs)
+    from scipy.sparse.linalg import splu  # pragma: no cover
+
+    return splu(M).solve(rhs)  # pragma: no cover
+
+
+class HRBF:
+    """Hierarchical Hermite RBF implicit ``f_P`` of one point cloud.
+
+    Build with :meth:`fit` (or :func:`fit_hrbf`); evaluate with
+    :meth:`evaluate`, :meth:`value`, :meth:`gradient`. See the module
+    docstring for the scheme and the behaviour away from the data.
+
+    Attributes
+    ----------
+    points : (n, 3) float64
+        The input points (kept for hole tests by the tracker).
+    spacing : float
+        Mean distance from an input point to its nearest neighbour.
+    levels : list
+        Internal per-level data (centres, coefficients, support).
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(7)
+    >>> P = rng.normal(size=(2000, 3)); P /= np.linalg.norm(P, axis=1)[:, None]
+    >>> f = HRBF.fit(P, P)
+    >>> x = np.array([[0.0, 0.0, 1.05], [0.0, 0.0, 0.0]])
+    >>> np.round(f.value(x)[:1], 2)
+    array([0.05])
+    """
+
+    def __init__(self, points: np.ndarray, spacing: float, levels: list[_Level]):
+        self.points = points
+        self.spacing = float(spacing)
+        self.levels = levels
+        self._point_tree: cKDTree | None = None
+
+    # ------------------------------------------------------------------ fit
+    @classmethod
+    def fit(
+        cls,
+        points,
+        normals,
+        *,
+        levels: int | None = None,
+        base_spacing: float | None = None,
+        finest_spacing: float | None = None,
+        support: float = 3.0,
+        regularization: float = 1e-6,
+    ) -> "HRBF":
+        """Fit the hierarchy to points with normals.
+
+        Parameters
+        ----------
+        points : (n, 3) array_like
+            Sample positions, n >= 2.
+        normals : (n, 3) array_like
+            Normals pointing to the outside (normalised here).
+        levels : int, optional
+            Number of levels. Default: as many as needed to go from
+            ``base_spacing`` down to ``finest_spacing``.
+        base_spacing : float, optional
+            Centre spacing ``h_0`` of the coarsest level. Default: half the
+            bounding-box diagonal, so that the coarsest support
+            ``support * h_0`` covers the region around the data.
+        finest_spacing : float, optional
+            Target centre spacing of the finest level. Default: the mean
+            nearest-neighbour spacing of the input. Ignored if ``levels`` is
+            given.
+        support : float
+            Kernel support radius in units of the level spacing
+            (``s_l = support * h_l``), > 1.
+        regularization : float
+            Relative Tikhonov term added to every level's diagonal
+            (``lambda * diag(3, 56, 56, 56)`` per centre): ~1e-6 interpolates,
+            0.01 - 1 smooths noisy data.
+
+        Returns
+        -------
+        HRBF
+
+        Raises
+        ------
+        ValueError
+            On empty input, NaN/inf, mismatched shapes, zero normals or
+            invalid parameters.
+        """
+        P = as_points(points, "points")
+        N = _normalise(normals)
+        if N.shape != P.shape:
+            raise ValueError(
+                f"points {P.shape} and normals {N.shape} must have the same shape"
+            )
+        if P.shape[0] < 2:
+            raise ValueError("HRBF.fit needs at least 2 points")
+        if not support > 1.0:
+            raise ValueError(f"support must be > 1 (in level spacings), got {support}")
+        if not regularization >= 0.0:
+            raise ValueError(f"regularization must be >= 0, got {regularization}")
+        spacing = mean_spacing(P)
+        diag = float(np.linalg.norm(P.max(axis=0) - P.min(axis=0)))
+        h0 = 0.5 * diag if base_spacing is None else float(base_spacing)
+        if not (np.isfinite(h0) and h0 > 0):
+            raise ValueError(
+                f"base_spacing must be positive, got {h0} (all points coincide?)"
+            )
+        if levels is None:
+            hmin = spacing if finest_spacing is None else float(finest_spacing)
+            if not hmin > 0:
+                raise ValueError(f"finest_spacing must be positive, got {hmin}")
+            levels = 1 + max(0, int(np.ceil(np.log2(h0 / hmin))))
+        if levels < 1:
+            raise ValueError(f"levels must be >= 1, got {levels}")
+
+        rv = np.zeros(P.shape[0])  # residual of the value constraint
+        rg = N.copy()  # residual of the gradient constraint
+        out: list[_Level] = []
+        for lev in range(levels):
+            h = h0 / 2.0**lev
+            s = support * h
+            idx = voxel_subsample(P, h)
+            C = P[idx]
+            M, kmax, tree = _assemble(C, s, regularization)
+            rhs = np.empty((C.shape[0], 4))
+            rhs[:, 0] = rv[idx]
+            rhs[:, 1:] = s * rg[idx]
+            sol = _solve_spd(M, rhs.ravel()).reshape(-1, 4)
+            coef = sol.copy()
+            coef[:, 1:] *= -1.0  # b = -g (beta = s b)
+            level = _Level(C, coef, s, _neighbour_cap(kmax), tree)
+            out.append(level)
+            if lev + 1 < levels:
+                df = np.zeros(P.shape[0])
+                dg = np.zeros((P.shape[0], 3))
+                _chunked(level.evaluate, P, df, dg)
+                rv -= df
+                rg -= dg
+        return cls(P, spacing, out)
+
+    # ------------------------------------------------------------- evaluate
+    def evaluate(self, X) -> Evaluation:
+        """Value and gradient of ``f`` at query points (one query per level).
+
+        Parameters
+        ----------
+        X : (m, 3) array_like
+
+        Returns
+        -------
+        Evaluation
+            ``(value (m,), gradient (m, 3))``, a NamedTuple.
+        """
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != 3:
+            raise ValueError(f"query points must have shape (m, 3), got {X.shape}")
+        f = np.zeros(X.shape[0])
+        g = np.zeros((X.shape[0], 3))
+        for level in self.levels:
+            _chunked(level.evaluate, X, f, g)
+        return Evaluation(f, g)
+
+    def value(self, X) -> np.ndarray:
+        """``f(X)``, shape (m,)."""
+        return self.evaluate(X).value
+
+    def gradient(self, X) -> np.ndarray:
+        """``grad f(X)``, shape (m, 3)."""
+        return self.evaluate(X).gradient
+
+    def nearest_point_distance(self, X) -> np.ndarray:
+        """Distance from each query to the nearest input point, shape (m,)."""
+        if self._point_tree is None:
+            self._point_tree = cKDTree(self.points)
+        X = np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 3)
+        d, _ = self._point_tree.query(X, k=1, workers=-1)
+        return d
+
+    # ------------------------------------------------------------------- io
+    def save(self, path) -> None:
+        """Write to ``path`` (.npz) atomically (temporary file + ``os.replace``)."""
+        path = Path(path)
+        arrays = {
+            "format_version": np.array(_FORMAT_VERSION),
+            "points": self.points,
+            "spacing": np.array(self.spacing),
+            "supports": np.array([lv.support for lv in self.levels]),
+            "kmax": np.array([lv.kmax for lv in self.levels], dtype=np.int64),
+        }
+        for k, lv in enumerate(self.levels):
+            arrays[f"centres_{k}"] = lv.centres
+            arrays[f"coef_{k}"] = lv.coef
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez(fh, **arrays)
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+    @classmethod
+    def load(cls, path) -> "HRBF":
+        """Read a file written by :meth:`save`.
+
+        Raises
+        ------
+        ValueError
+            Naming the file, if it is missing, unreadable or not an HRBF file.
+        """
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                version = int(z["format_version"])
+                if version != _FORMAT_VERSION:
+                    raise ValueError(f"format version {version} != {_FORMAT_VERSION}")
+                supports = z["supports"]
+                kmax = z["kmax"]
+                levels = [
+                    _Level(
+                        np.ascontiguousarray(z[f"centres_{k}"], dtype=np.float64),
+                        np.ascontiguousarray(z[f"coef_{k}"], dtype=np.float64),
+                        float(supports[k]),
+                        int(kmax[k]),
+                    )
+                    for k in range(supports.size)
+                ]
+                points = np.ascontiguousarray(z["points"], dtype=np.float64)
+                spacing = float(z["spacing"])
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+            raise ValueError(
+                f"cannot read HRBF file {str(path)!r}: {exc}; re-run the fit "
+                "that produces it"
+            ) from exc
+        for k, lv in enumerate(levels):
+            if lv.centres.ndim != 2 or lv.centres.shape[1] != 3 or lv.coef.shape != (
+                lv.centres.shape[0],
+                4,
+            ):
+                raise ValueError(
+                    f"cannot read HRBF file {str(path)!r}: level {k} arrays have "
+                    f"shapes {lv.centres.shape} and {lv.coef.shape}"
+                )
+        return cls(points, spacing, levels)
+
+
+def fit_hrbf(points, normals, **kwargs) -> HRBF:
+    """One-line convenience for :meth:`HRBF.fit`."""
+    return HRBF.fit(points, normals, **kwargs)
+
+
+def _neighbour_cap(kmax: int) -> int:
+    # a ball around an arbitrary query can hold a few more centres than the
+    # fullest ball around a centre; saturated rows are re-queried wider anyway
+    return int(np.ceil(1.25 * kmax)) + 2
+
+
+def _chunked(fn, X, f, g):
+    for a in range(0, X.shape[0], _CHUNK):
+        b = min(a + _CHUNK, X.shape[0])
+        fc = f[a:b]
+        gc = g[a:b]
+        fn(X[a:b], fc, gc)

@@ -1,0 +1,259 @@
+"""Point-cloud helpers: spacing, PCA normals and voxel subsampling.
+
+All functions are vectorised over the points (``scipy.spatial.cKDTree`` with
+``workers=-1`` for neighbour queries, batched ``numpy.linalg.eigh`` for the
+local covariance analysis); none loops over points in Python.
+
+References
+----------
+.. [1] H. Hoppe, T. DeRose, T. Duchamp, J. McDonald, W. Stuetzle, "Surface
+   reconstruction from unorganized points", SIGGRAPH 1992 (PCA normals,
+   orientation propagation over a minimum spanning tree).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import (
+    breadth_first_order,
+    connected_components,
+    minimum_spanning_tree,
+)
+from scipy.spatial import cKDTree
+
+__all__ = ["as_points", "mean_spacing", "estimate_normals", "voxel_subsample"]
+
+
+def as_points(points, name: str = "points") -> np.ndarray:
+    """Validate and convert a point array.
+
+    Parameters
+    ----------
+    points : (n, 3) array_like
+        Point coordinates.
+    name : str
+        Name used in error messages.
+
+    Returns
+    -------
+    P : (n, 3) float64
+        C-contiguous copy-free view where possible.
+
+    Raises
+    ------
+    ValueError
+        If the array is not (n, 3) with n >= 1, or holds NaN/inf.
+    """
+    P = np.ascontiguousarray(points, dtype=np.float64)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (n, 3), got {P.shape}")
+    if P.shape[0] == 0:
+        raise ValueError(f"{name} is empty (0 points); pass at least one point")
+    if not np.all(np.isfinite(P)):
+        bad = int(np.count_nonzero(~np.isfinite(P).all(axis=1)))
+        raise ValueError(
+            f"{name} holds {bad} row(s) with NaN or inf; remove them before fitting"
+        )
+    return P
+
+
+def mean_spacing(points, k: int = 1) -> float:
+    """Average distance from a point to its ``k`` nearest neighbours.
+
+    Parameters
+    ----------
+    points : (n, 3) array_like
+        Point coordinates, n >= 2.
+    k : int
+        Number of neighbours averaged per point (``k=1``: the nearest
+        neighbour, i.e. the "average spacing" of Süßmuth et al. 2010).
+
+    Returns
+    -------
+    float
+        ``mean_i mean_{j in kNN(i)} |p_i - p_j|``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> g = np.stack(np.meshgrid(np.arange(4.0), np.arange(4.0), [0.0]), -1)
+    >>> mean_spacing(g.reshape(-1, 3))
+    1.0
+    """
+    P = as_points(points)
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    if P.shape[0] < 2:
+        raise ValueError("mean_spacing needs at least 2 points")
+    k = min(k, P.shape[0] - 1)
+    d, _ = cKDTree(P).query(P, k=k + 1, workers=-1)
+    return float(np.mean(d[:, 1:]))
+
+
+def _knn(P: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    k = min(k, P.shape[0])
+    d, idx = cKDTree(P).query(P, k=k, workers=-1)
+    return d.reshape(P.shape[0], k), idx.reshape(P.shape[0], k)
+
+
+def _orient_mst(P: np.ndarray, N: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Flip ``N`` consistently by propagation over a k-NN minimum spanning tree.
+
+    Edge weights are ``1 - |n_i . n_j|`` (Hoppe et al. 1992), so the tree
+    prefers propagating between nearly parallel normals. Every connected
+    component is rooted at its point farthest from the cloud centroid, whose
+    normal is turned to point away from the centroid (that point lies on the
+    convex hull, where "outward" is unambiguous for closed shapes). Signs are
+    propagated with pointer jumping: O(n log depth), no Python loop over points.
+    """
+    n, k = idx.shape
+    rows = np.repeat(np.arange(n), k)
+    cols = idx.ravel()
+    keep = rows != cols
+    rows, cols = rows[keep], cols[keep]
+    w = 1.0 - np.abs(np.einsum("ij,ij->i", N[rows], N[cols])) + 1e-6
+    G = coo_matrix((w, (rows, cols)), shape=(n, n)).tocsr()
+    G = G.maximum(G.T)
+    T = minimum_spanning_tree(G)
+    T = T + T.T
+    ncomp, label = connected_components(T, directed=False)
+    centroid = P.mean(axis=0)
+    r = np.linalg.norm(P - centroid, axis=1)
+    # component roots: farthest point from the centroid in each component
+    order = np.lexsort((-r, label))
+    first = np.ones(n, dtype=bool)
+    first[1:] = label[order][1:] != label[order][:-1]
+    roots = order[first]
+    # super-root (index n) connected to all component roots
+    Ts = T.tocoo()
+    sr = np.concatenate([Ts.row, np.full(ncomp, n), roots])
+    sc = np.concatenate([Ts.col, roots, np.full(ncomp, n)])
+    S = coo_matrix((np.ones(sr.size), (sr, sc)), shape=(n + 1, n + 1)).tocsr()
+    _, pred = breadth_first_order(S, n, directed=False, return_predecessors=True)
+    parent = pred[:n].copy()
+    is_root = parent == n
+    parent[is_root] = np.flatnonzero(is_root)  # roots point to themselves
+    edge = np.sign(np.einsum("ij,ij->i", N, N[parent]))
+    edge[edge == 0] = 1.0
+    edge[is_root] = 1.0
+    out = np.einsum("ij,ij->i", N, P - centroid)
+    root_sign = np.where(out < 0, -1.0, 1.0)
+    s = _pointer_jump(edge, parent, is_root)
+    return N * (s * root_sign[_root_of(parent, is_root)])[:, None]
+
+
+def _root_of(parent: np.ndarray, is_root: np.ndarray) -> np.ndarray:
+    a = parent.copy()
+    while not np.all(is_root[a]):
+        a = a[a]
+    return a
+
+
+def _pointer_jump(edge: np.ndarray, parent: np.ndarray, is_root: np.ndarray):
+    """Products of ``edge`` along parent pointers from each node to its root.
+
+    ``edge[i]`` relates node i to its parent (1 for roots). Pointer jumping
+    (path doubling) needs O(log depth) vectorised passes.
+    """
+    s = edge.copy()
+    a = parent.copy()
+    # invariant: s[i] = product of edge signs on the path from i up to a[i]
+    while True:
+        todo = ~is_root[a]
+        if not np.any(todo):
+            return s
+        s = np.where(todo, s * s[a], s)
+        a = np.where(todo, a[a], a)
+
+
+def estimate_normals(points, k: int = 12, viewpoint=None) -> np.ndarray:
+    """Unit normals by principal component analysis of ``k`` nearest neighbours.
+
+    Parameters
+    ----------
+    points : (n, 3) array_like
+        Point coordinates, n >= 3.
+    k : int
+        Neighbourhood size (including the point itself), ``k >= 3``.
+    viewpoint : (3,) or (n, 3) array_like, optional
+        Scanner position(s). When given, every normal is flipped to point
+        toward its viewpoint (``n . (v - p) >= 0``), the natural choice for
+        range scans. When omitted, normals are oriented consistently by
+        propagation over a minimum spanning tree of the k-NN graph with edge
+        weights ``1 - |n_i . n_j|`` (Hoppe et al. 1992); each connected
+        component is rooted at its point farthest from the centroid, oriented
+        away from the centroid, so closed shapes get outward normals.
+
+    Returns
+    -------
+    N : (n, 3) float64
+        Unit normals (eigenvector of the smallest eigenvalue of the local
+        covariance).
+
+    References
+    ----------
+    Hoppe et al., "Surface reconstruction from unorganized points", 1992.
+    """
+    P = as_points(points)
+    if k < 3:
+        raise ValueError(f"k must be >= 3 for a plane fit, got {k}")
+    if P.shape[0] < 3:
+        raise ValueError("estimate_normals needs at least 3 points")
+    _, idx = _knn(P, k)
+    Q = P[idx]  # (n, k, 3)
+    Q = Q - Q.mean(axis=1, keepdims=True)
+    C = np.einsum("nki,nkj->nij", Q, Q)
+    _, V = np.linalg.eigh(C)
+    N = np.ascontiguousarray(V[:, :, 0])
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    if viewpoint is not None:
+        v = np.asarray(viewpoint, dtype=np.float64)
+        if v.shape not in {(3,), P.shape}:
+            raise ValueError(
+                f"viewpoint must have shape (3,) or {P.shape}, got {v.shape}"
+            )
+        s = np.einsum("ij,ij->i", N, np.broadcast_to(v, P.shape) - P)
+        N[s < 0] *= -1.0
+        return N
+    return _orient_mst(P, N, idx)
+
+
+def voxel_subsample(points, h: float) -> np.ndarray:
+    """Indices of one representative point per occupied voxel of size ``h``.
+
+    The representative of a voxel is the point closest to the voxel centre, so
+    the subsample is roughly uniform with spacing about ``h`` (a cheap
+    stand-in for Poisson-disk sampling).
+
+    Parameters
+    ----------
+    points : (n, 3) array_like
+        Point coordinates.
+    h : float
+        Voxel edge length, ``h > 0``.
+
+    Returns
+    -------
+    idx : (m,) int64
+        Sorted indices into ``points``, one per occupied voxel.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> voxel_subsample(np.array([[0.1, 0, 0], [0.2, 0, 0], [1.5, 0, 0]]), 1.0)
+    array([0, 2])
+    """
+    P = as_points(points)
+    if not (np.isfinite(h) and h > 0):
+        raise ValueError(f"voxel size h must be a positive number, got {h}")
+    g = (P - P.min(axis=0)) / h
+    cell = np.floor(g).astype(np.int64)
+    ext = cell.max(axis=0) + 1
+    key = (cell[:, 0] * ext[1] + cell[:, 1]) * ext[2] + cell[:, 2]
+    off = np.sum((g - cell - 0.5) ** 2, axis=1)
+    order = np.lexsort((off, key))
+    ks = key[order]
+    first = np.ones(ks.size, dtype=bool)
+    first[1:] = ks[1:] != ks[:-1]
+    return np.sort(order[first])

@@ -1,0 +1,172 @@
+"""Table 1 of the paper from the workflow's benchmark TSVs and metrics.
+
+Every job writes a Snakemake ``benchmark:`` TSV under
+``benchmarks/{dataset}/{stage}/``; per-frame stages also write metrics CSVs
+under ``results/{dataset}/metrics/{stage}/``. This module sums them into the
+rows of Süßmuth et al. 2010, Table 1 (times in seconds, with minutes in
+brackets as the paper quotes them), plus rows for the parts of t_anirec and
+the workflow's wall time. A stage without benchmark files reads
+``not built``; ``t_anirec`` of an ``animation:`` dataset reads
+``n/a (animation given)``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+NOT_BUILT = "not built"
+ANIMATION_GIVEN = "n/a (animation given)"
+
+#: Table rows: (label, stages whose job seconds are summed). The first eight
+#: are the paper's rows; the rest break t_anirec down and add totals.
+TIME_ROWS = {
+    "t_anirec": ("hrbf", "template", "track"),
+    "t_reg": ("hrbf_target", "register"),
+    "t_retarget": ("retarget",),
+    "t_transplant": ("bind", "transplant"),
+    "t_hrbf": ("hrbf",),
+    "t_template": ("template",),
+    "t_track": ("track",),
+    "t_hrbf_target": ("hrbf_target",),
+    "t_bind": ("bind",),
+    "t_demo_data": ("demo",),
+}
+PAPER_ROWS = ["# frames", "input pts", "t_anirec", "# vert_source", "# vert_target", "t_reg", "t_retarget", "t_transplant"]
+EXTRA_ROWS = ["t_hrbf", "t_template", "t_track", "t_hrbf_target", "t_bind", "t_demo_data", "total job time", "workflow wall time"]
+
+
+def read_benchmarks(bench_dir: str | Path) -> pd.DataFrame:
+    """All benchmark TSVs below ``bench_dir`` as one frame.
+
+    Returns
+    -------
+    DataFrame
+        Columns ``stage``, ``job``, ``s`` (wall seconds), ``end`` (file
+        modification time, the job's end, in seconds since the epoch).
+    """
+    rows = []
+    for tsv in sorted(Path(bench_dir).glob("*/*.tsv")):
+        df = pd.read_csv(tsv, sep="\t")
+        if "s" not in df.columns or df.empty:
+            raise ValueError(f"benchmark file {tsv} has no 's' column; delete it and rerun the job")
+        rows.append({"stage": tsv.parent.name, "job": tsv.stem, "s": float(df["s"].iloc[-1]), "end": tsv.stat().st_mtime})
+    return pd.DataFrame(rows, columns=["stage", "job", "s", "end"])
+
+
+def _fmt_seconds(s: float) -> str:
+    return f"{s:.1f} s ({s / 60:.2f} min)" if s >= 60 else f"{s:.2f} s"
+
+
+def _fmt_count(n: float) -> str:
+    n = float(n)
+    if n >= 1e6:
+        return f"{n / 1e6:.2f}M ({int(n)})"
+    if n >= 1e4:
+        return f"{n / 1e3:.1f}K ({int(n)})"
+    return str(int(n))
+
+
+def _read_metrics(metrics_dir: Path, stage: str) -> pd.DataFrame:
+    files = sorted((metrics_dir / stage).glob("*.csv"))
+    if not files:
+        return pd.DataFrame()
+    return pd.concat([pd.read_csv(f, dtype={"frame": str}) for f in files], ignore_index=True)
+
+
+def dataset_column(
+    results_dir: str | Path,
+    bench_dir: str | Path,
+    *,
+    kind: str,
+    n_vert_source: int | None,
+    n_vert_target: int | None,
+) -> tuple[dict, dict]:
+    """One dataset's Table 1 column.
+
+    Returns
+    -------
+    (values, seconds) : (dict, dict)
+        Display strings per row, and the numeric seconds of the time rows
+        (NaN where not built).
+    """
+    results_dir, bench_dir = Path(results_dir), Path(bench_dir)
+    bm = read_benchmarks(bench_dir)
+    per_stage = bm.groupby("stage")["s"].sum().to_dict() if len(bm) else {}
+    values, seconds = {}, {}
+    frames = sorted((results_dir / "track").glob("*.ply"))
+    values["# frames"] = str(len(frames)) if frames else NOT_BUILT
+    hrbf_metrics = _read_metrics(results_dir / "metrics", "hrbf")
+    if kind == "animation":
+        values["input pts"] = "n/a"
+    elif "n_points" in hrbf_metrics:
+        values["input pts"] = _fmt_count(hrbf_metrics["n_points"].sum())
+    else:
+        values["input pts"] = NOT_BUILT
+    values["# vert_source"] = _fmt_count(n_vert_source) if n_vert_source else NOT_BUILT
+    values["# vert_target"] = _fmt_count(n_vert_target) if n_vert_target else NOT_BUILT
+    for row, stages in TIME_ROWS.items():
+        if kind == "animation" and row in ("t_anirec", "t_hrbf", "t_template", "t_track"):
+            values[row], seconds[row] = ANIMATION_GIVEN, np.nan
+            continue
+        if kind != "demo" and row == "t_demo_data":
+            values[row], seconds[row] = "n/a", np.nan
+            continue
+        if all(st in per_stage for st in stages):
+            s = float(sum(per_stage[st] for st in stages))
+            values[row], seconds[row] = _fmt_seconds(s), s
+        else:
+            values[row], seconds[row] = NOT_BUILT, np.nan
+    if len(bm):
+        total = float(bm["s"].sum())
+        wall = float(bm["end"].max() - (bm["end"] - bm["s"]).min())
+        values["total job time"], seconds["total job time"] = _fmt_seconds(total), total
+        values["workflow wall time"], seconds["workflow wall time"] = _fmt_seconds(wall), wall
+    else:
+        for row in ("total job time", "workflow wall time"):
+            values[row], seconds[row] = NOT_BUILT, np.nan
+    return values, seconds
+
+
+def table1(columns: dict[str, tuple[dict, dict]]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Assemble display and numeric tables (rows as in the paper, one column per dataset)."""
+    rows = PAPER_ROWS + EXTRA_ROWS
+    display = pd.DataFrame({name: [vals.get(r, NOT_BUILT) for r in rows] for name, (vals, _) in columns.items()}, index=rows)
+    numeric = pd.DataFrame({name: [secs.get(r, np.nan) for r in rows] for name, (_, secs) in columns.items()}, index=rows)
+    display.index.name = numeric.index.name = "data set"
+    return display, numeric
+
+
+def to_markdown(display: pd.DataFrame, title: str = "Table 1") -> str:
+    """A GitHub-flavoured markdown table (no optional dependencies)."""
+    cols = list(display.columns)
+    lines = [f"## {title}", "", "| data set | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    for row, vals in display.iterrows():
+        lines.append(f"| {row} | " + " | ".join(str(v) for v in vals) + " |")
+        if row == PAPER_ROWS[-1]:
+            lines.append("| *parts and totals* |" + " |" * len(cols))
+    lines += ["", "Times are sums of the jobs' wall-clock seconds (Snakemake benchmark files); "
+              "t_anirec = t_hrbf + t_template + t_track, t_reg includes the target's HRBF fit, "
+              "t_transplant includes the binding. Workflow wall time runs from the first job's start "
+              "to the last job's end.", ""]
+    return "\n".join(lines)
+
+
+def frame_timings(results_dir: str | Path) -> pd.DataFrame:
+    """Per-frame seconds of the per-frame stages, one row per frame."""
+    metrics = Path(results_dir) / "metrics"
+    out = None
+    for stage in ("hrbf", "track", "retarget", "transplant"):
+        df = _read_metrics(metrics, stage)
+        if df.empty or "frame" not in df or "seconds" not in df:
+            continue
+        df = df[["frame", "seconds"]].rename(columns={"seconds": f"t_{stage}"})
+        df["frame"] = df["frame"].astype(str)
+        out = df if out is None else out.merge(df, on="frame", how="outer")
+    if out is None:
+        return pd.DataFrame(columns=["frame"])
+    from .io import natural_key
+
+    return out.sort_values("frame", key=lambda c: c.map(natural_key)).reset_index(drop=True)

@@ -1,0 +1,533 @@
+"""Rigid (similarity) pre-alignment of a source shape onto a target shape.
+
+The deformable registration of Süßmuth, Zollhöfer & Greiner (2010), Sec. 3,
+starts from a coarse rigid alignment that the paper takes from the user. This
+module accepts such an alignment (a 4x4 similarity) or finds one
+automatically:
+
+1. both shapes are sampled uniformly (area-weighted surface samples when
+   faces are given, otherwise their points);
+2. centre and scale hypotheses come from the centroids and the RMS radii,
+   rotation hypotheses from the principal axes: the four proper-rotation sign
+   combinations of the axes, and additionally every axis permutation between
+   axes whose principal extents are close (their order is not reliable);
+3. every hypothesis is refined by symmetric, trimmed similarity ICP
+   (point-to-point, both directions, Umeyama fit of the kept pairs);
+4. the winner is the hypothesis with the smallest robust residual: the
+   trimmed mean of the closest-point distances in both directions, as a
+   fraction of the target's bounding-box diagonal.
+
+:func:`fit_similarity` (weighted Kabsch / Umeyama) is the kernel, usable on
+its own for any rigid placement from correspondences.
+
+References
+----------
+.. [1] S. Umeyama, "Least-squares estimation of transformation parameters
+   between two point patterns", IEEE TPAMI 13(4), 1991.
+.. [2] P. J. Besl, N. D. McKay, "A method for registration of 3-D shapes",
+   IEEE TPAMI 14(2), 1992 (ICP).
+.. [3] D. Chetverikov et al., "The trimmed iterative closest point
+   algorithm", ICPR 2002.
+.. [4] C. Süßmuth, M. Zollhöfer, G. Greiner, "Animation transplantation",
+   Computer Animation and Virtual Worlds 21 (2010), Sec. 3.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .mesh import bbox_diagonal
+
+__all__ = [
+    "Similarity",
+    "PrealignResult",
+    "fit_similarity",
+    "apply_transform",
+    "prealign",
+    "robust_residual",
+]
+
+log = logging.getLogger(__name__)
+
+
+class Similarity(NamedTuple):
+    """A similarity ``x -> scale * R x + t``.
+
+    Attributes
+    ----------
+    rotation : (3, 3) float64
+        Proper rotation (``det = +1``).
+    scale : float
+        Positive uniform scale.
+    translation : (3,) float64
+    """
+
+    rotation: np.ndarray
+    scale: float
+    translation: np.ndarray
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """The 4x4 homogeneous matrix, (4, 4) float64."""
+        T = np.eye(4)
+        T[:3, :3] = self.scale * self.rotation
+        T[:3, 3] = self.translation
+        return T
+
+    def apply(self, X: np.ndarray) -> np.ndarray:
+        """Transform points ``X`` (m, 3) -> (m, 3)."""
+        return self.scale * (np.asarray(X, dtype=np.float64) @ self.rotation.T) + self.translation
+
+
+def _as_points(X, name: str, min_points: int = 1) -> np.ndarray:
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (n, 3), got {X.shape}")
+    if X.shape[0] < min_points:
+        raise ValueError(f"{name} has {X.shape[0]} points; pass at least {min_points}")
+    if not np.isfinite(X).all():
+        raise ValueError(f"{name} holds NaN or infinite coordinates; remove those rows first")
+    return X
+
+
+def fit_similarity(A, B, weights=None, scale: bool = True) -> Similarity:
+    """Weighted least-squares similarity (or rigid motion) mapping ``A`` onto ``B``.
+
+    Minimises ``sum_i w_i || s R a_i + t - b_i ||^2`` over proper rotations
+    ``R``, scales ``s > 0`` (fixed to 1 when ``scale=False``) and translations
+    ``t`` in closed form (Umeyama 1991; Kabsch when ``scale=False``).
+
+    Parameters
+    ----------
+    A, B : (n, 3) array_like
+        Corresponding points, ``n >= 3`` with non-zero weight.
+    weights : (n,) array_like, optional
+        Non-negative weights; default all 1.
+    scale : bool
+        Estimate the uniform scale; ``False`` gives a rigid motion.
+
+    Returns
+    -------
+    Similarity
+
+    Raises
+    ------
+    ValueError
+        On mismatched shapes, non-finite input, negative weights, fewer than
+        three weighted points, or a degenerate (collinear, coincident) ``A``.
+
+    References
+    ----------
+    Umeyama 1991, Eqs. 40-42.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(7)
+    >>> A = rng.normal(size=(10, 3))
+    >>> S = fit_similarity(A, 2.0 * A + [1.0, 0.0, 0.0])
+    >>> round(S.scale, 6), np.allclose(S.rotation, np.eye(3))
+    (2.0, True)
+    """
+    A = _as_points(A, "A", 3)
+    B = _as_points(B, "B", 3)
+    if A.shape != B.shape:
+        raise ValueError(f"A {A.shape} and B {B.shape} must have the same shape")
+    if weights is None:
+        w = np.ones(len(A))
+    else:
+        w = np.asarray(weights, dtype=np.float64).ravel()
+        if w.shape != (len(A),):
+            raise ValueError(f"weights must have shape ({len(A)},), got {w.shape}")
+        if not np.isfinite(w).all() or (w < 0).any():
+            raise ValueError("weights must be finite and non-negative")
+    if np.count_nonzero(w) < 3:
+        raise ValueError(f"fit_similarity needs >= 3 points with positive weight, got {np.count_nonzero(w)}")
+    w = w / w.sum()
+    ca = w @ A
+    cb = w @ B
+    A0 = A - ca
+    B0 = B - cb
+    var_a = float(w @ np.einsum("ij,ij->i", A0, A0))
+    Sigma = (B0 * w[:, None]).T @ A0  # cross-covariance, (3, 3)
+    U, d, Vt = np.linalg.svd(Sigma)
+    if var_a <= 1e-300 or d[1] <= 1e-12 * max(d[0], 1e-300):
+        raise ValueError(
+            "fit_similarity: the weighted source points are coincident or collinear; "
+            "the rotation is undetermined - pass points that span a plane"
+        )
+    D = np.ones(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        D[2] = -1.0
+    R = (U * D) @ Vt
+    s = float(d @ D / var_a) if scale else 1.0
+    if s <= 0:
+        raise ValueError("fit_similarity: negative scale estimate (reflected data); check the correspondences")
+    t = cb - s * (R @ ca)
+    return Similarity(R, s, t)
+
+
+def apply_transform(T, X) -> np.ndarray:
+    """Apply a 4x4 affine matrix ``T`` to points ``X`` (m, 3) -> (m, 3)."""
+    T = np.asarray(T, dtype=np.float64)
+    return np.asarray(X, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+
+
+def _similarity_from_matrix(T) -> Similarity:
+    """Validate a user-given 4x4 similarity and split it into its parts."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"transform must be a 4x4 matrix, got shape {T.shape}")
+    if not np.isfinite(T).all():
+        raise ValueError("transform holds NaN or infinite entries")
+    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
+        raise ValueError(f"transform's last row must be [0, 0, 0, 1], got {T[3].tolist()}")
+    M = T[:3, :3]
+    det = np.linalg.det(M)
+    if det <= 0:
+        raise ValueError(
+            f"transform's 3x3 part has determinant {det:.3g} <= 0 (a reflection or singular); "
+            "pass a proper similarity (scale * rotation)"
+        )
+    s = det ** (1.0 / 3.0)
+    R = M / s
+    err = np.abs(R.T @ R - np.eye(3)).max()
+    if err > 1e-4:
+        raise ValueError(
+            f"transform's 3x3 part is not a scaled rotation (|R^T R - I| = {err:.2g}); "
+            "pass a similarity without shear or anisotropic scale"
+        )
+    U, _, Vt = np.linalg.svd(R)
+    return Similarity(U @ Vt, float(s), T[:3, 3].copy())
+
+
+def _surface_samples(V: np.ndarray, F: np.ndarray | None, n: int, rng) -> np.ndarray:
+    """``n`` area-uniform samples of a mesh surface, or a random subset of points."""
+    if F is None:
+        if len(V) <= n:
+            return V.copy()
+        return V[rng.choice(len(V), size=n, replace=False)]
+    F = np.asarray(F, dtype=np.int64)
+    if F.ndim != 2 or F.shape[1] != 3 or F.size == 0 or F.min() < 0 or F.max() >= len(V):
+        raise ValueError(f"faces must be a non-empty (m, 3) index array into {len(V)} vertices")
+    a = V[F[:, 0]]
+    e1 = V[F[:, 1]] - a
+    e2 = V[F[:, 2]] - a
+    area = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+    total = area.sum()
+    if not total > 0:
+        return _surface_samples(V, None, n, rng)
+    tri = rng.choice(len(F), size=n, p=area / total)
+    u, v = rng.random((2, n))
+    flip = u + v > 1.0
+    u[flip], v[flip] = 1.0 - u[flip], 1.0 - v[flip]
+    return a[tri] + u[:, None] * e1[tri] + v[:, None] * e2[tri]
+
+
+def _principal_frame(X: np.ndarray):
+    """Centroid, RMS radius, proper principal axes (columns) and principal std devs."""
+    c = X.mean(axis=0)
+    X0 = X - c
+    C = X0.T @ X0 / len(X)
+    ev, E = np.linalg.eigh(C)
+    ev, E = ev[::-1], E[:, ::-1]  # descending
+    if np.linalg.det(E) < 0:
+        E[:, 2] *= -1.0
+    rms = float(np.sqrt(max(ev.sum(), 0.0)))
+    return c, rms, E, np.sqrt(np.maximum(ev, 0.0))
+
+
+def _axis_maps(sd_src: np.ndarray, sd_tgt: np.ndarray, tolerance: float):
+    """Signed permutation matrices (det +1) mapping source axes to target axes.
+
+    Always the identity permutation with its four proper sign combinations;
+    a permutation that swaps two axes is added (with its four sign
+    combinations) when the two principal extents are within ``tolerance``
+    (relative) of each other on either shape.
+    """
+
+    def close(sd, i, j):
+        hi = max(sd[i], sd[j])
+        return hi <= 0 or abs(sd[i] - sd[j]) <= tolerance * hi
+
+    out = []
+    for perm in itertools.permutations(range(3)):
+        moved = [i for i in range(3) if perm[i] != i]
+        ok = all(close(sd_src, i, perm[i]) or close(sd_tgt, i, perm[i]) for i in moved)
+        if not ok:
+            continue
+        P = np.zeros((3, 3))
+        P[list(perm), range(3)] = 1.0
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            Q = P * np.array(signs)
+            if np.linalg.det(Q) > 0:
+                out.append((perm, signs, Q))
+    return out
+
+
+def robust_residual(X: np.ndarray, Y: np.ndarray, *, tree_X=None, tree_Y=None, trim: float = 0.9) -> float:
+    """Trimmed mean of closest-point distances in both directions.
+
+    Parameters
+    ----------
+    X, Y : (m, 3), (p, 3) float64
+        Two point samples (e.g. transformed source samples and target samples).
+    tree_X, tree_Y : cKDTree, optional
+        Prebuilt trees of ``X`` and ``Y``.
+    trim : float
+        Fraction in (0, 1] of the smallest distances averaged per direction.
+
+    Returns
+    -------
+    float
+        Mean of the two directions' trimmed means (same unit as the points).
+    """
+    tree_X = cKDTree(X) if tree_X is None else tree_X
+    tree_Y = cKDTree(Y) if tree_Y is None else tree_Y
+    d1, _ = tree_Y.query(X, workers=-1)
+    d2, _ = tree_X.query(Y, workers=-1)
+    return 0.5 * (_trimmed_mean(d1, trim) + _trimmed_mean(d2, trim))
+
+
+def _trimmed_mean(d: np.ndarray, trim: float) -> float:
+    m = max(1, int(np.ceil(trim * len(d))))
+    return float(np.mean(np.partition(d, m - 1)[:m]))
+
+
+@dataclass
+class PrealignResult:
+    """Outcome of :func:`prealign`.
+
+    Attributes
+    ----------
+    transform : (4, 4) float64
+        The similarity mapping source coordinates onto the target.
+    similarity : Similarity
+        The same as rotation, scale and translation.
+    hypothesis : str
+        Label of the winning hypothesis (``'given'`` for a user transform).
+    residual : float
+        Robust residual of the winner (trimmed mean closest-point distance
+        both ways) as a fraction of the target's bounding-box diagonal.
+    residuals : dict[str, float]
+        Residual of every refined hypothesis, same unit.
+    iterations : int
+        ICP iterations of the winner.
+    """
+
+    transform: np.ndarray
+    similarity: Similarity
+    hypothesis: str
+    residual: float
+    residuals: dict = field(default_factory=dict)
+    iterations: int = 0
+
+    def apply(self, X: np.ndarray) -> np.ndarray:
+        """Transform source points ``X`` (m, 3) onto the target."""
+        return self.similarity.apply(X)
+
+
+def _icp(
+    S: np.ndarray,
+    T: np.ndarray,
+    tree_S: cKDTree,
+    tree_T: cKDTree,
+    init: Similarity,
+    *,
+    scale: bool,
+    trim: float,
+    max_iterations: int,
+    tolerance: float,
+    q_S: np.ndarray,
+    q_T: np.ndarray,
+):
+    """Symmetric trimmed similarity ICP from ``init``.
+
+    Pairs are (source query -> nearest target sample) and (nearest source
+    sample <- target query); the reverse queries are made in source
+    coordinates through the inverse similarity, so both trees stay fixed.
+    The fraction ``trim`` of the closest pairs of each direction is kept.
+    """
+    sim = init
+    prev = np.inf
+    it = 0
+    for it in range(1, max_iterations + 1):
+        A1 = S[q_S]
+        Y1 = sim.apply(A1)
+        d1, j1 = tree_T.query(Y1, workers=-1)
+        B1 = T[j1]
+        Tq = T[q_T]
+        Tinv = ((Tq - sim.translation) @ sim.rotation) / sim.scale
+        d2, j2 = tree_S.query(Tinv, workers=-1)
+        d2 = d2 * sim.scale
+        A2 = S[j2]
+        keep1 = d1 <= np.quantile(d1, trim)
+        keep2 = d2 <= np.quantile(d2, trim)
+        A = np.concatenate([A1[keep1], A2[keep2]])
+        B = np.concatenate([B1[keep1], Tq[keep2]])
+        err = 0.5 * (d1[keep1].mean() + d2[keep2].mean())
+        try:
+            sim = fit_similarity(A, B, scale=scale)
+        except ValueError:
+            break
+        if np.isfinite(prev) and prev - err <= tolerance * prev:
+            break
+        prev = err
+    return sim, it
+
+
+def prealign(
+    V_src,
+    V_tgt,
+    *,
+    F_src=None,
+    F_tgt=None,
+    transform=None,
+    refine: bool = False,
+    scale: bool = True,
+    n_samples: int = 2000,
+    trim: float = 0.9,
+    axis_tolerance: float = 0.25,
+    max_iterations: int = 60,
+    tolerance: float = 1e-5,
+    max_residual: float = 0.02,
+    seed: int = 0,
+) -> PrealignResult:
+    """Coarse similarity alignment of a source shape onto a target shape.
+
+    Parameters
+    ----------
+    V_src : (n, 3) array_like
+        Source vertices (or points).
+    V_tgt : (m, 3) array_like
+        Target vertices (or points).
+    F_src, F_tgt : (f, 3) int array_like, optional
+        Faces; when given, shapes are represented by area-uniform surface
+        samples (robust to uneven vertex density), otherwise by their points.
+    transform : (4, 4) array_like, optional
+        A known similarity source -> target. It is validated and returned
+        (``hypothesis='given'``), ICP-refined first when ``refine=True``.
+    refine : bool
+        Refine a given ``transform`` by ICP.
+    scale : bool
+        Estimate a uniform scale (similarity); ``False``: rigid motion only
+        (the initial hypotheses still use scale 1).
+    n_samples : int
+        Samples per shape used by ICP and the residual (trees hold 4x as
+        many, so closest-point distances have a small sampling floor).
+    trim : float
+        Fraction in (0.5, 1] of closest pairs kept by the trimmed ICP and the
+        residual.
+    axis_tolerance : float
+        Relative difference of principal extents below which the two axes
+        count as "close" and their permutations are tried as well.
+    max_iterations : int
+        ICP iterations per hypothesis.
+    tolerance : float
+        Relative decrease of the ICP error below which ICP stops.
+    max_residual : float
+        Largest acceptable robust residual, as a fraction of the target's
+        bounding-box diagonal.
+    seed : int
+        Seed of the surface sampling.
+
+    Returns
+    -------
+    PrealignResult
+
+    Raises
+    ------
+    ValueError
+        On malformed input or an invalid ``transform``.
+    RuntimeError
+        When no hypothesis reaches ``max_residual``: the shapes do not
+        overlap after any tried alignment (unrelated shapes, or a pose too
+        different for a rigid fit); pass ``transform`` explicitly.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(7)
+    >>> X = rng.normal(size=(500, 3)) * [3.0, 2.0, 1.0]
+    >>> c, s = np.cos(0.5), np.sin(0.5)
+    >>> R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    >>> res = prealign(X, 0.01 * X @ R.T + 5.0)
+    >>> bool(np.allclose(res.similarity.scale, 0.01, rtol=1e-3))
+    True
+    """
+    Vs = _as_points(V_src, "V_src", 4)
+    Vt = _as_points(V_tgt, "V_tgt", 4)
+    if not 0.5 < trim <= 1.0:
+        raise ValueError(f"trim must be in (0.5, 1], got {trim}")
+    if n_samples < 10:
+        raise ValueError(f"n_samples must be >= 10, got {n_samples}")
+    if not max_residual > 0:
+        raise ValueError(f"max_residual must be positive, got {max_residual}")
+    diag = bbox_diagonal(Vt)
+    if not diag > 0:
+        raise ValueError("V_tgt: all target points coincide; the target has no extent")
+    if not bbox_diagonal(Vs) > 0:
+        raise ValueError("V_src: all source points coincide; the source has no extent")
+
+    rng = np.random.default_rng(seed)
+    S = _surface_samples(Vs, F_src, 4 * n_samples, rng)
+    T = _surface_samples(Vt, F_tgt, 4 * n_samples, rng)
+    tree_S = cKDTree(S)
+    tree_T = cKDTree(T)
+    q_S = rng.choice(len(S), size=min(n_samples, len(S)), replace=False)
+    q_T = rng.choice(len(T), size=min(n_samples, len(T)), replace=False)
+
+    def residual_of(sim: Similarity) -> float:
+        X = sim.apply(S[q_S])
+        Tinv = ((T[q_T] - sim.translation) @ sim.rotation) / sim.scale
+        d1, _ = tree_T.query(X, workers=-1)
+        d2, _ = tree_S.query(Tinv, workers=-1)
+        return 0.5 * (_trimmed_mean(d1, trim) + _trimmed_mean(d2 * sim.scale, trim)) / diag
+
+    icp_kw = dict(scale=scale, trim=trim, max_iterations=max_iterations, tolerance=tolerance, q_S=q_S, q_T=q_T)
+
+    if transform is not None:
+        sim = _similarity_from_matrix(transform)
+        it = 0
+        if refine:
+            sim, it = _icp(S, T, tree_S, tree_T, sim, **icp_kw)
+        r = residual_of(sim)
+        log.info("prealign: given transform, residual %.4g of the target diagonal", r)
+        return PrealignResult(sim.matrix, sim, "given", r, {"given": r}, it)
+
+    cs, rs, Es, sds = _principal_frame(S)
+    ct, rt, Et, sdt = _principal_frame(T)
+    s0 = rt / rs if scale else 1.0
+    residuals: dict[str, float] = {}
+    best = None
+    for perm, signs, Q in _axis_maps(sds, sdt, axis_tolerance):
+        R0 = Et @ Q @ Es.T
+        init = Similarity(R0, s0, ct - s0 * (R0 @ cs))
+        sim, it = _icp(S, T, tree_S, tree_T, init, **icp_kw)
+        r = residual_of(sim)
+        label = "perm=%s signs=%s" % ("".join(map(str, perm)), "".join("+" if x > 0 else "-" for x in signs))
+        residuals[label] = r
+        log.debug("prealign: hypothesis %s -> residual %.4g (%d ICP iterations)", label, r, it)
+        if best is None or r < best[0]:
+            best = (r, label, sim, it)
+    r, label, sim, it = best
+    log.info(
+        "prealign: %d hypotheses, best %s residual %.4g of the target diagonal (scale %.4g); all: %s",
+        len(residuals),
+        label,
+        r,
+        sim.scale,
+        ", ".join(f"{k}: {v:.3g}" for k, v in sorted(residuals.items(), key=lambda kv: kv[1])),
+    )
+    if r > max_residual:
+        raise RuntimeError(
+            f"rigid pre-alignment failed: the best of {len(residuals)} hypotheses ({label}) leaves a "
+            f"residual of {r:.3g} of the target diagonal (> max_residual={max_residual}); the shapes "
+            "do not overlap after any tried alignment - pass transform= (a 4x4 source->target "
+            "similarity) or raise max_residual"
+        )
+    return PrealignResult(sim.matrix, sim, label, r, residuals, it)

@@ -1,0 +1,297 @@
+"""Template mesh from the first range scan: reconstruct, trim, remesh.
+
+The tracker of Süßmuth, Zollhöfer & Greiner (2010, Sec. 2) deforms one
+template mesh through all frames. The paper computes it "directly from the
+first input frame using standard surface reconstruction techniques" and
+removes marching-cubes artifacts "by uniformly re-meshing the template mesh".
+:func:`build_template` does exactly that with pymeshlab:
+
+1. screened Poisson reconstruction (Kazhdan & Hoppe 2013) from points and
+   normals;
+2. trimming: Poisson closes every hole of a partial scan with invented
+   surface, so faces farther than ``trim_spacings`` mean point spacings from
+   the nearest scan point are removed;
+3. the largest connected component is kept;
+4. isotropic explicit remeshing (Hoppe et al. 1993; Botsch & Kobbelt 2004)
+   to a uniform edge length;
+5. cleaning (duplicate/degenerate faces, non-manifold edges, unreferenced
+   vertices) and validation with :func:`transplant.mesh.validate_mesh`.
+
+References
+----------
+Süßmuth, Zollhöfer & Greiner 2010, "Animation Transplantation", CAVW 21, Sec. 2.
+Kazhdan & Hoppe 2013, "Screened Poisson surface reconstruction", ACM TOG 32(3).
+Botsch & Kobbelt 2004, "A remeshing approach to multiresolution modeling", SGP.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from .io import Mesh, read_mesh
+from .mesh import validate_mesh
+from .pointcloud import as_points, mean_spacing
+
+__all__ = ["build_template", "load_template", "trim_to_points", "largest_component", "edge_length_for"]
+
+
+def edge_length_for(area: float, target_vertices: int) -> float:
+    """Edge length of a uniform triangulation of ``area`` with ``target_vertices``.
+
+    A closed equilateral triangulation has about ``2 n`` faces of area
+    ``sqrt(3)/4 h^2``, hence ``h = sqrt(2 area / (sqrt(3) n))``.
+
+    Examples
+    --------
+    >>> round(edge_length_for(4 * np.pi, 1000), 4)
+    0.1205
+    """
+    if not (area > 0 and np.isfinite(area)):
+        raise ValueError(f"surface area must be positive and finite, got {area}")
+    if target_vertices < 4:
+        raise ValueError(f"target_vertices must be >= 4, got {target_vertices}")
+    return float(np.sqrt(2.0 * area / (np.sqrt(3.0) * target_vertices)))
+
+
+def largest_component(V: np.ndarray, F: np.ndarray) -> Mesh:
+    """Faces of the largest (by face count) vertex-connected component, compacted.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+
+    Returns
+    -------
+    Mesh
+        Only the vertices referenced by the kept faces, in their original order.
+    """
+    F = np.asarray(F, dtype=np.int64)
+    n = len(V)
+    I = np.concatenate([F[:, 0], F[:, 1], F[:, 2]])
+    J = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
+    G = sp.coo_matrix((np.ones(len(I)), (I, J)), shape=(n, n))
+    _, label = connected_components(G, directed=False)
+    face_label = label[F[:, 0]]
+    keep = face_label == np.argmax(np.bincount(face_label))
+    return _compact(V, F[keep])
+
+
+def _compact(V: np.ndarray, F: np.ndarray) -> Mesh:
+    used = np.zeros(len(V), dtype=bool)
+    used[F.ravel()] = True
+    remap = np.cumsum(used) - 1
+    return Mesh(np.ascontiguousarray(V[used], dtype=np.float64), remap[F].astype(np.int64))
+
+
+def trim_to_points(V: np.ndarray, F: np.ndarray, points: np.ndarray, max_distance: float) -> Mesh:
+    """Remove faces whose centroid or any corner is farther than ``max_distance`` from ``points``.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+    points : (p, 3) float64
+        The scan the surface was reconstructed from.
+    max_distance : float
+        Trimming radius (e.g. 3 mean point spacings).
+
+    Returns
+    -------
+    Mesh
+        The kept faces and their vertices (unreferenced vertices removed).
+    """
+    tree = cKDTree(points)
+    dv, _ = tree.query(V, workers=-1)
+    dc, _ = tree.query(V[F].mean(axis=1), workers=-1)
+    keep = (dc <= max_distance) & (dv[F].max(axis=1) <= max_distance)
+    return _compact(V, np.asarray(F)[keep])
+
+
+def _meshset(V: np.ndarray, F: np.ndarray | None = None, normals: np.ndarray | None = None):
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    if F is None:
+        ms.add_mesh(pymeshlab.Mesh(vertex_matrix=V, v_normals_matrix=normals))
+    else:
+        ms.add_mesh(pymeshlab.Mesh(vertex_matrix=V, face_matrix=F.astype(np.int32)))
+    return ms
+
+
+def _get(ms) -> Mesh:
+    m = ms.current_mesh()
+    return Mesh(np.asarray(m.vertex_matrix(), dtype=np.float64), np.asarray(m.face_matrix(), dtype=np.int64))
+
+
+def _remesh(V: np.ndarray, F: np.ndarray, edge_length: float, iterations: int) -> Mesh:
+    import pymeshlab
+
+    ms = _meshset(V, F)
+    ms.meshing_isotropic_explicit_remeshing(
+        iterations=iterations,
+        targetlen=pymeshlab.PureValue(edge_length),
+        maxsurfdist=pymeshlab.PureValue(edge_length),
+        featuredeg=60.0,
+    )
+    _clean(ms)
+    return _get(ms)
+
+
+def _clean(ms) -> None:
+    ms.meshing_remove_duplicate_faces()
+    ms.meshing_remove_null_faces()
+    ms.meshing_repair_non_manifold_edges()
+    ms.meshing_remove_unreferenced_vertices()
+
+
+def _area(V: np.ndarray, F: np.ndarray) -> float:
+    return float(0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1).sum())
+
+
+def build_template(
+    points: np.ndarray,
+    normals: np.ndarray,
+    *,
+    edge_length: float | None = None,
+    target_vertices: int | None = None,
+    poisson_depth: int = 8,
+    trim_spacings: float = 3.0,
+    remesh_iterations: int = 10,
+    name: str = "template",
+) -> Mesh:
+    """Template mesh from one scan (paper Sec. 2, first paragraph).
+
+    Parameters
+    ----------
+    points : (p, 3) float64
+        Scan points of the first frame.
+    normals : (p, 3) float64
+        Their normals (oriented outward; need not be unit length).
+    edge_length : float, optional
+        Target edge length of the uniform remeshing (absolute, in scan units).
+    target_vertices : int, optional
+        Alternative to ``edge_length``: approximate vertex count of the result.
+        The edge length is derived from the trimmed surface area and corrected
+        once from the count the first remeshing gives. When neither is given,
+        the edge length is twice the mean point spacing.
+    poisson_depth : int
+        Octree depth of the screened Poisson reconstruction (``>= 1``).
+    trim_spacings : float
+        Faces farther than ``trim_spacings * mean point spacing`` from every
+        scan point are invented by Poisson over holes and removed (``> 0``).
+    remesh_iterations : int
+        Iterations of the isotropic remeshing (``>= 1``).
+    name : str
+        Name used in error messages.
+
+    Returns
+    -------
+    Mesh
+        ``V`` (n, 3) float64, ``F`` (m, 3) int64: one connected, cleaned,
+        validated component.
+
+    Raises
+    ------
+    ValueError
+        Bad shapes or parameters (the message names the value).
+    RuntimeError
+        When reconstruction or trimming leaves no surface.
+
+    References
+    ----------
+    Süßmuth, Zollhöfer & Greiner 2010, Sec. 2; Kazhdan & Hoppe 2013.
+    """
+    P = as_points(points, "points")
+    N = np.ascontiguousarray(normals, dtype=np.float64)
+    if N.shape != P.shape:
+        raise ValueError(f"normals must have the shape of points {P.shape}, got {N.shape}; estimate them with transplant.pointcloud.estimate_normals")
+    length = np.linalg.norm(N, axis=1)
+    if not np.isfinite(N).all() or (length < 1e-12).any():
+        raise ValueError(f"{int((~np.isfinite(length) | (length < 1e-12)).sum())} normals are zero or non-finite; re-estimate them")
+    N = N / length[:, None]
+    if len(P) < 16:
+        raise ValueError(f"scan has only {len(P)} points; a template needs at least 16")
+    if edge_length is not None and target_vertices is not None:
+        raise ValueError("give either edge_length or target_vertices, not both")
+    if edge_length is not None and not (np.isfinite(edge_length) and edge_length > 0):
+        raise ValueError(f"edge_length must be a positive number, got {edge_length}")
+    if target_vertices is not None and int(target_vertices) < 4:
+        raise ValueError(f"target_vertices must be >= 4, got {target_vertices}")
+    if int(poisson_depth) < 1:
+        raise ValueError(f"poisson_depth must be >= 1, got {poisson_depth}")
+    if not (np.isfinite(trim_spacings) and trim_spacings > 0):
+        raise ValueError(f"trim_spacings must be positive, got {trim_spacings}")
+    if int(remesh_iterations) < 1:
+        raise ValueError(f"remesh_iterations must be >= 1, got {remesh_iterations}")
+
+    spacing = mean_spacing(P)
+    ms = _meshset(P, normals=N)
+    ms.generate_surface_reconstruction_screened_poisson(depth=int(poisson_depth), preclean=True)
+    V, F = _get(ms)
+    if len(F) == 0:
+        raise RuntimeError(f"{name}: screened Poisson reconstruction produced no surface from {len(P)} points")
+    V, F = trim_to_points(V, F, P, trim_spacings * spacing)
+    if len(F) == 0:
+        raise RuntimeError(
+            f"{name}: trimming at {trim_spacings} spacings removed the whole Poisson surface; "
+            "increase trim_spacings or poisson_depth"
+        )
+    V, F = largest_component(V, F)
+
+    if target_vertices is not None:
+        h = edge_length_for(_area(V, F), int(target_vertices))
+        # a short trial remeshing measures how many vertices this length gives
+        Vr, _ = _remesh(V, F, h, min(3, int(remesh_iterations)))
+        h *= np.sqrt(len(Vr) / float(target_vertices))
+    else:
+        h = float(edge_length) if edge_length is not None else 2.0 * spacing
+    V, F = _remesh(V, F, h, int(remesh_iterations))
+    V, F = largest_component(V, F)
+    validate_mesh(V, F, name)
+    return Mesh(V, F)
+
+
+def load_template(path: str | os.PathLike) -> Mesh:
+    """Read and validate a given template mesh.
+
+    Parameters
+    ----------
+    path : path-like
+        ``.ply``, ``.obj`` or ``.off`` triangle mesh.
+
+    Returns
+    -------
+    Mesh
+
+    Raises
+    ------
+    ValueError
+        Unreadable file, NaN coordinates, isolated vertices, many degenerate
+        faces (see :func:`transplant.mesh.validate_mesh`), more than one
+        connected component, or non-manifold edges (an edge in more than two
+        triangles breaks the cotangent weights). The message names the file.
+    """
+    V, F = read_mesh(path)
+    validate_mesh(V, F, str(path))
+    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    _, count = np.unique(E, axis=0, return_counts=True)
+    if (count > 2).any():
+        raise ValueError(
+            f"template {path}: {int((count > 2).sum())} non-manifold edges (in more than two triangles); "
+            "repair it (pymeshlab meshing_repair_non_manifold_edges) before tracking"
+        )
+    n_comp, _ = connected_components(
+        sp.coo_matrix((np.ones(E.shape[0]), (E[:, 0], E[:, 1])), shape=(len(V), len(V))), directed=False
+    )
+    if n_comp != 1:
+        raise ValueError(
+            f"template {path}: {n_comp} connected components; keep the largest "
+            "(transplant.template.largest_component) or track each separately"
+        )
+    return Mesh(V, F)

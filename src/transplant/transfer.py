@@ -1,0 +1,469 @@
+"""Animation transfer onto the target mesh (paper Sec. 4.2, per frame).
+
+The driving vertices ``V_C`` of the target (see :mod:`transplant.binding`)
+follow the displacement of their bound points on the retargeted frame,
+``x_c = v_c + B(V_frame) - B(V_R)`` (no rescaling: target and ``M_R`` are
+aligned, paper Sec. 4.2). All other target vertices are placed by
+as-rigid-as-possible deformation of the target's rest shape with ``V_C`` as
+hard constraints (Sorkine & Alexa 2007):
+
+    min_x  sum_i sum_{j in N(i)} w_ij || (x_i - x_j) - R_i (v_i - v_j) ||^2,   x_c fixed,
+
+solved by flip-flop iteration: per-vertex rotations for fixed positions
+(local step), then ``2 L_ff x_f = b_f - 2 L_fc x_c`` for fixed rotations
+(global step). ``L_ff`` (the cotangent Laplacian restricted to the free
+vertices) does not change with the frame and is factorised once.
+
+Per frame the iteration is warm-started from the previous frame's rotations
+(the first global solve then already honours the new constraints); the first
+frame starts from ``R = I``, which makes the first global solve the
+cotangent-harmonic interpolation of the driving displacements. It stops when
+the RMS vertex movement of a global step falls below ``tolerance`` times the
+target's bounding-box diagonal, or after ``max_iterations`` global steps.
+
+The kernels are private and vectorised over vertices with sparse products
+only: covariances and right-hand sides are expanded into products of the
+weight matrix with per-vertex arrays (no per-edge (E, 3, 3) temporaries), and
+rotations come from a batched Newton iteration on SO(3) (closed-form 3x3
+algebra, warm-started), with a batched-SVD fallback for the rare vertex that
+does not converge.
+
+References
+----------
+Sorkine & Alexa 2007, "As-rigid-as-possible surface modeling", SGP, Eqs. 3-9.
+Süßmuth, Zollhöfer & Greiner 2010, "Animation Transplantation", Sec. 4.2.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from .arap import fit_rotations
+from .binding import Binding
+from .io import atomic_path
+from .mesh import bbox_diagonal, cotangent_weights, laplacian
+from .solve import SPDSolver
+
+__all__ = ["TargetTransfer", "TransferResult", "transfer_animation", "write_like"]
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+def _skew(w: np.ndarray) -> np.ndarray:
+    """Cross-product matrices ``[w]x`` (n, 3, 3) of vectors ``w`` (n, 3)."""
+    K = np.zeros(w.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2] = -w[..., 2], w[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = w[..., 2], -w[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -w[..., 1], w[..., 0]
+    return K
+
+
+def _expm_so3(w: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula ``exp([w]x)`` for rotation vectors ``w`` (n, 3)."""
+    theta = np.sqrt(np.einsum("ni,ni->n", w, w))
+    a = np.sinc(theta / np.pi)  # sin(t)/t
+    b = 0.5 * np.sinc(theta / (2.0 * np.pi)) ** 2  # (1 - cos t)/t^2
+    K = _skew(w)
+    E = a[:, None, None] * K + b[:, None, None] * (K @ K)
+    E[:, 0, 0] += 1.0
+    E[:, 1, 1] += 1.0
+    E[:, 2, 2] += 1.0
+    return E
+
+
+def _orthonormal_guess(A: np.ndarray) -> np.ndarray:
+    """Proper rotations from Gram-Schmidt on the first two columns of ``A`` (n, 3, 3)."""
+    c0 = A[:, :, 0]
+    c1 = A[:, :, 1]
+    n0 = np.linalg.norm(c0, axis=1, keepdims=True)
+    r0 = np.where(n0 > 1e-300, c0 / np.maximum(n0, 1e-300), [1.0, 0.0, 0.0])
+    c1 = c1 - np.einsum("ni,ni->n", c1, r0)[:, None] * r0
+    n1 = np.linalg.norm(c1, axis=1, keepdims=True)
+    # any unit vector orthogonal to r0 when the second column is degenerate
+    alt = np.cross(r0, np.where(np.abs(r0[:, :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
+    alt /= np.linalg.norm(alt, axis=1, keepdims=True)
+    r1 = np.where(n1 > 1e-12 * np.maximum(n0, 1e-300), c1 / np.maximum(n1, 1e-300), alt)
+    return np.stack([r0, r1, np.cross(r0, r1)], axis=2)
+
+
+def rotations_newton(
+    S: np.ndarray, R0: np.ndarray | None = None, *, max_iterations: int = 8, tol: float = 1e-10
+) -> np.ndarray:
+    """Closest rotations ``R_i = argmax tr(R S_i)`` by Newton's method on SO(3).
+
+    Same result as :func:`transplant.arap.fit_rotations` (``R = V U^T`` for
+    ``S = U Σ V^T``) but with closed-form 3x3 algebra only. With ``M = R^T A``,
+    ``A = S^T``, the objective ``tr(R^T A)`` near ``R`` is
+    ``tr M + ω·m - ½ ωᵀ (tr M I - sym M) ω`` for ``R exp([ω]x)``, with ``m`` the
+    axial vector of ``M - Mᵀ``; the Newton step solves the 3x3 system, or
+    falls back to the gradient step ``m / |tr M|`` (Müller et al. 2016) where
+    the model is not concave. Vertices not converged after ``max_iterations``
+    are finished with the batched SVD.
+
+    Parameters
+    ----------
+    S : (n, 3, 3) float64
+        Covariances ``S_i = sum_j w_ij e_ij ê_ijᵀ``.
+    R0 : (n, 3, 3) float64, optional
+        Warm start (e.g. the previous iteration's rotations); otherwise a
+        Gram-Schmidt orthonormalisation of ``Sᵀ``.
+    max_iterations : int
+    tol : float
+        Convergence threshold on the step angle (radians).
+
+    Returns
+    -------
+    R : (n, 3, 3) float64, proper rotations
+
+    References
+    ----------
+    Müller, Bender, Chentanez & Macklin 2016, "A robust method to extract the
+    rotational part of deformations", MIG (gradient step; here with the exact
+    Hessian).
+    """
+    A = np.ascontiguousarray(S.transpose(0, 2, 1))
+    R = _orthonormal_guess(A) if R0 is None else np.array(R0, dtype=np.float64, copy=True)
+    n = len(A)
+    active = np.arange(n)
+    scale = np.maximum(np.linalg.norm(A.reshape(n, 9), axis=1), 1e-300)
+    for _ in range(max_iterations):
+        Ra, Aa = R[active], A[active]
+        M = Ra.transpose(0, 2, 1) @ Aa
+        m = np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], axis=1)
+        tr = M[:, 0, 0] + M[:, 1, 1] + M[:, 2, 2]
+        H = -0.5 * (M + M.transpose(0, 2, 1))
+        H[:, 0, 0] += tr
+        H[:, 1, 1] += tr
+        H[:, 2, 2] += tr
+        # adjugate solve of H w = m; H is positive definite near the maximum
+        C0 = np.cross(H[:, 1], H[:, 2])
+        C1 = np.cross(H[:, 2], H[:, 0])
+        C2 = np.cross(H[:, 0], H[:, 1])
+        det = np.einsum("ni,ni->n", H[:, 0], C0)
+        minor2 = H[:, 0, 0] * H[:, 1, 1] - H[:, 0, 1] ** 2
+        s = scale[active]
+        pd = (H[:, 0, 0] > 1e-12 * s) & (minor2 > 1e-12 * s**2) & (det > 1e-12 * s**3)
+        w = np.where(
+            pd[:, None],
+            (C0 * m[:, :1] + C1 * m[:, 1:2] + C2 * m[:, 2:3]) / np.where(pd, det, 1.0)[:, None],
+            m / (np.abs(tr) + 1e-12 * s)[:, None],
+        )
+        theta = np.linalg.norm(w, axis=1)
+        w *= np.minimum(1.0, 1.0 / np.maximum(theta, 1e-300))[:, None]  # at most 1 rad per step
+        R[active] = Ra @ _expm_so3(w)
+        active = active[theta > tol]
+        if len(active) == 0:
+            break
+    if len(active):
+        R[active] = fit_rotations(S[active])
+    return R
+
+
+class _ARAPKernel:
+    """Covariances and right-hand sides of the ARAP energy via sparse products.
+
+    With centred rest positions ``v`` and current positions ``u``,
+    ``S_i = d_i v_i u_iᵀ - v_i (W u)_iᵀ - (W v)_i u_iᵀ + (W [v ⊗ u])_i`` and
+    ``b_i = R_i (L v)_i + (W R)_i v_i - (W [R v])_i``, equal to the per-edge
+    sums of :class:`transplant.arap.ARAPEnergy`.
+    """
+
+    def __init__(self, V_rest: np.ndarray, W: sp.csr_matrix):
+        self.W = sp.csr_matrix(W)
+        self.n = W.shape[0]
+        self.v = V_rest - V_rest.mean(axis=0)
+        self.d = np.asarray(self.W.sum(axis=1)).ravel()
+        self.Wv = self.W @ self.v
+        self.Lv = self.d[:, None] * self.v - self.Wv
+
+    def covariances(self, U: np.ndarray) -> np.ndarray:
+        u = U - U.mean(axis=0)
+        v = self.v
+        Wu = self.W @ u
+        vu = (v[:, :, None] * u[:, None, :]).reshape(self.n, 9)
+        S = (self.W @ vu).reshape(self.n, 3, 3)
+        S += self.d[:, None, None] * vu.reshape(self.n, 3, 3)
+        S -= v[:, :, None] * Wu[:, None, :]
+        S -= self.Wv[:, :, None] * u[:, None, :]
+        return S
+
+    def rhs(self, R: np.ndarray) -> np.ndarray:
+        v = self.v
+        WR = (self.W @ R.reshape(self.n, 9)).reshape(self.n, 3, 3)
+        Rv = (R @ v[:, :, None])[:, :, 0]
+        return (R @ self.Lv[:, :, None])[:, :, 0] + (WR @ v[:, :, None])[:, :, 0] - self.W @ Rv
+
+
+# --------------------------------------------------------------------------- transfer
+
+
+@dataclass(frozen=True)
+class TransferResult:
+    """One transferred target frame.
+
+    Attributes
+    ----------
+    V : (nt, 3) float64
+        Target vertex positions (the target's vertex order).
+    iterations : int
+        Global (linear-solve) steps taken.
+    seconds : float
+        Wall time of the frame.
+    converged : bool
+        Whether the RMS step fell below the tolerance within ``max_iterations``.
+    """
+
+    V: np.ndarray
+    iterations: int
+    seconds: float
+    converged: bool
+
+
+class TargetTransfer:
+    """Drive the target mesh with retargeted frames (paper Sec. 4.2).
+
+    Parameters
+    ----------
+    V_T : (nt, 3) float64
+        Target mesh vertices: the ARAP rest shape.
+    F_T : (mt, 3) int64
+        Target triangles.
+    binding : Binding
+        From :func:`transplant.binding.bind` on ``(V_R, F_R, V_T)``.
+    V_R : (n, 3) float64
+        Registered reference mesh ``M_R`` the binding was made on.
+    max_iterations : int
+        Cap on global steps per frame (each preceded by a rotation fit).
+    tolerance : float
+        Stop when the RMS vertex movement of a global step is below
+        ``tolerance * bbox_diagonal(V_T)``.
+
+    Raises
+    ------
+    ValueError
+        Malformed input, a binding that does not match the meshes, an empty
+        driving set, or a target component without driving vertex (its
+        position would be undetermined).
+
+    Notes
+    -----
+    The object remembers the last frame's rotations and warm-starts the next
+    :meth:`frame` call from them; :meth:`reset` forgets them (e.g. before a
+    jump in the sequence).
+
+    References
+    ----------
+    Sorkine & Alexa 2007, "As-rigid-as-possible surface modeling".
+    Süßmuth, Zollhöfer & Greiner 2010, "Animation Transplantation", Sec. 4.2.
+    """
+
+    def __init__(
+        self,
+        V_T: np.ndarray,
+        F_T: np.ndarray,
+        binding: Binding,
+        V_R: np.ndarray,
+        *,
+        max_iterations: int = 6,
+        tolerance: float = 1e-4,
+    ):
+        V_T = np.ascontiguousarray(V_T, dtype=np.float64)
+        V_R = np.ascontiguousarray(V_R, dtype=np.float64)
+        F_T = np.asarray(F_T)
+        if V_T.ndim != 2 or V_T.shape[1] != 3 or len(V_T) == 0 or not np.isfinite(V_T).all():
+            raise ValueError(f"V_T must be a finite non-empty (nt, 3) array, got shape {V_T.shape}")
+        if F_T.ndim != 2 or F_T.shape[1] != 3 or len(F_T) == 0 or F_T.min() < 0 or F_T.max() >= len(V_T):
+            raise ValueError(f"F_T must be a non-empty (mt, 3) array of indices into V_T ({len(V_T)} vertices)")
+        if not isinstance(binding, Binding):
+            raise ValueError(f"binding must be a transplant.binding.Binding, got {type(binding).__name__}")
+        if binding.n_target != len(V_T):
+            raise ValueError(
+                f"binding was made for a target with {binding.n_target} vertices but V_T has {len(V_T)}; "
+                "re-run bind() on this target"
+            )
+        if V_R.shape != (binding.n_reference, 3):
+            raise ValueError(
+                f"V_R has shape {V_R.shape} but the binding was made on M_R with ({binding.n_reference}, 3) vertices"
+            )
+        if len(binding) == 0:
+            raise ValueError("binding has no driving vertices; the target and M_R do not overlap")
+        if max_iterations < 1:
+            raise ValueError(f"max_iterations={max_iterations}; it must be at least 1")
+        if not tolerance > 0:
+            raise ValueError(f"tolerance={tolerance}; it must be positive")
+        F_T = F_T.astype(np.int64)
+        nt = len(V_T)
+        self.V_T, self.F_T, self.binding = V_T, F_T, binding
+        self.max_iterations, self.tolerance = int(max_iterations), float(tolerance)
+        self.diagonal = bbox_diagonal(V_T)
+
+        constrained = np.zeros(nt, dtype=bool)
+        constrained[binding.vertices] = True
+        adj = sp.coo_matrix((np.ones(3 * len(F_T)), (F_T.ravel(), np.roll(F_T, 1, axis=1).ravel())), shape=(nt, nt))
+        k, labels = connected_components(adj, directed=False)
+        driven = np.zeros(k, dtype=bool)
+        driven[labels[constrained]] = True
+        if not driven.all():
+            bad = np.flatnonzero(~driven)
+            raise ValueError(
+                f"{len(bad)} of {k} connected components of the target have no driving vertex (e.g. the one holding "
+                f"vertex {int(np.flatnonzero(labels == bad[0])[0])}); remove them from the target or extend the "
+                "registered reference mesh over them"
+            )
+        self.constrained = binding.vertices
+        self.free = np.flatnonzero(~constrained)
+        self._bound_rest = binding.positions(V_R)  # B(V_R)
+
+        W = cotangent_weights(V_T, F_T)
+        self._kernel = _ARAPKernel(V_T, W)
+        L = laplacian(W).tocsr()
+        self._L_fc = L[self.free][:, self.constrained].tocsr()
+        self._solver = SPDSolver(L[self.free][:, self.free]) if len(self.free) else None
+        self._R_prev: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget the warm start; the next frame starts from ``R = I``."""
+        self._R_prev = None
+
+    def constraints(self, V_retargeted_frame: np.ndarray) -> np.ndarray:
+        """Positions ``x_c = v_c + B(V_frame) - B(V_R)`` of the driving vertices, (c, 3)."""
+        return self.V_T[self.constrained] + (self.binding.positions(V_retargeted_frame) - self._bound_rest)
+
+    def _global(self, R: np.ndarray, x_c: np.ndarray) -> np.ndarray:
+        X = np.empty_like(self.V_T)
+        X[self.constrained] = x_c
+        if self._solver is not None:
+            b = 0.5 * self._kernel.rhs(R)[self.free] - self._L_fc @ x_c
+            X[self.free] = self._solver.solve(b)
+        return X
+
+    def frame(self, V_retargeted_frame: np.ndarray, V_init: np.ndarray | None = None) -> TransferResult:
+        """Transfer one retargeted frame onto the target.
+
+        Parameters
+        ----------
+        V_retargeted_frame : (n, 3) float64
+            Frame with ``M_R``'s connectivity (output of
+            :class:`transplant.deformation_transfer.DeformationTransfer`).
+        V_init : (nt, 3) float64, optional
+            Initial target positions; rotations are fitted to it. By default
+            the previous frame's rotations, or ``R = I`` for the first frame.
+
+        Returns
+        -------
+        TransferResult
+
+        Raises
+        ------
+        ValueError
+            Wrong shapes or non-finite input.
+        RuntimeError
+            If the solve produces non-finite positions.
+        """
+        t0 = time.perf_counter()
+        V_frame = np.asarray(V_retargeted_frame, dtype=np.float64)
+        if not np.isfinite(V_frame).all():
+            raise ValueError("V_retargeted_frame has NaN or infinite coordinates")
+        x_c = self.constraints(V_frame)
+        if V_init is not None:
+            V_init = np.asarray(V_init, dtype=np.float64)
+            if V_init.shape != self.V_T.shape or not np.isfinite(V_init).all():
+                raise ValueError(f"V_init has shape {V_init.shape} or non-finite values; expected finite {self.V_T.shape}")
+            R = rotations_newton(self._kernel.covariances(V_init))
+        elif self._R_prev is not None:
+            R = self._R_prev
+        else:
+            R = np.broadcast_to(np.eye(3), (len(self.V_T), 3, 3)).copy()
+        limit = self.tolerance * self.diagonal
+        X = self._global(R, x_c)
+        iterations, converged = 1, False
+        while iterations < self.max_iterations:
+            R = rotations_newton(self._kernel.covariances(X), R)
+            X_new = self._global(R, x_c)
+            iterations += 1
+            step = float(np.sqrt(np.mean(np.einsum("ij,ij->i", X_new - X, X_new - X))))
+            X = X_new
+            if step < limit:
+                converged = True
+                break
+        if not np.isfinite(X).all():
+            raise RuntimeError("ARAP transfer produced non-finite positions; the target Laplacian is ill-conditioned")
+        self._R_prev = R
+        return TransferResult(X, iterations, time.perf_counter() - t0, converged)
+
+
+def transfer_animation(
+    V_T: np.ndarray,
+    F_T: np.ndarray,
+    binding: Binding,
+    V_R: np.ndarray,
+    frames: np.ndarray,
+    **options,
+) -> np.ndarray:
+    """Transfer a retargeted animation (T, n, 3) onto the target; returns (T, nt, 3).
+
+    ``options`` are passed to :class:`TargetTransfer`.
+    """
+    frames = np.asarray(frames, dtype=np.float64)
+    if frames.ndim != 3:
+        raise ValueError(f"frames has shape {frames.shape}; expected (T, n, 3)")
+    tt = TargetTransfer(V_T, F_T, binding, V_R, **options)
+    return np.stack([tt.frame(f).V for f in frames]) if len(frames) else np.zeros((0,) + np.shape(V_T))
+
+
+# --------------------------------------------------------------------------- output
+
+
+def write_like(path: str | os.PathLike, template, V: np.ndarray) -> None:
+    """Write ``template`` with new vertex positions, keeping faces, order and attributes.
+
+    Parameters
+    ----------
+    path : path-like
+        ``.ply`` (vertex colours, UVs as ``s, t``), ``.obj`` (UVs, material
+        written beside it as ``<stem>.mtl``) or ``.off``.
+    template : trimesh.Trimesh
+        The target as loaded by :func:`transplant.io.load_trimesh`.
+    V : (nt, 3) float64
+        New vertex positions in the template's vertex order.
+
+    Raises
+    ------
+    ValueError
+        If ``V`` does not match the template's vertex count, or the suffix
+        is not supported.
+    """
+    import trimesh
+
+    path = Path(path)
+    V = np.asarray(V, dtype=np.float64)
+    if not isinstance(template, trimesh.Trimesh):
+        raise ValueError(f"template must be a trimesh.Trimesh (io.load_trimesh), got {type(template).__name__}")
+    if V.shape != template.vertices.shape:
+        raise ValueError(
+            f"V has shape {V.shape} but the template has {template.vertices.shape}; pass target-frame positions "
+            "in the template's vertex order"
+        )
+    suffix = path.suffix.lower()
+    if suffix not in (".ply", ".obj", ".off"):
+        raise ValueError(f"cannot write {path}: unsupported suffix {path.suffix!r}; use .ply, .obj or .off")
+    mesh = template.copy()
+    mesh.vertices = V
+    if suffix == ".obj":
+        text, extra = trimesh.exchange.obj.export_obj(mesh, return_texture=True, mtl_name=f"{path.stem}.mtl")
+        for name, data in extra.items():
+            with atomic_path(path.parent / name) as tmp:
+                Path(tmp).write_bytes(data)
+        with atomic_path(path) as tmp:
+            Path(tmp).write_text(text)
+    else:
+        with atomic_path(path) as tmp:
+            mesh.export(tmp, file_type=suffix.lstrip("."))

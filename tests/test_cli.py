@@ -1,0 +1,112 @@
+"""Error paths of the command-line stages: each bad input stops with exit
+status 2 and a message naming the file and the fix, and writes no output."""
+
+import json
+
+import numpy as np
+import pytest
+
+from transplant import cli, io
+
+
+def _sphere_points(n=800, seed=7):
+    rng = np.random.default_rng(seed)
+    P = rng.normal(size=(n, 3))
+    P /= np.linalg.norm(P, axis=1, keepdims=True)
+    return P
+
+
+def _run(argv, caplog):
+    caplog.clear()
+    with caplog.at_level("ERROR"):
+        code = cli.main(argv)
+    return code, caplog.text
+
+
+def test_hrbf_fits_a_batch(tmp_path):
+    for name in ("a", "b"):
+        io.write_points(tmp_path / f"{name}.ply", _sphere_points(), _sphere_points())
+    outs = [str(tmp_path / "fit" / f"{n}.npz") for n in ("a", "b")]
+    metrics = tmp_path / "m.csv"
+    code = cli.main(["hrbf", "--scans", str(tmp_path / "a.ply"), str(tmp_path / "b.ply"), "--out", *outs,
+                     "--frames", "a", "b", "--metrics", str(metrics)])
+    assert code == 0
+    from transplant.hrbf import HRBF
+
+    f = HRBF.load(outs[1])
+    assert abs(f.value(np.array([[0.0, 0.0, 1.0]]))[0]) < 0.01
+    assert "n_points" in metrics.read_text()
+
+
+def test_scan_without_normals_gets_estimated_ones(tmp_path):
+    io.write_points(tmp_path / "a.xyz", _sphere_points())
+    out = tmp_path / "a.npz"
+    assert cli.main(["hrbf", "--scans", str(tmp_path / "a.xyz"), "--out", str(out)]) == 0
+    from transplant.hrbf import HRBF
+
+    f = HRBF.load(out)
+    # estimated normals are oriented consistently: inside and outside differ in sign
+    v = f.value(np.array([[0, 0, 0.8], [0, 0, 1.2]]))
+    assert v[0] * v[1] < 0
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ("", "empty"),
+        ("nan nan nan\nnan nan nan\n", "no finite point"),
+        ("1 2\n", "expected"),
+    ],
+)
+def test_bad_scan_stops_the_job_before_anything_is_written(tmp_path, caplog, content, message):
+    io.write_points(tmp_path / "good.xyz", _sphere_points(), _sphere_points())
+    bad = tmp_path / "frame_7.xyz"
+    bad.write_text(content)
+    outs = [str(tmp_path / "good.npz"), str(tmp_path / "bad.npz")]
+    code, text = _run(["hrbf", "--scans", str(tmp_path / "good.xyz"), str(bad), "--out", *outs], caplog)
+    assert code == 2
+    assert "frame_7.xyz" in text and message in text
+    assert not (tmp_path / "good.npz").exists() and not (tmp_path / "bad.npz").exists()
+
+
+def test_unreadable_files_are_named(tmp_path, caplog):
+    garbage = tmp_path / "scan.ply"
+    garbage.write_bytes(b"\x00\x01garbage")
+    code, text = _run(["hrbf", "--scans", str(garbage), "--out", str(tmp_path / "x.npz")], caplog)
+    assert code == 2 and "scan.ply" in text
+    corrupt = tmp_path / "fit.npz"
+    corrupt.write_bytes(b"not an npz")
+    tpl = tmp_path / "tpl.ply"
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=1)
+    io.write_mesh(tpl, s.vertices, s.faces)
+    code, text = _run(["track", "--template", str(tpl), "--hrbf", str(corrupt), "--out", str(tmp_path / "t.ply")], caplog)
+    assert code == 2 and "fit.npz" in text
+    code, text = _run(["bind", "--registered", str(tmp_path / "missing.ply"), "--target", str(tpl), "--out", str(tmp_path / "b.npz")], caplog)
+    assert code == 2 and "missing.ply" in text and "does not exist" in text
+
+
+def test_argument_count_mismatch(tmp_path, caplog):
+    io.write_points(tmp_path / "a.xyz", _sphere_points(), _sphere_points())
+    code, text = _run(["hrbf", "--scans", str(tmp_path / "a.xyz"), "--out", "x.npz", "y.npz"], caplog)
+    assert code == 2 and "one per frame" in text
+
+
+def test_animation_frames_must_share_connectivity(tmp_path, caplog):
+    import trimesh
+
+    a = trimesh.creation.icosphere(subdivisions=1)
+    b = trimesh.creation.icosphere(subdivisions=2)
+    io.write_mesh(tmp_path / "f0.ply", a.vertices, a.faces)
+    io.write_mesh(tmp_path / "f1.ply", b.vertices, b.faces)
+    code, text = _run(["import-animation", "--frames", str(tmp_path / "f0.ply"), str(tmp_path / "f1.ply"),
+                       "--reference", str(tmp_path / "f0.ply"), "--out", str(tmp_path / "o0.ply"), str(tmp_path / "o1.ply")], caplog)
+    assert code == 2 and "f1.ply" in text and "same connectivity" in text
+
+
+def test_params_are_passed_to_the_stage(tmp_path, caplog):
+    io.write_points(tmp_path / "a.xyz", _sphere_points(), _sphere_points())
+    code, text = _run(["hrbf", "--scans", str(tmp_path / "a.xyz"), "--out", str(tmp_path / "a.npz"),
+                       "--params", json.dumps({"no_such_option": 1})], caplog)
+    assert code == 2 and "no_such_option" in text and "known settings" in text

@@ -1,0 +1,115 @@
+import numpy as np
+import pytest
+
+from transplant import io
+
+
+def _tetra():
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
+    F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    return V, F
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".obj", ".off"])
+def test_mesh_round_trip_keeps_vertex_order(tmp_path, suffix):
+    V, F = _tetra()
+    V = V[[2, 0, 3, 1]]
+    F = np.array([[1, 0, 3], [1, 3, 2], [1, 2, 0], [3, 0, 2]])
+    path = tmp_path / f"m{suffix}"
+    io.write_mesh(path, V, F)
+    m = io.read_mesh(path)
+    np.testing.assert_allclose(m.V, V, atol=1e-6)
+    np.testing.assert_array_equal(m.F, F)
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".xyz", ".npy"])
+@pytest.mark.parametrize("with_normals", [True, False])
+def test_points_round_trip(tmp_path, suffix, with_normals):
+    rng = np.random.default_rng(7)
+    P = rng.normal(size=(50, 3))
+    N = rng.normal(size=(50, 3))
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    path = tmp_path / f"p{suffix}"
+    io.write_points(path, P, N if with_normals else None)
+    ps = io.read_points(path)
+    np.testing.assert_allclose(ps.points, P, atol=1e-5)  # float32 in PLY
+    if with_normals:
+        np.testing.assert_allclose(ps.normals, N, atol=1e-5)
+    else:
+        assert ps.normals is None
+
+
+def test_ascii_ply_with_normals(tmp_path):
+    path = tmp_path / "a.ply"
+    path.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n"
+        "property float nx\nproperty float ny\nproperty float nz\nend_header\n0 0 0 0 0 1\n1 2 3 0 1 0\n"
+    )
+    ps = io.read_points(path)
+    np.testing.assert_allclose(ps.points, [[0, 0, 0], [1, 2, 3]])
+    np.testing.assert_allclose(ps.normals, [[0, 0, 1], [0, 1, 0]])
+
+
+def test_nan_rows_are_dropped(tmp_path):
+    P = np.array([[0, 0, 0], [np.nan, 1, 1], [1, 1, 1.0]])
+    np.save(tmp_path / "s.npy", P)
+    ps = io.read_points(tmp_path / "s.npy")
+    assert len(ps.points) == 2
+
+
+def test_empty_scan_names_file(tmp_path):
+    path = tmp_path / "frame_012.xyz"
+    path.write_text("")
+    with pytest.raises(ValueError, match="frame_012.xyz"):
+        io.read_points(path)
+    np.save(tmp_path / "e.npy", np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="0 points"):
+        io.read_points(tmp_path / "e.npy")
+
+
+def test_all_nan_scan(tmp_path):
+    np.save(tmp_path / "n.npy", np.full((5, 3), np.nan))
+    with pytest.raises(ValueError, match="no finite point"):
+        io.read_points(tmp_path / "n.npy")
+
+
+def test_unreadable_and_missing_files(tmp_path):
+    bad = tmp_path / "bad.ply"
+    bad.write_bytes(b"this is not a ply file at all\n\x00\x01")
+    with pytest.raises(ValueError, match="bad.ply"):
+        io.read_mesh(bad)
+    with pytest.raises(ValueError, match="does not exist"):
+        io.read_points(tmp_path / "missing.ply")
+    (tmp_path / "x.stl").write_text("solid")
+    with pytest.raises(ValueError, match="unsupported format"):
+        io.read_mesh(tmp_path / "x.stl")
+    (tmp_path / "cols.xyz").write_text("1 2\n3 4\n")
+    with pytest.raises(ValueError, match=r"expected \(n, 3\)"):
+        io.read_points(tmp_path / "cols.xyz")
+
+
+def test_mesh_without_faces_and_nan_mesh(tmp_path):
+    p = tmp_path / "pts.ply"
+    io.write_points(p, np.eye(3))
+    with pytest.raises(ValueError, match="no triangles"):
+        io.read_mesh(p)
+    V, F = _tetra()
+    V[1, 0] = np.nan
+    p2 = tmp_path / "nan.obj"
+    p2.write_text("v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n")
+    with pytest.raises(ValueError, match="NaN"):
+        io.read_mesh(p2)
+
+
+def test_natural_order():
+    assert sorted(["10", "2", "1", "frame_100", "frame_20"], key=io.natural_key) == ["1", "2", "10", "frame_20", "frame_100"]
+
+
+def test_atomic_write_leaves_no_partial_file(tmp_path):
+    target = tmp_path / "out.npy"
+    with pytest.raises(RuntimeError):
+        with io.atomic_path(target) as tmp:
+            np.save(tmp, np.zeros(3))
+            raise RuntimeError("interrupted")
+    assert not target.exists()
+    assert list(tmp_path.iterdir()) == []

@@ -1,0 +1,114 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+description: >
+  Configuration of the transplant workflow. Every key has a default; a config
+  file needs only `datasets:`. Unknown keys are errors.
+type: object
+additionalProperties: false
+properties:
+  datasets:
+    description: >
+      Map from dataset name to its inputs. A dataset gives either `scans:` (range
+      scans, reconstructed in Sec. 2) or `animation:` (a mesh sequence with fixed
+      connectivity that skips reconstruction), or `demo:` (generate the synthetic
+      demo data with ground truth).
+    type: object
+    minProperties: 1
+    default: {}
+    additionalProperties:
+      type: object
+      additionalProperties: false
+      properties:
+        scans:
+          description: Path pattern of the per-frame point clouds with a `{frame}` placeholder (PLY, XYZ or NPY).
+          type: string
+          pattern: "\\{frame\\}"
+        animation:
+          description: Path pattern of a mesh sequence (PLY, OBJ or OFF) with a `{frame}` placeholder; same connectivity in every frame.
+          type: string
+          pattern: "\\{frame\\}"
+        demo:
+          description: Generate the synthetic demo data set (procedural animation, virtual range scans, target) with these settings.
+          type: object
+          additionalProperties: false
+          properties:
+            seed: {type: integer, default: 0, description: Seed of every random choice of the generator and scanner.}
+            n_frames: {type: integer, minimum: 2, default: 40, description: Number of animation frames.}
+            source_vertices: {type: integer, minimum: 200, default: 3000, description: Approximate vertex count of the scanned source object.}
+            target_factor: {type: number, exclusiveMinimum: 0, default: 3.0, description: Target vertex count as a multiple of the source's.}
+            cameras: {type: integer, minimum: 1, maximum: 3, default: 2, description: Number of virtual pinhole cameras of the range scanner.}
+            noise: {type: number, minimum: 0, default: 0.001, description: Depth noise of the scanner as a fraction of the bounding-box diagonal.}
+        template:
+          description: Optional template mesh (PLY, OBJ, OFF). Without it, one is reconstructed from the first scan.
+          type: string
+        target:
+          description: The target mesh that receives the animation (PLY, OBJ, OFF); its attributes (UVs, colours) are kept.
+          type: string
+        reference_frame:
+          description: Frame registered onto the target (a frame name as it appears in the pattern, or `first`).
+          type: [string, integer]
+          default: first
+        target_transform:
+          description: Optional 4x4 row-major matrix mapping the target into the source's coordinates (a coarse rigid alignment). Without it, the alignment is found automatically.
+          type: array
+          minItems: 4
+          maxItems: 4
+          items: {type: array, minItems: 4, maxItems: 4, items: {type: number}}
+  hrbf:
+    description: Per-frame hierarchical Hermite RBF fit of the signed distance f_P (paper Eq. 1).
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      frames_per_job: {type: integer, minimum: 1, default: 10, description: Frames fitted by one job (each job pays the Python start-up once).}
+      normals_k: {type: integer, minimum: 3, default: 12, description: Neighbours used to estimate normals of scans that have none.}
+  template:
+    description: Template reconstruction from the first scan (screened Poisson, trimming, uniform remeshing).
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      target_vertices: {type: integer, minimum: 100, default: 3000, description: Approximate vertex count after uniform remeshing (ignored when edge_length is set).}
+      edge_length: {type: [number, "null"], default: null, description: Target edge length of the uniform remeshing in scan units (overrides target_vertices).}
+      poisson_depth: {type: integer, minimum: 4, maximum: 12, default: 8, description: Octree depth of the screened Poisson reconstruction.}
+      trim_spacings: {type: number, exclusiveMinimum: 0, default: 3.0, description: Faces farther than this many mean point spacings from any scan point are removed.}
+  track:
+    description: Template tracking through every frame (paper Sec. 2).
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      frames_per_job: {type: integer, minimum: 1, default: 10, description: Consecutive frames tracked by one job (the chain of jobs is kept under 200 long by growing this when needed).}
+      alpha: {type: number, exclusiveMinimum: 0, default: 1.0, description: Weight of the distance term E_dist against the ARAP term E_def (paper Eq. 3).}
+      max_iterations: {type: integer, minimum: 1, default: 10, description: Cap on flip-flop iterations per frame.}
+      tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-4, description: Stop when the largest vertex movement between iterations falls below this fraction of the bounding-box diagonal.}
+      prune_distance: {type: number, exclusiveMinimum: 0, default: 3.0, description: Prune a vertex's data term when its pseudo-correspondence lies farther than this many mean scan spacings from the scan.}
+      prune_angle: {type: number, exclusiveMinimum: 0, maximum: 180, default: 45.0, description: Prune a vertex's data term when its normal and the distance gradient differ by more than this angle (degrees).}
+  register:
+    description: Robust deformable registration of the reference frame onto the target (paper Sec. 3).
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      n_nodes: {type: integer, minimum: 4, default: 300, description: Number of deformation-graph nodes.}
+      k: {type: integer, minimum: 1, default: 4, description: Each vertex blends its k nearest nodes.}
+      w_rot: {type: number, minimum: 0, default: 1.0, description: Weight of the rigidity term Rot.}
+      w_con: {type: number, minimum: 0, default: 10.0, description: Weight of the consistency term Con.}
+      w_dist_start: {type: number, exclusiveMinimum: 0, default: 0.0078125, description: Initial weight of the distance term (doubled every Gauss-Newton step).}
+      w_dist_max: {type: number, exclusiveMinimum: 0, default: 32.0, description: Upper bound of the distance weight.}
+      final_warp: {type: boolean, default: true, description: Refine the coarse registration with the Sec. 2 tracker against the target.}
+  retarget:
+    description: Deformation transfer of the animation onto the registered reference (paper Sec. 4.1).
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      frames_per_job: {type: integer, minimum: 1, default: 20, description: Frames retargeted by one job.}
+  transplant:
+    description: Transfer of the retargeted animation onto the target mesh (paper Sec. 4.2).
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      frames_per_job: {type: integer, minimum: 1, default: 20, description: Frames transferred by one job (each job warm-starts frame by frame).}
+      max_iterations: {type: integer, minimum: 1, default: 8, description: Cap on ARAP iterations per frame.}
+      tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-4, description: Stop when the largest vertex movement between iterations falls below this fraction of the target's bounding-box diagonal.}
