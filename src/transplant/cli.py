@@ -70,6 +70,7 @@ def cmd_demo_data(args) -> None:
         n_frames=p.get("n_frames", 40),
         source_vertices=p.get("source_vertices", 3000),
         target_factor=p.get("target_factor", 3.0),
+        reference_frame=p.get("reference_frame", 0),
     )
     write_demo(args.out, d, cameras=p.get("cameras", 2), noise=p.get("noise", 0.001), seed=p.get("seed", 0))
     log.info("demo data written to %s in %.2f s", args.out, time.perf_counter() - t)
@@ -276,9 +277,21 @@ def cmd_transplant(args) -> None:
     _write_metrics(args.metrics, rows)
 
 
+def cmd_evaluate(args) -> None:
+    from .evaluate import evaluate_demo
+    from .io import atomic_path
+
+    per_frame, summary = evaluate_demo(args.results, args.truth, args.frames, args.reference)
+    with atomic_path(args.out_csv) as tmp:
+        per_frame.to_csv(tmp, index=False)
+    with atomic_path(args.out_json) as tmp, open(tmp, "w") as fh:
+        json.dump(summary, fh, indent=2)
+    log.info("accuracy against ground truth: %s", json.dumps(summary))
+
+
 def cmd_report(args) -> None:
     from .io import atomic_path, read_mesh
-    from .report import dataset_column, frame_timings, table1, to_markdown
+    from .report import accuracy_markdown, dataset_column, frame_timings, table1, to_markdown
 
     results = Path(args.results or f"results/{args.dataset}")
     bench = Path(args.benchmarks or f"benchmarks/{args.dataset}")
@@ -287,15 +300,18 @@ def cmd_report(args) -> None:
     col = dataset_column(results, bench, kind=args.kind, n_vert_source=n_src, n_vert_target=n_tgt)
     display, numeric = table1({args.dataset: col})
     out = Path(args.out_dir)
+    text = to_markdown(display, f"Table 1: {args.dataset}")
+    if args.accuracy and Path(args.accuracy).exists():
+        text += accuracy_markdown(json.loads(Path(args.accuracy).read_text()))
     with atomic_path(out / "table1.md") as tmp:
-        Path(tmp).write_text(to_markdown(display, f"Table 1: {args.dataset}"))
+        Path(tmp).write_text(text)
     table = display.copy()
     table[f"{args.dataset} [s]"] = numeric[args.dataset]
     with atomic_path(out / "table1.csv") as tmp:
         table.to_csv(tmp)
     with atomic_path(out / "frame_timings.csv") as tmp:
         frame_timings(results).to_csv(tmp, index=False)
-    print(to_markdown(display, f"Table 1: {args.dataset}"))
+    print(text)
 
 
 # --- parser ---------------------------------------------------------------------------
@@ -371,7 +387,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", nargs="+")
     p.add_argument("--metrics")
 
+    p = add("evaluate", cmd_evaluate, "accuracy of a run against ground truth (demo data)")
+    p.add_argument("--results", required=True)
+    p.add_argument("--truth", required=True, help="the demo data directory")
+    p.add_argument("--frames", nargs="+", required=True)
+    p.add_argument("--reference", required=True)
+    p.add_argument("--out-csv", required=True)
+    p.add_argument("--out-json", required=True)
+
     p = add("report", cmd_report, "write Table 1 from benchmarks and metrics")
+    p.add_argument("--accuracy", help="accuracy summary JSON to append (demo data)")
     p.add_argument("--dataset", required=True)
     p.add_argument("--kind", default="scans", choices=["scans", "animation", "demo"])
     p.add_argument("--target")

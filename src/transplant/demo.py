@@ -39,6 +39,7 @@ the source motion positions the target).
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from dataclasses import asdict, dataclass, field
@@ -49,6 +50,9 @@ import numpy as np
 __all__ = [
     "CreatureShape",
     "Motion",
+    "RestSample",
+    "rest_sample",
+    "barycentric",
     "DemoData",
     "make_demo",
     "write_demo",
@@ -58,25 +62,65 @@ __all__ = [
 ]
 
 _GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
-# 24-point Gauss-Legendre rule on [0, 1]: the meridian and centreline
-# integrands are smooth (analytic), so this is accurate to round-off.
-_GL_X, _GL_W = np.polynomial.legendre.leggauss(24)
+# 8-point Gauss-Legendre rule on [0, 1], applied per grid cell.
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
 _GL_X = 0.5 * (_GL_X + 1.0)
 _GL_W = 0.5 * _GL_W
 
 
-def _integrate_from_zero(f, upper: np.ndarray) -> np.ndarray:
-    """``int_0^upper f(x) dx`` for each entry of ``upper`` (vectorised Gauss rule).
+def _antiderivative(f, grid: np.ndarray, anchor: int):
+    """Tabulate ``G(x) = int_{grid[anchor]}^x f(u) du`` of a smooth ``f`` (vector-valued).
 
-    ``f`` maps an array of abscissae (n, q) to values of the same shape (or
-    (n, q, k) for vector integrands).
+    Each cell is integrated with the Gauss rule; ``f`` maps abscissae (n, q)
+    to values (n, q, k). Returns the node values ``G`` (g, k) and the
+    derivatives ``f(grid)`` (g, k), the data of a cubic Hermite interpolant
+    (:func:`_hermite`) whose error is O(h^4).
     """
-    upper = np.asarray(upper, dtype=np.float64)
-    x = upper[:, None] * _GL_X[None, :]
-    vals = f(x)
-    if vals.ndim == 2:
-        return upper * (vals @ _GL_W)
-    return upper[:, None] * np.einsum("nqk,q->nk", vals, _GL_W)
+    h = np.diff(grid)
+    u = grid[:-1, None] + h[:, None] * _GL_X[None, :]
+    cells = h[:, None] * np.einsum("nqk,q->nk", f(u), _GL_W)
+    G = np.concatenate([np.zeros((1, cells.shape[1])), np.cumsum(cells, axis=0)])
+    return G - G[anchor], f(grid[:, None])[:, 0, :]
+
+
+def _hermite(grid: np.ndarray, G: np.ndarray, dG: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Cubic Hermite interpolation (n, k) of node values ``G`` and slopes ``dG`` at ``x`` (n,)."""
+    i = np.clip(np.searchsorted(grid, x) - 1, 0, len(grid) - 2)
+    h = grid[i + 1] - grid[i]
+    t = ((x - grid[i]) / h)[:, None]
+    t2, t3 = t * t, t * t * t
+    h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2
+    hh = h[:, None]
+    return h00 * G[i] + h10 * hh * dG[i] + h01 * G[i + 1] + h11 * hh * dG[i + 1]
+
+
+_S_GRID = np.linspace(0.0, 1.0, 1025)
+_XI_GRID = np.linspace(-1.0, 1.0, 257)
+
+
+def _meridian_angle(s: np.ndarray, e: float) -> np.ndarray:
+    """Tangent angle ``psi(s) = (pi / 2) (1 + (1 - e) x + e x^5)``, ``x = 2 s - 1``."""
+    x = 2.0 * s - 1.0
+    return 0.5 * np.pi * (1.0 + (1.0 - e) * x + e * x**5)
+
+
+@functools.lru_cache(maxsize=16)
+def _unit_profile_table(e: float):
+    """Hermite table of the unit-length meridian ``(r, z) = int (cos psi, sin psi) ds``.
+
+    Anchored at the middle so ``z(1/2) = 0``; ``r`` is shifted so ``r(0) = 0``
+    (the meridian is symmetric, ``psi(1 - s) = pi - psi(s)``, so ``r(1) = 0``).
+    """
+
+    def f(u):
+        p = _meridian_angle(u, e)
+        return np.stack([np.cos(p), np.sin(p)], axis=-1)
+
+    G, dG = _antiderivative(f, _S_GRID, len(_S_GRID) // 2)
+    G[:, 0] -= G[0, 0]
+    G.flags.writeable = False
+    dG.flags.writeable = False
+    return G, dG
 
 
 @dataclass(frozen=True)
@@ -121,9 +165,7 @@ class CreatureShape:
 
     # --- base (convex) surface -------------------------------------------
     def _psi(self, s: np.ndarray) -> np.ndarray:
-        x = 2.0 * s - 1.0
-        e = self.elongation
-        return 0.5 * np.pi * (1.0 + (1.0 - e) * x + e * x**5)
+        return _meridian_angle(s, self.elongation)
 
     def base_profile(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Radius and axial coordinate of the convex base meridian.
@@ -141,15 +183,11 @@ class CreatureShape:
             Axial coordinate, centred so that ``z(0.5) = 0``.
         """
         s = np.asarray(s, dtype=np.float64)
-        M = self.meridian_length
-        r = M * _integrate_from_zero(lambda x: np.cos(self._psi(x)), s)
-        # The meridian is symmetric (psi(1 - s) = pi - psi(s)); integrate
-        # sin(psi) from the middle so z(0.5) = 0 exactly.
-        z = M * (_integrate_from_zero(lambda x: np.sin(self._psi(x)), s) - self._z_half())
-        return np.maximum(r, 0.0), z
+        rz = self.meridian_length * _hermite(_S_GRID, *self._profile_table(), s)
+        return np.maximum(rz[:, 0], 0.0), rz[:, 1]
 
-    def _z_half(self) -> float:
-        return float(_integrate_from_zero(lambda x: np.sin(self._psi(x)), np.array([0.5]))[0])
+    def _profile_table(self):
+        return _unit_profile_table(float(self.elongation))
 
     @property
     def radius(self) -> float:
@@ -159,7 +197,7 @@ class CreatureShape:
     @property
     def half_length(self) -> float:
         """Half the pole-to-pole length of the base surface."""
-        return float(self.meridian_length * self._z_half())
+        return float(self.base_profile(np.array([1.0]))[1][0])
 
     def base_points(self, param: np.ndarray) -> np.ndarray:
         """Points (n, 3) of the convex base surface at ``param`` (n, 2) = (s, theta)."""
@@ -235,8 +273,8 @@ class Motion:
         A radius bulge of relative height ``bulge`` and width ``bulge_width`` in
         ``s`` that travels from ``bulge_start`` to ``bulge_end``.
     bump, bump_s, bump_theta, bump_width_s, bump_width_theta : float
-        The "expression": a Gaussian radial bump of height ``bump`` x radius,
-        rising and falling twice over the sequence.
+        The "expression": a Gaussian radial bump of height ``bump`` times the
+        local base radius, rising and falling twice over the sequence.
     rotation : float
         Global rotation angle reached at the end, about ``rotation_axis``
         through the origin.
@@ -273,12 +311,25 @@ class Motion:
         R = np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
         return R, w * np.asarray(self.translation, dtype=np.float64)
 
-    def pose(self, shape: CreatureShape, param: np.ndarray, tau: float, *, rest: "RestSample | None" = None) -> np.ndarray:
-        """Positions (n, 3) of ``shape`` at parameter points ``param`` (n, 2) at time ``tau``.
+    def pose(self, shape: CreatureShape, param: np.ndarray, tau: float, *, rest: RestSample | None = None) -> np.ndarray:
+        """Pose the creature ``shape`` at time ``tau``.
 
-        ``tau = 0`` gives the rest shape exactly. ``rest`` (from
-        :func:`rest_sample`) holds the time-independent quantities when many
-        frames of the same points are posed.
+        Parameters
+        ----------
+        shape : CreatureShape
+        param : (n, 2) float64
+            ``(s, theta)`` of the points to pose (mesh vertices, or any
+            surface points).
+        tau : float
+            Normalised time; 0 is the rest pose (reproduced exactly), 1 the
+            end of the script. Values above 1 continue it.
+        rest : RestSample, optional
+            ``rest_sample(shape, param)``, to share the time-independent work
+            between frames.
+
+        Returns
+        -------
+        (n, 3) float64
         """
         if rest is None:
             rest = rest_sample(shape, param)
@@ -344,27 +395,22 @@ def rest_sample(shape: CreatureShape, param: np.ndarray) -> RestSample:
     return RestSample(param, r, z, shape.radius_factor(param), shape.half_length)
 
 
-_XI_GRID = np.linspace(-1.0, 1.0, 2049)
-
 
 def _centreline(phi, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``int_0^xi (sin phi, cos phi) du`` for each entry of ``xi`` (n,).
+    """``int_0^xi (sin phi, cos phi) du`` for each entry of ``xi`` (n,) in [-1, 1].
 
-    Integrated exactly (Gauss rule per cell) on a fine grid of [-1, 1], then
-    interpolated: the interpolation error is below 1e-7 of the length.
+    Integrated with a Gauss rule per cell of a grid on [-1, 1] and
+    interpolated by cubic Hermite splines with the exact derivatives
+    (error below 1e-10 of the length).
     """
-    g = _XI_GRID
-    h = np.diff(g)
-    u = g[:-1, None] + h[:, None] * _GL_X[None, :]
-    ph = phi(u)
-    cell_s = h * (np.sin(ph) @ _GL_W)
-    cell_c = h * (np.cos(ph) @ _GL_W)
-    mid = len(g) // 2  # g[mid] == 0
-    S = np.concatenate([[0.0], np.cumsum(cell_s)])
-    C = np.concatenate([[0.0], np.cumsum(cell_c)])
-    S -= S[mid]
-    C -= C[mid]
-    return np.interp(xi, g, S), np.interp(xi, g, C)
+
+    def f(u):
+        p = phi(u)
+        return np.stack([np.sin(p), np.cos(p)], axis=-1)
+
+    G, dG = _antiderivative(f, _XI_GRID, len(_XI_GRID) // 2)
+    out = _hermite(_XI_GRID, G, dG, xi)
+    return out[:, 0], out[:, 1]
 
 
 def _smoothstep(x: float) -> float:

@@ -170,3 +170,26 @@ def frame_timings(results_dir: str | Path) -> pd.DataFrame:
     from .io import natural_key
 
     return out.sort_values("frame", key=lambda c: c.map(natural_key)).reset_index(drop=True)
+
+
+ACCURACY_ROWS = {
+    "track_mean": "tracking: mean vertex-to-true-surface distance, mean over frames (source diagonal)",
+    "track_worst_frame": "tracking: worst frame's mean distance",
+    "track_drift": "tracking: last 10 frames / first 10 frames",
+    "register_corr_mean": "registration: mean correspondence error (target diagonal)",
+    "register_corr_p95": "registration: 95th percentile correspondence error",
+    "register_surface_mean": "registration: mean distance to the target surface",
+    "transplant_mean": "transplant: mean vertex error against the target's true animation (target diagonal)",
+    "transplant_worst_frame": "transplant: worst frame's mean vertex error",
+    "transplant_drift": "transplant: last 10 frames / first 10 frames",
+}
+
+
+def accuracy_markdown(summary: dict) -> str:
+    """The accuracy summary of :func:`transplant.evaluate.evaluate_demo` as a markdown table."""
+    lines = ["", "## Accuracy against ground truth", "", "| measure | value |", "|---|---|"]
+    for key, label in ACCURACY_ROWS.items():
+        if key in summary:
+            v = summary[key]
+            lines.append(f"| {label} | {v:.3f} |" if key.endswith("drift") else f"| {label} | {100 * v:.3f} % |")
+    return "\n".join(lines) + "\n"

@@ -57,114 +57,128 @@ __all__ = ["TargetTransfer", "TransferResult", "transfer_animation", "write_like
 # --------------------------------------------------------------------------- kernels
 
 
-def _skew(w: np.ndarray) -> np.ndarray:
-    """Cross-product matrices ``[w]x`` (n, 3, 3) of vectors ``w`` (n, 3)."""
-    K = np.zeros(w.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2] = -w[..., 2], w[..., 1]
-    K[..., 1, 0], K[..., 1, 2] = w[..., 2], -w[..., 0]
-    K[..., 2, 0], K[..., 2, 1] = -w[..., 1], w[..., 0]
-    return K
+def _mul(X, Y):
+    """Batched 3x3 products of matrices stored as nested lists of (n,) arrays."""
+    return [[X[a][0] * Y[0][b] + X[a][1] * Y[1][b] + X[a][2] * Y[2][b] for b in range(3)] for a in range(3)]
 
 
-def _expm_so3(w: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula ``exp([w]x)`` for rotation vectors ``w`` (n, 3)."""
-    theta = np.sqrt(np.einsum("ni,ni->n", w, w))
-    a = np.sinc(theta / np.pi)  # sin(t)/t
-    b = 0.5 * np.sinc(theta / (2.0 * np.pi)) ** 2  # (1 - cos t)/t^2
-    K = _skew(w)
-    E = a[:, None, None] * K + b[:, None, None] * (K @ K)
-    E[:, 0, 0] += 1.0
-    E[:, 1, 1] += 1.0
-    E[:, 2, 2] += 1.0
-    return E
+def _cayley(w0: np.ndarray, w1: np.ndarray, w2: np.ndarray):
+    """Rotations ``(I - [w/2]x)^{-1} (I + [w/2]x)`` (Cayley map) as nested lists of (n,) arrays.
 
-
-def _orthonormal_guess(A: np.ndarray) -> np.ndarray:
-    """Proper rotations from Gram-Schmidt on the first two columns of ``A`` (n, 3, 3)."""
-    c0 = A[:, :, 0]
-    c1 = A[:, :, 1]
-    n0 = np.linalg.norm(c0, axis=1, keepdims=True)
-    r0 = np.where(n0 > 1e-300, c0 / np.maximum(n0, 1e-300), [1.0, 0.0, 0.0])
-    c1 = c1 - np.einsum("ni,ni->n", c1, r0)[:, None] * r0
-    n1 = np.linalg.norm(c1, axis=1, keepdims=True)
-    # any unit vector orthogonal to r0 when the second column is degenerate
-    alt = np.cross(r0, np.where(np.abs(r0[:, :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
-    alt /= np.linalg.norm(alt, axis=1, keepdims=True)
-    r1 = np.where(n1 > 1e-12 * np.maximum(n0, 1e-300), c1 / np.maximum(n1, 1e-300), alt)
-    return np.stack([r0, r1, np.cross(r0, r1)], axis=2)
+    Agrees with ``exp([w]x)`` to second order and needs no trigonometry.
+    """
+    t2 = w0 * w0 + w1 * w1 + w2 * w2
+    a = 1.0 / (1.0 + 0.25 * t2)
+    b = 0.5 * a
+    c = 1.0 - b * t2
+    bw0, bw1, bw2 = b * w0, b * w1, b * w2
+    aw0, aw1, aw2 = a * w0, a * w1, a * w2
+    return [
+        [c + bw0 * w0, bw0 * w1 - aw2, bw0 * w2 + aw1],
+        [bw0 * w1 + aw2, c + bw1 * w1, bw1 * w2 - aw0],
+        [bw0 * w2 - aw1, bw1 * w2 + aw0, c + bw2 * w2],
+    ]
 
 
 def rotations_newton(
-    S: np.ndarray, R0: np.ndarray | None = None, *, max_iterations: int = 8, tol: float = 1e-10
+    S: np.ndarray, R0: np.ndarray | None = None, *, max_iterations: int = 12, tol: float = 1e-10
 ) -> np.ndarray:
     """Closest rotations ``R_i = argmax tr(R S_i)`` by Newton's method on SO(3).
 
     Same result as :func:`transplant.arap.fit_rotations` (``R = V U^T`` for
-    ``S = U Σ V^T``) but with closed-form 3x3 algebra only. With ``M = R^T A``,
-    ``A = S^T``, the objective ``tr(R^T A)`` near ``R`` is
-    ``tr M + ω·m - ½ ωᵀ (tr M I - sym M) ω`` for ``R exp([ω]x)``, with ``m`` the
-    axial vector of ``M - Mᵀ``; the Newton step solves the 3x3 system, or
-    falls back to the gradient step ``m / |tr M|`` (Müller et al. 2016) where
-    the model is not concave. Vertices not converged after ``max_iterations``
-    are finished with the batched SVD.
+    ``S = U Σ V^T``) but with closed-form 3x3 algebra vectorised over the
+    matrices. With ``A = S^T`` and ``M = R^T A``, the objective along
+    ``R exp([ω]x)`` is ``tr M + ω·m - ½ ωᵀ (tr M I - sym M) ω + O(ω³)``, with
+    ``m`` the axial vector of ``M - Mᵀ``. The Newton step solves that 3x3
+    system (adjugate); where the model is not concave it is replaced by the
+    gradient step ``m / |tr M|`` (Müller et al. 2016); steps are capped at one
+    radian and applied with the Cayley map. Matrices not converged after
+    ``max_iterations`` are finished by the batched SVD.
 
     Parameters
     ----------
     S : (n, 3, 3) float64
         Covariances ``S_i = sum_j w_ij e_ij ê_ijᵀ``.
     R0 : (n, 3, 3) float64, optional
-        Warm start (e.g. the previous iteration's rotations); otherwise a
-        Gram-Schmidt orthonormalisation of ``Sᵀ``.
+        Warm start (e.g. the previous iteration's rotations); identity if
+        not given.
     max_iterations : int
     tol : float
-        Convergence threshold on the step angle (radians).
+        Convergence threshold: a block stops when every Newton step angle
+        ``θ`` (radians) has ``θ² <= tol``; the remaining error is ``O(θ²)``.
 
     Returns
     -------
-    R : (n, 3, 3) float64, proper rotations
+    R : (n, 3, 3) float64
+        Proper rotations.
 
     References
     ----------
     Müller, Bender, Chentanez & Macklin 2016, "A robust method to extract the
-    rotational part of deformations", MIG (gradient step; here with the exact
-    Hessian).
+    rotational part of deformations", MIG (the gradient step; here with the
+    exact Hessian).
     """
-    A = np.ascontiguousarray(S.transpose(0, 2, 1))
-    R = _orthonormal_guess(A) if R0 is None else np.array(R0, dtype=np.float64, copy=True)
-    n = len(A)
-    active = np.arange(n)
-    scale = np.maximum(np.linalg.norm(A.reshape(n, 9), axis=1), 1e-300)
+    S = np.asarray(S, dtype=np.float64)
+    n = len(S)
+    out = np.empty((n, 3, 3))
+    todo = np.zeros(n, dtype=bool)
+    # blocks small enough for the ~100 temporaries of an iteration to stay in cache
+    for lo in range(0, n, _BLOCK):
+        hi = min(lo + _BLOCK, n)
+        out[lo:hi], todo[lo:hi] = _newton_block(S[lo:hi], None if R0 is None else R0[lo:hi], max_iterations, tol)
+    if todo.any():
+        out[todo] = fit_rotations(S[todo])
+    return out
+
+
+_BLOCK = 4096
+
+
+def _newton_block(S: np.ndarray, R0: np.ndarray | None, max_iterations: int, tol: float):
+    """Newton iterations of :func:`rotations_newton` on one block; returns (R, not_converged)."""
+    n = len(S)
+    St = np.ascontiguousarray(S.transpose(1, 2, 0))  # (3, 3, n)
+    A = [[St[b, k] for b in range(3)] for k in range(3)]  # A = S^T
+    if R0 is None:
+        one, zero = np.ones(n), np.zeros(n)
+        R = [[one if a == b else zero for b in range(3)] for a in range(3)]
+    else:
+        Rt = np.ascontiguousarray(np.asarray(R0, dtype=np.float64).transpose(1, 2, 0))
+        R = [[Rt[a, b] for b in range(3)] for a in range(3)]
+    scale = np.sqrt(np.einsum("abn,abn->n", St, St)) + 1e-300
+    eps1, eps2, eps3 = 1e-12 * scale, 1e-12 * scale**2, 1e-12 * scale**3
+    converged = np.zeros(n, dtype=bool)
     for _ in range(max_iterations):
-        Ra, Aa = R[active], A[active]
-        M = Ra.transpose(0, 2, 1) @ Aa
-        m = np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], axis=1)
-        tr = M[:, 0, 0] + M[:, 1, 1] + M[:, 2, 2]
-        H = -0.5 * (M + M.transpose(0, 2, 1))
-        H[:, 0, 0] += tr
-        H[:, 1, 1] += tr
-        H[:, 2, 2] += tr
-        # adjugate solve of H w = m; H is positive definite near the maximum
-        C0 = np.cross(H[:, 1], H[:, 2])
-        C1 = np.cross(H[:, 2], H[:, 0])
-        C2 = np.cross(H[:, 0], H[:, 1])
-        det = np.einsum("ni,ni->n", H[:, 0], C0)
-        minor2 = H[:, 0, 0] * H[:, 1, 1] - H[:, 0, 1] ** 2
-        s = scale[active]
-        pd = (H[:, 0, 0] > 1e-12 * s) & (minor2 > 1e-12 * s**2) & (det > 1e-12 * s**3)
-        w = np.where(
-            pd[:, None],
-            (C0 * m[:, :1] + C1 * m[:, 1:2] + C2 * m[:, 2:3]) / np.where(pd, det, 1.0)[:, None],
-            m / (np.abs(tr) + 1e-12 * s)[:, None],
-        )
-        theta = np.linalg.norm(w, axis=1)
-        w *= np.minimum(1.0, 1.0 / np.maximum(theta, 1e-300))[:, None]  # at most 1 rad per step
-        R[active] = Ra @ _expm_so3(w)
-        active = active[theta > tol]
-        if len(active) == 0:
+        Rt_ = [[R[b][a] for b in range(3)] for a in range(3)]
+        M = _mul(Rt_, A)
+        tr = M[0][0] + M[1][1] + M[2][2]
+        m0, m1, m2 = M[2][1] - M[1][2], M[0][2] - M[2][0], M[1][0] - M[0][1]
+        h00, h11, h22 = tr - M[0][0], tr - M[1][1], tr - M[2][2]
+        h01, h02, h12 = -0.5 * (M[0][1] + M[1][0]), -0.5 * (M[0][2] + M[2][0]), -0.5 * (M[1][2] + M[2][1])
+        c00, c11, c22 = h11 * h22 - h12 * h12, h00 * h22 - h02 * h02, h00 * h11 - h01 * h01
+        c01, c02, c12 = h02 * h12 - h01 * h22, h01 * h12 - h02 * h11, h01 * h02 - h00 * h12
+        det = h00 * c00 + h01 * c01 + h02 * c02
+        pd = (h00 > eps1) & (c22 > eps2) & (det > eps3)
+        pdf = pd.astype(np.float64)
+        inv_det = pdf / (det + (1.0 - pdf))  # Newton where the model is concave
+        inv_g = (1.0 - pdf) / (np.abs(tr) + eps1)  # gradient step elsewhere
+        w0 = (c00 * m0 + c01 * m1 + c02 * m2) * inv_det + m0 * inv_g
+        w1 = (c01 * m0 + c11 * m1 + c12 * m2) * inv_det + m1 * inv_g
+        w2 = (c02 * m0 + c12 * m1 + c22 * m2) * inv_det + m2 * inv_g
+        theta2 = w0 * w0 + w1 * w1 + w2 * w2
+        if theta2.max() > 1.0:  # cap steps at one radian
+            cap = 1.0 / np.sqrt(np.maximum(theta2, 1.0))
+            w0, w1, w2 = w0 * cap, w1 * cap, w2 * cap
+        R = _mul(R, _cayley(w0, w1, w2))
+        # a Newton step of angle θ leaves an error O(θ²): done once θ² <= tol
+        converged = pd & (theta2 <= tol)
+        if converged.all():
             break
-    if len(active):
-        R[active] = fit_rotations(S[active])
-    return R
+    out = np.empty((n, 3, 3))
+    for a in range(3):
+        for b in range(3):
+            out[:, a, b] = R[a][b]
+    return out, ~converged
 
 
 class _ARAPKernel:

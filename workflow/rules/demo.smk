@@ -10,9 +10,12 @@ for _name, _ds in DATASETS.items():
             scans=[_ds.input(f) for f in _ds.frames],
             target=_ds.target,
             meta=f"{_ds.demo_dir}/meta.json",
+            truth=[f"{_ds.demo_dir}/truth/{f}.ply" for f in _ds.frames],
+            target_truth=[f"{_ds.demo_dir}/target_truth/{f}.ply" for f in _ds.frames],
+            correspondence=f"{_ds.demo_dir}/correspondence.ply",
         params:
             out=_ds.demo_dir,
-            settings=shlex.quote(json.dumps(_ds.demo)),
+            settings=shlex.quote(json.dumps({**_ds.demo, "reference_frame": _ds.frames.index(_ds.reference)})),
         log:
             log(_name, "demo", "data"),
         benchmark:

@@ -1,0 +1,683 @@
+"""Robust deformable registration of a source frame onto a target mesh.
+
+Süßmuth, Zollhöfer & Greiner (2010), Sec. 3, in three phases:
+
+1. **Pre-alignment** (:func:`transplant.rigid.prealign`): a user-given 4x4
+   similarity, or an automatic one (PCA hypotheses + trimmed similarity ICP).
+2. **Coarse non-rigid registration** with an embedded deformation graph
+   (:class:`transplant.deformation_graph.DeformationGraph`): Gauss-Newton on
+   the 12 affine unknowns per node minimising
+
+   .. math::
+
+       E_{reg2} = w_{dist} \\sum_i f_P(\\mathrm{Trans}(v_i))^2
+                + w_{rot} \\sum_j \\mathrm{Rot}(n_j)
+                + w_{con} \\sum_{(i,j)} \\mathrm{Con}(e_{ij}),
+
+   with ``f_P`` the target's Hermite-RBF signed distance (target vertices and
+   vertex normals), ``w_rot = 1``, ``w_con = 10`` and ``w_dist`` doubling
+   each step from 1/128 to 32 (the schedule of Li et al. 2008), then further
+   steps at the top weight until converged. Correspondences are pruned with
+   the tests of Sec. 2: the pseudo-correspondence ``x - (f/|g|) g/|g|`` farther
+   than ``prune_distance`` target point spacings from the nearest target
+   point, or the angle between the deformed mesh's vertex normal and the
+   HRBF gradient above ``prune_angle``.
+3. **Final warp** (:class:`transplant.track.Tracker`, Sec. 2): ARAP +
+   point-to-plane against the same ``f_P`` registers the small-scale detail.
+   Its rest shape is the coarse result: the remaining motion from there is
+   small and local, and ARAP then preserves the coarse result's (already
+   target-like) proportions instead of pulling back towards the source's.
+
+**Units.** All phases run in normalised coordinates ``(x - c) / D`` with
+``c`` the target's bounding-box centre and ``D`` its bounding-box diagonal,
+so the weights (``w_dist``, ``w_con``; ``Rot`` is unitless) have the same
+meaning in any unit; results are mapped back to target coordinates.
+
+**Data term.** The residual per vertex is ``f / |grad f|`` with the unit
+normal ``grad f / |grad f|`` as its Jacobian direction (first-order distance
+to the zero set; equals ``f`` for an exact signed distance), which keeps the
+point-to-plane behaviour of Sec. 2 also where the HRBF is not a unit-slope
+distance. The angle test uses the gradient at the current position.
+
+**Solver.** The block sparsity of ``J^T J`` (12x12 blocks for node pairs that
+share a vertex or an edge) never changes: it is built once, CHOLMOD analyses
+it once (:class:`transplant.solve.SPDSolver`), and every Gauss-Newton step
+only refactorises the new values, written straight into the fixed CSC data
+array. A step that raises the energy (at the same weight and active set) is
+rejected and retried with 10x Levenberg damping.
+
+References
+----------
+.. [1] C. Süßmuth, M. Zollhöfer, G. Greiner, "Animation transplantation",
+   Computer Animation and Virtual Worlds 21 (2010), Secs. 2 and 3.
+.. [2] R. W. Sumner, J. Schmid, M. Pauly, "Embedded deformation for shape
+   manipulation", ACM SIGGRAPH 2007 (Rot, Con; Eqs. 5-6).
+.. [3] H. Li, R. W. Sumner, M. Pauly, "Global correspondence optimization
+   for non-rigid registration of depth scans", SGP 2008 (weight schedule).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from .deformation_graph import DeformationGraph
+from .mesh import bbox_diagonal, validate_mesh, vertex_normals
+from .rigid import PrealignResult, apply_transform, prealign
+from .solve import SPDSolver
+
+__all__ = ["RegistrationResult", "GraphRegistration", "CoarseResult", "register", "surface_distance"]
+
+log = logging.getLogger(__name__)
+
+
+class NormalisedSDF:
+    """A signed-distance object seen in normalised coordinates ``(x - c) / D``.
+
+    Wraps any object with the HRBF interface (``evaluate``, ``points``,
+    ``spacing``, ``nearest_point_distance``) defined in target coordinates.
+    """
+
+    def __init__(self, sdf, centre: np.ndarray, diag: float):
+        self.sdf = sdf
+        self.centre = np.asarray(centre, dtype=np.float64)
+        self.diag = float(diag)
+        self.points = (np.asarray(sdf.points, dtype=np.float64) - self.centre) / self.diag
+        self.spacing = float(sdf.spacing) / self.diag
+
+    def evaluate(self, X):
+        f, g = self.sdf.evaluate(np.asarray(X) * self.diag + self.centre)
+        return np.asarray(f) / self.diag, np.asarray(g)
+
+    def value(self, X):
+        return self.evaluate(X)[0]
+
+    def gradient(self, X):
+        return self.evaluate(X)[1]
+
+    def nearest_point_distance(self, X):
+        return np.asarray(self.sdf.nearest_point_distance(np.asarray(X) * self.diag + self.centre)) / self.diag
+
+
+@dataclass
+class CoarseResult:
+    """Outcome of the deformation-graph stage (:meth:`GraphRegistration.run`).
+
+    Attributes
+    ----------
+    X : (m, 3, 4) float64
+        Node affine maps ``[M_j | t_j]``.
+    V : (n, 3) float64
+        Deformed vertices ``Trans(v_i)``.
+    steps : list of dict
+        Per accepted Gauss-Newton step: ``w_dist``, ``E_dist``, ``E_rot``,
+        ``E_con``, ``E`` (weighted total at the step's weight), ``rms``
+        (RMS data residual of active vertices), ``pruned_distance``,
+        ``pruned_angle``, ``damping``.
+    converged : bool
+    """
+
+    X: np.ndarray
+    V: np.ndarray
+    steps: list
+    converged: bool
+
+
+class GraphRegistration:
+    """Gauss-Newton solver for ``E_reg2`` over one deformation graph.
+
+    Precomputes what does not change: the block sparsity pattern of the
+    normal equations and its CHOLMOD analysis, the constant ``Con`` Hessian,
+    the vertex-node blending vectors and the scatter matrices. Coordinates
+    are whatever the graph and ``sdf`` share (:func:`register` passes
+    normalised ones).
+
+    Parameters
+    ----------
+    graph : DeformationGraph
+    F : (f, 3) int64
+        Faces of the source mesh (for the deformed normals of the angle test).
+    w_rot, w_con : float
+        Weights of ``Rot`` and ``Con`` (paper: 1 and 10).
+    damping : float
+        Minimal Levenberg damping, relative to the mean diagonal of ``J^T J``.
+
+    References
+    ----------
+    Sumner et al. 2007, Sec. 4 (Gauss-Newton on the graph); Süßmuth et al.
+    2010, Sec. 3.
+    """
+
+    def __init__(self, graph: DeformationGraph, F: np.ndarray, *, w_rot: float = 1.0, w_con: float = 10.0, damping: float = 1e-8):
+        if not (w_rot >= 0 and w_con >= 0 and np.isfinite(w_rot) and np.isfinite(w_con)):
+            raise ValueError(f"w_rot and w_con must be finite and >= 0, got {w_rot}, {w_con}")
+        if not damping > 0:
+            raise ValueError(f"damping must be > 0, got {damping}")
+        self.graph = graph
+        self.F = np.ascontiguousarray(F, dtype=np.int64)
+        self.w_rot = float(w_rot)
+        self.w_con = float(w_con)
+        self.damping = float(damping)
+        g = graph
+        n, k, m = len(g.V), g.k, g.n_nodes
+        self.n, self.k, self.m = n, k, m
+        vn = g.vertex_nodes
+        # blending vectors wu[i, a] = w_ia [v_i - p_a, 1]  (n, k, 4)
+        U = np.concatenate([g.V[:, None, :] - g.nodes[vn], np.ones((n, k, 1))], axis=2)
+        self.wu = g.vertex_weights[:, :, None] * U
+        # block pattern: diagonal, graph edges (both ways), vertex node pairs
+        aa, bb = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
+        aa, bb = aa.ravel(), bb.ravel()
+        pi = vn[:, aa].ravel()
+        pj = vn[:, bb].ravel()
+        e = g.edges
+        keys = np.concatenate([np.arange(m) * (m + 1), pi * m + pj, e[:, 0] * m + e[:, 1], e[:, 1] * m + e[:, 0]])
+        ukeys = np.unique(keys)
+        self.nb = len(ukeys)
+        bi, bj = np.divmod(ukeys, m)
+        vbid = np.searchsorted(ukeys, pi * m + pj)  # (n k k,)
+        self.diag_bid = np.searchsorted(ukeys, np.arange(m) * (m + 1))
+        # block data -> CSC data permutation (fixed pattern, analysed once)
+        indptr = np.searchsorted(bi, np.arange(m + 1))
+        probe = np.arange(1, self.nb * 144 + 1, dtype=np.float64).reshape(self.nb, 12, 12)
+        C = sp.bsr_matrix((probe, bj, indptr), shape=(12 * m, 12 * m)).tocsc()
+        C.sort_indices()
+        if C.nnz != self.nb * 144:  # pragma: no cover - scipy conversion invariant
+            raise RuntimeError("block pattern conversion lost entries")
+        self._perm = C.data.astype(np.int64) - 1
+        self._indices = C.indices.copy()
+        self._indptr = C.indptr.copy()
+        # scatter: (vertex, a, b) rows -> blocks, in vertex chunks
+        self._chunks = []
+        step = max(1, 200_000 // (k * k))
+        for s0 in range(0, n, step):
+            s1 = min(n, s0 + step)
+            cols = np.arange((s1 - s0) * k * k)
+            S = sp.csr_matrix((np.ones(cols.size), (vbid[s0 * k * k : s1 * k * k], cols)), shape=(self.nb, cols.size))
+            self._chunks.append((s0, s1, S))
+        # scatter: (vertex, a) rows -> nodes (gradient)
+        self._node_scatter = sp.csr_matrix((np.ones(n * k), (vn.ravel(), np.arange(n * k))), shape=(m, n * k))
+        # Con: constant Hessian blocks and residual data, both edge directions
+        src = np.concatenate([e[:, 0], e[:, 1]])
+        dst = np.concatenate([e[:, 1], e[:, 0]])
+        self._con_src, self._con_dst = src, dst
+        dt = np.concatenate([g.nodes[dst] - g.nodes[src], np.ones((len(src), 1))], axis=1)  # [p_j - p_i, 1]
+        self._con_dt = dt
+        self._con_dp = g.nodes[src] - g.nodes[dst]
+        et = np.array([0.0, 0.0, 0.0, 1.0])
+        I3 = np.eye(3)
+        Hc = np.zeros((self.nb, 12, 12))
+        blk_ii = np.einsum("ac,eb,ed->eabcd", I3, dt, dt).reshape(-1, 12, 12)
+        blk_jj = np.kron(I3, np.outer(et, et))
+        blk_ij = -np.einsum("ac,eb,d->eabcd", I3, dt, et).reshape(-1, 12, 12)
+        bid_ii = self.diag_bid[src]
+        bid_jj = self.diag_bid[dst]
+        bid_ij = np.searchsorted(ukeys, src * m + dst)
+        bid_ji = np.searchsorted(ukeys, dst * m + src)
+        np.add.at(Hc, bid_ii, blk_ii)
+        np.add.at(Hc, bid_jj, np.broadcast_to(blk_jj, (len(src), 12, 12)))
+        np.add.at(Hc, bid_ij, blk_ij)
+        np.add.at(Hc, bid_ji, blk_ij.transpose(0, 2, 1))
+        self._H_con = Hc
+        self._solver: SPDSolver | None = None
+
+    # ----------------------------------------------------------------- terms
+    def _con(self, X: np.ndarray):
+        """Con residuals (2e, 3), gradient (m, 12) and energy."""
+        r = np.einsum("eab,eb->ea", X[self._con_src], self._con_dt) - X[self._con_dst][:, :, 3] + self._con_dp
+        gi = np.einsum("ea,eb->eab", r, self._con_dt).reshape(-1, 12)
+        gj = np.zeros((len(r), 3, 4))
+        gj[:, :, 3] = -r
+        grad = np.zeros((self.m, 12))
+        np.add.at(grad, self._con_src, gi)
+        np.add.at(grad, self._con_dst, gj.reshape(-1, 12))
+        return grad, float(np.sum(r * r))
+
+    def _rot(self, X: np.ndarray):
+        """Rot residuals' Gauss-Newton Hessian (m, 12, 12), gradient (m, 12), energy."""
+        M = X[:, :, :3]
+        c = [M[:, :, 0], M[:, :, 1], M[:, :, 2]]
+        m = self.m
+        r = np.stack(
+            [
+                np.einsum("ij,ij->i", c[0], c[1]),
+                np.einsum("ij,ij->i", c[1], c[2]),
+                np.einsum("ij,ij->i", c[2], c[0]),
+                np.einsum("ij,ij->i", c[0], c[0]) - 1.0,
+                np.einsum("ij,ij->i", c[1], c[1]) - 1.0,
+                np.einsum("ij,ij->i", c[2], c[2]) - 1.0,
+            ],
+            axis=1,
+        )
+        J = np.zeros((m, 6, 3, 4))  # d r / d X[alpha, beta]
+        J[:, 0, :, 0], J[:, 0, :, 1] = c[1], c[0]
+        J[:, 1, :, 1], J[:, 1, :, 2] = c[2], c[1]
+        J[:, 2, :, 2], J[:, 2, :, 0] = c[0], c[2]
+        J[:, 3, :, 0] = 2.0 * c[0]
+        J[:, 4, :, 1] = 2.0 * c[1]
+        J[:, 5, :, 2] = 2.0 * c[2]
+        J = J.reshape(m, 6, 12)
+        H = np.einsum("mri,mrj->mij", J, J)
+        grad = np.einsum("mri,mr->mi", J, r)
+        return H, grad, float(np.sum(r * r))
+
+    def data_terms(self, sdf, X: np.ndarray, *, prune_distance: float, prune_angle: float):
+        """Deformed vertices, data residuals, unit normals and pruning masks.
+
+        Returns
+        -------
+        Y : (n, 3) deformed vertices
+        r : (n,) ``f / |grad f|`` (0 where pruned)
+        N : (n, 3) unit gradient directions (0 where pruned)
+        far, bad_angle : (n,) bool
+        """
+        Y = self.graph.deform(X)
+        f, gr = sdf.evaluate(Y)
+        f = np.asarray(f, dtype=np.float64)
+        gr = np.asarray(gr, dtype=np.float64)
+        gn = np.linalg.norm(gr, axis=1)
+        flat = ~(gn > 1e-12)
+        gn = np.where(flat, 1.0, gn)
+        r = f / gn
+        N = gr / gn[:, None]
+        pc = Y - r[:, None] * N
+        far = (sdf.nearest_point_distance(pc) > prune_distance * sdf.spacing) | flat
+        Nm = vertex_normals(Y, self.F)
+        bad_angle = (np.einsum("ij,ij->i", Nm, N) < np.cos(np.radians(prune_angle))) & ~far
+        active = ~(far | bad_angle)
+        r = np.where(active, r, 0.0)
+        N = N * active[:, None]
+        return Y, r, N, far, bad_angle
+
+    def _data_hessian(self, N: np.ndarray) -> np.ndarray:
+        """``J_d^T J_d`` block values (nb, 144) for unit normals ``N`` (zero rows pruned)."""
+        k = self.k
+        G = N[:, :, None] * N[:, None, :]  # (n, 3, 3)
+        out = np.zeros((self.nb, 144))
+        for s0, s1, S in self._chunks:
+            wu = self.wu[s0:s1]
+            Uab = wu[:, :, None, :, None] * wu[:, None, :, None, :]  # (c, k, k, 4, 4)
+            vals = G[s0:s1, None, None, :, None, :, None] * Uab[:, :, :, None, :, None, :]  # (c,k,k,3,4,3,4)
+            out += S @ vals.reshape(-1, 144)
+        return out
+
+    def _data_gradient(self, r: np.ndarray, N: np.ndarray) -> np.ndarray:
+        rn = r[:, None] * N  # (n, 3)
+        vals = rn[:, None, :, None] * self.wu[:, :, None, :]  # (n, k, 3, 4)
+        return self._node_scatter @ vals.reshape(-1, 12)
+
+    def _matrix(self, blocks: np.ndarray) -> sp.csc_matrix:
+        data = blocks.reshape(-1)[self._perm]
+        n = 12 * self.m
+        return sp.csc_matrix((data, self._indices, self._indptr), shape=(n, n))
+
+    # ------------------------------------------------------------------- run
+    def run(
+        self,
+        sdf,
+        X0: np.ndarray | None = None,
+        *,
+        w_dist_start: float = 1.0 / 128.0,
+        w_dist_max: float = 32.0,
+        w_dist_factor: float = 2.0,
+        max_steps: int = 30,
+        tolerance: float = 1e-4,
+        prune_distance: float = 3.0,
+        prune_angle: float = 45.0,
+        max_retries: int = 6,
+    ) -> CoarseResult:
+        """Minimise ``E_reg2`` by Gauss-Newton with the ``w_dist`` schedule.
+
+        Parameters
+        ----------
+        sdf : object
+            HRBF-like target distance in the graph's coordinates
+            (``evaluate``, ``spacing``, ``nearest_point_distance``).
+        X0 : (m, 3, 4) float64, optional
+            Initial node maps (default identity).
+        w_dist_start, w_dist_max, w_dist_factor : float
+            ``w_dist`` starts at ``w_dist_start`` and is multiplied by
+            ``w_dist_factor`` after every accepted step up to ``w_dist_max``.
+        max_steps : int
+            Total accepted Gauss-Newton steps (schedule plus steps at the top
+            weight).
+        tolerance : float
+            At the top weight: stop when the energy decreases by less than
+            this fraction in a step, or no vertex moves more than ``tolerance``
+            (in graph coordinates; normalised: a fraction of the target
+            diagonal).
+        prune_distance : float
+            Prune when the pseudo-correspondence is farther than this many
+            target point spacings from the target points (paper: 3).
+        prune_angle : float
+            Prune when the deformed normal and the gradient differ by more
+            than this (degrees; paper: 45).
+        max_retries : int
+            Rejected steps (damping x10 each) before the solver stops.
+
+        Returns
+        -------
+        CoarseResult
+
+        Raises
+        ------
+        RuntimeError
+            When every correspondence is pruned (no overlap with the target,
+            or inward-facing normals).
+        """
+        if not (w_dist_start > 0 and w_dist_max >= w_dist_start and w_dist_factor >= 1.0):
+            raise ValueError(
+                f"need 0 < w_dist_start <= w_dist_max and w_dist_factor >= 1, got "
+                f"{w_dist_start}, {w_dist_max}, {w_dist_factor}"
+            )
+        if max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+        X = self.graph.identity() if X0 is None else np.array(X0, dtype=np.float64)
+        if X.shape != (self.m, 3, 4):
+            raise ValueError(f"X0 must have shape ({self.m}, 3, 4), got {X.shape}")
+        kw = dict(prune_distance=prune_distance, prune_angle=prune_angle)
+        Y, r, N, far, bad = self.data_terms(sdf, X, **kw)
+        w = float(w_dist_start)
+        lam = self.damping
+        steps: list[dict] = []
+        converged = False
+        eye = np.broadcast_to(np.eye(12), (self.m, 12, 12))
+        while len(steps) < max_steps:
+            active = ~(far | bad)
+            if not active.any():
+                raise RuntimeError(
+                    "deformable registration failed: every correspondence is pruned (no source vertex "
+                    "projects onto the target within the distance / normal-angle tests); check the "
+                    "pre-alignment and that both meshes' normals face outwards"
+                )
+            Hr, gr_, Er = self._rot(X)
+            gc, Ec = self._con(X)
+            Ed = float(r @ r)
+            E = w * Ed + self.w_rot * Er + self.w_con * Ec
+            Hd = self._data_hessian(N)
+            H = w * Hd + self.w_con * self._H_con.reshape(self.nb, 144)
+            H[self.diag_bid] += self.w_rot * Hr.reshape(self.m, 144)
+            grad = w * self._data_gradient(r, N) + self.w_rot * gr_ + self.w_con * gc
+            scale = float(np.mean(np.einsum("bii->b", H[self.diag_bid].reshape(-1, 12, 12)))) / 12.0
+            accepted = False
+            for _ in range(max_retries + 1):
+                Hl = H.copy()
+                Hl[self.diag_bid] += (lam * scale) * eye.reshape(self.m, 144)
+                A = self._matrix(Hl)
+                if self._solver is None:
+                    self._solver = SPDSolver(A)
+                else:
+                    self._solver.refactor(A)
+                delta = -self._solver.solve(grad.reshape(-1)).reshape(self.m, 3, 4)
+                Xn = X + delta
+                Yn, rn, Nn, farn, badn = self.data_terms(sdf, Xn, **kw)
+                # energy at the new state with the old active set
+                rn_old = np.where(active, self._raw_residual(sdf, Yn, Nn, rn, active), 0.0)
+                En = w * float(rn_old @ rn_old) + self.w_rot * self._rot(Xn)[2] + self.w_con * self._con(Xn)[1]
+                if En <= E * (1.0 + 1e-10):
+                    accepted = True
+                    lam = max(lam / 10.0, self.damping)
+                    break
+                lam *= 10.0
+            if not accepted:
+                log.info("coarse registration: no decrease after %d damped retries; stopping", max_retries)
+                converged = True
+                break
+            move = float(np.max(np.linalg.norm(Yn - Y, axis=1)))
+            X, Y, r, N, far, bad = Xn, Yn, rn, Nn, farn, badn
+            act = ~(far | bad)
+            steps.append(
+                dict(
+                    w_dist=w,
+                    E=En,
+                    E_dist=float(r @ r),
+                    E_rot=self._rot(X)[2],
+                    E_con=self._con(X)[1],
+                    rms=float(np.sqrt(np.mean(r[act] ** 2))) if act.any() else float("nan"),
+                    pruned_distance=float(far.mean()),
+                    pruned_angle=float(bad.mean()),
+                    move=move,
+                    damping=lam,
+                )
+            )
+            log.debug("coarse step %d: %s", len(steps), steps[-1])
+            if w >= w_dist_max:
+                if (E - En) <= tolerance * E or move <= tolerance:
+                    converged = True
+                    break
+            w = min(w * w_dist_factor, w_dist_max)
+        return CoarseResult(X, Y, steps, converged)
+
+    @staticmethod
+    def _raw_residual(sdf, Y, N, r, active):
+        """Residuals at ``Y`` for the old active set (re-evaluated where newly pruned)."""
+        missing = active & (N[:, 0] == 0) & (N[:, 1] == 0) & (N[:, 2] == 0)
+        if not missing.any():
+            return r
+        f, g = sdf.evaluate(Y[missing])
+        gn = np.maximum(np.linalg.norm(np.asarray(g), axis=1), 1e-12)
+        out = r.copy()
+        out[missing] = np.asarray(f) / gn
+        return out
+
+
+@dataclass
+class RegistrationResult:
+    """Outcome of :func:`register`.
+
+    Attributes
+    ----------
+    V : (n, 3) float64
+        The source frame deformed onto the target (target coordinates);
+        vertex order and connectivity of the source.
+    prealign : PrealignResult
+        The rigid pre-alignment (source -> target coordinates).
+    coarse : (n, 3) float64
+        Result of the deformation-graph stage (target coordinates).
+    graph : DeformationGraph
+        The graph (built on the pre-aligned source in normalised coordinates).
+    metrics : dict
+        ``residual_mean``, ``residual_p95``: distance of ``V`` to the target
+        surface as a fraction of the target's bounding-box diagonal (also
+        ``coarse_residual_mean`` / ``coarse_residual_p95``);
+        ``pruned_fraction`` (last coarse step; ``warp_pruned_fraction`` for
+        the final warp); ``steps`` (per-step dicts of the coarse stage,
+        energies included); ``warp_energies``; ``n_nodes``; ``seconds``
+        (dict per phase: ``prealign``, ``hrbf_fit``, ``graph``, ``coarse``,
+        ``final_warp``, ``total``).
+    """
+
+    V: np.ndarray
+    prealign: PrealignResult
+    coarse: np.ndarray
+    graph: DeformationGraph
+    metrics: dict = field(default_factory=dict)
+
+
+def surface_distance(X: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Unsigned distance of points ``X`` (m, 3) to the mesh ``(V, F)``, (m,)."""
+    import igl
+
+    d2, _, _ = igl.point_mesh_squared_distance(
+        np.ascontiguousarray(X, dtype=np.float64), np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64)
+    )
+    return np.sqrt(np.maximum(d2, 0.0))
+
+
+def register(
+    V_src,
+    F_src,
+    V_tgt,
+    F_tgt,
+    *,
+    target_sdf=None,
+    transform=None,
+    n_nodes: int | None = None,
+    node_spacing: float | None = None,
+    k: int = 4,
+    w_rot: float = 1.0,
+    w_con: float = 10.0,
+    w_dist_start: float = 1.0 / 128.0,
+    w_dist_max: float = 32.0,
+    max_steps: int = 30,
+    tolerance: float = 1e-4,
+    prune_distance: float = 3.0,
+    prune_angle: float = 45.0,
+    final_warp: bool = True,
+    warp_alpha: float = 1.0,
+    warp_iterations: int = 10,
+    prealign_options: dict | None = None,
+    hrbf_options: dict | None = None,
+) -> RegistrationResult:
+    """Register a source frame onto a target mesh (paper Sec. 3).
+
+    Parameters
+    ----------
+    V_src : (n, 3) array_like
+        Source frame vertices (e.g. the animation's reference frame).
+    F_src : (f, 3) int array_like
+        Source faces, outward oriented.
+    V_tgt : (nt, 3) array_like
+        Target vertices, in the target's own unit and placement.
+    F_tgt : (ft, 3) int array_like
+        Target faces, outward oriented.
+    target_sdf : HRBF, optional
+        A prefitted target distance in target coordinates (e.g.
+        ``HRBF.fit(V_tgt, vertex_normals(V_tgt, F_tgt))``); fitted here to
+        the target vertices and vertex normals when omitted.
+    transform : (4, 4) array_like, optional
+        Known source -> target similarity; found automatically when omitted
+        (:func:`transplant.rigid.prealign`).
+    n_nodes : int, optional
+        Deformation-graph nodes; default ``clip(n / 12, 50, 600)``.
+    node_spacing : float, optional
+        Node spacing in units of the target's bounding-box diagonal, instead
+        of ``n_nodes``.
+    k : int
+        Nodes blended per vertex.
+    w_rot, w_con : float
+        Weights of the rigidity and consistency terms (paper: 1, 10).
+    w_dist_start, w_dist_max : float
+        The fitting-weight schedule (paper: 1/128 doubling up to 32).
+    max_steps : int
+        Gauss-Newton steps in total.
+    tolerance : float
+        Convergence test at the top weight (see :meth:`GraphRegistration.run`).
+    prune_distance, prune_angle : float
+        Correspondence pruning (paper Sec. 2: 3 spacings, 45 degrees).
+    final_warp : bool
+        Run the Sec. 2 tracker from the coarse result (small-scale detail).
+    warp_alpha, warp_iterations : float, int
+        Tracker stiffness ``alpha`` and iteration cap.
+    prealign_options : dict, optional
+        Extra keyword arguments of :func:`transplant.rigid.prealign`.
+    hrbf_options : dict, optional
+        Extra keyword arguments of ``HRBF.fit`` when the target is fitted here.
+
+    Returns
+    -------
+    RegistrationResult
+
+    Raises
+    ------
+    ValueError
+        On malformed meshes or parameters.
+    RuntimeError
+        When the pre-alignment finds no acceptable alignment or every
+        correspondence is pruned.
+    """
+    t_all = time.perf_counter()
+    Vs = np.ascontiguousarray(V_src, dtype=np.float64)
+    Fs = np.ascontiguousarray(F_src, dtype=np.int64)
+    Vt = np.ascontiguousarray(V_tgt, dtype=np.float64)
+    Ft = np.ascontiguousarray(F_tgt, dtype=np.int64)
+    validate_mesh(Vs, Fs, "source")
+    validate_mesh(Vt, Ft, "target")
+    if node_spacing is not None and not node_spacing > 0:
+        raise ValueError(f"node_spacing must be positive (a fraction of the target diagonal), got {node_spacing}")
+    seconds: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    pre = prealign(Vs, Vt, F_src=Fs, F_tgt=Ft, transform=transform, **(prealign_options or {}))
+    seconds["prealign"] = time.perf_counter() - t0
+
+    lo, hi = Vt.min(axis=0), Vt.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    D = bbox_diagonal(Vt)
+    Ys = (apply_transform(pre.transform, Vs) - centre) / D
+    Yt = (Vt - centre) / D
+
+    t0 = time.perf_counter()
+    if target_sdf is None:
+        from .hrbf import HRBF
+
+        sdf = HRBF.fit(Yt, vertex_normals(Yt, Ft), **(hrbf_options or {}))
+    else:
+        for attr in ("evaluate", "spacing", "points", "nearest_point_distance"):
+            if not hasattr(target_sdf, attr):
+                raise ValueError(f"target_sdf lacks .{attr}; pass an HRBF (transplant.hrbf.HRBF) fitted to the target")
+        sdf = NormalisedSDF(target_sdf, centre, D)
+    seconds["hrbf_fit"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    n = len(Vs)
+    if n_nodes is None and node_spacing is None:
+        n_nodes = int(np.clip(n // 12, 50, 600))
+        n_nodes = min(n_nodes, n)
+    graph = DeformationGraph.from_mesh(Ys, Fs, n_nodes=n_nodes, spacing=node_spacing, k=k)
+    solver = GraphRegistration(graph, Fs, w_rot=w_rot, w_con=w_con)
+    seconds["graph"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    coarse = solver.run(
+        sdf,
+        w_dist_start=w_dist_start,
+        w_dist_max=w_dist_max,
+        max_steps=max_steps,
+        tolerance=tolerance,
+        prune_distance=prune_distance,
+        prune_angle=prune_angle,
+    )
+    seconds["coarse"] = time.perf_counter() - t0
+    Y = coarse.V
+    metrics: dict = {"n_nodes": graph.n_nodes, "steps": coarse.steps, "converged": coarse.converged}
+    last = coarse.steps[-1] if coarse.steps else {"pruned_distance": float("nan"), "pruned_angle": float("nan")}
+    metrics["pruned_fraction"] = last["pruned_distance"] + last["pruned_angle"]
+
+    t0 = time.perf_counter()
+    if final_warp:
+        from .track import Tracker
+
+        tracker = Tracker(Y, Fs, alpha=warp_alpha, max_iterations=warp_iterations, prune_distance=prune_distance, prune_angle=prune_angle)
+        tr = tracker.step(sdf, Y)
+        Yw = np.asarray(tr.V, dtype=np.float64)
+        metrics["warp_iterations"] = int(tr.iterations)
+        metrics["warp_energies"] = list(np.atleast_1d(tr.energies).tolist()) if tr.energies is not None else []
+        metrics["warp_pruned_fraction"] = float(np.mean(tr.pruned_distance) + np.mean(tr.pruned_angle)) if np.ndim(tr.pruned_distance) else float(tr.pruned_distance + tr.pruned_angle)
+    else:
+        Yw = Y
+    seconds["final_warp"] = time.perf_counter() - t0
+
+    V_out = Yw * D + centre
+    V_coarse = Y * D + centre
+    d = surface_distance(V_out, Vt, Ft) / D
+    dc = surface_distance(V_coarse, Vt, Ft) / D
+    metrics["residual_mean"] = float(d.mean())
+    metrics["residual_p95"] = float(np.percentile(d, 95))
+    metrics["coarse_residual_mean"] = float(dc.mean())
+    metrics["coarse_residual_p95"] = float(np.percentile(dc, 95))
+    seconds["total"] = time.perf_counter() - t_all
+    metrics["seconds"] = seconds
+    log.info(
+        "register: %d nodes, %d coarse steps, residual mean %.3g / p95 %.3g of the target diagonal, %.2f s",
+        graph.n_nodes,
+        len(coarse.steps),
+        metrics["residual_mean"],
+        metrics["residual_p95"],
+        seconds["total"],
+    )
+    return RegistrationResult(V_out, pre, V_coarse, graph, metrics)
