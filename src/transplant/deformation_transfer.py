@@ -68,6 +68,21 @@ from .solve import SPDSolver
 __all__ = ["DeformationTransfer", "retarget", "naive_transfer", "triangle_frames"]
 
 
+def _normal_offsets(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Fourth-vertex offsets ``n / sqrt(|n|)``, ``n = (v2 - v1) x (v3 - v1)``, (m, 3)."""
+    x, y, z = np.ascontiguousarray(V.T)  # component layout: gathers and products on (m,) arrays
+    i, j, k = F.T
+    ax, ay, az = x[j] - x[i], y[j] - y[i], z[j] - z[i]
+    bx, by, bz = x[k] - x[i], y[k] - y[i], z[k] - z[i]
+    n = np.empty((len(F), 3))
+    n[:, 0] = ay * bz - az * by
+    n[:, 1] = az * bx - ax * bz
+    n[:, 2] = ax * by - ay * bx
+    length = np.sqrt(n[:, 0] ** 2 + n[:, 1] ** 2 + n[:, 2] ** 2)
+    n /= np.sqrt(np.maximum(length, 1e-300))[:, None]
+    return n
+
+
 def triangle_frames(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Per-triangle frames ``[v2 - v1, v3 - v1, n / sqrt(|n|)]`` as matrix columns.
 
@@ -83,12 +98,7 @@ def triangle_frames(V: np.ndarray, F: np.ndarray) -> np.ndarray:
         (the fourth vertex offset of Sumner & Popović 2004, Eq. 1).
     """
     p0 = V[F[:, 0]]
-    e1 = V[F[:, 1]] - p0
-    e2 = V[F[:, 2]] - p0
-    n = np.cross(e1, e2)
-    length = np.sqrt(np.einsum("ij,ij->i", n, n))
-    e3 = n / np.sqrt(np.maximum(length, 1e-300))[:, None]
-    return np.stack([e1, e2, e3], axis=2)
+    return np.stack([V[F[:, 1]] - p0, V[F[:, 2]] - p0, _normal_offsets(V, F)], axis=2)
 
 
 def _vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -112,6 +122,15 @@ def _rigid_fits(A: np.ndarray, B: np.ndarray, w: np.ndarray, labels: np.ndarray,
     R : (k, 3, 3) float64, proper rotations
     t : (k, 3) float64
     """
+    if k == 1:
+        ws = w / w.sum()
+        ca, cb = ws @ A, ws @ B
+        H = ((B - cb) * ws[:, None]).T @ (A - ca)
+        U, _, Vt = np.linalg.svd(H)
+        if np.linalg.det(U @ Vt) < 0:
+            U[:, 2] *= -1.0
+        R = U @ Vt
+        return R[None], (cb - R @ ca)[None]
     wsum = np.bincount(labels, weights=w, minlength=k)
     ca = np.stack([np.bincount(labels, weights=w * A[:, d], minlength=k) for d in range(3)], axis=1) / wsum[:, None]
     cb = np.stack([np.bincount(labels, weights=w * B[:, d], minlength=k) for d in range(3)], axis=1) / wsum[:, None]
@@ -189,7 +208,7 @@ class DeformationTransfer:
         for name, V in (("V_src_ref", V_src_ref), ("V_tgt_ref", V_tgt_ref)):
             if not np.isfinite(V).all():
                 raise ValueError(f"{name} has NaN or infinite coordinates")
-        F = F.astype(np.int64)
+        F = np.ascontiguousarray(F, dtype=np.int64)
         m = len(F)
         self.n, self.m, self.F = n, m, F
         self.V_src_ref = V_src_ref.copy()
@@ -207,6 +226,7 @@ class DeformationTransfer:
                     "(pymeshlab meshing_remove_null_faces) or regularise the registration"
                 )
         self._src_inv = np.linalg.inv(src_frames)  # V_j^{-1}, (m, 3, 3)
+        self._src_frames = src_frames
 
         # G_j = W_j^{-T} D, D = [[-1,1,0,0],[-1,0,1,0],[-1,0,0,1]]  ->  (m, 3, 4)
         WinvT = np.linalg.inv(tgt_frames).transpose(0, 2, 1)
@@ -243,7 +263,25 @@ class DeformationTransfer:
         Kfp = Ks[self._free][:, pins]
         self._pin_rhs = Kfp @ self._pin_values  # constant part moved to the right-hand side
         self._rhs_op_free = self._rhs_op[self._free]
-        self._solver = SPDSolver(Ks[self._free][:, self._free])
+        self._solver = SPDSolver(Ks[self._free][:, self._free], mode="simplicial", ordering="metis")
+
+        # The right-hand side is linear in the source frame's edges and fourth-vertex
+        # offsets: c_j = sqrt(a_j) S_j^T = P_j [e1; e2; e3] with P_j = sqrt(a_j) V_j^{-T}.
+        # Folding P and the edge operator into the sparse operator gives
+        # b = K1 @ V_frame + K3 @ E3 with E3 = n / sqrt(|n|) the only non-linear input.
+        P = sw[:, None, None] * self._src_inv.transpose(0, 2, 1)
+        Pblk = sp.coo_matrix(
+            (P.ravel(), (rows[:, :, :3].ravel(), (3 * np.arange(m)[:, None, None] + np.arange(3)[None, None, :]).repeat(3, 1).ravel())),
+            shape=(3 * m, 3 * m),
+        ).tocsr()
+        er = np.repeat(3 * np.arange(m)[:, None] + np.arange(2)[None, :], 2, axis=1).ravel()  # rows 3j, 3j, 3j+1, 3j+1
+        ec = np.stack([F[:, 0], F[:, 1], F[:, 0], F[:, 2]], axis=1).ravel()
+        ev = np.tile([-1.0, 1.0, -1.0, 1.0], m)
+        Dfull = sp.coo_matrix((ev, (er, ec)), shape=(3 * m, n)).tocsr()
+        J3 = sp.coo_matrix((np.ones(m), (3 * np.arange(m) + 2, np.arange(m))), shape=(3 * m, m)).tocsr()
+        MP = (self._rhs_op_free @ Pblk).tocsr()
+        self._K1 = (MP @ Dfull).tocsr()
+        self._K3 = (MP @ J3).tocsr()
 
         self._w_src = _vertex_areas(V_src_ref, F)
         self._w_tgt = _vertex_areas(V_tgt_ref, F)
@@ -268,9 +306,8 @@ class DeformationTransfer:
 
         Each connected component's first vertex keeps its ``M_R`` position.
         """
-        S = self.gradients(V_src_frame)
-        c = (self._sw[:, None, None] * S.transpose(0, 2, 1)).reshape(3 * self.m, 3)
-        b = self._rhs_op_free @ c - self._pin_rhs
+        V = self._check_frame(V_src_frame, "V_src_frame")
+        b = self._K1 @ V + self._K3 @ _normal_offsets(V, self.F) - self._pin_rhs
         X = np.empty((self.n, 3))
         X[self._free] = self._solver.solve(b)
         X[self._pins] = self._pin_values
@@ -307,6 +344,8 @@ class DeformationTransfer:
         Rs, ts = _rigid_fits(self.V_src_ref, V, self._w_src, self._labels, self.n_components)
         Rx, tx = _rigid_fits(self.V_tgt_ref, X, self._w_tgt, self._labels, self.n_components)
         Q = Rs @ Rx.transpose(0, 2, 1)  # y = Q (x - t_x) + t_s
+        if self.n_components == 1:
+            return (X - tx[0]) @ Q[0].T + ts[0]
         lab = self._labels
         return np.einsum("nab,nb->na", Q[lab], X - tx[lab]) + ts[lab]
 

@@ -73,7 +73,8 @@ except ImportError:  # pragma: no cover - scikit-sparse is a hard dependency
 __all__ = ["HRBF", "Evaluation", "fit_hrbf", "wendland_c4"]
 
 _FORMAT_VERSION = 1
-_CHUNK = 16384  # query points per vectorised block (bounds temporary memory)
+_CHUNK = 8192  # query points per vectorised block (keeps temporaries in cache)
+_DENSE = 16  # levels with at most this many centres skip the KD-tree
 
 
 class Evaluation(NamedTuple):
@@ -125,7 +126,6 @@ class _Level:
     support: float  # s_l
     kmax: int  # neighbour cap for the dense k-NN query
     _tree: cKDTree | None = field(default=None, repr=False)
-    _padded: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def tree(self) -> cKDTree:
@@ -133,50 +133,62 @@ class _Level:
             self._tree = cKDTree(self.centres)
         return self._tree
 
-    @property
-    def padded(self) -> np.ndarray:
-        # centres and coefficients with a zero dummy row for missing neighbours
-        if self._padded is None:
-            m = self.centres.shape[0]
-            pad = np.zeros((m + 1, 7))
-            pad[:m, :3] = self.centres
-            pad[:m, 3:] = self.coef
-            pad[m, :3] = np.inf
-            self._padded = pad
-        return self._padded
+    def neighbours(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """All (query, centre) pairs closer than the support, as flat arrays.
+
+        Returns ``(row, col, t)`` with ``t = |X[row] - c[col]| / s < 1``. Uses a
+        k-NN query capped at ``kmax`` neighbours; rows that hit the cap are
+        re-queried with a doubled cap, so no neighbour is ever lost.
+        """
+        s = self.support
+        m = self.centres.shape[0]
+        q = X.shape[0]
+        if m <= _DENSE:  # tiny level: every centre is a candidate
+            row = np.repeat(np.arange(q), m)
+            col = np.tile(np.arange(m), q)
+            diff = X[row] - self.centres[col]
+            t = np.sqrt(np.einsum("ij,ij->i", diff, diff)) / s
+            keep = t < 1.0
+            return row[keep], col[keep], t[keep]
+        rows = np.arange(q)
+        k = min(self.kmax, m)
+        out = []
+        while rows.size:
+            d, idx = self.tree.query(X[rows], k=k, distance_upper_bound=s, workers=-1)
+            d = d.reshape(rows.size, k)
+            idx = idx.reshape(rows.size, k)
+            if k < m:
+                sat = np.isfinite(d[:, -1])
+                ok = ~sat
+                r, c = np.nonzero(idx[ok] < m)
+                out.append((rows[ok][r], idx[ok][r, c], d[ok][r, c]))
+                rows = rows[sat]
+                k = min(2 * k, m)
+            else:
+                r, c = np.nonzero(idx < m)
+                out.append((rows[r], idx[r, c], d[r, c]))
+                rows = rows[:0]
+        row = np.concatenate([o[0] for o in out])
+        col = np.concatenate([o[1] for o in out])
+        t = np.concatenate([o[2] for o in out]) / s
+        return row, col, t
 
     def evaluate(self, X: np.ndarray, out_f: np.ndarray, out_g: np.ndarray) -> None:
         """Add this level's value and gradient at ``X`` into ``out_f``/``out_g``."""
         s = self.support
-        m = self.centres.shape[0]
-        k = min(self.kmax, m)
-        d, idx = self.tree.query(X, k=k, distance_upper_bound=s, workers=-1)
-        if k == 1:
-            d, idx = d[:, None], idx[:, None]
-        if k < m:  # a saturated row may have lost neighbours: redo it wider
-            sat = np.flatnonzero(np.isfinite(d[:, -1]))
-            if sat.size:
-                wide = _Level(self.centres, self.coef, s, 2 * k, self._tree, self._padded)
-                fs = np.zeros(sat.size)
-                gs = np.zeros((sat.size, 3))
-                wide.evaluate(X[sat], fs, gs)
-                self._tree, self._padded = wide._tree, wide._padded
-                # rows in ``sat`` are computed by the wide pass; mask them here
-                d[sat] = np.inf
-                idx[sat] = m
-                out_f[sat] += fs
-                out_g[sat] += gs
-        P = self.padded[idx]  # (q, k, 7)
-        x = (X[:, None, :] - P[:, :, :3]) / s
-        x[~np.isfinite(d)] = 0.0
-        t = np.minimum(d / s, 1.0)
+        q = X.shape[0]
+        row, col, t = self.neighbours(X)
+        x = (X[row] - self.centres[col]) * (1.0 / s)
+        cf = self.coef[col]
+        a = cf[:, 0]
+        b = cf[:, 1:]
         psi, A, B = wendland_c4(t)
-        a = P[:, :, 3]
-        b = P[:, :, 4:]
-        xb = np.einsum("qki,qki->qk", x, b)
-        out_f += np.einsum("qk,qk->q", a, psi) + np.einsum("qk,qk->q", A, xb)
+        xb = np.einsum("ij,ij->i", x, b)
+        out_f += np.bincount(row, a * psi + A * xb, minlength=q)
         w = a * A + B * xb
-        out_g += (np.einsum("qk,qki->qi", w, x) + np.einsum("qk,qki->qi", A, b)) / s
+        gv = (w[:, None] * x + A[:, None] * b) * (1.0 / s)
+        for c in range(3):
+            out_g[:, c] += np.bincount(row, gv[:, c], minlength=q)
 
 
 def _normalise(normals: np.ndarray) -> np.ndarray:
@@ -280,6 +292,7 @@ class HRBF:
         finest_spacing: float | None = None,
         support: float = 3.0,
         regularization: float = 1e-6,
+        ratio: float = 2.0,
     ) -> "HRBF":
         """Fit the hierarchy to points with normals.
 
@@ -328,6 +341,8 @@ class HRBF:
             raise ValueError("HRBF.fit needs at least 2 points")
         if not support > 1.0:
             raise ValueError(f"support must be > 1 (in level spacings), got {support}")
+        if not ratio > 1.0:
+            raise ValueError(f"ratio must be > 1, got {ratio}")
         if not regularization >= 0.0:
             raise ValueError(f"regularization must be >= 0, got {regularization}")
         spacing = mean_spacing(P)
@@ -341,7 +356,7 @@ class HRBF:
             hmin = spacing if finest_spacing is None else float(finest_spacing)
             if not hmin > 0:
                 raise ValueError(f"finest_spacing must be positive, got {hmin}")
-            levels = 1 + max(0, int(np.ceil(np.log2(h0 / hmin))))
+            levels = 1 + max(0, int(np.ceil(np.log(h0 / hmin) / np.log(ratio) - 1e-9)))
         if levels < 1:
             raise ValueError(f"levels must be >= 1, got {levels}")
 
@@ -349,7 +364,7 @@ class HRBF:
         rg = N.copy()  # residual of the gradient constraint
         out: list[_Level] = []
         for lev in range(levels):
-            h = h0 / 2.0**lev
+            h = h0 / ratio**lev
             s = support * h
             idx = voxel_subsample(P, h)
             C = P[idx]

@@ -422,9 +422,11 @@ class GraphRegistration:
                     accepted = True
                     lam = max(lam / 10.0, self.damping)
                     break
+                if w >= w_dist_max and En - E <= tolerance * E:
+                    break  # at the top weight and within tolerance: converged
                 lam *= 10.0
             if not accepted:
-                log.info("coarse registration: no decrease after %d damped retries; stopping", max_retries)
+                log.info("coarse registration: no further decrease (damping %.3g); stopping", lam)
                 converged = True
                 break
             move = float(np.max(np.linalg.norm(Yn - Y, axis=1)))
@@ -523,8 +525,8 @@ def register(
     w_con: float = 10.0,
     w_dist_start: float = 1.0 / 128.0,
     w_dist_max: float = 32.0,
-    max_steps: int = 30,
-    tolerance: float = 1e-4,
+    max_steps: int = 20,
+    tolerance: float = 1e-3,
     prune_distance: float = 3.0,
     prune_angle: float = 45.0,
     final_warp: bool = True,

@@ -294,6 +294,11 @@ def robust_residual(X: np.ndarray, Y: np.ndarray, *, tree_X=None, tree_Y=None, t
     return 0.5 * (_trimmed_mean(d1, trim) + _trimmed_mean(d2, trim))
 
 
+def _rotation_angle(R: np.ndarray) -> float:
+    """Rotation angle of ``R`` in radians."""
+    return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
 def _trimmed_mean(d: np.ndarray, trim: float) -> float:
     m = max(1, int(np.ceil(trim * len(d))))
     return float(np.mean(np.partition(d, m - 1)[:m]))
@@ -389,6 +394,7 @@ def prealign(
     F_tgt=None,
     transform=None,
     refine: bool = False,
+    orientation: str = "pca",
     scale: bool = True,
     n_samples: int = 2000,
     trim: float = 0.9,
@@ -396,6 +402,7 @@ def prealign(
     max_iterations: int = 60,
     tolerance: float = 1e-5,
     max_residual: float = 0.02,
+    tie_tolerance: float = 0.05,
     seed: int = 0,
 ) -> PrealignResult:
     """Coarse similarity alignment of a source shape onto a target shape.
@@ -414,6 +421,10 @@ def prealign(
         (``hypothesis='given'``), ICP-refined first when ``refine=True``.
     refine : bool
         Refine a given ``transform`` by ICP.
+    orientation : {'pca', 'keep'}
+        Rotation hypotheses: ``'pca'`` tries the principal-axis frames
+        (unknown orientation); ``'keep'`` starts from the input orientation
+        (shapes already roughly oriented alike) and lets ICP refine it.
     scale : bool
         Estimate a uniform scale (similarity); ``False``: rigid motion only
         (the initial hypotheses still use scale 1).
@@ -433,6 +444,10 @@ def prealign(
     max_residual : float
         Largest acceptable robust residual, as a fraction of the target's
         bounding-box diagonal.
+    tie_tolerance : float
+        Hypotheses whose residual is within this relative margin of the best
+        count as ties (symmetric shapes); among ties the one with the
+        smallest rotation angle (closest to the input orientation) wins.
     seed : int
         Seed of the surface sampling.
 
@@ -503,18 +518,30 @@ def prealign(
     ct, rt, Et, sdt = _principal_frame(T)
     s0 = rt / rs if scale else 1.0
     residuals: dict[str, float] = {}
+    refined = []
     best = None
-    for perm, signs, Q in _axis_maps(sds, sdt, axis_tolerance):
-        R0 = Et @ Q @ Es.T
+    if orientation == "pca":
+        maps = [(perm, signs, Et @ Q @ Es.T) for perm, signs, Q in _axis_maps(sds, sdt, axis_tolerance)]
+    elif orientation == "keep":
+        maps = [((0, 1, 2), (1.0, 1.0, 1.0), np.eye(3))]
+    else:
+        raise ValueError(f"orientation must be 'pca' or 'keep', got {orientation!r}")
+    for perm, signs, R0 in maps:
         init = Similarity(R0, s0, ct - s0 * (R0 @ cs))
         sim, it = _icp(S, T, tree_S, tree_T, init, **icp_kw)
         r = residual_of(sim)
-        label = "perm=%s signs=%s" % ("".join(map(str, perm)), "".join("+" if x > 0 else "-" for x in signs))
+        label = "keep" if orientation == "keep" else "perm=%s signs=%s" % ("".join(map(str, perm)), "".join("+" if x > 0 else "-" for x in signs))
         residuals[label] = r
         log.debug("prealign: hypothesis %s -> residual %.4g (%d ICP iterations)", label, r, it)
+        refined.append((r, label, sim, it))
         if best is None or r < best[0]:
             best = (r, label, sim, it)
     r, label, sim, it = best
+    # symmetric shapes give several equally good hypotheses: among those
+    # within tie_tolerance of the best, keep the one closest to the input's
+    # own orientation (smallest rotation angle)
+    ties = [h for h in refined if h[0] <= r * (1.0 + tie_tolerance)]
+    r, label, sim, it = min(ties, key=lambda h: (_rotation_angle(h[2].rotation), h[0]))
     log.info(
         "prealign: %d hypotheses, best %s residual %.4g of the target diagonal (scale %.4g); all: %s",
         len(residuals),

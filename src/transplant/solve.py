@@ -18,6 +18,14 @@ class SPDSolver:
     A : (n, n) scipy.sparse matrix
         Symmetric positive definite. Its pattern is analysed (fill-reducing
         ordering, symbolic factorisation) once.
+    mode : {'auto', 'simplicial', 'supernodal'}
+        CHOLMOD's factorisation kind. For mesh-Laplacian-like systems solved
+        with a few right-hand sides, ``'simplicial'`` back-substitutes several
+        times faster than the supernodal factor (about 6 ms against 40 ms for
+        3 columns at 90K unknowns, measured by bench/bench_transfer.py).
+    ordering : {'default', 'metis', 'amd', 'natural', ...}
+        Fill-reducing ordering; ``'metis'`` (nested dissection) falls back to
+        CHOLMOD's default when CHOLMOD was built without METIS.
 
     Examples
     --------
@@ -28,12 +36,15 @@ class SPDSolver:
     True
     """
 
-    def __init__(self, A: sp.spmatrix):
-        from sksparse.cholmod import analyze
+    def __init__(self, A: sp.spmatrix, *, mode: str = "auto", ordering: str = "default"):
+        from sksparse.cholmod import CholmodError, analyze
 
         A = sp.csc_matrix(A, dtype=np.float64)
         self.shape = A.shape
-        self._factor = analyze(A)
+        try:
+            self._factor = analyze(A, mode=mode, ordering_method=ordering)
+        except CholmodError:  # CHOLMOD built without METIS
+            self._factor = analyze(A, mode=mode)
         self.refactor(A)
 
     def refactor(self, A: sp.spmatrix) -> None:

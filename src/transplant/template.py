@@ -232,7 +232,8 @@ def build_template(
 
     spacing = mean_spacing(P)
     ms = _meshset(P, normals=N)
-    ms.generate_surface_reconstruction_screened_poisson(depth=int(poisson_depth), preclean=True)
+    # one thread: the OpenMP build busy-waits and slows down badly on a loaded machine
+    ms.generate_surface_reconstruction_screened_poisson(depth=int(poisson_depth), preclean=True, threads=1)
     V, F = _get(ms)
     if len(F) == 0:
         raise RuntimeError(f"{name}: screened Poisson reconstruction produced no surface from {len(P)} points")

@@ -3,7 +3,10 @@
 The driving vertices ``V_C`` of the target (see :mod:`transplant.binding`)
 follow the displacement of their bound points on the retargeted frame,
 ``x_c = v_c + B(V_frame) - B(V_R)`` (no rescaling: target and ``M_R`` are
-aligned, paper Sec. 4.2). All other target vertices are placed by
+aligned, paper Sec. 4.2). The copy is exact for translations; under a local
+rotation ``R`` it differs from moving ``v_c`` rigidly by
+``(R - I)(v_c - B(V_R))``, i.e. by the rotation angle times the (small) gap
+between the target and ``M_R``. All other target vertices are placed by
 as-rigid-as-possible deformation of the target's rest shape with ``V_C`` as
 hard constraints (Sorkine & Alexa 2007):
 
@@ -20,6 +23,9 @@ frame starts from ``R = I``, which makes the first global solve the
 cotangent-harmonic interpolation of the driving displacements. It stops when
 the RMS vertex movement of a global step falls below ``tolerance`` times the
 target's bounding-box diagonal, or after ``max_iterations`` global steps.
+Each local step takes ``rotation_steps`` Newton steps from the previous
+rotations instead of an exact fit: it still lowers the energy, and a fixed
+point of the iteration (zero Newton step) has exactly fitted rotations.
 
 The kernels are private and vectorised over vertices with sparse products
 only: covariances and right-hand sides are expanded into products of the
@@ -47,9 +53,9 @@ from scipy.sparse.csgraph import connected_components
 
 from .arap import fit_rotations
 from .binding import Binding
+from .solve import SPDSolver
 from .io import atomic_path
 from .mesh import bbox_diagonal, cotangent_weights, laplacian
-from .solve import SPDSolver
 
 __all__ = ["TargetTransfer", "TransferResult", "transfer_animation", "write_like"]
 
@@ -119,32 +125,27 @@ def rotations_newton(
     exact Hessian).
     """
     S = np.asarray(S, dtype=np.float64)
-    n = len(S)
-    out = np.empty((n, 3, 3))
-    todo = np.zeros(n, dtype=bool)
-    # blocks small enough for the ~100 temporaries of an iteration to stay in cache
-    for lo in range(0, n, _BLOCK):
-        hi = min(lo + _BLOCK, n)
-        out[lo:hi], todo[lo:hi] = _newton_block(S[lo:hi], None if R0 is None else R0[lo:hi], max_iterations, tol)
-    if todo.any():
-        out[todo] = fit_rotations(S[todo])
-    return out
+    St = np.ascontiguousarray(S.transpose(1, 2, 0))
+    R0t = None if R0 is None else np.ascontiguousarray(np.asarray(R0, dtype=np.float64).transpose(1, 2, 0))
+    return np.ascontiguousarray(_newton_soa(St, R0t, max_iterations, tol).transpose(2, 0, 1))
 
 
-_BLOCK = 4096
+def _newton_soa(
+    St: np.ndarray, R0t: np.ndarray | None, max_iterations: int, tol: float, fallback: bool = True
+) -> np.ndarray:
+    """:func:`rotations_newton` on component-layout arrays ``St[a, b] = S[:, a, b]``, (3, 3, n) -> (3, 3, n).
 
-
-def _newton_block(S: np.ndarray, R0: np.ndarray | None, max_iterations: int, tol: float):
-    """Newton iterations of :func:`rotations_newton` on one block; returns (R, not_converged)."""
-    n = len(S)
-    St = np.ascontiguousarray(S.transpose(1, 2, 0))  # (3, 3, n)
+    With ``fallback=False`` unconverged matrices keep their last iterate (an
+    improvement on ``R0t``; used as an inexact local step of the ARAP
+    iteration, whose fixed points are unchanged).
+    """
+    n = St.shape[2]
     A = [[St[b, k] for b in range(3)] for k in range(3)]  # A = S^T
-    if R0 is None:
+    if R0t is None:
         one, zero = np.ones(n), np.zeros(n)
         R = [[one if a == b else zero for b in range(3)] for a in range(3)]
     else:
-        Rt = np.ascontiguousarray(np.asarray(R0, dtype=np.float64).transpose(1, 2, 0))
-        R = [[Rt[a, b] for b in range(3)] for a in range(3)]
+        R = [[R0t[a, b] for b in range(3)] for a in range(3)]
     scale = np.sqrt(np.einsum("abn,abn->n", St, St)) + 1e-300
     eps1, eps2, eps3 = 1e-12 * scale, 1e-12 * scale**2, 1e-12 * scale**3
     converged = np.zeros(n, dtype=bool)
@@ -174,11 +175,11 @@ def _newton_block(S: np.ndarray, R0: np.ndarray | None, max_iterations: int, tol
         converged = pd & (theta2 <= tol)
         if converged.all():
             break
-    out = np.empty((n, 3, 3))
-    for a in range(3):
-        for b in range(3):
-            out[:, a, b] = R[a][b]
-    return out, ~converged
+    out = np.array(R)
+    todo = ~converged
+    if fallback and todo.any():
+        out[:, :, todo] = fit_rotations(np.ascontiguousarray(St[:, :, todo].transpose(2, 0, 1))).transpose(1, 2, 0)
+    return out
 
 
 class _ARAPKernel:
@@ -187,33 +188,53 @@ class _ARAPKernel:
     With centred rest positions ``v`` and current positions ``u``,
     ``S_i = d_i v_i u_iᵀ - v_i (W u)_iᵀ - (W v)_i u_iᵀ + (W [v ⊗ u])_i`` and
     ``b_i = R_i (L v)_i + (W R)_i v_i - (W [R v])_i``, equal to the per-edge
-    sums of :class:`transplant.arap.ARAPEnergy`.
+    sums of :class:`transplant.arap.ARAPEnergy`. Each needs one product of
+    the weight matrix with an (n, 12) array; everything else is done on
+    component arrays (3x3 matrices as (3, 3, n)).
     """
 
     def __init__(self, V_rest: np.ndarray, W: sp.csr_matrix):
         self.W = sp.csr_matrix(W)
         self.n = W.shape[0]
-        self.v = V_rest - V_rest.mean(axis=0)
+        v = V_rest - V_rest.mean(axis=0)
         self.d = np.asarray(self.W.sum(axis=1)).ravel()
-        self.Wv = self.W @ self.v
-        self.Lv = self.d[:, None] * self.v - self.Wv
+        self.vt = np.ascontiguousarray(v.T)  # (3, n)
+        self.Wvt = np.ascontiguousarray((self.W @ v).T)
+        self.Lvt = self.d * self.vt - self.Wvt
 
     def covariances(self, U: np.ndarray) -> np.ndarray:
-        u = U - U.mean(axis=0)
-        v = self.v
-        Wu = self.W @ u
-        vu = (v[:, :, None] * u[:, None, :]).reshape(self.n, 9)
-        S = (self.W @ vu).reshape(self.n, 3, 3)
-        S += self.d[:, None, None] * vu.reshape(self.n, 3, 3)
-        S -= v[:, :, None] * Wu[:, None, :]
-        S -= self.Wv[:, :, None] * u[:, None, :]
+        """``S[a, b] = sum_j w_ij (v_i - v_j)_a (u_i - u_j)_b`` for positions ``U`` (n, 3), as (3, 3, n)."""
+        ut = np.ascontiguousarray((U - U.mean(axis=0)).T)
+        v = self.vt
+        Z = np.empty((self.n, 12))
+        for a in range(3):
+            for b in range(3):
+                Z[:, 3 * a + b] = v[a] * ut[b]
+        Z[:, 9:] = ut.T
+        WZ = (self.W @ Z).T  # (12, n)
+        S = np.empty((3, 3, self.n))
+        for a in range(3):
+            for b in range(3):
+                S[a, b] = self.d * Z[:, 3 * a + b] + WZ[3 * a + b] - v[a] * WZ[9 + b] - self.Wvt[a] * ut[b]
         return S
 
     def rhs(self, R: np.ndarray) -> np.ndarray:
-        v = self.v
-        WR = (self.W @ R.reshape(self.n, 9)).reshape(self.n, 3, 3)
-        Rv = (R @ v[:, :, None])[:, :, 0]
-        return (R @ self.Lv[:, :, None])[:, :, 0] + (WR @ v[:, :, None])[:, :, 0] - self.W @ Rv
+        """``b_i = sum_j w_ij (R_i + R_j)(v_i - v_j)`` for rotations ``R`` (3, 3, n), as (n, 3)."""
+        v, Lv = self.vt, self.Lvt
+        Z = np.empty((self.n, 12))
+        for a in range(3):
+            for b in range(3):
+                Z[:, 3 * a + b] = R[a, b]
+            Z[:, 9 + a] = R[a, 0] * v[0] + R[a, 1] * v[1] + R[a, 2] * v[2]
+        WZ = (self.W @ Z).T
+        b = np.empty((self.n, 3))
+        for a in range(3):
+            b[:, a] = (
+                R[a, 0] * Lv[0] + R[a, 1] * Lv[1] + R[a, 2] * Lv[2]
+                + WZ[3 * a] * v[0] + WZ[3 * a + 1] * v[1] + WZ[3 * a + 2] * v[2]
+                - WZ[9 + a]
+            )
+        return b
 
 
 # --------------------------------------------------------------------------- transfer
@@ -259,6 +280,11 @@ class TargetTransfer:
     tolerance : float
         Stop when the RMS vertex movement of a global step is below
         ``tolerance * bbox_diagonal(V_T)``.
+    rotation_steps : int
+        Newton steps per local step, warm-started from the previous
+        rotations (:func:`rotations_newton`). The local step then increases
+        rather than maximises the rotation fit, which leaves the fixed points
+        of the flip-flop iteration (exact ARAP solutions) unchanged.
 
     Raises
     ------
@@ -288,6 +314,7 @@ class TargetTransfer:
         *,
         max_iterations: int = 6,
         tolerance: float = 1e-4,
+        rotation_steps: int = 2,
     ):
         V_T = np.ascontiguousarray(V_T, dtype=np.float64)
         V_R = np.ascontiguousarray(V_R, dtype=np.float64)
@@ -316,7 +343,10 @@ class TargetTransfer:
         F_T = F_T.astype(np.int64)
         nt = len(V_T)
         self.V_T, self.F_T, self.binding = V_T, F_T, binding
+        if rotation_steps < 1:
+            raise ValueError(f"rotation_steps={rotation_steps}; it must be at least 1")
         self.max_iterations, self.tolerance = int(max_iterations), float(tolerance)
+        self.rotation_steps = int(rotation_steps)
         self.diagonal = bbox_diagonal(V_T)
 
         constrained = np.zeros(nt, dtype=bool)
@@ -340,7 +370,7 @@ class TargetTransfer:
         self._kernel = _ARAPKernel(V_T, W)
         L = laplacian(W).tocsr()
         self._L_fc = L[self.free][:, self.constrained].tocsr()
-        self._solver = SPDSolver(L[self.free][:, self.free]) if len(self.free) else None
+        self._solver = SPDSolver(L[self.free][:, self.free], mode="simplicial", ordering="metis") if len(self.free) else None
         self._R_prev: np.ndarray | None = None
 
     def reset(self) -> None:
@@ -391,16 +421,17 @@ class TargetTransfer:
             V_init = np.asarray(V_init, dtype=np.float64)
             if V_init.shape != self.V_T.shape or not np.isfinite(V_init).all():
                 raise ValueError(f"V_init has shape {V_init.shape} or non-finite values; expected finite {self.V_T.shape}")
-            R = rotations_newton(self._kernel.covariances(V_init))
+            R = _newton_soa(self._kernel.covariances(V_init), None, 12, 1e-10)
         elif self._R_prev is not None:
             R = self._R_prev
         else:
-            R = np.broadcast_to(np.eye(3), (len(self.V_T), 3, 3)).copy()
+            R = np.zeros((3, 3, len(self.V_T)))
+            R[0, 0] = R[1, 1] = R[2, 2] = 1.0
         limit = self.tolerance * self.diagonal
         X = self._global(R, x_c)
         iterations, converged = 1, False
         while iterations < self.max_iterations:
-            R = rotations_newton(self._kernel.covariances(X), R)
+            R = _newton_soa(self._kernel.covariances(X), R, self.rotation_steps, 1e-10, fallback=False)
             X_new = self._global(R, x_c)
             iterations += 1
             step = float(np.sqrt(np.mean(np.einsum("ij,ij->i", X_new - X, X_new - X))))
@@ -436,6 +467,20 @@ def transfer_animation(
 # --------------------------------------------------------------------------- output
 
 
+def _copy_visual(visual):
+    """Copy of a trimesh visual; a texture's material is shared when it cannot be copied.
+
+    Deep-copying a loaded material needs Pillow; the material is only read
+    by the exporters, so sharing it is safe.
+    """
+    import trimesh
+
+    try:
+        return visual.copy()
+    except ImportError:
+        return trimesh.visual.TextureVisuals(uv=np.array(visual.uv), material=visual.material)
+
+
 def write_like(path: str | os.PathLike, template, V: np.ndarray) -> None:
     """Write ``template`` with new vertex positions, keeping faces, order and attributes.
 
@@ -469,8 +514,15 @@ def write_like(path: str | os.PathLike, template, V: np.ndarray) -> None:
     suffix = path.suffix.lower()
     if suffix not in (".ply", ".obj", ".off"):
         raise ValueError(f"cannot write {path}: unsupported suffix {path.suffix!r}; use .ply, .obj or .off")
-    mesh = template.copy()
-    mesh.vertices = V
+    mesh = trimesh.Trimesh(
+        vertices=V,
+        faces=np.array(template.faces),
+        visual=_copy_visual(template.visual),
+        vertex_attributes={k: np.array(v) for k, v in template.vertex_attributes.items()},
+        face_attributes={k: np.array(v) for k, v in template.face_attributes.items()},
+        process=False,
+        validate=False,
+    )
     if suffix == ".obj":
         text, extra = trimesh.exchange.obj.export_obj(mesh, return_texture=True, mtl_name=f"{path.stem}.mtl")
         for name, data in extra.items():
