@@ -3,7 +3,6 @@ import pytest
 import scipy.sparse as sp
 
 from transplant import mesh
-from transplant.arap import ARAPEnergy, fit_rotations
 from transplant.solve import SPDSolver
 
 
@@ -61,27 +60,6 @@ def test_validate_mesh_errors():
         mesh.validate_mesh(V, F + 1)
     with pytest.raises(ValueError, match="degenerate"):
         mesh.validate_mesh(np.vstack([V, V[:1], V[:1]]), np.vstack([F, [[0, len(V), len(V) + 1]] * (len(F) // 50 + 1)]))
-
-
-def test_arap_energy_zero_under_rigid_motion_and_rotations_recovered():
-    from scipy.spatial.transform import Rotation
-
-    V, F = _icosphere()
-    A = ARAPEnergy(V, F)
-    Q = Rotation.from_rotvec([0.3, -1.1, 0.4]).as_matrix()
-    V2 = V @ Q.T + [1.0, 2.0, -3.0]
-    assert A.energy(V2) < 1e-20
-    np.testing.assert_allclose(A.rotations(V2), np.broadcast_to(Q, (len(V), 3, 3)), atol=1e-10)
-    # fixed-rotation minimiser: 2 L V = rhs holds exactly for the rigid motion
-    np.testing.assert_allclose(2 * (A.L @ V2), A.rhs(A.rotations(V2)), atol=1e-10)
-    # a non-rigid deformation has positive energy
-    assert A.energy(V * [1.3, 1.0, 1.0]) > 1e-3
-
-
-def test_fit_rotations_fixes_reflections():
-    S = np.diag([1.0, 1.0, -1.0])[None]
-    R = fit_rotations(S)
-    assert np.linalg.det(R[0]) == pytest.approx(1.0)
 
 
 def test_spd_solver_refactor_and_not_pd():

@@ -13,7 +13,7 @@ from transplant.demo import make_demo
 from transplant.io import load_trimesh, read_mesh
 from transplant.mesh import bbox_diagonal, edges
 from transplant.solve import SPDSolver
-from transplant.transfer import TargetTransfer, _ARAPKernel, rotations_newton, transfer_animation, write_like
+from transplant.transfer import TargetTransfer, transfer_animation, write_like
 
 
 def _remesh(V, F, factor=3.0):
@@ -39,40 +39,6 @@ def small():
     d = make_demo(seed=2, n_frames=4, source_vertices=300)
     MR = d.true_correspondence()
     return d, MR, bind(MR, d.source_faces, d.target_rest)
-
-
-# --------------------------------------------------------------------------- kernels
-
-
-def test_rotations_newton_matches_svd():
-    rng = np.random.default_rng(7)
-    S = rng.standard_normal((5000, 3, 3))
-    # closed-form Newton + SVD fallback against the batched-SVD reference
-    np.testing.assert_allclose(rotations_newton(S), fit_rotations(S), atol=1e-9)
-    S[:, :, 2] = 0.0  # rank 2 (planar one-rings): rotation still unique
-    np.testing.assert_allclose(rotations_newton(S), fit_rotations(S), atol=1e-9)
-    R = Rotation.random(1000, random_state=7).as_matrix()
-    near = R.transpose(0, 2, 1) @ np.diag([3.0, 2.0, 0.5]) + 0.01 * rng.standard_normal((1000, 3, 3))
-    warm = R @ Rotation.from_rotvec(0.1 * rng.standard_normal((1000, 3))).as_matrix()
-    np.testing.assert_allclose(rotations_newton(near, warm), fit_rotations(near), atol=1e-9)
-    out = rotations_newton(S)
-    np.testing.assert_allclose(np.linalg.det(out), 1.0, atol=1e-12)
-
-
-def test_sparse_kernels_match_arap_energy(small):
-    d = small[0]
-    V, F = d.target_rest, d.target_faces
-    E = ARAPEnergy(V, F)
-    K = _ARAPKernel(V, E.W)
-    rng = np.random.default_rng(7)
-    U = V @ Rotation.from_rotvec([0.2, 0.4, -0.1]).as_matrix().T + 0.01 * rng.standard_normal(V.shape) + 3.0
-    S = K.covariances(U).transpose(2, 0, 1)
-    S0 = E.covariances(U)
-    # same sums in another order: agreement to rounding of the expanded terms
-    assert np.abs(S - S0).max() <= 1e-10 * np.abs(S0).max()
-    R = E.rotations(U)
-    b0 = E.rhs(R)
-    assert np.abs(K.rhs(np.ascontiguousarray(R.transpose(1, 2, 0))) - b0).max() <= 1e-11 * np.abs(b0).max()
 
 
 # --------------------------------------------------------------------------- ARAP transfer

@@ -120,3 +120,181 @@ class ARAPEnergy:
         e_hat = V[self._i] - V[self._j]
         r = e_hat - np.einsum("eab,eb->ea", R[self._i], self._e)
         return float(np.sum(self._w * np.einsum("ea,ea->e", r, r)))
+
+
+# --------------------------------------------------------------------------- fast kernels
+
+
+def _mul(X, Y):
+    """Batched 3x3 products of matrices stored as nested lists of (n,) arrays."""
+    return [[X[a][0] * Y[0][b] + X[a][1] * Y[1][b] + X[a][2] * Y[2][b] for b in range(3)] for a in range(3)]
+
+
+def _cayley(w0: np.ndarray, w1: np.ndarray, w2: np.ndarray):
+    """Rotations ``(I - [w/2]x)^{-1} (I + [w/2]x)`` (Cayley map) as nested lists of (n,) arrays.
+
+    Agrees with ``exp([w]x)`` to second order and needs no trigonometry.
+    """
+    t2 = w0 * w0 + w1 * w1 + w2 * w2
+    a = 1.0 / (1.0 + 0.25 * t2)
+    b = 0.5 * a
+    c = 1.0 - b * t2
+    bw0, bw1, bw2 = b * w0, b * w1, b * w2
+    aw0, aw1, aw2 = a * w0, a * w1, a * w2
+    return [
+        [c + bw0 * w0, bw0 * w1 - aw2, bw0 * w2 + aw1],
+        [bw0 * w1 + aw2, c + bw1 * w1, bw1 * w2 - aw0],
+        [bw0 * w2 - aw1, bw1 * w2 + aw0, c + bw2 * w2],
+    ]
+
+
+def rotations_newton(
+    S: np.ndarray, R0: np.ndarray | None = None, *, max_iterations: int = 12, tol: float = 1e-10
+) -> np.ndarray:
+    """Closest rotations ``R_i = argmax tr(R S_i)`` by Newton's method on SO(3).
+
+    Same result as :func:`transplant.arap.fit_rotations` (``R = V U^T`` for
+    ``S = U Σ V^T``) but with closed-form 3x3 algebra vectorised over the
+    matrices. With ``A = S^T`` and ``M = R^T A``, the objective along
+    ``R exp([ω]x)`` is ``tr M + ω·m - ½ ωᵀ (tr M I - sym M) ω + O(ω³)``, with
+    ``m`` the axial vector of ``M - Mᵀ``. The Newton step solves that 3x3
+    system (adjugate); where the model is not concave it is replaced by the
+    gradient step ``m / |tr M|`` (Müller et al. 2016); steps are capped at one
+    radian and applied with the Cayley map. Matrices not converged after
+    ``max_iterations`` are finished by the batched SVD.
+
+    Parameters
+    ----------
+    S : (n, 3, 3) float64
+        Covariances ``S_i = sum_j w_ij e_ij ê_ijᵀ``.
+    R0 : (n, 3, 3) float64, optional
+        Warm start (e.g. the previous iteration's rotations); identity if
+        not given.
+    max_iterations : int
+    tol : float
+        Convergence threshold: a block stops when every Newton step angle
+        ``θ`` (radians) has ``θ² <= tol``; the remaining error is ``O(θ²)``.
+
+    Returns
+    -------
+    R : (n, 3, 3) float64
+        Proper rotations.
+
+    References
+    ----------
+    Müller, Bender, Chentanez & Macklin 2016, "A robust method to extract the
+    rotational part of deformations", MIG (the gradient step; here with the
+    exact Hessian).
+    """
+    S = np.asarray(S, dtype=np.float64)
+    St = np.ascontiguousarray(S.transpose(1, 2, 0))
+    R0t = None if R0 is None else np.ascontiguousarray(np.asarray(R0, dtype=np.float64).transpose(1, 2, 0))
+    return np.ascontiguousarray(_newton_soa(St, R0t, max_iterations, tol).transpose(2, 0, 1))
+
+
+def _newton_soa(
+    St: np.ndarray, R0t: np.ndarray | None, max_iterations: int, tol: float, fallback: bool = True
+) -> np.ndarray:
+    """:func:`rotations_newton` on component-layout arrays ``St[a, b] = S[:, a, b]``, (3, 3, n) -> (3, 3, n).
+
+    With ``fallback=False`` unconverged matrices keep their last iterate (an
+    improvement on ``R0t``; used as an inexact local step of the ARAP
+    iteration, whose fixed points are unchanged).
+    """
+    n = St.shape[2]
+    A = [[St[b, k] for b in range(3)] for k in range(3)]  # A = S^T
+    if R0t is None:
+        one, zero = np.ones(n), np.zeros(n)
+        R = [[one if a == b else zero for b in range(3)] for a in range(3)]
+    else:
+        R = [[R0t[a, b] for b in range(3)] for a in range(3)]
+    scale = np.sqrt(np.einsum("abn,abn->n", St, St)) + 1e-300
+    eps1, eps2, eps3 = 1e-12 * scale, 1e-12 * scale**2, 1e-12 * scale**3
+    converged = np.zeros(n, dtype=bool)
+    for _ in range(max_iterations):
+        Rt_ = [[R[b][a] for b in range(3)] for a in range(3)]
+        M = _mul(Rt_, A)
+        tr = M[0][0] + M[1][1] + M[2][2]
+        m0, m1, m2 = M[2][1] - M[1][2], M[0][2] - M[2][0], M[1][0] - M[0][1]
+        h00, h11, h22 = tr - M[0][0], tr - M[1][1], tr - M[2][2]
+        h01, h02, h12 = -0.5 * (M[0][1] + M[1][0]), -0.5 * (M[0][2] + M[2][0]), -0.5 * (M[1][2] + M[2][1])
+        c00, c11, c22 = h11 * h22 - h12 * h12, h00 * h22 - h02 * h02, h00 * h11 - h01 * h01
+        c01, c02, c12 = h02 * h12 - h01 * h22, h01 * h12 - h02 * h11, h01 * h02 - h00 * h12
+        det = h00 * c00 + h01 * c01 + h02 * c02
+        pd = (h00 > eps1) & (c22 > eps2) & (det > eps3)
+        pdf = pd.astype(np.float64)
+        inv_det = pdf / (det + (1.0 - pdf))  # Newton where the model is concave
+        inv_g = (1.0 - pdf) / (np.abs(tr) + eps1)  # gradient step elsewhere
+        w0 = (c00 * m0 + c01 * m1 + c02 * m2) * inv_det + m0 * inv_g
+        w1 = (c01 * m0 + c11 * m1 + c12 * m2) * inv_det + m1 * inv_g
+        w2 = (c02 * m0 + c12 * m1 + c22 * m2) * inv_det + m2 * inv_g
+        theta2 = w0 * w0 + w1 * w1 + w2 * w2
+        if theta2.max() > 1.0:  # cap steps at one radian
+            cap = 1.0 / np.sqrt(np.maximum(theta2, 1.0))
+            w0, w1, w2 = w0 * cap, w1 * cap, w2 * cap
+        R = _mul(R, _cayley(w0, w1, w2))
+        # a Newton step of angle θ leaves an error O(θ²): done once θ² <= tol
+        converged = pd & (theta2 <= tol)
+        if converged.all():
+            break
+    out = np.array(R)
+    todo = ~converged
+    if fallback and todo.any():
+        out[:, :, todo] = fit_rotations(np.ascontiguousarray(St[:, :, todo].transpose(2, 0, 1))).transpose(1, 2, 0)
+    return out
+
+
+class ARAPKernel:
+    """Covariances and right-hand sides of the ARAP energy via sparse products.
+
+    With centred rest positions ``v`` and current positions ``u``,
+    ``S_i = d_i v_i u_iᵀ - v_i (W u)_iᵀ - (W v)_i u_iᵀ + (W [v ⊗ u])_i`` and
+    ``b_i = R_i (L v)_i + (W R)_i v_i - (W [R v])_i``, equal to the per-edge
+    sums of :class:`ARAPEnergy` (the plain per-edge reference the tests
+    compare against). Each needs one product of
+    the weight matrix with an (n, 12) array; everything else is done on
+    component arrays (3x3 matrices as (3, 3, n)).
+    """
+
+    def __init__(self, V_rest: np.ndarray, W: sp.csr_matrix):
+        self.W = sp.csr_matrix(W)
+        self.n = W.shape[0]
+        v = V_rest - V_rest.mean(axis=0)
+        self.d = np.asarray(self.W.sum(axis=1)).ravel()
+        self.vt = np.ascontiguousarray(v.T)  # (3, n)
+        self.Wvt = np.ascontiguousarray((self.W @ v).T)
+        self.Lvt = self.d * self.vt - self.Wvt
+
+    def covariances(self, U: np.ndarray) -> np.ndarray:
+        """``S[a, b] = sum_j w_ij (v_i - v_j)_a (u_i - u_j)_b`` for positions ``U`` (n, 3), as (3, 3, n)."""
+        ut = np.ascontiguousarray((U - U.mean(axis=0)).T)
+        v = self.vt
+        Z = np.empty((self.n, 12))
+        for a in range(3):
+            for b in range(3):
+                Z[:, 3 * a + b] = v[a] * ut[b]
+        Z[:, 9:] = ut.T
+        WZ = (self.W @ Z).T  # (12, n)
+        S = np.empty((3, 3, self.n))
+        for a in range(3):
+            for b in range(3):
+                S[a, b] = self.d * Z[:, 3 * a + b] + WZ[3 * a + b] - v[a] * WZ[9 + b] - self.Wvt[a] * ut[b]
+        return S
+
+    def rhs(self, R: np.ndarray) -> np.ndarray:
+        """``b_i = sum_j w_ij (R_i + R_j)(v_i - v_j)`` for rotations ``R`` (3, 3, n), as (n, 3)."""
+        v, Lv = self.vt, self.Lvt
+        Z = np.empty((self.n, 12))
+        for a in range(3):
+            for b in range(3):
+                Z[:, 3 * a + b] = R[a, b]
+            Z[:, 9 + a] = R[a, 0] * v[0] + R[a, 1] * v[1] + R[a, 2] * v[2]
+        WZ = (self.W @ Z).T
+        b = np.empty((self.n, 3))
+        for a in range(3):
+            b[:, a] = (
+                R[a, 0] * Lv[0] + R[a, 1] * Lv[1] + R[a, 2] * Lv[2]
+                + WZ[3 * a] * v[0] + WZ[3 * a + 1] * v[1] + WZ[3 * a + 2] * v[2]
+                - WZ[9 + a]
+            )
+        return b

@@ -143,7 +143,7 @@ class _Level:
         s = self.support
         m = self.centres.shape[0]
         q = X.shape[0]
-        if m <= _DENSE:  # tiny level: every centre is a candidate
+        if m <= _DENSE or q == 0:  # tiny level: every centre is a candidate
             row = np.repeat(np.arange(q), m)
             col = np.tile(np.arange(m), q)
             diff = X[row] - self.centres[col]
@@ -303,23 +303,28 @@ class HRBF:
         normals : (n, 3) array_like
             Normals pointing to the outside (normalised here).
         levels : int, optional
-            Number of levels. Default: as many as needed to go from
-            ``base_spacing`` down to ``finest_spacing``.
+            Number of levels. Default: as many as needed so that the
+            coarsest spacing is at least ``base_spacing``.
         base_spacing : float, optional
             Centre spacing ``h_0`` of the coarsest level. Default: half the
             bounding-box diagonal, so that the coarsest support
             ``support * h_0`` covers the region around the data.
         finest_spacing : float, optional
-            Target centre spacing of the finest level. Default: the mean
-            nearest-neighbour spacing of the input. Ignored if ``levels`` is
-            given.
+            Centre spacing of the finest level; coarser levels have spacing
+            ``finest_spacing * ratio**k``. Default: twice the mean
+            nearest-neighbour spacing of the input. For noisy scans use a
+            coarser value (e.g. 4 spacings) together with regularisation.
         support : float
             Kernel support radius in units of the level spacing
-            (``s_l = support * h_l``), > 1.
+            (``s_l = support * h_l``), > 1. Larger is smoother and closer to
+            a true distance off the surface (4: within 10% up to ~1.5
+            spacings) but costs ~(support/3)**2 more work.
         regularization : float
             Relative Tikhonov term added to every level's diagonal
             (``lambda * diag(3, 56, 56, 56)`` per centre): ~1e-6 interpolates,
-            0.01 - 1 smooths noisy data.
+            0.1 - 1 smooths noisy data.
+        ratio : float
+            Spacing ratio between consecutive levels, > 1.
 
         Returns
         -------
@@ -352,19 +357,22 @@ class HRBF:
             raise ValueError(
                 f"base_spacing must be positive, got {h0} (all points coincide?)"
             )
+        hmin = spacing * 2.0 if finest_spacing is None else float(finest_spacing)
+        if not (np.isfinite(hmin) and hmin > 0):
+            raise ValueError(f"finest_spacing must be positive, got {hmin}")
         if levels is None:
-            hmin = spacing if finest_spacing is None else float(finest_spacing)
-            if not hmin > 0:
-                raise ValueError(f"finest_spacing must be positive, got {hmin}")
             levels = 1 + max(0, int(np.ceil(np.log(h0 / hmin) / np.log(ratio) - 1e-9)))
         if levels < 1:
             raise ValueError(f"levels must be >= 1, got {levels}")
+        # anchored at the finest level; the coarsest spacing is >= base_spacing
+        spacings = hmin * ratio ** np.arange(levels - 1, -1, -1.0)
+        if levels == 1:
+            spacings = np.array([h0])
 
         rv = np.zeros(P.shape[0])  # residual of the value constraint
         rg = N.copy()  # residual of the gradient constraint
         out: list[_Level] = []
-        for lev in range(levels):
-            h = h0 / ratio**lev
+        for lev, h in enumerate(spacings):
             s = support * h
             idx = voxel_subsample(P, h)
             C = P[idx]

@@ -242,7 +242,7 @@ def voxel_subsample(points, h: float) -> np.ndarray:
     --------
     >>> import numpy as np
     >>> voxel_subsample(np.array([[0.1, 0, 0], [0.2, 0, 0], [1.5, 0, 0]]), 1.0)
-    array([0, 2])
+    array([1, 2])
     """
     P = as_points(points)
     if not (np.isfinite(h) and h > 0):

@@ -61,16 +61,18 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
-from .deformation_graph import DeformationGraph
+from .deformation_graph import DeformationGraph, farthest_point_sampling
 from .mesh import bbox_diagonal, validate_mesh, vertex_normals
 from .rigid import PrealignResult, apply_transform, prealign
 from .solve import SPDSolver
 
-__all__ = ["RegistrationResult", "GraphRegistration", "CoarseResult", "register", "surface_distance"]
+__all__ = ["RegistrationResult", "GraphRegistration", "CoarseResult", "register", "surface_distance", "data_subset"]
 
 log = logging.getLogger(__name__)
 
@@ -127,14 +129,33 @@ class CoarseResult:
     converged: bool
 
 
+class _Linearisation(NamedTuple):
+    """The data term at one state (internal)."""
+
+    Y: np.ndarray  # (n, 3) deformed vertices, all of them
+    r: np.ndarray  # (s,) residuals at the data vertices, 0 where pruned
+    N: np.ndarray  # (s, 3) unit gradients, 0 where pruned
+    far: np.ndarray  # (s,) bool
+    bad: np.ndarray  # (s,) bool
+    r_raw: np.ndarray  # (s,) residuals before pruning
+
+
 class GraphRegistration:
     """Gauss-Newton solver for ``E_reg2`` over one deformation graph.
 
     Precomputes what does not change: the block sparsity pattern of the
     normal equations and its CHOLMOD analysis, the constant ``Con`` Hessian,
-    the vertex-node blending vectors and the scatter matrices. Coordinates
-    are whatever the graph and ``sdf`` share (:func:`register` passes
-    normalised ones).
+    and two fixed sparse operators that turn the per-vertex unit normals
+    into the data term's Hessian blocks and gradient. Coordinates are
+    whatever the graph and ``sdf`` share (:func:`register` passes normalised
+    ones).
+
+    The data term may run on a subset of the vertices (``data_vertices``),
+    each weighted by the number of vertices it stands for (``data_weights``),
+    so that the energy keeps its meaning: with a few hundred nodes a few
+    thousand evenly spread vertices determine the node maps as well as all
+    of them do, and the per-step cost (one distance evaluation per data
+    vertex) no longer grows with the mesh.
 
     Parameters
     ----------
@@ -145,6 +166,16 @@ class GraphRegistration:
         Weights of ``Rot`` and ``Con`` (paper: 1 and 10).
     damping : float
         Minimal Levenberg damping, relative to the mean diagonal of ``J^T J``.
+    data_vertices : (s,) int array_like, optional
+        Vertices of the data term (distinct indices); default all.
+    data_weights : (s,) float array_like, optional
+        Their weights in ``E_dist2``; default ``n / s`` each (all ones when
+        every vertex is used).
+    solver_options : dict, optional
+        Keyword arguments of :class:`transplant.solve.SPDSolver`; default
+        ``mode='supernodal', ordering='metis'``: the factor of the
+        ``12 m x 12 m`` system is dense in 12-column node blocks, which the
+        supernodal (BLAS-3) factorisation exploits.
 
     References
     ----------
@@ -152,7 +183,18 @@ class GraphRegistration:
     2010, Sec. 3.
     """
 
-    def __init__(self, graph: DeformationGraph, F: np.ndarray, *, w_rot: float = 1.0, w_con: float = 10.0, damping: float = 1e-8):
+    def __init__(
+        self,
+        graph: DeformationGraph,
+        F: np.ndarray,
+        *,
+        w_rot: float = 1.0,
+        w_con: float = 10.0,
+        damping: float = 1e-8,
+        data_vertices=None,
+        data_weights=None,
+        solver_options: dict | None = None,
+    ):
         if not (w_rot >= 0 and w_con >= 0 and np.isfinite(w_rot) and np.isfinite(w_con)):
             raise ValueError(f"w_rot and w_con must be finite and >= 0, got {w_rot}, {w_con}")
         if not damping > 0:
@@ -162,24 +204,42 @@ class GraphRegistration:
         self.w_rot = float(w_rot)
         self.w_con = float(w_con)
         self.damping = float(damping)
+        self.solver_options = dict(mode="supernodal", ordering="metis") if solver_options is None else dict(solver_options)
         g = graph
         n, k, m = len(g.V), g.k, g.n_nodes
         self.n, self.k, self.m = n, k, m
-        vn = g.vertex_nodes
-        # blending vectors wu[i, a] = w_ia [v_i - p_a, 1]  (n, k, 4)
-        U = np.concatenate([g.V[:, None, :] - g.nodes[vn], np.ones((n, k, 1))], axis=2)
-        self.wu = g.vertex_weights[:, :, None] * U
-        # block pattern: diagonal, graph edges (both ways), vertex node pairs
+        if data_vertices is None:
+            idx = np.arange(n, dtype=np.int64)
+        else:
+            idx = np.asarray(data_vertices, dtype=np.int64).ravel()
+            if idx.size == 0 or idx.min() < 0 or idx.max() >= n or len(np.unique(idx)) != idx.size:
+                raise ValueError(f"data_vertices must be distinct vertex indices in [0, {n}), got {idx.size} entries")
+        s = len(idx)
+        if data_weights is None:
+            wd = np.full(s, n / s)
+        else:
+            wd = np.asarray(data_weights, dtype=np.float64).ravel()
+            if wd.shape != (s,) or not np.isfinite(wd).all() or (wd < 0).any():
+                raise ValueError(f"data_weights must be {s} finite non-negative numbers, got shape {wd.shape}")
+        self.data_index = idx
+        self.data_weights = wd
+        self.s = s
+        vn = g.vertex_nodes[idx]
+        # blending vectors wu[i, a] = w_ia [v_i - p_a, 1]  (s, k, 4)
+        U = np.concatenate([g.V[idx, None, :] - g.nodes[vn], np.ones((s, k, 1))], axis=2)
+        wu = g.vertex_weights[idx, :, None] * U
+        self.wu = wu
+        # block pattern: diagonal, graph edges (both ways), node pairs of every vertex
         aa, bb = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
         aa, bb = aa.ravel(), bb.ravel()
-        pi = vn[:, aa].ravel()
-        pj = vn[:, bb].ravel()
+        vall = g.vertex_nodes
         e = g.edges
-        keys = np.concatenate([np.arange(m) * (m + 1), pi * m + pj, e[:, 0] * m + e[:, 1], e[:, 1] * m + e[:, 0]])
+        keys = np.concatenate(
+            [np.arange(m) * (m + 1), (vall[:, aa] * m + vall[:, bb]).ravel(), e[:, 0] * m + e[:, 1], e[:, 1] * m + e[:, 0]]
+        )
         ukeys = np.unique(keys)
         self.nb = len(ukeys)
         bi, bj = np.divmod(ukeys, m)
-        vbid = np.searchsorted(ukeys, pi * m + pj)  # (n k k,)
         self.diag_bid = np.searchsorted(ukeys, np.arange(m) * (m + 1))
         # block data -> CSC data permutation (fixed pattern, analysed once)
         indptr = np.searchsorted(bi, np.arange(m + 1))
@@ -191,16 +251,27 @@ class GraphRegistration:
         self._perm = C.data.astype(np.int64) - 1
         self._indices = C.indices.copy()
         self._indptr = C.indptr.copy()
-        # scatter: (vertex, a, b) rows -> blocks, in vertex chunks
-        self._chunks = []
-        step = max(1, 200_000 // (k * k))
-        for s0 in range(0, n, step):
-            s1 = min(n, s0 + step)
-            cols = np.arange((s1 - s0) * k * k)
-            S = sp.csr_matrix((np.ones(cols.size), (vbid[s0 * k * k : s1 * k * k], cols)), shape=(self.nb, cols.size))
-            self._chunks.append((s0, s1, S))
-        # scatter: (vertex, a) rows -> nodes (gradient)
-        self._node_scatter = sp.csr_matrix((np.ones(n * k), (vn.ravel(), np.arange(n * k))), shape=(m, n * k))
+        # data Hessian operator: block (a, b) of J^T J at entry
+        # ((alpha, beta), (gamma, delta)) is sum_i G_i[alpha, gamma] wu_ia[beta] wu_ib[delta]
+        # with G_i = n_i n_i^T; the wu products are fixed, so one sparse
+        # (nb * 16, s) matrix maps the six distinct entries of G to all blocks
+        vbid = np.searchsorted(ukeys, (vn[:, aa] * m + vn[:, bb]))  # (s, k k)
+        outer = wu[:, aa, :, None] * wu[:, bb, None, :]  # (s, k k, 4, 4)
+        rows = vbid[:, :, None] * 16 + np.arange(16)
+        cols = np.broadcast_to(np.arange(s)[:, None, None], rows.shape)
+        self._T_hess = sp.csr_matrix((outer.reshape(-1), (rows.reshape(-1), cols.reshape(-1))), shape=(self.nb * 16, s))
+        self._T_hess.sum_duplicates()
+        iu, ju = np.triu_indices(3)
+        self._g_pairs = (iu, ju)
+        sym = np.zeros((3, 3), dtype=np.int64)
+        sym[iu, ju] = np.arange(6)
+        sym[ju, iu] = np.arange(6)
+        self._g_sym = sym
+        # data gradient operator: node a, entry (alpha, beta) is sum_i (r n)_i[alpha] wu_ia[beta]
+        rows = vn[:, :, None] * 4 + np.arange(4)
+        cols = np.broadcast_to(np.arange(s)[:, None, None], rows.shape)
+        self._T_grad = sp.csr_matrix((wu.reshape(-1), (rows.reshape(-1), cols.reshape(-1))), shape=(4 * m, s))
+        self._T_grad.sum_duplicates()
         # Con: constant Hessian blocks and residual data, both edge directions
         src = np.concatenate([e[:, 0], e[:, 1]])
         dst = np.concatenate([e[:, 1], e[:, 0]])
@@ -208,6 +279,10 @@ class GraphRegistration:
         dt = np.concatenate([g.nodes[dst] - g.nodes[src], np.ones((len(src), 1))], axis=1)  # [p_j - p_i, 1]
         self._con_dt = dt
         self._con_dp = g.nodes[src] - g.nodes[dst]
+        # Con gradient scatter: rows of (m, 12) from the 2e edge terms
+        ne = len(src)
+        self._con_scatter_i = sp.csr_matrix((np.ones(ne), (src, np.arange(ne))), shape=(m, ne))
+        self._con_scatter_j = sp.csr_matrix((np.ones(ne), (dst, np.arange(ne))), shape=(m, ne))
         et = np.array([0.0, 0.0, 0.0, 1.0])
         I3 = np.eye(3)
         Hc = np.zeros((self.nb, 12, 12))
@@ -227,14 +302,11 @@ class GraphRegistration:
 
     # ----------------------------------------------------------------- terms
     def _con(self, X: np.ndarray):
-        """Con residuals (2e, 3), gradient (m, 12) and energy."""
+        """Con gradient (m, 12) and energy."""
         r = np.einsum("eab,eb->ea", X[self._con_src], self._con_dt) - X[self._con_dst][:, :, 3] + self._con_dp
-        gi = np.einsum("ea,eb->eab", r, self._con_dt).reshape(-1, 12)
-        gj = np.zeros((len(r), 3, 4))
-        gj[:, :, 3] = -r
-        grad = np.zeros((self.m, 12))
-        np.add.at(grad, self._con_src, gi)
-        np.add.at(grad, self._con_dst, gj.reshape(-1, 12))
+        gi = (r[:, :, None] * self._con_dt[:, None, :]).reshape(-1, 12)
+        grad = self._con_scatter_i @ gi
+        grad.reshape(self.m, 3, 4)[:, :, 3] -= self._con_scatter_j @ r
         return grad, float(np.sum(r * r))
 
     def _rot(self, X: np.ndarray):
@@ -261,54 +333,61 @@ class GraphRegistration:
         J[:, 4, :, 1] = 2.0 * c[1]
         J[:, 5, :, 2] = 2.0 * c[2]
         J = J.reshape(m, 6, 12)
-        H = np.einsum("mri,mrj->mij", J, J)
+        H = np.matmul(J.transpose(0, 2, 1), J)
         grad = np.einsum("mri,mr->mi", J, r)
         return H, grad, float(np.sum(r * r))
+
+    def _linearise(self, sdf, X: np.ndarray, prune_distance: float, prune_angle: float) -> _Linearisation:
+        Y = self.graph.deform(X)
+        idx = self.data_index
+        Yd = Y[idx]
+        f, gr = sdf.evaluate(Yd)
+        f = np.asarray(f, dtype=np.float64)
+        gr = np.asarray(gr, dtype=np.float64)
+        gn = np.linalg.norm(gr, axis=1)
+        flat = ~(gn > 1e-12)
+        gn = np.where(flat, 1.0, gn)
+        r_raw = f / gn
+        N = gr / gn[:, None]
+        pc = Yd - r_raw[:, None] * N
+        far = (np.asarray(sdf.nearest_point_distance(pc)) > prune_distance * sdf.spacing) | flat
+        Nm = vertex_normals(Y, self.F)[idx]
+        bad_angle = (np.einsum("ij,ij->i", Nm, N) < np.cos(np.radians(prune_angle))) & ~far
+        active = ~(far | bad_angle)
+        r = np.where(active, r_raw, 0.0)
+        N = N * active[:, None]
+        return _Linearisation(Y, r, N, far, bad_angle, r_raw)
 
     def data_terms(self, sdf, X: np.ndarray, *, prune_distance: float, prune_angle: float):
         """Deformed vertices, data residuals, unit normals and pruning masks.
 
         Returns
         -------
-        Y : (n, 3) deformed vertices
-        r : (n,) ``f / |grad f|`` (0 where pruned)
-        N : (n, 3) unit gradient directions (0 where pruned)
-        far, bad_angle : (n,) bool
+        Y : (n, 3) deformed vertices (all of them)
+        r : (s,) ``f / |grad f|`` at the data vertices (0 where pruned)
+        N : (s, 3) unit gradient directions (0 where pruned)
+        far, bad_angle : (s,) bool
         """
-        Y = self.graph.deform(X)
-        f, gr = sdf.evaluate(Y)
-        f = np.asarray(f, dtype=np.float64)
-        gr = np.asarray(gr, dtype=np.float64)
-        gn = np.linalg.norm(gr, axis=1)
-        flat = ~(gn > 1e-12)
-        gn = np.where(flat, 1.0, gn)
-        r = f / gn
-        N = gr / gn[:, None]
-        pc = Y - r[:, None] * N
-        far = (sdf.nearest_point_distance(pc) > prune_distance * sdf.spacing) | flat
-        Nm = vertex_normals(Y, self.F)
-        bad_angle = (np.einsum("ij,ij->i", Nm, N) < np.cos(np.radians(prune_angle))) & ~far
-        active = ~(far | bad_angle)
-        r = np.where(active, r, 0.0)
-        N = N * active[:, None]
-        return Y, r, N, far, bad_angle
+        L = self._linearise(sdf, X, prune_distance, prune_angle)
+        return L.Y, L.r, L.N, L.far, L.bad
+
+    def data_energy(self, r: np.ndarray) -> float:
+        """``sum_i w_i r_i^2`` over the data vertices (``w``: ``data_weights``)."""
+        return float(self.data_weights @ (r * r))
 
     def _data_hessian(self, N: np.ndarray) -> np.ndarray:
-        """``J_d^T J_d`` block values (nb, 144) for unit normals ``N`` (zero rows pruned)."""
-        k = self.k
-        G = N[:, :, None] * N[:, None, :]  # (n, 3, 3)
-        out = np.zeros((self.nb, 144))
-        for s0, s1, S in self._chunks:
-            wu = self.wu[s0:s1]
-            Uab = wu[:, :, None, :, None] * wu[:, None, :, None, :]  # (c, k, k, 4, 4)
-            vals = G[s0:s1, None, None, :, None, :, None] * Uab[:, :, :, None, :, None, :]  # (c,k,k,3,4,3,4)
-            out += S @ vals.reshape(-1, 144)
-        return out
+        """``J_d^T W J_d`` block values (nb, 144) for unit normals ``N`` (s, 3) (zero rows pruned)."""
+        iu, ju = self._g_pairs
+        G6 = N[:, iu] * N[:, ju] * self.data_weights[:, None]  # (s, 6)
+        HB = (self._T_hess @ G6).reshape(self.nb, 4, 4, 6)  # (bid, beta, delta, alpha-gamma)
+        H = HB[..., self._g_sym]  # (bid, beta, delta, alpha, gamma)
+        return np.ascontiguousarray(H.transpose(0, 3, 1, 4, 2)).reshape(self.nb, 144)
 
     def _data_gradient(self, r: np.ndarray, N: np.ndarray) -> np.ndarray:
-        rn = r[:, None] * N  # (n, 3)
-        vals = rn[:, None, :, None] * self.wu[:, :, None, :]  # (n, k, 3, 4)
-        return self._node_scatter @ vals.reshape(-1, 12)
+        """``J_d^T W r`` per node, (m, 12)."""
+        rn = (r * self.data_weights)[:, None] * N  # (s, 3)
+        gb = (self._T_grad @ rn).reshape(self.m, 4, 3)
+        return np.ascontiguousarray(gb.transpose(0, 2, 1)).reshape(self.m, 12)
 
     def _matrix(self, blocks: np.ndarray) -> sp.csc_matrix:
         data = blocks.reshape(-1)[self._perm]
@@ -331,6 +410,14 @@ class GraphRegistration:
         max_retries: int = 6,
     ) -> CoarseResult:
         """Minimise ``E_reg2`` by Gauss-Newton with the ``w_dist`` schedule.
+
+        Every step solves the Levenberg-damped normal equations once per
+        trial; the damping follows the gain ratio of the step (actual over
+        predicted decrease; Nielsen's update), so it stays at the level the
+        problem needs instead of being re-raised from its minimum after every
+        accepted step. Each trial evaluates ``sdf`` once, at the data
+        vertices, and the accepted trial's evaluation, ``Rot`` and ``Con``
+        carry over to the next step.
 
         Parameters
         ----------
@@ -357,7 +444,8 @@ class GraphRegistration:
             Prune when the deformed normal and the gradient differ by more
             than this (degrees; paper: 45).
         max_retries : int
-            Rejected steps (damping x10 each) before the solver stops.
+            Rejected trials per step (damping raised each time) before the
+            solver stops.
 
         Returns
         -------
@@ -368,6 +456,11 @@ class GraphRegistration:
         RuntimeError
             When every correspondence is pruned (no overlap with the target,
             or inward-facing normals).
+
+        References
+        ----------
+        H. B. Nielsen, "Damping parameter in Marquardt's method", IMM-REP
+        1999-05, DTU (gain-ratio damping update).
         """
         if not (w_dist_start > 0 and w_dist_max >= w_dist_start and w_dist_factor >= 1.0):
             raise ValueError(
@@ -379,92 +472,94 @@ class GraphRegistration:
         X = self.graph.identity() if X0 is None else np.array(X0, dtype=np.float64)
         if X.shape != (self.m, 3, 4):
             raise ValueError(f"X0 must have shape ({self.m}, 3, 4), got {X.shape}")
-        kw = dict(prune_distance=prune_distance, prune_angle=prune_angle)
-        Y, r, N, far, bad = self.data_terms(sdf, X, **kw)
+        L = self._linearise(sdf, X, prune_distance, prune_angle)
+        rot = self._rot(X)
+        con = self._con(X)
         w = float(w_dist_start)
-        lam = self.damping
+        lam, nu = self.damping, 2.0
         steps: list[dict] = []
         converged = False
-        eye = np.broadcast_to(np.eye(12), (self.m, 12, 12))
+        eye = np.eye(12).reshape(144)
+        H_con = self._H_con.reshape(self.nb, 144)
+        trials = 0
         while len(steps) < max_steps:
-            active = ~(far | bad)
+            active = ~(L.far | L.bad)
             if not active.any():
                 raise RuntimeError(
                     "deformable registration failed: every correspondence is pruned (no source vertex "
                     "projects onto the target within the distance / normal-angle tests); check the "
                     "pre-alignment and that both meshes' normals face outwards"
                 )
-            Hr, gr_, Er = self._rot(X)
-            gc, Ec = self._con(X)
-            Ed = float(r @ r)
-            E = w * Ed + self.w_rot * Er + self.w_con * Ec
-            Hd = self._data_hessian(N)
-            H = w * Hd + self.w_con * self._H_con.reshape(self.nb, 144)
+            Hr, gr_, Er = rot
+            gc, Ec = con
+            E = w * self.data_energy(L.r) + self.w_rot * Er + self.w_con * Ec
+            H = w * self._data_hessian(L.N)
+            H += self.w_con * H_con
             H[self.diag_bid] += self.w_rot * Hr.reshape(self.m, 144)
-            grad = w * self._data_gradient(r, N) + self.w_rot * gr_ + self.w_con * gc
-            scale = float(np.mean(np.einsum("bii->b", H[self.diag_bid].reshape(-1, 12, 12)))) / 12.0
+            grad = (w * self._data_gradient(L.r, L.N) + self.w_rot * gr_ + self.w_con * gc).reshape(-1)
+            scale = float(np.mean(H[self.diag_bid][:, ::13].sum(axis=1))) / 12.0
+            diag_blocks = H[self.diag_bid]
             accepted = False
             for _ in range(max_retries + 1):
-                Hl = H.copy()
-                Hl[self.diag_bid] += (lam * scale) * eye.reshape(self.m, 144)
-                A = self._matrix(Hl)
+                mu = lam * scale
+                H[self.diag_bid] = diag_blocks + mu * eye
+                A = self._matrix(H)
                 if self._solver is None:
-                    self._solver = SPDSolver(A)
+                    self._solver = SPDSolver(A, **self.solver_options)
                 else:
                     self._solver.refactor(A)
-                delta = -self._solver.solve(grad.reshape(-1)).reshape(self.m, 3, 4)
-                Xn = X + delta
-                Yn, rn, Nn, farn, badn = self.data_terms(sdf, Xn, **kw)
+                delta = -self._solver.solve(grad)
+                Xn = X + delta.reshape(self.m, 3, 4)
+                Ln = self._linearise(sdf, Xn, prune_distance, prune_angle)
+                rot_n = self._rot(Xn)
+                con_n = self._con(Xn)
+                trials += 1
                 # energy at the new state with the old active set
-                rn_old = np.where(active, self._raw_residual(sdf, Yn, Nn, rn, active), 0.0)
-                En = w * float(rn_old @ rn_old) + self.w_rot * self._rot(Xn)[2] + self.w_con * self._con(Xn)[1]
+                r_old = np.where(active, Ln.r_raw, 0.0)
+                En = w * self.data_energy(r_old) + self.w_rot * rot_n[2] + self.w_con * con_n[1]
+                # decrease predicted by the damped Gauss-Newton model
+                pred = float(mu * (delta @ delta) - grad @ delta)
                 if En <= E * (1.0 + 1e-10):
                     accepted = True
-                    lam = max(lam / 10.0, self.damping)
+                    rho = (E - En) / pred if pred > 0 else 1.0
+                    lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * min(rho, 1.0) - 1.0) ** 3), self.damping)
+                    nu = 2.0
                     break
                 if w >= w_dist_max and En - E <= tolerance * E:
                     break  # at the top weight and within tolerance: converged
-                lam *= 10.0
+                lam *= nu
+                nu *= 2.0
+                log.debug("coarse step %d: trial rejected (E %.6g -> %.6g, predicted %.3g), damping %.3g", len(steps) + 1, E, En, pred, lam)
             if not accepted:
                 log.info("coarse registration: no further decrease (damping %.3g); stopping", lam)
                 converged = True
                 break
-            move = float(np.max(np.linalg.norm(Yn - Y, axis=1)))
-            X, Y, r, N, far, bad = Xn, Yn, rn, Nn, farn, badn
-            act = ~(far | bad)
+            move = float(np.max(np.linalg.norm(Ln.Y - L.Y, axis=1)))
+            X, L, rot, con = Xn, Ln, rot_n, con_n
+            act = ~(L.far | L.bad)
             steps.append(
                 dict(
                     w_dist=w,
                     E=En,
-                    E_dist=float(r @ r),
-                    E_rot=self._rot(X)[2],
-                    E_con=self._con(X)[1],
-                    rms=float(np.sqrt(np.mean(r[act] ** 2))) if act.any() else float("nan"),
-                    pruned_distance=float(far.mean()),
-                    pruned_angle=float(bad.mean()),
+                    E_dist=self.data_energy(L.r),
+                    E_rot=rot[2],
+                    E_con=con[1],
+                    rms=float(np.sqrt(np.mean(L.r[act] ** 2))) if act.any() else float("nan"),
+                    pruned_distance=float(L.far.mean()),
+                    pruned_angle=float(L.bad.mean()),
                     move=move,
                     damping=lam,
+                    trials=trials,
                 )
             )
+            trials = 0
             log.debug("coarse step %d: %s", len(steps), steps[-1])
             if w >= w_dist_max:
                 if (E - En) <= tolerance * E or move <= tolerance:
                     converged = True
                     break
             w = min(w * w_dist_factor, w_dist_max)
-        return CoarseResult(X, Y, steps, converged)
-
-    @staticmethod
-    def _raw_residual(sdf, Y, N, r, active):
-        """Residuals at ``Y`` for the old active set (re-evaluated where newly pruned)."""
-        missing = active & (N[:, 0] == 0) & (N[:, 1] == 0) & (N[:, 2] == 0)
-        if not missing.any():
-            return r
-        f, g = sdf.evaluate(Y[missing])
-        gn = np.maximum(np.linalg.norm(np.asarray(g), axis=1), 1e-12)
-        out = r.copy()
-        out[missing] = np.asarray(f) / gn
-        return out
+        return CoarseResult(X, L.Y, steps, converged)
 
 
 @dataclass
@@ -500,6 +595,44 @@ class RegistrationResult:
     metrics: dict = field(default_factory=dict)
 
 
+def data_subset(V: np.ndarray, count: int | None):
+    """Evenly spread data vertices and the number of vertices each stands for.
+
+    Farthest-point sampling picks ``count`` vertices; every vertex is
+    assigned to its nearest pick, and a pick's weight is the size of its
+    cell, so ``sum_i w_i r_i^2`` over the picks estimates the sum over all
+    vertices (the weights sum to ``n``).
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    count : int or None
+        Number of data vertices; ``None`` or ``count >= n``: all vertices
+        with weight 1.
+
+    Returns
+    -------
+    index : (s,) int64 or None
+        Chosen vertices (sorted), ``None`` for all.
+    weights : (s,) float64 or None
+
+    Examples
+    --------
+    >>> V = np.random.default_rng(7).random((500, 3))
+    >>> idx, w = data_subset(V, 100)
+    >>> len(idx), float(w.sum())
+    (100, 500.0)
+    """
+    n = len(V)
+    if count is None or count >= n:
+        return None, None
+    if count < 1:
+        raise ValueError(f"data_samples must be >= 1 (or None for all vertices), got {count}")
+    idx = np.sort(farthest_point_sampling(V, int(count)))
+    _, owner = cKDTree(V[idx]).query(V, workers=-1)
+    return idx, np.bincount(owner, minlength=len(idx)).astype(np.float64)
+
+
 def surface_distance(X: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Unsigned distance of points ``X`` (m, 3) to the mesh ``(V, F)``, (m,)."""
     import igl
@@ -521,7 +654,7 @@ def register(
     n_nodes: int | None = None,
     node_spacing: float | None = None,
     k: int = 4,
-    w_rot: float = 1.0,
+    w_rot: float = 10.0,
     w_con: float = 10.0,
     w_dist_start: float = 1.0 / 128.0,
     w_dist_max: float = 32.0,
@@ -532,6 +665,7 @@ def register(
     final_warp: bool = True,
     warp_alpha: float = 1.0,
     warp_iterations: int = 10,
+    data_samples: int | None = 3000,
     prealign_options: dict | None = None,
     hrbf_options: dict | None = None,
 ) -> RegistrationResult:
@@ -562,7 +696,13 @@ def register(
     k : int
         Nodes blended per vertex.
     w_rot, w_con : float
-        Weights of the rigidity and consistency terms (paper: 1, 10).
+        Weights of the rigidity and consistency terms. The paper uses 1 and
+        10 in its own (unstated) unit; ``Rot`` is unitless while ``Con`` and
+        ``E_dist2`` scale with length squared, so the balance depends on the
+        unit. In the diagonal-normalised unit used here ``w_rot = 10`` keeps
+        the correspondence on the demo pair at 0.8% of the diagonal
+        (``w_rot = 1``: 2%, the graph slides tangentially once ``w_dist`` is
+        high); on the cactus pairs both give the same result.
     w_dist_start, w_dist_max : float
         The fitting-weight schedule (paper: 1/128 doubling up to 32).
     max_steps : int
@@ -631,7 +771,8 @@ def register(
         n_nodes = int(np.clip(n // 12, 50, 600))
         n_nodes = min(n_nodes, n)
     graph = DeformationGraph.from_mesh(Ys, Fs, n_nodes=n_nodes, spacing=node_spacing, k=k)
-    solver = GraphRegistration(graph, Fs, w_rot=w_rot, w_con=w_con)
+    data_vertices, data_weights = data_subset(Ys, data_samples)
+    solver = GraphRegistration(graph, Fs, w_rot=w_rot, w_con=w_con, data_vertices=data_vertices, data_weights=data_weights)
     seconds["graph"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -658,8 +799,8 @@ def register(
         tr = tracker.step(sdf, Y)
         Yw = np.asarray(tr.V, dtype=np.float64)
         metrics["warp_iterations"] = int(tr.iterations)
-        metrics["warp_energies"] = list(np.atleast_1d(tr.energies).tolist()) if tr.energies is not None else []
-        metrics["warp_pruned_fraction"] = float(np.mean(tr.pruned_distance) + np.mean(tr.pruned_angle)) if np.ndim(tr.pruned_distance) else float(tr.pruned_distance + tr.pruned_angle)
+        metrics["warp_energies"] = [float(x) for x in tr.energies]
+        metrics["warp_pruned_fraction"] = float(tr.pruned_distance + tr.pruned_angle) / n
     else:
         Yw = Y
     seconds["final_warp"] = time.perf_counter() - t0

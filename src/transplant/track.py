@@ -191,6 +191,14 @@ class Tracker:
         three columns), ``> 0``.
     cg_max_iterations : int
         Cap on PCG iterations per solve, ``>= 1``.
+    rigid_iterations : int
+        Gauss-Newton iterations of an optional 6-DOF point-to-plane
+        pre-alignment per frame (:meth:`rigid_align`), ``>= 0``; 0 (the
+        default) is the paper's method. It makes rigid motions exact, but on
+        a non-rigid frame a global rigid fit can spin a nearly symmetric
+        shape about its axis, so it is off by default.
+    rigid_samples : int
+        Vertices (an evenly spread fixed subset) used by the pre-alignment.
 
     Examples
     --------
@@ -212,6 +220,8 @@ class Tracker:
         solver: str = "pcg",
         cg_tolerance: float = 1e-5,
         cg_max_iterations: int = 200,
+        rigid_iterations: int = 0,
+        rigid_samples: int = 4000,
     ):
         V_rest = np.ascontiguousarray(V_rest, dtype=np.float64)
         F = np.ascontiguousarray(F, dtype=np.int64)
@@ -232,6 +242,10 @@ class Tracker:
             raise ValueError(f"cg_tolerance must be positive, got {cg_tolerance}")
         if int(cg_max_iterations) < 1:
             raise ValueError(f"cg_max_iterations must be >= 1, got {cg_max_iterations}")
+        if int(rigid_iterations) < 0:
+            raise ValueError(f"rigid_iterations must be >= 0 (0 disables the rigid pre-alignment), got {rigid_iterations}")
+        if int(rigid_samples) < 6:
+            raise ValueError(f"rigid_samples must be >= 6, got {rigid_samples}")
 
         self.V_rest, self.F = V_rest, F
         self.n = n = len(V_rest)
@@ -245,6 +259,9 @@ class Tracker:
         self.cg_tolerance = float(cg_tolerance)
         self.cg_max_iterations = int(cg_max_iterations)
         self.diagonal = bbox_diagonal(V_rest)
+        self.rigid_iterations = int(rigid_iterations)
+        # an evenly spread, fixed vertex subset for the 6-DOF pre-alignment
+        self._rigid_idx = np.unique(np.linspace(0, n - 1, min(int(rigid_samples), n)).astype(np.int64))
 
         W = sp.csr_matrix(cotangent_weights(V_rest, F))
         W.sort_indices()
@@ -350,7 +367,7 @@ class Tracker:
         return X, self.cg_max_iterations
 
     # ---------------------------------------------------------------- tracking
-    def linearise(self, sdf: SignedDistance, V: np.ndarray):
+    def linearise(self, sdf: SignedDistance, V: np.ndarray, idx: np.ndarray | None = None):
         """Value, unit gradient (zero where pruned) and prune masks of ``sdf`` at ``V``.
 
         Returns
@@ -365,21 +382,63 @@ class Tracker:
             Not ``far``, but the vertex normal and the gradient differ by
             more than ``prune_angle`` (or the gradient vanishes).
         """
+        VN = self.vertex_normals(V)
+        if idx is not None:
+            V, VN = V[idx], VN[idx]
+        m = len(V)
         f, g = sdf.evaluate(V)
         f = np.asarray(f, dtype=np.float64).reshape(-1)
         g = np.asarray(g, dtype=np.float64)
-        if f.shape != (self.n,) or g.shape != (self.n, 3):
-            raise ValueError(f"sdf.evaluate must return f ({self.n},) and grad ({self.n}, 3), got {f.shape} and {g.shape}")
+        if f.shape != (m,) or g.shape != (m, 3):
+            raise ValueError(f"sdf.evaluate must return f ({m},) and grad ({m}, 3), got {f.shape} and {g.shape}")
         if not (np.isfinite(f).all() and np.isfinite(g).all()):
             raise RuntimeError("the signed distance function returned NaN or infinite values at the mesh vertices")
         gl = np.linalg.norm(g, axis=1)
         N = g / np.maximum(gl, 1e-300)[:, None]
         pc = V - f[:, None] * N
         far = np.asarray(sdf.nearest_point_distance(pc)).reshape(-1) > self.prune_distance * float(sdf.spacing)
-        cos = np.einsum("ij,ij->i", self.vertex_normals(V), N)
+        cos = np.einsum("ij,ij->i", VN, N)
         turned = ~far & ((cos < self._cos_prune) | (gl < 1e-12))
         N[far | turned] = 0.0
         return f, N, far, turned
+
+    def rigid_align(self, sdf: SignedDistance, V: np.ndarray) -> tuple[np.ndarray, int]:
+        """Rigidly move ``V`` onto the frame: point-to-plane Gauss-Newton over 6 DOF.
+
+        Minimises ``sum_i (f_i + <n_i, w x (v_i - c) + t>)^2`` over the
+        unpruned vertices of a fixed subset, re-linearising ``f`` each step,
+        until the largest move is below the tracking tolerance.
+
+        Returns
+        -------
+        V : (n, 3) float64
+        iterations : int
+        """
+        idx = self._rigid_idx
+        tol = self.tolerance * self.diagonal
+        for k in range(1, self.rigid_iterations + 1):
+            f, N, _, _ = self.linearise(sdf, V, idx)
+            act = np.any(N != 0.0, axis=1)
+            if act.sum() < 6:
+                return V, k - 1
+            c = V[idx[act]].mean(axis=0)
+            P = V[idx[act]] - c
+            J = np.hstack([np.cross(P, N[act]), N[act]])  # d r / d (w, t)
+            H = J.T @ J
+            H += 1e-9 * np.trace(H) * np.eye(6)
+            x = -np.linalg.solve(H, J.T @ f[act])
+            w, t = x[:3], x[3:]
+            theta = float(np.linalg.norm(w))
+            K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+            Rm = np.eye(3) if theta < 1e-15 else (
+                np.eye(3) + np.sin(theta) / theta * K + (1.0 - np.cos(theta)) / theta**2 * (K @ K)
+            )
+            V_new = (V - c) @ Rm.T + c + t
+            move = float(np.sqrt(np.max(np.sum((V_new - V) ** 2, axis=1))))
+            V = V_new
+            if move < tol:
+                return V, k
+        return V, self.rigid_iterations
 
     def _check(self, V_init: np.ndarray, sdf) -> np.ndarray:
         V = np.asarray(V_init, dtype=np.float64)
@@ -430,6 +489,8 @@ class Tracker:
         tol = self.tolerance * self.diagonal
         energies: list[float] = []
         converged, move, cg_total, it = False, np.inf, 0, 0
+        if self.rigid_iterations:
+            V, _ = self.rigid_align(sdf, V)
         while it < self.max_iterations:
             f, N, far, turned = self.linearise(sdf, V)
             active = ~(far | turned)

@@ -1,0 +1,222 @@
+"""Tests of transplant.register: Gauss-Newton on the deformation graph, full pipeline."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from transplant.deformation_graph import DeformationGraph
+from transplant.mesh import bbox_diagonal, vertex_normals
+from transplant.register import GraphRegistration, register
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+CACTUS = SHARED / "data" / "cactus"
+
+
+class MeshSDF:
+    """Exact signed distance to a mesh (igl), with the HRBF interface."""
+
+    def __init__(self, V, F):
+        self.V = np.ascontiguousarray(V, dtype=np.float64)
+        self.F = np.ascontiguousarray(F, dtype=np.int64)
+        self.points = self.V
+        self.spacing = float(np.mean(cKDTree(self.V).query(self.V, k=2)[0][:, 1]))
+        self._tree = cKDTree(self.V)
+
+    def evaluate(self, X):
+        import igl
+
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        s, _, _, N = igl.signed_distance(X, self.V, self.F, sign_type=igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL)
+        # gradient: the closest point's pseudonormal (well defined also on the surface)
+        return s, N / np.linalg.norm(N, axis=1, keepdims=True)
+
+    def nearest_point_distance(self, X):
+        return self._tree.query(X)[0]
+
+
+class SphereSDF:
+    """Analytic distance to a sphere of radius ``R`` (smooth everywhere but 0)."""
+
+    def __init__(self, R=1.0):
+        self.R = R
+        s = trimesh.creation.icosphere(4)
+        self.points = s.vertices * R
+        self.spacing = float(np.mean(cKDTree(self.points).query(self.points, k=2)[0][:, 1]))
+        self._tree = cKDTree(self.points)
+
+    def evaluate(self, X):
+        r = np.linalg.norm(X, axis=1)
+        return r - self.R, X / r[:, None]
+
+    def nearest_point_distance(self, X):
+        return self._tree.query(X)[0]
+
+
+def _energy(solver, sdf, X, w):
+    Y, r, N, far, bad = solver.data_terms(sdf, X, prune_distance=1e9, prune_angle=180.0)
+    return w * float(r @ r) + solver.w_rot * solver._rot(X)[2] + solver.w_con * solver._con(X)[1]
+
+
+@pytest.fixture
+def small_problem():
+    s = trimesh.creation.icosphere(2)
+    V = s.vertices * [1.2, 0.9, 0.8]
+    g = DeformationGraph.from_mesh(V, s.faces, n_nodes=20)
+    solver = GraphRegistration(g, s.faces, w_rot=1.0, w_con=10.0)
+    rng = np.random.default_rng(7)
+    X = g.identity() + 0.05 * rng.normal(size=(g.n_nodes, 3, 4))
+    return solver, X
+
+
+def test_gradient_matches_finite_differences(small_problem):
+    solver, X = small_problem
+    sdf = SphereSDF()
+    w = 2.0
+    _, r, N, _, _ = solver.data_terms(sdf, X, prune_distance=1e9, prune_angle=180.0)
+    grad = w * solver._data_gradient(r, N) + solver.w_rot * solver._rot(X)[1] + solver.w_con * solver._con(X)[0]
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        D = rng.normal(size=X.shape)
+        h = 1e-6
+        fd = (_energy(solver, sdf, X + h * D, w) - _energy(solver, sdf, X - h * D, w)) / (2 * h)
+        # grad is J^T r = half the derivative of the sum of squares; central
+        # differences are exact to O(h^2) ~ 1e-10 relative here
+        assert np.isclose(2.0 * float(np.sum(grad * D.reshape(grad.shape))), fd, rtol=1e-5)
+
+
+def test_normal_equations_match_plain_jacobian(small_problem):
+    solver, X = small_problem
+    sdf = SphereSDF()
+    g = solver.graph
+    _, r, N, _, _ = solver.data_terms(sdf, X, prune_distance=1e9, prune_angle=180.0)
+    m, n = g.n_nodes, len(g.V)
+    # plain dense reference: J_ij = w_ij n_i (x) [v_i - p_j, 1]
+    J = np.zeros((n, 12 * m))
+    for i in range(n):
+        for a in range(g.k):
+            j = g.vertex_nodes[i, a]
+            u = np.r_[g.V[i] - g.nodes[j], 1.0] * g.vertex_weights[i, a]
+            J[i, 12 * j : 12 * j + 12] += np.kron(N[i], u)
+    H = solver._matrix(solver._data_hessian(N)).toarray()
+    assert np.allclose(H, J.T @ J, atol=1e-12)
+    # Con is linear: its constant Hessian equals the FD Jacobian of its gradient
+    Hc = solver._matrix(solver._H_con.reshape(solver.nb, 144)).toarray()
+    D = np.random.default_rng(7).normal(size=X.shape)
+    dg = (solver._con(X + D)[0] - solver._con(X)[0]).reshape(-1)
+    assert np.allclose(Hc @ D.reshape(-1), dg, atol=1e-9)
+
+
+def test_coarse_registration_sphere_to_mesh():
+    # a unit sphere registered onto a scaled, bumped target: residual small
+    s = trimesh.creation.icosphere(3)
+    t = trimesh.creation.icosphere(4)
+    Vt = t.vertices * [1.3, 1.0, 0.8]
+    sdf = MeshSDF(Vt, t.faces)
+    res = register(s.vertices, s.faces, Vt, t.faces, target_sdf=sdf, transform=np.eye(4), final_warp=False, n_nodes=60)
+    # the regularised coarse stage (Rot resists the 30% stretch, so it bends
+    # rather than scales) must remove most of the initial distance (measured:
+    # 84%; bound 75%)
+    from transplant.register import surface_distance
+
+    start = float(np.mean(surface_distance(s.vertices, Vt, t.faces))) / bbox_diagonal(Vt)
+    assert res.metrics["residual_mean"] < 0.25 * start
+    assert res.V.shape == s.vertices.shape
+    steps = res.metrics["steps"]
+    assert steps[0]["w_dist"] == pytest.approx(1 / 128)
+    assert max(st["w_dist"] for st in steps) == pytest.approx(32.0)
+    assert set(res.metrics["seconds"]) >= {"prealign", "hrbf_fit", "graph", "coarse", "final_warp", "total"}
+
+
+def test_unit_invariance():
+    # asymmetric shapes (no ties in farthest-point sampling or closest features)
+    s = trimesh.creation.icosphere(3)
+    t = trimesh.creation.icosphere(4)
+    Vs = s.vertices * (1.0 + 0.2 * np.exp(-4.0 * np.sum((s.vertices - [0.6, 0.5, 0.62]) ** 2, axis=1)))[:, None]
+    Vt = t.vertices * [1.3, 1.0, 0.8] * (1.0 + 0.1 * np.exp(-3.0 * np.sum((t.vertices - [-0.5, 0.7, 0.5]) ** 2, axis=1)))[:, None]
+    out = []
+    for scale in (1.0, 100.0):
+        sdf = MeshSDF(scale * Vt, t.faces)
+        T = np.diag([scale, scale, scale, 1.0])
+        res = register(Vs, s.faces, scale * Vt, t.faces, target_sdf=sdf, transform=T, final_warp=False, n_nodes=40, max_steps=14)
+        out.append(res.V / scale)
+    # normalised coordinates: the same problem in another unit gives the same answer
+    assert np.allclose(out[0], out[1], atol=1e-6)
+
+
+def test_register_errors():
+    s = trimesh.creation.icosphere(2)
+    V, F = s.vertices, np.asarray(s.faces)
+    with pytest.raises(ValueError, match="node_spacing"):
+        register(V, F, V, F, node_spacing=-1.0, transform=np.eye(4), final_warp=False)
+    with pytest.raises(ValueError, match="target_sdf lacks"):
+        register(V, F, V, F, target_sdf=object(), transform=np.eye(4), final_warp=False)
+    with pytest.raises(ValueError, match="source"):
+        register(V[:, :2], F, V, F)
+    with pytest.raises(ValueError, match="w_rot"):
+        register(V, F, V, F, target_sdf=MeshSDF(V, F), transform=np.eye(4), w_rot=-1.0)
+    with pytest.raises(ValueError, match="w_dist_start"):
+        register(V, F, V, F, target_sdf=MeshSDF(V, F), transform=np.eye(4), w_dist_start=64.0)
+    # inward-facing source normals: every correspondence fails the angle test
+    with pytest.raises(RuntimeError, match="every correspondence is pruned"):
+        register(V, F[:, ::-1], V, F, target_sdf=MeshSDF(V, F), transform=np.eye(4), final_warp=False)
+
+
+def _correspondence_error(V, gt, diag):
+    e = np.linalg.norm(V - gt, axis=1) / diag
+    return float(e.mean()), float(np.percentile(e, 95))
+
+
+@pytest.mark.slow
+def test_demo_accuracy():
+    from transplant.demo import make_demo
+
+    d = make_demo(seed=0, n_frames=1)
+    Vs = d.source_frames[d.reference_frame]
+    res = register(Vs, d.source_faces, d.target_rest, d.target_faces, transform=np.eye(4))
+    mean, p95 = _correspondence_error(res.V, d.true_correspondence(), bbox_diagonal(d.target_rest))
+    # task bounds: mean <= 1%, p95 <= 2.5% of the target diagonal (measured
+    # ~0.8% / 1.6% with the demo's frames given in a common placement)
+    assert mean <= 0.01
+    assert p95 <= 0.025
+    assert res.metrics["residual_mean"] < 0.002
+
+
+def _remeshed(V, F, target_edge):
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(V, F))
+    ms.meshing_isotropic_explicit_remeshing(targetlen=pymeshlab.PureValue(target_edge), iterations=5)
+    m = ms.current_mesh()
+    return m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not CACTUS.exists(), reason="shared data not available")
+def test_cactus_remeshed_scaled_rotated():
+    # cactus: provided by Olga Sorkine-Hornung; from Botsch & Sorkine, On Linear
+    # Variational Surface Deformation Methods, IEEE TVCG 14(1) 2008
+    from transplant.io import read_mesh
+
+    rng = np.random.default_rng(7)
+    src = read_mesh(CACTUS / "cactus0.ply")
+    tgt = read_mesh(CACTUS / "cactus4.ply")
+    edge = float(np.mean(np.linalg.norm(tgt.V[tgt.F[:, 0]] - tgt.V[tgt.F[:, 1]], axis=1)))
+    Vr, Fr = _remeshed(tgt.V, tgt.F, 0.8 * edge)
+    scale = 3.0
+    R = Rotation.from_rotvec(np.radians(60.0) * np.array([1.0, 2.0, 0.5]) / np.linalg.norm([1.0, 2.0, 0.5])).as_matrix()
+    t = np.array([5.0, -2.0, 1.0])
+    Vt = scale * Vr @ R.T + t
+    gt = scale * tgt.V @ R.T + t  # true correspondence: the same vertex of the other pose
+    res = register(src.V, src.F, Vt, Fr)
+    mean, p95 = _correspondence_error(res.V, gt, bbox_diagonal(Vt))
+    # task bounds (1% / 2.5% of the target diagonal); the remeshed surface is
+    # within ~0.1% of the original, so the ground truth is that accurate
+    assert mean <= 0.01
+    assert p95 <= 0.025

@@ -1,0 +1,275 @@
+"""Tests of transplant.track: the template tracker of Süßmuth et al. 2010, Sec. 2.
+
+Ground truth comes from the procedural demo (true vertex positions of every
+frame) and, when /work/shared exists, from the cactus poses (same vertex
+order in every pose; provided by Olga Sorkine-Hornung; from Botsch &
+Sorkine, "On Linear Variational Surface Deformation Methods", IEEE TVCG
+14(1) 2008).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import igl
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from transplant.arap import ARAPEnergy
+from transplant.demo import make_demo
+from transplant.mesh import bbox_diagonal
+from transplant.scanner import default_cameras, scan
+from transplant.track import Tracker, TrackResult, polar_rotations, track_sequence
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+
+
+class MeshSDF:
+    """Exact signed distance to a mesh, with the HRBF's interface (an analytic stand-in)."""
+
+    def __init__(self, V, F, points):
+        self.V = np.ascontiguousarray(V, dtype=np.float64)
+        self.F = np.ascontiguousarray(F, dtype=np.int64)
+        self.points = np.asarray(points, dtype=np.float64)
+        self._tree = cKDTree(self.points)
+        d, _ = self._tree.query(self.points, k=2)
+        self.spacing = float(d[:, 1].mean())
+
+    def evaluate(self, X):
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        S, _, C, N = igl.signed_distance(X, self.V, self.F, sign_type=igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL)
+        D = X - C
+        L = np.linalg.norm(D, axis=1)
+        G = np.where((L > 1e-12)[:, None], D / np.maximum(L, 1e-300)[:, None] * np.sign(S)[:, None], N)
+        return S, G
+
+    def nearest_point_distance(self, X):
+        return self._tree.query(X)[0]
+
+
+def _rotation(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+@pytest.fixture(scope="module")
+def demo():
+    # 20 frames at the speed of the 40-frame demo (duration=40): per-frame
+    # motion up to ~2% of the diagonal, as in the full sequence
+    return make_demo(seed=0, n_frames=20, source_vertices=1500, duration=40)
+
+
+@pytest.fixture(scope="module")
+def demo_scans(demo):
+    X, F = demo.source_frames, demo.source_faces
+    cams = default_cameras(X.reshape(-1, 3), n=2)
+    rng = np.random.default_rng(7)
+    return [scan(X[k], F, cams, noise=0.001, rng=rng, normals=True) for k in range(len(X))]
+
+
+def _errors(results, X):
+    diag = bbox_diagonal(X[0])
+    return np.array([np.linalg.norm(r.V - X[k], axis=1).mean() / diag for k, r in enumerate(results)])
+
+
+# ---------------------------------------------------------------- kernels
+def test_kernels_match_reference_arap(demo):
+    """The sparse-product ARAP kernels equal the per-edge reference in transplant.arap."""
+    X, F = demo.source_frames, demo.source_faces
+    tr, ref = Tracker(X[0], F), ARAPEnergy(X[0], F)
+    V = X[-1]
+    R = tr.rotations(V)
+    assert np.abs(R - ref.rotations(V)).max() < 1e-10
+    assert np.abs(tr.arap_rhs(R) - ref.rhs(R)).max() < 1e-12 * np.abs(ref.rhs(R)).max() + 1e-14
+    assert tr.arap_energy(V) == pytest.approx(ref.energy(V), rel=1e-10)
+
+
+def test_polar_rotations_are_proper_and_closest():
+    rng = np.random.default_rng(7)
+    S = rng.normal(size=(500, 3, 3))
+    R = polar_rotations(S)
+    assert np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max() < 1e-12
+    assert np.allclose(np.linalg.det(R), 1.0)
+    # trace(R S) is maximal over rotations (Procrustes): no random rotation beats it
+    Q = polar_rotations(rng.normal(size=(500, 3, 3)))
+    assert (np.einsum("nij,nji->n", R, S) >= np.einsum("nij,nji->n", Q, S) - 1e-12).all()
+    # a reflection-only covariance gives a proper rotation, not the reflection
+    assert np.linalg.det(polar_rotations(np.diag([1.0, 1.0, -1.0])[None]))[0] == pytest.approx(1.0)
+
+
+def test_arap_energy_of_rigid_motion_is_zero(demo):
+    X, F = demo.source_frames, demo.source_faces
+    tr = Tracker(X[0], F)
+    V = X[0] @ _rotation([1, 2, 3], 0.7).T + [0.3, -1.0, 2.0]
+    # round-off level relative to sum w |e|^2 (~ the energy of a unit strain)
+    scale = float(np.sum(tr._w * np.sum(tr._e**2, axis=1)))
+    assert tr.arap_energy(V) < 1e-20 * scale + 1e-24
+    assert tr.arap_energy(X[10]) > 1e-6 * scale  # a real deformation is not rigid
+
+
+def test_pcg_matches_exact_cholesky(demo, demo_scans):
+    """The warm-started PCG solve of Eq. 5 agrees with the direct 3n x 3n factorisation."""
+    X, F = demo.source_frames, demo.source_faces
+    sdf = MeshSDF(X[3], F, demo_scans[3].points)
+    opts = dict(max_iterations=3, tolerance=1e-12, rigid_iterations=0)
+    a = Tracker(X[0], F, solver="pcg", cg_tolerance=1e-10, **opts).step(sdf, X[2])
+    b = Tracker(X[0], F, solver="cholesky", **opts).step(sdf, X[2])
+    diag = bbox_diagonal(X[0])
+    # both run the same 3 flip-flop iterations; PCG to 1e-10 relative residual
+    assert np.abs(a.V - b.V).max() < 1e-6 * diag
+    assert a.cg_iterations > 0 and b.cg_iterations == 0
+
+
+# ------------------------------------------------------------- invariants
+def test_static_sequence_leaves_template_in_place(demo, demo_scans):
+    X, F = demo.source_frames, demo.source_faces
+    sdf = MeshSDF(X[0], F, demo_scans[0].points)
+    results = track_sequence(X[0], F, [sdf] * 3)
+    diag = bbox_diagonal(X[0])
+    for r in results:
+        assert np.abs(r.V - X[0]).max() < 1e-6 * diag
+        assert r.converged and r.rms < 1e-6 * diag
+
+
+def test_rigidly_moved_sequence_gives_rigidly_moved_template(demo):
+    X, F = demo.source_frames, demo.source_faces
+    c = X[0].mean(axis=0)
+    frames = [(X[0] - c) @ _rotation([0.3, 1.0, 0.2], 0.03 * k).T + c + 0.01 * k * np.array([1.0, -0.5, 0.3]) for k in range(8)]
+    cams = default_cameras(np.vstack(frames), n=2)
+    rng = np.random.default_rng(7)
+    sdfs = [MeshSDF(V, F, scan(V, F, cams, noise=0.0, rng=rng).points) for V in frames]
+    # with the 6-DOF point-to-plane pre-alignment; without it the flip-flop
+    # alone lags behind the spin about the creature's near-symmetry axis
+    results = track_sequence(X[0], F, sdfs, rigid_iterations=10)
+    err = _errors(results, np.array(frames))
+    # bound from the brief: a rigid motion is reproduced to 0.05% of the diagonal
+    assert err.max() < 5e-4
+    for r in results:
+        assert r.energies[-1] < 1e-6 * bbox_diagonal(X[0]) ** 2
+
+
+# --------------------------------------------------------------- accuracy
+def test_demo_tracking_exact_distance(demo, demo_scans):
+    """Tracking the demo through its scans (occlusion from 2 cameras) with exact distances.
+
+    Measured: mean vertex error 1.3% of the diagonal, max 2.3%, while the
+    tracked vertices lie within 0.1% of the true surface. The paper's energy
+    (ARAP against the rest shape + distance) is lower for the tracked result
+    than for the ground truth: the creature is nearly rotationally symmetric,
+    so the motion tangential to the surface (spin about its axis, twist) is
+    only weakly visible in the data. The bounds below are those measurements
+    plus a margin; the surface-distance bound is the real fit criterion.
+    """
+    X, F = demo.source_frames, demo.source_faces
+    sdfs = [MeshSDF(X[k], F, demo_scans[k].points) for k in range(len(X))]
+    results = track_sequence(X[0], F, sdfs)
+    err = _errors(results, X)
+    assert err.mean() < 0.02 and err.max() < 0.03
+    diag = bbox_diagonal(X[0])
+    for k, r in enumerate(results):
+        seen = sdfs[k].nearest_point_distance(r.V) < 3 * sdfs[k].spacing
+        d = np.abs(sdfs[k].evaluate(r.V)[0][seen])
+        # the seen part fits the surface: measured mean <= 0.1% of the diagonal
+        # (the scan noise is 0.1% rms), bound 0.2%
+        assert d.mean() < 2e-3 * diag
+        assert isinstance(r, TrackResult) and r.iterations >= 1
+
+
+@pytest.mark.slow
+def test_demo_tracking_with_hrbf(demo, demo_scans):
+    """Same with the HRBF fitted to every scan (the real pipeline)."""
+    from transplant.hrbf import HRBF
+
+    X, F = demo.source_frames[:10], demo.source_faces
+    sdfs = [HRBF.fit(s.points, s.normals) for s in demo_scans[:10]]
+    results = track_sequence(X[0], F, sdfs)
+    err = _errors(results, X)
+    # measured 0.72% mean, 1.40% max over these 10 frames (the same tangential
+    # sliding as with exact distances plus the HRBF's approximation error)
+    assert err.mean() < 0.015 and err.max() < 0.025
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not SHARED.exists(), reason="shared data folder not available")
+def test_cactus_first_poses():
+    """Cactus poses (Botsch & Sorkine 2008 data, courtesy Olga Sorkine-Hornung) scanned and tracked."""
+    from transplant.io import read_mesh
+
+    D = SHARED / "data" / "cactus"
+    X = np.stack([read_mesh(D / f"cactus{k}.ply").V for k in range(3)])
+    F = read_mesh(D / "cactus0.ply").F
+    cams = default_cameras(X.reshape(-1, 3), n=2)
+    rng = np.random.default_rng(7)
+    sdfs = [MeshSDF(X[k], F, scan(X[k], F, cams, noise=0.001, rng=rng).points) for k in range(len(X))]
+    results = track_sequence(X[0], F, sdfs, max_iterations=30)
+    err = _errors(results, X)
+    assert err[0] < 1e-3  # the template frame stays put
+    # the poses are far apart (mean vertex move 10.9% and 7.5% of the
+    # diagonal from pose to pose); measured errors 4.0% and 5.7%: the
+    # tracker recovers most of each jump. Bound: 7%.
+    assert err[1:].max() < 0.07
+
+
+# ------------------------------------------------------------- error paths
+class _NaNSDF(MeshSDF):
+    def evaluate(self, X):
+        f, g = super().evaluate(X)
+        f[0] = np.nan
+        return f, g
+
+
+def test_step_rejects_bad_input(demo, demo_scans):
+    X, F = demo.source_frames, demo.source_faces
+    tr = Tracker(X[0], F)
+    sdf = MeshSDF(X[1], F, demo_scans[1].points)
+    with pytest.raises(ValueError, match=r"V_init must have the template's shape"):
+        tr.step(sdf, X[0][:-1])
+    bad = X[0].copy()
+    bad[5, 1] = np.nan
+    with pytest.raises(ValueError, match="1 vertices with NaN"):
+        tr.step(sdf, bad)
+    with pytest.raises(ValueError, match="has no 'evaluate'"):
+        tr.step(object(), X[0])
+    sdf_bad = MeshSDF(X[1], F, demo_scans[1].points)
+    sdf_bad.spacing = 0.0
+    with pytest.raises(ValueError, match="spacing must be a positive"):
+        tr.step(sdf_bad, X[0])
+    with pytest.raises(RuntimeError, match="NaN or infinite"):
+        tr.step(_NaNSDF(X[1], F, demo_scans[1].points), X[0])
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(alpha=0.0), "alpha must be a positive"),
+        (dict(max_iterations=0), "max_iterations must be >= 1"),
+        (dict(tolerance=-1.0), "tolerance must be positive"),
+        (dict(prune_distance=0.0), "prune_distance must be positive"),
+        (dict(prune_angle=0.0), r"prune_angle must be in \(0, 180\]"),
+        (dict(solver="lu"), "solver must be 'pcg' or 'cholesky'"),
+        (dict(cg_tolerance=0.0), "cg_tolerance must be positive"),
+        (dict(cg_max_iterations=0), "cg_max_iterations must be >= 1"),
+        (dict(rigid_iterations=-1), "rigid_iterations must be >= 0"),
+        (dict(rigid_samples=3), "rigid_samples must be >= 6"),
+    ],
+)
+def test_tracker_rejects_bad_options(demo, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        Tracker(demo.source_frames[0], demo.source_faces, **kwargs)
+
+
+def test_tracker_rejects_bad_template(demo):
+    V = demo.source_frames[0].copy()
+    V[0] = np.inf
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        Tracker(V, demo.source_faces)
+
+
+def test_non_convergence_is_reported_not_raised(demo, demo_scans):
+    X, F = demo.source_frames, demo.source_faces
+    sdf = MeshSDF(X[6], F, demo_scans[6].points)
+    r = Tracker(X[0], F, max_iterations=1, tolerance=1e-12).step(sdf, X[0])
+    assert not r.converged and r.iterations == 1 and r.max_move > 0
+    assert len(r.energies) == 2 and r.energies[1] < r.energies[0]
