@@ -15,6 +15,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -73,6 +74,9 @@ def main(argv=None) -> None:
     repeats = 1 if args.quick else max(3, args.repeats)
     m = 10_000 if args.quick else args.evals
     rng = np.random.default_rng(7)
+    load = os.getloadavg()
+    print(f"load average at start: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} "
+          f"({os.cpu_count()} cores)")
     print(f"{'points':>8} {'centres':>8} {'levels':>6} {'fit s':>7} {'eval s':>7} {'total s':>8}")
     totals = []
     for n in sizes:
@@ -80,6 +84,8 @@ def main(argv=None) -> None:
         nc = sum(lv.centres.shape[0] for lv in f.levels)
         print(f"{n:>8} {nc:>8} {len(f.levels):>6} {fit_s:>7.3f} {eval_s:>7.3f} {tot:>8.3f}")
         totals.append(tot)
+    load = os.getloadavg()
+    print(f"load average at end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     print(f"ratio {sizes[1]}/{sizes[0]} points: {totals[1] / totals[0]:.2f}x "
           f"(median of {repeats} runs, {m} evaluations each)")
 

@@ -9,7 +9,7 @@ datasets:
       n_frames: 40
       source_vertices: 3000
       target_factor: 3.0
-      cameras: 2
+      cameras: 3
       noise: 0.001
     reference_frame: first
 

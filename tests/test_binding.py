@@ -46,7 +46,11 @@ def test_bound_points_are_closest_points(setup):
     # both are exact closest points; they can differ only by rounding (or at
     # ties between equidistant triangles, where the distance still agrees)
     diag = bbox_diagonal(MR)
-    np.testing.assert_allclose(np.linalg.norm(P - d.target_rest[b.vertices], axis=1), dist, atol=1e-9 * diag)
+    ours = np.linalg.norm(P - d.target_rest[b.vertices], axis=1)
+    # the bound point is never farther than trimesh's closest point (whose
+    # candidate search can miss the nearest triangle by ~1e-8 of the diagonal)
+    assert (ours <= dist + 1e-9 * diag).all()
+    assert np.median(np.abs(ours - dist)) <= 1e-12 * diag
     assert np.median(np.linalg.norm(P - closest, axis=1)) <= 1e-9 * diag
     assert (b.barycentric >= 0).all()
     np.testing.assert_allclose(b.barycentric.sum(axis=1), 1.0)

@@ -112,3 +112,18 @@ def test_errors(ellipsoid):
         farthest_point_sampling(V)
     with pytest.raises(ValueError, match="spacing must be positive"):
         farthest_point_sampling(V, spacing=-1.0)
+
+
+def test_farthest_point_sampling_matches_plain_reference():
+    # the vectorised sampler (squared distances by one product per pick)
+    # picks exactly what the plain greedy loop over exact distances picks
+    rng = np.random.default_rng(7)
+    P = rng.normal(size=(500, 3)) * [3.0, 1.0, 0.5] + 100.0
+    start = 17
+    ref = [start]
+    d = np.linalg.norm(P - P[start], axis=1)
+    for _ in range(79):
+        j = int(np.argmax(d))
+        ref.append(j)
+        d = np.minimum(d, np.linalg.norm(P - P[j], axis=1))
+    assert farthest_point_sampling(P, 80, start=start).tolist() == ref

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from transplant.demo import CreatureShape, DemoData, frame_names, make_demo, spiral_param, write_demo
+from transplant.demo import CreatureShape, DemoData, creature_mesh, frame_names, make_demo, spiral_param, write_demo
 from transplant.io import read_mesh, read_points
 from transplant.mesh import bbox_diagonal
 
@@ -78,7 +78,9 @@ def test_frame_zero_is_the_rest_pose(demo):
     V0 = demo.source_frames[0]
     rest = demo.motion.pose(demo.source_shape, demo.source_param, 0.0)
     np.testing.assert_array_equal(V0, rest)
-    # Symmetric spiral sampling and zero-mean detail: centroid within 2% of the radius.
+    # Symmetric spiral sampling; rings and ridges have zero mean and the few
+    # warts and dimples shift the centroid little (measured 0.1% of the
+    # radius): centroid within 2% of the radius.
     assert np.abs(V0[:, :2].mean(axis=0)).max() < 0.02 * demo.source_shape.radius
 
 
@@ -86,8 +88,8 @@ def test_motion_is_non_rigid_and_rigid_part_is_present(demo):
     diag = bbox_diagonal(demo.source_frames[0])
     rms = [_rigid_rms(demo.source_frames[0], demo.source_frames[t]) / diag for t in range(demo.n_frames)]
     assert rms[0] == pytest.approx(0.0, abs=1e-12)
-    # An 80-degree bend of a creature ~3x longer than wide leaves a rigid-fit
-    # residual of several percent of the diagonal (measured ~6%); 2% would
+    # A 65-degree bend of a creature ~3x longer than wide leaves a rigid-fit
+    # residual of several percent of the diagonal (measured ~4.9%); 2% would
     # mean the bend is essentially missing.
     assert max(rms) > 0.02
     # The global rigid motion is present: the centroid moves by more than 5%
@@ -99,13 +101,90 @@ def test_motion_is_non_rigid_and_rigid_part_is_present(demo):
 def test_motion_is_smooth_in_time(demo):
     diag = bbox_diagonal(demo.source_frames[0])
     step = np.linalg.norm(np.diff(demo.source_frames, axis=0), axis=2) / diag
-    # Design bound: < 2% of the diagonal per frame for most vertices
-    # (measured: 95th percentile ~1%, maximum ~1.5%).
-    assert np.percentile(step, 95) < 0.02
-    assert step.max() < 0.025
+    # Design bound: about 1.5% of the diagonal per frame at most, so that a
+    # tracker started at the previous frame can follow (measured: 95th
+    # percentile ~0.9%, maximum ~1.6%, on a wart of an end cap).
+    assert np.percentile(step, 95) < 0.015
+    assert step.max() < 0.02
     # Second differences much smaller than first: no jerks.
     accel = np.linalg.norm(np.diff(demo.source_frames, n=2, axis=0), axis=2) / diag
     assert accel.max() < 0.25 * step.max()
+
+
+def _rotation(axis, angle: float) -> np.ndarray:
+    a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
+
+
+def _self_alignment_residual(V: np.ndarray, F: np.ndarray, R: np.ndarray) -> float:
+    """RMS distance of the rotated vertices ``V R^T`` to the mesh ``(V, F)`` itself."""
+    import igl
+
+    sq, _, _ = igl.point_mesh_squared_distance(V @ R.T, V, F)
+    return float(np.sqrt(sq.mean()))
+
+
+def test_creature_has_no_rotational_or_end_to_end_symmetry(demo):
+    """The detail makes every rigid self-alignment visible in the geometry.
+
+    The rest creature lies along ``z`` through the origin. Rotating it about
+    that axis, or turning it end over end, and measuring how far the rotated
+    vertices are from the surface gives the residual of the self-alignment;
+    a surface of revolution (checked first, as the control) gives zero up to
+    its discretisation.
+    """
+    V, F = demo.source_frames[0], demo.source_faces
+    shape = demo.source_shape
+    R = shape.radius
+    detail = shape.ridge_amp * R
+
+    # Control: the same body without ridges and warts is a surface of
+    # revolution, so the measure is small under any rotation about the axis
+    # (measured 0.45% of the radius at 20 degrees: the piecewise-linear
+    # error of the rings).
+    plain = CreatureShape(
+        meridian_length=shape.meridian_length,
+        elongation=shape.elongation,
+        wrinkle_amp=shape.wrinkle_amp,
+        wrinkle_freq=shape.wrinkle_freq,
+        ridge_amp=0.0,
+    )
+    P = spiral_param(plain, 3000)
+    Vp = demo.motion.pose(plain, P, 0.0)
+    Fp = creature_mesh(plain, P)
+    assert _self_alignment_residual(Vp, Fp, _rotation((0, 0, 1), np.deg2rad(20.0))) < 0.01 * R
+
+    # No continuous symmetry: the best rotation about the axis by 10 to 40
+    # degrees leaves a residual of about half the ridge height (measured
+    # 0.42 ridge heights, at 10 degrees); bound: a quarter.
+    angles = np.deg2rad(np.arange(10.0, 41.0, 1.0))
+    res = [_self_alignment_residual(V, F, _rotation((0, 0, 1), a)) for a in angles]
+    assert min(res) > 0.25 * detail
+    # The warts also break the ridges' 5-fold symmetry (measured minimum
+    # 0.37 ridge heights over 10..350 degrees, at 288 = 360 - 72 degrees).
+    angles = np.deg2rad(np.arange(10.0, 351.0, 2.0))
+    res = [_self_alignment_residual(V, F, _rotation((0, 0, 1), a)) for a in angles]
+    assert min(res) > 0.25 * detail
+    # End to end (half turns about axes orthogonal to z): measured 0.97 and
+    # 1.3 ridge heights (neck, rings and warts all differ); bound: a half.
+    for axis in [(1, 0, 0), (0, 1, 0)]:
+        assert _self_alignment_residual(V, F, _rotation(axis, np.pi)) > 0.5 * detail
+
+
+def test_warts_are_localised_bumps_at_their_positions():
+    shape = CreatureShape(ridge_amp=0.0, wrinkle_amp=0.0, warts=((0.4, 1.0, 0.1, 0.3), (0.02, 0.0, -0.08, 0.3)))
+    at = np.array([[0.4, 1.0], [0.02, 0.0], [0.4, 1.0 + np.pi], [0.7, 1.0]])
+    h = shape.detail_height(at)
+    # Heights at the centres (the other wart's tail adds < 1e-6), nothing far away.
+    np.testing.assert_allclose(h[:2], [0.1, -0.08], atol=1e-6)
+    np.testing.assert_allclose(h[2:], 0.0, atol=1e-6)
+    # The detail moves the surface along the base normal by R times the height.
+    rho, z = shape.detailed_profile(at[:1])
+    r, zb = shape.base_profile(at[:1, 0])
+    nr, nz = shape.base_normals(at[:1, 0])
+    np.testing.assert_allclose(rho, r * shape.neck_factor(at[:1, 0]) + 0.1 * shape.radius * nr)
+    np.testing.assert_allclose(z, zb + 0.1 * shape.radius * nz)
 
 
 def test_target_has_own_denser_triangulation_and_other_shape(demo):
@@ -229,6 +308,12 @@ def test_shape_rejects_bad_parameters():
         CreatureShape(elongation=1.0)
     with pytest.raises(ValueError, match="meridian_length"):
         CreatureShape(meridian_length=-1.0)
+    with pytest.raises(ValueError, match="neck_depth"):
+        CreatureShape(neck_depth=0.95)
+    with pytest.raises(ValueError, match="wart"):
+        CreatureShape(warts=((0.5, 0.0, 0.1),))
+    with pytest.raises(ValueError, match="wart"):
+        CreatureShape(warts=((0.5, 0.0, 0.1, 0.0),))
 
 
 def test_write_demo_layout_and_round_trip(tmp_path):

@@ -19,20 +19,20 @@ def sphere_sdf(X):
     return np.linalg.norm(X, axis=1) - 1.0
 
 
-def torus(n, rng):
+def torus(n, rng, r=r_TORUS):
     # area-uniform sampling by rejection on the tube angle
     u = rng.uniform(0, 2 * np.pi, 4 * n)
     v = rng.uniform(0, 2 * np.pi, 4 * n)
-    keep = rng.uniform(0, 1, 4 * n) < (R_TORUS + r_TORUS * np.cos(v)) / (R_TORUS + r_TORUS)
+    keep = rng.uniform(0, 1, 4 * n) < (R_TORUS + r * np.cos(v)) / (R_TORUS + r)
     u, v = u[keep][:n], v[keep][:n]
     N = np.stack([np.cos(v) * np.cos(u), np.cos(v) * np.sin(u), np.sin(v)], axis=1)
     C = np.stack([R_TORUS * np.cos(u), R_TORUS * np.sin(u), 0 * u], axis=1)
-    return C + r_TORUS * N, N
+    return C + r * N, N
 
 
-def torus_sdf(X):
+def torus_sdf(X, r=r_TORUS):
     q = np.hypot(X[:, 0], X[:, 1]) - R_TORUS
-    return np.hypot(q, X[:, 2]) - r_TORUS
+    return np.hypot(q, X[:, 2]) - r
 
 
 SHAPES = {"sphere": (sphere, sphere_sdf), "torus": (torus, torus_sdf)}
@@ -47,14 +47,21 @@ def fitted(request):
     return HRBF.fit(P, N), P, Q, QN, sdf
 
 
-@pytest.fixture(scope="module", params=sorted(SHAPES))
-def fitted_wide(request):
-    # support 4 (instead of the default 3): the accurate setting off the surface
-    sample, sdf = SHAPES[request.param]
+# the band test needs 3 sample spacings to be small against the feature size:
+# 20K samples put 3 spacings at ~4% of the torus's minor radius 0.3
+DENSE_SHAPES = {
+    "sphere": (sphere, sphere_sdf),
+    "torus": (lambda n, rng: torus(n, rng, 0.3), lambda X: torus_sdf(X, 0.3)),
+}
+
+
+@pytest.fixture(scope="module", params=sorted(DENSE_SHAPES))
+def fitted_dense(request):
+    sample, sdf = DENSE_SHAPES[request.param]
     rng = np.random.default_rng(7)
-    P, N = sample(3000, rng)
+    P, N = sample(20000, rng)
     Q, QN = sample(1000, rng)
-    return HRBF.fit(P, N, support=4.0), P, Q, QN, sdf
+    return HRBF.fit(P, N), P, Q, QN, sdf
 
 
 def diagonal(P):
@@ -90,15 +97,16 @@ def test_gradient_matches_finite_differences(fitted):
 def test_surface_accuracy(fitted):
     f, P, Q, QN, _ = fitted
     v, g = f.evaluate(Q)
-    # brief's target: |f| < 0.1% of the bbox diagonal at held-out samples
-    # (measured: ~2e-6 sphere, ~1e-5 torus, so there is ample margin)
+    # issue target: |f| < 0.1% of the bbox diagonal at held-out samples
+    # (measured with 3000 samples: 9e-6 sphere, 8e-5 torus of the diagonal)
     assert np.abs(v).max() < 1e-3 * diagonal(P)
-    # gradient direction within 5 degrees of the true normal (measured < 0.1)
+    # gradient direction within 5 degrees of the true normal (measured 0.02
+    # sphere, 0.23 torus)
     assert angle_deg(g, QN).max() < 5.0
 
 
-def test_signed_distance_in_band(fitted_wide):
-    f, P, Q, QN, sdf = fitted_wide
+def test_signed_distance_in_band(fitted_dense):
+    f, P, Q, QN, sdf = fitted_dense
     h = f.spacing
     rng = np.random.default_rng(7)
     mag = rng.uniform(0.5, 3.0, Q.shape[0])
@@ -108,13 +116,17 @@ def test_signed_distance_in_band(fitted_wide):
     v = f.value(X)
     assert np.all(np.sign(v) == np.sign(d))
     rel = np.abs(v - d) / np.abs(d)
-    # relative error grows ~linearly with |d| (the coarse levels' kernels bend
-    # f away from linear along the normal). Measured maxima with support 4:
-    # sphere 2.7% / 5.7% / 8.9% and torus 5.1% / 11.8% / 20% at 1 / 2 / 3
-    # spacings (worst on the torus's convex outside). The brief's 10% target
-    # holds up to 1.5 spacings; up to 3 spacings we assert the measured 22%.
-    assert rel[mag <= 1.5].max() < 0.10, rel[mag <= 1.5].max()
-    assert rel.max() < 0.22, rel.max()
+    # issue target: within 10% of the true signed distance up to 3 sample
+    # spacings. Each level's Hermite kernels bend f along the normal by about
+    # (its gradient correction) * 9 (t / s_l)^2, so the error grows with the
+    # offset t. Measured maxima: sphere 2.5% / 5.0% and torus 3.2% / 7.6% at
+    # 1.5 / 3 spacings (worst on the torus's convex outside).
+    assert rel[mag <= 1.5].max() < 0.05, rel[mag <= 1.5].max()
+    assert rel.max() < 0.10, rel.max()
+    # and the surface criteria hold on the dense samples too
+    vq, gq = f.evaluate(Q)
+    assert np.abs(vq).max() < 1e-3 * diagonal(P)
+    assert angle_deg(gq, QN).max() < 5.0
 
 
 def test_far_field_is_defined_and_signed():
@@ -139,9 +151,8 @@ def test_noisy_positions_degrade_gracefully():
     f = HRBF.fit(Pn, N, regularization=1.0, finest_spacing=4 * mean_spacing(Pn))
     v, g = f.evaluate(Q)
     # noise sigma is 0.2% of the diagonal; the fit averages it: measured max
-    # |f| = 0.28% of the diagonal (1.4 sigma) and max angle 4.3 deg at clean
-    # held-out samples; bounds leave ~2x margin. (Interpolating defaults give
-    # 0.5% and up to 80 deg: noise must be regularised.)
+    # |f| = 0.47% of the diagonal (2.3 sigma, the worst of 1000 samples) and
+    # max angle 3.3 deg at clean held-out samples; the bounds leave margin.
     assert np.abs(v).max() < 6e-3 * diag
     assert angle_deg(g, QN).max() < 10.0
 
@@ -150,13 +161,17 @@ def test_save_load_round_trip(tmp_path, fitted):
     f, P, Q, _, _ = fitted
     path = tmp_path / "f.npz"
     f.save(path)
+    f.save(tmp_path / "new" / "dir" / "f.npz")  # creates missing directories
+    assert (tmp_path / "new" / "dir" / "f.npz").is_file()
     g = HRBF.load(path)
     np.testing.assert_array_equal(g.points, f.points)
     assert g.spacing == f.spacing
     a, b = f.evaluate(Q), g.evaluate(Q)
     np.testing.assert_array_equal(a.value, b.value)
     np.testing.assert_array_equal(a.gradient, b.gradient)
-    assert [p.name for p in tmp_path.iterdir()] == ["f.npz"]  # no temp file left
+    # no temporary file left behind
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.npz", "new"]
+    assert [p.name for p in (tmp_path / "new" / "dir").iterdir()] == ["f.npz"]
 
 
 def test_evaluate_consistent_with_value_gradient(fitted):
@@ -180,6 +195,64 @@ def test_evaluate_consistent_with_value_gradient(fitted):
 def test_fit_rejects_bad_input(points, normals, match):
     with pytest.raises(ValueError, match=match):
         HRBF.fit(points, normals)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"support": 1.0}, "support"),
+        ({"ratio": 1.0}, "ratio"),
+        ({"regularization": -1.0}, "regularization"),
+        ({"solver": "lu"}, "solver"),
+        ({"levels": 0}, "levels"),
+        ({"finest_spacing": 0.0}, "finest_spacing"),
+    ],
+)
+def test_fit_rejects_bad_parameters(kwargs, match):
+    P, N = sphere(100, np.random.default_rng(7))
+    with pytest.raises(ValueError, match=match):
+        HRBF.fit(P, N, **kwargs)
+
+
+def test_cg_and_cholesky_agree():
+    # CG stops at a relative residual of 1e-6; the fields must agree closely
+    rng = np.random.default_rng(7)
+    P, N = torus(3000, rng)
+    Q, QN = torus(300, rng)
+    X = Q + 0.05 * QN
+    a = HRBF.fit(P, N, solver="cholmod").evaluate(X)
+    b = HRBF.fit(P, N, solver="cg").evaluate(X)
+    np.testing.assert_allclose(b.value, a.value, atol=1e-6)
+    np.testing.assert_allclose(b.gradient, a.gradient, atol=1e-5)
+
+
+def reference_evaluate(f, X):
+    """Plain dense evaluation of the fitted sum over every level and centre."""
+    val = np.zeros(X.shape[0])
+    grad = np.zeros((X.shape[0], 3))
+    for lv in f.levels:
+        s = lv.support
+        x = (X[:, None, :] - lv.centres[None]) / s  # (q, m, 3)
+        t = np.linalg.norm(x, axis=2)
+        psi, A, B = wendland_c4(t)
+        a, b = lv.coef[:, 0], lv.coef[:, 1:]
+        xb = np.einsum("qmc,mc->qm", x, b)
+        val += (psi * a + A * xb).sum(axis=1)
+        w = A * a + B * xb
+        grad += (np.einsum("qm,qmc->qc", w, x) + A @ b) / s
+    return val, grad
+
+
+def test_fast_evaluation_matches_dense_reference(fitted):
+    # covers the dense (few centres), the k-NN and the spatially sorted,
+    # threaded block paths (more than one block of queries)
+    f, _, Q, QN, _ = fitted
+    rng = np.random.default_rng(7)
+    X = np.concatenate([Q, Q + 0.05 * QN, rng.uniform(-2, 2, (3000, 3))])
+    got = f.evaluate(X)
+    val, grad = reference_evaluate(f, X)
+    np.testing.assert_allclose(got.value, val, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(got.gradient, grad, rtol=1e-10, atol=1e-11)
 
 
 def test_load_rejects_corrupt_and_missing(tmp_path):
@@ -209,3 +282,31 @@ def test_neighbour_cap_fallback_matches_exact(fitted):
     got = capped.evaluate(X)
     np.testing.assert_allclose(got.value, ref.value, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(got.gradient, ref.gradient, rtol=1e-12, atol=1e-12)
+
+
+def test_max_level_evaluates_the_coarsest_levels(fitted):
+    from transplant.hrbf import _evaluate_levels
+
+    h = fitted[0]
+    n = len(h.levels)
+    assert n >= 2
+    rng = np.random.default_rng(3)
+    X = h.points[:50] + 0.01 * rng.standard_normal((50, 3))
+    full = h.evaluate(X)
+    for m in (None, -1, n - 1):
+        f, g = h.evaluate(X, max_level=m)
+        np.testing.assert_array_equal(f, full.value)
+        np.testing.assert_array_equal(g, full.gradient)
+    for m, k in ((0, 1), (-2, n - 1)):
+        f, g = h.evaluate(X, max_level=m)
+        rf, rg = _evaluate_levels(h.levels[:k], np.ascontiguousarray(X))
+        np.testing.assert_allclose(f, rf)
+        np.testing.assert_allclose(g, rg)
+        np.testing.assert_allclose(h.value(X, max_level=m), rf)
+        np.testing.assert_allclose(h.gradient(X, max_level=m), rg)
+    # the finest level adds a correction: dropping it changes the values
+    assert not np.allclose(h.value(X, max_level=-2), full.value)
+    with pytest.raises(ValueError, match="max_level"):
+        h.evaluate(X, max_level=n)
+    with pytest.raises(ValueError, match="max_level"):
+        h.evaluate(X, max_level=-n - 1)

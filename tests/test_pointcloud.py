@@ -3,7 +3,14 @@
 import numpy as np
 import pytest
 
-from transplant.pointcloud import estimate_normals, mean_spacing, voxel_subsample
+from scipy.spatial import cKDTree
+
+from transplant.pointcloud import (
+    estimate_normals,
+    mean_spacing,
+    poisson_disk_subsample,
+    voxel_subsample,
+)
 
 
 def test_mean_spacing_grid():
@@ -46,6 +53,27 @@ def test_voxel_subsample():
     assert len({tuple(c) for c in cells}) == 64
 
 
+def test_poisson_disk_subsample_is_a_maximal_separated_set():
+    rng = np.random.default_rng(7)
+    P = rng.normal(size=(5000, 3))
+    P /= np.linalg.norm(P, axis=1, keepdims=True)
+    r = 0.1
+    idx = poisson_disk_subsample(P, r)
+    assert np.all(np.diff(idx) > 0)
+    S = P[idx]
+    # separated: no two chosen points closer than r
+    d, _ = cKDTree(S).query(S, k=2)
+    assert d[:, 1].min() >= r * (1 - 1e-9)
+    # maximal: every input point is within r of a chosen point
+    d, _ = cKDTree(S).query(P, k=1)
+    assert d.max() < r
+    # a unit sphere holds at most ~4 pi / (pi (r/2)^2 * 0.9) disks of radius r/2
+    assert 0.3 * 4 / (0.25 * r * r) < idx.size < 4 / (0.9 * 0.25 * r * r)
+    np.testing.assert_array_equal(idx, poisson_disk_subsample(P, r))  # seeded
+    # far-apart points are all kept
+    np.testing.assert_array_equal(poisson_disk_subsample(np.eye(3) * 10, 1.0), [0, 1, 2])
+
+
 @pytest.mark.parametrize(
     "call",
     [
@@ -54,6 +82,7 @@ def test_voxel_subsample():
         lambda: estimate_normals(np.zeros((10, 3)), k=2),
         lambda: estimate_normals(np.eye(3) * np.arange(1, 4), viewpoint=np.ones(2)),
         lambda: voxel_subsample(np.ones((4, 3)), 0.0),
+        lambda: poisson_disk_subsample(np.ones((4, 3)), -1.0),
     ],
 )
 def test_errors(call):

@@ -181,3 +181,30 @@ def test_prealign_errors():
         prealign(V, np.ones_like(V))
     with pytest.raises(ValueError, match="faces"):
         prealign(V, V, F_src=F + len(V))
+
+
+@pytest.mark.slow
+def test_prealign_identity_is_a_hypothesis_and_wins_near_ties():
+    # the demo pair: the source creature onto a differently proportioned one,
+    # both given in one placement; the input placement must win
+    from transplant.demo import make_demo
+
+    d = make_demo(seed=0, n_frames=1)
+    Vs = d.source_frames[d.reference_frame]
+    res = prealign(Vs, d.target_rest, F_src=d.source_faces, F_tgt=d.target_faces)
+    assert "identity" in res.residuals
+    assert _angle_deg(res.similarity.rotation, np.eye(3)) < 2.0
+    strict = prealign(Vs, d.target_rest, F_src=d.source_faces, F_tgt=d.target_faces, tie_tolerance=0.0)
+    assert strict.residual <= min(strict.residuals.values()) + 1e-12  # no tolerance: the best residual wins
+    # an exact tie: an ellipsoid matches itself equally well flipped end to end
+    # (rotation by 180 degrees about any principal axis); the input placement wins
+    import trimesh
+
+    e = trimesh.creation.icosphere(subdivisions=3)
+    E = np.asarray(e.vertices) * [3.0, 1.5, 1.0]
+    tie = prealign(E, E * 1.2 + [0.3, -0.2, 0.1], F_src=e.faces, F_tgt=e.faces)
+    assert _angle_deg(tie.similarity.rotation, np.eye(3)) < 2.0
+    assert tie.similarity.scale == pytest.approx(1.2, rel=1e-3)
+    # orientation='keep' tries the input orientation only
+    keep = prealign(Vs, d.target_rest, F_src=d.source_faces, F_tgt=d.target_faces, orientation="keep")
+    assert list(keep.residuals) == ["identity"]

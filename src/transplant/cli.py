@@ -198,7 +198,11 @@ def cmd_register(args) -> None:
     tgt = read_mesh(args.target)
     sdf = HRBF.load(args.target_hrbf)
     if transform is not None:
-        transform = np.asarray(transform, dtype=np.float64)
+        # the config gives target -> source; the registration wants source -> target
+        T = np.asarray(transform, dtype=np.float64)
+        if not np.isfinite(T).all() or abs(np.linalg.det(T[:3, :3])) < 1e-12 or not np.allclose(T[3], [0, 0, 0, 1]):
+            raise ValueError(f"target_transform {T.tolist()} is not an invertible affine 4x4 matrix (last row 0 0 0 1); fix it in the config")
+        transform = np.linalg.inv(T)
     r = register(src.V, src.F, tgt.V, tgt.F, target_sdf=sdf, transform=transform, **_checked(register, p, "register"))
     write_mesh(args.out, r.V, src.F)
     if args.metrics:

@@ -87,17 +87,26 @@ def farthest_point_sampling(V: np.ndarray, n: int | None = None, spacing: float 
     cap = N if n is None else n
     if start is None:
         start = int(np.argmin(np.einsum("ij,ij->i", V - V.mean(0), V - V.mean(0))))
+    # squared distances as |v|^2 - 2 v.c + |c|^2 (one matrix-vector product
+    # per chosen point), on centred coordinates to keep the cancellation small
+    P = V - V.mean(axis=0)
+    sq = np.einsum("ij,ij->i", P, P)
     idx = np.empty(cap, dtype=np.int64)
     idx[0] = start
-    d = np.linalg.norm(V - V[start], axis=1)
+    d = sq - 2.0 * (P @ P[start]) + sq[start]
     m = 1
+    s2 = None if spacing is None else spacing * spacing
     while m < cap:
         j = int(np.argmax(d))
-        if n is None and d[j] <= spacing:
+        if n is None and d[j] <= s2:
             break
         idx[m] = j
         m += 1
-        np.minimum(d, np.linalg.norm(V - V[j], axis=1), out=d)
+        dj = P @ P[j]
+        dj *= -2.0
+        dj += sq
+        dj += sq[j]
+        np.minimum(d, dj, out=d)
     return idx[:m]
 
 

@@ -6,9 +6,19 @@ at ``s = 0`` to the pole at ``s = 1``) and ``theta`` in [0, 2 pi) around the
 axis. Its shape is a strictly convex *base* surface (the meridian's tangent
 angle ``psi(s) = (pi / 2) (1 + (1 - e) x + e x^5)``, ``x = 2 s - 1``, strictly
 increasing for elongation ``e`` in [0, 1): a sphere at ``e = 0``, a capsule
-about 3 times longer than wide at ``e = 0.9``; scaled to meridian length ``M``), multiplied by a radius modulation (a neck)
-and small-scale detail (wrinkle rings along ``s`` and ridges in ``theta``, a
-few percent of the radius) whose preservation can be checked by eye.
+about 3 times longer than wide at ``e = 0.9``; scaled to meridian length
+``M``), narrowed by a neck and displaced along its normal by small-scale
+detail whose preservation can be checked by eye: wrinkle rings along ``s``
+and ridges in ``theta`` (the source's 8% and 4% of the radius; the rings
+reach onto the end caps) and a few round warts and dimples at seeded
+positions. Source and target are of one kind, like two faces: they share
+the warts (same ``(s, theta)``, sizes relative to each one's radius) and
+differ in proportions and in the frequencies, phases and height (3.5%) of
+their rings and ridges. The warts leave the creature without any
+rotational or end-to-end symmetry, and the
+detail makes motion along the surface visible in the geometry: a vertex
+that slides by a fraction of a wrinkle's wavelength lands on a differently
+shaped patch.
 
 Triangulation. Vertices are placed on the base surface at area-uniform
 spiral positions (a Fibonacci spiral generalised to surfaces of revolution:
@@ -22,12 +32,15 @@ triangulation is not a refinement of the source's.
 
 Motion. Defined in the parameter domain, so it applies to any creature: the
 centreline bends (total bend angle up to ``bend`` radians, in a slowly
-turning plane, plus an S-shaped wave), the cross-sections twist, a bulge
-travels along ``s``, a Gaussian "expression" bump rises and falls at
-``(s0, theta0)``, and a global rigid motion (rotation about the origin and a
-translation) is applied last. Frame ``0`` is the rest pose. The target's
-ground-truth animation is the same motion applied to the target shape; as in
-the paper (Sec. 4) the rigid part is transferred unchanged.
+turning plane, plus an S-shaped wave), a radius bulge travels along ``s``, a
+Gaussian "expression" bump rises and falls at ``(s0, theta0)``, and a global
+rigid motion (rotation about the origin and a translation) is applied last.
+The cross-sections can also twist about the centreline (``Motion.twist``);
+the demo leaves it at zero, because a twist of a nearly round body moves
+the surface along itself, which no scan shows. Frame ``0`` is the rest
+pose. The target's ground-truth animation is the same motion applied to the
+target shape; as in the paper (Sec. 4) the rigid part is transferred
+unchanged.
 
 References
 ----------
@@ -138,9 +151,25 @@ class CreatureShape:
     neck_depth, neck_s, neck_width : float
         Gaussian narrowing of the radius, relative depth at ``s = neck_s``.
     wrinkle_amp, wrinkle_freq, wrinkle_phase : float
-        Rings along ``s``: relative radius change ``amp sin(2 pi freq s + phase)``.
+        Rings along ``s``: height ``amp sin(2 pi freq s + phase)`` (in units
+        of :attr:`radius` ``R``), faded out only within a few percent of
+        ``s`` from the poles.
     ridge_amp, ridge_count, ridge_phase : float / int / float
-        Ridges around the axis: ``amp cos(count theta + phase)``.
+        Ridges around the axis: height ``amp (r / R)^2 cos(count theta + phase)``
+        (``r`` the base radius; the factor makes them vanish smoothly at the
+        poles).
+    warts : tuple of (s, theta, height, width) tuples
+        Localised round bumps (``height > 0``) or dimples (``< 0``) of
+        height ``height exp(-|p - p_k|^2 / (width R)^2)``, ``p`` and ``p_k``
+        base-surface points (``p_k`` at ``(s, theta)``); smooth everywhere,
+        also on the end caps. They break the rotational and the end-to-end
+        symmetry of the creature.
+
+    Notes
+    -----
+    The neck scales the base surface's distance to the axis; the detail
+    (rings, ridges, warts) then displaces it along the base surface's unit
+    normal by ``R`` times the summed heights.
     """
 
     meridian_length: float = 3.6
@@ -148,12 +177,13 @@ class CreatureShape:
     neck_depth: float = 0.18
     neck_s: float = 0.3
     neck_width: float = 0.06
-    wrinkle_amp: float = 0.025
-    wrinkle_freq: float = 7.0
+    wrinkle_amp: float = 0.08
+    wrinkle_freq: float = 12.0
     wrinkle_phase: float = 0.0
-    ridge_amp: float = 0.02
+    ridge_amp: float = 0.08
     ridge_count: int = 5
     ridge_phase: float = 0.0
+    warts: tuple = ()
 
     def __post_init__(self):
         if not (0.0 <= self.elongation < 1.0):
@@ -162,6 +192,11 @@ class CreatureShape:
             raise ValueError(f"meridian_length={self.meridian_length} must be positive")
         if not (0.0 <= self.neck_depth < 0.9):
             raise ValueError(f"neck_depth={self.neck_depth} must be in [0, 0.9) to keep the radius positive")
+        for w in self.warts:
+            if len(w) != 4 or not (0.0 <= w[0] <= 1.0) or not w[3] > 0 or not abs(w[2]) < 0.5:
+                raise ValueError(
+                    f"wart {w} must be (s, theta, height, width) with s in [0, 1], |height| < 0.5 and width > 0"
+                )
 
     # --- base (convex) surface -------------------------------------------
     def _psi(self, s: np.ndarray) -> np.ndarray:
@@ -231,14 +266,38 @@ class CreatureShape:
         return np.column_stack([np.sin(polar) * np.cos(th), np.sin(polar) * np.sin(th), -np.cos(polar)])
 
     # --- detailed shape ---------------------------------------------------
-    def radius_factor(self, param: np.ndarray) -> np.ndarray:
-        """Relative radius (n,) of the detailed shape over the base: neck and detail."""
+    def neck_factor(self, s: np.ndarray) -> np.ndarray:
+        """Relative distance to the axis (n,) of the necked surface over the base, at ``s`` (n,)."""
+        return 1.0 - self.neck_depth * np.exp(-(((np.asarray(s) - self.neck_s) / self.neck_width) ** 2))
+
+    def base_normals(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Radial and axial components (n,), (n,) of the base meridian's outward unit normal."""
+        p = self._psi(np.asarray(s, dtype=np.float64))
+        return np.sin(p), -np.cos(p)
+
+    def detail_height(self, param: np.ndarray) -> np.ndarray:
+        """Height (n,) of the detail along the base normal at ``param`` (n, 2), in units of :attr:`radius`."""
+        param = np.asarray(param, dtype=np.float64)
         s, th = param[:, 0], param[:, 1]
-        envelope = np.sin(np.pi * s) ** 2  # detail fades out towards the poles
-        neck = self.neck_depth * np.exp(-(((s - self.neck_s) / self.neck_width) ** 2))
-        wrinkles = self.wrinkle_amp * np.sin(2.0 * np.pi * self.wrinkle_freq * s + self.wrinkle_phase)
-        ridges = self.ridge_amp * np.cos(self.ridge_count * th + self.ridge_phase)
-        return 1.0 - neck + envelope * (wrinkles + ridges)
+        R = self.radius
+        r = self.base_profile(s)[0]
+        pole = 1.0 - np.exp(-((np.minimum(s, 1.0 - s) / 0.025) ** 2))
+        h = pole * self.wrinkle_amp * np.sin(2.0 * np.pi * self.wrinkle_freq * s + self.wrinkle_phase)
+        h = h + self.ridge_amp * (r / R) ** 2 * np.cos(self.ridge_count * th + self.ridge_phase)
+        if self.warts:
+            W = np.asarray(self.warts, dtype=np.float64)
+            P, C = self.base_points(param), self.base_points(W[:, :2])
+            d2 = (P * P).sum(axis=1)[:, None] - 2.0 * P @ C.T + (C * C).sum(axis=1)[None, :]
+            h = h + np.exp(-np.maximum(d2, 0.0) / (W[None, :, 3] * R) ** 2) @ W[:, 2]
+        return h
+
+    def detailed_profile(self, param: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance to the axis and axial coordinate (n,), (n,) of the detailed surface at ``param`` (n, 2)."""
+        param = np.asarray(param, dtype=np.float64)
+        r, z = self.base_profile(param[:, 0])
+        nr, nz = self.base_normals(param[:, 0])
+        h = self.radius * self.detail_height(param)
+        return r * self.neck_factor(param[:, 0]) + h * nr, z + h * nz
 
     def cumulative_area(self, grid: np.ndarray) -> np.ndarray:
         """Base-surface area between the pole ``s = 0`` and each ``s`` of an increasing ``grid``.
@@ -268,7 +327,8 @@ class Motion:
     wave : float
         Amplitude of an S-shaped (second-mode) bend, oscillating once.
     twist : float
-        Peak end-to-end twist of the cross-sections.
+        Peak end-to-end twist of the cross-sections (0 in the demo: a twist
+        slides the surface of a nearly round body along itself).
     bulge, bulge_width, bulge_start, bulge_end : float
         A radius bulge of relative height ``bulge`` and width ``bulge_width`` in
         ``s`` that travels from ``bulge_start`` to ``bulge_end``.
@@ -283,13 +343,13 @@ class Motion:
         Global translation reached at the end, in absolute units.
     """
 
-    bend: float = np.deg2rad(80.0)
+    bend: float = np.deg2rad(65.0)
     bend_plane: float = 0.0
     bend_plane_sweep: float = np.deg2rad(60.0)
-    wave: float = np.deg2rad(20.0)
-    twist: float = np.deg2rad(20.0)
-    bulge: float = 0.2
-    bulge_width: float = 0.07
+    wave: float = np.deg2rad(15.0)
+    twist: float = 0.0
+    bulge: float = 0.15
+    bulge_width: float = 0.12
     bulge_start: float = 0.35
     bulge_end: float = 0.85
     bump: float = 0.3
@@ -341,7 +401,7 @@ class Motion:
         bump = (self.bump * np.sin(2.0 * np.pi * tau) ** 2) * np.exp(
             -((s - self.bump_s) / self.bump_width_s) ** 2 - (dth / self.bump_width_theta) ** 2
         )
-        rho = rest.r_base * (rest.factor * bulge + bump)
+        rho = rest.rho * bulge + rest.r_base * bump
         # Twist grows linearly along the normalised axis xi in [-1, 1].
         xi = rest.z / rest.half_length
         th_t = th + 0.5 * self.twist * np.sin(np.pi * tau) * xi
@@ -376,24 +436,26 @@ class RestSample:
     Attributes
     ----------
     param : (n, 2) float64
-    r_base, z, factor : (n,) float64
-        Base radius, axial coordinate, and detail/neck radius factor.
+    r_base : (n,) float64
+        Base radius (distance of the convex base surface to the axis).
+    rho, z : (n,) float64
+        Distance to the axis and axial coordinate of the detailed surface.
     half_length : float
     """
 
     param: np.ndarray
     r_base: np.ndarray
+    rho: np.ndarray
     z: np.ndarray
-    factor: np.ndarray
     half_length: float
 
 
 def rest_sample(shape: CreatureShape, param: np.ndarray) -> RestSample:
     """Evaluate the time-independent part of ``shape`` at ``param`` (n, 2)."""
     param = np.asarray(param, dtype=np.float64)
-    r, z = shape.base_profile(param[:, 0])
-    return RestSample(param, r, z, shape.radius_factor(param), shape.half_length)
-
+    r = shape.base_profile(param[:, 0])[0]
+    rho, z = shape.detailed_profile(param)
+    return RestSample(param, r, rho, z, shape.half_length)
 
 
 def _centreline(phi, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -582,21 +644,51 @@ def barycentric(P: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray) -> n
     return W / W.sum(axis=1, keepdims=True)
 
 
+def _warts(rng: np.random.Generator, count: int, height: float, width: float) -> tuple:
+    """``count`` warts (see :class:`CreatureShape`) spread from cap to cap at random azimuths.
+
+    Stratified in ``s`` over [0.03, 0.97] (one per equal interval, jittered),
+    so that the end caps carry some too; heights ``height`` times a factor
+    in [0.7, 1.3], every third one a dimple; widths ``width`` times a factor
+    in [0.8, 1.2].
+    """
+    u = rng.uniform(0.0, 1.0, size=(count, 4))
+    s = 0.03 + 0.94 * (np.arange(count) + 0.2 + 0.6 * u[:, 0]) / count
+    theta = 2.0 * np.pi * u[:, 1]
+    sign = np.where(np.arange(count) % 3 == 1, -1.0, 1.0)
+    h = sign * height * (0.7 + 0.6 * u[:, 2])
+    w = width * (0.8 + 0.4 * u[:, 3])
+    return tuple((float(a), float(b), float(c), float(d)) for a, b, c, d in zip(s, theta, h, w))
+
+
 def _shapes(rng: np.random.Generator) -> tuple[CreatureShape, CreatureShape]:
-    """Source and target shapes: same family, other proportions and detail."""
+    """Source and target shapes: creatures of one kind, like two faces.
+
+    The coarse, asymmetric features are shared: both carry the same warts
+    and dimples at the same ``(s, theta)`` with the same relative width
+    (widths and heights are in units of each creature's own radius), the
+    target's heights varied by up to 15%; the source's ridges are half as
+    high as its rings (8%). The target differs in its
+    proportions (longer, relatively thicker, another neck) and in its
+    small-scale detail: other ring and ridge frequencies and phases, at a
+    moderate 3.5% of the radius against the source's 8%.
+    """
     j = rng.uniform(-1.0, 1.0, size=6)
+    warts = _warts(rng, 8, 0.18, 0.35)
+    vary = 1.0 + 0.15 * rng.uniform(-1.0, 1.0, size=len(warts))
     source = CreatureShape(
         meridian_length=3.6,
         elongation=0.9 + 0.02 * j[0],
         neck_depth=0.18,
         neck_s=0.3,
         neck_width=0.06,
-        wrinkle_amp=0.025,
-        wrinkle_freq=7.0,
+        wrinkle_amp=0.08,
+        wrinkle_freq=12.0,
         wrinkle_phase=float(np.pi * j[1]),
-        ridge_amp=0.02,
+        ridge_amp=0.04,
         ridge_count=5,
         ridge_phase=float(np.pi * j[2]),
+        warts=warts,
     )
     target = CreatureShape(
         meridian_length=4.4,  # longer
@@ -604,12 +696,13 @@ def _shapes(rng: np.random.Generator) -> tuple[CreatureShape, CreatureShape]:
         neck_depth=0.12,
         neck_s=0.33,
         neck_width=0.08,
-        wrinkle_amp=0.02,
-        wrinkle_freq=11.0,
+        wrinkle_amp=0.035,
+        wrinkle_freq=15.0,
         wrinkle_phase=float(np.pi * j[4]),
-        ridge_amp=0.015,
+        ridge_amp=0.035,
         ridge_count=8,
         ridge_phase=float(np.pi * j[5]),
+        warts=tuple((s, th, float(h * f), w) for (s, th, h, w), f in zip(warts, vary)),
     )
     return source, target
 
@@ -618,7 +711,7 @@ def _motion(rng: np.random.Generator) -> Motion:
     j = rng.uniform(-1.0, 1.0, size=6)
     axis = np.array([0.2, 1.0, 0.3]) + 0.2 * rng.uniform(-1.0, 1.0, size=3)
     return Motion(
-        bend=float(np.deg2rad(80.0 + 5.0 * j[0])),
+        bend=float(np.deg2rad(65.0 + 5.0 * j[0])),
         bend_plane=float(np.pi * j[1]),
         bump_theta=float(np.pi * (1.0 + j[2])),
         bulge_start=float(0.35 + 0.03 * j[3]),
@@ -657,8 +750,8 @@ def make_demo(
     duration : int, optional
         Frames over which the motion script runs from rest (``tau = 0``) to
         its end (``tau = 1``); defaults to ``n_frames``. With the default 40
-        frames most vertices move less than 2% of the bounding-box diagonal
-        per frame; a shorter ``duration`` gives faster motion.
+        frames no vertex moves more than about 1.5% of the bounding-box
+        diagonal per frame; a shorter ``duration`` gives faster motion.
 
     Returns
     -------

@@ -9,12 +9,14 @@ Eq. (1), fitted to an unordered point cloud with normals. The fit combines
   needed and the normals fix the sign and the slope of ``f``;
 * a **coarse-to-fine hierarchy of compactly supported kernels** in the
   spirit of the hierarchical floating RBFs of Süßmuth, Meyer & Greiner (2010):
-  level ``l`` uses the centres of a voxel subsample of the points with spacing
-  ``h_l = base_spacing / 2**l`` and a Wendland C4 kernel with support
-  ``s_l = support * h_l``; it interpolates the *residual* left by levels
-  ``0..l-1``. Every level is a sparse symmetric positive definite system with
-  four unknowns per centre, solved by a sparse Cholesky factorisation
-  (CHOLMOD).
+  level ``l`` uses the centres of a Poisson-disk subsample with spacing
+  ``h_l = finest_spacing * ratio**(L-1-l)`` (pairwise distances ``>= h_l``;
+  level ``l`` is a subsample of level ``l+1``'s centres) and a Wendland C4
+  kernel with support ``s_l = support * h_l``; it interpolates the
+  *residual* left by levels ``0..l-1`` at its own centres. Every level is a
+  sparse symmetric positive definite system with four unknowns per centre,
+  solved by sparse Cholesky (CHOLMOD) or, for large levels, by block-Jacobi
+  preconditioned conjugate gradients.
 
 The fitted function is
 
@@ -31,9 +33,9 @@ Behaviour away from the data: ``f`` is C4-smooth everywhere. Within a band of
 a few finest spacings it approximates the signed distance (positive on the
 side the normals point to). Further out only the coarse levels contribute;
 ``f`` keeps the correct sign and grows roughly linearly up to about
-``s_0 / 4`` (with the defaults half a bounding-box diagonal) from the data,
-then flattens and decays smoothly to exactly 0 at distance ``s_0`` (1.5
-diagonals) from the coarsest centres; beyond that ``f = 0`` and
+``s_0 / 4`` (with the defaults at least half a bounding-box diagonal) from
+the data, then flattens and decays smoothly to exactly 0 at distance ``s_0``
+(2 to 4 diagonals with the defaults) from the coarsest centres; beyond that ``f = 0`` and
 ``grad f = 0``. Callers that may be far from the data should test
 :meth:`HRBF.nearest_point_distance`.
 
@@ -48,13 +50,14 @@ References
    29(6) (2010).
 .. [4] H. Wendland, "Piecewise polynomial, positive definite and compactly
    supported radial functions of minimal degree", Adv. Comput. Math. 4 (1995).
+.. [5] L.-Y. Wei, "Parallel Poisson disk sampling", SIGGRAPH 2008.
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -63,7 +66,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from transplant.pointcloud import as_points, mean_spacing, voxel_subsample
+from transplant.io import atomic_path
+from transplant.pointcloud import as_points, mean_spacing, poisson_disk_subsample
 
 try:  # CHOLMOD supernodal Cholesky; scipy's SuperLU is the fallback
     from sksparse.cholmod import cholesky as _cholmod
@@ -73,8 +77,10 @@ except ImportError:  # pragma: no cover - scikit-sparse is a hard dependency
 __all__ = ["HRBF", "Evaluation", "fit_hrbf", "wendland_c4"]
 
 _FORMAT_VERSION = 1
-_CHUNK = 8192  # query points per vectorised block (keeps temporaries in cache)
-_DENSE = 16  # levels with at most this many centres skip the KD-tree
+_CHUNK = 2048  # query points per vectorised block (keeps temporaries in cache)
+_CG_MIN = 2000  # levels with more centres are solved by CG with solver='auto'
+_CG_RTOL = 1e-6  # relative residual of the CG solves
+_DENSE = 128  # levels with at most this many centres skip the KD-tree
 
 
 class Evaluation(NamedTuple):
@@ -124,8 +130,9 @@ class _Level:
     centres: np.ndarray  # (m, 3)
     coef: np.ndarray  # (m, 4): alpha, b with beta = s * b
     support: float  # s_l
-    kmax: int  # neighbour cap for the dense k-NN query
+    kmax: int  # neighbour cap of the k-NN query
     _tree: cKDTree | None = field(default=None, repr=False)
+    _planes: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def tree(self) -> cKDTree:
@@ -133,62 +140,100 @@ class _Level:
             self._tree = cKDTree(self.centres)
         return self._tree
 
-    def neighbours(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """All (query, centre) pairs closer than the support, as flat arrays.
+    @property
+    def planes(self) -> np.ndarray:
+        """(7, m + 1) centre coordinates, alpha and b as rows; column m is 0.
 
-        Returns ``(row, col, t)`` with ``t = |X[row] - c[col]| / s < 1``. Uses a
-        k-NN query capped at ``kmax`` neighbours; rows that hit the cap are
-        re-queried with a doubled cap, so no neighbour is ever lost.
+        The zero column is the padding target of k-NN queries that find fewer
+        than k centres: its coefficients vanish, so it contributes nothing.
+        """
+        if self._planes is None:
+            m = self.centres.shape[0]
+            pl = np.zeros((7, m + 1))
+            pl[:3, :m] = self.centres.T
+            pl[3:, :m] = self.coef.T
+            self._planes = pl
+        return self._planes
+
+    def evaluate(self, X: np.ndarray, out_f: np.ndarray, out_g: np.ndarray) -> None:
+        """Add this level's value and gradient at ``X`` into ``out_f``/``out_g``.
+
+        Levels with at most ``_DENSE`` centres are evaluated against every
+        centre, as ``(q, m)`` matrices. Otherwise a k-NN query capped at
+        ``kmax`` neighbours (within the support) gives a padded ``(q, k)``
+        neighbour table; rows that hit the cap are re-queried with a doubled
+        cap, so no neighbour within the support is ever lost.
         """
         s = self.support
         m = self.centres.shape[0]
         q = X.shape[0]
-        if m <= _DENSE or q == 0:  # tiny level: every centre is a candidate
-            row = np.repeat(np.arange(q), m)
-            col = np.tile(np.arange(m), q)
-            diff = X[row] - self.centres[col]
-            t = np.sqrt(np.einsum("ij,ij->i", diff, diff)) / s
-            keep = t < 1.0
-            return row[keep], col[keep], t[keep]
+        if q == 0:
+            return
+        if m <= _DENSE:
+            pl = self.planes[:, None, :m]  # (7, 1, m), broadcast over queries
+            _accumulate(X, pl, None, 1.0 / s, out_f, out_g)
+            return
         rows = np.arange(q)
         k = min(self.kmax, m)
-        out = []
         while rows.size:
-            d, idx = self.tree.query(X[rows], k=k, distance_upper_bound=s, workers=-1)
+            Xr = X[rows]
+            d, idx = self.tree.query(Xr, k=k, distance_upper_bound=s)
             d = d.reshape(rows.size, k)
             idx = idx.reshape(rows.size, k)
             if k < m:
                 sat = np.isfinite(d[:, -1])
-                ok = ~sat
-                r, c = np.nonzero(idx[ok] < m)
-                out.append((rows[ok][r], idx[ok][r, c], d[ok][r, c]))
-                rows = rows[sat]
-                k = min(2 * k, m)
+                if np.any(sat):  # keep the complete rows, redo the others
+                    ok = ~sat
+                    Xr, d, idx = Xr[ok], d[ok], idx[ok]
+                    done = rows[ok]
+                    rows = rows[sat]
+                    k = min(2 * k, m)
+                else:
+                    done, rows = rows, rows[:0]
             else:
-                r, c = np.nonzero(idx < m)
-                out.append((rows[r], idx[r, c], d[r, c]))
-                rows = rows[:0]
-        row = np.concatenate([o[0] for o in out])
-        col = np.concatenate([o[1] for o in out])
-        t = np.concatenate([o[2] for o in out]) / s
-        return row, col, t
+                done, rows = rows, rows[:0]
+            ff = np.zeros(done.size)
+            gg = np.zeros((done.size, 3))
+            _accumulate(Xr, self.planes[:, idx], d * (1.0 / s), 1.0 / s, ff, gg)
+            out_f[done] += ff
+            out_g[done] += gg
 
-    def evaluate(self, X: np.ndarray, out_f: np.ndarray, out_g: np.ndarray) -> None:
-        """Add this level's value and gradient at ``X`` into ``out_f``/``out_g``."""
-        s = self.support
-        q = X.shape[0]
-        row, col, t = self.neighbours(X)
-        x = (X[row] - self.centres[col]) * (1.0 / s)
-        cf = self.coef[col]
-        a = cf[:, 0]
-        b = cf[:, 1:]
-        psi, A, B = wendland_c4(t)
-        xb = np.einsum("ij,ij->i", x, b)
-        out_f += np.bincount(row, a * psi + A * xb, minlength=q)
-        w = a * A + B * xb
-        gv = (w[:, None] * x + A[:, None] * b) * (1.0 / s)
-        for c in range(3):
-            out_g[:, c] += np.bincount(row, gv[:, c], minlength=q)
+
+def _accumulate(X, G, t, inv_s, out_f, out_g) -> None:
+    """Sum the Hermite kernel terms of gathered centres into ``out_f, out_g``.
+
+    Parameters
+    ----------
+    X : (q, 3) float64
+        Query points.
+    G : (7, q, k) or (7, 1, k) float64
+        Per (query, centre) pair: centre coordinates, alpha, b (``beta = s b``).
+    t : (q, k) float64 or None
+        ``|X - c| / s`` (``inf`` for padding); computed here when None.
+    inv_s : float
+        ``1 / s``.
+    """
+    x0 = (X[:, 0, None] - G[0]) * inv_s
+    x1 = (X[:, 1, None] - G[1]) * inv_s
+    x2 = (X[:, 2, None] - G[2]) * inv_s
+    if t is None:
+        t = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    psi, A, B = wendland_c4(t)
+    a, b0, b1, b2 = G[3], G[4], G[5], G[6]
+    xb = x0 * b0
+    xb += x1 * b1
+    xb += x2 * b2
+    out_f += _rowdot(psi, a)
+    out_f += np.einsum("ij,ij->i", A, xb)
+    w = B * xb
+    w += A * a
+    for c, (xc, bc) in enumerate(((x0, b0), (x1, b1), (x2, b2))):
+        out_g[:, c] += (np.einsum("ij,ij->i", w, xc) + _rowdot(A, bc)) * inv_s
+
+
+def _rowdot(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``sum_j A_ij b_ij`` for ``b`` of shape ``A.shape`` or ``(1, k)``."""
+    return np.einsum("ij,ij->i", A, b) if b.shape == A.shape else A @ b[0]
 
 
 def _normalise(normals: np.ndarray) -> np.ndarray:
@@ -230,6 +275,7 @@ def _assemble(C: np.ndarray, s: float, reg: float):
     blk[:, 1:, 1:] -= A[:, None, None] * np.eye(3)
     # Tikhonov regularisation relative to the diagonal (3 and 56)
     blk[:m] += reg * np.diag([3.0, 56.0, 56.0, 56.0])
+    diag_inv = np.linalg.inv(blk[:m])  # block-Jacobi preconditioner
     order = np.lexsort((j, i))
     i, j, blk = i[order], j[order], blk[order]
     indptr = np.searchsorted(i, np.arange(m + 1))
@@ -237,10 +283,35 @@ def _assemble(C: np.ndarray, s: float, reg: float):
     # M is symmetric, so its CSR arrays are also its CSC arrays
     M = sp.csc_matrix((M.data, M.indices, M.indptr), shape=M.shape)
     kmax = int(np.bincount(i, minlength=m).max())
-    return M, kmax, tree
+    return M, kmax, tree, diag_inv
 
 
-def _solve_spd(M: sp.csc_matrix, rhs: np.ndarray) -> np.ndarray:
+def _solve_spd(M: sp.csc_matrix, rhs: np.ndarray, diag_inv: np.ndarray, solver: str):
+    """Solve one level's SPD system ``M x = rhs``.
+
+    ``'cholmod'``: supernodal sparse Cholesky. ``'cg'``: conjugate gradients
+    preconditioned with the inverse 4x4 diagonal blocks ``diag_inv`` (m, 4, 4),
+    to a relative residual of ``_CG_RTOL``. ``'auto'``: CG for systems with
+    more than ``_CG_MIN`` centres, Cholesky below.
+    """
+    m = diag_inv.shape[0]
+    if solver == "auto":
+        solver = "cg" if m > _CG_MIN else "cholmod"
+    if solver == "cg":
+        from scipy.sparse.linalg import LinearOperator, cg
+
+        def prec(r):
+            return np.einsum("ijk,ik->ij", diag_inv, r.reshape(m, 4)).ravel()
+
+        Mr = M.tocsr()
+        x, info = cg(Mr, rhs, rtol=_CG_RTOL, maxiter=20 * int(np.sqrt(4 * m)) + 200,
+                     M=LinearOperator(M.shape, prec, dtype=np.float64))
+        if info != 0:
+            raise RuntimeError(
+                f"HRBF level with {m} centres: conjugate gradients did not converge "
+                f"({info} iterations); use solver='cholmod' or raise regularization"
+            )
+        return x
     if _cholmod is not None:
         return _cholmod(M)(rhs)
     from scipy.sparse.linalg import splu  # pragma: no cover
@@ -290,9 +361,10 @@ class HRBF:
         levels: int | None = None,
         base_spacing: float | None = None,
         finest_spacing: float | None = None,
-        support: float = 3.0,
+        support: float = 4.0,
         regularization: float = 1e-6,
         ratio: float = 2.0,
+        solver: str = "auto",
     ) -> "HRBF":
         """Fit the hierarchy to points with normals.
 
@@ -311,20 +383,31 @@ class HRBF:
             ``support * h_0`` covers the region around the data.
         finest_spacing : float, optional
             Centre spacing of the finest level; coarser levels have spacing
-            ``finest_spacing * ratio**k``. Default: twice the mean
-            nearest-neighbour spacing of the input. For noisy scans use a
-            coarser value (e.g. 4 spacings) together with regularisation.
+            ``finest_spacing * ratio**k``. Default: four times the mean
+            nearest-neighbour spacing of the input. Centres are a
+            Poisson-disk sample (pairwise distance >= the level spacing,
+            every point within one spacing of a centre), each level a sample
+            of the next finer level's centres. For noisy scans use a coarser
+            value (e.g. 6 spacings) together with regularisation.
         support : float
             Kernel support radius in units of the level spacing
-            (``s_l = support * h_l``), > 1. Larger is smoother and closer to
-            a true distance off the surface (4: within 10% up to ~1.5
-            spacings) but costs ~(support/3)**2 more work.
+            (``s_l = support * h_l``), > 1. About 4 is needed for ``f`` to
+            stay within 10% of the signed distance up to 3 spacings (3 gives
+            ~40% on a torus); the work grows like ``support**2``.
         regularization : float
             Relative Tikhonov term added to every level's diagonal
             (``lambda * diag(3, 56, 56, 56)`` per centre): ~1e-6 interpolates,
             0.1 - 1 smooths noisy data.
         ratio : float
-            Spacing ratio between consecutive levels, > 1.
+            Spacing ratio between consecutive levels, > 1. 2 is markedly more
+            accurate off the surface than 3 (each level then only corrects
+            what its parent could resolve).
+        solver : {'auto', 'cholmod', 'cg'}
+            Linear solver of the per-level systems: sparse Cholesky
+            (CHOLMOD), block-Jacobi preconditioned conjugate gradients to a
+            relative residual of 1e-6, or ``'auto'`` (CG for levels with
+            more than 2000 centres, whose factorisation fill grows
+            superlinearly; Cholesky below).
 
         Returns
         -------
@@ -335,6 +418,8 @@ class HRBF:
         ValueError
             On empty input, NaN/inf, mismatched shapes, zero normals or
             invalid parameters.
+        RuntimeError
+            If conjugate gradients do not converge on a level.
         """
         P = as_points(points, "points")
         N = _normalise(normals)
@@ -350,6 +435,8 @@ class HRBF:
             raise ValueError(f"ratio must be > 1, got {ratio}")
         if not regularization >= 0.0:
             raise ValueError(f"regularization must be >= 0, got {regularization}")
+        if solver not in {"auto", "cholmod", "cg"}:
+            raise ValueError(f"solver must be 'auto', 'cholmod' or 'cg', got {solver!r}")
         spacing = mean_spacing(P)
         diag = float(np.linalg.norm(P.max(axis=0) - P.min(axis=0)))
         h0 = 0.5 * diag if base_spacing is None else float(base_spacing)
@@ -357,7 +444,7 @@ class HRBF:
             raise ValueError(
                 f"base_spacing must be positive, got {h0} (all points coincide?)"
             )
-        hmin = spacing * 2.0 if finest_spacing is None else float(finest_spacing)
+        hmin = spacing * 4.0 if finest_spacing is None else float(finest_spacing)
         if not (np.isfinite(hmin) and hmin > 0):
             raise ValueError(f"finest_spacing must be positive, got {hmin}")
         if levels is None:
@@ -369,59 +456,82 @@ class HRBF:
         if levels == 1:
             spacings = np.array([h0])
 
-        rv = np.zeros(P.shape[0])  # residual of the value constraint
-        rg = N.copy()  # residual of the gradient constraint
+        # nested Poisson-disk centres, fine to coarse: level l is a sample of
+        # level l+1's centres, so every level's centres are finest centres
+        sel = [np.empty(0, dtype=np.int64)] * levels
+        cand = np.arange(P.shape[0])
+        for lev in range(levels - 1, -1, -1):
+            cand = cand[poisson_disk_subsample(P[cand], spacings[lev])]
+            sel[lev] = cand
+        fine = sel[-1]
+        Xf = P[fine]
+        rv = np.zeros(fine.size)  # residual of the value constraint
+        rg = N[fine].copy()  # residual of the gradient constraint
         out: list[_Level] = []
         for lev, h in enumerate(spacings):
             s = support * h
-            idx = voxel_subsample(P, h)
-            C = P[idx]
-            M, kmax, tree = _assemble(C, s, regularization)
+            pos = np.searchsorted(fine, sel[lev])
+            C = Xf[pos]
+            M, kmax, tree, dinv = _assemble(C, s, regularization)
             rhs = np.empty((C.shape[0], 4))
-            rhs[:, 0] = rv[idx]
-            rhs[:, 1:] = s * rg[idx]
-            sol = _solve_spd(M, rhs.ravel()).reshape(-1, 4)
+            rhs[:, 0] = rv[pos]
+            rhs[:, 1:] = s * rg[pos]
+            sol = _solve_spd(M, rhs.ravel(), dinv, solver).reshape(-1, 4)
             coef = sol.copy()
             coef[:, 1:] *= -1.0  # b = -g (beta = s b)
             level = _Level(C, coef, s, _neighbour_cap(kmax), tree)
             out.append(level)
             if lev + 1 < levels:
-                df = np.zeros(P.shape[0])
-                dg = np.zeros((P.shape[0], 3))
-                _chunked(level.evaluate, P, df, dg)
+                df, dg = _evaluate_levels([level], Xf)
                 rv -= df
                 rg -= dg
         return cls(P, spacing, out)
 
     # ------------------------------------------------------------- evaluate
-    def evaluate(self, X) -> Evaluation:
+    def evaluate(self, X, max_level: int | None = None) -> Evaluation:
         """Value and gradient of ``f`` at query points (one query per level).
 
         Parameters
         ----------
         X : (m, 3) array_like
+        max_level : int, optional
+            Evaluate only levels ``0..max_level`` (level 0 is the coarsest):
+            a smoothed distance without the small-scale detail that the
+            finer levels add. Negative values count from the finest level
+            (``-1`` is every level, ``-2`` all but the finest). Default:
+            every level.
 
         Returns
         -------
         Evaluation
             ``(value (m,), gradient (m, 3))``, a NamedTuple.
+
+        Raises
+        ------
+        ValueError
+            If ``X`` is not (m, 3) or ``max_level`` names no level.
         """
         X = np.ascontiguousarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != 3:
             raise ValueError(f"query points must have shape (m, 3), got {X.shape}")
-        f = np.zeros(X.shape[0])
-        g = np.zeros((X.shape[0], 3))
-        for level in self.levels:
-            _chunked(level.evaluate, X, f, g)
-        return Evaluation(f, g)
+        return _evaluate_levels(self._levels_upto(max_level), X)
 
-    def value(self, X) -> np.ndarray:
-        """``f(X)``, shape (m,)."""
-        return self.evaluate(X).value
+    def _levels_upto(self, max_level: int | None) -> list:
+        n = len(self.levels)
+        if max_level is None:
+            return self.levels
+        m = int(max_level)
+        if not -n <= m < n:
+            raise ValueError(f"max_level={max_level} is outside [{-n}, {n}) for an HRBF with {n} levels")
+        return self.levels[: (m % n) + 1]
 
-    def gradient(self, X) -> np.ndarray:
-        """``grad f(X)``, shape (m, 3)."""
-        return self.evaluate(X).gradient
+    def value(self, X, max_level: int | None = None) -> np.ndarray:
+        """``f(X)``, shape (m,); ``max_level`` as in :meth:`evaluate`."""
+        return self.evaluate(X, max_level=max_level).value
+
+    def gradient(self, X, max_level: int | None = None) -> np.ndarray:
+        """``grad f(X)``, shape (m, 3); ``max_level`` as in :meth:`evaluate`."""
+        return self.evaluate(X, max_level=max_level).gradient
 
     def nearest_point_distance(self, X) -> np.ndarray:
         """Distance from each query to the nearest input point, shape (m,)."""
@@ -433,7 +543,11 @@ class HRBF:
 
     # ------------------------------------------------------------------- io
     def save(self, path) -> None:
-        """Write to ``path`` (.npz) atomically (temporary file + ``os.replace``)."""
+        """Write to ``path`` (.npz) atomically, creating its parent directory.
+
+        Uses :func:`transplant.io.atomic_path` (temporary file in the
+        destination directory, renamed onto ``path`` on success).
+        """
         path = Path(path)
         arrays = {
             "format_version": np.array(_FORMAT_VERSION),
@@ -445,15 +559,8 @@ class HRBF:
         for k, lv in enumerate(self.levels):
             arrays[f"centres_{k}"] = lv.centres
             arrays[f"coef_{k}"] = lv.coef
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
 
     @classmethod
     def load(cls, path) -> "HRBF":
@@ -506,14 +613,50 @@ def fit_hrbf(points, normals, **kwargs) -> HRBF:
 
 
 def _neighbour_cap(kmax: int) -> int:
-    # a ball around an arbitrary query can hold a few more centres than the
-    # fullest ball around a centre; saturated rows are re-queried wider anyway
-    return int(np.ceil(1.25 * kmax)) + 2
+    # the fullest ball around a centre: balls around queries rarely hold more,
+    # and the few saturated rows are re-queried with a doubled cap
+    return int(kmax)
 
 
-def _chunked(fn, X, f, g):
-    for a in range(0, X.shape[0], _CHUNK):
-        b = min(a + _CHUNK, X.shape[0])
-        fc = f[a:b]
-        gc = g[a:b]
-        fn(X[a:b], fc, gc)
+def _evaluate_levels(levels: list[_Level], X: np.ndarray) -> Evaluation:
+    """Sum of the levels' values and gradients at ``X`` (m, 3).
+
+    Queries are sorted along a grid of the finest support (coherent KD-tree
+    walks and gathers), cut into blocks of ``_CHUNK`` and the blocks are
+    shared by a thread pool (NumPy and cKDTree release the GIL).
+    """
+    q = X.shape[0]
+    f = np.zeros(q)
+    g = np.zeros((q, 3))
+    if q == 0 or not levels:
+        return Evaluation(f, g)
+    order = None
+    if q > _CHUNK:
+        cell = min(lv.support for lv in levels)
+        key = np.floor((X - X.min(axis=0)) / cell).astype(np.int64)
+        ext = key.max(axis=0) + 1
+        order = np.argsort((key[:, 0] * ext[1] + key[:, 1]) * ext[2] + key[:, 2], kind="stable")
+        X = X[order]
+
+    for lv in levels:  # build the lazy caches before the threads share them
+        lv.planes
+        if lv.centres.shape[0] > _DENSE:
+            lv.tree
+
+    def block(a: int) -> None:
+        b = min(a + _CHUNK, q)
+        for lv in levels:
+            lv.evaluate(X[a:b], f[a:b], g[a:b])
+
+    starts = range(0, q, _CHUNK)
+    workers = min(len(starts), os.cpu_count() or 1)
+    if workers > 1:
+        with ThreadPoolExecutor(workers) as pool:
+            list(pool.map(block, starts))
+    else:
+        for a in starts:
+            block(a)
+    if order is not None:
+        f[order] = f.copy()
+        g[order] = g.copy()
+    return Evaluation(f, g)

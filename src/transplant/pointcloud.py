@@ -1,4 +1,4 @@
-"""Point-cloud helpers: spacing, PCA normals and voxel subsampling.
+"""Point-cloud helpers: spacing, PCA normals, voxel and Poisson-disk subsampling.
 
 All functions are vectorised over the points (``scipy.spatial.cKDTree`` with
 ``workers=-1`` for neighbour queries, batched ``numpy.linalg.eigh`` for the
@@ -9,6 +9,9 @@ References
 .. [1] H. Hoppe, T. DeRose, T. Duchamp, J. McDonald, W. Stuetzle, "Surface
    reconstruction from unorganized points", SIGGRAPH 1992 (PCA normals,
    orientation propagation over a minimum spanning tree).
+.. [2] M. Luby, "A simple parallel algorithm for the maximal independent set
+   problem", SIAM J. Computing 15(4) (1986).
+.. [3] L.-Y. Wei, "Parallel Poisson disk sampling", SIGGRAPH 2008.
 """
 
 from __future__ import annotations
@@ -22,7 +25,13 @@ from scipy.sparse.csgraph import (
 )
 from scipy.spatial import cKDTree
 
-__all__ = ["as_points", "mean_spacing", "estimate_normals", "voxel_subsample"]
+__all__ = [
+    "as_points",
+    "mean_spacing",
+    "estimate_normals",
+    "voxel_subsample",
+    "poisson_disk_subsample",
+]
 
 
 def as_points(points, name: str = "points") -> np.ndarray:
@@ -257,3 +266,66 @@ def voxel_subsample(points, h: float) -> np.ndarray:
     first = np.ones(ks.size, dtype=bool)
     first[1:] = ks[1:] != ks[:-1]
     return np.sort(order[first])
+
+
+def poisson_disk_subsample(points, r: float, *, seed: int = 0) -> np.ndarray:
+    """Indices of a maximal subset of ``points`` with pairwise distances >= ``r``.
+
+    The subset is a maximal independent set of the graph joining points closer
+    than ``r``, computed with Luby's parallel algorithm (random priorities;
+    a point joins when its priority beats every undecided neighbour). Hence
+    no two chosen points are closer than ``r`` and every input point lies
+    within ``r`` of a chosen one: a Poisson-disk sample of the cloud (Wei
+    2008), with none of the near-coincident representatives that a voxel
+    subsample (:func:`voxel_subsample`) yields across voxel faces.
+
+    Parameters
+    ----------
+    points : (n, 3) array_like
+        Point coordinates.
+    r : float
+        Minimum distance between chosen points, ``r > 0``.
+    seed : int
+        Seed of the random priorities (the result is deterministic).
+
+    Returns
+    -------
+    idx : (m,) int64
+        Sorted indices into ``points``.
+
+    References
+    ----------
+    Luby 1986 (maximal independent set); Wei 2008 (parallel Poisson disk).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> idx = poisson_disk_subsample(np.array([[0.0, 0, 0], [0.5, 0, 0], [2.0, 0, 0]]), 1.0)
+    >>> len(idx), 2 in idx
+    (2, True)
+    """
+    P = as_points(points)
+    if not (np.isfinite(r) and r > 0):
+        raise ValueError(f"Poisson-disk radius r must be a positive number, got {r}")
+    n = P.shape[0]
+    pairs = cKDTree(P).query_pairs(r * (1.0 - 1e-12), output_type="ndarray")
+    # priorities: a random permutation, ties impossible
+    prio = np.random.default_rng(seed).permutation(n)
+    if pairs.size == 0:
+        return np.arange(n)
+    i = np.concatenate([pairs[:, 0], pairs[:, 1]])
+    j = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    state = np.zeros(n, dtype=np.int8)  # 0 undecided, 1 chosen, -1 excluded
+    while True:
+        live = (state[i] == 0) & (state[j] == 0)
+        i, j = i[live], j[live]
+        und = state == 0
+        if i.size == 0:
+            state[und] = 1  # isolated undecided points join
+            break
+        best = np.full(n, n, dtype=np.int64)
+        np.minimum.at(best, i, prio[j])
+        win = und & (prio < best)
+        state[win] = 1
+        state[j[win[i]]] = -1
+    return np.flatnonzero(state == 1)

@@ -11,6 +11,7 @@ automatically:
    rotation hypotheses from the principal axes: the four proper-rotation sign
    combinations of the axes, and additionally every axis permutation between
    axes whose principal extents are close (their order is not reliable);
+   the input orientation itself (``'identity'``) is always a hypothesis;
 3. every hypothesis is refined by symmetric, trimmed similarity ICP
    (point-to-point, both directions, Umeyama fit of the kept pairs);
 4. the winner is the hypothesis with the smallest robust residual: the
@@ -54,6 +55,15 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+# below this many query points a k-d tree query runs in the calling thread:
+# the ICP loop makes hundreds of ~2000-point queries, for which starting
+# worker threads costs more than the query itself
+_THREADED_QUERY = 20_000
+
+
+def _workers(n_queries: int) -> int:
+    return -1 if n_queries >= _THREADED_QUERY else 1
 
 
 class Similarity(NamedTuple):
@@ -289,8 +299,8 @@ def robust_residual(X: np.ndarray, Y: np.ndarray, *, tree_X=None, tree_Y=None, t
     """
     tree_X = cKDTree(X) if tree_X is None else tree_X
     tree_Y = cKDTree(Y) if tree_Y is None else tree_Y
-    d1, _ = tree_Y.query(X, workers=-1)
-    d2, _ = tree_X.query(Y, workers=-1)
+    d1, _ = tree_Y.query(X, workers=_workers(len(X)))
+    d2, _ = tree_X.query(Y, workers=_workers(len(Y)))
     return 0.5 * (_trimmed_mean(d1, trim) + _trimmed_mean(d2, trim))
 
 
@@ -364,11 +374,11 @@ def _icp(
     for it in range(1, max_iterations + 1):
         A1 = S[q_S]
         Y1 = sim.apply(A1)
-        d1, j1 = tree_T.query(Y1, workers=-1)
+        d1, j1 = tree_T.query(Y1, workers=_workers(len(Y1)))
         B1 = T[j1]
         Tq = T[q_T]
         Tinv = ((Tq - sim.translation) @ sim.rotation) / sim.scale
-        d2, j2 = tree_S.query(Tinv, workers=-1)
+        d2, j2 = tree_S.query(Tinv, workers=_workers(len(Tinv)))
         d2 = d2 * sim.scale
         A2 = S[j2]
         keep1 = d1 <= np.quantile(d1, trim)
@@ -402,7 +412,7 @@ def prealign(
     max_iterations: int = 60,
     tolerance: float = 1e-5,
     max_residual: float = 0.02,
-    tie_tolerance: float = 0.05,
+    tie_tolerance: float = 0.10,
     seed: int = 0,
 ) -> PrealignResult:
     """Coarse similarity alignment of a source shape onto a target shape.
@@ -423,8 +433,9 @@ def prealign(
         Refine a given ``transform`` by ICP.
     orientation : {'pca', 'keep'}
         Rotation hypotheses: ``'pca'`` tries the principal-axis frames
-        (unknown orientation); ``'keep'`` starts from the input orientation
-        (shapes already roughly oriented alike) and lets ICP refine it.
+        (unknown orientation) besides the input orientation; ``'keep'``
+        starts from the input orientation only (shapes already roughly
+        oriented alike) and lets ICP refine it.
     scale : bool
         Estimate a uniform scale (similarity); ``False``: rigid motion only
         (the initial hypotheses still use scale 1).
@@ -447,7 +458,12 @@ def prealign(
     tie_tolerance : float
         Hypotheses whose residual is within this relative margin of the best
         count as ties (symmetric shapes); among ties the one with the
-        smallest rotation angle (closest to the input orientation) wins.
+        smallest rotation angle (closest to the input orientation, i.e. the
+        ``'identity'`` hypothesis when it ties) wins. Between two different
+        shapes a near-symmetric flip can fit slightly better than the true
+        placement: on the demo pair (an end-to-end near-symmetric creature
+        onto a differently proportioned one) the 180 degree flip leaves
+        0.0122 of the diagonal and the input placement 0.0129 (6% more).
     seed : int
         Seed of the surface sampling.
 
@@ -499,8 +515,8 @@ def prealign(
     def residual_of(sim: Similarity) -> float:
         X = sim.apply(S[q_S])
         Tinv = ((T[q_T] - sim.translation) @ sim.rotation) / sim.scale
-        d1, _ = tree_T.query(X, workers=-1)
-        d2, _ = tree_S.query(Tinv, workers=-1)
+        d1, _ = tree_T.query(X, workers=_workers(len(X)))
+        d2, _ = tree_S.query(Tinv, workers=_workers(len(Tinv)))
         return 0.5 * (_trimmed_mean(d1, trim) + _trimmed_mean(d2 * sim.scale, trim)) / diag
 
     icp_kw = dict(scale=scale, trim=trim, max_iterations=max_iterations, tolerance=tolerance, q_S=q_S, q_T=q_T)
@@ -520,17 +536,19 @@ def prealign(
     residuals: dict[str, float] = {}
     refined = []
     best = None
+    # the input orientation itself ('identity': centred and scaled, not
+    # rotated) is always a hypothesis; 'pca' adds the principal-axis frames
+    maps = [("identity", np.eye(3))]
     if orientation == "pca":
-        maps = [(perm, signs, Et @ Q @ Es.T) for perm, signs, Q in _axis_maps(sds, sdt, axis_tolerance)]
-    elif orientation == "keep":
-        maps = [((0, 1, 2), (1.0, 1.0, 1.0), np.eye(3))]
-    else:
+        for perm, signs, Q in _axis_maps(sds, sdt, axis_tolerance):
+            label = "perm=%s signs=%s" % ("".join(map(str, perm)), "".join("+" if x > 0 else "-" for x in signs))
+            maps.append((label, Et @ Q @ Es.T))
+    elif orientation != "keep":
         raise ValueError(f"orientation must be 'pca' or 'keep', got {orientation!r}")
-    for perm, signs, R0 in maps:
+    for label, R0 in maps:
         init = Similarity(R0, s0, ct - s0 * (R0 @ cs))
         sim, it = _icp(S, T, tree_S, tree_T, init, **icp_kw)
         r = residual_of(sim)
-        label = "keep" if orientation == "keep" else "perm=%s signs=%s" % ("".join(map(str, perm)), "".join("+" if x > 0 else "-" for x in signs))
         residuals[label] = r
         log.debug("prealign: hypothesis %s -> residual %.4g (%d ICP iterations)", label, r, it)
         refined.append((r, label, sim, it))

@@ -17,7 +17,9 @@ the distance to the frame's implicit surface ``f_P`` plus the ARAP energy
    ``n_i``, ``c_i = <v_i, n_i> - f_i``), pruning vertices whose pseudo
    correspondence ``v_i - f_i n_i`` lies in a hole of the scan or whose
    normal disagrees with ``n_i``;
-2. fitting the rotations ``R_i`` (SVD with the reflection fix);
+2. fitting the rotations ``R_i`` (closest rotation to the covariance,
+   Newton's method on SO(3) warm-started from the previous iteration's
+   rotations, :func:`transplant.arap.rotations_newton`);
 3. solving the 3n x 3n SPD system of Eq. 5,
 
    .. math::
@@ -26,10 +28,34 @@ the distance to the frame's implicit surface ``f_P`` plus the ARAP energy
       = \\alpha c_i n_i + \\sum_j 2 w_{ij} (R_i + R_j)(v_i - v_j)
 
    (with ``R_i + R_j``: the derivative of E_def printed above Eq. 4; the text
-   of Eq. 5 prints a minus sign),
+   of Eq. 5 prints a minus sign).
 
-until the largest vertex move falls below ``tolerance`` bounding-box
-diagonals.
+Stopping
+--------
+With noisy scans the vertices keep jittering by a fraction of the noise, so
+a test on the largest vertex move alone rarely fires. An iteration stops the
+frame when either its largest vertex move is below ``tolerance`` bounding-box
+diagonals (``'move'``) or it lowered the energy by less than
+``energy_tolerance`` of its value (``'energy'``; both energies summed over
+the vertices active at the earlier linearisation, so that a change of the
+pruned set does not count as progress). An iteration that raises the energy
+is discarded and stops the frame. The surface is evaluated once per
+iteration, at all vertices: that evaluation serves the stopping test, the
+reported residuals and the next linearisation.
+
+Coarse stage for large motion
+-----------------------------
+Point-to-plane flip-flop only converges to the right pose when the frame is
+close to the current mesh. The paper (Sec. 3) notes that the per-vertex model
+is too unstable for significantly different shapes and registers them with a
+reduced deformation-graph model instead. With ``coarse='auto'`` a frame whose
+median distance ``|f_P|`` at the current vertices exceeds ``coarse_threshold``
+scan spacings is first registered with the embedded deformation graph
+(:class:`transplant.register.GraphRegistration`, Gauss-Newton with the
+``w_dist`` schedule of Li et al. 2008) from the current mesh, whose positions
+are the graph's rest positions; the flip-flop then starts from that result,
+the ARAP rest shape staying the template. The graph's nodes, blending weights
+and data vertices are chosen once per tracker on the template.
 
 Solver design
 -------------
@@ -41,33 +67,45 @@ preconditioned conjugate gradient on the 3n system, warm-started from the
 current positions, whose preconditioner ``4 L + (alpha / 3) I`` (the
 isotropic average of the data term: ``trace(n n^T) / 3 = 1/3``) is factorised
 by CHOLMOD once per template and applied to the three coordinate columns in
-one back-substitution. ``solver='cholesky'`` is the exact reference: the 3n
-system's symbolic analysis is done once, its numeric factorisation is redone
-each iteration.
+one back-substitution. The inner solves are inexact (a Newton-Krylov forcing
+term): PCG stops when its residual has dropped by the factor
+``min(cg_forcing, relative energy decrease of the previous iteration)``, so
+early, far-from-converged iterations solve loosely and late ones tightly.
+Warm-started CG lowers the quadratic model monotonically, so an inexact
+solve is still a descent step. ``solver='cholesky'`` is the exact reference:
+the 3n system's symbolic analysis is done once, its numeric factorisation is
+redone each iteration.
 
 The ARAP kernels avoid per-edge Python work: with the sparse ``(3n, n)``
 matrix ``B`` of entries ``w_ij (v_i - v_j)[a]`` (precomputed), the covariances
 are ``S_i[a, b] = r_i[a] v̂_i[b] - (B_a v̂)_i[b]`` with ``r = B 1`` (one sparse
 product with 3 columns), and the ARAP right-hand side
 ``sum_j w_ij (R_i + R_j) e_ij = R_i r_i + sum_c (B_c R[:, :, c])_i`` is one
-sparse product with 9 columns.
+sparse product with 9 columns. The energy needs no per-edge pass either:
+``E_def = 2 tr(V̂^T L V̂) - 2 sum_i tr(R_i S_i) + sum_ij w_ij |e_ij|^2``.
 
 References
 ----------
 Süßmuth, Zollhöfer & Greiner 2010, "Animation Transplantation", CAVW 21,
-Sec. 2, Eqs. 1-5.
+Secs. 2 and 3, Eqs. 1-5.
 Sorkine & Alexa 2007, "As-rigid-as-possible surface modeling", SGP.
+Sumner, Schmid & Pauly 2007, "Embedded deformation for shape manipulation",
+SIGGRAPH.
+Eisenstat & Walker 1996, "Choosing the forcing terms in an inexact Newton
+method", SIAM J. Sci. Comput. 17(1).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
-from typing import Iterable, Protocol
+from typing import Iterable, NamedTuple, Protocol
 
 import numpy as np
 import scipy.sparse as sp
 
+from .arap import rotations_newton
 from .mesh import bbox_diagonal, cotangent_weights, laplacian, validate_mesh
 
 __all__ = ["Tracker", "TrackResult", "track_sequence", "polar_rotations", "SignedDistance"]
@@ -94,10 +132,11 @@ class TrackResult:
     V : (n, 3) float64
         Tracked vertex positions.
     iterations : int
-        Flip-flop iterations done (rotation fit + linear solve each).
+        Flip-flop iterations done (rotation fit + linear solve each),
+        including a discarded last one that raised the energy.
     converged : bool
-        Whether the largest vertex move fell below the tolerance within
-        ``max_iterations``.
+        Whether a stopping test fired (``stop`` is ``'move'`` or
+        ``'energy'``) within ``max_iterations``.
     rms : float
         Root mean square of ``f_P`` at the final vertices (all vertices).
     rms_active : float
@@ -110,14 +149,34 @@ class TrackResult:
         differ by more than the prune angle (counted among the not
         distance-pruned ones).
     seconds : float
-        Wall-clock time of the step.
+        Wall-clock time of the step (coarse stage included).
     energies : list of float
         Total energy ``alpha E_dist + E_def`` (over the vertices active at
-        each linearisation) before every solve and at the final positions.
+        each linearisation) of the starting positions and after every kept
+        iteration; the last entry is the energy of ``V``.
     max_move : float
         Largest vertex move of the last iteration (scene units).
     cg_iterations : int
         Conjugate-gradient iterations summed over the step (0 for Cholesky).
+    stop : {'move', 'energy', 'max_iterations'}
+        Which test ended the flip-flop: the largest move fell below the
+        tolerance, the relative energy decrease fell below
+        ``energy_tolerance`` (or the energy rose), or the cap was reached.
+    distance_initial : float
+        Median of ``|f_P|`` at the starting positions, in mean scan spacings
+        (the quantity the ``coarse='auto'`` test compares).
+    coarse_steps : int
+        Accepted Gauss-Newton steps of the deformation-graph stage (0 when it
+        did not run).
+    evaluations : int
+        Evaluations of ``f_P`` at all vertices (the coarse stage evaluates at
+        its data vertices only and is not counted).
+    sdf_seconds : float
+        Part of ``seconds`` spent in ``sdf.evaluate`` and
+        ``sdf.nearest_point_distance`` at all vertices (coarse stage
+        excluded).
+    coarse_seconds : float
+        Part of ``seconds`` spent in the coarse stage.
     """
 
     V: np.ndarray
@@ -131,13 +190,49 @@ class TrackResult:
     energies: list = field(default_factory=list)
     max_move: float = 0.0
     cg_iterations: int = 0
+    stop: str = "max_iterations"
+    distance_initial: float = float("nan")
+    coarse_steps: int = 0
+    evaluations: int = 0
+    sdf_seconds: float = 0.0
+    coarse_seconds: float = 0.0
+
+
+class _State(NamedTuple):
+    """Linearisation, rotations and energy at one set of positions (internal)."""
+
+    V: np.ndarray  # (n, 3)
+    f: np.ndarray  # (n,) values of f_P
+    N: np.ndarray  # (n, 3) unit gradients, zero rows where pruned
+    far: np.ndarray  # (n,) bool
+    turned: np.ndarray  # (n,) bool
+    active: np.ndarray  # (n,) bool
+    R: np.ndarray  # (n, 3, 3) ARAP rotations fitted to V
+    E_def: float  # ARAP energy with R
+
+
+class _Normalised:
+    """A signed distance seen in coordinates ``(x - c) / D`` (for the deformation-graph stage)."""
+
+    def __init__(self, sdf: SignedDistance, centre: np.ndarray, diag: float):
+        self.sdf, self.centre, self.diag = sdf, centre, float(diag)
+        self.spacing = float(sdf.spacing) / self.diag
+
+    def evaluate(self, X):
+        f, g = self.sdf.evaluate(np.asarray(X) * self.diag + self.centre)
+        return np.asarray(f, dtype=np.float64) / self.diag, np.asarray(g, dtype=np.float64)
+
+    def nearest_point_distance(self, X):
+        return np.asarray(self.sdf.nearest_point_distance(np.asarray(X) * self.diag + self.centre)) / self.diag
 
 
 def polar_rotations(S: np.ndarray) -> np.ndarray:
     """Closest proper rotations ``R_i = V_i U_i^T`` to covariances ``S_i = U Σ V^T``.
 
     Batched SVD; where ``det(V U^T) < 0`` the column of ``U`` of the smallest
-    singular value is negated (Sorkine & Alexa 2007, Sec. 3).
+    singular value is negated (Sorkine & Alexa 2007, Sec. 3). The tracker
+    itself uses the equivalent Newton iteration
+    (:func:`transplant.arap.rotations_newton`); this is its reference.
 
     Parameters
     ----------
@@ -177,6 +272,9 @@ class Tracker:
     tolerance : float
         Stop when the largest vertex move of an iteration is below
         ``tolerance`` times the template's bounding-box diagonal, ``> 0``.
+    energy_tolerance : float
+        Stop when an iteration lowers the energy by less than this fraction
+        of it, ``>= 0`` (0 disables the test; an energy rise always stops).
     prune_distance : float
         Prune a vertex when its pseudo correspondence ``v - f n`` is farther
         than ``prune_distance`` mean scan spacings from every scan point
@@ -187,24 +285,61 @@ class Tracker:
     solver : {'pcg', 'cholesky'}
         Linear solver of Eq. 5 (see the module notes).
     cg_tolerance : float
-        PCG stops when ``|r| <= cg_tolerance |rhs|`` (Frobenius norms over the
-        three columns), ``> 0``.
+        PCG stops at the latest when ``|r| <= cg_tolerance |rhs|`` (Frobenius
+        norms over the three columns), ``> 0``.
     cg_max_iterations : int
         Cap on PCG iterations per solve, ``>= 1``.
+    cg_forcing : float
+        Largest forcing term of the inexact solves, in ``[0, 1)``: PCG also
+        stops when its residual is below ``eta |r_0|`` with ``eta =
+        min(cg_forcing, previous relative energy decrease)``; 0 solves every
+        system to ``cg_tolerance``.
     rigid_iterations : int
         Gauss-Newton iterations of an optional 6-DOF point-to-plane
         pre-alignment per frame (:meth:`rigid_align`), ``>= 0``; 0 (the
-        default) is the paper's method. It makes rigid motions exact, but on
-        a non-rigid frame a global rigid fit can spin a nearly symmetric
-        shape about its axis, so it is off by default.
+        default) is the paper's method.
     rigid_samples : int
         Vertices (an evenly spread fixed subset) used by the pre-alignment.
+    coarse : {'auto', 'graph', 'none'}
+        Deformation-graph stage before the flip-flop: when the frame is far
+        (``'auto'``, see ``coarse_threshold``), on every frame
+        (``'graph'``), or never (``'none'``).
+    coarse_threshold : float
+        ``'auto'`` runs the coarse stage when the median of ``|f_P|`` at the
+        starting vertices exceeds this many mean scan spacings, ``> 0``. The
+        median ignores the vertices in the scan's holes, where ``f_P`` is
+        extrapolated and can be large at any pose.
+    coarse_nodes : int, optional
+        Deformation-graph nodes (farthest-point samples of the template);
+        default ``clip(n // 20, 50, 400)``.
+    coarse_samples : int, optional
+        Data vertices of the coarse stage (farthest-point samples weighted by
+        the vertices they stand for); ``None``: all. Default 3000.
+    coarse_options : dict, optional
+        Keyword arguments of :class:`transplant.register.GraphRegistration`
+        (default ``w_rot=1, w_con=1``, in template-diagonal-normalised units;
+        on cactus poses 8, 10, 17 and 18 registered from the true previous
+        pose they give 0.39-0.44% mean error, ``w_rot = w_con = 10``
+        0.36-0.85%) and of its
+        ``run`` (default ``w_dist_start=1/128, w_dist_max=32, max_steps=40,
+        tolerance=1e-3``; the schedule alone takes 13 steps); pruning
+        defaults to the tracker's tests.
 
     Examples
     --------
-    >>> import igl
-    >>> from transplant.track import Tracker
-    >>> V, F = igl.icosahedron() if hasattr(igl, "icosahedron") else (None, None)  # doctest: +SKIP
+    >>> import trimesh
+    >>> s = trimesh.creation.icosphere(3)
+    >>> tr = Tracker(s.vertices, s.faces)
+    >>> class Sphere:  # exact signed distance of the unit sphere moved by c
+    ...     spacing, c = 0.02, np.array([0.03, 0.0, 0.0])
+    ...     def evaluate(self, X):
+    ...         r = np.linalg.norm(X - self.c, axis=1)
+    ...         return r - 1.0, (X - self.c) / r[:, None]
+    ...     def nearest_point_distance(self, X):  # a complete scan: no holes
+    ...         return np.abs(np.linalg.norm(X - self.c, axis=1) - 1.0)
+    >>> res = tr.step(Sphere(), s.vertices)
+    >>> bool(np.abs(np.linalg.norm(res.V - Sphere.c, axis=1) - 1.0).max() < 1e-4), res.converged
+    (True, True)
     """
 
     def __init__(
@@ -215,13 +350,20 @@ class Tracker:
         alpha: float = 1.0,
         max_iterations: int = 10,
         tolerance: float = 1e-4,
+        energy_tolerance: float = 1e-3,
         prune_distance: float = 3.0,
         prune_angle: float = 45.0,
         solver: str = "pcg",
         cg_tolerance: float = 1e-5,
-        cg_max_iterations: int = 200,
+        cg_max_iterations: int = 30,
+        cg_forcing: float = 0.1,
         rigid_iterations: int = 0,
         rigid_samples: int = 4000,
+        coarse: str = "auto",
+        coarse_threshold: float = 1.5,
+        coarse_nodes: int | None = None,
+        coarse_samples: int | None = 3000,
+        coarse_options: dict | None = None,
     ):
         V_rest = np.ascontiguousarray(V_rest, dtype=np.float64)
         F = np.ascontiguousarray(F, dtype=np.int64)
@@ -232,6 +374,8 @@ class Tracker:
             raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
         if not (np.isfinite(tolerance) and tolerance > 0):
             raise ValueError(f"tolerance must be positive, got {tolerance}")
+        if not (np.isfinite(energy_tolerance) and energy_tolerance >= 0):
+            raise ValueError(f"energy_tolerance must be >= 0 (0 disables the energy test), got {energy_tolerance}")
         if not (np.isfinite(prune_distance) and prune_distance > 0):
             raise ValueError(f"prune_distance must be positive (in mean scan spacings), got {prune_distance}")
         if not (0 < prune_angle <= 180):
@@ -242,26 +386,47 @@ class Tracker:
             raise ValueError(f"cg_tolerance must be positive, got {cg_tolerance}")
         if int(cg_max_iterations) < 1:
             raise ValueError(f"cg_max_iterations must be >= 1, got {cg_max_iterations}")
+        if not (0 <= cg_forcing < 1):
+            raise ValueError(f"cg_forcing must be in [0, 1) (0 solves every system to cg_tolerance), got {cg_forcing}")
         if int(rigid_iterations) < 0:
             raise ValueError(f"rigid_iterations must be >= 0 (0 disables the rigid pre-alignment), got {rigid_iterations}")
         if int(rigid_samples) < 6:
             raise ValueError(f"rigid_samples must be >= 6, got {rigid_samples}")
+        if coarse not in {"auto", "graph", "none"}:
+            raise ValueError(f"coarse must be 'auto', 'graph' or 'none', got {coarse!r}")
+        if not (np.isfinite(coarse_threshold) and coarse_threshold > 0):
+            raise ValueError(f"coarse_threshold must be positive (in mean scan spacings), got {coarse_threshold}")
+        n = len(V_rest)
+        if coarse_nodes is not None and not 5 <= int(coarse_nodes) <= n:
+            raise ValueError(f"coarse_nodes must be in [5, {n}] (the template has {n} vertices), got {coarse_nodes}")
+        if coarse_samples is not None and int(coarse_samples) < 1:
+            raise ValueError(f"coarse_samples must be >= 1 (or None for all vertices), got {coarse_samples}")
 
         self.V_rest, self.F = V_rest, F
-        self.n = n = len(V_rest)
+        self.n = n
         self.alpha = float(alpha)
         self.max_iterations = int(max_iterations)
         self.tolerance = float(tolerance)
+        self.energy_tolerance = float(energy_tolerance)
         self.prune_distance = float(prune_distance)
         self.prune_angle = float(prune_angle)
         self._cos_prune = float(np.cos(np.radians(prune_angle)))
         self.solver = solver
         self.cg_tolerance = float(cg_tolerance)
         self.cg_max_iterations = int(cg_max_iterations)
+        self.cg_forcing = float(cg_forcing)
         self.diagonal = bbox_diagonal(V_rest)
         self.rigid_iterations = int(rigid_iterations)
         # an evenly spread, fixed vertex subset for the 6-DOF pre-alignment
         self._rigid_idx = np.unique(np.linspace(0, n - 1, min(int(rigid_samples), n)).astype(np.int64))
+        self.coarse = coarse
+        self.coarse_threshold = float(coarse_threshold)
+        self.coarse_nodes = int(np.clip(n // 20, 50, 400)) if coarse_nodes is None else int(coarse_nodes)
+        self.coarse_nodes = min(self.coarse_nodes, n)
+        self.coarse_samples = None if coarse_samples is None else int(coarse_samples)
+        self.coarse_options = dict(coarse_options or {})
+        self._graph = None  # built on first use (the deformation-graph stage)
+        self._sdf_seconds = 0.0  # running total of the time spent in the sdf at all vertices
 
         W = sp.csr_matrix(cotangent_weights(V_rest, F))
         W.sort_indices()
@@ -278,6 +443,7 @@ class Tracker:
         self._r = np.ascontiguousarray(np.stack([np.bincount(i, we[:, a], minlength=n) for a in range(3)], axis=1))
         self._w_i, self._w_j, self._w = i, j, W.data.copy()
         self._e = V_rest[i] - V_rest[j]
+        self._we2 = float(np.sum(W.data * np.einsum("ea,ea->e", self._e, self._e)))  # sum_ij w_ij |e_ij|^2
         # vertex normals: face-to-vertex incidence, summed area-weighted face normals
         m = len(F)
         self._VF = sp.csr_matrix((np.ones(3 * m), (F.T.ravel(), np.tile(np.arange(m), 3))), shape=(n, m))
@@ -288,7 +454,7 @@ class Tracker:
 
         if solver == "pcg":
             beta = self.alpha / 3.0
-            self._precond = cholesky(sp.csc_matrix(self._K + sp.identity(n) * (beta + self._eps)))
+            self._precond = cholesky(sp.csc_matrix(self._K + sp.identity(n) * (beta + self._eps)), mode="simplicial")
         else:
             self._Kbig = sp.kron(self._K, sp.identity(3), format="csc")
             # pattern of the 3x3 diagonal blocks of alpha n n^T
@@ -305,12 +471,20 @@ class Tracker:
         N = self._VF @ fn
         return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
 
-    def rotations(self, V: np.ndarray) -> np.ndarray:
-        """Optimal ARAP rotations for positions ``V`` (n, 3) -> (n, 3, 3)."""
+    def covariances(self, V: np.ndarray) -> np.ndarray:
+        """ARAP covariances ``S_i = sum_j w_ij e_ij ê_ij^T`` of positions ``V`` (n, 3) -> (n, 3, 3)."""
         n = self.n
         BV = (self._B @ V).reshape(3, n, 3)  # [a, i, b]
-        S = self._r[:, :, None] * V[:, None, :] - BV.transpose(1, 0, 2)
-        return polar_rotations(S)
+        return self._r[:, :, None] * V[:, None, :] - BV.transpose(1, 0, 2)
+
+    def rotations(self, V: np.ndarray, R0: np.ndarray | None = None) -> np.ndarray:
+        """Optimal ARAP rotations for positions ``V`` (n, 3) -> (n, 3, 3).
+
+        Newton's method on SO(3) (:func:`transplant.arap.rotations_newton`),
+        warm-started from ``R0`` (n, 3, 3) when given; the result does not
+        depend on the start beyond the iteration's tolerance.
+        """
+        return rotations_newton(self.covariances(V), R0)
 
     def arap_rhs(self, R: np.ndarray) -> np.ndarray:
         """``b_i = sum_j w_ij (R_i + R_j)(v_i - v_j)`` for rotations ``R`` (n, 3, 3) -> (n, 3)."""
@@ -320,12 +494,21 @@ class Tracker:
         return np.einsum("iab,ib->ia", R, self._r) + cross
 
     def arap_energy(self, V: np.ndarray, R: np.ndarray | None = None) -> float:
-        """ARAP energy (paper Eq. 2) of positions ``V``; rotations fitted when not given."""
+        """ARAP energy (paper Eq. 2) of positions ``V``; rotations fitted when not given.
+
+        Sums the residual of every edge (the reference the fast expression in
+        :meth:`step` is checked against).
+        """
         if R is None:
-            R = self.rotations(V)
+            R = polar_rotations(self.covariances(V))
         i, j = self._w_i, self._w_j
         r = (V[i] - V[j]) - np.einsum("eab,eb->ea", R[i], self._e)
         return float(np.sum(self._w * np.einsum("ea,ea->e", r, r)))
+
+    def _arap_energy_fast(self, V: np.ndarray, R: np.ndarray, S: np.ndarray) -> float:
+        """``2 tr(V^T L V) - 2 sum_i tr(R_i S_i) + sum w |e|^2`` (no per-edge pass)."""
+        e = 2.0 * float(np.vdot(V, self.L @ V)) - 2.0 * float(np.einsum("iab,iba->", R, S)) + self._we2
+        return max(e, 0.0)
 
     def _assemble_big(self, N: np.ndarray) -> sp.csc_matrix:
         n = self.n
@@ -339,15 +522,19 @@ class Tracker:
         Y += self._eps * X
         return Y
 
-    def _solve(self, N: np.ndarray, rhs: np.ndarray, X0: np.ndarray) -> tuple[np.ndarray, int]:
-        """Solve Eq. 5 for (n, 3) positions; returns the solution and the CG iteration count."""
+    def _solve(self, N: np.ndarray, rhs: np.ndarray, X0: np.ndarray, eta: float = 0.0) -> tuple[np.ndarray, int]:
+        """Solve Eq. 5 for (n, 3) positions; returns the solution and the CG iteration count.
+
+        PCG from ``X0`` stops when ``|r| <= max(cg_tolerance |rhs|, eta |r_0|)``.
+        """
         if self.solver == "cholesky":
             self._chol.cholesky_inplace(self._assemble_big(N))
             return self._chol(rhs.ravel()).reshape(self.n, 3), 0
         X = X0.copy()
         R = rhs - self._matvec(X, N)
-        stop = self.cg_tolerance * np.linalg.norm(rhs)
-        if np.linalg.norm(R) <= stop:
+        r0 = float(np.linalg.norm(R))
+        stop = max(self.cg_tolerance * float(np.linalg.norm(rhs)), eta * r0)
+        if r0 <= stop:
             return X, 0
         Z = self._precond(R)
         P = Z.copy()
@@ -370,6 +557,9 @@ class Tracker:
     def linearise(self, sdf: SignedDistance, V: np.ndarray, idx: np.ndarray | None = None):
         """Value, unit gradient (zero where pruned) and prune masks of ``sdf`` at ``V``.
 
+        One ``sdf.evaluate`` (value and gradient together) and one
+        ``sdf.nearest_point_distance`` (the hole test) per call.
+
         Returns
         -------
         f : (n,) float64
@@ -386,6 +576,7 @@ class Tracker:
         if idx is not None:
             V, VN = V[idx], VN[idx]
         m = len(V)
+        ts = time.perf_counter()
         f, g = sdf.evaluate(V)
         f = np.asarray(f, dtype=np.float64).reshape(-1)
         g = np.asarray(g, dtype=np.float64)
@@ -397,10 +588,22 @@ class Tracker:
         N = g / np.maximum(gl, 1e-300)[:, None]
         pc = V - f[:, None] * N
         far = np.asarray(sdf.nearest_point_distance(pc)).reshape(-1) > self.prune_distance * float(sdf.spacing)
+        if idx is None:
+            self._sdf_seconds += time.perf_counter() - ts
         cos = np.einsum("ij,ij->i", VN, N)
         turned = ~far & ((cos < self._cos_prune) | (gl < 1e-12))
         N[far | turned] = 0.0
         return f, N, far, turned
+
+    def _state(self, sdf: SignedDistance, V: np.ndarray, R0: np.ndarray | None) -> _State:
+        f, N, far, turned = self.linearise(sdf, V)
+        S = self.covariances(V)
+        R = rotations_newton(S, R0)
+        return _State(V, f, N, far, turned, ~(far | turned), R, self._arap_energy_fast(V, R, S))
+
+    def _energy(self, st: _State, active: np.ndarray | None = None) -> float:
+        act = st.active if active is None else active
+        return self.alpha * float(np.sum(st.f[act] ** 2)) + st.E_def
 
     def rigid_align(self, sdf: SignedDistance, V: np.ndarray) -> tuple[np.ndarray, int]:
         """Rigidly move ``V`` onto the frame: point-to-plane Gauss-Newton over 6 DOF.
@@ -440,6 +643,65 @@ class Tracker:
                 return V, k
         return V, self.rigid_iterations
 
+    def coarse_align(self, sdf: SignedDistance, V: np.ndarray):
+        """Deformation-graph registration of the current mesh ``V`` onto the frame (paper Sec. 3).
+
+        The graph (nodes, blending weights, edges and data vertices chosen
+        once on the template) is re-based on ``V``: its rest positions are
+        the current mesh, so the identity maps reproduce ``V`` and ``Rot`` /
+        ``Con`` measure the deviation from a rigid motion of it. Runs in
+        diagonal-normalised coordinates of the template.
+
+        Parameters
+        ----------
+        sdf : SignedDistance
+        V : (n, 3) float64
+            Current positions.
+
+        Returns
+        -------
+        V : (n, 3) float64
+            Registered positions.
+        result : transplant.register.CoarseResult
+            The Gauss-Newton record (normalised coordinates).
+
+        References
+        ----------
+        Süßmuth, Zollhöfer & Greiner 2010, Sec. 3 (``E_reg2``); Sumner et
+        al. 2007; Li et al. 2008 (``w_dist`` schedule).
+        """
+        from .register import GraphRegistration  # register imports this module
+
+        opts = dict(self.coarse_options)
+        init_keys = ("w_rot", "w_con", "damping", "solver_options")
+        init = {k: opts.pop(k) for k in init_keys if k in opts}
+        init.setdefault("w_rot", 1.0)
+        init.setdefault("w_con", 1.0)
+        run = dict(
+            w_dist_start=1.0 / 128.0,
+            w_dist_max=32.0,
+            max_steps=40,
+            tolerance=1e-3,
+            prune_distance=self.prune_distance,
+            prune_angle=self.prune_angle,
+        )
+        run.update(opts)
+        centre = 0.5 * (self.V_rest.min(axis=0) + self.V_rest.max(axis=0))
+        D = self.diagonal
+        if self._graph is None:
+            from .deformation_graph import DeformationGraph
+            from .register import data_subset
+
+            Y0 = (self.V_rest - centre) / D
+            g = DeformationGraph.from_mesh(Y0, self.F, n_nodes=self.coarse_nodes)
+            self._graph = (g,) + data_subset(Y0, self.coarse_samples)
+        g, idx, w = self._graph
+        Y = (V - centre) / D
+        gc = dataclasses.replace(g, V=Y, nodes=Y[g.node_index])
+        reg = GraphRegistration(gc, self.F, data_vertices=idx, data_weights=w, **init)
+        res = reg.run(_Normalised(sdf, centre, D), **run)
+        return res.V * D + centre, res
+
     def _check(self, V_init: np.ndarray, sdf) -> np.ndarray:
         V = np.asarray(V_init, dtype=np.float64)
         if V.shape != (self.n, 3):
@@ -478,49 +740,78 @@ class Tracker:
         ValueError
             ``V_init`` of the wrong shape or non-finite; ``sdf`` missing a method.
         RuntimeError
-            The signed distance function returns non-finite values.
+            The signed distance function returns non-finite values, or the
+            coarse stage finds no correspondence at all.
 
         References
         ----------
-        Süßmuth, Zollhöfer & Greiner 2010, Sec. 2, Eqs. 3-5 and pruning.
+        Süßmuth, Zollhöfer & Greiner 2010, Sec. 2, Eqs. 3-5 and pruning;
+        Sec. 3 for the coarse stage.
         """
         t0 = time.perf_counter()
+        sdf0 = self._sdf_seconds
         V = self._check(V_init, sdf)
+        spacing = float(sdf.spacing)
         tol = self.tolerance * self.diagonal
-        energies: list[float] = []
-        converged, move, cg_total, it = False, np.inf, 0, 0
         if self.rigid_iterations:
             V, _ = self.rigid_align(sdf, V)
+        st = self._state(sdf, V, None)
+        evaluations = 1
+        distance_initial = float(np.median(np.abs(st.f))) / spacing
+        coarse_steps, coarse_seconds = 0, 0.0
+        if self.coarse == "graph" or (self.coarse == "auto" and distance_initial > self.coarse_threshold):
+            tc = time.perf_counter()
+            V, cres = self.coarse_align(sdf, st.V)
+            coarse_seconds = time.perf_counter() - tc
+            coarse_steps = len(cres.steps)
+            st = self._state(sdf, V, st.R)
+            evaluations += 1
+        energies = [self._energy(st)]
+        stop, move, cg_total, it = "max_iterations", np.inf, 0, 0
+        eta = self.cg_forcing
         while it < self.max_iterations:
-            f, N, far, turned = self.linearise(sdf, V)
-            active = ~(far | turned)
-            R = self.rotations(V)
-            energies.append(self.alpha * float(np.sum(f[active] ** 2)) + self.arap_energy(V, R))
-            c = np.einsum("ij,ij->i", V, N) - f * active
-            rhs = (self.alpha * c)[:, None] * N + 2.0 * self.arap_rhs(R) + self._eps * V
-            V_new, k = self._solve(N, rhs, V)
+            c = np.einsum("ij,ij->i", st.V, st.N) - st.f * st.active
+            rhs = (self.alpha * c)[:, None] * st.N + 2.0 * self.arap_rhs(st.R) + self._eps * st.V
+            V_new, k = self._solve(st.N, rhs, st.V, eta)
             cg_total += k
             it += 1
-            move = float(np.sqrt(np.max(np.sum((V_new - V) ** 2, axis=1))))
-            V = V_new
-            if move < tol:
-                converged = True
+            move = float(np.sqrt(np.max(np.sum((V_new - st.V) ** 2, axis=1))))
+            new = self._state(sdf, V_new, st.R)
+            evaluations += 1
+            E_old = energies[-1]
+            E_same = self._energy(new, st.active)  # same active set as E_old
+            if E_same > E_old:  # the linearisation overshot: keep the better iterate
+                stop = "energy"
                 break
-        f, N, far, turned = self.linearise(sdf, V)
-        active = ~(far | turned)
-        energies.append(self.alpha * float(np.sum(f[active] ** 2)) + self.arap_energy(V))
+            st = new
+            energies.append(self._energy(st))
+            decrease = (E_old - E_same) / E_old if E_old > 0 else 0.0
+            if move < tol:
+                stop = "move"
+                break
+            if decrease < self.energy_tolerance:
+                stop = "energy"
+                break
+            eta = min(self.cg_forcing, decrease)
+        f, active = st.f, st.active
         return TrackResult(
-            V=V,
+            V=st.V,
             iterations=it,
-            converged=converged,
+            converged=stop != "max_iterations",
             rms=float(np.sqrt(np.mean(f**2))),
             rms_active=float(np.sqrt(np.mean(f[active] ** 2))) if active.any() else float("nan"),
-            pruned_distance=int(far.sum()),
-            pruned_angle=int(turned.sum()),
+            pruned_distance=int(st.far.sum()),
+            pruned_angle=int(st.turned.sum()),
             seconds=time.perf_counter() - t0,
             energies=energies,
             max_move=move,
             cg_iterations=cg_total,
+            stop=stop,
+            distance_initial=distance_initial,
+            coarse_steps=coarse_steps,
+            evaluations=evaluations,
+            sdf_seconds=self._sdf_seconds - sdf0,
+            coarse_seconds=coarse_seconds,
         )
 
 

@@ -71,6 +71,7 @@ properties:
       edge_length: {type: [number, "null"], default: null, description: Target edge length of the uniform remeshing in scan units (overrides target_vertices).}
       poisson_depth: {type: integer, minimum: 4, maximum: 12, default: 8, description: Octree depth of the screened Poisson reconstruction.}
       trim_spacings: {type: number, exclusiveMinimum: 0, default: 3.0, description: Faces farther than this many mean point spacings from any scan point are removed.}
+      remesh_iterations: {type: integer, minimum: 1, default: 10, description: Iterations of the isotropic explicit remeshing.}
   track:
     description: Template tracking through every frame (paper Sec. 2).
     type: object
@@ -89,13 +90,24 @@ properties:
     additionalProperties: false
     default: {}
     properties:
-      n_nodes: {type: integer, minimum: 4, default: 300, description: Number of deformation-graph nodes.}
-      k: {type: integer, minimum: 1, default: 4, description: Each vertex blends its k nearest nodes.}
-      w_rot: {type: number, minimum: 0, default: 1.0, description: Weight of the rigidity term Rot.}
-      w_con: {type: number, minimum: 0, default: 10.0, description: Weight of the consistency term Con.}
-      w_dist_start: {type: number, exclusiveMinimum: 0, default: 0.0078125, description: Initial weight of the distance term (doubled every Gauss-Newton step).}
-      w_dist_max: {type: number, exclusiveMinimum: 0, default: 32.0, description: Upper bound of the distance weight.}
+      n_nodes: {type: [integer, "null"], minimum: 4, default: null, description: "Number of deformation-graph nodes; null chooses clip(n/30, 100, 600) for n source vertices."}
+      node_spacing: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: Node spacing in source units (overrides n_nodes).}
+      k: {type: integer, minimum: 1, default: 4, description: Each vertex blends its k nearest nodes (weights from the (k+1)-th).}
+      w_rot: {type: number, minimum: 0, default: 10.0, description: "Weight of the rigidity term Rot. The paper uses 1 in its own (unstated) units; coordinates here are scaled by the target's bounding-box diagonal, where 1 lets the graph slide along the surface (2% correspondence error on the demo) and 10 does not."}
+      w_con: {type: number, minimum: 0, default: 10.0, description: Weight of the consistency term Con (the paper's 10).}
+      w_dist_start: {type: number, exclusiveMinimum: 0, default: 0.0078125, description: Initial weight of the distance term (1/128; doubled every Gauss-Newton step).}
+      w_dist_max: {type: number, exclusiveMinimum: 0, default: 32.0, description: Upper bound of the distance weight (the paper's 32).}
+      max_steps: {type: integer, minimum: 1, default: 20, description: Cap on Gauss-Newton steps of the coarse stage.}
+      tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-3, description: Stop the coarse stage at the top weight once the relative energy decrease falls below this.}
+      prune_distance: {type: number, exclusiveMinimum: 0, default: 3.0, description: Prune correspondences whose pseudo-correspondence is farther than this many target spacings from the target points.}
+      prune_angle: {type: number, exclusiveMinimum: 0, maximum: 180, default: 45.0, description: Prune correspondences whose normals differ by more than this angle (degrees).}
       final_warp: {type: boolean, default: true, description: Refine the coarse registration with the Sec. 2 tracker against the target.}
+      warp_alpha: {type: number, exclusiveMinimum: 0, default: 1.0, description: alpha of the final warp (paper Eq. 3).}
+      warp_iterations: {type: integer, minimum: 1, default: 5, description: Cap on flip-flop iterations of the final warp (the paper reports 3-5).}
+      warp_tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-4, description: Convergence tolerance of the final warp (largest move over the diagonal).}
+      data_samples: {type: [integer, "null"], minimum: 1, default: null, description: "Vertices sampled for the coarse stage's data term; null uses 10 per node."}
+      damping: {type: number, minimum: 0, default: 1.0e-4, description: Initial Levenberg damping of the Gauss-Newton steps.}
+      coarse_levels_skip: {type: integer, minimum: 0, default: 1, description: "The coarse stage fits the target's HRBF without its finest levels (a smoothed target), so the source's small-scale detail does not lock onto the target's different detail; the final warp uses the full HRBF."}
   retarget:
     description: Deformation transfer of the animation onto the registered reference (paper Sec. 4.1).
     type: object
@@ -110,5 +122,6 @@ properties:
     default: {}
     properties:
       frames_per_job: {type: integer, minimum: 1, default: 20, description: Frames transferred by one job (each job warm-starts frame by frame).}
-      max_iterations: {type: integer, minimum: 1, default: 8, description: Cap on ARAP iterations per frame.}
-      tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-4, description: Stop when the largest vertex movement between iterations falls below this fraction of the target's bounding-box diagonal.}
+      max_iterations: {type: integer, minimum: 1, default: 6, description: Cap on ARAP (flip-flop) iterations per frame.}
+      tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-4, description: Stop when the RMS vertex step between iterations falls below this fraction of the target's bounding-box diagonal.}
+      rotation_steps: {type: integer, minimum: 1, default: 2, description: Newton steps of the per-vertex rotation fit in each local step (warm-started from the previous rotations).}
