@@ -180,10 +180,18 @@ def test_errors(demo):
     bad[3] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         DeformationTransfer(V0, F, bad)
+    # a collapsed triangle of M_R is left out of the energy; the rest still
+    # reproduces M_R for the identity
     flat = MR.copy()
-    flat[F[0, 2]] = 0.5 * (flat[F[0, 0]] + flat[F[0, 1]])  # collapse one triangle of M_R
+    flat[F[0, 2]] = 0.5 * (flat[F[0, 0]] + flat[F[0, 1]])
+    dt_flat = DeformationTransfer(V0, F, flat)
+    assert 0 in dt_flat.excluded_triangles
+    np.testing.assert_allclose(dt_flat.transfer(V0), flat, atol=1e-8 * bbox_diagonal(flat))
+    # a vertex on collapsed triangles only has no deformation gradient at all
+    lone = np.vstack([V0, V0[F[0, 0]]])
+    F_lone = np.vstack([F, [[F[0, 0], F[0, 1], len(V0)]]])
     with pytest.raises(ValueError, match="zero-area"):
-        DeformationTransfer(V0, F, flat)
+        DeformationTransfer(lone, F_lone, np.vstack([MR, MR[F[0, 0]]]))
     dt = DeformationTransfer(V0, F, MR)
     with pytest.raises(ValueError, match="expected"):
         dt.transfer(V0[:-1])

@@ -166,9 +166,10 @@ class DeformationTransfer:
     Raises
     ------
     ValueError
-        Mismatched shapes, faces out of range, non-finite coordinates, or
-        zero-area triangles in either reference mesh (the deformation gradient
-        is undefined there).
+        Mismatched shapes, faces out of range, non-finite coordinates, or a
+        vertex that lies only on zero-area triangles. Zero-area triangles
+        themselves (slivers of a remesher) are left out of the energy and
+        listed in ``excluded_triangles``.
 
     Notes
     -----
@@ -209,22 +210,29 @@ class DeformationTransfer:
             if not np.isfinite(V).all():
                 raise ValueError(f"{name} has NaN or infinite coordinates")
         F = np.ascontiguousarray(F, dtype=np.int64)
+        # Slivers (a remesher's or a tracker's near-zero-area triangles) have no
+        # meaningful deformation gradient and, weighted by their area, no
+        # influence on the solution: they are left out of the energy.
+        keep = np.ones(len(F), dtype=bool)
+        for V in (V_src_ref, V_tgt_ref):
+            det = np.abs(np.linalg.det(triangle_frames(V, F)))
+            keep &= det > 1e-8 * max(float(np.median(det)), 1e-300)
+        if not keep.all():
+            F = F[keep]
+            lost = np.bincount(F.ravel(), minlength=n) == 0
+            if lost.any():
+                raise ValueError(
+                    f"{int(lost.sum())} vertices (first: {int(np.flatnonzero(lost)[0])}) lie only on zero-area "
+                    "triangles of the reference meshes; remove degenerate faces (pymeshlab meshing_remove_null_faces)"
+                )
         m = len(F)
         self.n, self.m, self.F = n, m, F
         self.V_src_ref = V_src_ref.copy()
         self.V_tgt_ref = V_tgt_ref.copy()
+        self.excluded_triangles = np.flatnonzero(~keep)
 
         src_frames = triangle_frames(V_src_ref, F)
         tgt_frames = triangle_frames(V_tgt_ref, F)
-        for name, V, fr in (("V_src_ref", V_src_ref, src_frames), ("V_tgt_ref", V_tgt_ref, tgt_frames)):
-            diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
-            bad = np.abs(np.linalg.det(fr)) <= 1e-12 * max(diag, 1e-300) ** 3
-            if bad.any():
-                raise ValueError(
-                    f"{name} has {int(bad.sum())} zero-area triangles (first: face {int(np.flatnonzero(bad)[0])}); "
-                    "their deformation gradient is undefined. Remove degenerate faces from the source "
-                    "(pymeshlab meshing_remove_null_faces) or regularise the registration"
-                )
         self._src_inv = np.linalg.inv(src_frames)  # V_j^{-1}, (m, 3, 3)
         self._src_frames = src_frames
 

@@ -891,6 +891,7 @@ def register(
             tolerance=warp_tolerance,
             prune_distance=prune_distance,
             prune_angle=prune_angle,
+            coarse="none",  # the graph stage above is the coarse stage
         )
         tr = tracker.step(sdf, Y)
         Yw = np.asarray(tr.V, dtype=np.float64)

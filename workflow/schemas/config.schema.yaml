@@ -79,11 +79,22 @@ properties:
     default: {}
     properties:
       frames_per_job: {type: integer, minimum: 1, default: 10, description: Consecutive frames tracked by one job (the chain of jobs is kept under 200 long by growing this when needed).}
-      alpha: {type: number, exclusiveMinimum: 0, default: 1.0, description: Weight of the distance term E_dist against the ARAP term E_def (paper Eq. 3).}
+      alpha: {type: number, exclusiveMinimum: 0, default: 1.0, description: Weight of the distance term E_dist against the ARAP term E_def (paper Eq. 3; the paper's 1.0).}
       max_iterations: {type: integer, minimum: 1, default: 10, description: Cap on flip-flop iterations per frame.}
       tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-4, description: Stop when the largest vertex movement between iterations falls below this fraction of the bounding-box diagonal.}
+      energy_tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-3, description: Also stop when the relative decrease of E between iterations falls below this.}
       prune_distance: {type: number, exclusiveMinimum: 0, default: 3.0, description: Prune a vertex's data term when its pseudo-correspondence lies farther than this many mean scan spacings from the scan.}
       prune_angle: {type: number, exclusiveMinimum: 0, maximum: 180, default: 45.0, description: Prune a vertex's data term when its normal and the distance gradient differ by more than this angle (degrees).}
+      solver: {type: string, enum: [pcg, cholesky], default: pcg, description: "Linear solver of Eq. 5: conjugate gradients preconditioned by the once-factorised Laplacian system (pcg), or a CHOLMOD refactorisation of the full 3n system per iteration (cholesky, the exact reference)."}
+      cg_tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-5, description: Tightest relative residual of the inner conjugate-gradient solves.}
+      cg_max_iterations: {type: integer, minimum: 1, default: 30, description: Cap on conjugate-gradient iterations per solve.}
+      cg_forcing: {type: number, exclusiveMinimum: 0, default: 0.1, description: Loosest relative residual of the inner solves early in a frame (inexact Newton forcing term).}
+      rigid_iterations: {type: integer, minimum: 0, default: 0, description: Point-to-plane rigid pre-alignment steps per frame (0 = off).}
+      rigid_samples: {type: integer, minimum: 1, default: 4000, description: Vertices sampled by the rigid pre-alignment.}
+      coarse: {type: string, enum: [auto, graph, none], default: auto, description: "Coarse stage per frame for large inter-frame motion: a deformation-graph registration (Sec. 3) before the flip-flop, always (graph), when the frame is far from the current mesh (auto) or never (none)."}
+      coarse_threshold: {type: number, exclusiveMinimum: 0, default: 1.5, description: "auto: run the coarse stage when the median |f| at the vertices exceeds this many scan spacings."}
+      coarse_nodes: {type: [integer, "null"], minimum: 4, default: null, description: Deformation-graph nodes of the coarse stage (null chooses from the vertex count).}
+      coarse_samples: {type: [integer, "null"], minimum: 1, default: 3000, description: Vertices sampled for the coarse stage's data term.}
   register:
     description: Robust deformable registration of the reference frame onto the target (paper Sec. 3).
     type: object
