@@ -138,3 +138,20 @@ def test_load_template(tmp_path):
 
     with pytest.raises(ValueError, match="does not exist"):
         load_template(tmp_path / "missing.ply")
+
+
+def test_slivers_and_their_lone_vertices_are_dropped():
+    import trimesh
+
+    from transplant.io import Mesh
+    from transplant.template import _drop_slivers
+
+    s = trimesh.creation.icosphere(subdivisions=2)
+    V, F = np.asarray(s.vertices), np.asarray(s.faces)
+    # an "ear": a new vertex on a needle triangle hanging off one edge
+    ear = V[F[0, 0]] + 1e-9 * (V[F[0, 1]] - V[F[0, 0]])
+    V2 = np.vstack([V, ear])
+    F2 = np.vstack([F, [[F[0, 0], F[0, 1], len(V)]]])
+    out = _drop_slivers(Mesh(V2, F2))
+    assert len(out.V) == len(V) and len(out.F) == len(F)
+    np.testing.assert_allclose(out.V, V)

@@ -60,6 +60,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .mesh import barycentric
+
 __all__ = [
     "CreatureShape",
     "Motion",
@@ -622,26 +624,6 @@ class DemoData:
         W = barycentric(C, Bt[F[I, 0]], Bt[F[I, 1]], Bt[F[I, 2]])
         T = self.target_rest
         return np.einsum("nk,nkj->nj", W, T[F[I]])
-
-
-def barycentric(P: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """Barycentric coordinates (n, 3) of points ``P`` in triangles ``(A, B, C)``, all (n, 3).
-
-    Points off the plane are treated by their orthogonal projection; the
-    coordinates are clipped to the triangle and renormalised.
-    """
-    v0, v1, v2 = B - A, C - A, P - A
-    d00 = np.einsum("ij,ij->i", v0, v0)
-    d01 = np.einsum("ij,ij->i", v0, v1)
-    d11 = np.einsum("ij,ij->i", v1, v1)
-    d20 = np.einsum("ij,ij->i", v2, v0)
-    d21 = np.einsum("ij,ij->i", v2, v1)
-    den = d00 * d11 - d01 * d01
-    den = np.where(np.abs(den) > 0, den, 1.0)
-    v = (d11 * d20 - d01 * d21) / den
-    w = (d00 * d21 - d01 * d20) / den
-    W = np.clip(np.column_stack([1.0 - v - w, v, w]), 0.0, None)
-    return W / W.sum(axis=1, keepdims=True)
 
 
 def _warts(rng: np.random.Generator, count: int, height: float, width: float) -> tuple:

@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from .io import read_mesh, read_points
-from .mesh import bbox_diagonal
+from .mesh import barycentric, bbox_diagonal
 
 
 def surface_distance(X: np.ndarray, V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -35,20 +35,6 @@ def surface_distance(X: np.ndarray, V: np.ndarray, F: np.ndarray) -> tuple[np.nd
         np.ascontiguousarray(X, dtype=np.float64), np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64)
     )
     return np.sqrt(np.maximum(d2, 0.0)), np.asarray(tri, dtype=np.int64), np.asarray(closest)
-
-
-def barycentric(P: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """Barycentric coordinates (m, 3) of points ``P`` in triangles (A, B, C), each (m, 3)."""
-    v0, v1, v2 = B - A, C - A, P - A
-    d00 = np.einsum("ij,ij->i", v0, v0)
-    d01 = np.einsum("ij,ij->i", v0, v1)
-    d11 = np.einsum("ij,ij->i", v1, v1)
-    d20 = np.einsum("ij,ij->i", v2, v0)
-    d21 = np.einsum("ij,ij->i", v2, v1)
-    den = np.where(np.abs(d00 * d11 - d01 * d01) > 1e-300, d00 * d11 - d01 * d01, 1.0)
-    v = (d11 * d20 - d01 * d21) / den
-    w = (d00 * d21 - d01 * d20) / den
-    return np.column_stack([1.0 - v - w, v, w])
 
 
 def evaluate_demo(results: str | Path, demo_dir: str | Path, frames: list[str], reference: str) -> tuple[pd.DataFrame, dict]:

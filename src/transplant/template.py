@@ -140,7 +140,22 @@ def _remesh(V: np.ndarray, F: np.ndarray, edge_length: float, iterations: int) -
         featuredeg=60.0,
     )
     _clean(ms)
-    return _get(ms)
+    return _drop_slivers(_get(ms))
+
+
+def _drop_slivers(mesh: Mesh, rel_area: float = 1e-3) -> Mesh:
+    """Remove needle triangles (area below ``rel_area`` x the median) and the vertices left unreferenced.
+
+    Remeshing a trimmed (open) surface can leave a boundary vertex on a single
+    sliver triangle; its cotangent weights and deformation gradient are
+    meaningless, so such triangles go, and the largest component is kept.
+    """
+    V, F = mesh
+    a = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    keep = a > rel_area * np.median(a)
+    if keep.all():
+        return mesh
+    return largest_component(V, F[keep])
 
 
 def _clean(ms) -> None:

@@ -105,7 +105,7 @@ from typing import Iterable, NamedTuple, Protocol
 import numpy as np
 import scipy.sparse as sp
 
-from .arap import rotations_newton
+from .arap import fit_rotations, rotations_newton
 from .mesh import bbox_diagonal, cotangent_weights, laplacian, validate_mesh
 
 __all__ = ["Tracker", "TrackResult", "track_sequence", "polar_rotations", "SignedDistance"]
@@ -226,32 +226,10 @@ class _Normalised:
         return np.asarray(self.sdf.nearest_point_distance(np.asarray(X) * self.diag + self.centre)) / self.diag
 
 
-def polar_rotations(S: np.ndarray) -> np.ndarray:
-    """Closest proper rotations ``R_i = V_i U_i^T`` to covariances ``S_i = U Σ V^T``.
-
-    Batched SVD; where ``det(V U^T) < 0`` the column of ``U`` of the smallest
-    singular value is negated (Sorkine & Alexa 2007, Sec. 3). The tracker
-    itself uses the equivalent Newton iteration
-    (:func:`transplant.arap.rotations_newton`); this is its reference.
-
-    Parameters
-    ----------
-    S : (n, 3, 3) float64
-
-    Returns
-    -------
-    R : (n, 3, 3) float64
-
-    Examples
-    --------
-    >>> R = polar_rotations(np.diag([2.0, 1.0, -0.5])[None])
-    >>> np.allclose(R[0], np.diag([1.0, 1.0, 1.0]))
-    True
-    """
-    U, _, Vt = np.linalg.svd(S)
-    det = np.linalg.det(U) * np.linalg.det(Vt)
-    U[:, :, 2] *= np.where(det < 0, -1.0, 1.0)[:, None]
-    return np.matmul(Vt.transpose(0, 2, 1), U.transpose(0, 2, 1))
+#: The SVD rotation fit with the reflection fix (Sorkine & Alexa 2007): the
+#: reference the tracker's Newton iteration (:func:`transplant.arap.rotations_newton`)
+#: is tested against.
+polar_rotations = fit_rotations
 
 
 class Tracker:
