@@ -242,17 +242,23 @@ def test_demo_tracking_exact_distance(demo, demo_scans):
 
 
 @pytest.mark.slow
-def test_demo_tracking_with_hrbf(demo, demo_scans):
-    """Same with the HRBF fitted to every scan (the real pipeline)."""
+def test_demo_tracking_with_hrbf():
+    """The issue's case: the 40-frame demo (3000 vertices), 2 cameras, 0.1% depth
+    noise, an HRBF fitted to every scan, the true first frame as template."""
     from transplant.hrbf import HRBF
 
-    X, F = demo.source_frames[:10], demo.source_faces
-    sdfs = [HRBF.fit(s.points, s.normals) for s in demo_scans[:10]]
-    results = track_sequence(X[0], F, sdfs)
-    err = _errors(results, X)
-    # measured 0.72% mean, 1.40% max over these 10 frames (the same tangential
-    # sliding as with exact distances plus the HRBF's approximation error)
-    assert err.mean() < 0.015 and err.max() < 0.025
+    d = make_demo(seed=0, n_frames=40, source_vertices=3000)
+    X, F = d.source_frames, d.source_faces
+    cams = default_cameras(X.reshape(-1, 3), n=2)
+    rng = np.random.default_rng(7)
+    sdfs = [HRBF.fit(*scan(X[k], F, cams, noise=0.001, rng=rng, normals=True)[:2]) for k in range(len(X))]
+    err = _errors(track_sequence(X[0], F, sdfs), X)
+    # the issue's bounds: mean over frames <= 0.5% of the diagonal, no frame
+    # above 1.5%, last 10 frames at most 2x the first 10 (measured 0.32%,
+    # 0.45%, 0.98)
+    assert err.mean() <= 0.005
+    assert err.max() <= 0.015
+    assert err[-10:].mean() <= 2.0 * err[:10].mean()
 
 
 @pytest.mark.slow
