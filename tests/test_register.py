@@ -11,6 +11,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from transplant.deformation_graph import DeformationGraph
+from transplant.demo import make_demo
 from transplant.mesh import bbox_diagonal, vertex_normals
 from transplant.register import GraphRegistration, data_subset, register
 
@@ -280,3 +281,29 @@ def test_cactus_remeshed_scaled_rotated():
     # within ~0.1% of the original, so the ground truth is that accurate
     assert mean <= 0.01
     assert p95 <= 0.025
+
+
+def test_coarse_prune_spacing_validation():
+    d = make_demo(seed=0, n_frames=1, source_vertices=300)
+    with pytest.raises(ValueError, match="coarse_prune_spacing"):
+        register(d.source_frames[0], d.source_faces, d.target_rest, d.target_faces, transform=np.eye(4), coarse_prune_spacing="source")
+
+
+@pytest.mark.slow
+def test_dense_target_with_coarser_prune_spacing():
+    """11K source vertices onto a 53K-vertex target (the paper's Hand sizes).
+
+    With the paper's hole test (3 target spacings) 11% of the correspondences
+    are pruned in the first step and the correspondence error ends at 5.9%
+    of the target diagonal; counting in the sparser sampling's spacing gives
+    1.05% (measured). Bound: the issue's demo bounds, 1% mean would be too
+    tight here, so 1.5% mean / 2.5% p95.
+    """
+    from transplant.hrbf import HRBF
+
+    d = make_demo(seed=0, n_frames=1, source_vertices=11000, target_factor=53.0 / 11.0)
+    Vt, Ft = d.target_rest, d.target_faces
+    sdf = HRBF.fit(Vt, vertex_normals(Vt, Ft))
+    r = register(d.source_frames[0], d.source_faces, Vt, Ft, target_sdf=sdf, transform=np.eye(4), coarse_prune_spacing="coarser")
+    e = np.linalg.norm(r.V - d.true_correspondence(), axis=1) / bbox_diagonal(Vt)
+    assert e.mean() < 0.015 and np.percentile(e, 95) < 0.025

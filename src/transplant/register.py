@@ -118,17 +118,20 @@ class SmoothedSDF:
 
     Wraps an HRBF (or :class:`NormalisedSDF` of one) so that the coarse
     registration stage sees the target without its finest levels, i.e.
-    without the small-scale detail they carry; ``points``, ``spacing`` and
-    ``nearest_point_distance`` are the wrapped object's.
+    without the small-scale detail they carry (``max_level=None``: all
+    levels). ``points`` and ``nearest_point_distance`` are the wrapped
+    object's; ``spacing``, the unit of the hole test, may be overridden.
     """
 
-    def __init__(self, sdf, max_level: int):
+    def __init__(self, sdf, max_level: int | None, spacing: float | None = None):
         self.sdf = sdf
-        self.max_level = int(max_level)
+        self.max_level = None if max_level is None else int(max_level)
         self.points = sdf.points
-        self.spacing = sdf.spacing
+        self.spacing = sdf.spacing if spacing is None else float(spacing)
 
     def evaluate(self, X):
+        if self.max_level is None:
+            return self.sdf.evaluate(X)
         return self.sdf.evaluate(X, max_level=self.max_level)
 
     def value(self, X):
@@ -708,6 +711,7 @@ def register(
     prealign_options: dict | None = None,
     hrbf_options: dict | None = None,
     coarse_levels_skip: int = 1,
+    coarse_prune_spacing: str = "target",
 ) -> RegistrationResult:
     """Register a source frame onto a target mesh (paper Sec. 3).
 
@@ -790,6 +794,11 @@ def register(
         without ``levels``); an HRBF needs more than ``coarse_levels_skip``
         levels.
 
+    coarse_prune_spacing : {'target', 'coarser'}
+        Unit of the coarse stage's hole test: the target's mean point
+        spacing (the paper's rule), or the larger of the target's and the
+        source's (for targets much denser than the source).
+
     Returns
     -------
     RegistrationResult
@@ -837,7 +846,21 @@ def register(
     coarse_levels_skip = int(coarse_levels_skip)
     if coarse_levels_skip < 0:
         raise ValueError(f"coarse_levels_skip must be >= 0, got {coarse_levels_skip}")
-    coarse_sdf = sdf
+    # The hole test of the coarse stage counts in target point spacings (the
+    # paper's rule) or, with coarse_prune_spacing='coarser', in the spacing of
+    # the sparser of the two samplings: 3 spacings of a much denser target can
+    # prune valid correspondences while the source is still far (on the
+    # 11K -> 53K demo pair: 11% pruned in the first step and 5.9%
+    # correspondence error, against 1.05% with 'coarser'; on the 3K -> 9K pair
+    # 'coarser' gives 1.27% against 0.94%).
+    if coarse_prune_spacing not in ("target", "coarser"):
+        raise ValueError(f"coarse_prune_spacing must be 'target' or 'coarser', got {coarse_prune_spacing!r}")
+    unit = sdf.spacing
+    if coarse_prune_spacing == "coarser":
+        from .pointcloud import mean_spacing
+
+        unit = max(unit, mean_spacing(Ys))
+    coarse_sdf = SmoothedSDF(sdf, None, spacing=unit)
     if coarse_levels_skip:
         hr = sdf.sdf if isinstance(sdf, NormalisedSDF) else sdf
         n_levels = len(getattr(hr, "levels", ()))
@@ -849,7 +872,7 @@ def register(
                 "levels; skip fewer levels"
             )
         else:
-            coarse_sdf = SmoothedSDF(sdf, -1 - coarse_levels_skip)
+            coarse_sdf = SmoothedSDF(sdf, -1 - coarse_levels_skip, spacing=coarse_sdf.spacing)
 
     t0 = time.perf_counter()
     n = len(Vs)

@@ -118,6 +118,7 @@ properties:
       warp_tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-4, description: Convergence tolerance of the final warp (largest move over the diagonal).}
       data_samples: {type: [integer, "null"], minimum: 1, default: null, description: "Vertices sampled for the coarse stage's data term; null uses 10 per node."}
       damping: {type: number, minimum: 0, default: 1.0e-4, description: Initial Levenberg damping of the Gauss-Newton steps.}
+      coarse_prune_spacing: {type: string, enum: [target, coarser], default: target, description: "Unit of the coarse stage's hole test: the target's mean point spacing (the paper's rule), or the larger of the target's and the source's; use coarser for targets much denser than the source."}
       coarse_levels_skip: {type: integer, minimum: 0, default: 1, description: "The coarse stage fits the target's HRBF without its finest levels (a smoothed target), so the source's small-scale detail does not lock onto the target's different detail; the final warp uses the full HRBF."}
   retarget:
     description: Deformation transfer of the animation onto the registered reference (paper Sec. 4.1).
