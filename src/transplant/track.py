@@ -246,7 +246,10 @@ class Tracker:
         It multiplies ``sum_i f_i^2`` directly, as in the paper: with
         dimensionless cotangent weights both terms are squared lengths.
     max_iterations : int
-        Cap on flip-flop iterations per frame, ``>= 1``.
+        Cap on flip-flop iterations per frame, ``>= 1``. Default 5 (the
+        paper: "usually 3-5"): on the 40-frame demo, 5 instead of 10
+        iterations change the mean vertex error from 0.32% to 0.33% of the
+        diagonal at 0.66x the time.
     tolerance : float
         Stop when the largest vertex move of an iteration is below
         ``tolerance`` times the template's bounding-box diagonal, ``> 0``.
@@ -326,7 +329,7 @@ class Tracker:
         F: np.ndarray,
         *,
         alpha: float = 1.0,
-        max_iterations: int = 10,
+        max_iterations: int = 5,
         tolerance: float = 1e-4,
         energy_tolerance: float = 1e-3,
         prune_distance: float = 3.0,

@@ -80,7 +80,7 @@ properties:
     properties:
       frames_per_job: {type: integer, minimum: 1, default: 10, description: Consecutive frames tracked by one job (the chain of jobs is kept under 200 long by growing this when needed).}
       alpha: {type: number, exclusiveMinimum: 0, default: 1.0, description: Weight of the distance term E_dist against the ARAP term E_def (paper Eq. 3; the paper's 1.0).}
-      max_iterations: {type: integer, minimum: 1, default: 10, description: Cap on flip-flop iterations per frame.}
+      max_iterations: {type: integer, minimum: 1, default: 5, description: "Cap on flip-flop iterations per frame (the paper: usually 3-5)."}
       tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-4, description: Stop when the largest vertex movement between iterations falls below this fraction of the bounding-box diagonal.}
       energy_tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-3, description: Also stop when the relative decrease of E between iterations falls below this.}
       prune_distance: {type: number, exclusiveMinimum: 0, default: 3.0, description: Prune a vertex's data term when its pseudo-correspondence lies farther than this many mean scan spacings from the scan.}
