@@ -110,3 +110,45 @@ def test_params_are_passed_to_the_stage(tmp_path, caplog):
     code, text = _run(["hrbf", "--scans", str(tmp_path / "a.xyz"), "--out", str(tmp_path / "a.npz"),
                        "--params", json.dumps({"no_such_option": 1})], caplog)
     assert code == 2 and "no_such_option" in text and "known settings" in text
+
+
+def _register_inputs(tmp_path, shift):
+    from transplant.demo import make_demo
+    from transplant.hrbf import HRBF
+    from transplant.mesh import vertex_normals
+
+    d = make_demo(seed=0, n_frames=1, source_vertices=1500, target_factor=3.0)
+    Vt = d.target_rest + shift
+    io.write_mesh(tmp_path / "src.ply", d.source_frames[0], d.source_faces)
+    io.write_mesh(tmp_path / "tgt.ply", Vt, d.target_faces)
+    HRBF.fit(Vt, vertex_normals(Vt, d.target_faces)).save(tmp_path / "tgt.npz")
+    return d, Vt
+
+
+def test_register_uses_the_given_target_transform(tmp_path):
+    """target_transform maps the target into the source's frame (here: undoes a shift)."""
+    shift = np.array([5.0, -2.0, 1.0])
+    d, Vt = _register_inputs(tmp_path, shift)
+    T = np.eye(4)
+    T[:3, 3] = -shift
+    args = ["register", "--source", str(tmp_path / "src.ply"), "--target", str(tmp_path / "tgt.ply"),
+            "--target-hrbf", str(tmp_path / "tgt.npz"), "--out", str(tmp_path / "reg.ply"),
+            "--metrics", str(tmp_path / "reg.json"), "--params", json.dumps({"target_transform": T.tolist()})]
+    assert cli.main(args) == 0
+    reg = io.read_mesh(tmp_path / "reg.ply").V
+    from transplant.mesh import bbox_diagonal
+
+    # the registered reference lies on the (shifted) target, near the true
+    # correspondence (measured 1.5% of the diagonal at this size, unshifted)
+    err = np.linalg.norm(reg - (d.true_correspondence() + shift), axis=1).mean() / bbox_diagonal(Vt)
+    assert err < 0.03
+
+
+def test_register_rejects_a_singular_target_transform(tmp_path, caplog):
+    _register_inputs(tmp_path, np.zeros(3))
+    T = np.zeros((4, 4)).tolist()
+    code, text = _run(["register", "--source", str(tmp_path / "src.ply"), "--target", str(tmp_path / "tgt.ply"),
+                       "--target-hrbf", str(tmp_path / "tgt.npz"), "--out", str(tmp_path / "reg.ply"),
+                       "--params", json.dumps({"target_transform": T})], caplog)
+    assert code == 2 and "target_transform" in text and "invertible" in text
+    assert not (tmp_path / "reg.ply").exists()
