@@ -94,6 +94,10 @@ def test_user_data_run_from_another_directory(tmp_path):
     # a second run has nothing to do: every artifact is cached
     proc = _snakemake(work, "--configfile", "my.yaml", "-n")
     assert "Nothing to be done" in proc.stdout + proc.stderr
+    # the HTML report holds Table 1
+    proc = _snakemake(work, "--configfile", "my.yaml", "--report", "report.html")
+    assert "table1.md" in proc.stdout + proc.stderr
+    assert (work / "report.html").stat().st_size > 10_000
 
 
 @pytest.mark.slow
