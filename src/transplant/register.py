@@ -77,6 +77,7 @@ from scipy.spatial import cKDTree
 from .deformation_graph import DeformationGraph, farthest_point_sampling
 from .mesh import bbox_diagonal, validate_mesh, vertex_normals
 from .rigid import PrealignResult, apply_transform, prealign
+from .track import prune_masks
 from .solve import SPDSolver
 
 __all__ = ["RegistrationResult", "GraphRegistration", "CoarseResult", "register", "surface_distance", "data_subset"]
@@ -389,9 +390,9 @@ class GraphRegistration:
         r_raw = f / gn
         N = gr / gn[:, None]
         pc = Yd - r_raw[:, None] * N
-        far = (np.asarray(sdf.nearest_point_distance(pc)) > prune_distance * sdf.spacing) | flat
-        Nm = vertex_normals(Y, self.F)[idx]
-        bad_angle = (np.einsum("ij,ij->i", Nm, N) < np.cos(np.radians(prune_angle))) & ~far
+        far, bad_angle = prune_masks(sdf, pc, vertex_normals(Y, self.F)[idx], N, prune_distance, np.cos(np.radians(prune_angle)))
+        bad_angle &= ~flat
+        far |= flat
         active = ~(far | bad_angle)
         r = np.where(active, r_raw, 0.0)
         N = N * active[:, None]

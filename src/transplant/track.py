@@ -226,6 +226,36 @@ class _Normalised:
         return np.asarray(self.sdf.nearest_point_distance(np.asarray(X) * self.diag + self.centre)) / self.diag
 
 
+def prune_masks(sdf, pc: np.ndarray, VN: np.ndarray, N: np.ndarray, prune_distance: float, cos_max: float):
+    """The correspondence tests of paper Sec. 2, shared by tracking and registration.
+
+    Parameters
+    ----------
+    sdf : SignedDistance
+        Provides ``nearest_point_distance`` and ``spacing``.
+    pc : (m, 3) float64
+        Pseudo-correspondences ``v - f n``.
+    VN : (m, 3) float64
+        Unit vertex normals of the deformed mesh.
+    N : (m, 3) float64
+        Unit gradients of the distance.
+    prune_distance : float
+        Hole test: ``pc`` farther than this many ``sdf.spacing`` from every point.
+    cos_max : float
+        Cosine of the largest allowed angle between ``VN`` and ``N``.
+
+    Returns
+    -------
+    far : (m,) bool
+        Fails the hole test.
+    turned : (m,) bool
+        Passes the hole test but fails the angle test.
+    """
+    far = np.asarray(sdf.nearest_point_distance(pc)).reshape(-1) > prune_distance * float(sdf.spacing)
+    turned = ~far & (np.einsum("ij,ij->i", VN, N) < cos_max)
+    return far, turned
+
+
 #: The SVD rotation fit with the reflection fix (Sorkine & Alexa 2007): the
 #: reference the tracker's Newton iteration (:func:`transplant.arap.rotations_newton`)
 #: is tested against.
@@ -568,11 +598,10 @@ class Tracker:
         gl = np.linalg.norm(g, axis=1)
         N = g / np.maximum(gl, 1e-300)[:, None]
         pc = V - f[:, None] * N
-        far = np.asarray(sdf.nearest_point_distance(pc)).reshape(-1) > self.prune_distance * float(sdf.spacing)
+        far, turned = prune_masks(sdf, pc, VN, N, self.prune_distance, self._cos_prune)
         if idx is None:
             self._sdf_seconds += time.perf_counter() - ts
-        cos = np.einsum("ij,ij->i", VN, N)
-        turned = ~far & ((cos < self._cos_prune) | (gl < 1e-12))
+        turned |= ~far & (gl < 1e-12)
         N[far | turned] = 0.0
         return f, N, far, turned
 
