@@ -152,3 +152,21 @@ def test_register_rejects_a_singular_target_transform(tmp_path, caplog):
                        "--params", json.dumps({"target_transform": T})], caplog)
     assert code == 2 and "target_transform" in text and "invertible" in text
     assert not (tmp_path / "reg.ply").exists()
+
+
+def test_threads_option_sets_the_kernel_threads_and_rejects_bad_counts(tmp_path, caplog):
+    import numba
+
+    io.write_points(tmp_path / "a.ply", _sphere_points(), _sphere_points())
+    out = tmp_path / "a.npz"
+    before = numba.get_num_threads()
+    try:
+        assert cli.main(["hrbf", "--scans", str(tmp_path / "a.ply"), "--out", str(out), "--threads", "1"]) == 0
+        assert numba.get_num_threads() == 1 and out.exists()
+    finally:
+        numba.set_num_threads(before)
+    top = numba.config.NUMBA_NUM_THREADS
+    for bad in ("0", str(top + 1)):
+        out2 = tmp_path / f"b{bad}.npz"
+        code, text = _run(["hrbf", "--scans", str(tmp_path / "a.ply"), "--out", str(out2), "--threads", bad], caplog)
+        assert code == 2 and "--threads must be between 1 and" in text and not out2.exists()

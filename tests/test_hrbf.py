@@ -268,20 +268,66 @@ def test_load_rejects_corrupt_and_missing(tmp_path):
         HRBF.load(tmp_path / "missing.npz")
 
 
-def test_neighbour_cap_fallback_matches_exact(fitted):
-    # the k-NN cap is a speed device: rows that hit it are re-queried wider,
-    # so a tiny cap must give the same field as the default one
+def _dense_reference(levels, X):
+    """The HRBF sum of Eq. (1) over every centre of every level (no culling)."""
+    from transplant.hrbf import wendland_c4
+
+    f = np.zeros(len(X))
+    g = np.zeros((len(X), 3))
+    for lv in levels:
+        d = (X[:, None, :] - lv.centres[None]) / lv.support
+        psi, A, B = wendland_c4(np.linalg.norm(d, axis=2))
+        a, b = lv.coef[:, 0], lv.coef[:, 1:]
+        xb = np.einsum("qmk,mk->qm", d, b)
+        f += psi @ a + (A * xb).sum(axis=1)
+        g += (np.einsum("qm,qmk->qk", B * xb + A * a, d) + A @ b) / lv.support
+    return f, g
+
+
+def test_compiled_sum_matches_the_dense_sum(fitted):
+    # the grid culling only skips centres outside the support: near, far and
+    # outside-the-grid queries give the dense sum to rounding
     f, _, Q, QN, _ = fitted
-    X = Q[:200] + 0.05 * QN[:200]
-    ref = f.evaluate(X)
-    capped = HRBF(
-        f.points,
-        f.spacing,
-        [type(lv)(lv.centres, lv.coef, lv.support, 2) for lv in f.levels],
-    )
-    got = capped.evaluate(X)
-    np.testing.assert_allclose(got.value, ref.value, rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(got.gradient, ref.gradient, rtol=1e-12, atol=1e-12)
+    rng = np.random.default_rng(11)
+    lo, hi = f.points.min(axis=0), f.points.max(axis=0)
+    X = np.concatenate([
+        Q[:150] + 0.05 * QN[:150],
+        rng.uniform(lo - 0.5 * (hi - lo), hi + 0.5 * (hi - lo), size=(100, 3)),
+        [[1e6, -1e6, 3.0]],
+    ])
+    rf, rg = _dense_reference(f.levels, X)
+    got = f.evaluate(X)
+    scale = np.abs(rf).max()
+    np.testing.assert_allclose(got.value, rf, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(got.gradient, rg, rtol=0, atol=1e-10)
+    assert got.value[-1] == 0.0 and np.all(got.gradient[-1] == 0.0)
+
+
+def test_compiled_sum_with_capped_grid_matches_the_dense_sum():
+    # a support far below extent / 256 puts several supports in one cell
+    from transplant.hrbf import HRBF, _Level
+
+    rng = np.random.default_rng(5)
+    C = rng.uniform(0.0, 1.0, size=(3000, 3))
+    coef = rng.standard_normal((3000, 4))
+    h = HRBF(C, 0.01, [_Level(C, coef, 0.001), _Level(C[:40], coef[:40], 0.7)])
+    X = C[:200] + 0.0004 * rng.standard_normal((200, 3))
+    assert h.levels[0].grid.cell > 0.001
+    rf, rg = _dense_reference(h.levels, X)
+    got = h.evaluate(X)
+    np.testing.assert_allclose(got.value, rf, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got.gradient, rg, rtol=0, atol=1e-9)
+
+
+def test_non_finite_queries_give_nan_and_leave_the_others(fitted):
+    f = fitted[0]
+    X = f.points[:4].copy()
+    X[1, 2] = np.nan
+    X[2, 0] = np.inf
+    got = f.evaluate(X)
+    ref = f.evaluate(X[[0, 3]])
+    assert np.isnan(got.value[1]) and np.isnan(got.value[2]) and np.isnan(got.gradient[1:3]).all()
+    np.testing.assert_array_equal(got.value[[0, 3]], ref.value)
 
 
 def test_max_level_evaluates_the_coarsest_levels(fitted):

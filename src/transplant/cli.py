@@ -318,6 +318,15 @@ def cmd_report(args) -> None:
     print(text)
 
 
+def _set_threads(n: int) -> None:
+    import numba
+
+    top = int(numba.config.NUMBA_NUM_THREADS)
+    if not 1 <= n <= top:
+        raise ValueError(f"--threads must be between 1 and {top} (the cores numba may use), got {n}")
+    numba.set_num_threads(n)
+
+
 # --- parser ---------------------------------------------------------------------------
 
 
@@ -331,6 +340,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.set_defaults(func=func)
         p.add_argument("--params", default=None, help="stage settings as a JSON object")
         p.add_argument("--log", default=None, help="also write the log to this file")
+        p.add_argument(
+            "--threads", type=int, default=None,
+            help="threads of the compiled HRBF kernel (default: every core)",
+        )
         return p
 
     p = add("demo-data", cmd_demo_data, "generate the synthetic demo data with ground truth")
@@ -427,6 +440,8 @@ def main(argv: list[str] | None = None) -> int:
     log.setLevel(logging.DEBUG if args.verbose else logging.INFO)
     t = time.perf_counter()
     try:
+        if args.threads is not None:
+            _set_threads(args.threads)
         args.func(args)
     except ValueError as exc:
         log.error("transplant %s: error: %s", args.command, exc)

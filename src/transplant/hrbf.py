@@ -55,9 +55,7 @@ References
 
 from __future__ import annotations
 
-import os
 import zipfile
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -66,6 +64,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from transplant.hrbf_kernel import Grid, build_grid, evaluate_grids
 from transplant.io import atomic_path
 from transplant.pointcloud import as_points, mean_spacing, poisson_disk_subsample
 
@@ -77,10 +76,8 @@ except ImportError:  # pragma: no cover - scikit-sparse is a hard dependency
 __all__ = ["HRBF", "Evaluation", "fit_hrbf", "wendland_c4"]
 
 _FORMAT_VERSION = 1
-_CHUNK = 2048  # query points per vectorised block (keeps temporaries in cache)
 _CG_MIN = 2000  # levels with more centres are solved by CG with solver='auto'
 _CG_RTOL = 1e-6  # relative residual of the CG solves
-_DENSE = 128  # levels with at most this many centres skip the KD-tree
 
 
 class Evaluation(NamedTuple):
@@ -128,112 +125,16 @@ class _Level:
     """One level of the hierarchy: centres, coefficients, kernel support."""
 
     centres: np.ndarray  # (m, 3)
-    coef: np.ndarray  # (m, 4): alpha, b with beta = s * b
+    coef: np.ndarray  # (m, 4): alpha, b with beta = s b
     support: float  # s_l
-    kmax: int  # neighbour cap of the k-NN query
-    _tree: cKDTree | None = field(default=None, repr=False)
-    _planes: np.ndarray | None = field(default=None, repr=False)
+    _grid: Grid | None = field(default=None, repr=False)
 
     @property
-    def tree(self) -> cKDTree:
-        if self._tree is None:
-            self._tree = cKDTree(self.centres)
-        return self._tree
-
-    @property
-    def planes(self) -> np.ndarray:
-        """(7, m + 1) centre coordinates, alpha and b as rows; column m is 0.
-
-        The zero column is the padding target of k-NN queries that find fewer
-        than k centres: its coefficients vanish, so it contributes nothing.
-        """
-        if self._planes is None:
-            m = self.centres.shape[0]
-            pl = np.zeros((7, m + 1))
-            pl[:3, :m] = self.centres.T
-            pl[3:, :m] = self.coef.T
-            self._planes = pl
-        return self._planes
-
-    def evaluate(self, X: np.ndarray, out_f: np.ndarray, out_g: np.ndarray) -> None:
-        """Add this level's value and gradient at ``X`` into ``out_f``/``out_g``.
-
-        Levels with at most ``_DENSE`` centres are evaluated against every
-        centre, as ``(q, m)`` matrices. Otherwise a k-NN query capped at
-        ``kmax`` neighbours (within the support) gives a padded ``(q, k)``
-        neighbour table; rows that hit the cap are re-queried with a doubled
-        cap, so no neighbour within the support is ever lost.
-        """
-        s = self.support
-        m = self.centres.shape[0]
-        q = X.shape[0]
-        if q == 0:
-            return
-        if m <= _DENSE:
-            pl = self.planes[:, None, :m]  # (7, 1, m), broadcast over queries
-            _accumulate(X, pl, None, 1.0 / s, out_f, out_g)
-            return
-        rows = np.arange(q)
-        k = min(self.kmax, m)
-        while rows.size:
-            Xr = X[rows]
-            d, idx = self.tree.query(Xr, k=k, distance_upper_bound=s)
-            d = d.reshape(rows.size, k)
-            idx = idx.reshape(rows.size, k)
-            if k < m:
-                sat = np.isfinite(d[:, -1])
-                if np.any(sat):  # keep the complete rows, redo the others
-                    ok = ~sat
-                    Xr, d, idx = Xr[ok], d[ok], idx[ok]
-                    done = rows[ok]
-                    rows = rows[sat]
-                    k = min(2 * k, m)
-                else:
-                    done, rows = rows, rows[:0]
-            else:
-                done, rows = rows, rows[:0]
-            ff = np.zeros(done.size)
-            gg = np.zeros((done.size, 3))
-            _accumulate(Xr, self.planes[:, idx], d * (1.0 / s), 1.0 / s, ff, gg)
-            out_f[done] += ff
-            out_g[done] += gg
-
-
-def _accumulate(X, G, t, inv_s, out_f, out_g) -> None:
-    """Sum the Hermite kernel terms of gathered centres into ``out_f, out_g``.
-
-    Parameters
-    ----------
-    X : (q, 3) float64
-        Query points.
-    G : (7, q, k) or (7, 1, k) float64
-        Per (query, centre) pair: centre coordinates, alpha, b (``beta = s b``).
-    t : (q, k) float64 or None
-        ``|X - c| / s`` (``inf`` for padding); computed here when None.
-    inv_s : float
-        ``1 / s``.
-    """
-    x0 = (X[:, 0, None] - G[0]) * inv_s
-    x1 = (X[:, 1, None] - G[1]) * inv_s
-    x2 = (X[:, 2, None] - G[2]) * inv_s
-    if t is None:
-        t = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-    psi, A, B = wendland_c4(t)
-    a, b0, b1, b2 = G[3], G[4], G[5], G[6]
-    xb = x0 * b0
-    xb += x1 * b1
-    xb += x2 * b2
-    out_f += _rowdot(psi, a)
-    out_f += np.einsum("ij,ij->i", A, xb)
-    w = B * xb
-    w += A * a
-    for c, (xc, bc) in enumerate(((x0, b0), (x1, b1), (x2, b2))):
-        out_g[:, c] += (np.einsum("ij,ij->i", w, xc) + _rowdot(A, bc)) * inv_s
-
-
-def _rowdot(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``sum_j A_ij b_ij`` for ``b`` of shape ``A.shape`` or ``(1, k)``."""
-    return np.einsum("ij,ij->i", A, b) if b.shape == A.shape else A @ b[0]
+    def grid(self) -> Grid:
+        """The centres bucketed for :func:`transplant.hrbf_kernel.evaluate_grids`."""
+        if self._grid is None:
+            self._grid = build_grid(self.centres, self.coef, self.support)
+        return self._grid
 
 
 def _normalise(normals: np.ndarray) -> np.ndarray:
@@ -260,8 +161,7 @@ def _assemble(C: np.ndarray, s: float, reg: float):
     definite for the positive definite Wendland kernel (Macêdo et al. 2011).
     """
     m = C.shape[0]
-    tree = cKDTree(C)
-    pairs = tree.query_pairs(s, output_type="ndarray")
+    pairs = cKDTree(C).query_pairs(s, output_type="ndarray")
     i = np.concatenate([np.arange(m), pairs[:, 0], pairs[:, 1]])
     j = np.concatenate([np.arange(m), pairs[:, 1], pairs[:, 0]])
     x = (C[i] - C[j]) / s
@@ -282,8 +182,7 @@ def _assemble(C: np.ndarray, s: float, reg: float):
     M = sp.bsr_matrix((blk, j, indptr), shape=(4 * m, 4 * m)).tocsr()
     # M is symmetric, so its CSR arrays are also its CSC arrays
     M = sp.csc_matrix((M.data, M.indices, M.indptr), shape=M.shape)
-    kmax = int(np.bincount(i, minlength=m).max())
-    return M, kmax, tree, diag_inv
+    return M, diag_inv
 
 
 def _solve_spd(M: sp.csc_matrix, rhs: np.ndarray, diag_inv: np.ndarray, solver: str):
@@ -472,14 +371,14 @@ class HRBF:
             s = support * h
             pos = np.searchsorted(fine, sel[lev])
             C = Xf[pos]
-            M, kmax, tree, dinv = _assemble(C, s, regularization)
+            M, dinv = _assemble(C, s, regularization)
             rhs = np.empty((C.shape[0], 4))
             rhs[:, 0] = rv[pos]
             rhs[:, 1:] = s * rg[pos]
             sol = _solve_spd(M, rhs.ravel(), dinv, solver).reshape(-1, 4)
             coef = sol.copy()
             coef[:, 1:] *= -1.0  # b = -g (beta = s b)
-            level = _Level(C, coef, s, _neighbour_cap(kmax), tree)
+            level = _Level(C, coef, s)
             out.append(level)
             if lev + 1 < levels:
                 df, dg = _evaluate_levels([level], Xf)
@@ -554,7 +453,6 @@ class HRBF:
             "points": self.points,
             "spacing": np.array(self.spacing),
             "supports": np.array([lv.support for lv in self.levels]),
-            "kmax": np.array([lv.kmax for lv in self.levels], dtype=np.int64),
         }
         for k, lv in enumerate(self.levels):
             arrays[f"centres_{k}"] = lv.centres
@@ -578,13 +476,11 @@ class HRBF:
                 if version != _FORMAT_VERSION:
                     raise ValueError(f"format version {version} != {_FORMAT_VERSION}")
                 supports = z["supports"]
-                kmax = z["kmax"]
                 levels = [
                     _Level(
                         np.ascontiguousarray(z[f"centres_{k}"], dtype=np.float64),
                         np.ascontiguousarray(z[f"coef_{k}"], dtype=np.float64),
                         float(supports[k]),
-                        int(kmax[k]),
                     )
                     for k in range(supports.size)
                 ]
@@ -612,51 +508,10 @@ def fit_hrbf(points, normals, **kwargs) -> HRBF:
     return HRBF.fit(points, normals, **kwargs)
 
 
-def _neighbour_cap(kmax: int) -> int:
-    # the fullest ball around a centre: balls around queries rarely hold more,
-    # and the few saturated rows are re-queried with a doubled cap
-    return int(kmax)
-
-
 def _evaluate_levels(levels: list[_Level], X: np.ndarray) -> Evaluation:
     """Sum of the levels' values and gradients at ``X`` (m, 3).
 
-    Queries are sorted along a grid of the finest support (coherent KD-tree
-    walks and gathers), cut into blocks of ``_CHUNK`` and the blocks are
-    shared by a thread pool (NumPy and cKDTree release the GIL).
+    The compiled kernel :func:`transplant.hrbf_kernel.evaluate_grids` visits,
+    per query and level, only the centres within the kernel support.
     """
-    q = X.shape[0]
-    f = np.zeros(q)
-    g = np.zeros((q, 3))
-    if q == 0 or not levels:
-        return Evaluation(f, g)
-    order = None
-    if q > _CHUNK:
-        cell = min(lv.support for lv in levels)
-        key = np.floor((X - X.min(axis=0)) / cell).astype(np.int64)
-        ext = key.max(axis=0) + 1
-        order = np.argsort((key[:, 0] * ext[1] + key[:, 1]) * ext[2] + key[:, 2], kind="stable")
-        X = X[order]
-
-    for lv in levels:  # build the lazy caches before the threads share them
-        lv.planes
-        if lv.centres.shape[0] > _DENSE:
-            lv.tree
-
-    def block(a: int) -> None:
-        b = min(a + _CHUNK, q)
-        for lv in levels:
-            lv.evaluate(X[a:b], f[a:b], g[a:b])
-
-    starts = range(0, q, _CHUNK)
-    workers = min(len(starts), os.cpu_count() or 1)
-    if workers > 1:
-        with ThreadPoolExecutor(workers) as pool:
-            list(pool.map(block, starts))
-    else:
-        for a in starts:
-            block(a)
-    if order is not None:
-        f[order] = f.copy()
-        g[order] = g.copy()
-    return Evaluation(f, g)
+    return Evaluation(*evaluate_grids([lv.grid for lv in levels], X))

@@ -32,6 +32,11 @@ except ValueError as exc:
     raise WorkflowError(str(exc)) from None
 
 
+# Threads of the jobs on the critical path (the tracking chain, the target's
+# HRBF, the registration) for the compiled HRBF kernel; fan-out jobs use one.
+CHAIN_THREADS = max(1, min(4, workflow.cores))
+
+
 def params_json(stage, **extra):
     """The stage's algorithm settings, quoted for the command line."""
     return shlex.quote(json.dumps({**tconfig.stage_params(CFG, stage), **extra}))

@@ -19,9 +19,10 @@ for _name, _ds in DATASETS.items():
                     log(_name, "hrbf", _chunk),
                 benchmark:
                     bench(_name, "hrbf", _chunk)
+                threads: 1
                 shell:
                     "transplant hrbf --scans {input} --out {output} --frames {params.frames}"
-                    " --metrics {params.metrics} --params {params.settings} --log {log}"
+                    " --metrics {params.metrics} --params {params.settings} --threads {threads} --log {log}"
 
     rule:
         name:
@@ -36,5 +37,6 @@ for _name, _ds in DATASETS.items():
             log(_name, "hrbf", "target"),
         benchmark:
             bench(_name, "hrbf_target", "target")
+        threads: CHAIN_THREADS
         shell:
-            "transplant hrbf --mesh {input} --out {output} --params {params.settings} --log {log}"
+            "transplant hrbf --mesh {input} --out {output} --params {params.settings} --threads {threads} --log {log}"

@@ -17,7 +17,8 @@ for _name, _ds in DATASETS.items():
             log(_name, "register", "reference"),
         benchmark:
             bench(_name, "register", "reference")
+        threads: CHAIN_THREADS
         shell:
             "transplant register --source {input.source} --target {input.target}"
             " --target-hrbf {input.target_hrbf} --out {output} --metrics {params.metrics}"
-            " --params {params.settings} --log {log}"
+            " --params {params.settings} --threads {threads} --log {log}"

@@ -45,9 +45,10 @@ for _name, _ds in DATASETS.items():
                     log(_name, "track", _chunk),
                 benchmark:
                     bench(_name, "track", _chunk)
+                threads: CHAIN_THREADS
                 shell:
                     "transplant track --template {input.template} --hrbf {input.hrbf} {params.init}"
                     " --out {output} --frames {params.frames} --metrics {params.metrics}"
-                    " --params {params.settings} --log {log}"
+                    " --params {params.settings} --threads {threads} --log {log}"
 
         _previous = _outputs[-1]

@@ -1,0 +1,209 @@
+"""Compiled evaluation of the hierarchical Hermite RBF sum (paper Eq. 1).
+
+The tracker evaluates a frame's ``f_P`` and its gradient at every template
+vertex in every flip-flop iteration (Süßmuth et al. 2010, Sec. 2), so this
+sum is the innermost loop of the pipeline. Each level's centres are bucketed
+in a uniform grid whose cells are at least one kernel support wide; a query
+visits the 27 cells around its own and sums only the centres within the
+support, with no padding and no temporaries. Queries run in parallel
+(``numba.prange``); each writes only its own output row, so the result does
+not depend on the thread count.
+
+With ``x = (X - c_j) / s``, ``t = |x|``, Wendland C4 ``psi`` and the derivative
+factors ``A = psi'(t) / t``, ``B = (psi'' - psi'/t) / t^2``
+(:func:`transplant.hrbf.wendland_c4`), centre ``j`` with coefficients
+``(alpha_j, b_j)`` (``beta_j = s b_j``) contributes
+
+.. math::
+
+    f \\mathrel{+}= \\alpha_j \\psi + A \\langle x, b_j \\rangle, \\qquad
+    \\nabla f \\mathrel{+}= \\bigl((B \\langle x, b_j \\rangle + A \\alpha_j) x
+    + A b_j\\bigr) / s.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import NamedTuple
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+# OpenMP (libgomp) or numba's own work queue first: an older system TBB is
+# then not tried (and warned about) first. The environment's choice wins.
+if not {"NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"} & set(os.environ):
+    numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+
+__all__ = ["Grid", "build_grid", "evaluate_grids"]
+
+_CELLS_PER_SUPPORT = 2  # cell edge support / 2: 5^3 cells of (s/2)^3 hold fewer candidates than 3^3 of s^3
+_MAX_CELLS_PER_AXIS = 256  # caps the grid memory of levels with tiny supports
+
+
+class Grid(NamedTuple):
+    """One level's centres bucketed by cell (all arrays C-contiguous)."""
+
+    centres: np.ndarray  #: (m, 3) float64, sorted by cell
+    coef: np.ndarray  #: (m, 4) float64, alpha and b, same order
+    start: np.ndarray  #: (cells + 1,) int64, cell c holds rows start[c]:start[c+1]
+    dims: np.ndarray  #: (3,) int64, cells per axis
+    origin: np.ndarray  #: (3,) float64, corner of cell (0, 0, 0)
+    cell: float  #: cell edge
+    reach: int  #: cells searched on each side of a query's cell, ``ceil(support / cell)``
+    support: float  #: kernel support s
+
+
+def build_grid(centres: np.ndarray, coef: np.ndarray, support: float) -> Grid:
+    """Bucket a level's centres in cells of edge ``max(support, extent / 256)``.
+
+    Parameters
+    ----------
+    centres : (m, 3) float64
+    coef : (m, 4) float64
+        ``alpha`` and ``b`` per centre.
+    support : float
+        Kernel support ``s`` of the level.
+
+    Returns
+    -------
+    Grid
+    """
+    C = np.ascontiguousarray(centres, dtype=np.float64)
+    lo = C.min(axis=0) if C.shape[0] else np.zeros(3)
+    hi = C.max(axis=0) if C.shape[0] else np.zeros(3)
+    cell = max(float(support) / _CELLS_PER_SUPPORT, float((hi - lo).max()) / _MAX_CELLS_PER_AXIS)
+    reach = int(np.ceil(float(support) / cell - 1e-12))
+    dims = (np.floor((hi - lo) / cell).astype(np.int64) + 1).astype(np.int64)
+    key = np.floor((C - lo) / cell).astype(np.int64)
+    np.minimum(key, dims - 1, out=key)
+    lin = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
+    order = np.argsort(lin, kind="stable")
+    start = np.searchsorted(lin[order], np.arange(int(np.prod(dims)) + 1)).astype(np.int64)
+    return Grid(
+        np.ascontiguousarray(C[order]),
+        np.ascontiguousarray(np.asarray(coef, dtype=np.float64)[order]),
+        start,
+        dims,
+        lo.astype(np.float64),
+        cell,
+        reach,
+        float(support),
+    )
+
+
+def evaluate_grids(grids: list[Grid], X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sum of the levels' values and gradients at ``X``.
+
+    Parameters
+    ----------
+    grids : list of Grid
+        One per level, from :func:`build_grid`.
+    X : (q, 3) float64
+        Query points.
+
+    Returns
+    -------
+    f : (q,) float64
+    g : (q, 3) float64
+    """
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    q = X.shape[0]
+    f = np.zeros(q)
+    g = np.zeros((q, 3))
+    if q == 0 or not grids:
+        return f, g
+    L = len(grids)
+    C = np.concatenate([gr.centres for gr in grids])
+    K = np.concatenate([gr.coef for gr in grids])
+    coff = np.zeros(L + 1, dtype=np.int64)
+    soff = np.zeros(L + 1, dtype=np.int64)
+    coff[1:] = np.cumsum([gr.centres.shape[0] for gr in grids])
+    soff[1:] = np.cumsum([gr.start.size for gr in grids])
+    start = np.concatenate([gr.start for gr in grids])
+    dims = np.stack([gr.dims for gr in grids])
+    origin = np.stack([gr.origin for gr in grids])
+    cell = np.array([gr.cell for gr in grids])
+    reach = np.array([gr.reach for gr in grids], dtype=np.int64)
+    support = np.array([gr.support for gr in grids])
+    _kernel(X, C, K, coff, start, soff, dims, origin, cell, reach, support, f, g)
+    return f, g
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _kernel(X, C, K, coff, start, soff, dims, origin, cell, reach, support, f, g):  # pragma: no cover - compiled
+    q = X.shape[0]
+    for i in prange(q):
+        px, py, pz = X[i, 0], X[i, 1], X[i, 2]
+        if not (np.isfinite(px) and np.isfinite(py) and np.isfinite(pz)):
+            f[i] = np.nan
+            g[i, 0] = np.nan
+            g[i, 1] = np.nan
+            g[i, 2] = np.nan
+            continue
+        fi = 0.0
+        g0 = 0.0
+        g1 = 0.0
+        g2 = 0.0
+        for lev in range(coff.size - 1):
+            s = support[lev]
+            inv_s = 1.0 / s
+            s2 = s * s
+            h = cell[lev]
+            nx, ny, nz = dims[lev, 0], dims[lev, 1], dims[lev, 2]
+            r = reach[lev]
+            # clamped before the integer conversion (far queries)
+            cx = int(min(max(np.floor((px - origin[lev, 0]) / h), -1.0 - r), nx + r))
+            cy = int(min(max(np.floor((py - origin[lev, 1]) / h), -1.0 - r), ny + r))
+            cz = int(min(max(np.floor((pz - origin[lev, 2]) / h), -1.0 - r), nz + r))
+            # every centre within s lies within `reach` cells of the query's cell
+            ax0, ax1 = max(cx - r, 0), min(cx + r, nx - 1)
+            ay0, ay1 = max(cy - r, 0), min(cy + r, ny - 1)
+            az0, az1 = max(cz - r, 0), min(cz + r, nz - 1)
+            c0 = coff[lev]
+            s0 = soff[lev]
+            lf = 0.0
+            l0 = 0.0
+            l1 = 0.0
+            l2 = 0.0
+            for ix in range(ax0, ax1 + 1):
+                for iy in range(ay0, ay1 + 1):
+                    row = (ix * ny + iy) * nz
+                    a = start[s0 + row + az0]
+                    b = start[s0 + row + az1 + 1]
+                    for j in range(c0 + a, c0 + b):
+                        dx = px - C[j, 0]
+                        dy = py - C[j, 1]
+                        dz = pz - C[j, 2]
+                        d2 = dx * dx + dy * dy + dz * dz
+                        if d2 >= s2:
+                            continue
+                        x0 = dx * inv_s
+                        x1 = dy * inv_s
+                        x2 = dz * inv_s
+                        t = np.sqrt(d2) * inv_s
+                        u = 1.0 - t
+                        u2 = u * u
+                        u4 = u2 * u2
+                        u5 = u4 * u
+                        psi = u5 * u * ((35.0 * t + 18.0) * t + 3.0)
+                        A = -56.0 * u5 * (5.0 * t + 1.0)
+                        B = 1680.0 * u4
+                        al = K[j, 0]
+                        b0 = K[j, 1]
+                        b1 = K[j, 2]
+                        b2 = K[j, 3]
+                        xb = x0 * b0 + x1 * b1 + x2 * b2
+                        lf += al * psi + A * xb
+                        w = B * xb + A * al
+                        l0 += w * x0 + A * b0
+                        l1 += w * x1 + A * b1
+                        l2 += w * x2 + A * b2
+            fi += lf
+            g0 += l0 * inv_s
+            g1 += l1 * inv_s
+            g2 += l2 * inv_s
+        f[i] = fi
+        g[i, 0] = g0
+        g[i, 1] = g1
+        g[i, 2] = g2
