@@ -227,11 +227,11 @@ def test_demo_accuracy():
 
     d = make_demo(seed=0, n_frames=1)
     Vs = d.source_frames[d.reference_frame]
-    res = register(Vs, d.source_faces, d.target_rest, d.target_faces, transform=np.eye(4), coarse_levels_skip=1)
+    res = register(Vs, d.source_faces, d.target_rest, d.target_faces, transform=np.eye(4))
     mean, p95 = _correspondence_error(res.V, d.true_correspondence(), bbox_diagonal(d.target_rest))
     # task bounds: mean <= 1%, p95 <= 2.5% of the target diagonal (measured
-    # 0.94% / 1.76% with the coarse stage fitted to the target HRBF without
-    # its finest level; 1.16% / 2.32% against the full HRBF)
+    # 0.96% / 1.81%; one HRBF level left out in the coarse stage)
+    assert res.metrics["coarse_levels_skip"] == 1
     assert mean <= 0.01
     assert p95 <= 0.025
     # the final warp keeps part of the source's strong rings (8% of its
@@ -290,20 +290,105 @@ def test_coarse_prune_spacing_validation():
 
 
 @pytest.mark.slow
-def test_dense_target_with_coarser_prune_spacing():
+def test_dense_target_default_settings():
     """11K source vertices onto a 53K-vertex target (the paper's Hand sizes).
 
-    With the paper's hole test (3 target spacings) 11% of the correspondences
-    are pruned in the first step and the correspondence error ends at 5.9%
-    of the target diagonal; counting in the sparser sampling's spacing gives
-    1.05% (measured). Bound: the issue's demo bounds, 1% mean would be too
-    tight here, so 1.5% mean / 2.5% p95.
+    With the first-order pseudo-correspondences the hole test (3 target
+    spacings) pruned 11% of the correspondences in the first step (error
+    5.9%); projected onto the zero set none are pruned. Measured 0.90% /
+    1.78%; bounds: the task's 1% / 2.5%.
     """
     from transplant.hrbf import HRBF
 
     d = make_demo(seed=0, n_frames=1, source_vertices=11000, target_factor=53.0 / 11.0)
     Vt, Ft = d.target_rest, d.target_faces
     sdf = HRBF.fit(Vt, vertex_normals(Vt, Ft))
-    r = register(d.source_frames[0], d.source_faces, Vt, Ft, target_sdf=sdf, transform=np.eye(4), coarse_prune_spacing="coarser")
-    e = np.linalg.norm(r.V - d.true_correspondence(), axis=1) / bbox_diagonal(Vt)
-    assert e.mean() < 0.015 and np.percentile(e, 95) < 0.025
+    r = register(d.source_frames[0], d.source_faces, Vt, Ft, target_sdf=sdf, transform=np.eye(4))
+    mean, p95 = _correspondence_error(r.V, d.true_correspondence(), bbox_diagonal(Vt))
+    assert r.metrics["steps"][0]["pruned_distance"] < 0.01
+    assert mean <= 0.01 and p95 <= 0.025
+
+
+def test_coarse_meshes_register():
+    """600 source vertices onto a 1200-vertex target.
+
+    Leaving out the finest level of this target's HRBF (11 centres left)
+    ended at 41% error; the coarse stage now keeps every level
+    (``coarse_levels_skip='auto'``). Measured 1.43% / 2.33% of the diagonal,
+    residual distance 0.63%; bounds 2.5% / 4% and 1%.
+    """
+    d = make_demo(seed=0, n_frames=1, source_vertices=600, target_factor=2.0)
+    r = register(d.source_frames[0], d.source_faces, d.target_rest, d.target_faces, transform=np.eye(4))
+    mean, p95 = _correspondence_error(r.V, d.true_correspondence(), bbox_diagonal(d.target_rest))
+    assert r.metrics["coarse_levels_skip"] == 0
+    assert mean < 0.025 and p95 < 0.04
+    assert r.metrics["residual_mean"] < 0.01
+
+
+def test_coarse_skip_keeps_the_zero_set_on_the_target():
+    from transplant.hrbf import HRBF
+    from transplant.register import coarse_skip
+
+    for n, expected in ((600, 0), (3000, 1)):
+        d = make_demo(seed=0, n_frames=1, source_vertices=n, target_factor=2.0 if n == 600 else 3.0)
+        Vt = d.target_rest
+        sdf = HRBF.fit(Vt, vertex_normals(Vt, d.target_faces))
+        idx, _ = data_subset(Vt, 1000)
+        assert coarse_skip(sdf, Vt[idx], len(sdf.levels), 3.0, 3) == expected
+
+
+def _reverse_problem():
+    s = trimesh.creation.icosphere(2)
+    V = s.vertices * [1.2, 0.9, 0.8]
+    g = DeformationGraph.from_mesh(V, s.faces, n_nodes=20)
+    t = trimesh.creation.icosphere(3)
+    Q = t.vertices * [1.3, 1.0, 0.85]
+    NQ = vertex_normals(Q, t.faces)
+    wq = np.random.default_rng(7).uniform(0.5, 2.0, len(Q))
+    solver = GraphRegistration(g, s.faces, w_rot=1.0, w_con=10.0, reverse_points=Q, reverse_normals=NQ, reverse_weights=wq)
+    X = g.identity() + 0.03 * np.random.default_rng(7).normal(size=(g.n_nodes, 3, 4))
+    return solver, X
+
+
+def test_reverse_term_derivatives():
+    # at fixed correspondences the reverse term is linear least squares: its
+    # gradient and Gauss-Newton Hessian equal the plain Jacobian's
+    solver, X = _reverse_problem()
+    g = solver.graph
+    L = solver._linearise(SphereSDF(), X, 1e9, 180.0)
+    R = L.rev
+    assert R.active.any()
+    m = g.n_nodes
+    J = np.zeros((len(R.nearest), 12 * m))
+    for row, (i, on) in enumerate(zip(R.nearest, R.active)):
+        if not on:
+            continue
+        for a in range(g.k):
+            j = g.vertex_nodes[i, a]
+            u = np.r_[g.V[i] - g.nodes[j], 1.0] * g.vertex_weights[i, a]
+            J[row, 12 * j : 12 * j + 12] += np.kron(solver.rev_normals[row], u)
+    W = solver.rev_weights
+    H = solver._matrix(solver._reverse_hessian(R)).toarray()
+    assert np.allclose(H, J.T @ (W[:, None] * J), atol=1e-12)
+    assert np.allclose(solver._reverse_gradient(R).reshape(-1), J.T @ (W * R.r), atol=1e-12)
+    D = np.random.default_rng(8).normal(size=X.shape)
+    h = 1e-6
+    e = [solver.reverse_energy(solver.reverse_residuals(g.deform(X + sgn * h * D), R)) for sgn in (1, -1)]
+    assert np.isclose((e[0] - e[1]) / (2 * h), 2.0 * float(solver._reverse_gradient(R).reshape(-1) @ D.reshape(-1)), rtol=1e-5)
+
+
+def test_reverse_term_prunes_boundary_vertices():
+    s = trimesh.creation.icosphere(2)
+    keep = np.flatnonzero(s.vertices[s.faces].mean(axis=1)[:, 2] < 0.5)  # open the top cap
+    o = s.submesh([keep], append=True)
+    V, F = np.asarray(o.vertices), np.asarray(o.faces)
+    g = DeformationGraph.from_mesh(V, F, n_nodes=20)
+    Q = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
+    solver = GraphRegistration(g, F, reverse_points=Q, reverse_normals=Q)
+    L = solver._linearise(SphereSDF(), g.identity(), 1e9, 180.0)
+    assert solver.boundary[L.rev.nearest[0]] and not L.rev.active[0]
+    assert L.rev.active[1]
+    with pytest.raises(ValueError, match="reverse_points"):
+        GraphRegistration(g, F, reverse_points=Q[:, :2], reverse_normals=Q[:, :2])
+    with pytest.raises(ValueError, match="projection_steps"):
+        GraphRegistration(g, F, projection_steps=0)

@@ -201,6 +201,77 @@ def test_auto_coarse_stage_follows_a_large_rigid_motion():
     assert _errors(plain, np.array(frames)).max() > 10 * 5e-4
 
 
+def _stretched_capsule(factor):
+    """A capsule (axis z) and the same capsule stretched along its axis by ``factor``, bottom end fixed."""
+    import trimesh
+
+    m = trimesh.creation.capsule(height=2.0, radius=0.3, count=[24, 24])
+    V0 = np.asarray(m.vertices)
+    V1 = V0.copy()
+    V1[:, 2] = V0[:, 2].min() + (V0[:, 2] - V0[:, 2].min()) * factor
+    return V0, V1, np.asarray(m.faces, dtype=np.int64)
+
+
+def test_coverage_term_follows_a_stretch():
+    """A stretch along a smooth body: the one-sided distance lets the template stay short, the coverage term does not.
+
+    The capsule is stretched by 20% along its axis (the top end moves by
+    20% of the diagonal); exact distances to noise-free scans from 2
+    cameras. The paper's energy keeps the unstretched length: the top of the
+    tracked mesh stays inside the scanned body, where its vertices see the
+    side wall as nearest surface and are pruned by the angle test (measured:
+    top end 0.52 below the scan's, 9.0% mean error). With the coverage term
+    the top reaches the scan (measured: 0.01 below, 2.6% mean error; the
+    rest is the stretch distributed along the body by ARAP).
+    """
+    V0, V1, F = _stretched_capsule(1.2)
+    sdfs = _blob_sdfs([V0, V1], F)
+    diag = bbox_diagonal(V0)
+    top = V1[:, 2].max()
+    plain = track_sequence(V0, F, sdfs, coarse="none")
+    cov = track_sequence(V0, F, sdfs, coarse="none", coverage=1.0)
+    assert top - plain[1].V[:, 2].max() > 0.15 * diag
+    assert abs(top - cov[1].V[:, 2].max()) < 0.02 * diag
+    err = _errors(cov, np.array([V0, V1]))
+    assert err[1] < 0.5 * _errors(plain, np.array([V0, V1]))[1]
+    assert cov[1].coverage_pairs > 0 and plain[1].coverage_pairs == 0
+    # the static frame stays put up to the term's discretisation bias (scan
+    # points on the flat faces vs the vertices' tangent planes; measured
+    # 0.08% of the diagonal on this 578-vertex mesh)
+    assert err[0] < 2e-3
+
+
+def test_coverage_energy_and_system_are_consistent(demo, demo_scans):
+    """The linearised coverage energy equals its per-pair sum, and PCG agrees with Cholesky with the term on."""
+    from scipy.spatial import cKDTree
+
+    X, F = demo.source_frames, demo.source_faces
+    sdf = MeshSDF(X[3], F, demo_scans[3].points)
+    tr = Tracker(X[0], F, coverage=1.0, coverage_samples=2000)
+    P, G = tr.coverage_samples_of(sdf)
+    assert len(P) == 2000
+    cov = tr.coverage_pairs(X[2], P, G)
+    M = tr.vertex_normals(X[2])
+    _, i = cKDTree(X[2]).query(P)
+    keep = ~tr._boundary[i] & (np.einsum("ij,ij->i", M[i], G) >= 0.0)
+    Y = X[2] + 0.01 * np.random.default_rng(0).normal(size=X[2].shape)
+    ref = tr.n / len(P) * np.sum(np.einsum("ij,ij->i", Y[i[keep]] - P[keep], M[i[keep]]) ** 2)
+    assert cov.pairs == int(keep.sum())
+    assert cov.energy(Y) == pytest.approx(ref, rel=1e-9)
+    opts = dict(max_iterations=3, tolerance=1e-12, energy_tolerance=0.0, coarse="none", coverage=1.0)
+    a = Tracker(X[0], F, solver="pcg", cg_tolerance=1e-10, cg_forcing=0.0, cg_max_iterations=1000, **opts).step(sdf, X[2])
+    b = Tracker(X[0], F, solver="cholesky", **opts).step(sdf, X[2])
+    assert np.abs(a.V - b.V).max() < 1e-6 * bbox_diagonal(X[0])
+    # an sdf without scan points cannot give the term
+    class NoPoints:
+        spacing = sdf.spacing
+        evaluate = sdf.evaluate
+        nearest_point_distance = sdf.nearest_point_distance
+
+    with pytest.raises(ValueError, match="coverage > 0 needs the scan points"):
+        tr.step(NoPoints(), X[2])
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not SHARED.exists(), reason="shared data folder not available")
 def test_cactus_rigidly_moved_gives_rigidly_moved_template():
@@ -254,8 +325,8 @@ def test_demo_tracking_with_hrbf():
     sdfs = [HRBF.fit(*scan(X[k], F, cams, noise=0.001, rng=rng, normals=True)[:2]) for k in range(len(X))]
     err = _errors(track_sequence(X[0], F, sdfs), X)
     # the issue's bounds: mean over frames <= 0.5% of the diagonal, no frame
-    # above 1.5%, last 10 frames at most 2x the first 10 (measured 0.32%,
-    # 0.45%, 0.98)
+    # above 1.5%, last 10 frames at most 2x the first 10 (measured 0.33%,
+    # 0.47%, 1.11)
     assert err.mean() <= 0.005
     assert err.max() <= 0.015
     assert err[-10:].mean() <= 2.0 * err[:10].mean()
@@ -266,17 +337,27 @@ def test_demo_tracking_with_hrbf():
 def test_cactus_sequence_with_coarse_stage():
     """All 19 cactus poses (Botsch & Sorkine 2008 data, courtesy Olga Sorkine-Hornung), scanned and tracked.
 
-    Consecutive poses differ by 4-17% of the diagonal. Per pose: 2 cameras
-    framing it, 0.1% depth noise, an HRBF fitted to the scan; tracked
-    0 -> 1 -> ... -> 18 from pose 0 with the deformation-graph stage on
-    every frame. Measured: mean vertex error 0.99% of the diagonal over the
-    sequence, worst frame 4.0% (frames 1-3, 2.7-4.0%: the body slides along
-    its own axis, a motion the distance data do not see: 90% of the error is
-    tangential), frames 4-18 at 0.2-1.5%. Without the coarse stage: 4.3%
-    mean, worst frame 13%, vertex errors up to 47% (arms fold onto the
-    body). The brief's target (mean <= 0.5%, no frame above 1.5%) is not
-    reached; the bounds below are the measurements plus a margin for the
-    sensitivity of a 19-frame chain to small changes of the HRBF.
+    Consecutive poses differ by 4-17% of the diagonal. Per pose: 3 cameras
+    framing it (120 degrees apart around its long axis), 0.1% depth noise,
+    an HRBF fitted to the scan; tracked 0 -> 1 -> ... -> 18 from pose 0
+    with the deformation-graph stage on every frame and the coverage term
+    (``coverage=1``, a deviation from the paper, see transplant.track).
+
+    Poses 1-3 are not as-rigid-as-possible deformations of pose 0: the
+    lower body is stretched by 14% along its axis (surface area +11-17%)
+    with the base fixed. The paper's one-sided distance cannot see a mesh
+    that does not cover the scan, so the tracker slid the unstretched body
+    up its own axis (ARAP energy 13x lower than the true pose's, distance
+    term as low): 2.7-4.0% error on frames 1-3, 90% of it tangential, and
+    more cameras alone do not change that (3 cameras: 4.0%, 3.9%, 2.4%).
+
+    Measured (3 cameras, coverage on): mean 0.42% of the diagonal over the
+    sequence, worst frame 1.30% (frame 1), mean of the last 5 frames 1.06x
+    that of the first 5. Without the coverage term: 0.81% mean, worst frame
+    4.0%; with 2 cameras and the coverage term: 0.58% mean, worst 1.54%
+    (without it 0.94%, 4.0%).
+    The bounds are the issue's: mean <= 0.5%, no frame above 1.5%, last
+    frames at most 2x the first ones.
     """
     from transplant.hrbf import HRBF
     from transplant.io import read_mesh
@@ -285,13 +366,14 @@ def test_cactus_sequence_with_coarse_stage():
     X = np.stack([read_mesh(D / f"cactus{k}.ply").V for k in range(19)])
     F = read_mesh(D / "cactus0.ply").F
     rng = np.random.default_rng(7)
-    scans = [scan(X[k], F, default_cameras(X[k], n=2), noise=0.001, rng=rng) for k in range(len(X))]
+    scans = [scan(X[k], F, default_cameras(X[k], n=3), noise=0.001, rng=rng) for k in range(len(X))]
     sdfs = [HRBF.fit(s.points, s.normals) for s in scans]
-    results = track_sequence(X[0], F, sdfs, coarse="graph")
+    results = track_sequence(X[0], F, sdfs, coarse="graph", coverage=1.0)
     err = _errors(results, X)
-    assert err[0] < 2e-3  # the template frame stays put (measured 0.1%: the scan noise)
-    assert err.mean() < 0.015 and err.max() < 0.06
-    assert np.median(err[4:]) < 0.006  # measured 0.33%
+    assert err[0] < 2e-3  # the template frame stays put (measured 0.07%: the scan noise)
+    assert err.mean() <= 0.005
+    assert err.max() <= 0.015
+    assert err[-5:].mean() <= 2.0 * err[:5].mean()
 
 
 # ------------------------------------------------------------- error paths
@@ -341,6 +423,9 @@ def test_step_rejects_bad_input(demo, demo_scans):
         (dict(coarse_threshold=0.0), "coarse_threshold must be positive"),
         (dict(coarse_nodes=2), r"coarse_nodes must be in \[5, "),
         (dict(coarse_samples=0), "coarse_samples must be >= 1"),
+        (dict(coverage=-1.0), "coverage must be >= 0"),
+        (dict(coverage_angle=0.0), r"coverage_angle must be in \(0, 180\]"),
+        (dict(coverage_samples=0), "coverage_samples must be >= 1"),
     ],
 )
 def test_tracker_rejects_bad_options(demo, kwargs, match):

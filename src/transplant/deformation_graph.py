@@ -41,10 +41,13 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.spatial import cKDTree
 
 from .mesh import edges as mesh_edges
 
 __all__ = ["DeformationGraph", "farthest_point_sampling"]
+
+_FULL_PASSES = 200  # farthest-point steps that update every distance before the ball queries
 
 
 def farthest_point_sampling(V: np.ndarray, n: int | None = None, spacing: float | None = None, start: int | None = None) -> np.ndarray:
@@ -53,8 +56,9 @@ def farthest_point_sampling(V: np.ndarray, n: int | None = None, spacing: float 
     Greedy: starts at ``start`` (default the vertex nearest the centroid) and
     repeatedly adds the vertex farthest from the chosen set. Stops after
     ``n`` points, or once every vertex is within ``spacing`` of the set.
-    One vectorised pass over the vertices per chosen point (a precomputation,
-    O(n |V|)).
+    Each chosen point updates only the distances within the current
+    covering radius (a KD-tree ball query), about ``|V| / n`` points when the
+    samples are even.
 
     Parameters
     ----------
@@ -88,7 +92,9 @@ def farthest_point_sampling(V: np.ndarray, n: int | None = None, spacing: float 
     if start is None:
         start = int(np.argmin(np.einsum("ij,ij->i", V - V.mean(0), V - V.mean(0))))
     # squared distances as |v|^2 - 2 v.c + |c|^2 (one matrix-vector product
-    # per chosen point), on centred coordinates to keep the cancellation small
+    # per chosen point), on centred coordinates to keep the cancellation small;
+    # once the covering radius is small, a new point j can only lower d where
+    # |v - v_j|^2 < d[j] = max d, and only that ball (a KD-tree query) is updated
     P = V - V.mean(axis=0)
     sq = np.einsum("ij,ij->i", P, P)
     idx = np.empty(cap, dtype=np.int64)
@@ -96,17 +102,25 @@ def farthest_point_sampling(V: np.ndarray, n: int | None = None, spacing: float 
     d = sq - 2.0 * (P @ P[start]) + sq[start]
     m = 1
     s2 = None if spacing is None else spacing * spacing
+    tree = None
     while m < cap:
         j = int(np.argmax(d))
         if n is None and d[j] <= s2:
             break
         idx[m] = j
         m += 1
-        dj = P @ P[j]
-        dj *= -2.0
-        dj += sq
-        dj += sq[j]
-        np.minimum(d, dj, out=d)
+        if m <= _FULL_PASSES:
+            dj = P @ P[j]
+            dj *= -2.0
+            dj += sq
+            dj += sq[j]
+            np.minimum(d, dj, out=d)
+            continue
+        if tree is None:
+            tree = cKDTree(P)
+        near = np.asarray(tree.query_ball_point(P[j], np.sqrt(max(d[j], 0.0))), dtype=np.int64)
+        diff = P[near] - P[j]
+        d[near] = np.minimum(d[near], np.einsum("ij,ij->i", diff, diff))
     return idx[:m]
 
 

@@ -39,6 +39,7 @@ __all__ = ["Grid", "build_grid", "evaluate_grids"]
 
 _CELLS_PER_SUPPORT = 2  # cell edge support / 2: 5^3 cells of (s/2)^3 hold fewer candidates than 3^3 of s^3
 _MAX_CELLS_PER_AXIS = 256  # caps the grid memory of levels with tiny supports
+_SORT_MIN = 4096  # larger query sets are evaluated in cell order
 
 
 class Grid(NamedTuple):
@@ -126,7 +127,21 @@ def evaluate_grids(grids: list[Grid], X: np.ndarray) -> tuple[np.ndarray, np.nda
     cell = np.array([gr.cell for gr in grids])
     reach = np.array([gr.reach for gr in grids], dtype=np.int64)
     support = np.array([gr.support for gr in grids])
-    _kernel(X, C, K, coff, start, soff, dims, origin, cell, reach, support, f, g)
+    if q <= _SORT_MIN:
+        _kernel(X, C, K, coff, start, soff, dims, origin, cell, reach, support, f, g)
+        return f, g
+    # queries in the order of the finest grid's cells: neighbouring queries
+    # then read the same centres (measured 1.5x on randomly ordered queries)
+    fine = min(grids, key=lambda gr: gr.cell)
+    key = np.floor((X - fine.origin) / fine.cell).astype(np.int64)
+    key -= key.min(axis=0)
+    ext = key.max(axis=0) + 1
+    order = np.argsort((key[:, 0] * ext[1] + key[:, 1]) * ext[2] + key[:, 2])
+    fs = np.empty(q)
+    gs = np.empty((q, 3))
+    _kernel(np.ascontiguousarray(X[order]), C, K, coff, start, soff, dims, origin, cell, reach, support, fs, gs)
+    f[order] = fs
+    g[order] = gs
     return f, g
 
 

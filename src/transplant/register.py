@@ -15,16 +15,17 @@ Süßmuth, Zollhöfer & Greiner (2010), Sec. 3, in three phases:
                 + w_{con} \\sum_{(i,j)} \\mathrm{Con}(e_{ij}),
 
    with ``f_P`` the target's Hermite-RBF signed distance (target vertices and
-   vertex normals), ``w_con = 10`` (paper), ``w_rot = 10`` (paper: 1, in
-   another unit; see :func:`register`) and ``w_dist`` doubling each step
-   from 1/128 to 32 (the schedule of Li et al. 2008), then further steps at
-   the top weight until converged. The data term runs on an evenly spread
-   subset of the vertices (about ten per node, each weighted by the number
-   of vertices it stands for), so a step costs the same for any mesh size. Correspondences are pruned with
-   the tests of Sec. 2: the pseudo-correspondence ``x - (f/|g|) g/|g|`` farther
-   than ``prune_distance`` target point spacings from the nearest target
-   point, or the angle between the deformed mesh's vertex normal and the
-   HRBF gradient above ``prune_angle``.
+   vertex normals), plus a target-to-source term (see *Deviations*),
+   ``w_con = 30`` (paper: 10) and ``w_rot = 10`` (paper: 1; both in another
+   unit, see :func:`register`) and ``w_dist`` doubling each step from 1/128
+   to 32 (the schedule of Li et al. 2008), then further steps at the top
+   weight until converged. The data term runs on an evenly spread subset of
+   the vertices (about ten per node, each weighted by the number of vertices
+   it stands for), so a step costs the same for any mesh size.
+   Correspondences are pruned with the tests of Sec. 2: the
+   pseudo-correspondence farther than ``prune_distance`` target point
+   spacings from the nearest target point, or the angle between the deformed
+   mesh's vertex normal and the HRBF gradient above ``prune_angle``.
 3. **Final warp** (:class:`transplant.track.Tracker`, Sec. 2): ARAP +
    point-to-plane against the same ``f_P`` registers the small-scale detail.
    Its rest shape is the coarse result: the remaining motion from there is
@@ -41,6 +42,39 @@ normal ``grad f / |grad f|`` as its Jacobian direction (first-order distance
 to the zero set; equals ``f`` for an exact signed distance), which keeps the
 point-to-plane behaviour of Sec. 2 also where the HRBF is not a unit-slope
 distance. The angle test uses the gradient at the current position.
+
+**Deviations from the paper** (each measured on the demo pairs of
+:func:`transplant.demo.make_demo`, seed 0, as the mean correspondence error
+against ``true_correspondence`` in units of the target's bounding-box
+diagonal):
+
+* *Projected pseudo-correspondences* (``projection_steps``). The paper's
+  ``x - f n`` is the first-order estimate of the closest target point. In
+  tracking (Sec. 2) ``|f|`` is small; in registration the source starts up
+  to 14% of the diagonal away, where that estimate misses the surface by
+  more than 3 spacings of a dense target, so the hole test prunes valid
+  correspondences (11% in the first step on the 11K -> 53K pair, error
+  5.9%; 4.8% on seed 3 of the 3K -> 9K pair). The hole test here uses
+  Newton steps ``x <- x - f g / |g|^2`` onto the zero set (the first one is
+  the paper's estimate), so it tests for holes rather than for distance; the
+  threshold stays the paper's 3 target spacings.
+* *Coarse target chosen by accuracy* (``coarse_levels_skip='auto'``): the
+  coarse stage leaves out as many of the HRBF's finest levels as it can
+  while the truncated distance's zero set still passes the hole test at the
+  target's own points (:func:`coarse_skip`). A fixed number of levels is no
+  fixed length scale: without its finest level the HRBF of a 1200-vertex
+  target has 11 centres and a zero set 2.6% of the diagonal off the target
+  (600 -> 1200 pair: 41% error, 8.5% off the surface); ``'auto'`` keeps all
+  levels there and leaves out one on the 3K -> 9K and 11K -> 53K targets.
+* *Target-to-source term* (``w_reverse``): ``E_dist2`` only pulls source
+  vertices onto the target; a source smaller than the target (the demo's is
+  about 20% shorter) can leave parts of it uncovered. Evenly spread target
+  samples ``q`` with normals ``n_q`` add
+  ``w_dist w_reverse sum_q w_q (n_q . (y(q) - q))^2``, ``y(q)`` the nearest
+  deformed source vertex (recomputed every step; pruned at source boundary
+  vertices and by the angle test), with the weights ``w_q`` summing to the
+  source vertex count so that both directions weigh alike.
+* ``w_con = 30`` instead of 10 (see :func:`register`).
 
 **Solver.** The block sparsity of ``J^T J`` (12x12 blocks for node pairs that
 share a vertex or an edge; unknowns node-major, so the blocks are dense) never
@@ -178,6 +212,15 @@ class _Linearisation(NamedTuple):
     far: np.ndarray  # (s,) bool
     bad: np.ndarray  # (s,) bool
     r_raw: np.ndarray  # (s,) residuals before pruning
+    rev: "_Reverse | None" = None  # target-to-source term, None when unused
+
+
+class _Reverse(NamedTuple):
+    """The target-to-source term at one state (internal)."""
+
+    nearest: np.ndarray  # (t,) nearest deformed source vertex of every target sample
+    r: np.ndarray  # (t,) residuals n_q . (y_i - q), 0 where pruned
+    active: np.ndarray  # (t,) bool
 
 
 class GraphRegistration:
@@ -211,11 +254,23 @@ class GraphRegistration:
     data_weights : (s,) float array_like, optional
         Their weights in ``E_dist2``; default ``n / s`` each (all ones when
         every vertex is used).
+    reverse_points, reverse_normals : (t, 3) array_like, optional
+        Target samples ``q`` and their normals for the target-to-source term
+        ``sum_q w_q (n_q . (y(q) - q))^2`` (``y(q)``: nearest deformed
+        vertex, re-found at every linearisation; pruned at mesh boundary
+        vertices and where ``n_q`` and the deformed vertex normal differ by
+        more than ``prune_angle``). Default: no such term.
+    reverse_weights : (t,) array_like, optional
+        ``w_q``; default ``n / t`` each.
     solver_options : dict, optional
         Keyword arguments of :class:`transplant.solve.SPDSolver`; default
         ``mode='supernodal', ordering='metis'``: the factor of the
         ``12 m x 12 m`` system is dense in 12-column node blocks, which the
         supernodal (BLAS-3) factorisation exploits.
+    projection_steps : int
+        Newton steps ``x <- x - f g / |g|^2`` that place the hole test's
+        pseudo-correspondence on the zero set, ``>= 1`` (1: the paper's
+        first-order ``x - f n``).
 
     References
     ----------
@@ -233,8 +288,15 @@ class GraphRegistration:
         damping: float = 1e-4,
         data_vertices=None,
         data_weights=None,
+        reverse_points=None,
+        reverse_normals=None,
+        reverse_weights=None,
         solver_options: dict | None = None,
+        projection_steps: int = 1,
     ):
+        self.projection_steps = int(projection_steps)
+        if self.projection_steps < 1:
+            raise ValueError(f"projection_steps must be >= 1, got {projection_steps}")
         if not (w_rot >= 0 and w_con >= 0 and np.isfinite(w_rot) and np.isfinite(w_con)):
             raise ValueError(f"w_rot and w_con must be finite and >= 0, got {w_rot}, {w_con}")
         if not damping > 0:
@@ -323,6 +385,7 @@ class GraphRegistration:
         ne = len(src)
         self._con_scatter_i = sp.csr_matrix((np.ones(ne), (src, np.arange(ne))), shape=(m, ne))
         self._con_scatter_j = sp.csr_matrix((np.ones(ne), (dst, np.arange(ne))), shape=(m, ne))
+        self._init_reverse(reverse_points, reverse_normals, reverse_weights, ukeys, aa, bb)
         et = np.array([0.0, 0.0, 0.0, 1.0])
         I3 = np.eye(3)
         Hc = np.zeros((self.nb, 12, 12))
@@ -339,6 +402,74 @@ class GraphRegistration:
         np.add.at(Hc, bid_ji, blk_ij.transpose(0, 2, 1))
         self._H_con = Hc
         self._solver: SPDSolver | None = None
+
+    def _init_reverse(self, Q, NQ, WQ, ukeys, aa, bb) -> None:
+        """Precompute the target-to-source term (operators over all vertices)."""
+        self.has_reverse = Q is not None
+        if not self.has_reverse:
+            return
+        g, n, m = self.graph, self.n, self.m
+        Q = np.ascontiguousarray(Q, dtype=np.float64)
+        NQ = np.ascontiguousarray(NQ, dtype=np.float64)
+        if Q.ndim != 2 or Q.shape[1] != 3 or len(Q) == 0 or NQ.shape != Q.shape or not (np.isfinite(Q).all() and np.isfinite(NQ).all()):
+            raise ValueError(f"reverse_points and reverse_normals must be finite (t, 3) arrays of one shape, got {Q.shape}, {NQ.shape}")
+        nq = np.linalg.norm(NQ, axis=1)
+        if not (nq > 0).all():
+            raise ValueError("reverse_normals must be non-zero")
+        t = len(Q)
+        WQ = np.full(t, n / t) if WQ is None else np.asarray(WQ, dtype=np.float64).ravel()
+        if WQ.shape != (t,) or not np.isfinite(WQ).all() or (WQ < 0).any():
+            raise ValueError(f"reverse_weights must be {t} finite non-negative numbers, got shape {WQ.shape}")
+        self.rev_points, self.rev_normals, self.rev_weights = Q, NQ / nq[:, None], WQ
+        iu, ju = np.triu_indices(3)
+        self._rev_G6 = self.rev_normals[:, iu] * self.rev_normals[:, ju] * WQ[:, None]  # (t, 6)
+        E = np.sort(self.F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        _, inv, cnt = np.unique(E[:, 0] * n + E[:, 1], return_inverse=True, return_counts=True)
+        self.boundary = np.zeros(n, dtype=bool)
+        self.boundary[E[cnt[inv] == 1].ravel()] = True
+        vn = g.vertex_nodes
+        U = np.concatenate([g.V[:, None, :] - g.nodes[vn], np.ones((n, self.k, 1))], axis=2)
+        wu = g.vertex_weights[:, :, None] * U  # (n, k, 4)
+        vbid = np.searchsorted(ukeys, vn[:, aa] * m + vn[:, bb])
+        outer = wu[:, aa, :, None] * wu[:, bb, None, :]
+        rows = vbid[:, :, None] * 16 + np.arange(16)
+        cols = np.broadcast_to(np.arange(n)[:, None, None], rows.shape)
+        self._T_hess_rev = sp.csr_matrix((outer.reshape(-1), (rows.reshape(-1), cols.reshape(-1))), shape=(self.nb * 16, n))
+        self._T_hess_rev.sum_duplicates()
+        rows = vn[:, :, None] * 4 + np.arange(4)
+        cols = np.broadcast_to(np.arange(n)[:, None, None], rows.shape)
+        self._T_grad_rev = sp.csr_matrix((wu.reshape(-1), (rows.reshape(-1), cols.reshape(-1))), shape=(4 * m, n))
+        self._T_grad_rev.sum_duplicates()
+
+    def _reverse(self, Y: np.ndarray, VN: np.ndarray, cos_max: float) -> _Reverse:
+        """Nearest deformed vertex of every target sample, residuals and active set."""
+        _, i = cKDTree(Y).query(self.rev_points, workers=-1)
+        i = np.asarray(i, dtype=np.int64)
+        r = np.einsum("ij,ij->i", self.rev_normals, Y[i] - self.rev_points)
+        active = ~self.boundary[i] & (np.einsum("ij,ij->i", self.rev_normals, VN[i]) >= cos_max)
+        return _Reverse(i, np.where(active, r, 0.0), active)
+
+    def reverse_residuals(self, Y: np.ndarray, R: _Reverse) -> np.ndarray:
+        """Residuals (t,) of the reverse term at vertices ``Y`` with the correspondences of ``R``."""
+        r = np.einsum("ij,ij->i", self.rev_normals, Y[R.nearest] - self.rev_points)
+        return np.where(R.active, r, 0.0)
+
+    def _reverse_hessian(self, R: _Reverse) -> np.ndarray:
+        G6 = np.zeros((self.n, 6))
+        np.add.at(G6, R.nearest[R.active], self._rev_G6[R.active])
+        HB = (self._T_hess_rev @ G6).reshape(self.nb, 4, 4, 6)
+        H = HB[..., self._g_sym]
+        return np.ascontiguousarray(H.transpose(0, 3, 1, 4, 2)).reshape(self.nb, 144)
+
+    def _reverse_gradient(self, R: _Reverse) -> np.ndarray:
+        rn = np.zeros((self.n, 3))
+        np.add.at(rn, R.nearest, (R.r * self.rev_weights)[:, None] * self.rev_normals)
+        gb = (self._T_grad_rev @ rn).reshape(self.m, 4, 3)
+        return np.ascontiguousarray(gb.transpose(0, 2, 1)).reshape(self.m, 12)
+
+    def reverse_energy(self, r: np.ndarray) -> float:
+        """``sum_q w_q r_q^2`` over the target samples."""
+        return float(self.rev_weights @ (r * r)) if self.has_reverse else 0.0
 
     # ----------------------------------------------------------------- terms
     def _con(self, X: np.ndarray):
@@ -390,13 +521,22 @@ class GraphRegistration:
         r_raw = f / gn
         N = gr / gn[:, None]
         pc = Yd - r_raw[:, None] * N
-        far, bad_angle = prune_masks(sdf, pc, vertex_normals(Y, self.F)[idx], N, prune_distance, np.cos(np.radians(prune_angle)))
+        for _ in range(self.projection_steps - 1):
+            fp, gp = sdf.evaluate(pc)
+            gp = np.asarray(gp, dtype=np.float64)
+            g2 = np.einsum("ij,ij->i", gp, gp)
+            ok = g2 > 1e-24
+            pc = pc - np.where(ok, np.asarray(fp, dtype=np.float64) / np.where(ok, g2, 1.0), 0.0)[:, None] * gp
+        VN = vertex_normals(Y, self.F)
+        cos_max = np.cos(np.radians(prune_angle))
+        far, bad_angle = prune_masks(sdf, pc, VN[idx], N, prune_distance, cos_max)
         bad_angle &= ~flat
         far |= flat
         active = ~(far | bad_angle)
         r = np.where(active, r_raw, 0.0)
         N = N * active[:, None]
-        return _Linearisation(Y, r, N, far, bad_angle, r_raw)
+        rev = self._reverse(Y, VN, cos_max) if self.has_reverse else None
+        return _Linearisation(Y, r, N, far, bad_angle, r_raw, rev)
 
     def data_terms(self, sdf, X: np.ndarray, *, prune_distance: float, prune_angle: float):
         """Deformed vertices, data residuals, unit normals and pruning masks.
@@ -532,11 +672,15 @@ class GraphRegistration:
                 )
             Hr, gr_, Er = rot
             gc, Ec = con
-            E = w * self.data_energy(L.r) + self.w_rot * Er + self.w_con * Ec
+            E = w * (self.data_energy(L.r) + self.reverse_energy(L.rev.r if L.rev else None)) + self.w_rot * Er + self.w_con * Ec
             H = w * self._data_hessian(L.N)
+            gd = self._data_gradient(L.r, L.N)
+            if L.rev is not None:
+                H += w * self._reverse_hessian(L.rev)
+                gd += self._reverse_gradient(L.rev)
             H += self.w_con * H_con
             H[self.diag_bid] += self.w_rot * Hr.reshape(self.m, 144)
-            grad = (w * self._data_gradient(L.r, L.N) + self.w_rot * gr_ + self.w_con * gc).reshape(-1)
+            grad = (w * gd + self.w_rot * gr_ + self.w_con * gc).reshape(-1)
             scale = float(np.mean(H[self.diag_bid][:, ::13].sum(axis=1))) / 12.0
             diag_blocks = H[self.diag_bid]
             accepted = False
@@ -556,7 +700,10 @@ class GraphRegistration:
                 trials += 1
                 # energy at the new state with the old active set
                 r_old = np.where(active, Ln.r_raw, 0.0)
-                En = w * self.data_energy(r_old) + self.w_rot * rot_n[2] + self.w_con * con_n[1]
+                Ed_n = self.data_energy(r_old)
+                if L.rev is not None:
+                    Ed_n += self.reverse_energy(self.reverse_residuals(Ln.Y, L.rev))
+                En = w * Ed_n + self.w_rot * rot_n[2] + self.w_con * con_n[1]
                 # decrease predicted by the damped Gauss-Newton model
                 pred = float(mu * (delta @ delta) - grad @ delta)
                 if En <= E * (1.0 + 1e-10):
@@ -582,6 +729,8 @@ class GraphRegistration:
                     w_dist=w,
                     E=En,
                     E_dist=self.data_energy(L.r),
+                    E_reverse=self.reverse_energy(L.rev.r) if L.rev is not None else 0.0,
+                    reverse_active=float(L.rev.active.mean()) if L.rev is not None else float("nan"),
                     E_rot=rot[2],
                     E_con=con[1],
                     rms=float(np.sqrt(np.mean(L.r[act] ** 2))) if act.any() else float("nan"),
@@ -674,6 +823,52 @@ def data_subset(V: np.ndarray, count: int | None):
     return idx, np.bincount(owner, minlength=len(idx)).astype(np.float64)
 
 
+def coarse_skip(sdf, Q: np.ndarray, n_levels: int, prune_distance: float, projection_steps: int, max_fail: float = 0.01) -> int:
+    """Finest levels the coarse stage may leave out of a hierarchical target distance.
+
+    The largest ``skip`` (at most ``n_levels - 1``) for which, after leaving
+    out the ``skip`` finest levels, at most ``max_fail`` of the target points
+    ``Q`` fail the hole test themselves: projected onto the zero set of the
+    truncated distance (``projection_steps`` steps ``x - f g / |g|^2``), they
+    must stay within ``prune_distance`` point spacings of the target points.
+    Skipping stops at the first truncation that fails.
+
+    Parameters
+    ----------
+    sdf : object
+        Hierarchical distance (``evaluate(X, max_level=...)``, ``spacing``,
+        ``nearest_point_distance``), in the coordinates of ``Q``.
+    Q : (q, 3) float64
+        Target points (an evenly spread subset suffices).
+    n_levels : int
+        Levels of the hierarchy.
+    prune_distance : float
+        Hole-test radius in point spacings.
+    projection_steps : int
+        Projection steps onto the zero set (>= 1).
+    max_fail : float
+        Largest admissible fraction of ``Q`` failing the test.
+
+    Returns
+    -------
+    int
+    """
+    skip = 0
+    for cand in range(1, n_levels):
+        P = np.array(Q, dtype=np.float64)
+        for _ in range(max(1, int(projection_steps))):
+            f, g = sdf.evaluate(P, max_level=-1 - cand)
+            g = np.asarray(g, dtype=np.float64)
+            g2 = np.einsum("ij,ij->i", g, g)
+            ok = g2 > 1e-24
+            P = P - np.where(ok, np.asarray(f, dtype=np.float64) / np.where(ok, g2, 1.0), 0.0)[:, None] * g
+        fail = float(np.mean(np.asarray(sdf.nearest_point_distance(P)) > prune_distance * float(sdf.spacing)))
+        if fail > max_fail:
+            break
+        skip = cand
+    return skip
+
+
 def surface_distance(X: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Unsigned distance of points ``X`` (m, 3) to the mesh ``(V, F)``, (m,)."""
     import igl
@@ -696,7 +891,7 @@ def register(
     node_spacing: float | None = None,
     k: int = 4,
     w_rot: float = 10.0,
-    w_con: float = 10.0,
+    w_con: float = 30.0,
     w_dist_start: float = 1.0 / 128.0,
     w_dist_max: float = 32.0,
     max_steps: int = 20,
@@ -711,8 +906,11 @@ def register(
     damping: float = 1e-4,
     prealign_options: dict | None = None,
     hrbf_options: dict | None = None,
-    coarse_levels_skip: int = 1,
+    coarse_levels_skip: int | str = "auto",
     coarse_prune_spacing: str = "target",
+    w_reverse: float = 1.0,
+    reverse_samples: int | None = None,
+    projection_steps: int = 3,
 ) -> RegistrationResult:
     """Register a source frame onto a target mesh (paper Sec. 3).
 
@@ -748,10 +946,15 @@ def register(
         Weights of the rigidity and consistency terms. The paper uses 1 and
         10 in its own (unstated) unit; ``Rot`` is unitless while ``Con`` and
         ``E_dist2`` scale with length squared, so the balance depends on the
-        unit. In the diagonal-normalised unit used here ``w_rot = 10`` keeps
-        the correspondence on the demo pair at 0.8% of the diagonal
-        (``w_rot = 1``: 2%, the graph slides tangentially once ``w_dist`` is
-        high); on the cactus pairs both give the same result.
+        unit. In the diagonal-normalised unit used here ``w_rot = 10``
+        keeps the graph from sliding tangentially once ``w_dist`` is high
+        (``w_rot = 1``: 2% error on the demo pair with the paper's pruning),
+        and ``w_con = 30`` keeps the coarse stage to the large-scale
+        deformation, the final warp adding the detail (mean correspondence
+        error, ``w_con`` 10 / 30: 1.05% / 0.96% on the 3K -> 9K demo pair,
+        1.09 / 0.98, 0.99 / 0.86, 0.99 / 0.89 on seeds 1-3; 1.01% / 0.90% on
+        11K -> 53K; 1.53% / 1.43% on 600 -> 1200; 50 gives 0.94% / 0.89%
+        on the first two).
     w_dist_start, w_dist_max : float
         The fitting-weight schedule (paper: 1/128 doubling up to 32).
     max_steps : int
@@ -759,7 +962,9 @@ def register(
     tolerance : float
         Convergence test at the top weight (see :meth:`GraphRegistration.run`).
     prune_distance, prune_angle : float
-        Correspondence pruning (paper Sec. 2: 3 spacings, 45 degrees).
+        Correspondence pruning (paper Sec. 2: 3 spacings, 45 degrees). The
+        hole test of the coarse stage applies to projected
+        pseudo-correspondences (``projection_steps``).
     final_warp : bool
         Run the Sec. 2 tracker from the coarse result (small-scale detail).
     warp_alpha, warp_iterations, warp_tolerance : float, int, float
@@ -784,21 +989,41 @@ def register(
         Extra keyword arguments of :func:`transplant.rigid.prealign`.
     hrbf_options : dict, optional
         Extra keyword arguments of ``HRBF.fit`` when the target is fitted here.
-    coarse_levels_skip : int
-        The coarse stage fits the target HRBF without its ``coarse_levels_skip``
-        finest levels (``HRBF.evaluate(..., max_level=-1 - skip)``), a smoothed
+    coarse_levels_skip : int or 'auto'
+        The coarse stage fits the target HRBF without its ``skip`` finest
+        levels (``HRBF.evaluate(..., max_level=-1 - skip)``), a smoothed
         target whose small-scale detail (carried by the finest levels) cannot
         capture the source's own detail; the final warp always uses the full
-        HRBF. Default 1: on the demo pair it takes the mean correspondence
-        error from 1.16% to 0.94% of the target diagonal. 0: the full HRBF in
-        both stages. Ignored for a non-hierarchical ``target_sdf`` (one
-        without ``levels``); an HRBF needs more than ``coarse_levels_skip``
-        levels.
-
+        HRBF. ``'auto'`` (default): as many levels as :func:`coarse_skip`
+        admits, i.e. while at most 1% of the target's own points fail the
+        hole test on the truncated distance (one level on the 3K -> 9K and
+        11K -> 53K demo targets, none on a 1200- or 3000-vertex target, where
+        one level less gives 41% and 2.8% error against 1.5% and 1.2%).
+        An integer fixes the count; 0: the full HRBF in both stages. Ignored
+        for a non-hierarchical ``target_sdf`` (one without ``levels``); an
+        HRBF needs more than ``coarse_levels_skip`` levels.
     coarse_prune_spacing : {'target', 'coarser'}
         Unit of the coarse stage's hole test: the target's mean point
         spacing (the paper's rule), or the larger of the target's and the
-        source's (for targets much denser than the source).
+        source's.
+    w_reverse : float
+        Weight of the target-to-source term relative to ``E_dist2`` (module
+        docstring, *Deviations*); 0 disables it (the paper's energy). Mean
+        correspondence error on the demo pairs with 1 / 0: 3K -> 9K 0.96% /
+        1.26%; 600 -> 1200 1.43% / 1.34%; 1000 -> 3000 1.17% / 1.11%. The
+        term also guards the coarse stage against a too smooth target: with
+        one HRBF level left out on 600 -> 1200 the error is 1.64% with it
+        and 41% without.
+    reverse_samples : int, optional
+        Target samples of the target-to-source term (farthest-point
+        sampled, weighted by their cells, :func:`data_subset`); default
+        ``data_samples``. The same samples drive ``coarse_levels_skip='auto'``.
+    projection_steps : int
+        Newton steps onto the zero set of the coarse distance for the
+        pseudo-correspondences of the hole test, ``>= 1`` (1: the paper's
+        first-order ``x - f n``). Default 3: on the 11K -> 53K demo pair the
+        first step prunes 0% instead of 11% of the correspondences (error
+        0.98% against 5.9%, with ``w_con = 10`` and no target-to-source term).
 
     Returns
     -------
@@ -844,37 +1069,6 @@ def register(
                 raise ValueError(f"target_sdf lacks .{attr}; pass an HRBF (transplant.hrbf.HRBF) fitted to the target")
         sdf = NormalisedSDF(target_sdf, centre, D)
     seconds["hrbf_fit"] = time.perf_counter() - t0
-    coarse_levels_skip = int(coarse_levels_skip)
-    if coarse_levels_skip < 0:
-        raise ValueError(f"coarse_levels_skip must be >= 0, got {coarse_levels_skip}")
-    # The hole test of the coarse stage counts in target point spacings (the
-    # paper's rule) or, with coarse_prune_spacing='coarser', in the spacing of
-    # the sparser of the two samplings: 3 spacings of a much denser target can
-    # prune valid correspondences while the source is still far (on the
-    # 11K -> 53K demo pair: 11% pruned in the first step and 5.9%
-    # correspondence error, against 1.05% with 'coarser'; on the 3K -> 9K pair
-    # 'coarser' gives 1.27% against 0.94%).
-    if coarse_prune_spacing not in ("target", "coarser"):
-        raise ValueError(f"coarse_prune_spacing must be 'target' or 'coarser', got {coarse_prune_spacing!r}")
-    unit = sdf.spacing
-    if coarse_prune_spacing == "coarser":
-        from .pointcloud import mean_spacing
-
-        unit = max(unit, mean_spacing(Ys))
-    coarse_sdf = SmoothedSDF(sdf, None, spacing=unit)
-    if coarse_levels_skip:
-        hr = sdf.sdf if isinstance(sdf, NormalisedSDF) else sdf
-        n_levels = len(getattr(hr, "levels", ()))
-        if n_levels == 0:
-            log.debug("target_sdf is not hierarchical: coarse_levels_skip=%d ignored", coarse_levels_skip)
-        elif n_levels <= coarse_levels_skip:
-            raise ValueError(
-                f"coarse_levels_skip={coarse_levels_skip} leaves no level of a target HRBF with {n_levels} "
-                "levels; skip fewer levels"
-            )
-        else:
-            coarse_sdf = SmoothedSDF(sdf, -1 - coarse_levels_skip, spacing=coarse_sdf.spacing)
-
     t0 = time.perf_counter()
     n = len(Vs)
     if n_nodes is None and node_spacing is None:
@@ -884,7 +1078,40 @@ def register(
     if data_samples is None:
         data_samples = 10 * graph.n_nodes
     data_vertices, data_weights = data_subset(Ys, data_samples)
-    solver = GraphRegistration(graph, Fs, w_rot=w_rot, w_con=w_con, data_vertices=data_vertices, data_weights=data_weights, damping=damping)
+    target_index, target_weights = data_subset(Yt, data_samples if reverse_samples is None else reverse_samples)
+    if target_index is None:
+        target_index, target_weights = np.arange(len(Yt)), np.ones(len(Yt))
+    rev = {}
+    if w_reverse > 0:
+        rev = dict(
+            reverse_points=Yt[target_index],
+            reverse_normals=vertex_normals(Yt, Ft)[target_index],
+            reverse_weights=w_reverse * target_weights * (n / len(Yt)),
+        )
+    if coarse_prune_spacing not in ("target", "coarser"):
+        raise ValueError(f"coarse_prune_spacing must be 'target' or 'coarser', got {coarse_prune_spacing!r}")
+    if not (coarse_levels_skip == "auto" or (isinstance(coarse_levels_skip, (int, np.integer)) and coarse_levels_skip >= 0)):
+        raise ValueError(f"coarse_levels_skip must be 'auto' or an integer >= 0, got {coarse_levels_skip!r}")
+    unit = sdf.spacing
+    if coarse_prune_spacing == "coarser":
+        from .pointcloud import mean_spacing
+
+        unit = max(unit, mean_spacing(Ys))
+    hr = sdf.sdf if isinstance(sdf, NormalisedSDF) else sdf
+    n_levels = len(getattr(hr, "levels", ()))
+    if coarse_levels_skip == "auto":
+        skip = coarse_skip(sdf, Yt[target_index], n_levels, prune_distance, projection_steps) if n_levels else 0
+    else:
+        skip = int(coarse_levels_skip)
+        if skip and n_levels and n_levels <= skip:
+            raise ValueError(
+                f"coarse_levels_skip={skip} leaves no level of a target HRBF with {n_levels} levels; skip fewer levels"
+            )
+        if skip and not n_levels:
+            log.debug("target_sdf is not hierarchical: coarse_levels_skip=%d ignored", skip)
+            skip = 0
+    coarse_sdf = SmoothedSDF(sdf, -1 - skip if skip else None, spacing=unit)
+    solver = GraphRegistration(graph, Fs, w_rot=w_rot, w_con=w_con, data_vertices=data_vertices, data_weights=data_weights, damping=damping, projection_steps=projection_steps, **rev)
     seconds["graph"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -899,7 +1126,7 @@ def register(
     )
     seconds["coarse"] = time.perf_counter() - t0
     Y = coarse.V
-    metrics: dict = {"n_nodes": graph.n_nodes, "data_samples": solver.s, "steps": coarse.steps, "converged": coarse.converged}
+    metrics: dict = {"n_nodes": graph.n_nodes, "data_samples": solver.s, "coarse_levels_skip": skip, "steps": coarse.steps, "converged": coarse.converged}
     last = coarse.steps[-1] if coarse.steps else {"pruned_distance": float("nan"), "pruned_angle": float("nan")}
     metrics["pruned_fraction"] = last["pruned_distance"] + last["pruned_angle"]
 

@@ -43,6 +43,48 @@ is discarded and stops the frame. The surface is evaluated once per
 iteration, at all vertices: that evaluation serves the stopping test, the
 reported residuals and the next linearisation.
 
+Coverage term (a deviation from the paper)
+------------------------------------------
+``E_dist`` is one-sided: it measures how far each vertex is from the scan,
+never whether the scan is covered by the mesh. Where a deformation stretches
+a smooth part (the scan shows a longer body) the ARAP term prefers to slide
+the unstretched template along the surface and leave part of the scan
+uncovered; the vertices at the retracted end see the scan's side wall as
+their nearest surface and are pruned by the angle test, so nothing pulls
+them back. With ``coverage > 0`` the energy gets the scan-to-mesh
+counterpart of the point-to-plane term,
+
+.. math::
+
+    E_{cov} = \\frac{n}{s} \\sum_k \\langle v_{i(k)} - p_k, m_{i(k)} \\rangle^2 ,
+
+over ``s`` evenly spread scan points ``p_k`` (``sdf.points``), with
+``i(k)`` the vertex nearest to ``p_k`` and ``m_i`` the unit vertex normal,
+both taken at the linearisation like ``n_i`` and ``c_i``; ``n / s`` makes
+the two data terms commensurate. It is added as ``alpha * coverage *
+E_cov``. A pair is dropped when its vertex lies on the template's boundary
+(scan parts the template does not contain) or when ``m_i`` and the
+gradient of ``f_P`` at ``p_k`` differ by more than ``coverage_angle``
+(default 90 degrees: only opposite-facing pairs, e.g. the two sides of a
+thin part). The paper's 45 degrees would drop exactly the pairs that
+matter: at a retracted end the end cap's normals are nearly orthogonal to
+the side wall's gradient (cactus pose 1 from the true pose 0, 3 cameras:
+2.2% mean error with 45 degrees, 1.3% with 90; 2 cameras: 3.1% and 1.5%).
+The system of Eq. 5 keeps its structure: the diagonal block of vertex ``i``
+becomes ``alpha (n_i n_i^T + coverage c_i m_i m_i^T)`` with ``c_i`` the
+pair count (scaled by ``n / s``), the right-hand side gains ``alpha
+coverage (n / s) sum_k <p_k, m_i> m_i``. On the cactus poses 0 -> 18 (0.1%
+depth noise, coarse stage on every frame; tests/test_track.py)
+``coverage=1`` lowers the mean vertex error from 0.81% to 0.42% of the
+diagonal and the worst frame from 4.0% to 1.3% with 3 cameras (2 cameras:
+0.94% to 0.58%, worst 4.0% to 1.5%). On the 40-frame demo it changes
+nothing (0.330% vs 0.332%) and costs about a third more time per frame
+(the pairing's nearest-vertex queries; CG iterations 24 -> 36 per frame,
+the preconditioner not containing the coverage blocks). Scan points lie on
+flat faces between the vertices' tangent planes, which biases a static
+frame by ``O(h^2 kappa)`` (0.08% of the diagonal on a 578-vertex capsule).
+The default 0 is the paper's energy.
+
 Coarse stage for large motion
 -----------------------------
 Point-to-plane flip-flop only converges to the right pose when the frame is
@@ -71,6 +113,8 @@ one back-substitution. The inner solves are inexact (a Newton-Krylov forcing
 term): PCG stops when its residual has dropped by the factor
 ``min(cg_forcing, relative energy decrease of the previous iteration)``, so
 early, far-from-converged iterations solve loosely and late ones tightly.
+The coverage term's blocks enter the matrix-vector products only, not the
+preconditioner.
 Warm-started CG lowers the quadratic model monotonically, so an inexact
 solve is still a descent step. ``solver='cholesky'`` is the exact reference:
 the 3n system's symbolic analysis is done once, its numeric factorisation is
@@ -115,6 +159,7 @@ class SignedDistance(Protocol):
     """What the tracker needs from a frame's implicit surface (e.g. :class:`transplant.hrbf.HRBF`)."""
 
     spacing: float
+    points: np.ndarray  # (k, 3) scan points; only needed with ``coverage > 0``
 
     def evaluate(self, X: np.ndarray):  # -> (f (m,), grad (m, 3))
         ...
@@ -177,6 +222,9 @@ class TrackResult:
         excluded).
     coarse_seconds : float
         Part of ``seconds`` spent in the coarse stage.
+    coverage_pairs : int
+        Scan-to-mesh pairs of the coverage term at the last linearisation
+        (0 when the term is off).
     """
 
     V: np.ndarray
@@ -196,6 +244,7 @@ class TrackResult:
     evaluations: int = 0
     sdf_seconds: float = 0.0
     coarse_seconds: float = 0.0
+    coverage_pairs: int = 0
 
 
 class _State(NamedTuple):
@@ -209,6 +258,26 @@ class _State(NamedTuple):
     active: np.ndarray  # (n,) bool
     R: np.ndarray  # (n, 3, 3) ARAP rotations fitted to V
     E_def: float  # ARAP energy with R
+    cov: "_Coverage | None"  # scan-to-mesh pairs linearised at V (None: term off)
+
+
+class _Coverage(NamedTuple):
+    """The coverage term linearised at one set of positions (internal).
+
+    ``E_cov(X) = sum_i (c_i (m_i . x_i)^2 - 2 b_i (m_i . x_i)) + e0``, the
+    pairs and normals fixed (weights included).
+    """
+
+    M: np.ndarray  # (n, 3) unit vertex normals at the linearisation
+    c: np.ndarray  # (n,) weighted pair count per vertex
+    b: np.ndarray  # (n,) weighted sum of <p_k, m_i>
+    e0: float  # weighted sum of <p_k, m_i>^2
+    pairs: int  # pairs kept
+
+    def energy(self, X: np.ndarray) -> float:
+        """``E_cov`` (weights included) at positions ``X`` (n, 3) with these pairs and normals."""
+        t = np.einsum("ij,ij->i", X, self.M)
+        return max(float(np.dot(self.c, t * t) - 2.0 * np.dot(self.b, t)) + self.e0, 0.0)
 
 
 class _Normalised:
@@ -328,13 +397,32 @@ class Tracker:
         the vertices they stand for); ``None``: all. Default 3000.
     coarse_options : dict, optional
         Keyword arguments of :class:`transplant.register.GraphRegistration`
-        (default ``w_rot=1, w_con=1``, in template-diagonal-normalised units;
-        on cactus poses 8, 10, 17 and 18 registered from the true previous
-        pose they give 0.39-0.44% mean error, ``w_rot = w_con = 10``
-        0.36-0.85%) and of its
+        (default ``w_rot=1, w_con=10``, the paper's Sec. 3 values, in
+        template-diagonal-normalised units; ``w_rot = w_con = 10`` is too
+        stiff: 0.36-0.85% mean error on cactus poses 8, 10, 17 and 18
+        registered from the true previous pose, against 0.39-0.44% with
+        ``w_con = 1``. ``w_con = 1`` and ``10`` give the same per-frame
+        error on all cactus poses from the true previous pose (0.35% mean,
+        3 cameras, coverage term on), but along the tracked chain with
+        ``max_iterations=10`` ``w_con = 1`` let the Gauss-Newton steps at the
+        top ``w_dist`` throw the body off at frame 13 (2.7%, carried on to
+        the end: 1.03% mean over the chain; ``w_con = 10``: 0.39%), and with
+        2 cameras the chain's mean error is 0.69% with ``w_con = 1``, 0.58%
+        with ``w_con = 10``) and of its
         ``run`` (default ``w_dist_start=1/128, w_dist_max=32, max_steps=40,
         tolerance=1e-3``; the schedule alone takes 13 steps); pruning
         defaults to the tracker's tests.
+    coverage : float
+        Weight of the scan-to-mesh coverage term relative to the paper's
+        distance term (module notes), ``>= 0``; 0 (the default) is the
+        paper's energy. Requires ``sdf.points``.
+    coverage_angle : float
+        The coverage term drops a pair whose vertex normal and scan gradient
+        differ by more than this many degrees, in ``(0, 180]``.
+    coverage_samples : int, optional
+        Scan points used by the coverage term per frame (an evenly spread
+        fixed subset when the scan has more), ``>= 1``; default ``n``, about
+        one pair per vertex.
 
     Examples
     --------
@@ -375,6 +463,9 @@ class Tracker:
         coarse_nodes: int | None = None,
         coarse_samples: int | None = 3000,
         coarse_options: dict | None = None,
+        coverage: float = 0.0,
+        coverage_angle: float = 90.0,
+        coverage_samples: int | None = None,
     ):
         V_rest = np.ascontiguousarray(V_rest, dtype=np.float64)
         F = np.ascontiguousarray(F, dtype=np.int64)
@@ -412,6 +503,12 @@ class Tracker:
             raise ValueError(f"coarse_nodes must be in [5, {n}] (the template has {n} vertices), got {coarse_nodes}")
         if coarse_samples is not None and int(coarse_samples) < 1:
             raise ValueError(f"coarse_samples must be >= 1 (or None for all vertices), got {coarse_samples}")
+        if not (np.isfinite(coverage) and coverage >= 0):
+            raise ValueError(f"coverage must be >= 0 (0 disables the scan-to-mesh term), got {coverage}")
+        if not (0 < coverage_angle <= 180):
+            raise ValueError(f"coverage_angle must be in (0, 180] degrees, got {coverage_angle}")
+        if coverage_samples is not None and int(coverage_samples) < 1:
+            raise ValueError(f"coverage_samples must be >= 1 (or None for the vertex count), got {coverage_samples}")
 
         self.V_rest, self.F = V_rest, F
         self.n = n
@@ -436,6 +533,10 @@ class Tracker:
         self.coarse_nodes = min(self.coarse_nodes, n)
         self.coarse_samples = None if coarse_samples is None else int(coarse_samples)
         self.coarse_options = dict(coarse_options or {})
+        self.coverage = float(coverage)
+        self.coverage_samples = n if coverage_samples is None else int(coverage_samples)
+        self.coverage_angle = float(coverage_angle)
+        self._cos_coverage = float(np.cos(np.radians(coverage_angle)))
         self._graph = None  # built on first use (the deformation-graph stage)
         self._sdf_seconds = 0.0  # running total of the time spent in the sdf at all vertices
 
@@ -458,6 +559,11 @@ class Tracker:
         # vertex normals: face-to-vertex incidence, summed area-weighted face normals
         m = len(F)
         self._VF = sp.csr_matrix((np.ones(3 * m), (F.T.ravel(), np.tile(np.arange(m), 3))), shape=(n, m))
+        # template boundary vertices: the coverage term pairs no scan point with them
+        E_all = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+        Eu, cnt = np.unique(E_all, axis=0, return_counts=True)
+        self._boundary = np.zeros(n, dtype=bool)
+        self._boundary[Eu[cnt == 1].ravel()] = True
         # a tiny pull to the current positions keeps the system definite when every vertex is pruned
         self._eps = 1e-9 * float(self.L.diagonal().mean())
 
@@ -521,28 +627,35 @@ class Tracker:
         e = 2.0 * float(np.vdot(V, self.L @ V)) - 2.0 * float(np.einsum("iab,iba->", R, S)) + self._we2
         return max(e, 0.0)
 
-    def _assemble_big(self, N: np.ndarray) -> sp.csc_matrix:
+    def _assemble_big(self, N: np.ndarray, cov: _Coverage | None = None) -> sp.csc_matrix:
         n = self.n
         blk = self.alpha * (N[:, :, None] * N[:, None, :]) + self._eps * np.eye(3)
+        if cov is not None:
+            blk += (self.alpha * cov.c)[:, None, None] * (cov.M[:, :, None] * cov.M[:, None, :])
         D = sp.csc_matrix((blk.ravel(), (self._blk_i, self._blk_j)), shape=(3 * n, 3 * n))
         return (self._Kbig + D).tocsc()
 
-    def _matvec(self, X: np.ndarray, N: np.ndarray) -> np.ndarray:
+    def _matvec(self, X: np.ndarray, N: np.ndarray, cov: _Coverage | None = None) -> np.ndarray:
         Y = self._K @ X
         Y += (self.alpha * np.einsum("ij,ij->i", N, X))[:, None] * N
+        if cov is not None:
+            Y += (self.alpha * cov.c * np.einsum("ij,ij->i", cov.M, X))[:, None] * cov.M
         Y += self._eps * X
         return Y
 
-    def _solve(self, N: np.ndarray, rhs: np.ndarray, X0: np.ndarray, eta: float = 0.0) -> tuple[np.ndarray, int]:
-        """Solve Eq. 5 for (n, 3) positions; returns the solution and the CG iteration count.
+    def _solve(
+        self, N: np.ndarray, rhs: np.ndarray, X0: np.ndarray, eta: float = 0.0, cov: _Coverage | None = None
+    ) -> tuple[np.ndarray, int]:
+        """Solve Eq. 5 (with the coverage blocks of ``cov``) for (n, 3) positions.
 
-        PCG from ``X0`` stops when ``|r| <= max(cg_tolerance |rhs|, eta |r_0|)``.
+        Returns the solution and the CG iteration count. PCG from ``X0``
+        stops when ``|r| <= max(cg_tolerance |rhs|, eta |r_0|)``.
         """
         if self.solver == "cholesky":
-            self._chol.cholesky_inplace(self._assemble_big(N))
+            self._chol.cholesky_inplace(self._assemble_big(N, cov))
             return self._chol(rhs.ravel()).reshape(self.n, 3), 0
         X = X0.copy()
-        R = rhs - self._matvec(X, N)
+        R = rhs - self._matvec(X, N, cov)
         r0 = float(np.linalg.norm(R))
         stop = max(self.cg_tolerance * float(np.linalg.norm(rhs)), eta * r0)
         if r0 <= stop:
@@ -551,7 +664,7 @@ class Tracker:
         P = Z.copy()
         rz = np.vdot(R, Z)
         for k in range(1, self.cg_max_iterations + 1):
-            AP = self._matvec(P, N)
+            AP = self._matvec(P, N, cov)
             a = rz / np.vdot(P, AP)
             X += a * P
             R -= a * AP
@@ -605,15 +718,67 @@ class Tracker:
         N[far | turned] = 0.0
         return f, N, far, turned
 
-    def _state(self, sdf: SignedDistance, V: np.ndarray, R0: np.ndarray | None) -> _State:
+    def coverage_samples_of(self, sdf: SignedDistance) -> tuple[np.ndarray, np.ndarray]:
+        """The coverage term's scan points of one frame and the unit gradients of ``f_P`` there.
+
+        Returns
+        -------
+        P : (s, 3) float64
+            ``sdf.points``, or an evenly spread fixed subset of
+            ``coverage_samples`` of them.
+        G : (s, 3) float64
+            Unit gradients of ``sdf`` at ``P`` (zero where it vanishes).
+        """
+        P = getattr(sdf, "points", None)
+        if P is None:
+            raise ValueError(
+                f"coverage > 0 needs the scan points: sdf {type(sdf).__name__} has no 'points' "
+                "(pass a transplant.hrbf.HRBF, or coverage=0)"
+            )
+        P = np.asarray(P, dtype=np.float64).reshape(-1, 3)
+        if len(P) > self.coverage_samples:
+            P = P[np.unique(np.linspace(0, len(P) - 1, self.coverage_samples).astype(np.int64))]
+        ts = time.perf_counter()
+        _, g = sdf.evaluate(P)
+        self._sdf_seconds += time.perf_counter() - ts
+        g = np.asarray(g, dtype=np.float64)
+        gl = np.linalg.norm(g, axis=1, keepdims=True)
+        return np.ascontiguousarray(P), np.where(gl > 1e-12, g / np.maximum(gl, 1e-300), 0.0)
+
+    def coverage_pairs(self, V: np.ndarray, P: np.ndarray, G: np.ndarray) -> _Coverage:
+        """Linearise the coverage term at positions ``V`` (n, 3) for scan points ``P`` (s, 3), gradients ``G`` (s, 3).
+
+        Each scan point is paired with its nearest vertex; pairs on the
+        template boundary or whose vertex normal and ``G`` differ by more
+        than ``coverage_angle`` are dropped. Weights ``coverage * n / s``.
+        """
+        from scipy.spatial import cKDTree
+
+        M = self.vertex_normals(V)
+        _, i = cKDTree(V).query(P)
+        keep = ~self._boundary[i] & (np.einsum("ij,ij->i", M[i], G) >= self._cos_coverage)
+        i, Pk = i[keep], P[keep]
+        w = self.coverage * self.n / len(P)
+        pm = np.einsum("ij,ij->i", Pk, M[i])
+        c = w * np.bincount(i, minlength=self.n).astype(np.float64)
+        b = w * np.bincount(i, weights=pm, minlength=self.n)
+        return _Coverage(M, c, b, w * float(np.dot(pm, pm)), int(keep.sum()))
+
+    def _state(self, sdf: SignedDistance, V: np.ndarray, R0: np.ndarray | None, samples=None) -> _State:
         f, N, far, turned = self.linearise(sdf, V)
         S = self.covariances(V)
         R = rotations_newton(S, R0)
-        return _State(V, f, N, far, turned, ~(far | turned), R, self._arap_energy_fast(V, R, S))
+        cov = None if samples is None else self.coverage_pairs(V, *samples)
+        return _State(V, f, N, far, turned, ~(far | turned), R, self._arap_energy_fast(V, R, S), cov)
 
-    def _energy(self, st: _State, active: np.ndarray | None = None) -> float:
+    def _energy(self, st: _State, active: np.ndarray | None = None, cov: _Coverage | None = None) -> float:
+        """``alpha (E_dist + coverage E_cov) + E_def`` of ``st`` over ``active``, ``E_cov`` with the pairs of ``cov``."""
         act = st.active if active is None else active
-        return self.alpha * float(np.sum(st.f[act] ** 2)) + st.E_def
+        E = self.alpha * float(np.sum(st.f[act] ** 2)) + st.E_def
+        cov = st.cov if cov is None else cov
+        if cov is not None:
+            E += self.alpha * cov.energy(st.V)
+        return E
 
     def rigid_align(self, sdf: SignedDistance, V: np.ndarray) -> tuple[np.ndarray, int]:
         """Rigidly move ``V`` onto the frame: point-to-plane Gauss-Newton over 6 DOF.
@@ -686,7 +851,7 @@ class Tracker:
         init_keys = ("w_rot", "w_con", "damping", "solver_options")
         init = {k: opts.pop(k) for k in init_keys if k in opts}
         init.setdefault("w_rot", 1.0)
-        init.setdefault("w_con", 1.0)
+        init.setdefault("w_con", 10.0)
         run = dict(
             w_dist_start=1.0 / 128.0,
             w_dist_max=32.0,
@@ -765,7 +930,8 @@ class Tracker:
         tol = self.tolerance * self.diagonal
         if self.rigid_iterations:
             V, _ = self.rigid_align(sdf, V)
-        st = self._state(sdf, V, None)
+        samples = self.coverage_samples_of(sdf) if self.coverage > 0 else None
+        st = self._state(sdf, V, None, samples)
         evaluations = 1
         distance_initial = float(np.median(np.abs(st.f))) / spacing
         coarse_steps, coarse_seconds = 0, 0.0
@@ -774,7 +940,7 @@ class Tracker:
             V, cres = self.coarse_align(sdf, st.V)
             coarse_seconds = time.perf_counter() - tc
             coarse_steps = len(cres.steps)
-            st = self._state(sdf, V, st.R)
+            st = self._state(sdf, V, st.R, samples)
             evaluations += 1
         energies = [self._energy(st)]
         stop, move, cg_total, it = "max_iterations", np.inf, 0, 0
@@ -782,14 +948,16 @@ class Tracker:
         while it < self.max_iterations:
             c = np.einsum("ij,ij->i", st.V, st.N) - st.f * st.active
             rhs = (self.alpha * c)[:, None] * st.N + 2.0 * self.arap_rhs(st.R) + self._eps * st.V
-            V_new, k = self._solve(st.N, rhs, st.V, eta)
+            if st.cov is not None:
+                rhs += (self.alpha * st.cov.b)[:, None] * st.cov.M
+            V_new, k = self._solve(st.N, rhs, st.V, eta, st.cov)
             cg_total += k
             it += 1
             move = float(np.sqrt(np.max(np.sum((V_new - st.V) ** 2, axis=1))))
-            new = self._state(sdf, V_new, st.R)
+            new = self._state(sdf, V_new, st.R, samples)
             evaluations += 1
             E_old = energies[-1]
-            E_same = self._energy(new, st.active)  # same active set as E_old
+            E_same = self._energy(new, st.active, st.cov)  # same active set and pairs as E_old
             if E_same > E_old:  # the linearisation overshot: keep the better iterate
                 stop = "energy"
                 break
@@ -822,6 +990,7 @@ class Tracker:
             evaluations=evaluations,
             sdf_seconds=self._sdf_seconds - sdf0,
             coarse_seconds=coarse_seconds,
+            coverage_pairs=0 if st.cov is None else st.cov.pairs,
         )
 
 

@@ -95,6 +95,9 @@ properties:
       coarse_threshold: {type: number, exclusiveMinimum: 0, default: 1.5, description: "auto: run the coarse stage when the median |f| at the vertices exceeds this many scan spacings."}
       coarse_nodes: {type: [integer, "null"], minimum: 4, default: null, description: Deformation-graph nodes of the coarse stage (null chooses from the vertex count).}
       coarse_samples: {type: [integer, "null"], minimum: 1, default: 3000, description: Vertices sampled for the coarse stage's data term.}
+      coverage: {type: number, minimum: 0, default: 0.0, description: "Weight of a scan-to-mesh point-to-plane term (each scan point against the tangent plane of its nearest vertex) relative to the paper's distance term; 0 is the paper's one-sided energy. A deviation from the paper: the one-sided distance cannot see a mesh that leaves part of the scan uncovered, so where a body is stretched the template slides along its own axis instead (cactus poses 1-3 at 4% error; with 1.0 at 1.3%, the sequence mean 0.81% -> 0.42%). About a third more time per frame; needs the HRBF's scan points."}
+      coverage_angle: {type: number, exclusiveMinimum: 0, maximum: 180, default: 90.0, description: The coverage term drops a pair whose vertex normal and scan gradient differ by more than this angle (degrees; 90 keeps all but opposite-facing pairs).}
+      coverage_samples: {type: [integer, "null"], minimum: 1, default: null, description: Scan points used by the coverage term per frame (an evenly spread subset; null uses the template's vertex count).}
   register:
     description: Robust deformable registration of the reference frame onto the target (paper Sec. 3).
     type: object
@@ -105,7 +108,7 @@ properties:
       node_spacing: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: Node spacing in source units (overrides n_nodes).}
       k: {type: integer, minimum: 1, default: 4, description: Each vertex blends its k nearest nodes (weights from the (k+1)-th).}
       w_rot: {type: number, minimum: 0, default: 10.0, description: "Weight of the rigidity term Rot. The paper uses 1 in its own (unstated) units; coordinates here are scaled by the target's bounding-box diagonal, where 1 lets the graph slide along the surface (2% correspondence error on the demo) and 10 does not."}
-      w_con: {type: number, minimum: 0, default: 10.0, description: Weight of the consistency term Con (the paper's 10).}
+      w_con: {type: number, minimum: 0, default: 30.0, description: "Weight of the consistency term Con (the paper's 10, in its own unit). In the diagonal-normalised unit 30 keeps the coarse stage to the large-scale deformation: mean correspondence error 0.96% against 1.05% on the 3K -> 9K demo pair, 0.90% against 1.01% on 11K -> 53K."}
       w_dist_start: {type: number, exclusiveMinimum: 0, default: 0.0078125, description: Initial weight of the distance term (1/128; doubled every Gauss-Newton step).}
       w_dist_max: {type: number, exclusiveMinimum: 0, default: 32.0, description: Upper bound of the distance weight (the paper's 32).}
       max_steps: {type: integer, minimum: 1, default: 20, description: Cap on Gauss-Newton steps of the coarse stage.}
@@ -118,8 +121,11 @@ properties:
       warp_tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-4, description: Convergence tolerance of the final warp (largest move over the diagonal).}
       data_samples: {type: [integer, "null"], minimum: 1, default: null, description: "Vertices sampled for the coarse stage's data term; null uses 10 per node."}
       damping: {type: number, minimum: 0, default: 1.0e-4, description: Initial Levenberg damping of the Gauss-Newton steps.}
-      coarse_prune_spacing: {type: string, enum: [target, coarser], default: target, description: "Unit of the coarse stage's hole test: the target's mean point spacing (the paper's rule), or the larger of the target's and the source's; use coarser for targets much denser than the source."}
-      coarse_levels_skip: {type: integer, minimum: 0, default: 1, description: "The coarse stage fits the target's HRBF without its finest levels (a smoothed target), so the source's small-scale detail does not lock onto the target's different detail; the final warp uses the full HRBF."}
+      coarse_prune_spacing: {type: string, enum: [target, coarser], default: target, description: "Unit of the coarse stage's hole test: the target's mean point spacing (the paper's rule), or the larger of the target's and the source's."}
+      coarse_levels_skip: {anyOf: [{type: integer, minimum: 0}, {const: auto}], default: auto, description: "The coarse stage fits the target's HRBF without its finest levels (a smoothed target), so the source's small-scale detail does not lock onto the target's different detail; the final warp uses the full HRBF. auto leaves out as many levels as keep the truncated zero set within the hole test at the target's own points (a fixed count failed on coarse targets: 41% error on the 600 -> 1200 demo pair with one level left out, 1.4% with auto)."}
+      w_reverse: {type: number, minimum: 0, default: 1.0, description: "Weight of the target-to-source term (evenly spread target samples pulled onto their nearest deformed source vertex, point-to-plane; not in the paper). It makes a smaller source cover the whole target: 0.96% against 1.26% mean correspondence error on the 3K -> 9K demo pair. 0: the paper's energy."}
+      reverse_samples: {type: [integer, "null"], minimum: 1, default: null, description: "Target samples of the target-to-source term and of coarse_levels_skip: auto; null uses data_samples."}
+      projection_steps: {type: integer, minimum: 1, default: 3, description: "Newton steps onto the zero set for the pseudo-correspondences of the coarse stage's hole test (1: the paper's first-order estimate, which misses the surface when the source is far and prunes valid correspondences on dense targets: 5.9% against 0.98% error on the 11K -> 53K demo pair)."}
   retarget:
     description: Deformation transfer of the animation onto the registered reference (paper Sec. 4.1).
     type: object
