@@ -356,3 +356,23 @@ def test_max_level_evaluates_the_coarsest_levels(fitted):
         h.evaluate(X, max_level=n)
     with pytest.raises(ValueError, match="max_level"):
         h.evaluate(X, max_level=-n - 1)
+
+
+def test_point_grid_distances_are_exact_near_and_far():
+    from scipy.spatial import cKDTree
+
+    from transplant.hrbf_kernel import PointGrid
+
+    rng = np.random.default_rng(4)
+    P = rng.normal(size=(5000, 3))
+    P /= np.linalg.norm(P, axis=1, keepdims=True)
+    grid = PointGrid(P, 0.01)
+    near = P[:500] + 0.02 * rng.normal(size=(500, 3))
+    inside = 0.3 * rng.normal(size=(300, 3))  # several cells from every point
+    far = rng.uniform(-50.0, 50.0, size=(50, 3))  # beyond the ring search: KD-tree
+    X = np.concatenate([near, inside, far, [[np.nan, 0.0, 0.0]]])
+    d = grid.distance(X)
+    ref, _ = cKDTree(P).query(X[:-1])
+    np.testing.assert_allclose(d[:-1], ref, rtol=0, atol=1e-12)
+    assert np.isnan(d[-1])
+    assert grid.distance(np.empty((0, 3))).shape == (0,)

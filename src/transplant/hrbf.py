@@ -64,7 +64,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from transplant.hrbf_kernel import Grid, build_grid, evaluate_grids
+from transplant.hrbf_kernel import Grid, PointGrid, build_grid, evaluate_grids
 from transplant.io import atomic_path
 from transplant.pointcloud import as_points, mean_spacing, poisson_disk_subsample
 
@@ -248,7 +248,7 @@ class HRBF:
         self.points = points
         self.spacing = float(spacing)
         self.levels = levels
-        self._point_tree: cKDTree | None = None
+        self._point_grid: PointGrid | None = None
 
     # ------------------------------------------------------------------ fit
     @classmethod
@@ -433,12 +433,14 @@ class HRBF:
         return self.evaluate(X, max_level=max_level).gradient
 
     def nearest_point_distance(self, X) -> np.ndarray:
-        """Distance from each query to the nearest input point, shape (m,)."""
-        if self._point_tree is None:
-            self._point_tree = cKDTree(self.points)
-        X = np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 3)
-        d, _ = self._point_tree.query(X, k=1, workers=-1)
-        return d
+        """Distance from each query to the nearest input point, shape (m,).
+
+        Exact (:class:`transplant.hrbf_kernel.PointGrid`, cells of two mean
+        spacings); NaN for non-finite queries.
+        """
+        if self._point_grid is None:
+            self._point_grid = PointGrid(self.points, 2.0 * self.spacing)
+        return self._point_grid.distance(X)
 
     # ------------------------------------------------------------------- io
     def save(self, path) -> None:

@@ -29,17 +29,19 @@ from typing import NamedTuple
 import numba
 import numpy as np
 from numba import njit, prange
+from scipy.spatial import cKDTree
 
 # OpenMP (libgomp) or numba's own work queue first: an older system TBB is
 # then not tried (and warned about) first. The environment's choice wins.
 if not {"NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"} & set(os.environ):
     numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
-__all__ = ["Grid", "build_grid", "evaluate_grids"]
+__all__ = ["Grid", "PointGrid", "build_grid", "evaluate_grids"]
 
 _CELLS_PER_SUPPORT = 2  # cell edge support / 2: 5^3 cells of (s/2)^3 hold fewer candidates than 3^3 of s^3
 _MAX_CELLS_PER_AXIS = 256  # caps the grid memory of levels with tiny supports
-_SORT_MIN = 4096  # larger query sets are evaluated in cell order
+_MAX_RING = 16  # nearest-point searches farther than this many cells go to a KD-tree
+_SORT_MIN = 50_000  # query sets this large are evaluated in cell order
 
 
 class Grid(NamedTuple):
@@ -55,8 +57,26 @@ class Grid(NamedTuple):
     support: float  #: kernel support s
 
 
+def _bucket(P: np.ndarray, cell: float):
+    """Cell-sorted order of points ``P`` (m, 3): order, cell starts, dims, origin."""
+    lo = P.min(axis=0) if P.shape[0] else np.zeros(3)
+    hi = P.max(axis=0) if P.shape[0] else np.zeros(3)
+    dims = (np.floor((hi - lo) / cell).astype(np.int64) + 1).astype(np.int64)
+    key = np.floor((P - lo) / cell).astype(np.int64)
+    np.minimum(key, dims - 1, out=key)
+    lin = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
+    order = np.argsort(lin, kind="stable")
+    start = np.searchsorted(lin[order], np.arange(int(np.prod(dims)) + 1)).astype(np.int64)
+    return order, start, dims, lo.astype(np.float64)
+
+
+def _cell_edge(P: np.ndarray, edge: float) -> float:
+    extent = float((P.max(axis=0) - P.min(axis=0)).max()) if P.shape[0] else 0.0
+    return max(float(edge), extent / _MAX_CELLS_PER_AXIS)
+
+
 def build_grid(centres: np.ndarray, coef: np.ndarray, support: float) -> Grid:
-    """Bucket a level's centres in cells of edge ``max(support, extent / 256)``.
+    """Bucket a level's centres in cells of edge ``max(support / 2, extent / 256)``.
 
     Parameters
     ----------
@@ -71,26 +91,62 @@ def build_grid(centres: np.ndarray, coef: np.ndarray, support: float) -> Grid:
     Grid
     """
     C = np.ascontiguousarray(centres, dtype=np.float64)
-    lo = C.min(axis=0) if C.shape[0] else np.zeros(3)
-    hi = C.max(axis=0) if C.shape[0] else np.zeros(3)
-    cell = max(float(support) / _CELLS_PER_SUPPORT, float((hi - lo).max()) / _MAX_CELLS_PER_AXIS)
+    cell = _cell_edge(C, float(support) / _CELLS_PER_SUPPORT)
     reach = int(np.ceil(float(support) / cell - 1e-12))
-    dims = (np.floor((hi - lo) / cell).astype(np.int64) + 1).astype(np.int64)
-    key = np.floor((C - lo) / cell).astype(np.int64)
-    np.minimum(key, dims - 1, out=key)
-    lin = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
-    order = np.argsort(lin, kind="stable")
-    start = np.searchsorted(lin[order], np.arange(int(np.prod(dims)) + 1)).astype(np.int64)
+    order, start, dims, lo = _bucket(C, cell)
     return Grid(
         np.ascontiguousarray(C[order]),
         np.ascontiguousarray(np.asarray(coef, dtype=np.float64)[order]),
         start,
         dims,
-        lo.astype(np.float64),
+        lo,
         cell,
         reach,
         float(support),
     )
+
+
+class PointGrid:
+    """Exact distances from queries to the nearest of a fixed point set.
+
+    The points are bucketed in cells of edge ``cell``. The compiled search
+    visits the rings of cells around a query's cell, nearest first; after
+    ring ``r`` it has seen every point within ``r * cell`` of the query, so
+    it stops exactly once the best distance is below that. Queries with no
+    point within 16 cells (far from the data) are answered by a KD-tree.
+
+    Parameters
+    ----------
+    points : (n, 3) float64
+    cell : float
+        Smallest cell edge, e.g. twice the mean point spacing; raised so
+        that there are at most about as many cells as points, and at most
+        256 per axis.
+    """
+
+    def __init__(self, points: np.ndarray, cell: float):
+        P = np.ascontiguousarray(points, dtype=np.float64)
+        if P.shape[0]:  # at most about one cell per point: a cheap build
+            box = np.maximum(P.max(axis=0) - P.min(axis=0), 1e-12 * max(float(np.abs(P).max()), 1.0))
+            cell = max(float(cell), float(np.prod(box) / P.shape[0]) ** (1.0 / 3.0))
+        self.cell = _cell_edge(P, cell)
+        order, self.start, self.dims, self.origin = _bucket(P, self.cell)
+        self.points = np.ascontiguousarray(P[order])
+        self._tree = None
+
+    def distance(self, X: np.ndarray) -> np.ndarray:
+        """Distance of every query (m, 3) to the nearest point, (m,) float64 (NaN for NaN queries)."""
+        X = np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 3)
+        d = np.empty(X.shape[0])
+        if X.shape[0] == 0:
+            return d
+        _nearest_kernel(X, self.points, self.start, self.dims, self.origin, self.cell, _MAX_RING, d)
+        rest = np.flatnonzero(d < 0.0)  # nothing within _MAX_RING cells
+        if rest.size:
+            if self._tree is None:
+                self._tree = cKDTree(self.points)
+            d[rest], _ = self._tree.query(X[rest], k=1)
+        return d
 
 
 def evaluate_grids(grids: list[Grid], X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -127,12 +183,13 @@ def evaluate_grids(grids: list[Grid], X: np.ndarray) -> tuple[np.ndarray, np.nda
     cell = np.array([gr.cell for gr in grids])
     reach = np.array([gr.reach for gr in grids], dtype=np.int64)
     support = np.array([gr.support for gr in grids])
-    if q <= _SORT_MIN:
+    fine = min(grids, key=lambda gr: gr.cell)
+    if q < _SORT_MIN:
         _kernel(X, C, K, coff, start, soff, dims, origin, cell, reach, support, f, g)
         return f, g
-    # queries in the order of the finest grid's cells: neighbouring queries
-    # then read the same centres (measured 1.5x on randomly ordered queries)
-    fine = min(grids, key=lambda gr: gr.cell)
+    # many queries in the order of the finest grid's cells: neighbouring
+    # queries then read the same centres (measured 1.5x on 100K random
+    # queries; below ~50K queries the centres stay in cache and sorting costs)
     key = np.floor((X - fine.origin) / fine.cell).astype(np.int64)
     key -= key.min(axis=0)
     ext = key.max(axis=0) + 1
@@ -222,3 +279,53 @@ def _kernel(X, C, K, coff, start, soff, dims, origin, cell, reach, support, f, g
         g[i, 0] = g0
         g[i, 1] = g1
         g[i, 2] = g2
+
+
+@njit(inline="always")
+def _scan_cells(px, py, pz, P, start, a, b, best):  # pragma: no cover - compiled
+    for j in range(a, b):
+        dx = px - P[j, 0]
+        dy = py - P[j, 1]
+        dz = pz - P[j, 2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 < best:
+            best = d2
+    return best
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _nearest_kernel(X, P, start, dims, origin, cell, max_ring, out):  # pragma: no cover - compiled
+    q = X.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    for i in prange(q):
+        px, py, pz = X[i, 0], X[i, 1], X[i, 2]
+        if not (np.isfinite(px) and np.isfinite(py) and np.isfinite(pz)):
+            out[i] = np.nan
+            continue
+        lim = max_ring + 1.0
+        cx = int(min(max(np.floor((px - origin[0]) / cell), -lim), nx + lim))
+        cy = int(min(max(np.floor((py - origin[1]) / cell), -lim), ny + lim))
+        cz = int(min(max(np.floor((pz - origin[2]) / cell), -lim), nz + lim))
+        best = np.inf
+        out[i] = -1.0
+        # ring r: the cells at Chebyshev distance r from the query's cell;
+        # after ring r every point within r cells of the query has been seen
+        for r in range(max_ring + 1):
+            for ix in range(max(cx - r, 0), min(cx + r, nx - 1) + 1):
+                for iy in range(max(cy - r, 0), min(cy + r, ny - 1) + 1):
+                    row = (ix * ny + iy) * nz
+                    if abs(ix - cx) == r or abs(iy - cy) == r:  # the whole z-run is on the ring
+                        z0, z1 = max(cz - r, 0), min(cz + r, nz - 1)
+                        if z0 <= z1:
+                            best = _scan_cells(px, py, pz, P, start, start[row + z0], start[row + z1 + 1], best)
+                    else:  # only the two end cells of the z-run
+                        z = cz - r
+                        if 0 <= z < nz:
+                            best = _scan_cells(px, py, pz, P, start, start[row + z], start[row + z + 1], best)
+                        z = cz + r
+                        if r > 0 and 0 <= z < nz:
+                            best = _scan_cells(px, py, pz, P, start, start[row + z], start[row + z + 1], best)
+            reach = r * cell
+            if best <= reach * reach:
+                out[i] = np.sqrt(best)
+                break

@@ -325,6 +325,21 @@ def prune_masks(sdf, pc: np.ndarray, VN: np.ndarray, N: np.ndarray, prune_distan
     return far, turned
 
 
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """``sum(a * b)`` without BLAS.
+
+    OpenBLAS runs dot products longer than 10^4 entries on all cores, and its
+    threads then busy-wait, taking the cores from the compiled HRBF kernel
+    that runs next (measured: 0.43 s against 0.27 s per 15K-vertex frame).
+    """
+    return float(np.einsum("i,i->", a.ravel(), b.ravel()))
+
+
+def _norm(a: np.ndarray) -> float:
+    """Euclidean norm of all entries, without BLAS (see :func:`_dot`)."""
+    return float(np.sqrt(np.einsum("i,i->", a.ravel(), a.ravel())))
+
+
 #: The SVD rotation fit with the reflection fix (Sorkine & Alexa 2007): the
 #: reference the tracker's Newton iteration (:func:`transplant.arap.rotations_newton`)
 #: is tested against.
@@ -624,7 +639,7 @@ class Tracker:
 
     def _arap_energy_fast(self, V: np.ndarray, R: np.ndarray, S: np.ndarray) -> float:
         """``2 tr(V^T L V) - 2 sum_i tr(R_i S_i) + sum w |e|^2`` (no per-edge pass)."""
-        e = 2.0 * float(np.vdot(V, self.L @ V)) - 2.0 * float(np.einsum("iab,iba->", R, S)) + self._we2
+        e = 2.0 * _dot(V, self.L @ V) - 2.0 * float(np.einsum("iab,iba->", R, S)) + self._we2
         return max(e, 0.0)
 
     def _assemble_big(self, N: np.ndarray, cov: _Coverage | None = None) -> sp.csc_matrix:
@@ -656,22 +671,22 @@ class Tracker:
             return self._chol(rhs.ravel()).reshape(self.n, 3), 0
         X = X0.copy()
         R = rhs - self._matvec(X, N, cov)
-        r0 = float(np.linalg.norm(R))
-        stop = max(self.cg_tolerance * float(np.linalg.norm(rhs)), eta * r0)
+        r0 = _norm(R)
+        stop = max(self.cg_tolerance * _norm(rhs), eta * r0)
         if r0 <= stop:
             return X, 0
         Z = self._precond(R)
         P = Z.copy()
-        rz = np.vdot(R, Z)
+        rz = _dot(R, Z)
         for k in range(1, self.cg_max_iterations + 1):
             AP = self._matvec(P, N, cov)
-            a = rz / np.vdot(P, AP)
+            a = rz / _dot(P, AP)
             X += a * P
             R -= a * AP
-            if np.linalg.norm(R) <= stop:
+            if _norm(R) <= stop:
                 return X, k
             Z = self._precond(R)
-            rz_new = np.vdot(R, Z)
+            rz_new = _dot(R, Z)
             P *= rz_new / rz
             P += Z
             rz = rz_new
