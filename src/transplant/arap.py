@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from ._numba import njit, prange
 from .mesh import cotangent_weights, laplacian
 
 
@@ -125,37 +126,14 @@ class ARAPEnergy:
 # --------------------------------------------------------------------------- fast kernels
 
 
-def _mul(X, Y):
-    """Batched 3x3 products of matrices stored as nested lists of (n,) arrays."""
-    return [[X[a][0] * Y[0][b] + X[a][1] * Y[1][b] + X[a][2] * Y[2][b] for b in range(3)] for a in range(3)]
-
-
-def _cayley(w0: np.ndarray, w1: np.ndarray, w2: np.ndarray):
-    """Rotations ``(I - [w/2]x)^{-1} (I + [w/2]x)`` (Cayley map) as nested lists of (n,) arrays.
-
-    Agrees with ``exp([w]x)`` to second order and needs no trigonometry.
-    """
-    t2 = w0 * w0 + w1 * w1 + w2 * w2
-    a = 1.0 / (1.0 + 0.25 * t2)
-    b = 0.5 * a
-    c = 1.0 - b * t2
-    bw0, bw1, bw2 = b * w0, b * w1, b * w2
-    aw0, aw1, aw2 = a * w0, a * w1, a * w2
-    return [
-        [c + bw0 * w0, bw0 * w1 - aw2, bw0 * w2 + aw1],
-        [bw0 * w1 + aw2, c + bw1 * w1, bw1 * w2 - aw0],
-        [bw0 * w2 - aw1, bw1 * w2 + aw0, c + bw2 * w2],
-    ]
-
-
 def rotations_newton(
     S: np.ndarray, R0: np.ndarray | None = None, *, max_iterations: int = 12, tol: float = 1e-10
 ) -> np.ndarray:
     """Closest rotations ``R_i = argmax tr(R S_i)`` by Newton's method on SO(3).
 
     Same result as :func:`transplant.arap.fit_rotations` (``R = V U^T`` for
-    ``S = U Σ V^T``) but with closed-form 3x3 algebra vectorised over the
-    matrices. With ``A = S^T`` and ``M = R^T A``, the objective along
+    ``S = U Σ V^T``) but with closed-form 3x3 algebra, compiled and run in
+    parallel over the matrices. With ``A = S^T`` and ``M = R^T A``, the objective along
     ``R exp([ω]x)`` is ``tr M + ω·m - ½ ωᵀ (tr M I - sym M) ω + O(ω³)``, with
     ``m`` the axial vector of ``M - Mᵀ``. The Newton step solves that 3x3
     system (adjugate); where the model is not concave it is replaced by the
@@ -172,7 +150,7 @@ def rotations_newton(
         not given.
     max_iterations : int
     tol : float
-        Convergence threshold: a block stops when every Newton step angle
+        Convergence threshold: a matrix stops once its Newton step angle
         ``θ`` (radians) has ``θ² <= tol``; the remaining error is ``O(θ²)``.
 
     Returns
@@ -197,51 +175,110 @@ def _newton_soa(
 ) -> np.ndarray:
     """:func:`rotations_newton` on component-layout arrays ``St[a, b] = S[:, a, b]``, (3, 3, n) -> (3, 3, n).
 
-    With ``fallback=False`` unconverged matrices keep their last iterate (an
-    improvement on ``R0t``; used as an inexact local step of the ARAP
-    iteration, whose fixed points are unchanged).
+    Each matrix iterates until its own step passes the test (compiled,
+    parallel over the matrices). With ``fallback=False`` unconverged
+    matrices keep their last iterate (an improvement on ``R0t``; used as an
+    inexact local step of the ARAP iteration, whose fixed points are
+    unchanged).
     """
+    St = np.ascontiguousarray(St, dtype=np.float64)
     n = St.shape[2]
-    A = [[St[b, k] for b in range(3)] for k in range(3)]  # A = S^T
-    if R0t is None:
-        one, zero = np.ones(n), np.zeros(n)
-        R = [[one if a == b else zero for b in range(3)] for a in range(3)]
-    else:
-        R = [[R0t[a, b] for b in range(3)] for a in range(3)]
-    scale = np.sqrt(np.einsum("abn,abn->n", St, St)) + 1e-300
-    eps1, eps2, eps3 = 1e-12 * scale, 1e-12 * scale**2, 1e-12 * scale**3
-    converged = np.zeros(n, dtype=bool)
-    for _ in range(max_iterations):
-        Rt_ = [[R[b][a] for b in range(3)] for a in range(3)]
-        M = _mul(Rt_, A)
-        tr = M[0][0] + M[1][1] + M[2][2]
-        m0, m1, m2 = M[2][1] - M[1][2], M[0][2] - M[2][0], M[1][0] - M[0][1]
-        h00, h11, h22 = tr - M[0][0], tr - M[1][1], tr - M[2][2]
-        h01, h02, h12 = -0.5 * (M[0][1] + M[1][0]), -0.5 * (M[0][2] + M[2][0]), -0.5 * (M[1][2] + M[2][1])
-        c00, c11, c22 = h11 * h22 - h12 * h12, h00 * h22 - h02 * h02, h00 * h11 - h01 * h01
-        c01, c02, c12 = h02 * h12 - h01 * h22, h01 * h12 - h02 * h11, h01 * h02 - h00 * h12
-        det = h00 * c00 + h01 * c01 + h02 * c02
-        pd = (h00 > eps1) & (c22 > eps2) & (det > eps3)
-        pdf = pd.astype(np.float64)
-        inv_det = pdf / (det + (1.0 - pdf))  # Newton where the model is concave
-        inv_g = (1.0 - pdf) / (np.abs(tr) + eps1)  # gradient step elsewhere
-        w0 = (c00 * m0 + c01 * m1 + c02 * m2) * inv_det + m0 * inv_g
-        w1 = (c01 * m0 + c11 * m1 + c12 * m2) * inv_det + m1 * inv_g
-        w2 = (c02 * m0 + c12 * m1 + c22 * m2) * inv_det + m2 * inv_g
-        theta2 = w0 * w0 + w1 * w1 + w2 * w2
-        if theta2.max() > 1.0:  # cap steps at one radian
-            cap = 1.0 / np.sqrt(np.maximum(theta2, 1.0))
-            w0, w1, w2 = w0 * cap, w1 * cap, w2 * cap
-        R = _mul(R, _cayley(w0, w1, w2))
-        # a Newton step of angle θ leaves an error O(θ²): done once θ² <= tol
-        converged = pd & (theta2 <= tol)
-        if converged.all():
-            break
-    out = np.array(R)
+    out = np.empty((3, 3, n))
+    converged = np.zeros(n, dtype=np.bool_)
+    if n == 0:
+        return out
+    R0 = np.ascontiguousarray(R0t, dtype=np.float64) if R0t is not None else np.empty((3, 3, 0))
+    _newton_kernel(St, R0, R0t is not None, int(max_iterations), float(tol), out, converged)
     todo = ~converged
     if fallback and todo.any():
         out[:, :, todo] = fit_rotations(np.ascontiguousarray(St[:, :, todo].transpose(2, 0, 1))).transpose(1, 2, 0)
     return out
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _newton_kernel(St, R0, warm, max_iterations, tol, out, converged):  # pragma: no cover - compiled
+    n = St.shape[2]
+    for i in prange(n):
+        A = np.empty((3, 3))  # A = S^T
+        R = np.empty((3, 3))
+        M = np.empty((3, 3))
+        Q = np.empty((3, 3))
+        sc = 0.0
+        for a in range(3):
+            for b in range(3):
+                A[a, b] = St[b, a, i]
+                sc += St[a, b, i] * St[a, b, i]
+                R[a, b] = R0[a, b, i] if warm else (1.0 if a == b else 0.0)
+        scale = np.sqrt(sc) + 1e-300
+        eps1 = 1e-12 * scale
+        eps2 = eps1 * scale
+        eps3 = eps2 * scale
+        done = False
+        for _ in range(max_iterations):
+            for a in range(3):  # M = R^T A
+                for b in range(3):
+                    M[a, b] = R[0, a] * A[0, b] + R[1, a] * A[1, b] + R[2, a] * A[2, b]
+            tr = M[0, 0] + M[1, 1] + M[2, 2]
+            m0 = M[2, 1] - M[1, 2]
+            m1 = M[0, 2] - M[2, 0]
+            m2 = M[1, 0] - M[0, 1]
+            h00 = tr - M[0, 0]
+            h11 = tr - M[1, 1]
+            h22 = tr - M[2, 2]
+            h01 = -0.5 * (M[0, 1] + M[1, 0])
+            h02 = -0.5 * (M[0, 2] + M[2, 0])
+            h12 = -0.5 * (M[1, 2] + M[2, 1])
+            c00 = h11 * h22 - h12 * h12
+            c11 = h00 * h22 - h02 * h02
+            c22 = h00 * h11 - h01 * h01
+            c01 = h02 * h12 - h01 * h22
+            c02 = h01 * h12 - h02 * h11
+            c12 = h01 * h02 - h00 * h12
+            det = h00 * c00 + h01 * c01 + h02 * c02
+            pd = h00 > eps1 and c22 > eps2 and det > eps3
+            if pd:  # Newton where the model is concave
+                w0 = (c00 * m0 + c01 * m1 + c02 * m2) / det
+                w1 = (c01 * m0 + c11 * m1 + c12 * m2) / det
+                w2 = (c02 * m0 + c12 * m1 + c22 * m2) / det
+            else:  # gradient step elsewhere
+                g = 1.0 / (abs(tr) + eps1)
+                w0 = m0 * g
+                w1 = m1 * g
+                w2 = m2 * g
+            theta2 = w0 * w0 + w1 * w1 + w2 * w2
+            if theta2 > 1.0:  # cap steps at one radian
+                cap = 1.0 / np.sqrt(theta2)
+                w0 *= cap
+                w1 *= cap
+                w2 *= cap
+            # Cayley map (I - [w/2]x)^{-1} (I + [w/2]x): second-order exp([w]x)
+            t2 = w0 * w0 + w1 * w1 + w2 * w2
+            ca = 1.0 / (1.0 + 0.25 * t2)
+            cb = 0.5 * ca
+            cc = 1.0 - cb * t2
+            Q[0, 0] = cc + cb * w0 * w0
+            Q[0, 1] = cb * w0 * w1 - ca * w2
+            Q[0, 2] = cb * w0 * w2 + ca * w1
+            Q[1, 0] = cb * w0 * w1 + ca * w2
+            Q[1, 1] = cc + cb * w1 * w1
+            Q[1, 2] = cb * w1 * w2 - ca * w0
+            Q[2, 0] = cb * w0 * w2 - ca * w1
+            Q[2, 1] = cb * w1 * w2 + ca * w0
+            Q[2, 2] = cc + cb * w2 * w2
+            for a in range(3):  # M = R Q, copied back into R
+                for b in range(3):
+                    M[a, b] = R[a, 0] * Q[0, b] + R[a, 1] * Q[1, b] + R[a, 2] * Q[2, b]
+            for a in range(3):
+                for b in range(3):
+                    R[a, b] = M[a, b]
+            # a Newton step of angle theta leaves an error O(theta^2)
+            if pd and theta2 <= tol:
+                done = True
+                break
+        for a in range(3):
+            for b in range(3):
+                out[a, b, i] = R[a, b]
+        converged[i] = done
 
 
 class ARAPKernel:

@@ -23,18 +23,12 @@ factors ``A = psi'(t) / t``, ``B = (psi'' - psi'/t) / t^2``
 
 from __future__ import annotations
 
-import os
 from typing import NamedTuple
 
-import numba
 import numpy as np
-from numba import njit, prange
 from scipy.spatial import cKDTree
 
-# OpenMP (libgomp) or numba's own work queue first: an older system TBB is
-# then not tried (and warned about) first. The environment's choice wins.
-if not {"NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"} & set(os.environ):
-    numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+from ._numba import njit, prange
 
 __all__ = ["Grid", "PointGrid", "build_grid", "evaluate_grids"]
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from ._numba import njit
+
 
 def bbox_diagonal(V: np.ndarray) -> float:
     """Length of the axis-aligned bounding-box diagonal of ``V`` (n, 3)."""
@@ -77,15 +79,37 @@ def laplacian(W: sp.spmatrix) -> sp.csc_matrix:
 
 
 def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals (n, 3)."""
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64)
-    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    """Area-weighted unit vertex normals (n, 3); zero rows for vertices in no face.
+
+    Each face adds its cross product (twice its area times its unit normal)
+    to its three corners; compiled, one pass over the faces.
+    """
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
     N = np.zeros_like(V)
-    for k in range(3):
-        np.add.at(N, F[:, k], fn)
-    length = np.linalg.norm(N, axis=1, keepdims=True)
-    return N / np.maximum(length, 1e-300)
+    _vertex_normals(V, F, N)
+    return N
+
+
+@njit(cache=True, nogil=True)
+def _vertex_normals(V, F, N):  # pragma: no cover - compiled
+    for f in range(F.shape[0]):
+        i, j, k = F[f, 0], F[f, 1], F[f, 2]
+        ax, ay, az = V[j, 0] - V[i, 0], V[j, 1] - V[i, 1], V[j, 2] - V[i, 2]
+        bx, by, bz = V[k, 0] - V[i, 0], V[k, 1] - V[i, 1], V[k, 2] - V[i, 2]
+        nx = ay * bz - az * by
+        ny = az * bx - ax * bz
+        nz = ax * by - ay * bx
+        for v in (i, j, k):
+            N[v, 0] += nx
+            N[v, 1] += ny
+            N[v, 2] += nz
+    for v in range(N.shape[0]):
+        length = np.sqrt(N[v, 0] * N[v, 0] + N[v, 1] * N[v, 1] + N[v, 2] * N[v, 2])
+        inv = 1.0 / max(length, 1e-300)
+        N[v, 0] *= inv
+        N[v, 1] *= inv
+        N[v, 2] *= inv
 
 
 def validate_mesh(V: np.ndarray, F: np.ndarray, name: str = "mesh") -> None:

@@ -150,7 +150,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .arap import fit_rotations, rotations_newton
-from .mesh import bbox_diagonal, cotangent_weights, laplacian, validate_mesh
+from .mesh import bbox_diagonal, cotangent_weights, laplacian, validate_mesh, vertex_normals
 
 __all__ = ["Tracker", "TrackResult", "track_sequence", "polar_rotations", "SignedDistance"]
 
@@ -571,9 +571,6 @@ class Tracker:
         self._w_i, self._w_j, self._w = i, j, W.data.copy()
         self._e = V_rest[i] - V_rest[j]
         self._we2 = float(np.sum(W.data * np.einsum("ea,ea->e", self._e, self._e)))  # sum_ij w_ij |e_ij|^2
-        # vertex normals: face-to-vertex incidence, summed area-weighted face normals
-        m = len(F)
-        self._VF = sp.csr_matrix((np.ones(3 * m), (F.T.ravel(), np.tile(np.arange(m), 3))), shape=(n, m))
         # template boundary vertices: the coverage term pairs no scan point with them
         E_all = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
         Eu, cnt = np.unique(E_all, axis=0, return_counts=True)
@@ -598,10 +595,7 @@ class Tracker:
     # ------------------------------------------------------------------ kernels
     def vertex_normals(self, V: np.ndarray) -> np.ndarray:
         """Area-weighted unit vertex normals of the template connectivity at positions ``V`` (n, 3)."""
-        F = self.F
-        fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-        N = self._VF @ fn
-        return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+        return vertex_normals(V, self.F)
 
     def covariances(self, V: np.ndarray) -> np.ndarray:
         """ARAP covariances ``S_i = sum_j w_ij e_ij ê_ij^T`` of positions ``V`` (n, 3) -> (n, 3, 3)."""
