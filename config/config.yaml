@@ -12,6 +12,11 @@ datasets:
       cameras: 3
       noise: 0.001
     reference_frame: first
+    # the demo's target is generated in the placement of the first frame: the
+    # coarse alignment the paper asks the user for is the identity (without
+    # it, the automatic similarity pre-alignment scales the source by 1.39
+    # and the registration ends at 1.14% instead of 0.94%)
+    target_transform: [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
 
 hrbf:
   frames_per_job: 10
