@@ -177,10 +177,10 @@ def evaluate_grids(grids: list[Grid], X: np.ndarray) -> tuple[np.ndarray, np.nda
     cell = np.array([gr.cell for gr in grids])
     reach = np.array([gr.reach for gr in grids], dtype=np.int64)
     support = np.array([gr.support for gr in grids])
-    fine = min(grids, key=lambda gr: gr.cell)
     if q < _SORT_MIN:
         _kernel(X, C, K, coff, start, soff, dims, origin, cell, reach, support, f, g)
         return f, g
+    fine = min(grids, key=lambda gr: gr.cell)
     # many queries in the order of the finest grid's cells: neighbouring
     # queries then read the same centres (measured 1.5x on 100K random
     # queries; below ~50K queries the centres stay in cache and sorting costs)

@@ -26,6 +26,17 @@ def edges(F: np.ndarray) -> np.ndarray:
     return np.unique(E, axis=0)
 
 
+def boundary_vertices(F: np.ndarray, n: int) -> np.ndarray:
+    """(n,) bool mask of the vertices on an edge that only one face uses."""
+    F = np.asarray(F, dtype=np.int64)
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    E.sort(axis=1)
+    Eu, cnt = np.unique(E, axis=0, return_counts=True)
+    mask = np.zeros(int(n), dtype=bool)
+    mask[Eu[cnt == 1].ravel()] = True
+    return mask
+
+
 def cotangent_weights(V: np.ndarray, F: np.ndarray, *, clamp: tuple[float, float] = (0.0, 1e3)) -> sp.csr_matrix:
     """Symmetric cotangent edge weights w_ij = (cot a_ij + cot b_ij) / 2.
 

@@ -109,7 +109,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .deformation_graph import DeformationGraph, farthest_point_sampling
-from .mesh import bbox_diagonal, validate_mesh, vertex_normals
+from .mesh import bbox_diagonal, boundary_vertices, validate_mesh, vertex_normals
 from .rigid import PrealignResult, apply_transform, prealign
 from .track import prune_masks
 from .solve import SPDSolver
@@ -423,10 +423,7 @@ class GraphRegistration:
         self.rev_points, self.rev_normals, self.rev_weights = Q, NQ / nq[:, None], WQ
         iu, ju = np.triu_indices(3)
         self._rev_G6 = self.rev_normals[:, iu] * self.rev_normals[:, ju] * WQ[:, None]  # (t, 6)
-        E = np.sort(self.F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-        _, inv, cnt = np.unique(E[:, 0] * n + E[:, 1], return_inverse=True, return_counts=True)
-        self.boundary = np.zeros(n, dtype=bool)
-        self.boundary[E[cnt[inv] == 1].ravel()] = True
+        self.boundary = boundary_vertices(self.F, n)
         vn = g.vertex_nodes
         U = np.concatenate([g.V[:, None, :] - g.nodes[vn], np.ones((n, self.k, 1))], axis=2)
         wu = g.vertex_weights[:, :, None] * U  # (n, k, 4)
@@ -521,12 +518,7 @@ class GraphRegistration:
         r_raw = f / gn
         N = gr / gn[:, None]
         pc = Yd - r_raw[:, None] * N
-        for _ in range(self.projection_steps - 1):
-            fp, gp = sdf.evaluate(pc)
-            gp = np.asarray(gp, dtype=np.float64)
-            g2 = np.einsum("ij,ij->i", gp, gp)
-            ok = g2 > 1e-24
-            pc = pc - np.where(ok, np.asarray(fp, dtype=np.float64) / np.where(ok, g2, 1.0), 0.0)[:, None] * gp
+        pc = project_to_zero_set(sdf.evaluate, pc, self.projection_steps - 1)
         VN = vertex_normals(Y, self.F)
         cos_max = np.cos(np.radians(prune_angle))
         far, bad_angle = prune_masks(sdf, pc, VN[idx], N, prune_distance, cos_max)
@@ -823,6 +815,21 @@ def data_subset(V: np.ndarray, count: int | None):
     return idx, np.bincount(owner, minlength=len(idx)).astype(np.float64)
 
 
+def project_to_zero_set(evaluate, X: np.ndarray, steps: int) -> np.ndarray:
+    """``steps`` Newton steps ``x <- x - f g / |g|^2`` of points ``X`` (m, 3) onto ``f = 0``.
+
+    ``evaluate(X) -> (f (m,), g (m, 3))``; points where ``g`` vanishes stay.
+    """
+    P = np.array(X, dtype=np.float64)
+    for _ in range(int(steps)):
+        f, g = evaluate(P)
+        g = np.asarray(g, dtype=np.float64)
+        g2 = np.einsum("ij,ij->i", g, g)
+        ok = g2 > 1e-24
+        P = P - np.where(ok, np.asarray(f, dtype=np.float64) / np.where(ok, g2, 1.0), 0.0)[:, None] * g
+    return P
+
+
 def coarse_skip(sdf, Q: np.ndarray, n_levels: int, prune_distance: float, projection_steps: int, max_fail: float = 0.01) -> int:
     """Finest levels the coarse stage may leave out of a hierarchical target distance.
 
@@ -855,13 +862,9 @@ def coarse_skip(sdf, Q: np.ndarray, n_levels: int, prune_distance: float, projec
     """
     skip = 0
     for cand in range(1, n_levels):
-        P = np.array(Q, dtype=np.float64)
-        for _ in range(max(1, int(projection_steps))):
-            f, g = sdf.evaluate(P, max_level=-1 - cand)
-            g = np.asarray(g, dtype=np.float64)
-            g2 = np.einsum("ij,ij->i", g, g)
-            ok = g2 > 1e-24
-            P = P - np.where(ok, np.asarray(f, dtype=np.float64) / np.where(ok, g2, 1.0), 0.0)[:, None] * g
+        P = project_to_zero_set(
+            lambda X, cand=cand: sdf.evaluate(X, max_level=-1 - cand), Q, max(1, int(projection_steps))
+        )
         fail = float(np.mean(np.asarray(sdf.nearest_point_distance(P)) > prune_distance * float(sdf.spacing)))
         if fail > max_fail:
             break

@@ -150,7 +150,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .arap import fit_rotations, rotations_newton
-from .mesh import bbox_diagonal, cotangent_weights, laplacian, validate_mesh, vertex_normals
+from .mesh import bbox_diagonal, boundary_vertices, cotangent_weights, laplacian, validate_mesh, vertex_normals
 
 __all__ = ["Tracker", "TrackResult", "track_sequence", "polar_rotations", "SignedDistance"]
 
@@ -572,10 +572,7 @@ class Tracker:
         self._e = V_rest[i] - V_rest[j]
         self._we2 = float(np.sum(W.data * np.einsum("ea,ea->e", self._e, self._e)))  # sum_ij w_ij |e_ij|^2
         # template boundary vertices: the coverage term pairs no scan point with them
-        E_all = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-        Eu, cnt = np.unique(E_all, axis=0, return_counts=True)
-        self._boundary = np.zeros(n, dtype=bool)
-        self._boundary[Eu[cnt == 1].ravel()] = True
+        self._boundary = boundary_vertices(F, n)
         # a tiny pull to the current positions keeps the system definite when every vertex is pruned
         self._eps = 1e-9 * float(self.L.diagonal().mean())
 
