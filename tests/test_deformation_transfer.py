@@ -76,7 +76,8 @@ def test_matches_plain_reference_implementation():
     d = make_demo(seed=3, n_frames=6, source_vertices=60)
     V0, F = d.source_frames[0], d.source_faces
     MR = _m_r(d)
-    dt = DeformationTransfer(V0, F, MR)
+    # source and M_R share one frame: the plain method in world coordinates
+    dt = DeformationTransfer(V0, F, MR, frame=np.eye(4))
     for t in (2, 5):
         ref = _reference_solution(V0, F, MR, d.source_frames[t])
         got = dt.solve_unplaced(d.source_frames[t])
@@ -105,17 +106,51 @@ def test_rigid_source_motion_moves_m_r_rigidly(demo):
         R = Rotation.random(random_state=rng.integers(1 << 31)).as_matrix()
         t = rng.normal(scale=3.0 * diag, size=3)
         frames.append((V0 @ R.T + t, MR @ R.T + t))
-    out = retarget(V0, F, MR, np.stack([f for f, _ in frames]))
+    # source and M_R in one frame: the motion is applied as it is
+    out = retarget(V0, F, MR, np.stack([f for f, _ in frames]), frame=np.eye(4))
     for Y, (_, expected) in zip(out, frames):
         # rigid source motion: S_j = R everywhere, and the placement applies
         # exactly (R, t); only rounding remains (translations of 3 diagonals)
         assert np.abs(Y - expected).max() <= 1e-9 * diag
 
 
-def test_placement_uses_the_source_rigid_part(demo):
+def test_rigid_source_motion_in_the_fitted_frame(demo):
+    # without a given frame, the similarity S = s Q x + t of the source onto
+    # M_R is fitted, and a rigid source motion (R, t_s) moves M_R rigidly by
+    # the conjugated motion S (R, t_s) S^-1
     V0, F = demo.source_frames[0], demo.source_faces
     MR = _m_r(demo)
     dt = DeformationTransfer(V0, F, MR)
+    S = dt.frame
+    R = Rotation.from_rotvec([0.2, 0.7, -0.4]).as_matrix()
+    d = np.array([0.3, -0.2, 0.5]) * bbox_diagonal(V0)
+    c = _vertex_areas(V0, F) @ V0 / _vertex_areas(V0, F).sum()
+    Y = dt.transfer((V0 - c) @ R.T + c + d)
+    fit = fit_similarity(MR, Y, weights=_vertex_areas(MR, F), scale=False)
+    np.testing.assert_allclose(fit.apply(MR), Y, atol=1e-9 * bbox_diagonal(MR))  # rigid
+    np.testing.assert_allclose(fit.rotation, S.rotation @ R @ S.rotation.T, atol=1e-9)
+    # the whole motion is S (R, t_s) S^-1, t_s = c + d - R c (the source's motion
+    # about its centroid c): x -> Q R Q^T (x - t) + s Q t_s + t
+    t_s = c + d - R @ c
+    expected_t = S.scale * S.rotation @ t_s + S.translation - fit.rotation @ S.translation
+    np.testing.assert_allclose(fit.translation, expected_t, atol=1e-9 * bbox_diagonal(MR))
+
+
+def test_frame_argument_is_validated(demo):
+    V0, F = demo.source_frames[0], demo.source_faces
+    MR = _m_r(demo)
+    with pytest.raises(ValueError, match="4x4"):
+        DeformationTransfer(V0, F, MR, frame=np.eye(3))
+    with pytest.raises(ValueError, match="scaled rotation"):
+        DeformationTransfer(V0, F, MR, frame=np.diag([1.0, 2.0, 1.0, 1.0]))
+    with pytest.raises(ValueError, match="determinant"):
+        DeformationTransfer(V0, F, MR, frame=np.diag([1.0, 1.0, -1.0, 1.0]))
+
+
+def test_placement_uses_the_source_rigid_part(demo):
+    V0, F = demo.source_frames[0], demo.source_faces
+    MR = _m_r(demo)
+    dt = DeformationTransfer(V0, F, MR, frame=np.eye(4))
     R = Rotation.from_rotvec([0.3, -0.5, 0.9]).as_matrix()
     frame = demo.source_frames[-1] @ R.T + [1.0, -2.0, 0.5]  # bent, then moved
     Y = dt.transfer(frame)
@@ -147,7 +182,7 @@ def test_components_are_placed_independently():
     V2 = np.vstack([V0, V0 + shift])
     F2 = np.vstack([F, F + len(V0)])
     MR = V2 * [1.1, 0.9, 1.0]
-    dt = DeformationTransfer(V2, F2, MR)
+    dt = DeformationTransfer(V2, F2, MR, frame=np.eye(4))
     assert dt.n_components == 2
     Ra = Rotation.from_rotvec([0, 0, 0.7]).as_matrix()
     Rb = Rotation.from_rotvec([0.4, 0, 0]).as_matrix()

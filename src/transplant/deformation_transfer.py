@@ -47,6 +47,30 @@ reproduced on ``M_R`` exactly, and the reference frame maps to ``M_R``.
 Meshes with several connected components are placed component by component
 (each component's fits use its own vertices).
 
+Frame of the target
+-------------------
+``M_R`` lives in the target's unit and placement, which in general differ
+from the source's by a similarity ``S(x) = s Q x + t`` (other units, a
+rotation, a translation). Deformation gradients and rigid motions are
+expressed in world coordinates, so they must be carried into the target's
+frame by conjugation (``Q S_j Q^T``; a source translation ``d`` becomes
+``s Q d``; rotations turn about the target's own centroid), not applied
+as they are. Equivalently, and exactly: ``M_R`` is mapped into the
+source's frame by ``S^{-1}``, the transfer and placement above run there,
+and every output frame is mapped back by ``S``.
+
+``S`` is the ``frame`` argument: the workflow passes the registration's
+pre-alignment (the inverse of the given ``target_transform``, or the
+automatic one), so a target that shares the source's frame moves by the
+source's own translation whatever its size. Without it, ``S`` is fitted as
+the area-weighted least-squares similarity of the source reference frame
+onto ``M_R`` (Umeyama 1991); that fit also absorbs a difference in size
+between source and target, whose global translation then scales with it.
+Either way, for any similarity ``S'`` the retargeting onto ``S'(M_R)`` (with
+``S' S`` as ``frame``) is ``S'`` of the retargeting onto ``M_R`` to
+rounding, and ``M_R = S(V_src_ref)`` gives ``S(V_src_frame)`` for every
+frame.
+
 References
 ----------
 Sumner & Popović 2004, "Deformation transfer for triangle meshes", SIGGRAPH,
@@ -63,6 +87,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from .rigid import Similarity, fit_similarity, similarity_from_matrix
 from .solve import SPDSolver
 
 __all__ = ["DeformationTransfer", "retarget", "naive_transfer", "triangle_frames"]
@@ -162,6 +187,12 @@ class DeformationTransfer:
     V_tgt_ref : (n, 3) float64
         ``M_R``: the reference frame deformed onto the target shape (paper
         Sec. 3), same vertex order as ``V_src_ref``.
+    frame : (4, 4) array_like or Similarity, optional
+        Similarity from the source's frame into the target's (units and
+        placement), e.g. the registration's pre-alignment
+        (:attr:`transplant.rigid.PrealignResult.transform`). Default: the
+        least-squares similarity of ``V_src_ref`` onto ``V_tgt_ref``
+        (module docstring, "Frame of the target").
 
     Raises
     ------
@@ -190,7 +221,7 @@ class DeformationTransfer:
     True
     """
 
-    def __init__(self, V_src_ref: np.ndarray, F: np.ndarray, V_tgt_ref: np.ndarray):
+    def __init__(self, V_src_ref: np.ndarray, F: np.ndarray, V_tgt_ref: np.ndarray, frame=None):
         V_src_ref = np.asarray(V_src_ref, dtype=np.float64)
         V_tgt_ref = np.asarray(V_tgt_ref, dtype=np.float64)
         F = np.asarray(F)
@@ -229,6 +260,15 @@ class DeformationTransfer:
         self.n, self.m, self.F = n, m, F
         self.V_src_ref = V_src_ref.copy()
         self.V_tgt_ref = V_tgt_ref.copy()
+        # the similarity between the source's and the target's frames (module
+        # docstring, "Frame of the target"): the solve runs in the source's frame
+        if frame is None:
+            self.frame = fit_similarity(V_src_ref, V_tgt_ref, _vertex_areas(V_src_ref, F))
+        elif isinstance(frame, Similarity):
+            self.frame = frame
+        else:
+            self.frame = similarity_from_matrix(frame)
+        V_tgt_ref = self._to_source_frame(V_tgt_ref)
         self.excluded_triangles = np.flatnonzero(~keep)
 
         src_frames = triangle_frames(V_src_ref, F)
@@ -293,6 +333,16 @@ class DeformationTransfer:
 
         self._w_src = _vertex_areas(V_src_ref, F)
         self._w_tgt = _vertex_areas(V_tgt_ref, F)
+        self._V_tgt_canonical = V_tgt_ref
+
+    def _to_source_frame(self, X: np.ndarray) -> np.ndarray:
+        """``S^{-1}(X)`` (n, 3): target-frame points in the source's frame."""
+        S = self.frame
+        return ((X - S.translation) @ S.rotation) / S.scale
+
+    def _to_target_frame(self, X: np.ndarray) -> np.ndarray:
+        """``S(X)`` (n, 3): source-frame points in the target's frame."""
+        return self.frame.apply(X)
 
     def _check_frame(self, V: np.ndarray, name: str) -> np.ndarray:
         V = np.asarray(V, dtype=np.float64)
@@ -309,17 +359,22 @@ class DeformationTransfer:
         V = self._check_frame(V_src_frame, "V_src_frame")
         return triangle_frames(V, self.F) @ self._src_inv
 
-    def solve_unplaced(self, V_src_frame: np.ndarray) -> np.ndarray:
-        """Least-squares positions ``x*`` (n, 3) before global placement.
-
-        Each connected component's first vertex keeps its ``M_R`` position.
-        """
-        V = self._check_frame(V_src_frame, "V_src_frame")
+    def _solve_canonical(self, V: np.ndarray) -> np.ndarray:
+        """``x*`` in the source's frame, (n, 3)."""
         b = self._K1 @ V + self._K3 @ _normal_offsets(V, self.F) - self._pin_rhs
         X = np.empty((self.n, 3))
         X[self._free] = self._solver.solve(b)
         X[self._pins] = self._pin_values
         return X
+
+    def solve_unplaced(self, V_src_frame: np.ndarray) -> np.ndarray:
+        """Least-squares positions ``x*`` (n, 3) before global placement.
+
+        In the target's frame; each connected component's first vertex keeps
+        its ``M_R`` position.
+        """
+        V = self._check_frame(V_src_frame, "V_src_frame")
+        return self._to_target_frame(self._solve_canonical(V))
 
     def rigid_motion(self, V_src_frame: np.ndarray):
         """Rigid part ``(R_s, t_s)`` of the source motion, per connected component.
@@ -348,17 +403,19 @@ class DeformationTransfer:
             relative to ``M_R`` equals the source's (module docstring).
         """
         V = self._check_frame(V_src_frame, "V_src_frame")
-        X = self.solve_unplaced(V)
+        X = self._solve_canonical(V)
         Rs, ts = _rigid_fits(self.V_src_ref, V, self._w_src, self._labels, self.n_components)
-        Rx, tx = _rigid_fits(self.V_tgt_ref, X, self._w_tgt, self._labels, self.n_components)
+        Rx, tx = _rigid_fits(self._V_tgt_canonical, X, self._w_tgt, self._labels, self.n_components)
         Q = Rs @ Rx.transpose(0, 2, 1)  # y = Q (x - t_x) + t_s
         if self.n_components == 1:
-            return (X - tx[0]) @ Q[0].T + ts[0]
-        lab = self._labels
-        return np.einsum("nab,nb->na", Q[lab], X - tx[lab]) + ts[lab]
+            Y = (X - tx[0]) @ Q[0].T + ts[0]
+        else:
+            lab = self._labels
+            Y = np.einsum("nab,nb->na", Q[lab], X - tx[lab]) + ts[lab]
+        return self._to_target_frame(Y)
 
 
-def retarget(V_src_ref: np.ndarray, F: np.ndarray, V_tgt_ref: np.ndarray, frames: np.ndarray) -> np.ndarray:
+def retarget(V_src_ref: np.ndarray, F: np.ndarray, V_tgt_ref: np.ndarray, frames: np.ndarray, frame=None) -> np.ndarray:
     """Retarget a whole source animation onto ``M_R`` (paper Sec. 4.1).
 
     Parameters
@@ -369,6 +426,8 @@ def retarget(V_src_ref: np.ndarray, F: np.ndarray, V_tgt_ref: np.ndarray, frames
         The registered reference mesh ``M_R``.
     frames : (T, n, 3) float64
         Source animation.
+    frame : (4, 4) array_like or Similarity, optional
+        Source -> target similarity; see :class:`DeformationTransfer`.
 
     Returns
     -------
@@ -378,7 +437,7 @@ def retarget(V_src_ref: np.ndarray, F: np.ndarray, V_tgt_ref: np.ndarray, frames
     frames = np.asarray(frames, dtype=np.float64)
     if frames.ndim != 3 or frames.shape[1:] != np.shape(V_src_ref):
         raise ValueError(f"frames has shape {frames.shape}; expected (T, {len(V_src_ref)}, 3) matching V_src_ref")
-    dt = DeformationTransfer(V_src_ref, F, V_tgt_ref)
+    dt = DeformationTransfer(V_src_ref, F, V_tgt_ref, frame=frame)
     return np.stack([dt.transfer(f) for f in frames]) if len(frames) else np.zeros((0,) + np.shape(V_src_ref))
 
 

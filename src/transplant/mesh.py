@@ -18,6 +18,21 @@ def bbox_diagonal(V: np.ndarray) -> float:
     return float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
 
 
+def principal_diagonal(V: np.ndarray) -> float:
+    """Bounding-box diagonal of ``V`` (n, 3) in the frame of its principal axes.
+
+    Unlike :func:`bbox_diagonal` it does not change when ``V`` is rotated
+    (nor translated), and it scales with ``V``; for a shape whose principal
+    axes are the coordinate axes both are equal. Length thresholds that must
+    not depend on the orientation of the input use it.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    X = V - V.mean(axis=0)
+    _, vecs = np.linalg.eigh(X.T @ X)
+    P = X @ vecs
+    return float(np.linalg.norm(P.max(axis=0) - P.min(axis=0)))
+
+
 def edges(F: np.ndarray) -> np.ndarray:
     """Unique undirected edges ``(e, 2)`` int64 of a triangle mesh, ``i < j``."""
     F = np.asarray(F, dtype=np.int64)

@@ -32,10 +32,17 @@ Süßmuth, Zollhöfer & Greiner (2010), Sec. 3, in three phases:
    small and local, and ARAP then preserves the coarse result's (already
    target-like) proportions instead of pulling back towards the source's.
 
-**Units.** All phases run in normalised coordinates ``(x - c) / D`` with
-``c`` the target's bounding-box centre and ``D`` its bounding-box diagonal,
-so the weights (``w_dist``, ``w_con``; ``Rot`` is unitless) have the same
-meaning in any unit; results are mapped back to target coordinates.
+**Frame of the target and units.** The pre-alignment ``P`` (source ->
+target similarity) maps the target into the source's frame, ``P^{-1}(V_T)``,
+and all phases run there in normalised coordinates ``(x - c) / D``, ``c``
+the bounding-box centre and ``D`` the bounding-box diagonal of the mapped
+target; results are mapped back to target coordinates by ``P``. The
+weights (``w_dist``, ``w_con``; ``Rot`` is unitless) therefore mean the
+same in any unit, and a target given in other units or another placement,
+``S(V_T)`` with the matching pre-alignment ``S P``, lands in exactly the
+same normalised coordinates: the result is ``S`` of the result on ``V_T``
+(the target's HRBF is fitted in those coordinates when not given; a given
+one is seen through ``P``, :class:`NormalisedSDF`).
 
 **Data term.** The residual per vertex is ``f / |grad f|`` with the unit
 normal ``grad f / |grad f|`` as its Jacobian direction (first-order distance
@@ -110,7 +117,7 @@ from scipy.spatial import cKDTree
 
 from .deformation_graph import DeformationGraph, farthest_point_sampling
 from .mesh import bbox_diagonal, boundary_vertices, validate_mesh, vertex_normals
-from .rigid import PrealignResult, apply_transform, prealign
+from .rigid import PrealignResult, prealign
 from .track import prune_masks
 from .solve import SPDSolver
 
@@ -120,23 +127,41 @@ log = logging.getLogger(__name__)
 
 
 class NormalisedSDF:
-    """A signed-distance object seen in normalised coordinates ``(x - c) / D``.
+    """A signed-distance object seen in normalised coordinates ``y = (x - c) / D``.
 
     Wraps any object with the HRBF interface (``evaluate``, ``points``,
-    ``spacing``, ``nearest_point_distance``) defined in target coordinates.
+    ``spacing``, ``nearest_point_distance``). Without ``frame`` the wrapped
+    object is defined in the coordinates ``x``; with ``frame``, a similarity
+    ``x -> s R x + t`` (:class:`transplant.rigid.Similarity`), it is defined
+    in ``frame(x)``: distances are divided by ``s D`` and gradients turned
+    by ``R^T``, so the wrapped distance is seen exactly as if it had been
+    fitted in ``x``.
     """
 
-    def __init__(self, sdf, centre: np.ndarray, diag: float):
+    def __init__(self, sdf, centre: np.ndarray, diag: float, frame=None):
         self.sdf = sdf
         self.centre = np.asarray(centre, dtype=np.float64)
         self.diag = float(diag)
-        self.points = (np.asarray(sdf.points, dtype=np.float64) - self.centre) / self.diag
-        self.spacing = float(sdf.spacing) / self.diag
+        self.frame = frame
+        scale = 1.0 if frame is None else float(frame.scale)
+        self._unit = scale * self.diag
+        P = np.asarray(sdf.points, dtype=np.float64)
+        if frame is not None:
+            P = ((P - frame.translation) @ frame.rotation) / scale
+        self.points = (P - self.centre) / self.diag
+        self.spacing = float(sdf.spacing) / self._unit
+
+    def _outer(self, X) -> np.ndarray:
+        Xt = np.asarray(X) * self.diag + self.centre
+        return Xt if self.frame is None else self.frame.apply(Xt)
 
     def evaluate(self, X, max_level=None):
-        Xt = np.asarray(X) * self.diag + self.centre
+        Xt = self._outer(X)
         f, g = self.sdf.evaluate(Xt) if max_level is None else self.sdf.evaluate(Xt, max_level=max_level)
-        return np.asarray(f) / self.diag, np.asarray(g)
+        g = np.asarray(g)
+        if self.frame is not None:
+            g = g @ self.frame.rotation
+        return np.asarray(f) / self._unit, g
 
     def value(self, X, max_level=None):
         return self.evaluate(X, max_level)[0]
@@ -145,7 +170,7 @@ class NormalisedSDF:
         return self.evaluate(X, max_level)[1]
 
     def nearest_point_distance(self, X):
-        return np.asarray(self.sdf.nearest_point_distance(np.asarray(X) * self.diag + self.centre)) / self.diag
+        return np.asarray(self.sdf.nearest_point_distance(self._outer(X))) / self._unit
 
 
 class SmoothedSDF:
@@ -1055,11 +1080,15 @@ def register(
     pre = prealign(Vs, Vt, F_src=Fs, F_tgt=Ft, transform=transform, **(prealign_options or {}))
     seconds["prealign"] = time.perf_counter() - t0
 
-    lo, hi = Vt.min(axis=0), Vt.max(axis=0)
+    # the source's frame, normalised by the mapped target's box (module
+    # docstring, "Frame of the target and units")
+    sim = pre.similarity
+    Vt_src = ((Vt - sim.translation) @ sim.rotation) / sim.scale
+    lo, hi = Vt_src.min(axis=0), Vt_src.max(axis=0)
     centre = 0.5 * (lo + hi)
-    D = bbox_diagonal(Vt)
-    Ys = (apply_transform(pre.transform, Vs) - centre) / D
-    Yt = (Vt - centre) / D
+    D = bbox_diagonal(Vt_src)
+    Ys = (Vs - centre) / D
+    Yt = (Vt_src - centre) / D
 
     t0 = time.perf_counter()
     if target_sdf is None:
@@ -1070,7 +1099,7 @@ def register(
         for attr in ("evaluate", "spacing", "points", "nearest_point_distance"):
             if not hasattr(target_sdf, attr):
                 raise ValueError(f"target_sdf lacks .{attr}; pass an HRBF (transplant.hrbf.HRBF) fitted to the target")
-        sdf = NormalisedSDF(target_sdf, centre, D)
+        sdf = NormalisedSDF(target_sdf, centre, D, frame=sim)
     seconds["hrbf_fit"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     n = len(Vs)
@@ -1129,7 +1158,10 @@ def register(
     )
     seconds["coarse"] = time.perf_counter() - t0
     Y = coarse.V
-    metrics: dict = {"n_nodes": graph.n_nodes, "data_samples": solver.s, "coarse_levels_skip": skip, "steps": coarse.steps, "converged": coarse.converged}
+    metrics: dict = {
+        # the source -> target similarity: retargeting places the animation with it
+        "prealign": {"transform": pre.transform.tolist(), "hypothesis": pre.hypothesis, "residual": float(pre.residual)},
+        "n_nodes": graph.n_nodes, "data_samples": solver.s, "coarse_levels_skip": skip, "steps": coarse.steps, "converged": coarse.converged}
     last = coarse.steps[-1] if coarse.steps else {"pruned_distance": float("nan"), "pruned_angle": float("nan")}
     metrics["pruned_fraction"] = last["pruned_distance"] + last["pruned_angle"]
 
@@ -1156,10 +1188,10 @@ def register(
         Yw = Y
     seconds["final_warp"] = time.perf_counter() - t0
 
-    V_out = Yw * D + centre
-    V_coarse = Y * D + centre
-    d = surface_distance(V_out, Vt, Ft) / D
-    dc = surface_distance(V_coarse, Vt, Ft) / D
+    V_out = sim.apply(Yw * D + centre)
+    V_coarse = sim.apply(Y * D + centre)
+    d = surface_distance(V_out, Vt, Ft) / (sim.scale * D)
+    dc = surface_distance(V_coarse, Vt, Ft) / (sim.scale * D)
     metrics["residual_mean"] = float(d.mean())
     metrics["residual_p95"] = float(np.percentile(d, 95))
     metrics["coarse_residual_mean"] = float(dc.mean())

@@ -188,8 +188,25 @@ def apply_transform(T, X) -> np.ndarray:
     return np.asarray(X, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
 
 
-def _similarity_from_matrix(T) -> Similarity:
-    """Validate a user-given 4x4 similarity and split it into its parts."""
+def similarity_from_matrix(T) -> Similarity:
+    """Validate a 4x4 similarity matrix and split it into its parts.
+
+    Parameters
+    ----------
+    T : (4, 4) array_like
+        ``[[s R, t], [0, 0, 0, 1]]`` with ``R`` a proper rotation, ``s > 0``.
+
+    Returns
+    -------
+    Similarity
+
+    Raises
+    ------
+    ValueError
+        Wrong shape, NaN or infinite entries, a last row other than
+        ``[0, 0, 0, 1]``, a singular or reflecting 3x3 part, or shear /
+        anisotropic scale.
+    """
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4):
         raise ValueError(f"transform must be a 4x4 matrix, got shape {T.shape}")
@@ -522,7 +539,7 @@ def prealign(
     icp_kw = dict(scale=scale, trim=trim, max_iterations=max_iterations, tolerance=tolerance, q_S=q_S, q_T=q_T)
 
     if transform is not None:
-        sim = _similarity_from_matrix(transform)
+        sim = similarity_from_matrix(transform)
         it = 0
         if refine:
             sim, it = _icp(S, T, tree_S, tree_T, sim, **icp_kw)

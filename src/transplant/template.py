@@ -245,6 +245,17 @@ def build_template(
     if int(remesh_iterations) < 1:
         raise ValueError(f"remesh_iterations must be >= 1, got {remesh_iterations}")
 
+    # Poisson and the remesher run on the scan normalised to unit diagonal
+    # about its box centre: their internal tolerances are absolute, and the
+    # template must not depend on the scan's unit or placement (a scan in
+    # millimetres gives the template in metres times 1000)
+    lo, hi = P.min(axis=0), P.max(axis=0)
+    centre, diag = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))
+    if not diag > 0:
+        raise ValueError(f"{name}: all {len(P)} scan points coincide; the scan has no extent")
+    P = (P - centre) / diag
+    if edge_length is not None:
+        edge_length = float(edge_length) / diag
     spacing = mean_spacing(P)
     ms = _meshset(P, normals=N)
     # one thread: the OpenMP build busy-waits and slows down badly on a loaded machine
@@ -269,6 +280,7 @@ def build_template(
         h = float(edge_length) if edge_length is not None else 2.0 * spacing
     V, F = _remesh(V, F, h, int(remesh_iterations))
     V, F = largest_component(V, F)
+    V = V * diag + centre
     validate_mesh(V, F, name)
     return Mesh(V, F)
 

@@ -22,7 +22,13 @@ Per frame the iteration is warm-started from the previous frame's rotations
 frame starts from ``R = I``, which makes the first global solve the
 cotangent-harmonic interpolation of the driving displacements. It stops when
 the RMS vertex movement of a global step falls below ``tolerance`` times the
-target's bounding-box diagonal, or after ``max_iterations`` global steps.
+target's size (its bounding-box diagonal in its principal frame,
+:func:`transplant.mesh.principal_diagonal`, which does not change when the
+target is turned), or after ``max_iterations`` global steps. Every step of
+the iteration commutes with similarities of the target and of ``V_R``
+(cotangent weights are scale-free, rotations are fitted from covariances
+that conjugate, the stopping test is relative), so a target in other units
+or another placement gives the same animation mapped by that similarity.
 Each local step takes ``rotation_steps`` Newton steps from the previous
 rotations instead of an exact fit: it still lowers the energy, and a fixed
 point of the iteration (zero Newton step) has exactly fitted rotations.
@@ -55,7 +61,7 @@ from .arap import ARAPKernel, _newton_soa, fit_rotations, rotations_newton  # no
 from .binding import Binding
 from .solve import SPDSolver
 from .io import atomic_path
-from .mesh import bbox_diagonal, cotangent_weights, laplacian
+from .mesh import cotangent_weights, laplacian, principal_diagonal
 
 __all__ = ["TargetTransfer", "TransferResult", "transfer_animation", "write_like"]
 
@@ -102,7 +108,8 @@ class TargetTransfer:
         Cap on global steps per frame (each preceded by a rotation fit).
     tolerance : float
         Stop when the RMS vertex movement of a global step is below
-        ``tolerance * bbox_diagonal(V_T)``.
+        ``tolerance * principal_diagonal(V_T)`` (a fraction of the target's
+        size, independent of its orientation).
     rotation_steps : int
         Newton steps per local step, warm-started from the previous
         rotations (:func:`rotations_newton`). The local step then increases
@@ -170,7 +177,7 @@ class TargetTransfer:
             raise ValueError(f"rotation_steps={rotation_steps}; it must be at least 1")
         self.max_iterations, self.tolerance = int(max_iterations), float(tolerance)
         self.rotation_steps = int(rotation_steps)
-        self.diagonal = bbox_diagonal(V_T)
+        self.diagonal = principal_diagonal(V_T)
 
         constrained = np.zeros(nt, dtype=bool)
         constrained[binding.vertices] = True
