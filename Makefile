@@ -13,7 +13,7 @@ CORES ?= 2
 setup: $(STAMP)
 
 # Debian packages: SuiteSparse headers (CHOLMOD for scikit-sparse) and libGL (pymeshlab).
-$(SYSSTAMP): scripts/system-packages.sh
+$(SYSSTAMP): scripts/system-packages.sh scripts/node/package-lock.json
 	@bash scripts/system-packages.sh
 	@mkdir -p $(VENV) && touch $@
 

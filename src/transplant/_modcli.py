@@ -1,0 +1,69 @@
+"""Shared entry point of the module CLIs (``python -m transplant.export`` and others).
+
+One function sets up logging (stderr and an optional ``--log`` file, the way
+the ``transplant`` console script does) and maps the package's error types
+to exit codes: a ``ValueError`` (bad input) exits with 2, a
+``RuntimeError`` (the computation failed) with 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+log = logging.getLogger("transplant")
+
+
+def add_common_arguments(ap: argparse.ArgumentParser) -> None:
+    """Add ``--log`` and ``--verbose`` to a module CLI's parser."""
+    ap.add_argument("--log", help="also write the log to this file")
+    ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+
+
+def run(name: str, ap: argparse.ArgumentParser, func: Callable[[argparse.Namespace], None], argv: list[str] | None = None) -> int:
+    """Parse ``argv``, configure logging and call ``func(args)``.
+
+    Parameters
+    ----------
+    name : str
+        Name used in the error line, e.g. ``'export'``.
+    ap : argparse.ArgumentParser
+        A parser that went through :func:`add_common_arguments`.
+    func : callable
+        Called with the parsed arguments.
+    argv : list of str, optional
+        Arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        0 on success, 2 on a ``ValueError``, 3 on a ``RuntimeError``.
+    """
+    args = ap.parse_args(argv)
+    fmt = logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
+    handlers: list[logging.Handler] = [logging.StreamHandler(sys.stderr)]
+    if args.log:
+        Path(args.log).parent.mkdir(parents=True, exist_ok=True)
+        handlers.append(logging.FileHandler(args.log, mode="w"))
+    for h in list(log.handlers):
+        log.removeHandler(h)
+        h.close()
+    for h in handlers:
+        h.setFormatter(fmt)
+        log.addHandler(h)
+    log.setLevel(logging.DEBUG if args.verbose else logging.INFO)
+    t = time.perf_counter()
+    try:
+        func(args)
+    except ValueError as exc:
+        log.error("transplant %s: error: %s", name, exc)
+        return 2
+    except RuntimeError as exc:
+        log.error("transplant %s: failed: %s", name, exc)
+        return 3
+    log.info("%s done in %.2f s", name, time.perf_counter() - t)
+    return 0

@@ -1,0 +1,340 @@
+"""Exports (transplant.export) read back by independent readers and real clients.
+
+PC2 and MDD are parsed with ``struct`` from their format descriptions, USD
+is reopened with ``pxr.Usd``, the glb is parsed from its chunks (not with
+pygltflib, which wrote it) and run through the Khronos glTF validator, and
+Blender imports all of them. Tolerances are float32 rounding: the files
+store float32, the frames float64.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import struct
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from transplant import export
+from transplant.io import load_trimesh, read_mesh, write_mesh
+
+ROOT = Path(__file__).resolve().parents[1]
+NODE_MODULES = ROOT / ".tools" / "node_modules"
+FPS = 25
+
+
+def _uv_sphere_obj(path: Path):
+    """A 162-vertex icosphere with spherical UVs, written as OBJ with vt."""
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=2)
+    V = np.asarray(m.vertices)
+    uv = np.column_stack([0.5 + np.arctan2(V[:, 1], V[:, 0]) / (2 * np.pi), 0.5 + np.arcsin(np.clip(V[:, 2], -1, 1)) / np.pi])
+    tm = trimesh.Trimesh(V, m.faces, visual=trimesh.visual.TextureVisuals(uv=uv), process=False)
+    text = trimesh.exchange.obj.export_obj(tm, include_normals=True, include_texture=True, mtl_name="rest_in.mtl")
+    path.write_text(text if isinstance(text, str) else text[0])
+    return V, np.asarray(m.faces), uv
+
+
+def _animate(V: np.ndarray, T: int) -> np.ndarray:
+    """A twist about z growing over the frames, a bend and a translation: non-rigid motion."""
+    out = []
+    for t in range(T):
+        a = 0.6 * t / max(T - 1, 1) * V[:, 2]
+        c, s = np.cos(a), np.sin(a)
+        W = np.column_stack([c * V[:, 0] - s * V[:, 1], s * V[:, 0] + c * V[:, 1], V[:, 2] * (1 + 0.05 * t)])
+        W[:, 0] += 0.1 * t * W[:, 2] ** 2
+        out.append(W + np.array([0.02 * t, -0.01 * t, 0.03 * t]))
+    return np.stack(out)
+
+
+@pytest.fixture
+def anim(tmp_path):
+    """Rest OBJ with UVs and normals, 6 frame PLYs, and the exports of all formats."""
+    V, F, uv = _uv_sphere_obj(tmp_path / "rest_in.obj")
+    frames = _animate(V, 6)
+    paths = []
+    for t, W in enumerate(frames):
+        p = tmp_path / "frames" / f"{t:03d}.ply"
+        write_mesh(p, W, F)
+        paths.append(p)
+    res = export.export_animation(tmp_path / "rest_in.obj", paths, tmp_path / "out", fps=FPS, formats=export.FORMATS, pca_components=3)
+    truth = np.stack([read_mesh(p).V for p in paths])  # what the frame files hold
+    return {"dir": tmp_path / "out", "V": V, "F": F, "uv": uv, "frames": truth, "paths": paths, "result": res, "rest": tmp_path / "rest_in.obj"}
+
+
+# --------------------------------------------------------------------------- independent readers
+
+
+def read_pc2(path):
+    """PC2 from its description: little-endian 32-byte header, then float32 xyz."""
+    data = Path(path).read_bytes()
+    magic, version, n, start, rate, T = struct.unpack_from("<12siiffi", data, 0)
+    assert magic == b"POINTCACHE2\0" and version == 1
+    assert len(data) == 32 + T * n * 12
+    P = np.array(struct.unpack_from(f"<{T * n * 3}f", data, 32)).reshape(T, n, 3)
+    return P, start, rate
+
+
+def read_mdd(path):
+    """MDD from its description: big-endian frame and vertex counts, T float32 times, float32 xyz."""
+    data = Path(path).read_bytes()
+    T, n = struct.unpack_from(">ii", data, 0)
+    times = np.array(struct.unpack_from(f">{T}f", data, 8))
+    assert len(data) == 8 + 4 * T + T * n * 12
+    P = np.array(struct.unpack_from(f">{T * n * 3}f", data, 8 + 4 * T)).reshape(T, n, 3)
+    return P, times
+
+
+def read_glb(path):
+    """Parse a glb (header, JSON chunk, BIN chunk) without pygltflib; return the JSON and an accessor reader."""
+    data = Path(path).read_bytes()
+    magic, version, length = struct.unpack_from("<4sII", data, 0)
+    assert magic == b"glTF" and version == 2 and length == len(data)
+    jlen, jtype = struct.unpack_from("<II", data, 12)
+    assert jtype == 0x4E4F534A
+    doc = json.loads(data[20 : 20 + jlen])
+    blen, btype = struct.unpack_from("<II", data, 20 + jlen)
+    assert btype == 0x004E4942
+    blob = data[28 + jlen : 28 + jlen + blen]
+    ncomp = {"SCALAR": 1, "VEC2": 2, "VEC3": 3}
+    dtypes = {5126: "<f4", 5125: "<u4", 5123: "<u2"}
+
+    def accessor(i):
+        a = doc["accessors"][i]
+        bv = doc["bufferViews"][a["bufferView"]]
+        off = bv.get("byteOffset", 0) + a.get("byteOffset", 0)
+        k = ncomp[a["type"]]
+        arr = np.frombuffer(blob, dtype=dtypes[a["componentType"]], count=a["count"] * k, offset=off)
+        return arr.reshape(a["count"], k) if k > 1 else arr
+
+    return doc, accessor
+
+
+def glb_frames(path):
+    """Rebuild every key frame of the weights animation: base + sum_k w_k(t) * target_k."""
+    doc, acc = read_glb(path)
+    prim = doc["meshes"][0]["primitives"][0]
+    base = acc(prim["attributes"]["POSITION"]).astype(np.float64)
+    targets = np.stack([acc(t["POSITION"]) for t in prim["targets"]]).astype(np.float64)
+    (anim,) = doc["animations"]
+    sampler = anim["samplers"][anim["channels"][0]["sampler"]]
+    times = acc(sampler["input"])
+    W = acc(sampler["output"]).reshape(len(times), len(targets))
+    return times, base[None] + np.einsum("tk,kni->tni", W, targets), doc, acc
+
+
+# --------------------------------------------------------------------------- formats
+
+
+def test_pc2_and_mdd_match_the_frame_files(anim):
+    P, start, rate = read_pc2(anim["dir"] / "animation.pc2")
+    assert (start, rate) == (0.0, 1.0)
+    np.testing.assert_allclose(P, anim["frames"], atol=1e-6)  # float32 rounding of |x| < 2
+    M, times = read_mdd(anim["dir"] / "animation.mdd")
+    np.testing.assert_allclose(M, anim["frames"], atol=1e-6)
+    np.testing.assert_allclose(times, np.arange(6) / FPS, rtol=1e-6)
+
+
+def test_usd_time_samples_and_metadata(anim, tmp_path):
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(anim["dir"] / "animation.usdc"))
+    assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y
+    assert UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+    assert stage.GetTimeCodesPerSecond() == FPS
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (0.0, 5.0)
+    mesh = UsdGeom.Mesh(stage.GetDefaultPrim().GetChildren()[0])
+    assert mesh.GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.none
+    np.testing.assert_array_equal(np.asarray(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3), anim["F"])
+    pts = mesh.GetPointsAttr()
+    assert pts.GetTimeSamples() == [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]
+    for k, truth in enumerate(anim["frames"]):
+        np.testing.assert_allclose(np.asarray(pts.Get(k)), truth, atol=1e-6)
+        lo, hi = np.asarray(mesh.GetExtentAttr().Get(k))
+        np.testing.assert_allclose(lo, truth.min(0), atol=1e-6)
+        np.testing.assert_allclose(hi, truth.max(0), atol=1e-6)
+    st = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
+    assert st.GetInterpolation() == UsdGeom.Tokens.vertex
+    np.testing.assert_allclose(np.asarray(st.Get()), anim["uv"], atol=1e-6)
+    # Z up and centimetres go into the stage metadata, the points stay as they are
+    export.write_usd(tmp_path / "z.usda", anim["frames"][:2], anim["F"], up_axis="Z", meters_per_unit=0.01, fps=30, start_frame=1)
+    z = Usd.Stage.Open(str(tmp_path / "z.usda"))
+    assert UsdGeom.GetStageUpAxis(z) == UsdGeom.Tokens.z and UsdGeom.GetStageMetersPerUnit(z) == 0.01
+    assert (z.GetStartTimeCode(), z.GetEndTimeCode(), z.GetTimeCodesPerSecond()) == (1.0, 2.0, 30.0)
+
+
+def test_glb_morph_targets_rebuild_every_frame(anim):
+    times, rebuilt, doc, acc = glb_frames(anim["dir"] / "animation.glb")
+    np.testing.assert_allclose(times, np.arange(6) / FPS, rtol=1e-6)
+    np.testing.assert_allclose(rebuilt, anim["frames"], atol=2e-6)  # float32 base + float32 offsets
+    assert doc["meshes"][0]["extras"]["targetNames"] == [f"{t:03d}" for t in range(6)]
+    prim = doc["meshes"][0]["primitives"][0]
+    uv = acc(prim["attributes"]["TEXCOORD_0"])
+    np.testing.assert_allclose(uv[:, 0], anim["uv"][:, 0], atol=1e-6)
+    np.testing.assert_allclose(uv[:, 1], 1 - anim["uv"][:, 1], atol=1e-6)  # glTF's UV origin is top left
+    np.testing.assert_array_equal(acc(prim["indices"]).reshape(-1, 3), anim["F"])
+
+
+def test_glb_z_up_and_units_convert_to_gltf_space(anim, tmp_path):
+    fr = anim["frames"]
+    export.write_glb(tmp_path / "z.glb", fr[0], anim["F"], fr, up_axis="Z", meters_per_unit=0.01)
+    _, rebuilt, _, _ = glb_frames(tmp_path / "z.glb")
+    expected = 0.01 * np.stack([fr[..., 0], fr[..., 2], -fr[..., 1]], axis=-1)
+    np.testing.assert_allclose(rebuilt, expected, atol=1e-7)
+
+
+def test_glb_pca_basis_error_is_the_svd_tail(anim):
+    """Eckart-Young: the rank-K reconstruction's squared error is the sum of the discarded squared singular values."""
+    rest, fr = anim["V"], anim["frames"]
+    D = (fr - rest).reshape(len(fr), -1)
+    S = np.linalg.svd(D, compute_uv=False)
+    for K in (1, 2, 3):
+        b = export.morph_basis(rest, fr, K)
+        assert b.targets.shape == (K, len(rest), 3) and b.weights.shape == (len(fr), K)
+        np.testing.assert_allclose(b.rms_error**2 * D.size / 3, np.sum(S[K:] ** 2), rtol=1e-8)
+    full = export.morph_basis(rest, fr, len(fr))
+    assert full.max_error < 1e-12
+    # the written glb-pca rebuilds the frames within the basis error (+ float32 rounding)
+    b = anim["result"].basis
+    _, rebuilt, doc, _ = glb_frames(anim["dir"] / "animation-pca.glb")
+    assert len(doc["meshes"][0]["primitives"][0]["targets"]) == 3
+    err = np.linalg.norm(rebuilt - fr, axis=2)
+    assert err.max() <= b.max_error + 1e-5
+    assert abs(np.sqrt(np.mean(err**2)) - b.rms_error) < 1e-5
+
+
+def test_rest_obj_keeps_order_uvs_and_normals(anim):
+    text = (anim["dir"] / "rest.obj").read_text().splitlines()
+    v = np.array([list(map(float, ln.split()[1:4])) for ln in text if ln.startswith("v ")])
+    vt = np.array([list(map(float, ln.split()[1:3])) for ln in text if ln.startswith("vt ")])
+    vn = np.array([list(map(float, ln.split()[1:4])) for ln in text if ln.startswith("vn ")])
+    np.testing.assert_allclose(v, anim["V"], atol=1e-7)
+    np.testing.assert_allclose(vt, anim["uv"], atol=1e-7)
+    src = load_trimesh(anim["rest"])
+    np.testing.assert_allclose(vn, src.vertex_normals, atol=1e-6)  # the input file's normals
+    faces = [ln.split()[1:] for ln in text if ln.startswith("f ")]
+    assert all(len({c.split("/")[0] for c in f} | set()) == 3 for f in faces)
+    F = np.array([[int(c.split("/")[0]) - 1 for c in f] for f in faces])
+    np.testing.assert_array_equal(F, anim["F"])
+
+
+def test_export_json_records_sizes(anim):
+    info = json.loads((anim["dir"] / "export.json").read_text())
+    assert info["frames"] == 6 and info["vertices"] == len(anim["V"])
+    for fmt, name in export.FILENAMES.items():
+        assert info["files"][fmt]["bytes"] == (anim["dir"] / name).stat().st_size > 0
+    # a per-frame glb holds the base and one float32 xyz offset per vertex per frame
+    assert info["files"]["glb"]["bytes"] >= 6 * len(anim["V"]) * 12
+
+
+# --------------------------------------------------------------------------- errors
+
+
+def test_bad_inputs_name_the_file_and_the_fix(anim, tmp_path):
+    rest, paths = anim["rest"], anim["paths"]
+    other = tmp_path / "other.ply"
+    write_mesh(other, anim["V"][:100], np.array([[0, 1, 2]]))
+    with pytest.raises(ValueError, match=r"other\.ply has 100 vertices but the rest mesh .*rest_in\.obj has 162"):
+        export.export_animation(rest, [paths[0], other], tmp_path / "x")
+    flipped = tmp_path / "flipped.ply"
+    write_mesh(flipped, anim["V"], anim["F"][:, ::-1])
+    with pytest.raises(ValueError, match=r"flipped\.ply has other faces"):
+        export.export_animation(rest, [flipped], tmp_path / "x")
+    with pytest.raises(ValueError, match="no frame files"):
+        export.export_animation(rest, [], tmp_path / "x")
+    with pytest.raises(ValueError, match=r"unknown export format.*'fbx'.*choose from"):
+        export.export_animation(rest, paths, tmp_path / "x", formats=("glb", "fbx"))
+    with pytest.raises(ValueError, match="up_axis 'X'"):
+        export.export_animation(rest, paths, tmp_path / "x", up_axis="X")
+    with pytest.raises(ValueError, match="fps must be a positive"):
+        export.export_animation(rest, paths, tmp_path / "x", fps=0)
+    with pytest.raises(ValueError, match="meters_per_unit must be a positive"):
+        export.export_animation(rest, paths, tmp_path / "x", meters_per_unit=-1)
+    with pytest.raises(ValueError, match="needs frames or a morph basis"):
+        export.write_glb(tmp_path / "x.glb", anim["V"], anim["F"])
+    with pytest.raises(ValueError, match="at least 1"):
+        export.morph_basis(anim["V"], anim["frames"], 0)
+    with pytest.raises(ValueError, match=r"expected \(T, n, 3\)"):
+        export.write_pc2(tmp_path / "x.pc2", np.zeros((0, 3, 3)))
+    bad = anim["frames"].copy()
+    bad[1, 4, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        export.write_mdd(tmp_path / "x.mdd", bad)
+    assert not (tmp_path / "x").exists() or not any((tmp_path / "x").iterdir())
+
+
+def test_module_cli(anim, tmp_path, capsys):
+    out = tmp_path / "cli"
+    rc = export.main(["--rest", str(anim["rest"]), "--frames", *map(str, anim["paths"]), "--out-dir", str(out), "--formats", "pc2", "glb", "--log", str(tmp_path / "e.log")])
+    assert rc == 0
+    assert sorted(p.name for p in out.iterdir()) == ["animation.glb", "animation.pc2", "export.json"]
+    assert "wrote" in (tmp_path / "e.log").read_text()
+    rc = export.main(["--rest", str(tmp_path / "missing.obj"), "--frames", str(anim["paths"][0]), "--out-dir", str(out)])
+    assert rc == 2
+    assert "missing.obj does not exist" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- real clients
+
+
+def _node_validator():
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node is not installed (scripts/system-packages.sh installs Debian's nodejs when run as root)")
+    if not (NODE_MODULES / "gltf-validator").is_dir():
+        pytest.skip(f"the Khronos glTF validator is not in {NODE_MODULES}; run `bash scripts/system-packages.sh` (make setup) to install it from npm")
+    return node
+
+
+def test_glb_passes_the_khronos_validator(anim):
+    node = _node_validator()
+    files = [str(anim["dir"] / "animation.glb"), str(anim["dir"] / "animation-pca.glb")]
+    env = dict(os.environ, NODE_PATH=str(NODE_MODULES))
+    p = subprocess.run([node, str(ROOT / "scripts" / "node" / "validate-gltf.js"), *files], capture_output=True, text=True, env=env, timeout=120)
+    reports = [json.loads(line) for line in p.stdout.splitlines()]
+    assert len(reports) == 2, p.stderr
+    for r in reports:
+        assert r["errors"] == 0, r["messages"]
+        assert r["warnings"] == 0, r
+    assert p.returncode == 0
+
+
+def _blender():
+    exe = shutil.which("blender")
+    if exe is None:
+        pytest.skip("blender is not installed (scripts/system-packages.sh installs Debian's blender when run as root)")
+    p = subprocess.run([exe, "-b", "--factory-startup", "--python-expr", "import numpy"], capture_output=True, text=True, timeout=120)
+    if "Error" in p.stdout + p.stderr and "numpy" in p.stdout + p.stderr:
+        pytest.skip("Blender's Python has no numpy (Debian package python3-numpy); its glTF importer needs it")
+    return exe
+
+
+@pytest.mark.slow
+def test_blender_imports_obj_with_mesh_cache_usd_and_glb(anim, tmp_path):
+    exe = _blender()
+    d, out = anim["dir"], tmp_path / "blender.npz"
+    frames = [0, 1, 3, 5]
+    cmd = [exe, "-b", "--factory-startup", "--python", str(ROOT / "tests" / "blender" / "evaluate_exports.py"), "--", str(out), str(FPS), ",".join(map(str, frames))]
+    cmd += [str(d / export.FILENAMES[f]) for f in ("obj", "pc2", "mdd", "usd", "glb")]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert out.exists(), p.stdout[-3000:] + p.stderr[-3000:]
+    r = np.load(out)
+    assert int(r["obj_uv_layers"]) == 1  # rest.obj's UVs arrive as a UV map
+    assert int(r["glb_shape_keys"]) == 1 + 6  # basis + one per frame
+    for f in frames:
+        truth = anim["frames"][f]
+        np.testing.assert_allclose(r[f"pc2_{f}"], truth, atol=1e-6, err_msg=f"Mesh Cache PC2, frame {f}")
+        np.testing.assert_allclose(r[f"mdd_{f}"], truth, atol=1e-6, err_msg=f"Mesh Cache MDD, frame {f}")
+        # Blender's glTF importer turns glTF's +Y up into its +Z up: (x, y, z) -> (x, -z, y)
+        g = r[f"glb_{f}"]
+        np.testing.assert_allclose(np.column_stack([g[:, 0], g[:, 2], -g[:, 1]]), truth, atol=2e-6, err_msg=f"glTF import, frame {f}")
+    if not bool(r["has_usd"]):
+        pytest.skip("this Blender was built without USD (Debian's blender 3.4 is); OBJ + PC2/MDD and glb were checked, USD was not")
+    assert int(r["usd_uv_layers"]) == 1
+    for f in frames:
+        np.testing.assert_allclose(r[f"usd_{f}"], anim["frames"][f], atol=1e-6, err_msg=f"USD import, frame {f}")
