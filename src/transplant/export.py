@@ -528,7 +528,7 @@ def write_glb(
                 extras=extras,
             )
         ],
-        materials=[g.Material(name="default", doubleSided=True, pbrMetallicRoughness=g.PbrMetallicRoughness(metallicFactor=0.0, roughnessFactor=0.6))],
+        materials=[g.Material(name="default", doubleSided=True, pbrMetallicRoughness=g.PbrMetallicRoughness(baseColorFactor=[0.78, 0.74, 0.66, 1.0], metallicFactor=0.0, roughnessFactor=0.7))],
         animations=[
             g.Animation(
                 name="play",
