@@ -115,7 +115,7 @@ function addView(model) {{
     new THREE.GLTFLoader().parse(bytes(model.glb), "", (gltf) => {{
       scene.add(gltf.scene);
       const box = new THREE.Box3().setFromObject(gltf.scene), c = box.getCenter(new THREE.Vector3()), r = box.getSize(new THREE.Vector3()).length();
-      camera.position.copy(c).add(new THREE.Vector3(0.6, 0.35, 1).normalize().multiplyScalar(1.15 * r));
+      camera.position.copy(c).add(new THREE.Vector3(0.6, 0.35, 1).normalize().multiplyScalar(0.5 * r / Math.sin(THREE.MathUtils.degToRad(camera.fov / 2)) * 1.05));
       camera.near = r / 100; camera.far = r * 100; camera.updateProjectionMatrix();
       const controls = new THREE.OrbitControls(camera, canvas); controls.target.copy(c); controls.update();
       const mixer = new THREE.AnimationMixer(gltf.scene);
