@@ -52,9 +52,10 @@ def _animate(V: np.ndarray, T: int) -> np.ndarray:
     return np.stack(out)
 
 
-@pytest.fixture
-def anim(tmp_path):
+@pytest.fixture(scope="module")
+def anim(tmp_path_factory):
     """Rest OBJ with UVs and normals, 6 frame PLYs, and the exports of all formats."""
+    tmp_path = tmp_path_factory.mktemp("anim")
     V, F, uv = _uv_sphere_obj(tmp_path / "rest_in.obj")
     frames = _animate(V, 6)
     paths = []
@@ -314,27 +315,40 @@ def _blender():
     return exe
 
 
-@pytest.mark.slow
-def test_blender_imports_obj_with_mesh_cache_usd_and_glb(anim, tmp_path):
+BLENDER_FRAMES = [0, 1, 3, 5]
+
+
+@pytest.fixture(scope="module")
+def blender_result(anim, tmp_path_factory):
+    """Evaluated vertices of Blender's imports (tests/blender/evaluate_exports.py), one Blender run."""
     exe = _blender()
-    d, out = anim["dir"], tmp_path / "blender.npz"
-    frames = [0, 1, 3, 5]
-    cmd = [exe, "-b", "--factory-startup", "--python", str(ROOT / "tests" / "blender" / "evaluate_exports.py"), "--", str(out), str(FPS), ",".join(map(str, frames))]
+    d, out = anim["dir"], tmp_path_factory.mktemp("blender") / "blender.npz"
+    cmd = [exe, "-b", "--factory-startup", "--python", str(ROOT / "tests" / "blender" / "evaluate_exports.py"), "--", str(out), str(FPS), ",".join(map(str, BLENDER_FRAMES))]
     cmd += [str(d / export.FILENAMES[f]) for f in ("obj", "pc2", "mdd", "usd", "glb")]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert out.exists(), p.stdout[-3000:] + p.stderr[-3000:]
-    r = np.load(out)
+    return np.load(out)
+
+
+@pytest.mark.slow
+def test_blender_imports_obj_with_mesh_cache_and_glb(anim, blender_result):
+    r = blender_result
     assert int(r["obj_uv_layers"]) == 1  # rest.obj's UVs arrive as a UV map
     assert int(r["glb_shape_keys"]) == 1 + 6  # basis + one per frame
-    for f in frames:
+    for f in BLENDER_FRAMES:
         truth = anim["frames"][f]
         np.testing.assert_allclose(r[f"pc2_{f}"], truth, atol=1e-6, err_msg=f"Mesh Cache PC2, frame {f}")
         np.testing.assert_allclose(r[f"mdd_{f}"], truth, atol=1e-6, err_msg=f"Mesh Cache MDD, frame {f}")
         # Blender's glTF importer turns glTF's +Y up into its +Z up: (x, y, z) -> (x, -z, y)
         g = r[f"glb_{f}"]
         np.testing.assert_allclose(np.column_stack([g[:, 0], g[:, 2], -g[:, 1]]), truth, atol=2e-6, err_msg=f"glTF import, frame {f}")
+
+
+@pytest.mark.slow
+def test_blender_imports_usd(anim, blender_result):
+    r = blender_result
     if not bool(r["has_usd"]):
-        pytest.skip("this Blender was built without USD (Debian's blender 3.4 is); OBJ + PC2/MDD and glb were checked, USD was not")
+        pytest.skip("this Blender was built without USD (Debian's blender 3.4 is: bpy.app.build_options.usd is False); the USD file is checked with pxr.Usd only")
     assert int(r["usd_uv_layers"]) == 1
-    for f in frames:
+    for f in BLENDER_FRAMES:
         np.testing.assert_allclose(r[f"usd_{f}"], anim["frames"][f], atol=1e-6, err_msg=f"USD import, frame {f}")

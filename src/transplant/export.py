@@ -47,6 +47,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from .io import atomic_path, load_trimesh, read_mesh
+from .progress import Progress
 
 log = logging.getLogger("transplant")
 
@@ -175,6 +176,7 @@ def load_animation(rest_mesh_path: str | os.PathLike, frame_paths: Sequence[str 
     F = np.asarray(rest.faces)
     n = len(rest.vertices)
     frames = np.empty((len(frame_paths), n, 3))
+    progress = Progress(len(frame_paths), "export: read frame")
     for i, p in enumerate(frame_paths):
         m = read_mesh(p)
         if len(m.V) != n:
@@ -185,6 +187,7 @@ def load_animation(rest_mesh_path: str | os.PathLike, frame_paths: Sequence[str 
         if m.F.shape != F.shape or not np.array_equal(m.F, F):
             raise ValueError(f"frame {p} has other faces than the rest mesh {rest_mesh_path}; the frames must share its connectivity")
         frames[i] = m.V
+        progress.step(Path(p).stem)
     return Animation(rest, frames, [Path(p).stem for p in frame_paths])
 
 
