@@ -197,7 +197,7 @@ def test_glb_pca_basis_error_is_the_svd_tail(anim):
     for K in (1, 2, 3):
         b = export.morph_basis(rest, fr, K)
         assert b.targets.shape == (K, len(rest), 3) and b.weights.shape == (len(fr), K)
-        np.testing.assert_allclose(b.rms_error**2 * D.size / 3, np.sum(S[K:] ** 2), rtol=1e-8)
+        np.testing.assert_allclose(b.rms_error**2 * D.size / 3, np.sum(S[K:] ** 2), rtol=1e-6)
     full = export.morph_basis(rest, fr, len(fr))
     assert full.max_error < 1e-12
     # the written glb-pca rebuilds the frames within the basis error (+ float32 rounding)

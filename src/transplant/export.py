@@ -6,16 +6,17 @@ transplanted target (``results/{dataset}/transplant/{frame}.ply`` over the
 target mesh) or the reconstructed source (``track/{frame}.ply`` over the
 template). :func:`export_animation` writes it as
 
-=========  ====================  ==================================================
-format     file                  what reads it
-=========  ====================  ==================================================
-``obj``    ``rest.obj``          every DCC; the base the two point caches drive
-``pc2``    ``animation.pc2``     Blender / 3ds Max point cache (Mesh Cache modifier)
-``mdd``    ``animation.mdd``     LightWave / Blender MDD (Mesh Cache modifier)
-``usd``    ``animation.usdc``    USD: ``UsdGeom.Mesh`` with time-sampled points
-``glb``    ``animation.glb``     glTF 2.0: one morph target per frame, weights animated
-``glb-pca`` ``animation-pca.glb`` glTF 2.0: K morph targets of a truncated SVD basis
-=========  ====================  ==================================================
+- ``obj``, ``rest.obj``: the rest mesh, read by every DCC; the base the two
+  point caches drive;
+- ``pc2``, ``animation.pc2``: Blender / 3ds Max point cache (Blender's Mesh
+  Cache modifier);
+- ``mdd``, ``animation.mdd``: LightWave / Blender MDD (Mesh Cache modifier);
+- ``usd``, ``animation.usdc``: USD, a ``UsdGeom.Mesh`` with time-sampled
+  points;
+- ``glb``, ``animation.glb``: glTF 2.0 binary, one morph target per frame and
+  an animation of the weights;
+- ``glb-pca``, ``animation-pca.glb``: glTF 2.0 binary with K morph targets of
+  a truncated SVD basis.
 
 PC2, MDD, OBJ and USD store the coordinates as they are (USD records the up
 axis and metres per unit as stage metadata). glTF is always +Y up and in
@@ -109,10 +110,10 @@ class MorphBasis(NamedTuple):
     Attributes
     ----------
     targets : (K, n, 3) float64
-        Basis displacements (right singular vectors scaled by the singular
-        values).
+        Basis displacements (the right singular vectors of the displacement
+        matrix scaled by its singular values).
     weights : (T, K) float64
-        Per-frame weights (left singular vectors).
+        Per-frame weights (its left singular vectors).
     rms_error : float
         Root mean square vertex error of the reconstruction over all frames,
         in the animation's units.
@@ -395,7 +396,7 @@ def morph_basis(rest: np.ndarray, frames: np.ndarray, components: int) -> MorphB
     rest : (n, 3) float
     frames : (T, n, 3) float
     components : int
-        Number of basis targets K (1 <= K; at most min(T, 3n) are used).
+        Number of basis targets K (1 <= K; at most T are used).
 
     Returns
     -------
@@ -406,16 +407,25 @@ def morph_basis(rest: np.ndarray, frames: np.ndarray, components: int) -> MorphB
     ------
     ValueError
         If ``components`` < 1.
+
+    References
+    ----------
+    C. Eckart and G. Young, "The approximation of one matrix by another of
+    lower rank", Psychometrika 1 (1936): the rank-K truncation of the SVD is
+    the best rank-K approximation in the Frobenius norm.
     """
     frames = _check_frames(frames)
     if int(components) < 1:
         raise ValueError(f"pca components must be at least 1, got {components}")
     T, n, _ = frames.shape
     D = (frames - np.asarray(rest, dtype=np.float64)[None]).reshape(T, 3 * n)
-    U, S, Vt = np.linalg.svd(D, full_matrices=False)
-    K = min(int(components), len(S))
+    # left singular vectors from the T x T Gram matrix D D^T = U S^2 U^T (T << 3n: far cheaper than an SVD of D);
+    # the targets U_K^T D = S_K V_K^T make the reconstruction the orthogonal projection of D onto span(U_K)
+    evals, U = np.linalg.eigh(D @ D.T)
+    U = U[:, np.argsort(evals)[::-1]]
+    K = min(int(components), T)
     weights = U[:, :K]
-    targets = (S[:K, None] * Vt[:K]).reshape(K, n, 3)
+    targets = (weights.T @ D).reshape(K, n, 3)
     err = np.linalg.norm((weights @ targets.reshape(K, -1) - D).reshape(T, n, 3), axis=2)
     return MorphBasis(targets, weights, float(np.sqrt(np.mean(err**2))), float(err.max()))
 
