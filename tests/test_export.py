@@ -169,6 +169,27 @@ def test_usd_time_samples_and_metadata(anim, tmp_path):
     assert (z.GetStartTimeCode(), z.GetEndTimeCode(), z.GetTimeCodesPerSecond()) == (1.0, 2.0, 30.0)
 
 
+def _usd_validation_errors(path):
+    from pxr import Usd, UsdValidation
+
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    errors = UsdValidation.ValidationContext(validators).Validate(Usd.Stage.Open(str(path)))
+    return [f"{e.GetName()}: {e.GetMessage()}" for e in errors]
+
+
+def test_usd_passes_the_usd_validators(anim, tmp_path):
+    """Every validator that usd-core registers (stage metadata, geometry, composition, ...) accepts the file."""
+    assert _usd_validation_errors(anim["dir"] / "animation.usdc") == []
+    # the validators do catch a stage without up axis and metres per unit
+    from pxr import Usd, UsdGeom
+
+    bare = Usd.Stage.CreateNew(str(tmp_path / "bare.usda"))
+    bare.SetDefaultPrim(UsdGeom.Xform.Define(bare, "/A").GetPrim())
+    bare.GetRootLayer().Save()
+    names = {e.split(":")[0] for e in _usd_validation_errors(tmp_path / "bare.usda")}
+    assert {"MissingUpAxisMetadata", "MissingMetersPerUnitMetadata"} <= names
+
+
 def test_glb_morph_targets_rebuild_every_frame(anim):
     times, rebuilt, doc, acc = glb_frames(anim["dir"] / "animation.glb")
     np.testing.assert_allclose(times, np.arange(6) / FPS, rtol=1e-6)
