@@ -369,7 +369,7 @@ def test_blender_imports_obj_with_mesh_cache_and_glb(anim, blender_result):
 def test_blender_imports_usd(anim, blender_result):
     r = blender_result
     if not bool(r["has_usd"]):
-        pytest.skip("this Blender was built without USD (Debian's blender 3.4 is: bpy.app.build_options.usd is False); the USD file is checked with pxr.Usd only")
+        pytest.skip("this Blender was built without USD (Debian's blender 3.4 is: bpy.app.build_options.usd is False); the USD file is checked with pxr.Usd and the usd-core validators only")
     assert int(r["usd_uv_layers"]) == 1
     for f in BLENDER_FRAMES:
         np.testing.assert_allclose(r[f"usd_{f}"], anim["frames"][f], atol=1e-6, err_msg=f"USD import, frame {f}")

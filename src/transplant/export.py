@@ -420,8 +420,10 @@ def morph_basis(rest: np.ndarray, frames: np.ndarray, components: int) -> MorphB
     T, n, _ = frames.shape
     D = (frames - np.asarray(rest, dtype=np.float64)[None]).reshape(T, 3 * n)
     # left singular vectors from the T x T Gram matrix D D^T = U S^2 U^T (T << 3n: far cheaper than an SVD of D);
-    # the targets U_K^T D = S_K V_K^T make the reconstruction the orthogonal projection of D onto span(U_K)
-    evals, U = np.linalg.eigh(D @ D.T)
+    # the targets U_K^T D = S_K V_K^T make the reconstruction the orthogonal projection of D onto span(U_K).
+    # einsum, not BLAS: OpenBLAS's threads took 0.5-2 s for this 48 x 25K product on the loaded 2-core machine
+    # (6 ms single-threaded), einsum's own loop 0.06-0.15 s either way.
+    evals, U = np.linalg.eigh(np.einsum("ik,jk->ij", D, D))
     U = U[:, np.argsort(evals)[::-1]]
     K = min(int(components), T)
     weights = U[:, :K]
