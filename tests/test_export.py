@@ -373,3 +373,35 @@ def test_blender_imports_usd(anim, blender_result):
     assert int(r["usd_uv_layers"]) == 1
     for f in BLENDER_FRAMES:
         np.testing.assert_allclose(r[f"usd_{f}"], anim["frames"][f], atol=1e-6, err_msg=f"USD import, frame {f}")
+
+
+@pytest.mark.slow
+def test_real_cactus_animation_through_the_validator_and_blender(shared_data, tmp_path):
+    """The 19 cactus poses as an animation: glb valid, PC2/MDD and glb evaluated in Blender equal the poses."""
+    # cactus: provided by Olga Sorkine-Hornung; from Botsch & Sorkine, "On Linear Variational Surface
+    # Deformation Methods", IEEE TVCG 14(1), 2008
+    poses = [shared_data / "cactus" / f"cactus{k}.ply" for k in range(19)]
+    if not all(p.is_file() for p in poses):
+        pytest.skip("the cactus poses are not in ../shared/data/cactus")
+    truth = np.stack([read_mesh(p).V for p in poses])
+    out = tmp_path / "cactus"
+    export.export_animation(poses[0], poses, out, formats=("obj", "pc2", "mdd", "usd", "glb"))
+    node = _node_validator()
+    env = dict(os.environ, NODE_PATH=str(NODE_MODULES))
+    p = subprocess.run([node, str(ROOT / "scripts" / "node" / "validate-gltf.js"), str(out / "animation.glb")], capture_output=True, text=True, env=env, timeout=120)
+    assert json.loads(p.stdout)["errors"] == 0, p.stdout
+    _, rebuilt, _, _ = glb_frames(out / "animation.glb")
+    np.testing.assert_allclose(rebuilt, truth, atol=2e-6)
+    exe = _blender()
+    frames = [0, 7, 18]
+    npz = tmp_path / "b.npz"
+    cmd = [exe, "-b", "--factory-startup", "--python", str(ROOT / "tests" / "blender" / "evaluate_exports.py"), "--", str(npz), str(FPS), ",".join(map(str, frames))]
+    cmd += [str(out / export.FILENAMES[f]) for f in ("obj", "pc2", "mdd", "usd", "glb")]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert npz.exists(), run.stdout[-3000:] + run.stderr[-3000:]
+    r = np.load(npz)
+    for f in frames:
+        np.testing.assert_allclose(r[f"pc2_{f}"], truth[f], atol=1e-6)
+        np.testing.assert_allclose(r[f"mdd_{f}"], truth[f], atol=1e-6)
+        g = r[f"glb_{f}"]
+        np.testing.assert_allclose(np.column_stack([g[:, 0], g[:, 2], -g[:, 1]]), truth[f], atol=2e-6)

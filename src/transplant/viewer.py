@@ -3,9 +3,9 @@
 :func:`write_viewer` writes a directory that opens from disk (``file://``)
 without a network or a server:
 
-- ``index.html``: one view per model, each framed on its own model, all
-  playing on one clock with a play/pause button and a time slider; drag to
-  orbit, scroll to zoom;
+- ``index.html``: one view per model, each framed on its own model over all
+  its frames, all playing on one clock with a play/pause button and a time
+  slider; drag to orbit, scroll to zoom;
 - ``models.js``: the glb files, base64-encoded in a script (browsers refuse
   to ``fetch`` ``file://`` URLs, but load classic scripts beside the page);
 - ``vendor/``: three.js r147 (``three.min.js``, ``GLTFLoader.js``,
@@ -99,6 +99,22 @@ _PAGE = """<!doctype html>
 const views = [];
 let playing = true, t = 0, duration = 0, last = null, fps = {fps};
 function bytes(b64) {{ const s = atob(b64), a = new Uint8Array(s.length); for (let i = 0; i < s.length; i++) a[i] = s.charCodeAt(i); return a.buffer; }}
+// bounding box of every frame: the base positions plus each (relative) morph target
+function framesBox(root) {{
+  root.updateMatrixWorld(true);
+  const box = new THREE.Box3(), p = new THREE.Vector3();
+  root.traverse((o) => {{
+    if (!o.isMesh) return;
+    const pos = o.geometry.attributes.position, morphs = o.geometry.morphAttributes.position || [];
+    for (let i = 0; i < pos.count; i++) {{
+      p.fromBufferAttribute(pos, i).applyMatrix4(o.matrixWorld); box.expandByPoint(p);
+      for (const m of morphs) {{
+        p.set(pos.getX(i) + m.getX(i), pos.getY(i) + m.getY(i), pos.getZ(i) + m.getZ(i)).applyMatrix4(o.matrixWorld); box.expandByPoint(p);
+      }}
+    }}
+  }});
+  return box;
+}}
 function addView(model) {{
   return new Promise((resolve, reject) => {{
     const cell = document.createElement("div"); cell.className = "cell";
@@ -114,8 +130,8 @@ function addView(model) {{
     const camera = new THREE.PerspectiveCamera(35, 1, 0.001, 1000);
     new THREE.GLTFLoader().parse(bytes(model.glb), "", (gltf) => {{
       scene.add(gltf.scene);
-      const box = new THREE.Box3().setFromObject(gltf.scene), c = box.getCenter(new THREE.Vector3()), r = box.getSize(new THREE.Vector3()).length();
-      camera.position.copy(c).add(new THREE.Vector3(0.6, 0.35, 1).normalize().multiplyScalar(0.5 * r / Math.sin(THREE.MathUtils.degToRad(camera.fov / 2)) * 1.05));
+      const box = framesBox(gltf.scene), c = box.getCenter(new THREE.Vector3()), r = box.getSize(new THREE.Vector3()).length();
+      camera.position.copy(c).add(new THREE.Vector3(0.6, 0.35, 1).normalize().multiplyScalar(0.5 * r / Math.sin(THREE.MathUtils.degToRad(camera.fov / 2)) * 0.85));
       camera.near = r / 100; camera.far = r * 100; camera.updateProjectionMatrix();
       const controls = new THREE.OrbitControls(camera, canvas); controls.target.copy(c); controls.update();
       const mixer = new THREE.AnimationMixer(gltf.scene);
