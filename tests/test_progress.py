@@ -57,3 +57,13 @@ def test_errors():
     p.step("a")
     with pytest.raises(ValueError, match="frame b reported after all 1 frames"):
         p.step("b")
+
+
+def test_docstring_examples_of_the_export_and_report_modules():
+    import doctest
+
+    from transplant import export, progress, render
+
+    for mod in (export, progress, render):
+        failed, tried = doctest.testmod(mod)
+        assert tried > 0 and failed == 0, mod.__name__

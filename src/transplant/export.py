@@ -66,6 +66,7 @@ __all__ = [
     "write_usd",
     "write_glb",
     "morph_basis",
+    "to_gltf_space",
     "export_animation",
     "main",
 ]
@@ -381,6 +382,11 @@ def to_gltf_space(V: np.ndarray, up_axis: str = "Y", meters_per_unit: float = 1.
     Returns
     -------
     (..., 3) float64
+
+    Examples
+    --------
+    >>> to_gltf_space([[1.0, 2.0, 3.0]], up_axis="Z", meters_per_unit=0.01)
+    array([[ 0.01,  0.03, -0.02]])
     """
     V = np.asarray(V, dtype=np.float64) * float(meters_per_unit)
     if _check_up_axis(up_axis) == "Z":
@@ -407,6 +413,14 @@ def morph_basis(rest: np.ndarray, frames: np.ndarray, components: int) -> MorphB
     ------
     ValueError
         If ``components`` < 1.
+
+    Examples
+    --------
+    >>> rest = np.zeros((2, 3))
+    >>> frames = np.array([[[0, 0, 1], [0, 0, 2]], [[0, 0, 2], [0, 0, 4]]], dtype=float)
+    >>> b = morph_basis(rest, frames, 1)  # the frames are multiples of one displacement
+    >>> b.targets.shape, b.weights.shape, b.max_error < 1e-12
+    ((1, 2, 3), (2, 1), True)
 
     References
     ----------

@@ -55,7 +55,13 @@ class Step(NamedTuple):
     eta: float
 
     def line(self, label: str) -> str:
-        """The log line, e.g. ``'track 012 (13/40): 0.08 s, elapsed 1.1 s, ETA 2.2 s'``."""
+        """The log line.
+
+        Examples
+        --------
+        >>> Step("012", 13, 40, 0.08, 1.1, 2.2).line("track")
+        'track 012 (13/40): 0.08 s, elapsed 1.1 s, ETA 2.2 s'
+        """
         return (
             f"{label} {self.frame} ({self.index}/{self.total}): {self.seconds:.2f} s, "
             f"elapsed {_duration(self.elapsed)}, ETA {_duration(self.eta)}"

@@ -55,7 +55,14 @@ class Camera(NamedTuple):
     half_extent: float
 
     def project(self, X: np.ndarray) -> np.ndarray:
-        """View coordinates (n, 3) of world points (n, 3); x, y in [-1, 1] inside the view."""
+        """View coordinates (n, 3) of world points (n, 3); x, y in [-1, 1] inside the view.
+
+        Examples
+        --------
+        >>> cam = Camera(np.eye(3), np.zeros(3), 2.0)
+        >>> cam.project(np.array([[1.0, -2.0, 5.0]]))
+        array([[ 0.5, -1. ,  5. ]])
+        """
         Y = (np.asarray(X, dtype=np.float64) - self.centre) @ self.R.T
         Y[:, :2] /= self.half_extent
         return Y
