@@ -377,7 +377,7 @@ def test_blender_imports_usd(anim, blender_result):
 
 @pytest.mark.slow
 def test_real_cactus_animation_through_the_validator_and_blender(shared_data, tmp_path):
-    """The 19 cactus poses as an animation: glb valid, PC2/MDD and glb evaluated in Blender equal the poses."""
+    """The 19 cactus poses as an animation: struct readers, USD validators, glTF validator, and Blender's evaluated PC2/MDD/glb equal the poses."""
     # cactus: provided by Olga Sorkine-Hornung; from Botsch & Sorkine, "On Linear Variational Surface
     # Deformation Methods", IEEE TVCG 14(1), 2008
     poses = [shared_data / "cactus" / f"cactus{k}.ply" for k in range(19)]
@@ -386,6 +386,9 @@ def test_real_cactus_animation_through_the_validator_and_blender(shared_data, tm
     truth = np.stack([read_mesh(p).V for p in poses])
     out = tmp_path / "cactus"
     export.export_animation(poses[0], poses, out, formats=("obj", "pc2", "mdd", "usd", "glb"))
+    np.testing.assert_allclose(read_pc2(out / "animation.pc2")[0], truth, atol=1e-6)
+    np.testing.assert_allclose(read_mdd(out / "animation.mdd")[0], truth, atol=1e-6)
+    assert _usd_validation_errors(out / "animation.usdc") == []
     node = _node_validator()
     env = dict(os.environ, NODE_PATH=str(NODE_MODULES))
     p = subprocess.run([node, str(ROOT / "scripts" / "node" / "validate-gltf.js"), str(out / "animation.glb")], capture_output=True, text=True, env=env, timeout=120)
