@@ -49,7 +49,8 @@ if command -v npm >/dev/null; then
         echo "installing Node tools into .tools/node_modules"
         mkdir -p .tools
         cp scripts/node/package.json scripts/node/package-lock.json .tools/
-        (cd .tools && npm ci --no-audit --no-fund --loglevel=error >/dev/null)
+        (cd .tools && npm ci --no-audit --no-fund --loglevel=error >/dev/null) ||
+            echo "warning: npm ci in .tools failed; the glTF-validator and viewer tests will be skipped" >&2
     fi
 else
     echo "note: npm not found; the glTF validator and the viewer's three.js are not installed" >&2
