@@ -250,6 +250,9 @@ def test_export_json_records_sizes(anim):
     assert info["frames"] == 6 and info["vertices"] == len(anim["V"])
     for fmt, name in export.FILENAMES.items():
         assert info["files"][fmt]["bytes"] == (anim["dir"] / name).stat().st_size > 0
+    diag = np.linalg.norm(np.ptp(anim["V"], axis=0))
+    assert info["pca"]["components"] == 3
+    assert abs(info["pca"]["max_error_of_diagonal"] - anim["result"].basis.max_error / diag) < 1e-12
     # a per-frame glb holds the base and one float32 xyz offset per vertex per frame
     assert info["files"]["glb"]["bytes"] >= 6 * len(anim["V"]) * 12
 

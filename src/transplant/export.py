@@ -482,7 +482,8 @@ def write_glb(
     meters_per_unit : float
     names : sequence of str, optional
         Frame names, stored as the mesh's ``extras.targetNames`` (Blender
-        and three.js name the shape keys after them).
+        and three.js name the shape keys after them). With ``basis`` the
+        targets are named ``basis_0``, ``basis_1``, ...
     basis : MorphBasis, optional
 
     Raises
@@ -663,12 +664,6 @@ def export_animation(
             write_glb(p, rest_V, F, None, uv, fps, up_axis, meters_per_unit, basis=basis)
         files[fmt], sizes[fmt], seconds[fmt] = str(p), p.stat().st_size, time.perf_counter() - t
         log.info("wrote %s (%.2f MB) in %.2f s", p, sizes[fmt] / 1e6, seconds[fmt])
-    if basis is not None:
-        diag = float(np.linalg.norm(np.ptp(rest_V, axis=0)))
-        log.info(
-            "glb-pca: %d targets, reconstruction rms %.3g (%.4f%% of the diagonal), max %.3g (%.4f%%)",
-            len(basis.targets), basis.rms_error, 100 * basis.rms_error / diag, basis.max_error, 100 * basis.max_error / diag,
-        )
     summary = {
         "frames": len(anim.frames),
         "vertices": len(rest_V),
@@ -677,7 +672,18 @@ def export_animation(
         "files": {f: {"path": Path(files[f]).name, "bytes": sizes[f], "seconds": round(seconds[f], 4)} for f in files},
     }
     if basis is not None:
-        summary["pca"] = {"components": len(basis.targets), "rms_error": basis.rms_error, "max_error": basis.max_error}
+        diag = float(np.linalg.norm(np.ptp(rest_V, axis=0)))
+        summary["pca"] = {
+            "components": len(basis.targets),
+            "rms_error": basis.rms_error,
+            "max_error": basis.max_error,
+            "rms_error_of_diagonal": basis.rms_error / diag,
+            "max_error_of_diagonal": basis.max_error / diag,
+        }
+        log.info(
+            "glb-pca: %d targets, reconstruction rms %.3g (%.4f%% of the diagonal), max %.3g (%.4f%%)",
+            len(basis.targets), basis.rms_error, 100 * basis.rms_error / diag, basis.max_error, 100 * basis.max_error / diag,
+        )
     with atomic_path(out / "export.json") as tmp:
         Path(tmp).write_text(json.dumps(summary, indent=2))
     return ExportResult(files, sizes, seconds, basis)
