@@ -82,6 +82,10 @@ def main() -> int:
             export.write_glb(p, V[0], F, basis=b)
             print(f"| {K} | {p.stat().st_size / 1e6:.2f} | {p.stat().st_size / full.stat().st_size:.2f} | {100 * b.rms_error / diag:.3f}% | {100 * b.max_error / diag:.3f}% |")
 
+        for tol in (1e-3, 5e-4, 1e-4):
+            b = export.morph_basis(V[0], V, T, rms_tolerance=tol * diag)
+            print(f"RMS tolerance {100 * tol:.2f}% of the diagonal: K = {len(b.targets)} (RMS {100 * b.rms_error / diag:.4f}%, largest {100 * b.max_error / diag:.3f}%)")
+
         print("\n3. per-frame glb size and writing time against frames T x vertices n")
         print("| T | n | MB | model 12Tn + 4T^2 (MB) | seconds |")
         print("|---|---|---|---|---|")

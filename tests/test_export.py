@@ -221,6 +221,15 @@ def test_glb_pca_basis_error_is_the_svd_tail(anim):
         np.testing.assert_allclose(b.rms_error**2 * D.size / 3, np.sum(S[K:] ** 2), rtol=1e-6)
     full = export.morph_basis(rest, fr, len(fr))
     assert full.max_error < 1e-12
+    # a tolerance picks the smallest K that meets it (the RMS of rank K follows from the discarded singular values)
+    rms = [export.morph_basis(rest, fr, K).rms_error for K in range(1, len(fr) + 1)]
+    for tol in (rms[0] * 1.01, rms[1] * 1.01, rms[2] * 0.99):
+        b = export.morph_basis(rest, fr, len(fr), rms_tolerance=tol)
+        K = len(b.targets)
+        assert b.rms_error <= tol and (K == 1 or rms[K - 2] > tol), (tol, K)
+    assert len(export.morph_basis(rest, fr, 2, rms_tolerance=0.0).targets) == 2  # capped by components
+    with pytest.raises(ValueError, match="tolerance must be >= 0"):
+        export.morph_basis(rest, fr, 2, rms_tolerance=-1)
     # the written glb-pca rebuilds the frames within the basis error (+ float32 rounding)
     b = anim["result"].basis
     _, rebuilt, doc, _ = glb_frames(anim["dir"] / "animation-pca.glb")
@@ -411,3 +420,14 @@ def test_real_cactus_animation_through_the_validator_and_blender(shared_data, tm
         np.testing.assert_allclose(r[f"mdd_{f}"], truth[f], atol=1e-6)
         g = r[f"glb_{f}"]
         np.testing.assert_allclose(np.column_stack([g[:, 0], g[:, 2], -g[:, 1]]), truth[f], atol=2e-6)
+
+
+def test_export_with_a_basis_tolerance(anim, tmp_path):
+    res = export.export_animation(anim["rest"], anim["paths"], tmp_path / "tol", formats=("glb-pca",), pca_components=6, pca_rms_tolerance=1e-3)
+    info = json.loads((tmp_path / "tol" / "export.json").read_text())
+    assert info["pca"]["rms_error_of_diagonal"] <= 1e-3
+    K = info["pca"]["components"]
+    assert K == len(res.basis.targets) and 1 <= K <= 6
+    if K > 1:  # one target fewer would miss the tolerance
+        diag = np.linalg.norm(np.ptp(anim["V"], axis=0))
+        assert export.morph_basis(anim["V"], anim["frames"], K - 1).rms_error > 1e-3 * diag

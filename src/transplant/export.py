@@ -394,7 +394,7 @@ def to_gltf_space(V: np.ndarray, up_axis: str = "Y", meters_per_unit: float = 1.
     return V
 
 
-def morph_basis(rest: np.ndarray, frames: np.ndarray, components: int) -> MorphBasis:
+def morph_basis(rest: np.ndarray, frames: np.ndarray, components: int, rms_tolerance: float | None = None) -> MorphBasis:
     """Truncated SVD of the displacements ``frames - rest``.
 
     Parameters
@@ -402,7 +402,12 @@ def morph_basis(rest: np.ndarray, frames: np.ndarray, components: int) -> MorphB
     rest : (n, 3) float
     frames : (T, n, 3) float
     components : int
-        Number of basis targets K (1 <= K; at most T are used).
+        Number of basis targets K (1 <= K; at most T are used). With
+        ``rms_tolerance``, the largest K allowed.
+    rms_tolerance : float, optional
+        Use the smallest K whose RMS vertex error is at most this (in the
+        animation's units), up to ``components``. The RMS error of every K
+        follows from the discarded singular values, so no K is tried out.
 
     Returns
     -------
@@ -412,7 +417,7 @@ def morph_basis(rest: np.ndarray, frames: np.ndarray, components: int) -> MorphB
     Raises
     ------
     ValueError
-        If ``components`` < 1.
+        If ``components`` < 1 or ``rms_tolerance`` < 0.
 
     Examples
     --------
@@ -426,11 +431,14 @@ def morph_basis(rest: np.ndarray, frames: np.ndarray, components: int) -> MorphB
     ----------
     C. Eckart and G. Young, "The approximation of one matrix by another of
     lower rank", Psychometrika 1 (1936): the rank-K truncation of the SVD is
-    the best rank-K approximation in the Frobenius norm.
+    the best rank-K approximation in the Frobenius norm, and its squared
+    error is the sum of the discarded squared singular values.
     """
     frames = _check_frames(frames)
     if int(components) < 1:
         raise ValueError(f"pca components must be at least 1, got {components}")
+    if rms_tolerance is not None and not rms_tolerance >= 0:
+        raise ValueError(f"pca rms tolerance must be >= 0, got {rms_tolerance}")
     T, n, _ = frames.shape
     D = (frames - np.asarray(rest, dtype=np.float64)[None]).reshape(T, 3 * n)
     # left singular vectors from the T x T Gram matrix D D^T = U S^2 U^T (T << 3n: far cheaper than an SVD of D);
@@ -438,8 +446,13 @@ def morph_basis(rest: np.ndarray, frames: np.ndarray, components: int) -> MorphB
     # einsum, not BLAS: OpenBLAS's threads took 0.5-2 s for this 48 x 25K product on the loaded 2-core machine
     # (6 ms single-threaded), einsum's own loop 0.06-0.15 s either way.
     evals, U = np.linalg.eigh(np.einsum("ik,jk->ij", D, D))
-    U = U[:, np.argsort(evals)[::-1]]
+    order = np.argsort(evals)[::-1]
+    evals, U = np.clip(evals[order], 0, None), U[:, order]
     K = min(int(components), T)
+    if rms_tolerance is not None:
+        # squared RMS error of rank k: (sum of the eigenvalues after the k-th) / (T n), for k = 1..T
+        tail = (np.sum(evals) - np.cumsum(evals)) / (T * n)
+        K = min(K, int(np.argmax(tail <= rms_tolerance**2 * (1 + 1e-12))) + 1)
     weights = U[:, :K]
     targets = (weights.T @ D).reshape(K, n, 3)
     err = np.linalg.norm((weights @ targets.reshape(K, -1) - D).reshape(T, n, 3), axis=2)
@@ -599,6 +612,7 @@ def export_animation(
     formats: Sequence[str] = DEFAULT_FORMATS,
     start_frame: float = 0.0,
     pca_components: int = 16,
+    pca_rms_tolerance: float | None = None,
 ) -> ExportResult:
     """Write a mesh animation in the chosen formats into ``out_dir``.
 
@@ -623,7 +637,10 @@ def export_animation(
         every format plays at Blender's scene frame k (Mesh Cache frame
         start 0, USD time code k, glTF time k / fps).
     pca_components : int
-        Basis size K of ``glb-pca``.
+        Basis size K of ``glb-pca`` (the largest, with a tolerance).
+    pca_rms_tolerance : float, optional
+        Make ``glb-pca``'s K the smallest whose RMS vertex error is at most
+        this fraction of the rest mesh's bounding-box diagonal.
 
     Returns
     -------
@@ -660,7 +677,8 @@ def export_animation(
         elif fmt == "glb":
             write_glb(p, rest_V, F, anim.frames, uv, fps, up_axis, meters_per_unit, names=anim.names)
         else:
-            basis = morph_basis(rest_V, anim.frames, pca_components)
+            tol = None if pca_rms_tolerance is None else pca_rms_tolerance * float(np.linalg.norm(np.ptp(rest_V, axis=0)))
+            basis = morph_basis(rest_V, anim.frames, pca_components, tol)
             write_glb(p, rest_V, F, None, uv, fps, up_axis, meters_per_unit, basis=basis)
         files[fmt], sizes[fmt], seconds[fmt] = str(p), p.stat().st_size, time.perf_counter() - t
         log.info("wrote %s (%.2f MB) in %.2f s", p, sizes[fmt] / 1e6, seconds[fmt])
@@ -701,7 +719,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--meters-per-unit", type=float, default=1.0, help="metres per unit (default 1)")
     ap.add_argument("--start-frame", type=float, default=0.0, help="frame number of the first frame in PC2/USD (default 0)")
     ap.add_argument("--formats", nargs="+", default=list(DEFAULT_FORMATS), help=f"any of {', '.join(FORMATS)} (default: {' '.join(DEFAULT_FORMATS)})")
-    ap.add_argument("--pca-components", type=int, default=16, help="basis size of glb-pca (default 16)")
+    ap.add_argument("--pca-components", type=int, default=16, help="basis size of glb-pca (default 16; the largest with --pca-rms-tolerance)")
+    ap.add_argument("--pca-rms-tolerance", type=float, help="glb-pca: smallest basis whose RMS error is at most this fraction of the diagonal")
     add_common_arguments(ap)
     return ap
 
@@ -710,6 +729,7 @@ def _run(args) -> None:
     export_animation(
         args.rest, args.frames, args.out_dir, fps=args.fps, up_axis=args.up_axis, meters_per_unit=args.meters_per_unit,
         formats=args.formats, start_frame=args.start_frame, pca_components=args.pca_components,
+        pca_rms_tolerance=args.pca_rms_tolerance,
     )
 
 
