@@ -1,5 +1,7 @@
-# Two entry points: `make demo` and `make test`. Both do all set-up first and
-# are idempotent: a finished set-up is detected by stamp files and skipped.
+# Entry points: `make demo`, `make test` (the fast suite, for the edit-test
+# loop) and `make test-all` (everything, the slow accuracy tests included).
+# Each does all set-up first and is idempotent: a finished set-up is detected
+# by stamp files and skipped.
 SHELL := /bin/bash
 PYTHON ?= python3
 VENV := .venv
@@ -8,7 +10,7 @@ STAMP := $(VENV)/.transplant-installed
 SYSSTAMP := $(VENV)/.system-packages-ok
 CORES ?= 2
 
-.PHONY: setup system-packages demo test bench clean-results
+.PHONY: setup system-packages demo test test-all bench clean-results
 
 setup: $(STAMP)
 
@@ -32,7 +34,12 @@ demo: $(STAMP)
 	echo "Table 1: results/demo/report/table1.md (html: results/report.html)" && \
 	cat results/demo/report/table1.md
 
+# the fast suite: every module and the workflow on a tiny dataset
 test: $(STAMP)
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m pytest -q -m "not slow"
+
+# everything: the slow end-to-end and accuracy tests too (what CI runs)
+test-all: $(STAMP)
 	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m pytest -q
 
 bench: $(STAMP)

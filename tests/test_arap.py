@@ -18,6 +18,7 @@ def _icosphere():
 # --------------------------------------------------------------------------- kernels
 
 
+@pytest.mark.slow
 def test_rotations_newton_matches_svd():
     rng = np.random.default_rng(7)
     S = rng.standard_normal((5000, 3, 3))

@@ -23,6 +23,7 @@ def _run(argv, caplog):
     return code, caplog.text
 
 
+@pytest.mark.slow
 def test_hrbf_fits_a_batch(tmp_path):
     for name in ("a", "b"):
         io.write_points(tmp_path / f"{name}.ply", _sphere_points(), _sphere_points())
@@ -125,6 +126,7 @@ def _register_inputs(tmp_path, shift):
     return d, Vt
 
 
+@pytest.mark.slow
 def test_register_uses_the_given_target_transform(tmp_path):
     """target_transform maps the target into the source's frame (here: undoes a shift)."""
     shift = np.array([5.0, -2.0, 1.0])

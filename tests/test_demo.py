@@ -125,6 +125,7 @@ def _self_alignment_residual(V: np.ndarray, F: np.ndarray, R: np.ndarray) -> flo
     return float(np.sqrt(sq.mean()))
 
 
+@pytest.mark.slow
 def test_creature_has_no_rotational_or_end_to_end_symmetry(demo):
     """The detail makes every rigid self-alignment visible in the geometry.
 

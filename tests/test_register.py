@@ -144,6 +144,7 @@ def test_data_subset_weights_and_errors():
         GraphRegistration(g, s.faces, data_vertices=[0, 1, 2], data_weights=[1.0, -1.0, 1.0])
 
 
+@pytest.mark.slow
 def test_subsampled_data_term_matches_full():
     # the coarse stage on an evenly spread quarter of the vertices (~3 per
     # node) fits the target as well as the full data term: measured surface
@@ -182,6 +183,7 @@ def test_coarse_registration_sphere_to_mesh():
     assert set(res.metrics["seconds"]) >= {"prealign", "hrbf_fit", "graph", "coarse", "final_warp", "total"}
 
 
+@pytest.mark.slow
 def test_unit_invariance():
     # asymmetric shapes (no ties in farthest-point sampling or closest features)
     s = trimesh.creation.icosphere(3)
@@ -309,6 +311,7 @@ def test_dense_target_default_settings():
     assert mean <= 0.01 and p95 <= 0.025
 
 
+@pytest.mark.slow
 def test_coarse_meshes_register():
     """600 source vertices onto a 1200-vertex target.
 

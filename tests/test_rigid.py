@@ -119,6 +119,7 @@ def test_prealign_cactus_other_units_and_pose():
         assert abs(res.similarity.scale / scale - 1.0) < (2e-3 if mesh is m0 else 0.02)
 
 
+@pytest.mark.slow
 def test_prealign_rejects_unrelated_shapes_and_garbage():
     rng = np.random.default_rng(7)
     V, F = _bumpy_blob(rng)

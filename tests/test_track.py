@@ -286,6 +286,7 @@ def test_cactus_rigidly_moved_gives_rigidly_moved_template():
 
 
 # --------------------------------------------------------------- accuracy
+@pytest.mark.slow
 def test_demo_tracking_exact_distance(demo, demo_scans):
     """Tracking the demo through its scans (occlusion from 2 cameras) with exact distances.
 
