@@ -172,3 +172,34 @@ def test_threads_option_sets_the_kernel_threads_and_rejects_bad_counts(tmp_path,
         out2 = tmp_path / f"b{bad}.npz"
         code, text = _run(["hrbf", "--scans", str(tmp_path / "a.ply"), "--out", str(out2), "--threads", bad], caplog)
         assert code == 2 and "--threads must be between 1 and" in text and not out2.exists()
+
+
+@pytest.mark.parametrize("umask, mode", [(0o022, 0o644), (0o002, 0o664), (0o077, 0o600)])
+def test_results_get_the_mode_of_a_new_file(tmp_path, umask, mode):
+    """The atomic writer's temporary file is created 0600; a result must get 0666 & ~umask."""
+    import os
+    import stat
+
+    io.write_points(tmp_path / "a.xyz", _sphere_points(200), _sphere_points(200))
+    old = os.umask(umask)
+    try:
+        assert cli.main(["hrbf", "--scans", str(tmp_path / "a.xyz"), "--out", str(tmp_path / "fit" / "a.npz"),
+                         "--metrics", str(tmp_path / "m.csv")]) == 0
+    finally:
+        os.umask(old)
+    for f in (tmp_path / "fit" / "a.npz", tmp_path / "m.csv"):
+        assert stat.S_IMODE(f.stat().st_mode) == mode, f
+
+
+def test_retarget_rejects_an_animation_frame_with_other_connectivity(tmp_path, caplog):
+    """An `animation:` dataset's frames go straight to retargeting, which checks each one."""
+    import trimesh
+
+    a = trimesh.creation.icosphere(subdivisions=1)
+    b = trimesh.creation.icosphere(subdivisions=2)
+    io.write_mesh(tmp_path / "f0.ply", a.vertices, a.faces)
+    io.write_mesh(tmp_path / "f1.ply", b.vertices, b.faces)
+    code, text = _run(["retarget", "--reference", str(tmp_path / "f0.ply"), "--registered", str(tmp_path / "f0.ply"),
+                       "--input", str(tmp_path / "f1.ply"), "--out", str(tmp_path / "o1.ply")], caplog)
+    assert code == 2 and "f1.ply" in text and "same connectivity" in text
+    assert not (tmp_path / "o1.ply").exists()

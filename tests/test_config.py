@@ -97,3 +97,94 @@ def test_chunks_bound_the_chain_length():
     assert sum(chained, []) == frames
     assert len(tconfig.chunks(frames, 5)) == 400
     assert tconfig.chunks(["a", "b", "c"], 2) == [["a", "b"], ["c"]]
+
+
+@pytest.mark.parametrize("name", ["..", ".", ".hidden", "a/b", "", "x" * 101])
+def test_dataset_name_must_be_a_safe_path_component(schema, name):
+    with pytest.raises(ValueError, match="not a safe directory name"):
+        tconfig.validate({"datasets": {name: {"demo": {}}}}, schema)
+
+
+def test_safe_dataset_names_pass(schema):
+    cfg = tconfig.validate({"datasets": {"face_2024.v2-b": {"demo": {}}}}, schema)
+    assert "face_2024.v2-b" in cfg["datasets"]
+
+
+def test_stray_file_matching_the_pattern_is_an_error(tmp_path):
+    pattern, _ = _scans(tmp_path, names=("001", "002", "001_backup"))
+    with pytest.raises(ValueError, match=r"not a number: .*scan_001_backup.ply"):
+        tconfig.discover_frames(pattern)
+    # names without numbers are frames like any other
+    (tmp_path / "x").mkdir()
+    pattern, _ = _scans(tmp_path / "x", names=("a", "b"))
+    assert tconfig.discover_frames(pattern) == ["a", "b"]
+
+
+def test_gap_in_the_numbering_is_a_warning(tmp_path, schema):
+    pattern, target = _scans(tmp_path, names=("001", "002", "004", "007"))
+    cfg = tconfig.validate({"datasets": {"d": {"scans": pattern, "target": target}}}, schema)
+    ds = tconfig.resolve_dataset("d", cfg["datasets"]["d"])
+    assert ds.frames == ["001", "002", "004", "007"]
+    assert ds.warnings == [
+        "dataset 'd': frame numbering has a gap: 3 missing between 002 and 004 (the tracker goes from 002 straight to 004)",
+        "dataset 'd': frame numbering has a gap: 5-6 missing between 004 and 007 (the tracker goes from 004 straight to 007)",
+    ]
+
+
+@pytest.mark.parametrize(
+    "T, message",
+    [
+        ([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1]], "is singular"),
+        ([[float("nan"), 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], "non-finite"),
+        ([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 1]], "last row"),
+    ],
+)
+def test_bad_target_transform_is_rejected_by_the_config(schema, T, message):
+    with pytest.raises(ValueError, match=rf"datasets.d.target_transform is not an invertible affine.*{message}"):
+        tconfig.validate({"datasets": {"d": {"demo": {}, "target_transform": T}}}, schema)
+
+
+def test_similarity_transform_is_accepted():
+    T = [[0, -1e-3, 0, 5], [1e-3, 0, 0, 0], [0, 0, 1e-3, 0], [0, 0, 0, 1]]  # millimetres, rotated, moved
+    assert tconfig.check_transform(T).shape == (4, 4)
+
+
+def _ply(path, n, body=True):
+    rows = "".join("0 0 0\n" for _ in range(n)) if body else ""
+    path.write_text(f"ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\nend_header\n{rows}")
+
+
+def test_input_files_are_checked_when_the_workflow_starts(tmp_path, schema):
+    import numpy as np
+
+    d = tmp_path / "scans"
+    d.mkdir()
+    _ply(d / "1.ply", 5)
+    np.save(d / "2.npy", np.zeros((7, 6)))
+    (d / "3.xyz").write_text("0 0 0\n1 1 1\n")
+    _ply(tmp_path / "target.ply", 3)
+    cfg = tconfig.validate({"datasets": {"d": {"scans": str(d / "{frame}.ply"), "target": str(tmp_path / "target.ply")}}}, schema)
+    ds = tconfig.check_inputs(tconfig.resolve_dataset("d", cfg["datasets"]["d"]))
+    assert ds.sizes == {"1": 5} and ds.target_vertices == 3
+    assert tconfig.inspect_points(d / "2.npy") == 7 and tconfig.inspect_points(d / "3.xyz") == 2
+    bad = {
+        "empty.ply": (b"", "is empty"),
+        "zero.ply": (None, "has 0 points"),
+        "garbage.ply": (b"\x00\x01garbage", "not a PLY file"),
+        "shape.npy": (None, "shape"),
+        "scan.pcd": (b"x", "unsupported format"),
+    }
+    for name, (content, message) in bad.items():
+        path = tmp_path / name
+        if name == "zero.ply":
+            _ply(path, 0)
+        elif name == "shape.npy":
+            np.save(path, np.zeros((4, 2)))
+        else:
+            path.write_bytes(content)
+        with pytest.raises(ValueError, match=message) as err:
+            tconfig.inspect_points(path)
+        assert name in str(err.value)
+    (tmp_path / "target.stl").write_text("solid\n")
+    with pytest.raises(ValueError, match=r"target .*target.stl: unsupported mesh format '.stl'"):
+        tconfig.inspect_mesh(tmp_path / "target.stl", "target")

@@ -27,24 +27,47 @@ def _snakemake(workdir, *args, check=True):
     return proc
 
 
-def test_default_config_dag_builds(tmp_path):
+def _ply_header(path, n=1):
+    """A PLY file with ``n`` points: enough for the start-up checks of a dry run."""
+    body = "".join("0 0 0\n" for _ in range(n))
+    Path(path).write_text(f"ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\nend_header\n{body}")
+
+
+def _job_counts(stdout):
+    """Rule -> job count from the `Job stats` table of a (dry) run."""
+    counts = {}
+    for line in stdout.split("Job stats:")[-1].splitlines():
+        parts = line.split()
+        if len(parts) == 2 and parts[1].isdigit():
+            counts[parts[0]] = int(parts[1])
+    return counts
+
+
+def test_default_config_dag_builds_one_rule_per_stage(tmp_path):
     proc = _snakemake(tmp_path, "-n", "--quiet", "rules")
-    for stage in ("demo_data_demo", "hrbf_demo_000-009", "track_demo_030-039", "register_demo", "retarget_demo", "transplant_demo", "report_demo"):
-        assert stage in proc.stdout
+    counts = _job_counts(proc.stdout)
+    assert counts == {"demo_data": 1, "hrbf": 4, "hrbf_target": 1, "template": 1, "track": 4, "register": 1,
+                      "bind": 1, "retarget": 2, "transplant": 2, "evaluate": 1, "report": 1, "all": 1, "total": 20}
+    rules = _snakemake(tmp_path, "--list-rules").stdout.split()
+    for stage in ("demo_data", "hrbf", "hrbf_target", "template", "track", "register", "retarget", "bind", "transplant", "evaluate", "report"):
+        assert stage in rules
+    assert not any(r.startswith(("hrbf_demo", "track_demo")) for r in rules)
 
 
 def test_thousand_frame_chain_builds_without_recursion_error(tmp_path):
     scans = tmp_path / "scans"
     scans.mkdir()
     for i in range(1200):
-        (scans / f"s{i}.ply").write_text("")
-    (tmp_path / "target.ply").write_text("")
+        _ply_header(scans / f"s{i}.ply")
+    _ply_header(tmp_path / "target.ply", 3)
     cfg = {"datasets": {"long": {"scans": "scans/s{frame}.ply", "target": "target.ply"}}, "track": {"frames_per_job": 2}}
     (tmp_path / "my.yaml").write_text(yaml.safe_dump(cfg))
     proc = _snakemake(tmp_path, "--configfile", "my.yaml", "-n", "--quiet", "rules")
     # the tracking chain is capped at 200 jobs of 6 frames
-    assert "track_long_0-5 " in proc.stdout and "track_long_1194-1199" in proc.stdout
+    assert _job_counts(proc.stdout)["track"] == 200
     assert "demo" not in proc.stdout  # the config file replaced the default datasets
+    last = _snakemake(tmp_path, "--configfile", "my.yaml", "-n", "results/long/track/1194-1199")
+    assert "1194-1199" in last.stdout and "1188-1193" in last.stdout
 
 
 @pytest.mark.parametrize(
@@ -53,9 +76,17 @@ def test_thousand_frame_chain_builds_without_recursion_error(tmp_path):
         ({"datasets": {"d": {"scans": "nowhere/{frame}.ply", "target": "t.ply"}}}, "matched no files"),
         ({"datasets": {"d": {"demo": {}}}, "track": {"alhpa": 1}}, "unknown config key 'alhpa'"),
         ({"datasets": {"d": {"scans": "scans/{frame}.ply"}}}, "has no 'target:'"),
+        # checked when the workflow starts, not at the job that reads them
+        ({"datasets": {"d": {"scans": "scans/{frame}.ply", "target": "target.stl"}}}, "unsupported mesh format '.stl'"),
+        ({"datasets": {"d": {"scans": "scans/{frame}.ply", "target": "target.ply",
+                             "target_transform": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1]]}}}, "is singular"),
     ],
 )
 def test_bad_config_is_reported_by_snakemake(tmp_path, cfg, message):
+    (tmp_path / "scans").mkdir()
+    _ply_header(tmp_path / "scans" / "001.ply")
+    _ply_header(tmp_path / "target.ply", 3)
+    (tmp_path / "target.stl").write_text("solid x\nendsolid x\n")
     (tmp_path / "bad.yaml").write_text(yaml.safe_dump(cfg))
     proc = _snakemake(tmp_path, "--configfile", "bad.yaml", "-n", check=False)
     assert proc.returncode != 0
@@ -82,10 +113,10 @@ def test_user_data_run_from_another_directory(tmp_path):
     }
     (work / "my.yaml").write_text(yaml.safe_dump(cfg))
     _snakemake(work, "--configfile", "my.yaml")
-    for f in ("0", "1", "2", "3"):
-        assert (work / "results" / "mine" / "hrbf" / f"{f}.npz").exists()
-        assert (work / "results" / "mine" / "track" / f"{f}.ply").exists()
-        assert (work / "results" / "mine" / "transplant" / f"{f}.ply").exists()
+    for f, hrbf_chunk, track_chunk in (("0", "0-2", "0-1"), ("1", "0-2", "0-1"), ("2", "0-2", "2-3"), ("3", "3", "2-3")):
+        assert (work / "results" / "mine" / "hrbf" / hrbf_chunk / f"{f}.npz").exists()
+        assert (work / "results" / "mine" / "track" / track_chunk / f"{f}.ply").exists()
+        assert (work / "results" / "mine" / "transplant" / "0-3" / f"{f}.ply").exists()
     assert (work / "logs" / "mine" / "track" / "0-1.log").exists()
     assert (work / "benchmarks" / "mine" / "track" / "2-3.tsv").exists()
     table = (work / "results" / "mine" / "report" / "table1.md").read_text()
@@ -117,5 +148,104 @@ def test_animation_dataset_skips_reconstruction(tmp_path, shared_data):
     _snakemake(work, "--configfile", "my.yaml")
     table = (work / "results" / "cactus" / "report" / "table1.md").read_text()
     assert "n/a (animation given)" in table
-    out = io.read_mesh(work / "results" / "cactus" / "transplant" / "3.ply")
+    out = io.read_mesh(work / "results" / "cactus" / "transplant" / "0-3" / "3.ply")
     assert out.V.shape == m.V.shape
+
+
+# --- end-to-end runs on a tiny dataset: spaces in paths, re-chunking, a bad frame ---------------
+
+
+def _tiny_dataset(work):
+    """Four scans of the demo creature (800 vertices) and its target, as a user's own data."""
+    from transplant import cli
+
+    data = work / "my data"
+    assert cli.main(["demo-data", "--out", str(data), "--params",
+                     '{"seed": 3, "n_frames": 4, "source_vertices": 800, "target_factor": 2.0, "cameras": 2, "noise": 0.001}']) == 0
+    cfg = {
+        "datasets": {"tiny": {"scans": "my data/scans/{frame}.ply", "target": "my data/target.ply"}},
+        "template": {"target_vertices": 800},
+        "hrbf": {"frames_per_job": 2},
+        "track": {"frames_per_job": 2},
+        "retarget": {"frames_per_job": 4},
+        "transplant": {"frames_per_job": 4},
+    }
+    (work / "my config.yaml").write_text(yaml.safe_dump(cfg))
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """A complete run of the tiny dataset in a directory whose path has spaces."""
+    work = tmp_path_factory.mktemp("runs") / "a folder with spaces"
+    work.mkdir()
+    cfg = _tiny_dataset(work)
+    _snakemake(work, "--configfile", "my config.yaml")
+    return work, cfg
+
+
+def _copy_run(run, tmp_path):
+    work = tmp_path / "copy of the run"
+    shutil.copytree(run, work, symlinks=True)  # copy2 keeps the modification times
+    return work
+
+
+@pytest.mark.slow
+def test_paths_with_spaces_run_and_logs_hold_stderr(tiny_run):
+    work, _ = tiny_run
+    for f in ("000", "001", "002", "003"):
+        assert (work / "results" / "tiny" / "transplant" / "000-003" / f"{f}.ply").exists()
+    assert (work / "results" / "tiny" / "metrics" / "track" / "002-003.csv").exists()
+    # the job's stderr (the package's log lines) is in the rule's log
+    assert "HRBF fitted" in (work / "logs" / "tiny" / "hrbf" / "000-001.log").read_text()
+    # a second run has nothing to do
+    proc = _snakemake(work, "--configfile", "my config.yaml", "-n")
+    assert "Nothing to be done" in proc.stdout + proc.stderr
+
+
+@pytest.mark.slow
+def test_report_reads_only_the_current_chunking(tiny_run, tmp_path):
+    """Re-chunking leaves the old chunks' benchmarks and metrics on disk; Table 1 must not sum them in."""
+    import pandas as pd
+
+    work = _copy_run(tiny_run[0], tmp_path)
+    cfg = dict(tiny_run[1], track={"frames_per_job": 1}, hrbf={"frames_per_job": 4})
+    (work / "other chunks.yaml").write_text(yaml.safe_dump(cfg))
+    _snakemake(work, "--configfile", "other chunks.yaml")
+    assert (work / "benchmarks" / "tiny" / "track" / "000-001.tsv").exists()  # the old chunking's files are still there
+    timings = pd.read_csv(work / "results" / "tiny" / "report" / "frame_timings.csv", dtype={"frame": str})
+    assert list(timings["frame"]) == ["000", "001", "002", "003"]
+    table = pd.read_csv(work / "results" / "tiny" / "report" / "table1.csv", index_col=0)
+    current = sum(float(pd.read_csv(work / "benchmarks" / "tiny" / "track" / f"{f}.tsv", sep="\t")["s"].iloc[-1])
+                  for f in ("000", "001", "002", "003"))
+    assert table.loc["t_track", "tiny [s]"] == pytest.approx(current, rel=1e-6)
+    hrbf = pd.read_csv(work / "results" / "tiny" / "metrics" / "hrbf" / "000-003.csv")
+    assert f"({hrbf['n_points'].sum()})" in table.loc["input pts", "tiny"]
+
+
+@pytest.mark.slow
+def test_bad_frame_after_a_complete_run_loses_nothing_and_is_seen(tiny_run, tmp_path):
+    work = _copy_run(tiny_run[0], tmp_path)
+    results = work / "results" / "tiny"
+    before = {p: p.read_bytes() for p in sorted(results.rglob("*.np[yz]")) + sorted(results.rglob("*.ply"))}
+    scan = work / "my data" / "scans" / "003.ply"
+    good = scan.read_bytes()
+    scan.write_bytes(b"")
+    for _ in range(2):  # the first run and every later one see the bad frame
+        proc = _snakemake(work, "--configfile", "my config.yaml", check=False)
+        assert proc.returncode != 0
+        assert "003.ply is empty" in proc.stdout + proc.stderr
+    # nothing already computed was lost
+    assert {p: p.read_bytes() for p in before} == before
+    # restored, the scan is what the results were computed from: nothing to redo, nothing missing
+    scan.write_bytes(good)
+    proc = _snakemake(work, "--configfile", "my config.yaml", "-n")
+    assert "Nothing to be done" in proc.stdout + proc.stderr
+    # a changed scan is seen, and only its chunks (and what follows them) are redone
+    from transplant import io
+
+    ps = io.read_points(scan)
+    io.write_points(scan, ps.points * 1.001, ps.normals)
+    counts = _job_counts(_snakemake(work, "--configfile", "my config.yaml", "-n", "--quiet", "rules").stdout)
+    assert {k: counts.get(k) for k in ("hrbf", "track", "retarget", "transplant", "template", "register")} == {
+        "hrbf": 1, "track": 1, "retarget": 1, "transplant": 1, "template": None, "register": None}

@@ -192,17 +192,16 @@ def cmd_register(args) -> None:
     from .io import atomic_path, read_mesh, write_mesh
     from .register import register
 
+    from .config import check_transform
+
     p = _params(args, drop=("frames_per_job", "target_transform"))
     transform = json.loads(args.params).get("target_transform") if args.params else None
+    if transform is not None:
+        # the config gives target -> source; the registration wants source -> target
+        transform = np.linalg.inv(check_transform(transform, "target_transform"))
     src = read_mesh(args.source)
     tgt = read_mesh(args.target)
     sdf = HRBF.load(args.target_hrbf)
-    if transform is not None:
-        # the config gives target -> source; the registration wants source -> target
-        T = np.asarray(transform, dtype=np.float64)
-        if not np.isfinite(T).all() or abs(np.linalg.det(T[:3, :3])) < 1e-12 or not np.allclose(T[3], [0, 0, 0, 1]):
-            raise ValueError(f"target_transform {T.tolist()} is not an invertible affine 4x4 matrix (last row 0 0 0 1); fix it in the config")
-        transform = np.linalg.inv(T)
     r = register(src.V, src.F, tgt.V, tgt.F, target_sdf=sdf, transform=transform, **_checked(register, p, "register"))
     write_mesh(args.out, r.V, src.F)
     if args.metrics:
@@ -240,6 +239,11 @@ def cmd_retarget(args) -> None:
     for frame, src, out in zip(frames, args.input, args.out):
         t = time.perf_counter()
         m = read_mesh(src)
+        if m.V.shape != ref.V.shape or not np.array_equal(m.F, ref.F):
+            raise ValueError(
+                f"frame {src} has {len(m.V)} vertices / {len(m.F)} faces or other connectivity than the reference "
+                f"frame {args.reference} ({len(ref.V)} / {len(ref.F)}); an animation needs the same connectivity in every frame"
+            )
         V = dt_solver.transfer(m.V)
         write_mesh(out, V, ref.F)
         rows.append({"frame": frame, "seconds": time.perf_counter() - t})
@@ -285,7 +289,10 @@ def cmd_evaluate(args) -> None:
     from .evaluate import evaluate_demo
     from .io import atomic_path
 
-    per_frame, summary = evaluate_demo(args.results, args.truth, args.frames, args.reference)
+    per_frame, summary = evaluate_demo(
+        args.results, args.truth, args.frames, args.reference,
+        track_files=args.track_files, transplant_files=args.transplant_files, registered=args.registered,
+    )
     with atomic_path(args.out_csv) as tmp:
         per_frame.to_csv(tmp, index=False)
     with atomic_path(args.out_json) as tmp, open(tmp, "w") as fh:
@@ -298,23 +305,28 @@ def cmd_report(args) -> None:
     from .report import accuracy_markdown, dataset_column, frame_timings, table1, to_markdown
 
     results = Path(args.results or f"results/{args.dataset}")
-    bench = Path(args.benchmarks or f"benchmarks/{args.dataset}")
+    # the workflow passes exactly its current jobs' files; without them the folders are read
+    bench = args.benchmarks or [str(Path(f"benchmarks/{args.dataset}"))]
+    bench = bench if len(bench) > 1 or Path(bench[0]).suffix == ".tsv" else bench[0]
     n_src = len(read_mesh(args.source_mesh).V) if args.source_mesh and Path(args.source_mesh).exists() else None
     n_tgt = len(read_mesh(args.target).V) if args.target and Path(args.target).exists() else None
-    col = dataset_column(results, bench, kind=args.kind, n_vert_source=n_src, n_vert_target=n_tgt)
+    col = dataset_column(results, bench, kind=args.kind, n_vert_source=n_src, n_vert_target=n_tgt,
+                         metrics_files=args.metrics, n_frames=args.n_frames)
     display, numeric = table1({args.dataset: col})
-    out = Path(args.out_dir)
+    out = Path(args.out_dir or results / "report")
     text = to_markdown(display, f"Table 1: {args.dataset}")
     if args.accuracy and Path(args.accuracy).exists():
         text += accuracy_markdown(json.loads(Path(args.accuracy).read_text()))
-    with atomic_path(out / "table1.md") as tmp:
+    if args.warning:
+        text += "\n## Warnings\n\n" + "".join(f"- {w}\n" for w in args.warning)
+    with atomic_path(args.out_md or out / "table1.md") as tmp:
         Path(tmp).write_text(text)
     table = display.copy()
     table[f"{args.dataset} [s]"] = numeric[args.dataset]
-    with atomic_path(out / "table1.csv") as tmp:
+    with atomic_path(args.out_csv or out / "table1.csv") as tmp:
         table.to_csv(tmp)
-    with atomic_path(out / "frame_timings.csv") as tmp:
-        frame_timings(results).to_csv(tmp, index=False)
+    with atomic_path(args.out_frames or out / "frame_timings.csv") as tmp:
+        frame_timings(results, metrics_files=args.metrics).to_csv(tmp, index=False)
     print(text)
 
 
@@ -405,7 +417,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--metrics")
 
     p = add("evaluate", cmd_evaluate, "accuracy of a run against ground truth (demo data)")
-    p.add_argument("--results", required=True)
+    p.add_argument("--results", default=".", help="results/{dataset} (where files not given below are looked for)")
+    p.add_argument("--track-files", nargs="+", help="tracked frames, one per --frames entry")
+    p.add_argument("--transplant-files", nargs="+", help="transplanted frames, one per --frames entry")
+    p.add_argument("--registered", help="the registered reference mesh")
     p.add_argument("--truth", required=True, help="the demo data directory")
     p.add_argument("--frames", nargs="+", required=True)
     p.add_argument("--reference", required=True)
@@ -419,8 +434,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target")
     p.add_argument("--source-mesh")
     p.add_argument("--results")
-    p.add_argument("--benchmarks")
-    p.add_argument("--out-dir", required=True)
+    p.add_argument("--benchmarks", nargs="+", help="benchmark TSVs (default: every one below benchmarks/{dataset})")
+    p.add_argument("--metrics", nargs="+", help="per-frame metrics CSVs (default: every one below results/{dataset}/metrics)")
+    p.add_argument("--n-frames", type=int, help="number of frames (default: the tracked frames found)")
+    p.add_argument("--warning", action="append", default=[], help="a warning to list in the report (repeatable)")
+    p.add_argument("--out-dir", help="write table1.md, table1.csv and frame_timings.csv here (default: results/{dataset}/report)")
+    p.add_argument("--out-md")
+    p.add_argument("--out-csv")
+    p.add_argument("--out-frames")
     return ap
 
 

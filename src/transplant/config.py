@@ -93,9 +93,57 @@ def validate(config: dict, schema: dict) -> dict:
             raise ValueError(f"dataset {name!r} has no 'target:'; give the mesh that receives the animation")
         if "animation" in ds and "template" in ds:
             raise ValueError(f"dataset {name!r}: 'template' is only used with 'scans' (an animation is its own template); remove it")
-        if not re.fullmatch(r"[A-Za-z0-9_.-]+", name):
-            raise ValueError(f"dataset name {name!r} may only contain letters, digits, '_', '-' and '.'")
+        check_dataset_name(name)
+        if ds.get("target_transform") is not None:
+            check_transform(ds["target_transform"], f"datasets.{name}.target_transform")
     return cfg
+
+
+def check_dataset_name(name: str) -> None:
+    """Raise ``ValueError`` unless ``name`` is a safe path component.
+
+    A dataset's results go to ``results/{name}/``: the name must be one
+    directory name (letters, digits, ``_``, ``-``, ``.``), not start with a
+    dot (``.``, ``..`` and hidden directories) and not be longer than 100
+    characters.
+    """
+    if not re.fullmatch(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,99}", str(name)):
+        raise ValueError(
+            f"dataset name {name!r} is not a safe directory name: use letters, digits, '_', '-' and '.', "
+            "not starting with '.', at most 100 characters (e.g. 'face_2024')"
+        )
+
+
+def check_transform(T, key: str = "target_transform"):
+    """``T`` as a (4, 4) float array after checking it is an invertible affine map.
+
+    Raises
+    ------
+    ValueError
+        Naming ``key`` when ``T`` is not 4x4, holds a non-finite entry, has a
+        last row other than ``0 0 0 1`` or a singular linear part.
+    """
+    import numpy as np
+
+    try:
+        A = np.asarray(T, dtype=np.float64)
+    except (TypeError, ValueError):
+        A = np.empty(0)
+    bad = f"config key {key} is not an invertible affine 4x4 matrix"
+    if A.shape != (4, 4):
+        raise ValueError(f"{bad}: got {T!r}; give 4 rows of 4 numbers")
+    if not np.isfinite(A).all():
+        raise ValueError(f"{bad}: it has a non-finite entry (NaN or inf) in {A.tolist()}; give finite numbers")
+    if not np.allclose(A[3], [0, 0, 0, 1]):
+        raise ValueError(f"{bad}: its last row is {A[3].tolist()}; it must be [0, 0, 0, 1]")
+    L = A[:3, :3]
+    scale = max(np.abs(L).max(), 1e-300)
+    if abs(np.linalg.det(L / scale)) < 1e-9:
+        raise ValueError(
+            f"{bad}: its 3x3 linear part {L.tolist()} is singular (determinant {np.linalg.det(L):.3g}); "
+            "give a rigid or similarity transform"
+        )
+    return A
 
 
 def discover_frames(pattern: str) -> list[str]:
@@ -109,7 +157,9 @@ def discover_frames(pattern: str) -> list[str]:
     Raises
     ------
     ValueError
-        When nothing matches (naming the pattern and the directory searched).
+        When nothing matches (naming the pattern and the directory searched),
+        or when numbered frames come with files whose frame part is not a
+        number (a stray ``001_backup.ply`` beside ``001.ply``).
 
     Examples
     --------
@@ -134,7 +184,131 @@ def discover_frames(pattern: str) -> list[str]:
             f"pattern {pattern!r} matched no files (searched {Path(where).resolve()}); check the path, "
             "which is relative to the directory snakemake runs in"
         )
-    return sorted(frames, key=natural_key)
+    frames = sorted(frames, key=natural_key)
+    numeric = [f for f in frames if f.isdigit()]
+    stray = [f for f in frames if not f.isdigit()]
+    if numeric and stray:
+        files = ", ".join(repr(pattern.replace("{frame}", f)) for f in stray[:5])
+        raise ValueError(
+            f"pattern {pattern!r} matches numbered frames ({numeric[0]!r} .. {numeric[-1]!r}) and also "
+            f"{len(stray)} file(s) whose frame part is not a number: {files}; they would be tracked as frames "
+            "between the numbered ones. Move them out of the folder or make the pattern match only the frames"
+        )
+    return frames
+
+
+def frame_gaps(frames: list[str]) -> list[str]:
+    """Warnings for missing numbers in numbered frames (``1, 2, 4`` misses ``3``).
+
+    Examples
+    --------
+    >>> frame_gaps(["001", "002", "005"])
+    ['frame numbering has a gap: 3-4 missing between 002 and 005 (the tracker goes from 002 straight to 005)']
+    >>> frame_gaps(["a", "b"])
+    []
+    """
+    if not frames or not all(f.isdigit() for f in frames):
+        return []
+    out = []
+    for a, b in zip(frames, frames[1:]):
+        if int(b) - int(a) > 1:
+            missing = f"{int(a) + 1}" if int(b) - int(a) == 2 else f"{int(a) + 1}-{int(b) - 1}"
+            out.append(f"frame numbering has a gap: {missing} missing between {a} and {b} (the tracker goes from {a} straight to {b})")
+    return out
+
+
+def inspect_points(path: str | os.PathLike) -> int:
+    """Number of points in a scan file, read from its header (cheap, no data read).
+
+    PLY: the ``element vertex`` count; NPY: the array's first dimension;
+    XYZ/TXT: the number of non-empty lines (the file is read).
+
+    Raises
+    ------
+    ValueError
+        Naming the file when it is missing, empty, has an unreadable header
+        or no points, or has an unsupported extension.
+    """
+    from .io import POINT_SUFFIXES
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in POINT_SUFFIXES:
+        raise ValueError(f"scan {path}: unsupported format {path.suffix!r}; use one of {sorted(POINT_SUFFIXES)}")
+    if not path.is_file():
+        raise ValueError(f"scan {path} does not exist or is not a file; check the 'scans:' pattern")
+    if path.stat().st_size == 0:
+        raise ValueError(f"scan {path} is empty (0 bytes); re-export it or remove the frame")
+    if suffix == ".ply":
+        n = _ply_vertex_count(path)
+    elif suffix == ".npy":
+        import numpy as np
+
+        try:
+            arr = np.load(path, mmap_mode="r")
+        except Exception as exc:  # noqa: BLE001 - any unreadable header
+            raise ValueError(f"scan {path} is not a readable .npy file ({exc}); re-export it") from None
+        if arr.ndim != 2 or arr.shape[1] not in (3, 6):
+            raise ValueError(f"scan {path} holds an array of shape {arr.shape}; expected (n, 3) or (n, 6)")
+        n = int(arr.shape[0])
+    else:
+        with open(path, "rb") as fh:
+            n = sum(1 for line in fh if line.strip() and not line.lstrip().startswith(b"#"))
+    if n == 0:
+        raise ValueError(f"scan {path} has 0 points; re-export it or remove the frame")
+    return n
+
+
+def _ply_vertex_count(path: Path) -> int:
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    if not head.startswith(b"ply"):
+        raise ValueError(f"{path} is not a PLY file (it does not start with 'ply'); re-export it")
+    end = head.find(b"end_header")
+    if end < 0:
+        raise ValueError(f"{path}: PLY header has no 'end_header' in its first 4 KB; re-export it")
+    m = re.search(rb"element\s+vertex\s+(\d+)", head[:end])
+    if not m:
+        raise ValueError(f"{path}: PLY header has no 'element vertex' line; re-export it")
+    return int(m.group(1))
+
+
+def inspect_mesh(path: str | os.PathLike, key: str) -> int:
+    """Vertex count of a mesh file after checking its format (cheap for PLY and OFF).
+
+    Raises
+    ------
+    ValueError
+        Naming ``key`` and the file when the extension is not a supported
+        mesh format or the file is empty.
+    """
+    from .io import MESH_SUFFIXES
+
+    path = Path(path)
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise ValueError(
+            f"{key} {path}: unsupported mesh format {path.suffix!r}; use one of {sorted(MESH_SUFFIXES)} "
+            "(convert it, e.g. with meshlab or trimesh)"
+        )
+    if not path.is_file():
+        raise ValueError(f"{key} {path} does not exist or is not a file; fix the path in the config")
+    if path.stat().st_size == 0:
+        raise ValueError(f"{key} {path} is empty (0 bytes); re-export it")
+    suffix = path.suffix.lower()
+    if suffix == ".ply":
+        return _ply_vertex_count(path)
+    with open(path, "rb") as fh:
+        if suffix == ".off":
+            words = []
+            for line in fh:
+                words += line.split(b"#")[0].split()
+                if len(words) >= 4:
+                    break
+            try:
+                return int(words[1] if words[0].upper().endswith(b"OFF") else words[0])
+            except (IndexError, ValueError):
+                raise ValueError(f"{key} {path}: unreadable OFF header; re-export it") from None
+        return sum(1 for line in fh if line.startswith(b"v "))
 
 
 def chunks(frames: list[str], per_job: int, *, chained: bool = False) -> list[list[str]]:
@@ -170,6 +344,12 @@ class Dataset:
     demo: dict | None = None
     demo_dir: str | None = None
     extra: dict = field(default_factory=dict)
+    #: points per frame (scans) or vertices (animation), from the file headers; filled by :func:`check_inputs`
+    sizes: dict = field(default_factory=dict)
+    #: vertex count of the target, from its header; filled by :func:`check_inputs`
+    target_vertices: int | None = None
+    #: problems that do not stop the run (frame-numbering gaps, ...), shown in the log and the report
+    warnings: list = field(default_factory=list)
 
     def input(self, frame: str) -> str:
         return self.pattern.replace("{frame}", frame)
@@ -210,13 +390,50 @@ def resolve_dataset(name: str, ds: dict, results: str = "results") -> Dataset:
             f"dataset {name!r}: reference_frame {ref!r} is not a frame; frames are {frames[0]!r} .. {frames[-1]!r} "
             f"({len(frames)} in all); use one of them or 'first'"
         )
-    return Dataset(name, kind, frames, pattern, target, template, ref, ds.get("target_transform"), ds.get("demo"), demo_dir)
+    out = Dataset(name, kind, frames, pattern, target, template, ref, ds.get("target_transform"), ds.get("demo"), demo_dir)
+    out.warnings = [f"dataset {name!r}: {w}" for w in frame_gaps(frames)]
+    return out
 
 
-def load(config: dict, schema_path: str | os.PathLike, results: str = "results") -> tuple[dict, dict[str, Dataset]]:
-    """Validate the config and resolve all datasets (the workflow's entry point)."""
+def check_inputs(ds: Dataset) -> Dataset:
+    """Check every input file of ``ds`` from its header and record the sizes.
+
+    Runs when the workflow starts, so a bad, empty or changed frame stops the
+    run before any job, and no job's outputs are lost to it. Demo datasets
+    (generated by the workflow) are skipped.
+
+    Raises
+    ------
+    ValueError
+        Naming the dataset, the file and the fix.
+    """
+    if ds.kind == "demo":
+        return ds
+    try:
+        ds.target_vertices = inspect_mesh(ds.target, "target")
+        if ds.template:
+            inspect_mesh(ds.template, "template")
+        if ds.kind == "scans":
+            ds.sizes = {f: inspect_points(ds.input(f)) for f in ds.frames}
+        else:
+            ds.sizes = {f: inspect_mesh(ds.input(f), "animation frame") for f in ds.frames}
+    except ValueError as exc:
+        raise ValueError(f"dataset {ds.name!r}: {exc}") from None
+    return ds
+
+
+def load(
+    config: dict, schema_path: str | os.PathLike, results: str = "results", *, check_files: bool = True
+) -> tuple[dict, dict[str, Dataset]]:
+    """Validate the config and resolve all datasets (the workflow's entry point).
+
+    With ``check_files`` every input file is checked by :func:`check_inputs`.
+    """
     cfg = validate(config, load_schema(schema_path))
     datasets = {name: resolve_dataset(name, ds, results) for name, ds in cfg["datasets"].items()}
+    if check_files:
+        for ds in datasets.values():
+            check_inputs(ds)
     return cfg, datasets
 
 

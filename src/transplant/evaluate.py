@@ -37,7 +37,16 @@ def surface_distance(X: np.ndarray, V: np.ndarray, F: np.ndarray) -> tuple[np.nd
     return np.sqrt(np.maximum(d2, 0.0)), np.asarray(tri, dtype=np.int64), np.asarray(closest)
 
 
-def evaluate_demo(results: str | Path, demo_dir: str | Path, frames: list[str], reference: str) -> tuple[pd.DataFrame, dict]:
+def evaluate_demo(
+    results: str | Path,
+    demo_dir: str | Path,
+    frames: list[str],
+    reference: str,
+    *,
+    track_files: list | None = None,
+    transplant_files: list | None = None,
+    registered: str | Path | None = None,
+) -> tuple[pd.DataFrame, dict]:
     """Per-frame and summary accuracy of a demo run.
 
     Parameters
@@ -50,6 +59,11 @@ def evaluate_demo(results: str | Path, demo_dir: str | Path, frames: list[str], 
     frames : list of str
     reference : str
         The reference frame name.
+    track_files, transplant_files : list of path-like, optional
+        The tracked and transplanted mesh of each frame, in the order of
+        ``frames`` (default: ``results/{track,transplant}/{frame}.ply``).
+    registered : path-like, optional
+        The registered reference (default: ``results/register/reference.ply``).
 
     Returns
     -------
@@ -67,16 +81,18 @@ def evaluate_demo(results: str | Path, demo_dir: str | Path, frames: list[str], 
     results, demo_dir = Path(results), Path(demo_dir)
     target_rest = read_mesh(demo_dir / "target.ply")
     diag_t = bbox_diagonal(target_rest.V)
+    track_of = dict(zip(frames, map(Path, track_files))) if track_files else {f: results / "track" / f"{f}.ply" for f in frames}
+    out_of = dict(zip(frames, map(Path, transplant_files))) if transplant_files else {f: results / "transplant" / f"{f}.ply" for f in frames}
     rows = []
     for f in frames:
         row = {"frame": f}
-        track = results / "track" / f"{f}.ply"
+        track = track_of[f]
         if track.exists():
             truth = read_mesh(demo_dir / "truth" / f"{f}.ply")
             d, _, _ = surface_distance(read_mesh(track).V, truth.V, truth.F)
             diag_s = bbox_diagonal(truth.V)
             row.update(track_mean=float(d.mean() / diag_s), track_max=float(d.max() / diag_s))
-        out = results / "transplant" / f"{f}.ply"
+        out = out_of[f]
         if out.exists():
             truth_t = read_mesh(demo_dir / "target_truth" / f"{f}.ply")
             e = np.linalg.norm(read_mesh(out).V - truth_t.V, axis=1)
@@ -91,12 +107,12 @@ def evaluate_demo(results: str | Path, demo_dir: str | Path, frames: list[str], 
             summary[col] = float(vals.mean())
             summary[col.replace("_mean", "_worst_frame")] = float(vals.max())
             summary[col.replace("_mean", "_drift")] = float(vals[-k:].mean() / max(vals[:k].mean(), 1e-300))
-    registered = results / "register" / "reference.ply"
+    registered = Path(registered) if registered else results / "register" / "reference.ply"
     if registered.exists():
         reg = read_mesh(registered)
         truth_ref = read_mesh(demo_dir / "truth" / f"{reference}.ply")
         corr = read_points(demo_dir / "correspondence.ply").points
-        tracked_ref = read_mesh(results / "track" / f"{reference}.ply")
+        tracked_ref = read_mesh(track_of[reference])
         # the true target point of each tracked vertex: locate it on the true
         # source surface, interpolate the per-vertex true correspondence there
         _, tri, closest = surface_distance(tracked_ref.V, truth_ref.V, truth_ref.F)

@@ -38,8 +38,15 @@ PAPER_ROWS = ["# frames", "input pts", "t_anirec", "# vert_source", "# vert_targ
 EXTRA_ROWS = ["t_hrbf", "t_template", "t_track", "t_hrbf_target", "t_bind", "t_demo_data", "total job time", "workflow wall time"]
 
 
-def read_benchmarks(bench_dir: str | Path) -> pd.DataFrame:
-    """All benchmark TSVs below ``bench_dir`` as one frame.
+def read_benchmarks(bench_dir: str | Path | list) -> pd.DataFrame:
+    """Benchmark TSVs as one frame.
+
+    Parameters
+    ----------
+    bench_dir : path-like or list of path-like
+        A directory (every ``*/*.tsv`` below it) or the list of files (the
+        workflow passes exactly its current jobs' files). A file's stage is
+        the name of its directory.
 
     Returns
     -------
@@ -48,7 +55,7 @@ def read_benchmarks(bench_dir: str | Path) -> pd.DataFrame:
         modification time, the job's end, in seconds since the epoch).
     """
     rows = []
-    for tsv in sorted(Path(bench_dir).glob("*/*.tsv")):
+    for tsv in _files(bench_dir, "*/*.tsv"):
         df = pd.read_csv(tsv, sep="\t")
         if "s" not in df.columns or df.empty:
             raise ValueError(f"benchmark file {tsv} has no 's' column; delete it and rerun the job")
@@ -69,8 +76,18 @@ def _fmt_count(n: float) -> str:
     return str(int(n))
 
 
-def _read_metrics(metrics_dir: Path, stage: str) -> pd.DataFrame:
-    files = sorted((metrics_dir / stage).glob("*.csv"))
+def _files(where, glob: str) -> list[Path]:
+    if isinstance(where, (list, tuple)):
+        return [Path(f) for f in where]
+    return sorted(Path(where).glob(glob))
+
+
+def _read_metrics(metrics, stage: str) -> pd.DataFrame:
+    """Per-frame metrics of ``stage``: from ``metrics/{stage}/*.csv`` of a directory, or the given files' ones."""
+    if isinstance(metrics, (list, tuple)):
+        files = [Path(f) for f in metrics if Path(f).parent.name == stage]
+    else:
+        files = sorted((Path(metrics) / stage).glob("*.csv"))
     if not files:
         return pd.DataFrame()
     return pd.concat([pd.read_csv(f, dtype={"frame": str}) for f in files], ignore_index=True)
@@ -83,8 +100,24 @@ def dataset_column(
     kind: str,
     n_vert_source: int | None,
     n_vert_target: int | None,
+    metrics_files: list | None = None,
+    n_frames: int | None = None,
 ) -> tuple[dict, dict]:
     """One dataset's Table 1 column.
+
+    Parameters
+    ----------
+    results_dir : path-like
+        ``results/{dataset}``; its ``metrics/`` and ``track/`` are read unless
+        ``metrics_files`` and ``n_frames`` are given.
+    bench_dir : path-like or list of path-like
+        See :func:`read_benchmarks`.
+    kind : {'scans', 'animation', 'demo'}
+    n_vert_source, n_vert_target : int or None
+    metrics_files : list of path-like, optional
+        Exactly the metrics CSVs to read (``.../metrics/{stage}/{chunk}.csv``).
+    n_frames : int, optional
+        The number of frames (else the tracked frames found are counted).
 
     Returns
     -------
@@ -92,13 +125,16 @@ def dataset_column(
         Display strings per row, and the numeric seconds of the time rows
         (NaN where not built).
     """
-    results_dir, bench_dir = Path(results_dir), Path(bench_dir)
+    results_dir = Path(results_dir)
+    bench_dir = bench_dir if isinstance(bench_dir, (list, tuple)) else Path(bench_dir)
     bm = read_benchmarks(bench_dir)
     per_stage = bm.groupby("stage")["s"].sum().to_dict() if len(bm) else {}
     values, seconds = {}, {}
-    frames = sorted((results_dir / "track").glob("*.ply"))
-    values["# frames"] = str(len(frames)) if frames else NOT_BUILT
-    hrbf_metrics = _read_metrics(results_dir / "metrics", "hrbf")
+    if n_frames is None:
+        n_frames = len(sorted((results_dir / "track").glob("*.ply")))
+    values["# frames"] = str(n_frames) if n_frames else NOT_BUILT
+    metrics = results_dir / "metrics" if metrics_files is None else list(metrics_files)
+    hrbf_metrics = _read_metrics(metrics, "hrbf")
     if kind == "animation":
         values["input pts"] = "n/a"
     elif "n_points" in hrbf_metrics:
@@ -154,9 +190,13 @@ def to_markdown(display: pd.DataFrame, title: str = "Table 1") -> str:
     return "\n".join(lines)
 
 
-def frame_timings(results_dir: str | Path) -> pd.DataFrame:
-    """Per-frame seconds of the per-frame stages, one row per frame."""
-    metrics = Path(results_dir) / "metrics"
+def frame_timings(results_dir: str | Path, metrics_files: list | None = None) -> pd.DataFrame:
+    """Per-frame seconds of the per-frame stages, one row per frame.
+
+    Read from ``results_dir/metrics/{stage}/*.csv``, or from exactly
+    ``metrics_files`` when given.
+    """
+    metrics = Path(results_dir) / "metrics" if metrics_files is None else list(metrics_files)
     out = None
     for stage in ("hrbf", "track", "retarget", "transplant"):
         df = _read_metrics(metrics, stage)

@@ -1,6 +1,15 @@
-# Configuration, frame discovery and chunking: everything the rules look up.
+# Configuration, frame discovery and the chunk table: everything the rules look up.
+#
+# Every rule is one wildcard rule per stage. `{dataset}` names a dataset of the
+# config, `{chunk}` a run of consecutive frames ("000-009", or "007" for a
+# single frame) of one stage; the frames of a chunk come from CHUNKS, built
+# here once, through input functions. A chunk job writes its frames into the
+# directory results/{dataset}/{stage}/{chunk}/ and its per-frame metrics to
+# results/{dataset}/metrics/{stage}/{chunk}.csv.
 import json
+import re
 import shlex
+import sys
 from pathlib import Path
 
 import yaml
@@ -31,40 +40,147 @@ try:
 except ValueError as exc:
     raise WorkflowError(str(exc)) from None
 
+for _ds in DATASETS.values():
+    for _warning in _ds.warnings:
+        print(f"warning: {_warning}", file=sys.stderr)
+
+# The package, run by the interpreter this workflow runs under: works without
+# an activated environment and whatever PATH holds.
+TRANSPLANT = f"{shlex.quote(sys.executable)} -m transplant.cli"
 
 # Threads of the jobs on the critical path (the tracking chain, the target's
 # HRBF, the registration) for the compiled HRBF kernel; fan-out jobs use one.
 CHAIN_THREADS = max(1, min(4, workflow.cores))
 
 
-def params_json(stage, **extra):
-    """The stage's algorithm settings, quoted for the command line."""
-    return shlex.quote(json.dumps({**tconfig.stage_params(CFG, stage), **extra}))
-
-
 def chunk_name(frames):
     return frames[0] if len(frames) == 1 else f"{frames[0]}-{frames[-1]}"
+
+
+def _table(frames, per_job, chained=False):
+    table = {}
+    for part in tconfig.chunks(frames, per_job, chained=chained):
+        name = chunk_name(part)
+        if name in table:
+            raise WorkflowError(f"frames {part[0]!r} .. {part[-1]!r} give a chunk name that is not unique; rename the frames")
+        table[name] = part
+    return table
+
+
+#: (dataset, stage) -> {chunk name: [frames]} for the per-frame stages
+CHUNKS = {}
+for _name, _ds in DATASETS.items():
+    if _ds.kind != "animation":
+        CHUNKS[_name, "hrbf"] = _table(_ds.frames, CFG["hrbf"]["frames_per_job"])
+        CHUNKS[_name, "track"] = _table(_ds.frames, CFG["track"]["frames_per_job"], chained=True)
+    CHUNKS[_name, "retarget"] = _table(_ds.frames, CFG["retarget"]["frames_per_job"])
+    CHUNKS[_name, "transplant"] = _table(_ds.frames, CFG["transplant"]["frames_per_job"])
+
+#: (dataset, stage) -> {frame: chunk name}
+CHUNK_OF = {key: {f: c for c, fs in table.items() for f in fs} for key, table in CHUNKS.items()}
+
+
+def _alternatives(names):
+    names = sorted(set(names), key=len, reverse=True)
+    return "|".join(re.escape(n) for n in names) if names else "(?!)"
+
+
+wildcard_constraints:
+    dataset=_alternatives(DATASETS),
+    chunk=_alternatives(c for table in CHUNKS.values() for c in table),
+
+
+def names_of(kind):
+    return [n for n, ds in DATASETS.items() if ds.kind in kind]
+
+
+def frames_of(w, stage):
+    """The frames of chunk `w.chunk` of `stage` for dataset `w.dataset`."""
+    try:
+        return CHUNKS[w.dataset, stage][w.chunk]
+    except KeyError:
+        raise WorkflowError(
+            f"{w.chunk!r} is not a chunk of stage {stage!r} of dataset {w.dataset!r}; "
+            f"its chunks are {', '.join(CHUNKS.get((w.dataset, stage), {})) or 'none'}"
+        ) from None
 
 
 def res(ds, *parts):
     return "/".join(["results", ds, *parts])
 
 
-def log(ds, stage, name):
-    return f"logs/{ds}/{stage}/{name}.log"
+EXT = {"hrbf": "npz", "track": "ply", "retarget": "ply", "transplant": "ply"}
 
 
-def bench(ds, stage, name):
-    return f"benchmarks/{ds}/{stage}/{name}.tsv"
+def frame_file(ds, stage, frame):
+    """Where `stage` writes `frame`: inside its chunk's directory."""
+    return res(ds, stage, CHUNK_OF[ds, stage][frame], f"{frame}.{EXT[stage]}")
+
+
+def chunk_dirs(ds, stage, frames):
+    """The chunk directories of `stage` that hold `frames` (each once, in order)."""
+    seen = dict.fromkeys(CHUNK_OF[ds, stage][f] for f in frames)
+    return [res(ds, stage, c) for c in seen]
+
+
+def raw_inputs(ds, frames):
+    """The user's files of `frames` (or the generated demo scans): every
+    per-frame stage depends on them, so a changed input file is always seen
+    even when an intermediate result has been deleted."""
+    d = DATASETS[ds]
+    if d.kind == "demo":
+        return [f"{d.demo_dir}/scans"]
+    return [d.input(f) for f in frames]
 
 
 def tracked(ds, frame):
-    return res(ds, "track", f"{frame}.ply")
+    """The animated source mesh of `frame`: the given animation's file, or the tracked frame."""
+    d = DATASETS[ds]
+    return d.input(frame) if d.kind == "animation" else frame_file(ds, "track", frame)
+
+
+def tracked_deps(ds, frames):
+    d = DATASETS[ds]
+    return [d.input(f) for f in frames] if d.kind == "animation" else chunk_dirs(ds, "track", frames)
+
+
+def source_mesh(ds):
+    """The source's mesh in the reference pose's connectivity: template or the animation's reference frame."""
+    d = DATASETS[ds]
+    return d.input(d.reference) if d.kind == "animation" else res(ds, "template.ply")
+
+
+def params_json(stage, **extra):
+    """The stage's algorithm settings as one JSON string."""
+    return json.dumps({**tconfig.stage_params(CFG, stage), **extra})
+
+
+def log(stage, name="{chunk}"):
+    return f"logs/{{dataset}}/{stage}/{name}.log"
+
+
+def bench(stage, name="{chunk}"):
+    return f"benchmarks/{{dataset}}/{stage}/{name}.tsv"
+
+
+def stage_files(ds, kind):
+    """Every benchmark TSV or metrics CSV the current run's jobs of `ds` write (kind: 'benchmarks' or 'metrics')."""
+    d = DATASETS[ds]
+    per_chunk = ["retarget", "transplant"] if d.kind == "animation" else ["hrbf", "track", "retarget", "transplant"]
+    if kind == "metrics":
+        return [res(ds, "metrics", st, f"{c}.csv") for st in per_chunk for c in CHUNKS[ds, st]]
+    out = [f"benchmarks/{ds}/{st}/{c}.tsv" for st in per_chunk for c in CHUNKS[ds, st]]
+    once = {"hrbf_target": "target", "register": "reference", "bind": "binding"}
+    if d.kind != "animation":
+        once["template"] = "template"
+    if d.kind == "demo":
+        once["demo"] = "data"
+    return out + [f"benchmarks/{ds}/{st}/{name}.tsv" for st, name in once.items()]
 
 
 def all_outputs():
     out = []
-    for name, ds in DATASETS.items():
-        out += [res(name, "transplant", f"{f}.ply") for f in ds.frames]
+    for name in DATASETS:
+        out += chunk_dirs(name, "transplant", DATASETS[name].frames)
         out += [res(name, "report", "table1.md"), res(name, "report", "table1.csv")]
     return out

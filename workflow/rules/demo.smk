@@ -1,24 +1,26 @@
 # The embedded demo: procedural animation, virtual range scans and a target, with ground truth.
-for _name, _ds in DATASETS.items():
-    if _ds.kind != "demo":
-        continue
 
-    rule:
-        name:
-            f"demo_data_{_name}"
-        output:
-            scans=[_ds.input(f) for f in _ds.frames],
-            target=_ds.target,
-            meta=f"{_ds.demo_dir}/meta.json",
-            truth=[f"{_ds.demo_dir}/truth/{f}.ply" for f in _ds.frames],
-            target_truth=[f"{_ds.demo_dir}/target_truth/{f}.ply" for f in _ds.frames],
-            correspondence=f"{_ds.demo_dir}/correspondence.ply",
-        params:
-            out=_ds.demo_dir,
-            settings=shlex.quote(json.dumps({**_ds.demo, "reference_frame": _ds.frames.index(_ds.reference)})),
-        log:
-            log(_name, "demo", "data"),
-        benchmark:
-            bench(_name, "demo", "data")
-        shell:
-            "transplant demo-data --out {params.out} --params {params.settings} --log {log}"
+
+rule demo_data:
+    output:
+        scans=directory("results/{dataset}/data/scans"),
+        truth=directory("results/{dataset}/data/truth"),
+        target_truth=directory("results/{dataset}/data/target_truth"),
+        target="results/{dataset}/data/target.ply",
+        template_true="results/{dataset}/data/template_true.ply",
+        meta="results/{dataset}/data/meta.json",
+        correspondence="results/{dataset}/data/correspondence.ply",
+    wildcard_constraints:
+        dataset=_alternatives(names_of({"demo"})),
+    params:
+        out=lambda w: DATASETS[w.dataset].demo_dir,
+        settings=lambda w: json.dumps(
+            {**DATASETS[w.dataset].demo, "reference_frame": DATASETS[w.dataset].frames.index(DATASETS[w.dataset].reference)}
+        ),
+    log:
+        log("demo", "data"),
+    benchmark:
+        bench("demo", "data")
+    threads: 1
+    shell:
+        "{TRANSPLANT} demo-data --out {params.out:q} --params {params.settings:q} --threads {threads} 2> {log:q}"

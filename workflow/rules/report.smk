@@ -1,57 +1,69 @@
-# Table 1 of the paper from the jobs' benchmark TSVs and per-frame metrics.
-for _name, _ds in DATASETS.items():
+# Table 1 of the paper from exactly the current run's benchmark TSVs and metrics CSVs.
 
-    if _ds.kind == "demo":
 
-        rule:
-            name:
-                f"evaluate_{_name}"
-            input:
-                [res(_name, "transplant", f"{f}.ply") for f in _ds.frames],
-                res(_name, "register", "reference.ply"),
-            output:
-                csv=res(_name, "metrics", "accuracy.csv"),
-                json=res(_name, "metrics", "accuracy.json"),
-            params:
-                results=res(_name),
-                truth=_ds.demo_dir,
-                frames=" ".join(_ds.frames),
-                reference=_ds.reference,
-            log:
-                log(_name, "evaluate", "accuracy"),
-            shell:
-                "transplant evaluate --results {params.results} --truth {params.truth} --frames {params.frames}"
-                " --reference {params.reference} --out-csv {output.csv} --out-json {output.json} --log {log}"
+rule evaluate:
+    input:
+        data="results/{dataset}/data/scans",
+        track=lambda w: chunk_dirs(w.dataset, "track", DATASETS[w.dataset].frames),
+        transplant=lambda w: chunk_dirs(w.dataset, "transplant", DATASETS[w.dataset].frames),
+        registered="results/{dataset}/register/reference.ply",
+    output:
+        csv="results/{dataset}/metrics/accuracy.csv",
+        json="results/{dataset}/metrics/accuracy.json",
+    wildcard_constraints:
+        dataset=_alternatives(names_of({"demo"})),
+    params:
+        truth=lambda w: DATASETS[w.dataset].demo_dir,
+        frames=lambda w: DATASETS[w.dataset].frames,
+        reference=lambda w: DATASETS[w.dataset].reference,
+        track=lambda w: [frame_file(w.dataset, "track", f) for f in DATASETS[w.dataset].frames],
+        transplant=lambda w: [frame_file(w.dataset, "transplant", f) for f in DATASETS[w.dataset].frames],
+    log:
+        log("evaluate", "accuracy"),
+    threads: 1
+    shell:
+        "{TRANSPLANT} evaluate --truth {params.truth:q} --frames {params.frames:q} --reference {params.reference:q}"
+        " --track-files {params.track:q} --transplant-files {params.transplant:q} --registered {input.registered:q}"
+        " --out-csv {output.csv:q} --out-json {output.json:q} --threads {threads} 2> {log:q}"
 
-    rule:
-        name:
-            f"report_{_name}"
-        input:
-            frames=[res(_name, "transplant", f"{f}.ply") for f in _ds.frames],
-            accuracy=[res(_name, "metrics", "accuracy.json")] if _ds.kind == "demo" else [],
-        output:
-            md=report(
-                res(_name, "report", "table1.md"),
-                caption="../report/table1.rst",
-                category="Table 1",
-                labels={"dataset": _name, "format": "markdown"},
-            ),
-            csv=report(
-                res(_name, "report", "table1.csv"),
-                caption="../report/table1.rst",
-                category="Table 1",
-                labels={"dataset": _name, "format": "csv"},
-            ),
-            frames=res(_name, "report", "frame_timings.csv"),
-        params:
-            dataset=_name,
-            out_dir=res(_name, "report"),
-            kind=_ds.kind,
-            target=_ds.target,
-            template=tracked(_name, _ds.reference),
-            accuracy=f"--accuracy {res(_name, 'metrics', 'accuracy.json')}" if _ds.kind == "demo" else "",
-        log:
-            log(_name, "report", "table1"),
-        shell:
-            "transplant report --dataset {params.dataset} --kind {params.kind} --target {params.target}"
-            " --source-mesh {params.template} {params.accuracy} --out-dir {params.out_dir} --log {log}"
+
+def report_accuracy(w):
+    return [res(w.dataset, "metrics", "accuracy.json")] if DATASETS[w.dataset].kind == "demo" else []
+
+
+rule report:
+    input:
+        frames=lambda w: chunk_dirs(w.dataset, "transplant", DATASETS[w.dataset].frames),
+        source=lambda w: source_mesh(w.dataset),
+        target=lambda w: DATASETS[w.dataset].target,
+        benchmarks=lambda w: stage_files(w.dataset, "benchmarks"),
+        metrics=lambda w: stage_files(w.dataset, "metrics"),
+        accuracy=report_accuracy,
+    output:
+        md=report(
+            "results/{dataset}/report/table1.md",
+            caption="../report/table1.rst",
+            category="Table 1",
+            labels={"dataset": "{dataset}", "format": "markdown"},
+        ),
+        csv=report(
+            "results/{dataset}/report/table1.csv",
+            caption="../report/table1.rst",
+            category="Table 1",
+            labels={"dataset": "{dataset}", "format": "csv"},
+        ),
+        frames="results/{dataset}/report/frame_timings.csv",
+    params:
+        kind=lambda w: DATASETS[w.dataset].kind,
+        n_frames=lambda w: len(DATASETS[w.dataset].frames),
+        accuracy=lambda w: ["--accuracy", *report_accuracy(w)] if report_accuracy(w) else [],
+        warnings=lambda w: [a for text in DATASETS[w.dataset].warnings for a in ("--warning", text)],
+    log:
+        log("report", "table1"),
+    threads: 1
+    shell:
+        "{TRANSPLANT} report --dataset {wildcards.dataset:q} --kind {params.kind:q} --target {input.target:q}"
+        " --source-mesh {input.source:q} {params.accuracy:q} --n-frames {params.n_frames}"
+        " --benchmarks {input.benchmarks:q} --metrics {input.metrics:q} {params.warnings:q}"
+        " --out-md {output.md:q} --out-csv {output.csv:q} --out-frames {output.frames:q}"
+        " --threads {threads} 2> {log:q}"

@@ -1,26 +1,27 @@
-# Stage 4.1: deformation transfer of every frame onto the registered reference, K frames a job.
-for _name, _ds in DATASETS.items():
-    for _frames in tconfig.chunks(_ds.frames, CFG["retarget"]["frames_per_job"]):
-        _chunk = chunk_name(_frames)
+# Stage 4.1: deformation transfer of every frame onto the registered reference, one chunk of frames a job.
 
-        rule:
-            name:
-                f"retarget_{_name}_{_chunk}"
-            input:
-                reference=tracked(_name, _ds.reference),
-                registered=res(_name, "register", "reference.ply"),
-                frames=[tracked(_name, f) for f in _frames],
-            output:
-                [res(_name, "retarget", f"{f}.ply") for f in _frames],
-            params:
-                settings=params_json("retarget"),
-                metrics=res(_name, "metrics", "retarget", f"{_chunk}.csv"),
-                frames=" ".join(_frames),
-            log:
-                log(_name, "retarget", _chunk),
-            benchmark:
-                bench(_name, "retarget", _chunk)
-            shell:
-                "transplant retarget --reference {input.reference} --registered {input.registered}"
-                " --input {input.frames} --out {output} --frames {params.frames}"
-                " --metrics {params.metrics} --params {params.settings} --log {log}"
+
+rule retarget:
+    input:
+        reference=lambda w: tracked_deps(w.dataset, [DATASETS[w.dataset].reference]),
+        registered="results/{dataset}/register/reference.ply",
+        frames=lambda w: tracked_deps(w.dataset, frames_of(w, "retarget")),
+        raw=lambda w: raw_inputs(w.dataset, frames_of(w, "retarget")),
+    output:
+        meshes=directory("results/{dataset}/retarget/{chunk}"),
+        metrics="results/{dataset}/metrics/retarget/{chunk}.csv",
+    params:
+        reference=lambda w: tracked(w.dataset, DATASETS[w.dataset].reference),
+        frames_in=lambda w: [tracked(w.dataset, f) for f in frames_of(w, "retarget")],
+        meshes=lambda w: [frame_file(w.dataset, "retarget", f) for f in frames_of(w, "retarget")],
+        frames=lambda w: frames_of(w, "retarget"),
+        settings=params_json("retarget"),
+    log:
+        log("retarget"),
+    benchmark:
+        bench("retarget")
+    threads: 1
+    shell:
+        "{TRANSPLANT} retarget --reference {params.reference:q} --registered {input.registered:q}"
+        " --input {params.frames_in:q} --out {params.meshes:q} --frames {params.frames:q}"
+        " --metrics {output.metrics:q} --params {params.settings:q} --threads {threads} 2> {log:q}"

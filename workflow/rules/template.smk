@@ -1,23 +1,23 @@
 # Template mesh: given (validated) or reconstructed from the first scan.
-for _name, _ds in DATASETS.items():
-    if _ds.kind == "animation":
-        continue
 
-    rule:
-        name:
-            f"template_{_name}"
-        input:
-            scan=_ds.input(_ds.frames[0]),
-            given=[_ds.template] if _ds.template else [],
-        output:
-            res(_name, "template.ply"),
-        params:
-            settings=params_json("template"),
-            given=f"--given {_ds.template}" if _ds.template else "",
-        log:
-            log(_name, "template", "template"),
-        benchmark:
-            bench(_name, "template", "template")
-        shell:
-            "transplant template --scan {input.scan} {params.given} --out {output}"
-            " --params {params.settings} --log {log}"
+
+rule template:
+    input:
+        scan=lambda w: raw_inputs(w.dataset, DATASETS[w.dataset].frames[:1]),
+        given=lambda w: [DATASETS[w.dataset].template] if DATASETS[w.dataset].template else [],
+    output:
+        "results/{dataset}/template.ply",
+    wildcard_constraints:
+        dataset=_alternatives(names_of({"scans", "demo"})),
+    params:
+        scan=lambda w: DATASETS[w.dataset].input(DATASETS[w.dataset].frames[0]),
+        given=lambda w: ["--given", DATASETS[w.dataset].template] if DATASETS[w.dataset].template else [],
+        settings=params_json("template"),
+    log:
+        log("template", "template"),
+    benchmark:
+        bench("template", "template")
+    threads: 1
+    shell:
+        "{TRANSPLANT} template --scan {params.scan:q} {params.given:q} --out {output:q}"
+        " --params {params.settings:q} --threads {threads} 2> {log:q}"

@@ -1,54 +1,45 @@
-# Stage 2: tracking (paper Sec. 2), a chain of jobs of K consecutive frames;
-# an `animation:` dataset enters here with its frames checked and copied.
-for _name, _ds in DATASETS.items():
-    _previous = None
-    for _frames in tconfig.chunks(_ds.frames, CFG["track"]["frames_per_job"], chained=_ds.kind != "animation"):
-        _chunk = chunk_name(_frames)
-        _outputs = [tracked(_name, f) for f in _frames]
-        if _ds.kind == "animation":
+# Stage 2: tracking (paper Sec. 2), a chain of jobs of consecutive frames: a
+# chunk starts from the last tracked frame of the chunk before it. An
+# `animation:` dataset has no tracking: its frames are read where they are.
 
-            rule:
-                name:
-                    f"animation_{_name}_{_chunk}"
-                input:
-                    [_ds.input(f) for f in _frames] + [_ds.input(_ds.frames[0])],
-                output:
-                    _outputs,
-                params:
-                    frames=" ".join(_ds.input(f) for f in _frames),
-                    first=_ds.input(_ds.frames[0]),
-                log:
-                    log(_name, "track", _chunk),
-                benchmark:
-                    bench(_name, "animation", _chunk)
-                shell:
-                    "transplant import-animation --frames {params.frames} --reference {params.first}"
-                    " --out {output} --log {log}"
 
-        else:
+def previous_chunk(w):
+    """The track directory of the chunk before `w.chunk` ([] for the first)."""
+    names = list(CHUNKS[w.dataset, "track"])
+    i = names.index(w.chunk)
+    return [res(w.dataset, "track", names[i - 1])] if i else []
 
-            rule:
-                name:
-                    f"track_{_name}_{_chunk}"
-                input:
-                    template=res(_name, "template.ply"),
-                    hrbf=[res(_name, "hrbf", f"{f}.npz") for f in _frames],
-                    previous=[_previous] if _previous else [],
-                output:
-                    _outputs,
-                params:
-                    settings=params_json("track"),
-                    init=f"--init {_previous}" if _previous else "",
-                    metrics=res(_name, "metrics", "track", f"{_chunk}.csv"),
-                    frames=" ".join(_frames),
-                log:
-                    log(_name, "track", _chunk),
-                benchmark:
-                    bench(_name, "track", _chunk)
-                threads: CHAIN_THREADS
-                shell:
-                    "transplant track --template {input.template} --hrbf {input.hrbf} {params.init}"
-                    " --out {output} --frames {params.frames} --metrics {params.metrics}"
-                    " --params {params.settings} --threads {threads} --log {log}"
 
-        _previous = _outputs[-1]
+def init_args(w):
+    prev = previous_chunk(w)
+    if not prev:
+        return []
+    names = list(CHUNKS[w.dataset, "track"])
+    last = CHUNKS[w.dataset, "track"][names[names.index(w.chunk) - 1]][-1]
+    return ["--init", frame_file(w.dataset, "track", last)]
+
+
+rule track:
+    input:
+        template="results/{dataset}/template.ply",
+        hrbf=lambda w: chunk_dirs(w.dataset, "hrbf", frames_of(w, "track")),
+        previous=previous_chunk,
+        scans=lambda w: raw_inputs(w.dataset, frames_of(w, "track")),
+    output:
+        meshes=directory("results/{dataset}/track/{chunk}"),
+        metrics="results/{dataset}/metrics/track/{chunk}.csv",
+    params:
+        hrbf=lambda w: [frame_file(w.dataset, "hrbf", f) for f in frames_of(w, "track")],
+        meshes=lambda w: [frame_file(w.dataset, "track", f) for f in frames_of(w, "track")],
+        frames=lambda w: frames_of(w, "track"),
+        init=init_args,
+        settings=params_json("track"),
+    log:
+        log("track"),
+    benchmark:
+        bench("track")
+    threads: CHAIN_THREADS
+    shell:
+        "{TRANSPLANT} track --template {input.template:q} --hrbf {params.hrbf:q} {params.init:q}"
+        " --out {params.meshes:q} --frames {params.frames:q} --metrics {output.metrics:q}"
+        " --params {params.settings:q} --threads {threads} 2> {log:q}"

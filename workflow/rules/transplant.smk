@@ -1,43 +1,44 @@
-# Stage 4.2: bind the target to the registered reference once, then transfer every frame.
-for _name, _ds in DATASETS.items():
+# Stage 4.2: bind the target to the registered reference once, then transfer every frame, one chunk a job.
 
-    rule:
-        name:
-            f"bind_{_name}"
-        input:
-            registered=res(_name, "register", "reference.ply"),
-            target=_ds.target,
-        output:
-            res(_name, "bind", "binding.npz"),
-        log:
-            log(_name, "bind", "binding"),
-        benchmark:
-            bench(_name, "bind", "binding")
-        shell:
-            "transplant bind --registered {input.registered} --target {input.target} --out {output} --log {log}"
 
-    for _frames in tconfig.chunks(_ds.frames, CFG["transplant"]["frames_per_job"]):
-        _chunk = chunk_name(_frames)
+rule bind:
+    input:
+        registered="results/{dataset}/register/reference.ply",
+        target=lambda w: DATASETS[w.dataset].target,
+    output:
+        "results/{dataset}/bind/binding.npz",
+    log:
+        log("bind", "binding"),
+    benchmark:
+        bench("bind", "binding")
+    threads: 1
+    shell:
+        "{TRANSPLANT} bind --registered {input.registered:q} --target {input.target:q} --out {output:q}"
+        " --threads {threads} 2> {log:q}"
 
-        rule:
-            name:
-                f"transplant_{_name}_{_chunk}"
-            input:
-                target=_ds.target,
-                binding=res(_name, "bind", "binding.npz"),
-                registered=res(_name, "register", "reference.ply"),
-                frames=[res(_name, "retarget", f"{f}.ply") for f in _frames],
-            output:
-                [res(_name, "transplant", f"{f}.ply") for f in _frames],
-            params:
-                settings=params_json("transplant"),
-                metrics=res(_name, "metrics", "transplant", f"{_chunk}.csv"),
-                frames=" ".join(_frames),
-            log:
-                log(_name, "transplant", _chunk),
-            benchmark:
-                bench(_name, "transplant", _chunk)
-            shell:
-                "transplant transplant --target {input.target} --binding {input.binding}"
-                " --registered {input.registered} --input {input.frames} --out {output}"
-                " --frames {params.frames} --metrics {params.metrics} --params {params.settings} --log {log}"
+
+rule transplant:
+    input:
+        target=lambda w: DATASETS[w.dataset].target,
+        binding="results/{dataset}/bind/binding.npz",
+        registered="results/{dataset}/register/reference.ply",
+        frames=lambda w: chunk_dirs(w.dataset, "retarget", frames_of(w, "transplant")),
+        raw=lambda w: raw_inputs(w.dataset, frames_of(w, "transplant")),
+    output:
+        meshes=directory("results/{dataset}/transplant/{chunk}"),
+        metrics="results/{dataset}/metrics/transplant/{chunk}.csv",
+    params:
+        frames_in=lambda w: [frame_file(w.dataset, "retarget", f) for f in frames_of(w, "transplant")],
+        meshes=lambda w: [frame_file(w.dataset, "transplant", f) for f in frames_of(w, "transplant")],
+        frames=lambda w: frames_of(w, "transplant"),
+        settings=params_json("transplant"),
+    log:
+        log("transplant"),
+    benchmark:
+        bench("transplant")
+    threads: 1
+    shell:
+        "{TRANSPLANT} transplant --target {input.target:q} --binding {input.binding:q}"
+        " --registered {input.registered:q} --input {params.frames_in:q} --out {params.meshes:q}"
+        " --frames {params.frames:q} --metrics {output.metrics:q} --params {params.settings:q}"
+        " --threads {threads} 2> {log:q}"
