@@ -19,6 +19,15 @@ include: "workflow/rules/report.smk"
 report: "workflow/report/workflow.rst"
 
 
+# jobs too small to be worth a cluster submission
+localrules:
+    all,
+    demo_data,
+    bind,
+    evaluate,
+    report,
+
+
 rule all:
     input:
         all_outputs(),

@@ -2,6 +2,8 @@
 temporary working directory (as a user runs it on their own data)."""
 
 import os
+import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -15,9 +17,12 @@ REPO = Path(__file__).resolve().parents[1]
 SNAKEMAKE = Path(sys.executable).parent / "snakemake"
 
 
-def _snakemake(workdir, *args, check=True):
-    env = dict(os.environ)
-    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+def _snakemake(workdir, *args, check=True, env_extra=None):
+    env = dict(os.environ, **(env_extra or {}))
+    # without the environment's bin/ on PATH, as `.venv/bin/snakemake` is run without activation:
+    # the jobs must find the package through the workflow's interpreter
+    venv_bin = str(Path(sys.executable).parent)
+    env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if p and p != venv_bin) or "/usr/bin:/bin"
     proc = subprocess.run(
         [str(SNAKEMAKE), "-s", str(REPO / "Snakefile"), "--cores", "2", *args],
         cwd=workdir, env=env, capture_output=True, text=True,
@@ -249,3 +254,64 @@ def test_bad_frame_after_a_complete_run_loses_nothing_and_is_seen(tiny_run, tmp_
     counts = _job_counts(_snakemake(work, "--configfile", "my config.yaml", "-n", "--quiet", "rules").stdout)
     assert {k: counts.get(k) for k in ("hrbf", "track", "retarget", "transplant", "template", "register")} == {
         "hrbf": 1, "track": 1, "retarget": 1, "transplant": 1, "template": None, "register": None}
+
+
+# --- cluster execution ---------------------------------------------------------------------
+
+
+def test_slurm_profile_parses_and_jobs_carry_resources(tmp_path):
+    proc = _snakemake(tmp_path, "-n", "--profile", str(REPO / "profiles" / "slurm"))
+    out = proc.stdout + proc.stderr
+    jobs = [block for block in out.split("rule ")[1:] if block.startswith(("hrbf:", "track:", "register:", "transplant:"))]
+    assert len(jobs) == 4 + 4 + 1 + 2
+    for block in jobs:
+        res = block.split("resources:")[1].splitlines()[0]
+        assert "slurm_partition=your-partition" in res and "slurm_account=your-account" in res
+        assert re.search(r"\bmem_mb=\d+", res) and re.search(r"\bruntime=\d+", res)
+    # the tracking chain's jobs get the threads of the critical path
+    assert "threads: 2" in [b for b in jobs if b.startswith("track:")][0]
+
+
+SUBMIT = """#!/usr/bin/env bash
+# a stand-in for a cluster's submit command: keep a copy of the job script
+# and run it as its own process; print its process id as the job id
+script="${@: -1}"
+cp "$script" "$JOBSCRIPTS/"
+nohup bash "$script" > "$JOBSCRIPTS/$(basename "$script").out" 2>&1 < /dev/null &
+echo $!
+"""
+
+
+@pytest.mark.slow
+def test_cluster_run_gives_the_local_run_results(tiny_run, tmp_path):
+    """Each job runs as its own submitted process (snakemake-executor-plugin-cluster-generic)."""
+    local, cfg = tiny_run
+    work = tmp_path / "cluster run"
+    work.mkdir()
+    shutil.copytree(local / "my data", work / "my data")
+    (work / "my config.yaml").write_text(yaml.safe_dump(cfg))
+    jobscripts = tmp_path / "jobscripts"
+    jobscripts.mkdir()
+    submit = tmp_path / "submit.sh"
+    submit.write_text(SUBMIT)
+    submit.chmod(0o755)
+    profile = tmp_path / "profile"
+    profile.mkdir()
+    (profile / "config.yaml").write_text(yaml.safe_dump({
+        "executor": "cluster-generic", "cluster-generic-submit-cmd": shlex.quote(str(submit)), "jobs": 2, "latency-wait": 5,
+    }))
+    env_extra = {"JOBSCRIPTS": str(jobscripts)}
+    proc = _snakemake(work, "--configfile", "my config.yaml", "--profile", str(profile), env_extra=env_extra)
+    assert "Nothing to be done" not in proc.stdout + proc.stderr
+    for f in ("000", "001", "002", "003"):
+        a = (local / "results" / "tiny" / "transplant" / "000-003" / f"{f}.ply").read_bytes()
+        b = (work / "results" / "tiny" / "transplant" / "000-003" / f"{f}.ply").read_bytes()
+        assert a == b, f
+    import json
+
+    props = [json.loads(p.read_text().split("# properties = ", 1)[1].splitlines()[0]) for p in jobscripts.glob("*.sh")]
+    rules = sorted(p["rule"] for p in props)
+    # every job but the local rules was submitted, and its script carries the declared resources
+    assert rules == ["hrbf", "hrbf", "hrbf_target", "register", "retarget", "template", "track", "track", "transplant"]
+    for p in props:
+        assert p["resources"]["mem_mb"] >= 300 and p["resources"]["runtime"] >= 1

@@ -323,6 +323,40 @@ def chunks(frames: list[str], per_job: int, *, chained: bool = False) -> list[li
     return [frames[i : i + size] for i in range(0, len(frames), size)]
 
 
+#: Least frames a job of each per-frame stage gets with ``frames_per_job: auto``:
+#: enough that the job's start-up (interpreter, imports, set-up) stays small
+#: against its computing.
+MIN_FRAMES_PER_JOB = {"hrbf": 10, "track": 10, "retarget": 20, "transplant": 20}
+
+#: Jobs per stage that ``frames_per_job: auto`` aims at: enough to keep 8
+#: cores busy. It does not depend on ``--cores``, so that a rerun with other
+#: cores finds every chunk it computed before.
+AUTO_JOBS = 8
+
+
+def frames_per_job(setting, n_frames: int, stage: str) -> int:
+    """Frames per job of ``stage`` for a ``frames_per_job`` setting.
+
+    Parameters
+    ----------
+    setting : int or 'auto'
+        A number is used as it is. ``'auto'`` splits the frames into about
+        :data:`AUTO_JOBS` jobs, with at least :data:`MIN_FRAMES_PER_JOB`
+        frames a job.
+    n_frames : int
+    stage : str
+        A key of :data:`MIN_FRAMES_PER_JOB`.
+
+    Examples
+    --------
+    >>> frames_per_job("auto", 40, "transplant"), frames_per_job("auto", 1000, "transplant"), frames_per_job(7, 1000, "hrbf")
+    (20, 125, 7)
+    """
+    if setting != "auto":
+        return max(1, int(setting))
+    return max(MIN_FRAMES_PER_JOB[stage], math.ceil(n_frames / AUTO_JOBS))
+
+
 def demo_frame_names(n_frames: int) -> list[str]:
     """Frame names written by the demo generator (``000``, ``001``, ...)."""
     width = max(3, len(str(n_frames - 1)))

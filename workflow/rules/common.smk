@@ -50,14 +50,16 @@ TRANSPLANT = f"{shlex.quote(sys.executable)} -m transplant.cli"
 
 # Threads of the jobs on the critical path (the tracking chain, the target's
 # HRBF, the registration) for the compiled HRBF kernel; fan-out jobs use one.
-CHAIN_THREADS = max(1, min(4, workflow.cores))
+# (`workflow.cores` is not a number when a cluster executor schedules the jobs)
+CHAIN_THREADS = max(1, min(4, workflow.cores if isinstance(workflow.cores, int) else 4))
 
 
 def chunk_name(frames):
     return frames[0] if len(frames) == 1 else f"{frames[0]}-{frames[-1]}"
 
 
-def _table(frames, per_job, chained=False):
+def _table(frames, stage, chained=False):
+    per_job = tconfig.frames_per_job(CFG[stage]["frames_per_job"], len(frames), stage)
     table = {}
     for part in tconfig.chunks(frames, per_job, chained=chained):
         name = chunk_name(part)
@@ -71,10 +73,10 @@ def _table(frames, per_job, chained=False):
 CHUNKS = {}
 for _name, _ds in DATASETS.items():
     if _ds.kind != "animation":
-        CHUNKS[_name, "hrbf"] = _table(_ds.frames, CFG["hrbf"]["frames_per_job"])
-        CHUNKS[_name, "track"] = _table(_ds.frames, CFG["track"]["frames_per_job"], chained=True)
-    CHUNKS[_name, "retarget"] = _table(_ds.frames, CFG["retarget"]["frames_per_job"])
-    CHUNKS[_name, "transplant"] = _table(_ds.frames, CFG["transplant"]["frames_per_job"])
+        CHUNKS[_name, "hrbf"] = _table(_ds.frames, "hrbf")
+        CHUNKS[_name, "track"] = _table(_ds.frames, "track", chained=True)
+    CHUNKS[_name, "retarget"] = _table(_ds.frames, "retarget")
+    CHUNKS[_name, "transplant"] = _table(_ds.frames, "transplant")
 
 #: (dataset, stage) -> {frame: chunk name}
 CHUNK_OF = {key: {f: c for c, fs in table.items() for f in fs} for key, table in CHUNKS.items()}
@@ -184,3 +186,76 @@ def all_outputs():
         out += chunk_dirs(name, "transplant", DATASETS[name].frames)
         out += [res(name, "report", "table1.md"), res(name, "report", "table1.csv")]
     return out
+
+
+# --- resources from the data size ---------------------------------------------------------
+# Per-frame costs measured on this machine by bench/ (see the README's "On a
+# cluster"), with a safety factor: a job gets `runtime` minutes and `mem_mb`
+# megabytes for its chunk's frames. A retried job (--retries) gets more.
+SAFETY = 3.0
+STARTUP_S = 10.0  # interpreter, imports, reading the inputs
+
+
+def _points(ds, frames):
+    """Scan points of the largest frame among `frames` (from the file headers; the demo's estimated)."""
+    d = DATASETS[ds]
+    if d.kind == "demo":
+        return int(2 * d.demo.get("source_vertices", 3000) * d.demo.get("cameras", 2))
+    return max((d.sizes.get(f, 0) for f in frames), default=0)
+
+
+def _source_vertices(ds):
+    d = DATASETS[ds]
+    if d.kind == "animation":
+        return max(d.sizes.values(), default=0)
+    if d.kind == "demo":
+        return int(d.demo.get("source_vertices", 3000))
+    return int(CFG["template"]["target_vertices"])
+
+
+def _target_vertices(ds):
+    d = DATASETS[ds]
+    if d.kind == "demo":
+        return int(d.demo.get("source_vertices", 3000) * d.demo.get("target_factor", 3.0))
+    return int(d.target_vertices or 0)
+
+
+#: stage -> (seconds per frame, MB) as functions of (points, source vertices, target vertices, frames)
+COST = {
+    "hrbf": (lambda p, vs, vt, n: n * 2e-5 * p, lambda p, vs, vt, n: 300 + 2e-3 * p),
+    "template": (lambda p, vs, vt, n: 2e-4 * p + 2e-3 * vs, lambda p, vs, vt, n: 400 + 5e-3 * p),
+    "track": (lambda p, vs, vt, n: n * (2e-5 * vs + 1e-5 * p), lambda p, vs, vt, n: 400 + 2e-2 * vs + 1e-3 * n * p),
+    "hrbf_target": (lambda p, vs, vt, n: 2e-5 * vt, lambda p, vs, vt, n: 300 + 5e-3 * vt),
+    "register": (lambda p, vs, vt, n: 1e-4 * (vs + vt), lambda p, vs, vt, n: 500 + 2e-2 * (vs + vt)),
+    "retarget": (lambda p, vs, vt, n: n * 1e-6 * vs, lambda p, vs, vt, n: 300 + 1e-2 * vs),
+    "bind": (lambda p, vs, vt, n: 2e-6 * vt, lambda p, vs, vt, n: 300 + 5e-3 * vt),
+    "transplant": (lambda p, vs, vt, n: n * 1e-6 * vt, lambda p, vs, vt, n: 300 + 1e-2 * vt),
+}
+
+
+def _frames_of_job(w, stage):
+    if stage in ("hrbf", "track", "retarget", "transplant"):
+        return frames_of(w, stage)
+    return DATASETS[w.dataset].frames[:1]
+
+
+def runtime(stage):
+    """`runtime` (minutes) of a job of `stage`, from its data size."""
+
+    def f(wildcards, attempt):
+        frames = _frames_of_job(wildcards, stage)
+        args = (_points(wildcards.dataset, frames), _source_vertices(wildcards.dataset), _target_vertices(wildcards.dataset), len(frames))
+        return max(1, int(-(-(STARTUP_S + SAFETY * COST[stage][0](*args)) * attempt // 60)))
+
+    return f
+
+
+def mem_mb(stage):
+    """`mem_mb` of a job of `stage`, from its data size."""
+
+    def f(wildcards, attempt):
+        frames = _frames_of_job(wildcards, stage)
+        args = (_points(wildcards.dataset, frames), _source_vertices(wildcards.dataset), _target_vertices(wildcards.dataset), len(frames))
+        return int(COST[stage][1](*args) * attempt)
+
+    return f

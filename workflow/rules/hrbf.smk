@@ -18,6 +18,9 @@ rule hrbf:
     benchmark:
         bench("hrbf")
     threads: 1
+    resources:
+        mem_mb=mem_mb("hrbf"),
+        runtime=runtime("hrbf"),
     shell:
         "{TRANSPLANT} hrbf --scans {params.scans:q} --out {params.fits:q} --frames {params.frames:q}"
         " --metrics {output.metrics:q} --params {params.settings:q} --threads {threads} 2> {log:q}"
@@ -35,5 +38,8 @@ rule hrbf_target:
     benchmark:
         bench("hrbf_target", "target")
     threads: CHAIN_THREADS
+    resources:
+        mem_mb=mem_mb("hrbf_target"),
+        runtime=runtime("hrbf_target"),
     shell:
         "{TRANSPLANT} hrbf --mesh {input.target:q} --out {output:q} --params {params.settings:q} --threads {threads} 2> {log:q}"

@@ -17,6 +17,9 @@ rule register:
     benchmark:
         bench("register", "reference")
     threads: CHAIN_THREADS
+    resources:
+        mem_mb=mem_mb("register"),
+        runtime=runtime("register"),
     shell:
         "{TRANSPLANT} register --source {params.source:q} --target {input.target:q}"
         " --target-hrbf {input.target_hrbf:q} --out {output.mesh:q} --metrics {output.metrics:q}"

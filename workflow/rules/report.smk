@@ -21,6 +21,9 @@ rule evaluate:
     log:
         log("evaluate", "accuracy"),
     threads: 1
+    resources:
+        mem_mb=lambda w: 500 + _target_vertices(w.dataset) // 10,
+        runtime=lambda w: 1 + len(DATASETS[w.dataset].frames) // 100,
     shell:
         "{TRANSPLANT} evaluate --truth {params.truth:q} --frames {params.frames:q} --reference {params.reference:q}"
         " --track-files {params.track:q} --transplant-files {params.transplant:q} --registered {input.registered:q}"
@@ -61,6 +64,9 @@ rule report:
     log:
         log("report", "table1"),
     threads: 1
+    resources:
+        mem_mb=500,
+        runtime=lambda w: 1 + len(DATASETS[w.dataset].frames) // 1000,
     shell:
         "{TRANSPLANT} report --dataset {wildcards.dataset:q} --kind {params.kind:q} --target {input.target:q}"
         " --source-mesh {input.source:q} {params.accuracy:q} --n-frames {params.n_frames}"

@@ -21,6 +21,9 @@ rule retarget:
     benchmark:
         bench("retarget")
     threads: 1
+    resources:
+        mem_mb=mem_mb("retarget"),
+        runtime=runtime("retarget"),
     shell:
         "{TRANSPLANT} retarget --reference {params.reference:q} --registered {input.registered:q}"
         " --input {params.frames_in:q} --out {params.meshes:q} --frames {params.frames:q}"

@@ -18,6 +18,9 @@ rule template:
     benchmark:
         bench("template", "template")
     threads: 1
+    resources:
+        mem_mb=mem_mb("template"),
+        runtime=runtime("template"),
     shell:
         "{TRANSPLANT} template --scan {params.scan:q} {params.given:q} --out {output:q}"
         " --params {params.settings:q} --threads {threads} 2> {log:q}"

@@ -39,6 +39,9 @@ rule track:
     benchmark:
         bench("track")
     threads: CHAIN_THREADS
+    resources:
+        mem_mb=mem_mb("track"),
+        runtime=runtime("track"),
     shell:
         "{TRANSPLANT} track --template {input.template:q} --hrbf {params.hrbf:q} {params.init:q}"
         " --out {params.meshes:q} --frames {params.frames:q} --metrics {output.metrics:q}"

@@ -12,6 +12,9 @@ rule bind:
     benchmark:
         bench("bind", "binding")
     threads: 1
+    resources:
+        mem_mb=mem_mb("bind"),
+        runtime=runtime("bind"),
     shell:
         "{TRANSPLANT} bind --registered {input.registered:q} --target {input.target:q} --out {output:q}"
         " --threads {threads} 2> {log:q}"
@@ -37,6 +40,9 @@ rule transplant:
     benchmark:
         bench("transplant")
     threads: 1
+    resources:
+        mem_mb=mem_mb("transplant"),
+        runtime=runtime("transplant"),
     shell:
         "{TRANSPLANT} transplant --target {input.target:q} --binding {input.binding:q}"
         " --registered {input.registered:q} --input {params.frames_in:q} --out {params.meshes:q}"
