@@ -18,9 +18,9 @@ datasets:
     # and the registration ends at 1.14% instead of 0.94%)
     target_transform: [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
 
-# frames_per_job: auto splits a stage into about 8 jobs, with at least 10
-# (hrbf, track) or 20 (retarget, transplant) frames a job: for these 40
-# frames, jobs of 10, 10, 20 and 20 frames
+# frames_per_job: auto splits a stage into about 4 jobs, with at least 10
+# (hrbf, track), 250 (retarget) or 20 (transplant) frames a job: for these
+# 40 frames, jobs of 10, 10, 40 and 20 frames
 hrbf:
   frames_per_job: auto
 track:

@@ -52,7 +52,7 @@ def test_default_config_dag_builds_one_rule_per_stage(tmp_path):
     proc = _snakemake(tmp_path, "-n", "--quiet", "rules")
     counts = _job_counts(proc.stdout)
     assert counts == {"demo_data": 1, "hrbf": 4, "hrbf_target": 1, "template": 1, "track": 4, "register": 1,
-                      "bind": 1, "retarget": 2, "transplant": 2, "evaluate": 1, "report": 1, "all": 1, "total": 20}
+                      "bind": 1, "retarget": 1, "transplant": 2, "evaluate": 1, "report": 1, "all": 1, "total": 19}
     rules = _snakemake(tmp_path, "--list-rules").stdout.split()
     for stage in ("demo_data", "hrbf", "hrbf_target", "template", "track", "register", "retarget", "bind", "transplant", "evaluate", "report"):
         assert stage in rules
@@ -263,7 +263,7 @@ def test_slurm_profile_parses_and_jobs_carry_resources(tmp_path):
     proc = _snakemake(tmp_path, "-n", "--profile", str(REPO / "profiles" / "slurm"))
     out = proc.stdout + proc.stderr
     jobs = [block for block in out.split("rule ")[1:] if block.startswith(("hrbf:", "track:", "register:", "transplant:"))]
-    assert len(jobs) == 4 + 4 + 1 + 2
+    assert len(jobs) == 4 + 4 + 1 + 2  # hrbf, track, register, transplant
     for block in jobs:
         res = block.split("resources:")[1].splitlines()[0]
         assert "slurm_partition=your-partition" in res and "slurm_account=your-account" in res

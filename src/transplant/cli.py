@@ -22,23 +22,13 @@ import numpy as np
 log = logging.getLogger("transplant")
 
 
-def _params(args, drop=("frames_per_job",)) -> dict:
+def _settings(args, stage: str, *, drop: tuple[str, ...] = ()):
+    """The stage's settings object (:mod:`transplant.settings`) from ``--params``; ``drop`` removes
+    keys the workflow adds for the command but that are not the stage's settings."""
+    from .settings import for_stage
+
     p = json.loads(args.params) if getattr(args, "params", None) else {}
-    return {k: v for k, v in p.items() if k not in drop}
-
-
-def _checked(func, settings: dict, stage: str) -> dict:
-    """``settings`` after checking each is a keyword argument of ``func``."""
-    import inspect
-
-    sig = inspect.signature(func)
-    if any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values()):
-        return settings
-    known = [n for n, p in sig.parameters.items() if p.kind is p.KEYWORD_ONLY or p.default is not p.empty]
-    unknown = sorted(set(settings) - set(known))
-    if unknown:
-        raise ValueError(f"unknown setting(s) {', '.join(map(repr, unknown))} for stage {stage!r}; known settings: {', '.join(known)}")
-    return settings
+    return for_stage(stage, {k: v for k, v in p.items() if k not in drop})
 
 
 def _same_length(args, a: str, b: str) -> None:
@@ -63,16 +53,12 @@ def _write_metrics(path: str | None, rows: list[dict]) -> None:
 def cmd_demo_data(args) -> None:
     from .demo import make_demo, write_demo
 
-    p = _params(args, drop=())
+    s = _settings(args, "demo", drop=("reference_frame",))
+    reference = json.loads(args.params).get("reference_frame", 0) if args.params else 0
     t = time.perf_counter()
-    d = make_demo(
-        seed=p.get("seed", 0),
-        n_frames=p.get("n_frames", 40),
-        source_vertices=p.get("source_vertices", 3000),
-        target_factor=p.get("target_factor", 3.0),
-        reference_frame=p.get("reference_frame", 0),
-    )
-    write_demo(args.out, d, cameras=p.get("cameras", 2), noise=p.get("noise", 0.001), seed=p.get("seed", 0))
+    d = make_demo(seed=s.seed, n_frames=s.n_frames, source_vertices=s.source_vertices, target_factor=s.target_factor,
+                  reference_frame=reference)
+    write_demo(args.out, d, cameras=s.cameras, noise=s.noise, seed=s.seed)
     log.info("demo data written to %s in %.2f s", args.out, time.perf_counter() - t)
 
 
@@ -91,8 +77,8 @@ def _points_with_normals(path: str, k: int):
 def cmd_hrbf(args) -> None:
     from .hrbf import HRBF
 
-    p = _checked(HRBF.fit, _params(args, drop=("frames_per_job", "normals_k")), "hrbf")
-    k = json.loads(args.params).get("normals_k", 12) if args.params else 12
+    s = _settings(args, "hrbf")
+    p, k = s.kwargs(drop=("frames_per_job", "normals_k")), s.normals_k
     if args.mesh:
         from .io import read_mesh
         from .mesh import vertex_normals
@@ -122,7 +108,7 @@ def cmd_hrbf(args) -> None:
 def cmd_template(args) -> None:
     from .io import write_mesh
 
-    p = _params(args)
+    p = _settings(args, "template").kwargs()
     if args.given:
         from .template import load_template
 
@@ -131,9 +117,11 @@ def cmd_template(args) -> None:
     else:
         from .template import build_template
 
-        P, N = _points_with_normals(args.scan, 12)
+        from .settings import HrbfSettings
+
+        P, N = _points_with_normals(args.scan, args.normals_k or HrbfSettings().normals_k)
         t = time.perf_counter()
-        m = build_template(P, N, **_checked(build_template, p, "template"))
+        m = build_template(P, N, **p)
         log.info("template reconstructed from %s: %d vertices, %d faces in %.2f s", args.scan, len(m.V), len(m.F), time.perf_counter() - t)
     write_mesh(args.out, m.V, m.F)
 
@@ -151,7 +139,7 @@ def cmd_track(args) -> None:
         if init.V.shape != V.shape or not np.array_equal(init.F, template.F):
             raise ValueError(f"tracked frame {args.init} does not have the template's connectivity; delete it and rerun the tracking")
         V = init.V
-    tracker = Tracker(template.V, template.F, **_checked(Tracker, _params(args), "track"))
+    tracker = Tracker(template.V, template.F, **_settings(args, "track").kwargs())
     frames = args.frames or [Path(h).stem for h in args.hrbf]
     sdfs = [HRBF.load(path) for path in args.hrbf]  # fail early on a corrupt fit
     rows = []
@@ -194,7 +182,7 @@ def cmd_register(args) -> None:
 
     from .config import check_transform
 
-    p = _params(args, drop=("frames_per_job", "target_transform"))
+    p = _settings(args, "register", drop=("target_transform",)).kwargs()
     transform = json.loads(args.params).get("target_transform") if args.params else None
     if transform is not None:
         # the config gives target -> source; the registration wants source -> target
@@ -202,7 +190,7 @@ def cmd_register(args) -> None:
     src = read_mesh(args.source)
     tgt = read_mesh(args.target)
     sdf = HRBF.load(args.target_hrbf)
-    r = register(src.V, src.F, tgt.V, tgt.F, target_sdf=sdf, transform=transform, **_checked(register, p, "register"))
+    r = register(src.V, src.F, tgt.V, tgt.F, target_sdf=sdf, transform=transform, **p)
     write_mesh(args.out, r.V, src.F)
     if args.metrics:
         with atomic_path(args.metrics) as tmp, open(tmp, "w") as fh:
@@ -227,6 +215,7 @@ def cmd_retarget(args) -> None:
     from .io import read_mesh, write_mesh
 
     _same_length(args, "input", "out")
+    _settings(args, "retarget")  # no algorithm settings yet: rejects unknown keys
     ref = read_mesh(args.reference)
     reg = read_mesh(args.registered)
     if reg.V.shape != ref.V.shape:
@@ -271,7 +260,7 @@ def cmd_transplant(args) -> None:
     reg = read_mesh(args.registered)
     binding = Binding.load(args.binding)
     t = time.perf_counter()
-    solver = TargetTransfer(np.asarray(target.vertices), np.asarray(target.faces), binding, reg.V, **_checked(TargetTransfer, _params(args), "transplant"))
+    solver = TargetTransfer(np.asarray(target.vertices), np.asarray(target.faces), binding, reg.V, **_settings(args, "transplant").kwargs())
     log.info("transfer set up in %.3f s", time.perf_counter() - t)
     frames = args.frames or [Path(f).stem for f in args.input]
     rows, V = [], None
@@ -372,6 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("template", cmd_template, "reconstruct (or validate) the template mesh")
     p.add_argument("--scan", required=True)
     p.add_argument("--given")
+    p.add_argument("--normals-k", type=int, help="neighbours for the normals of a scan without them (default: hrbf.normals_k's)")
     p.add_argument("--out", required=True)
 
     p = add("track", cmd_track, "track the template through frames (paper Sec. 2)")

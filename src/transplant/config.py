@@ -325,13 +325,14 @@ def chunks(frames: list[str], per_job: int, *, chained: bool = False) -> list[li
 
 #: Least frames a job of each per-frame stage gets with ``frames_per_job: auto``:
 #: enough that the job's start-up (interpreter, imports, set-up) stays small
-#: against its computing.
-MIN_FRAMES_PER_JOB = {"hrbf": 10, "track": 10, "retarget": 20, "transplant": 20}
+#: against its computing. A retargeted frame costs little and does not depend
+#: on the other frames of its job, so retargeting takes many a job.
+MIN_FRAMES_PER_JOB = {"hrbf": 10, "track": 10, "retarget": 250, "transplant": 20}
 
-#: Jobs per stage that ``frames_per_job: auto`` aims at: enough to keep 8
-#: cores busy. It does not depend on ``--cores``, so that a rerun with other
-#: cores finds every chunk it computed before.
-AUTO_JOBS = 8
+#: Jobs per stage that ``frames_per_job: auto`` aims at on long runs (a
+#: laptop's or workstation's cores). It does not depend on ``--cores``, so
+#: that a rerun with other cores finds every chunk it computed before.
+AUTO_JOBS = 4
 
 
 def frames_per_job(setting, n_frames: int, stage: str) -> int:
@@ -350,7 +351,7 @@ def frames_per_job(setting, n_frames: int, stage: str) -> int:
     Examples
     --------
     >>> frames_per_job("auto", 40, "transplant"), frames_per_job("auto", 1000, "transplant"), frames_per_job(7, 1000, "hrbf")
-    (20, 125, 7)
+    (20, 250, 7)
     """
     if setting != "auto":
         return max(1, int(setting))

@@ -20,6 +20,8 @@ rule evaluate:
         transplant=lambda w: [frame_file(w.dataset, "transplant", f) for f in DATASETS[w.dataset].frames],
     log:
         log("evaluate", "accuracy"),
+    benchmark:
+        bench("evaluate", "accuracy")
     threads: 1
     resources:
         mem_mb=lambda w: 500 + _target_vertices(w.dataset) // 10,
@@ -63,6 +65,8 @@ rule report:
         warnings=lambda w: [a for text in DATASETS[w.dataset].warnings for a in ("--warning", text)],
     log:
         log("report", "table1"),
+    benchmark:
+        bench("report", "table1")
     threads: 1
     resources:
         mem_mb=500,

@@ -13,6 +13,7 @@ rule template:
         scan=lambda w: DATASETS[w.dataset].input(DATASETS[w.dataset].frames[0]),
         given=lambda w: ["--given", DATASETS[w.dataset].template] if DATASETS[w.dataset].template else [],
         settings=params_json("template"),
+        normals_k=CFG["hrbf"]["normals_k"],
     log:
         log("template", "template"),
     benchmark:
@@ -22,5 +23,5 @@ rule template:
         mem_mb=mem_mb("template"),
         runtime=runtime("template"),
     shell:
-        "{TRANSPLANT} template --scan {params.scan:q} {params.given:q} --out {output:q}"
+        "{TRANSPLANT} template --scan {params.scan:q} {params.given:q} --normals-k {params.normals_k} --out {output:q}"
         " --params {params.settings:q} --threads {threads} 2> {log:q}"

@@ -59,7 +59,7 @@ properties:
     additionalProperties: false
     default: {}
     properties:
-      frames_per_job: {anyOf: [{type: integer, minimum: 1}, {const: auto}], default: auto, description: "Frames fitted by one job (each job pays the Python start-up once); auto: about 8 jobs, at least 10 frames a job."}
+      frames_per_job: {anyOf: [{type: integer, minimum: 1}, {const: auto}], default: auto, description: "Frames fitted by one job (each job pays the Python start-up once); auto: about 4 jobs, at least 10 frames a job."}
       normals_k: {type: integer, minimum: 3, default: 12, description: Neighbours used to estimate normals of scans that have none.}
   template:
     description: Template reconstruction from the first scan (screened Poisson, trimming, uniform remeshing).
@@ -78,7 +78,7 @@ properties:
     additionalProperties: false
     default: {}
     properties:
-      frames_per_job: {anyOf: [{type: integer, minimum: 1}, {const: auto}], default: auto, description: "Consecutive frames tracked by one job (the chain of jobs is kept under 200 long by growing this when needed); auto: about 8 jobs, at least 10 frames a job."}
+      frames_per_job: {anyOf: [{type: integer, minimum: 1}, {const: auto}], default: auto, description: "Consecutive frames tracked by one job (the chain of jobs is kept under 200 long by growing this when needed); auto: about 4 jobs, at least 10 frames a job."}
       alpha: {type: number, exclusiveMinimum: 0, default: 1.0, description: Weight of the distance term E_dist against the ARAP term E_def (paper Eq. 3; the paper's 1.0).}
       max_iterations: {type: integer, minimum: 1, default: 5, description: "Cap on flip-flop iterations per frame (the paper: usually 3-5)."}
       tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-4, description: Stop when the largest vertex movement between iterations falls below this fraction of the bounding-box diagonal.}
@@ -132,14 +132,14 @@ properties:
     additionalProperties: false
     default: {}
     properties:
-      frames_per_job: {anyOf: [{type: integer, minimum: 1}, {const: auto}], default: auto, description: "Frames retargeted by one job; auto: about 8 jobs, at least 20 frames a job."}
+      frames_per_job: {anyOf: [{type: integer, minimum: 1}, {const: auto}], default: auto, description: "Frames retargeted by one job; auto: about 4 jobs, at least 250 frames a job (a frame costs little, and its result does not depend on the chunking)."}
   transplant:
     description: Transfer of the retargeted animation onto the target mesh (paper Sec. 4.2).
     type: object
     additionalProperties: false
     default: {}
     properties:
-      frames_per_job: {anyOf: [{type: integer, minimum: 1}, {const: auto}], default: auto, description: "Frames transferred by one job (each job warm-starts frame by frame); auto: about 8 jobs, at least 20 frames a job."}
+      frames_per_job: {anyOf: [{type: integer, minimum: 1}, {const: auto}], default: auto, description: "Frames transferred by one job (each job warm-starts frame by frame); auto: about 4 jobs, at least 20 frames a job."}
       max_iterations: {type: integer, minimum: 1, default: 6, description: Cap on ARAP (flip-flop) iterations per frame.}
       tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-4, description: Stop when the RMS vertex step between iterations falls below this fraction of the target's bounding-box diagonal.}
       rotation_steps: {type: integer, minimum: 1, default: 2, description: Newton steps of the per-vertex rotation fit in each local step (warm-started from the previous rotations).}

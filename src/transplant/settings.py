@@ -1,0 +1,445 @@
+"""Settings of every stage: one frozen dataclass per stage, the one source of truth.
+
+Each field holds its default, its allowed values (a JSON-Schema fragment) and
+its description. The command-line stages build their settings object from
+the ``--params`` JSON with :meth:`_Settings.from_params`, which rejects
+unknown keys and bad values with the key named; the workflow's config schema
+(``workflow/schemas/config.schema.yaml``) holds the same defaults and
+descriptions, and ``tests/test_settings.py`` checks that it does
+(:func:`schema_section` gives the section a class implies), as well as the
+keyword defaults of the functions the settings are passed to.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+#: Keys of a stage's config section that steer the workflow, not the algorithm.
+WORKFLOW_KEYS = ("frames_per_job",)
+
+
+def setting(default: Any, schema: dict, description: str):
+    """A settings field: ``default``, allowed values as a JSON-Schema fragment, and a description."""
+    return dataclasses.field(default=default, metadata={"schema": schema, "description": description})
+
+
+@dataclass(frozen=True)
+class _Settings:
+    """Base of the per-stage settings: construction from JSON with validation."""
+
+    stage: ClassVar[str] = ""
+
+    @classmethod
+    def from_params(cls, params: dict | None):
+        """The settings given by ``params`` (a stage's config section), every other key at its default.
+
+        Raises
+        ------
+        ValueError
+            An unknown key (naming it and the known ones) or a value outside
+            its allowed values (naming the key, the value and what is allowed).
+        """
+        import jsonschema
+
+        params = dict(params or {})
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(set(params) - set(fields))
+        if unknown:
+            raise ValueError(
+                f"unknown setting(s) {', '.join(map(repr, unknown))} for stage {cls.stage!r}; "
+                f"known settings: {', '.join(fields)}"
+            )
+        for key, value in params.items():
+            try:
+                jsonschema.validate(value, fields[key].metadata["schema"])
+            except jsonschema.ValidationError as exc:
+                raise ValueError(f"setting {cls.stage}.{key} has bad value {value!r}: {exc.message}") from None
+        return cls(**params)
+
+    def kwargs(self, drop: tuple[str, ...] = WORKFLOW_KEYS) -> dict:
+        """The settings as keyword arguments of the stage's algorithm (workflow keys left out)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in drop}
+
+
+def schema_section(cls: type[_Settings]) -> dict:
+    """``{key: {..., "default": ..., "description": ...}}``: the config schema's properties ``cls`` implies."""
+    return {
+        f.name: {**f.metadata["schema"], "default": f.default, "description": f.metadata["description"]}
+        for f in dataclasses.fields(cls)
+    }
+
+
+@dataclass(frozen=True)
+class DemoSettings(_Settings):
+    """Generate the synthetic demo data set (procedural animation, virtual range scans, target) with these settings."""
+
+    stage: ClassVar[str] = "demo"
+
+    seed: int = setting(
+        0,
+        {"type": "integer"},
+        "Seed of every random choice of the generator and scanner.",
+    )
+    n_frames: int = setting(
+        40,
+        {"type": "integer", "minimum": 2},
+        "Number of animation frames.",
+    )
+    source_vertices: int = setting(
+        3000,
+        {"type": "integer", "minimum": 200},
+        "Approximate vertex count of the scanned source object.",
+    )
+    target_factor: float = setting(
+        3.0,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Target vertex count as a multiple of the source's.",
+    )
+    cameras: int = setting(
+        2,
+        {"type": "integer", "minimum": 1, "maximum": 3},
+        "Number of virtual pinhole cameras of the range scanner.",
+    )
+    noise: float = setting(
+        0.001,
+        {"type": "number", "minimum": 0},
+        "Depth noise of the scanner as a fraction of the bounding-box diagonal.",
+    )
+
+
+@dataclass(frozen=True)
+class HrbfSettings(_Settings):
+    """Per-frame hierarchical Hermite RBF fit of the signed distance f_P (paper Eq. 1)."""
+
+    stage: ClassVar[str] = "hrbf"
+
+    frames_per_job: int | str = setting(
+        "auto",
+        {"anyOf": [{"type": "integer", "minimum": 1}, {"const": "auto"}]},
+        "Frames fitted by one job (each job pays the Python start-up once); auto: about 4 jobs, at least 10 frames a job.",
+    )
+    normals_k: int = setting(
+        12,
+        {"type": "integer", "minimum": 3},
+        "Neighbours used to estimate normals of scans that have none.",
+    )
+
+
+@dataclass(frozen=True)
+class TemplateSettings(_Settings):
+    """Template reconstruction from the first scan (screened Poisson, trimming, uniform remeshing)."""
+
+    stage: ClassVar[str] = "template"
+
+    target_vertices: int = setting(
+        3000,
+        {"type": "integer", "minimum": 100},
+        "Approximate vertex count after uniform remeshing (ignored when edge_length is set).",
+    )
+    edge_length: float | None = setting(
+        None,
+        {"type": ["number", "null"]},
+        "Target edge length of the uniform remeshing in scan units (overrides target_vertices).",
+    )
+    poisson_depth: int = setting(
+        8,
+        {"type": "integer", "minimum": 4, "maximum": 12},
+        "Octree depth of the screened Poisson reconstruction.",
+    )
+    trim_spacings: float = setting(
+        3.0,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Faces farther than this many mean point spacings from any scan point are removed.",
+    )
+    remesh_iterations: int = setting(
+        10,
+        {"type": "integer", "minimum": 1},
+        "Iterations of the isotropic explicit remeshing.",
+    )
+
+
+@dataclass(frozen=True)
+class TrackSettings(_Settings):
+    """Template tracking through every frame (paper Sec. 2)."""
+
+    stage: ClassVar[str] = "track"
+
+    frames_per_job: int | str = setting(
+        "auto",
+        {"anyOf": [{"type": "integer", "minimum": 1}, {"const": "auto"}]},
+        "Consecutive frames tracked by one job (the chain of jobs is kept under 200 long by growing this when needed); auto: about 4 jobs, at least 10 frames a job.",
+    )
+    alpha: float = setting(
+        1.0,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Weight of the distance term E_dist against the ARAP term E_def (paper Eq. 3; the paper's 1.0).",
+    )
+    max_iterations: int = setting(
+        5,
+        {"type": "integer", "minimum": 1},
+        "Cap on flip-flop iterations per frame (the paper: usually 3-5).",
+    )
+    tolerance: float = setting(
+        0.0001,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Stop when the largest vertex movement between iterations falls below this fraction of the bounding-box diagonal.",
+    )
+    energy_tolerance: float = setting(
+        0.001,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Also stop when the relative decrease of E between iterations falls below this.",
+    )
+    prune_distance: float = setting(
+        3.0,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Prune a vertex's data term when its pseudo-correspondence lies farther than this many mean scan spacings from the scan.",
+    )
+    prune_angle: float = setting(
+        45.0,
+        {"type": "number", "exclusiveMinimum": 0, "maximum": 180},
+        "Prune a vertex's data term when its normal and the distance gradient differ by more than this angle (degrees).",
+    )
+    solver: str = setting(
+        "pcg",
+        {"type": "string", "enum": ["pcg", "cholesky"]},
+        "Linear solver of Eq. 5: conjugate gradients preconditioned by the once-factorised Laplacian system (pcg), or a CHOLMOD refactorisation of the full 3n system per iteration (cholesky, the exact reference).",
+    )
+    cg_tolerance: float = setting(
+        1e-05,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Tightest relative residual of the inner conjugate-gradient solves.",
+    )
+    cg_max_iterations: int = setting(
+        30,
+        {"type": "integer", "minimum": 1},
+        "Cap on conjugate-gradient iterations per solve.",
+    )
+    cg_forcing: float = setting(
+        0.1,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Loosest relative residual of the inner solves early in a frame (inexact Newton forcing term).",
+    )
+    rigid_iterations: int = setting(
+        0,
+        {"type": "integer", "minimum": 0},
+        "Point-to-plane rigid pre-alignment steps per frame (0 = off).",
+    )
+    rigid_samples: int = setting(
+        4000,
+        {"type": "integer", "minimum": 1},
+        "Vertices sampled by the rigid pre-alignment.",
+    )
+    coarse: str = setting(
+        "auto",
+        {"type": "string", "enum": ["auto", "graph", "none"]},
+        "Coarse stage per frame for large inter-frame motion: a deformation-graph registration (Sec. 3) before the flip-flop, always (graph), when the frame is far from the current mesh (auto) or never (none).",
+    )
+    coarse_threshold: float = setting(
+        1.5,
+        {"type": "number", "exclusiveMinimum": 0},
+        "auto: run the coarse stage when the median |f| at the vertices exceeds this many scan spacings.",
+    )
+    coarse_nodes: int | None = setting(
+        None,
+        {"type": ["integer", "null"], "minimum": 4},
+        "Deformation-graph nodes of the coarse stage (null chooses from the vertex count).",
+    )
+    coarse_samples: int | None = setting(
+        3000,
+        {"type": ["integer", "null"], "minimum": 1},
+        "Vertices sampled for the coarse stage's data term.",
+    )
+    coverage: float = setting(
+        0.0,
+        {"type": "number", "minimum": 0},
+        "Weight of a scan-to-mesh point-to-plane term (each scan point against the tangent plane of its nearest vertex) relative to the paper's distance term; 0 is the paper's one-sided energy. A deviation from the paper: the one-sided distance cannot see a mesh that leaves part of the scan uncovered, so where a body is stretched the template slides along its own axis instead (cactus poses 1-3 at 4% error; with 1.0 at 1.3%, the sequence mean 0.81% -> 0.42%). About a third more time per frame; needs the HRBF's scan points.",
+    )
+    coverage_angle: float = setting(
+        90.0,
+        {"type": "number", "exclusiveMinimum": 0, "maximum": 180},
+        "The coverage term drops a pair whose vertex normal and scan gradient differ by more than this angle (degrees; 90 keeps all but opposite-facing pairs).",
+    )
+    coverage_samples: int | None = setting(
+        None,
+        {"type": ["integer", "null"], "minimum": 1},
+        "Scan points used by the coverage term per frame (an evenly spread subset; null uses the template's vertex count).",
+    )
+
+
+@dataclass(frozen=True)
+class RegisterSettings(_Settings):
+    """Robust deformable registration of the reference frame onto the target (paper Sec. 3)."""
+
+    stage: ClassVar[str] = "register"
+
+    n_nodes: int | None = setting(
+        None,
+        {"type": ["integer", "null"], "minimum": 4},
+        "Number of deformation-graph nodes; null chooses clip(n/30, 100, 600) for n source vertices.",
+    )
+    node_spacing: float | None = setting(
+        None,
+        {"type": ["number", "null"], "exclusiveMinimum": 0},
+        "Node spacing in source units (overrides n_nodes).",
+    )
+    k: int = setting(
+        4,
+        {"type": "integer", "minimum": 1},
+        "Each vertex blends its k nearest nodes (weights from the (k+1)-th).",
+    )
+    w_rot: float = setting(
+        10.0,
+        {"type": "number", "minimum": 0},
+        "Weight of the rigidity term Rot. The paper uses 1 in its own (unstated) units; coordinates here are scaled by the target's bounding-box diagonal, where 1 lets the graph slide along the surface (2% correspondence error on the demo) and 10 does not.",
+    )
+    w_con: float = setting(
+        30.0,
+        {"type": "number", "minimum": 0},
+        "Weight of the consistency term Con (the paper's 10, in its own unit). In the diagonal-normalised unit 30 keeps the coarse stage to the large-scale deformation: mean correspondence error 0.96% against 1.05% on the 3K -> 9K demo pair, 0.90% against 1.01% on 11K -> 53K.",
+    )
+    w_dist_start: float = setting(
+        0.0078125,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Initial weight of the distance term (1/128; doubled every Gauss-Newton step).",
+    )
+    w_dist_max: float = setting(
+        32.0,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Upper bound of the distance weight (the paper's 32).",
+    )
+    max_steps: int = setting(
+        20,
+        {"type": "integer", "minimum": 1},
+        "Cap on Gauss-Newton steps of the coarse stage.",
+    )
+    tolerance: float = setting(
+        0.001,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Stop the coarse stage at the top weight once the relative energy decrease falls below this.",
+    )
+    prune_distance: float = setting(
+        3.0,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Prune correspondences whose pseudo-correspondence is farther than this many target spacings from the target points.",
+    )
+    prune_angle: float = setting(
+        45.0,
+        {"type": "number", "exclusiveMinimum": 0, "maximum": 180},
+        "Prune correspondences whose normals differ by more than this angle (degrees).",
+    )
+    final_warp: bool = setting(
+        True,
+        {"type": "boolean"},
+        "Refine the coarse registration with the Sec. 2 tracker against the target.",
+    )
+    warp_alpha: float = setting(
+        1.0,
+        {"type": "number", "exclusiveMinimum": 0},
+        "alpha of the final warp (paper Eq. 3).",
+    )
+    warp_iterations: int = setting(
+        5,
+        {"type": "integer", "minimum": 1},
+        "Cap on flip-flop iterations of the final warp (the paper reports 3-5).",
+    )
+    warp_tolerance: float = setting(
+        0.0001,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Convergence tolerance of the final warp (largest move over the diagonal).",
+    )
+    data_samples: int | None = setting(
+        None,
+        {"type": ["integer", "null"], "minimum": 1},
+        "Vertices sampled for the coarse stage's data term; null uses 10 per node.",
+    )
+    damping: float = setting(
+        0.0001,
+        {"type": "number", "minimum": 0},
+        "Initial Levenberg damping of the Gauss-Newton steps.",
+    )
+    coarse_prune_spacing: str = setting(
+        "target",
+        {"type": "string", "enum": ["target", "coarser"]},
+        "Unit of the coarse stage's hole test: the target's mean point spacing (the paper's rule), or the larger of the target's and the source's.",
+    )
+    coarse_levels_skip: int | str = setting(
+        "auto",
+        {"anyOf": [{"type": "integer", "minimum": 0}, {"const": "auto"}]},
+        "The coarse stage fits the target's HRBF without its finest levels (a smoothed target), so the source's small-scale detail does not lock onto the target's different detail; the final warp uses the full HRBF. auto leaves out as many levels as keep the truncated zero set within the hole test at the target's own points (a fixed count failed on coarse targets: 41% error on the 600 -> 1200 demo pair with one level left out, 1.4% with auto).",
+    )
+    w_reverse: float = setting(
+        1.0,
+        {"type": "number", "minimum": 0},
+        "Weight of the target-to-source term (evenly spread target samples pulled onto their nearest deformed source vertex, point-to-plane; not in the paper). It makes a smaller source cover the whole target: 0.96% against 1.26% mean correspondence error on the 3K -> 9K demo pair. 0: the paper's energy.",
+    )
+    reverse_samples: int | None = setting(
+        None,
+        {"type": ["integer", "null"], "minimum": 1},
+        "Target samples of the target-to-source term and of coarse_levels_skip: auto; null uses data_samples.",
+    )
+    projection_steps: int = setting(
+        3,
+        {"type": "integer", "minimum": 1},
+        "Newton steps onto the zero set for the pseudo-correspondences of the coarse stage's hole test (1: the paper's first-order estimate, which misses the surface when the source is far and prunes valid correspondences on dense targets: 5.9% against 0.98% error on the 11K -> 53K demo pair).",
+    )
+
+
+@dataclass(frozen=True)
+class RetargetSettings(_Settings):
+    """Deformation transfer of the animation onto the registered reference (paper Sec. 4.1)."""
+
+    stage: ClassVar[str] = "retarget"
+
+    frames_per_job: int | str = setting(
+        "auto",
+        {"anyOf": [{"type": "integer", "minimum": 1}, {"const": "auto"}]},
+        "Frames retargeted by one job; auto: about 4 jobs, at least 250 frames a job (a frame costs little, and its result does not depend on the chunking).",
+    )
+
+
+@dataclass(frozen=True)
+class TransplantSettings(_Settings):
+    """Transfer of the retargeted animation onto the target mesh (paper Sec. 4.2)."""
+
+    stage: ClassVar[str] = "transplant"
+
+    frames_per_job: int | str = setting(
+        "auto",
+        {"anyOf": [{"type": "integer", "minimum": 1}, {"const": "auto"}]},
+        "Frames transferred by one job (each job warm-starts frame by frame); auto: about 4 jobs, at least 20 frames a job.",
+    )
+    max_iterations: int = setting(
+        6,
+        {"type": "integer", "minimum": 1},
+        "Cap on ARAP (flip-flop) iterations per frame.",
+    )
+    tolerance: float = setting(
+        0.0001,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Stop when the RMS vertex step between iterations falls below this fraction of the target's bounding-box diagonal.",
+    )
+    rotation_steps: int = setting(
+        2,
+        {"type": "integer", "minimum": 1},
+        "Newton steps of the per-vertex rotation fit in each local step (warm-started from the previous rotations).",
+    )
+
+
+#: stage name -> its settings class
+STAGES: dict[str, type[_Settings]] = {
+    cls.stage: cls
+    for cls in (DemoSettings, HrbfSettings, TemplateSettings, TrackSettings, RegisterSettings, RetargetSettings, TransplantSettings)
+}
+
+
+def for_stage(stage: str, params: dict | None = None) -> _Settings:
+    """The settings object of ``stage`` (a key of :data:`STAGES`) from ``params``.
+
+    Examples
+    --------
+    >>> for_stage("transplant", {"max_iterations": 8}).kwargs()
+    {'max_iterations': 8, 'tolerance': 0.0001, 'rotation_steps': 2}
+    """
+    return STAGES[stage].from_params(params)
