@@ -28,8 +28,8 @@ $(STAMP): $(SYSSTAMP) pyproject.toml requirements.lock
 
 demo: $(STAMP)
 	@start=$$(date +%s); \
-	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/snakemake --cores $(CORES) --quiet rules && \
-	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/snakemake --cores $(CORES) --report results/report.html --quiet && \
+	$(BIN)/snakemake --cores $(CORES) --quiet rules && \
+	$(BIN)/snakemake --cores $(CORES) --report results/report.html --quiet && \
 	echo "demo finished in $$(( $$(date +%s) - start )) s" && \
 	echo "Table 1: results/demo/report/table1.md (html: results/report.html)" && \
 	cat results/demo/report/table1.md

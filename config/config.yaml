@@ -19,7 +19,7 @@ datasets:
     target_transform: [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
 
 # frames_per_job: auto splits a stage into about 4 jobs, with at least 10
-# (hrbf, track), 250 (retarget) or 20 (transplant) frames a job: for these
+# (hrbf, track), 500 (retarget) or 20 (transplant) frames a job: for these
 # 40 frames, jobs of 10, 10, 40 and 20 frames
 hrbf:
   frames_per_job: auto

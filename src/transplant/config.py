@@ -62,7 +62,7 @@ def _fill_defaults(schema: dict, data):
 
 def load_schema(path: str | os.PathLike) -> dict:
     with open(path) as fh:
-        return yaml.safe_load(fh)
+        return yaml.load(fh, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
 
 
 def validate(config: dict, schema: dict) -> dict:
@@ -327,7 +327,7 @@ def chunks(frames: list[str], per_job: int, *, chained: bool = False) -> list[li
 #: enough that the job's start-up (interpreter, imports, set-up) stays small
 #: against its computing. A retargeted frame costs little and does not depend
 #: on the other frames of its job, so retargeting takes many a job.
-MIN_FRAMES_PER_JOB = {"hrbf": 10, "track": 10, "retarget": 250, "transplant": 20}
+MIN_FRAMES_PER_JOB = {"hrbf": 10, "track": 10, "retarget": 500, "transplant": 20}
 
 #: Jobs per stage that ``frames_per_job: auto`` aims at on long runs (a
 #: laptop's or workstation's cores). It does not depend on ``--cores``, so

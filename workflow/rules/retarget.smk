@@ -6,7 +6,7 @@ rule retarget:
         reference=lambda w: tracked_deps(w.dataset, [DATASETS[w.dataset].reference]),
         registered="results/{dataset}/register/reference.ply",
         frames=lambda w: tracked_deps(w.dataset, frames_of(w, "retarget")),
-        raw=lambda w: raw_inputs(w.dataset, frames_of(w, "retarget")),
+        raw=lambda w: [] if DATASETS[w.dataset].kind == "animation" else raw_inputs(w.dataset, frames_of(w, "retarget")),
     output:
         meshes=directory("results/{dataset}/retarget/{chunk}"),
         metrics="results/{dataset}/metrics/retarget/{chunk}.csv",
