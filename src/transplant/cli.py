@@ -22,23 +22,13 @@ import numpy as np
 log = logging.getLogger("transplant")
 
 
-def _params(args, drop=("frames_per_job",)) -> dict:
+def _settings(args, stage: str, *, drop: tuple[str, ...] = ()):
+    """The stage's settings object (:mod:`transplant.settings`) from ``--params``; ``drop`` removes
+    keys the workflow adds for the command but that are not the stage's settings."""
+    from .settings import for_stage
+
     p = json.loads(args.params) if getattr(args, "params", None) else {}
-    return {k: v for k, v in p.items() if k not in drop}
-
-
-def _checked(func, settings: dict, stage: str) -> dict:
-    """``settings`` after checking each is a keyword argument of ``func``."""
-    import inspect
-
-    sig = inspect.signature(func)
-    if any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values()):
-        return settings
-    known = [n for n, p in sig.parameters.items() if p.kind is p.KEYWORD_ONLY or p.default is not p.empty]
-    unknown = sorted(set(settings) - set(known))
-    if unknown:
-        raise ValueError(f"unknown setting(s) {', '.join(map(repr, unknown))} for stage {stage!r}; known settings: {', '.join(known)}")
-    return settings
+    return for_stage(stage, {k: v for k, v in p.items() if k not in drop})
 
 
 def _same_length(args, a: str, b: str) -> None:
@@ -63,16 +53,12 @@ def _write_metrics(path: str | None, rows: list[dict]) -> None:
 def cmd_demo_data(args) -> None:
     from .demo import make_demo, write_demo
 
-    p = _params(args, drop=())
+    s = _settings(args, "demo", drop=("reference_frame",))
+    reference = json.loads(args.params).get("reference_frame", 0) if args.params else 0
     t = time.perf_counter()
-    d = make_demo(
-        seed=p.get("seed", 0),
-        n_frames=p.get("n_frames", 40),
-        source_vertices=p.get("source_vertices", 3000),
-        target_factor=p.get("target_factor", 3.0),
-        reference_frame=p.get("reference_frame", 0),
-    )
-    write_demo(args.out, d, cameras=p.get("cameras", 2), noise=p.get("noise", 0.001), seed=p.get("seed", 0))
+    d = make_demo(seed=s.seed, n_frames=s.n_frames, source_vertices=s.source_vertices, target_factor=s.target_factor,
+                  reference_frame=reference)
+    write_demo(args.out, d, cameras=s.cameras, noise=s.noise, seed=s.seed)
     log.info("demo data written to %s in %.2f s", args.out, time.perf_counter() - t)
 
 
@@ -91,8 +77,8 @@ def _points_with_normals(path: str, k: int):
 def cmd_hrbf(args) -> None:
     from .hrbf import HRBF
 
-    p = _checked(HRBF.fit, _params(args, drop=("frames_per_job", "normals_k")), "hrbf")
-    k = json.loads(args.params).get("normals_k", 12) if args.params else 12
+    s = _settings(args, "hrbf")
+    p, k = s.kwargs(drop=("frames_per_job", "normals_k")), s.normals_k
     if args.mesh:
         from .io import read_mesh
         from .mesh import vertex_normals
@@ -122,7 +108,7 @@ def cmd_hrbf(args) -> None:
 def cmd_template(args) -> None:
     from .io import write_mesh
 
-    p = _params(args)
+    p = _settings(args, "template").kwargs()
     if args.given:
         from .template import load_template
 
@@ -131,9 +117,11 @@ def cmd_template(args) -> None:
     else:
         from .template import build_template
 
-        P, N = _points_with_normals(args.scan, 12)
+        from .settings import HrbfSettings
+
+        P, N = _points_with_normals(args.scan, args.normals_k or HrbfSettings().normals_k)
         t = time.perf_counter()
-        m = build_template(P, N, **_checked(build_template, p, "template"))
+        m = build_template(P, N, **p)
         log.info("template reconstructed from %s: %d vertices, %d faces in %.2f s", args.scan, len(m.V), len(m.F), time.perf_counter() - t)
     write_mesh(args.out, m.V, m.F)
 
@@ -151,7 +139,7 @@ def cmd_track(args) -> None:
         if init.V.shape != V.shape or not np.array_equal(init.F, template.F):
             raise ValueError(f"tracked frame {args.init} does not have the template's connectivity; delete it and rerun the tracking")
         V = init.V
-    tracker = Tracker(template.V, template.F, **_checked(Tracker, _params(args), "track"))
+    tracker = Tracker(template.V, template.F, **_settings(args, "track").kwargs())
     frames = args.frames or [Path(h).stem for h in args.hrbf]
     sdfs = [HRBF.load(path) for path in args.hrbf]  # fail early on a corrupt fit
     rows = []
@@ -192,18 +180,17 @@ def cmd_register(args) -> None:
     from .io import atomic_path, read_mesh, write_mesh
     from .register import register
 
-    p = _params(args, drop=("frames_per_job", "target_transform"))
+    from .config import check_transform
+
+    p = _settings(args, "register", drop=("target_transform",)).kwargs()
     transform = json.loads(args.params).get("target_transform") if args.params else None
+    if transform is not None:
+        # the config gives target -> source; the registration wants source -> target
+        transform = np.linalg.inv(check_transform(transform, "target_transform"))
     src = read_mesh(args.source)
     tgt = read_mesh(args.target)
     sdf = HRBF.load(args.target_hrbf)
-    if transform is not None:
-        # the config gives target -> source; the registration wants source -> target
-        T = np.asarray(transform, dtype=np.float64)
-        if not np.isfinite(T).all() or abs(np.linalg.det(T[:3, :3])) < 1e-12 or not np.allclose(T[3], [0, 0, 0, 1]):
-            raise ValueError(f"target_transform {T.tolist()} is not an invertible affine 4x4 matrix (last row 0 0 0 1); fix it in the config")
-        transform = np.linalg.inv(T)
-    r = register(src.V, src.F, tgt.V, tgt.F, target_sdf=sdf, transform=transform, **_checked(register, p, "register"))
+    r = register(src.V, src.F, tgt.V, tgt.F, target_sdf=sdf, transform=transform, **p)
     write_mesh(args.out, r.V, src.F)
     if args.metrics:
         with atomic_path(args.metrics) as tmp, open(tmp, "w") as fh:
@@ -228,6 +215,7 @@ def cmd_retarget(args) -> None:
     from .io import read_mesh, write_mesh
 
     _same_length(args, "input", "out")
+    _settings(args, "retarget")  # no algorithm settings yet: rejects unknown keys
     ref = read_mesh(args.reference)
     reg = read_mesh(args.registered)
     if reg.V.shape != ref.V.shape:
@@ -240,6 +228,11 @@ def cmd_retarget(args) -> None:
     for frame, src, out in zip(frames, args.input, args.out):
         t = time.perf_counter()
         m = read_mesh(src)
+        if m.V.shape != ref.V.shape or not np.array_equal(m.F, ref.F):
+            raise ValueError(
+                f"frame {src} has {len(m.V)} vertices / {len(m.F)} faces or other connectivity than the reference "
+                f"frame {args.reference} ({len(ref.V)} / {len(ref.F)}); an animation needs the same connectivity in every frame"
+            )
         V = dt_solver.transfer(m.V)
         write_mesh(out, V, ref.F)
         rows.append({"frame": frame, "seconds": time.perf_counter() - t})
@@ -267,7 +260,7 @@ def cmd_transplant(args) -> None:
     reg = read_mesh(args.registered)
     binding = Binding.load(args.binding)
     t = time.perf_counter()
-    solver = TargetTransfer(np.asarray(target.vertices), np.asarray(target.faces), binding, reg.V, **_checked(TargetTransfer, _params(args), "transplant"))
+    solver = TargetTransfer(np.asarray(target.vertices), np.asarray(target.faces), binding, reg.V, **_settings(args, "transplant").kwargs())
     log.info("transfer set up in %.3f s", time.perf_counter() - t)
     frames = args.frames or [Path(f).stem for f in args.input]
     rows, V = [], None
@@ -285,7 +278,10 @@ def cmd_evaluate(args) -> None:
     from .evaluate import evaluate_demo
     from .io import atomic_path
 
-    per_frame, summary = evaluate_demo(args.results, args.truth, args.frames, args.reference)
+    per_frame, summary = evaluate_demo(
+        args.results, args.truth, args.frames, args.reference,
+        track_files=args.track_files, transplant_files=args.transplant_files, registered=args.registered,
+    )
     with atomic_path(args.out_csv) as tmp:
         per_frame.to_csv(tmp, index=False)
     with atomic_path(args.out_json) as tmp, open(tmp, "w") as fh:
@@ -298,23 +294,28 @@ def cmd_report(args) -> None:
     from .report import accuracy_markdown, dataset_column, frame_timings, table1, to_markdown
 
     results = Path(args.results or f"results/{args.dataset}")
-    bench = Path(args.benchmarks or f"benchmarks/{args.dataset}")
+    # the workflow passes exactly its current jobs' files; without them the folders are read
+    bench = args.benchmarks or [str(Path(f"benchmarks/{args.dataset}"))]
+    bench = bench if len(bench) > 1 or Path(bench[0]).suffix == ".tsv" else bench[0]
     n_src = len(read_mesh(args.source_mesh).V) if args.source_mesh and Path(args.source_mesh).exists() else None
     n_tgt = len(read_mesh(args.target).V) if args.target and Path(args.target).exists() else None
-    col = dataset_column(results, bench, kind=args.kind, n_vert_source=n_src, n_vert_target=n_tgt)
+    col = dataset_column(results, bench, kind=args.kind, n_vert_source=n_src, n_vert_target=n_tgt,
+                         metrics_files=args.metrics, n_frames=args.n_frames)
     display, numeric = table1({args.dataset: col})
-    out = Path(args.out_dir)
+    out = Path(args.out_dir or results / "report")
     text = to_markdown(display, f"Table 1: {args.dataset}")
     if args.accuracy and Path(args.accuracy).exists():
         text += accuracy_markdown(json.loads(Path(args.accuracy).read_text()))
-    with atomic_path(out / "table1.md") as tmp:
+    if args.warning:
+        text += "\n## Warnings\n\n" + "".join(f"- {w}\n" for w in args.warning)
+    with atomic_path(args.out_md or out / "table1.md") as tmp:
         Path(tmp).write_text(text)
     table = display.copy()
     table[f"{args.dataset} [s]"] = numeric[args.dataset]
-    with atomic_path(out / "table1.csv") as tmp:
+    with atomic_path(args.out_csv or out / "table1.csv") as tmp:
         table.to_csv(tmp)
-    with atomic_path(out / "frame_timings.csv") as tmp:
-        frame_timings(results).to_csv(tmp, index=False)
+    with atomic_path(args.out_frames or out / "frame_timings.csv") as tmp:
+        frame_timings(results, metrics_files=args.metrics).to_csv(tmp, index=False)
     print(text)
 
 
@@ -360,6 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("template", cmd_template, "reconstruct (or validate) the template mesh")
     p.add_argument("--scan", required=True)
     p.add_argument("--given")
+    p.add_argument("--normals-k", type=int, help="neighbours for the normals of a scan without them (default: hrbf.normals_k's)")
     p.add_argument("--out", required=True)
 
     p = add("track", cmd_track, "track the template through frames (paper Sec. 2)")
@@ -405,7 +407,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--metrics")
 
     p = add("evaluate", cmd_evaluate, "accuracy of a run against ground truth (demo data)")
-    p.add_argument("--results", required=True)
+    p.add_argument("--results", default=".", help="results/{dataset} (where files not given below are looked for)")
+    p.add_argument("--track-files", nargs="+", help="tracked frames, one per --frames entry")
+    p.add_argument("--transplant-files", nargs="+", help="transplanted frames, one per --frames entry")
+    p.add_argument("--registered", help="the registered reference mesh")
     p.add_argument("--truth", required=True, help="the demo data directory")
     p.add_argument("--frames", nargs="+", required=True)
     p.add_argument("--reference", required=True)
@@ -419,8 +424,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target")
     p.add_argument("--source-mesh")
     p.add_argument("--results")
-    p.add_argument("--benchmarks")
-    p.add_argument("--out-dir", required=True)
+    p.add_argument("--benchmarks", nargs="+", help="benchmark TSVs (default: every one below benchmarks/{dataset})")
+    p.add_argument("--metrics", nargs="+", help="per-frame metrics CSVs (default: every one below results/{dataset}/metrics)")
+    p.add_argument("--n-frames", type=int, help="number of frames (default: the tracked frames found)")
+    p.add_argument("--warning", action="append", default=[], help="a warning to list in the report (repeatable)")
+    p.add_argument("--out-dir", help="write table1.md, table1.csv and frame_timings.csv here (default: results/{dataset}/report)")
+    p.add_argument("--out-md")
+    p.add_argument("--out-csv")
+    p.add_argument("--out-frames")
     return ap
 
 
