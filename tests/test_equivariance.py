@@ -236,3 +236,33 @@ def test_scans_in_other_units_give_the_same_template(scanned):
     assert abs(len(m2.V) / len(m1.V) - 1.0) <= 0.05
     assert e1 <= 1e-3 and e2 <= 1e-3
     assert abs(e2 / e1 - 1.0) <= 0.1
+
+
+# every setting that is a length, and the unit its description must name
+LENGTH_SETTINGS = {
+    ("demo", "noise"): "fraction of",
+    ("template", "edge_length"): "fraction of",
+    ("template", "trim_spacings"): "spacings",
+    ("track", "tolerance"): "fraction of",
+    ("track", "prune_distance"): "spacings",
+    ("track", "coarse_threshold"): "spacings",
+    ("register", "node_spacing"): "fraction of",
+    ("register", "prune_distance"): "spacings",
+    ("register", "warp_tolerance"): "diagonal",
+    ("transplant", "tolerance"): "fraction of",
+}
+
+
+def test_every_length_setting_names_its_unit():
+    from transplant.settings import STAGES
+
+    import dataclasses
+
+    for (stage, key), unit in LENGTH_SETTINGS.items():
+        fields = {f.name: f for f in dataclasses.fields(STAGES[stage])}
+        text = fields[key].metadata["description"]
+        assert unit in text, (stage, key, text)
+    for cls in STAGES.values():
+        for f in dataclasses.fields(cls):
+            text = f.metadata["description"]
+            assert "source units" not in text and "scan units" not in text, (cls.stage, f.name, text)

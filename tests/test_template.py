@@ -62,7 +62,8 @@ def test_template_is_trimmed_single_component_of_requested_size(cap_template):
 def test_template_edge_length_option():
     rng = np.random.default_rng(7)
     P, N = _cap_scan(rng, n=6000)
-    V, F = build_template(P, N, edge_length=0.1, poisson_depth=6)
+    diag = float(np.linalg.norm(P.max(axis=0) - P.min(axis=0)))
+    V, F = build_template(P, N, edge_length=0.1 / diag, poisson_depth=6)  # a fraction of the diagonal
     e = np.linalg.norm(V[F[:, [1, 2, 0]]] - V[F], axis=2).ravel()
     # isotropic remeshing keeps edges within [4/5, 4/3] of the target
     assert 0.06 < np.median(e) < 0.14

@@ -210,6 +210,21 @@ def _jsonable(obj):
     return obj
 
 
+def _registration_frame(path: str) -> np.ndarray:
+    """The source -> target similarity of a registration (its metrics JSON, key ``prealign``)."""
+    try:
+        with open(path) as fh:
+            T = json.load(fh)["prealign"]["transform"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(
+            f"registration metrics {path} hold no pre-alignment ('prealign': {{'transform': 4x4}}): {exc}; rerun the registration"
+        ) from None
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise ValueError(f"registration metrics {path}: prealign.transform is not a finite 4x4 matrix; rerun the registration")
+    return T
+
+
 def cmd_retarget(args) -> None:
     from .deformation_transfer import DeformationTransfer
     from .io import read_mesh, write_mesh
@@ -220,8 +235,9 @@ def cmd_retarget(args) -> None:
     reg = read_mesh(args.registered)
     if reg.V.shape != ref.V.shape:
         raise ValueError(f"registered mesh {args.registered} does not have the reference frame's {len(ref.V)} vertices; rerun the registration")
+    frame = _registration_frame(args.frame) if args.frame else None
     t = time.perf_counter()
-    dt_solver = DeformationTransfer(ref.V, ref.F, reg.V)
+    dt_solver = DeformationTransfer(ref.V, ref.F, reg.V, frame=frame)
     log.info("deformation transfer set up in %.3f s", time.perf_counter() - t)
     frames = args.frames or [Path(f).stem for f in args.input]
     rows = []
@@ -387,6 +403,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("retarget", cmd_retarget, "deformation transfer onto the registered reference (paper Sec. 4.1)")
     p.add_argument("--reference", required=True)
     p.add_argument("--registered", required=True)
+    p.add_argument(
+        "--frame",
+        help="the registration's metrics JSON: its source -> target pre-alignment places the animation "
+        "in the target's frame (default: a similarity fitted to the registered mesh)",
+    )
     p.add_argument("--input", nargs="+", required=True)
     p.add_argument("--out", nargs="+", required=True)
     p.add_argument("--frames", nargs="+")

@@ -141,7 +141,7 @@ class TemplateSettings(_Settings):
     edge_length: float | None = setting(
         None,
         {"type": ["number", "null"]},
-        "Target edge length of the uniform remeshing in scan units (overrides target_vertices).",
+        "Target edge length of the uniform remeshing as a fraction of the first scan's bounding-box diagonal (overrides target_vertices).",
     )
     poisson_depth: int = setting(
         8,
@@ -282,7 +282,7 @@ class RegisterSettings(_Settings):
     node_spacing: float | None = setting(
         None,
         {"type": ["number", "null"], "exclusiveMinimum": 0},
-        "Node spacing in source units (overrides n_nodes).",
+        "Node spacing as a fraction of the bounding-box diagonal of the target mapped into the source's frame by the pre-alignment (overrides n_nodes).",
     )
     k: int = setting(
         4,
@@ -418,7 +418,7 @@ class TransplantSettings(_Settings):
     tolerance: float = setting(
         0.0001,
         {"type": "number", "exclusiveMinimum": 0},
-        "Stop when the RMS vertex step between iterations falls below this fraction of the target's bounding-box diagonal.",
+        "Stop when the RMS vertex step between iterations falls below this fraction of the target's size (its bounding-box diagonal in its principal frame, which does not change when the target is turned).",
     )
     rotation_steps: int = setting(
         2,

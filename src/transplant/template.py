@@ -189,7 +189,9 @@ def build_template(
     normals : (p, 3) float64
         Their normals (oriented outward; need not be unit length).
     edge_length : float, optional
-        Target edge length of the uniform remeshing (absolute, in scan units).
+        Target edge length of the uniform remeshing as a fraction of the
+        scan's bounding-box diagonal (so the template does not depend on the
+        scan's unit).
     target_vertices : int, optional
         Alternative to ``edge_length``: approximate vertex count of the result.
         The edge length is derived from the trimmed surface area and corrected
@@ -254,8 +256,6 @@ def build_template(
     if not diag > 0:
         raise ValueError(f"{name}: all {len(P)} scan points coincide; the scan has no extent")
     P = (P - centre) / diag
-    if edge_length is not None:
-        edge_length = float(edge_length) / diag
     spacing = mean_spacing(P)
     ms = _meshset(P, normals=N)
     # one thread: the OpenMP build busy-waits and slows down badly on a loaded machine

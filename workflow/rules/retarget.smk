@@ -5,6 +5,8 @@ rule retarget:
     input:
         reference=lambda w: tracked_deps(w.dataset, [DATASETS[w.dataset].reference]),
         registered="results/{dataset}/register/reference.ply",
+        # the registration's pre-alignment: the frame the animation is placed in (Sec. 4.1)
+        frame="results/{dataset}/metrics/register.json",
         frames=lambda w: tracked_deps(w.dataset, frames_of(w, "retarget")),
         raw=lambda w: [] if DATASETS[w.dataset].kind == "animation" else raw_inputs(w.dataset, frames_of(w, "retarget")),
     output:
@@ -26,5 +28,6 @@ rule retarget:
         runtime=runtime("retarget"),
     shell:
         "{TRANSPLANT} retarget --reference {params.reference:q} --registered {input.registered:q}"
+        " --frame {input.frame:q}"
         " --input {params.frames_in:q} --out {params.meshes:q} --frames {params.frames:q}"
         " --metrics {output.metrics:q} --params {params.settings:q} --threads {threads} 2> {log:q}"

@@ -68,7 +68,7 @@ properties:
     default: {}
     properties:
       target_vertices: {type: integer, minimum: 100, default: 3000, description: Approximate vertex count after uniform remeshing (ignored when edge_length is set).}
-      edge_length: {type: [number, "null"], default: null, description: Target edge length of the uniform remeshing in scan units (overrides target_vertices).}
+      edge_length: {type: [number, "null"], default: null, description: "Target edge length of the uniform remeshing as a fraction of the first scan's bounding-box diagonal (overrides target_vertices)."}
       poisson_depth: {type: integer, minimum: 4, maximum: 12, default: 8, description: Octree depth of the screened Poisson reconstruction.}
       trim_spacings: {type: number, exclusiveMinimum: 0, default: 3.0, description: Faces farther than this many mean point spacings from any scan point are removed.}
       remesh_iterations: {type: integer, minimum: 1, default: 10, description: Iterations of the isotropic explicit remeshing.}
@@ -105,7 +105,7 @@ properties:
     default: {}
     properties:
       n_nodes: {type: [integer, "null"], minimum: 4, default: null, description: "Number of deformation-graph nodes; null chooses clip(n/30, 100, 600) for n source vertices."}
-      node_spacing: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: Node spacing in source units (overrides n_nodes).}
+      node_spacing: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "Node spacing as a fraction of the bounding-box diagonal of the target mapped into the source's frame by the pre-alignment (overrides n_nodes)."}
       k: {type: integer, minimum: 1, default: 4, description: Each vertex blends its k nearest nodes (weights from the (k+1)-th).}
       w_rot: {type: number, minimum: 0, default: 10.0, description: "Weight of the rigidity term Rot. The paper uses 1 in its own (unstated) units; coordinates here are scaled by the target's bounding-box diagonal, where 1 lets the graph slide along the surface (2% correspondence error on the demo) and 10 does not."}
       w_con: {type: number, minimum: 0, default: 30.0, description: "Weight of the consistency term Con (the paper's 10, in its own unit). In the diagonal-normalised unit 30 keeps the coarse stage to the large-scale deformation: mean correspondence error 0.96% against 1.05% on the 3K -> 9K demo pair, 0.90% against 1.01% on 11K -> 53K."}
@@ -141,5 +141,5 @@ properties:
     properties:
       frames_per_job: {anyOf: [{type: integer, minimum: 1}, {const: auto}], default: auto, description: "Frames transferred by one job (each job warm-starts frame by frame); auto: about 4 jobs, at least 20 frames a job."}
       max_iterations: {type: integer, minimum: 1, default: 6, description: Cap on ARAP (flip-flop) iterations per frame.}
-      tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-4, description: Stop when the RMS vertex step between iterations falls below this fraction of the target's bounding-box diagonal.}
+      tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-4, description: "Stop when the RMS vertex step between iterations falls below this fraction of the target's size (its bounding-box diagonal in its principal frame, which does not change when the target is turned)."}
       rotation_steps: {type: integer, minimum: 1, default: 2, description: Newton steps of the per-vertex rotation fit in each local step (warm-started from the previous rotations).}
