@@ -315,3 +315,28 @@ def test_cluster_run_gives_the_local_run_results(tiny_run, tmp_path):
     assert rules == ["hrbf", "hrbf", "hrbf_target", "register", "retarget", "template", "track", "track", "transplant"]
     for p in props:
         assert p["resources"]["mem_mb"] >= 300 and p["resources"]["runtime"] >= 1
+
+
+def test_tiny_animation_runs_end_to_end(tmp_path):
+    """The fast suite's whole-workflow run: a 3-frame given animation (400 vertices) onto a 600-vertex target."""
+    from transplant import io
+    from transplant.demo import make_demo
+
+    d = make_demo(seed=1, n_frames=3, source_vertices=400, target_factor=1.5)
+    for i, V in enumerate(d.source_frames):
+        io.write_mesh(tmp_path / "pose" / f"{i}.ply", V, d.source_faces)
+    io.write_mesh(tmp_path / "target.ply", d.target_rest, d.target_faces)
+    cfg = {"datasets": {"tiny": {"animation": "pose/{frame}.ply", "target": "target.ply",
+                                 "target_transform": np.eye(4).tolist()}}}
+    (tmp_path / "my.yaml").write_text(yaml.safe_dump(cfg))
+    _snakemake(tmp_path, "--configfile", "my.yaml")
+    out = [io.read_mesh(tmp_path / "results" / "tiny" / "transplant" / "0-2" / f"{i}.ply") for i in range(3)]
+    assert all(m.V.shape == d.target_rest.shape and np.array_equal(m.F, d.target_faces) for m in out)
+    # against the target's true animation (the frames move 7% and 11% of the diagonal; measured
+    # errors 0.8% and 0.5%, the demo's 3K -> 9K run has 0.6% mean): bound 2% of the diagonal
+    from transplant.mesh import bbox_diagonal
+
+    diag = bbox_diagonal(d.target_rest)
+    for m, truth in zip(out, d.target_frames):
+        assert np.linalg.norm(m.V - truth, axis=1).mean() < 0.02 * diag
+    assert "n/a (animation given)" in (tmp_path / "results" / "tiny" / "report" / "table1.md").read_text()
