@@ -113,3 +113,37 @@ def test_atomic_write_leaves_no_partial_file(tmp_path):
             raise RuntimeError("interrupted")
     assert not target.exists()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_meshes_keep_double_precision_far_from_the_origin(tmp_path):
+    # a mesh 1e7 units from the origin (georeferenced or millimetre data):
+    # single precision would move its vertices by up to 0.5 units
+    from transplant.io import read_mesh, write_mesh
+
+    rng = np.random.default_rng(3)
+    V = 1e7 + rng.random((20, 3))
+    F = np.array([[0, 1, 2], [2, 3, 4], [5, 6, 7]])
+    for ext in ("ply", "obj", "off"):
+        write_mesh(tmp_path / f"m.{ext}", V, F)
+        m = read_mesh(tmp_path / f"m.{ext}")
+        assert np.array_equal(m.F, F)
+        assert np.abs(m.V - V).max() <= 1e-15 * 1e7 * 4, ext
+
+
+def test_write_like_keeps_double_precision_and_attributes(tmp_path):
+    import trimesh
+
+    from transplant.io import load_trimesh
+    from transplant.transfer import write_like
+
+    tm = trimesh.creation.icosphere(1)
+    uv = np.column_stack([np.linspace(0, 1, len(tm.vertices)), np.linspace(1, 0, len(tm.vertices))])
+    tm.visual = trimesh.visual.TextureVisuals(uv=uv)
+    tm.export(tmp_path / "t.ply")
+    template = load_trimesh(tmp_path / "t.ply")
+    V = 5e6 + np.asarray(template.vertices) * 1e-3
+    write_like(tmp_path / "out.ply", template, V)
+    out = load_trimesh(tmp_path / "out.ply")
+    assert np.abs(np.asarray(out.vertices) - V).max() <= 1e-8
+    assert np.array_equal(np.asarray(out.faces), np.asarray(template.faces))
+    np.testing.assert_allclose(np.asarray(out.visual.uv), np.asarray(template.visual.uv), atol=1e-6)

@@ -155,8 +155,83 @@ def load_trimesh(path: str | os.PathLike):
     return trimesh.load(str(path), process=False, maintain_order=True, force="mesh")
 
 
+#: significant digits of coordinates in text formats (OBJ, OFF): enough for float64
+TEXT_DIGITS = 17
+
+
+def ply_bytes(
+    V: np.ndarray,
+    F: np.ndarray,
+    *,
+    colors: np.ndarray | None = None,
+    uv: np.ndarray | None = None,
+    vertex_attributes: dict | None = None,
+) -> bytes:
+    """A binary little-endian PLY file with double-precision vertex coordinates.
+
+    Single precision keeps about 7 digits: a mesh 1e4 of its sizes from the
+    origin (georeferenced or millimetre data) would lose 6e-4 of its size in
+    every stored frame. Coordinates are therefore written as ``double``.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+    colors : (n, 3) or (n, 4) uint8, optional
+        Vertex colours (``red, green, blue[, alpha]``).
+    uv : (n, 2) float, optional
+        Texture coordinates (``s, t``).
+    vertex_attributes : dict of str -> (n,) array, optional
+        Further scalar vertex properties, written with their own dtype.
+
+    Returns
+    -------
+    bytes
+    """
+    V = np.asarray(V, dtype="<f8")
+    F = np.asarray(F)
+    n = len(V)
+    fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+    columns = [V[:, 0], V[:, 1], V[:, 2]]
+    if colors is not None:
+        C = np.asarray(colors, dtype=np.uint8)
+        for name, col in zip(("red", "green", "blue", "alpha"), C.T):
+            fields.append((name, "u1"))
+            columns.append(col)
+    if uv is not None:
+        UV = np.asarray(uv, dtype="<f4")
+        fields += [("s", "<f4"), ("t", "<f4")]
+        columns += [UV[:, 0], UV[:, 1]]
+    for name, values in (vertex_attributes or {}).items():
+        values = np.asarray(values)
+        if values.shape != (n,) or values.dtype.kind not in "biuf" or name in {f for f, _ in fields}:
+            continue  # only scalar numeric properties have a PLY type
+        fields.append((name, values.dtype.newbyteorder("<").str))
+        columns.append(values)
+    ply_type = {"f8": "double", "f4": "float", "u1": "uchar", "i1": "char", "u2": "ushort", "i2": "short",
+                "u4": "uint", "i4": "int", "b1": "uchar"}
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {n}"]
+    vertex = np.empty(n, dtype=[(name, dt if dt != "|b1" else "u1") for name, dt in fields])
+    for (name, _), col in zip(fields, columns):
+        vertex[name] = col
+    for name in vertex.dtype.names:
+        code = vertex.dtype[name].str.lstrip("<>|")
+        if code not in ply_type:  # e.g. 64-bit integers: stored as double
+            vertex = vertex.astype([(k, "<f8" if k == name else vertex.dtype[k]) for k in vertex.dtype.names])
+            code = "f8"
+        header.append(f"property {ply_type[code]} {name}")
+    faces = np.empty(len(F), dtype=[("count", "u1"), ("index", "<i4", (3,))])
+    faces["count"] = 3
+    faces["index"] = F
+    header += [f"element face {len(F)}", "property list uchar int vertex_indices", "end_header"]
+    return ("\n".join(header) + "\n").encode("ascii") + vertex.tobytes() + faces.tobytes()
+
+
 def write_mesh(path: str | os.PathLike, V: np.ndarray, F: np.ndarray) -> None:
     """Write a triangle mesh atomically (binary PLY, or OBJ/OFF by extension).
+
+    Coordinates keep double precision: PLY stores ``double`` (:func:`ply_bytes`),
+    OBJ and OFF :data:`TEXT_DIGITS` significant digits.
 
     Parameters
     ----------
@@ -164,12 +239,18 @@ def write_mesh(path: str | os.PathLike, V: np.ndarray, F: np.ndarray) -> None:
     V : (n, 3) float
     F : (m, 3) int
     """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".ply":
+        data = ply_bytes(V, F)
+        with atomic_path(path) as tmp:
+            Path(tmp).write_bytes(data)
+        return
     import trimesh
 
     tm = trimesh.Trimesh(np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64), process=False)
-    path = Path(path)
     with atomic_path(path) as tmp:
-        tm.export(tmp, file_type=path.suffix.lower().lstrip("."))
+        tm.export(tmp, file_type=suffix.lstrip("."), digits=TEXT_DIGITS)
 
 
 def _read_ply_points(path: Path) -> PointSet:

@@ -60,7 +60,7 @@ from scipy.sparse.csgraph import connected_components
 from .arap import ARAPKernel, _newton_soa, fit_rotations, rotations_newton  # noqa: F401 (re-exported)
 from .binding import Binding
 from .solve import SPDSolver
-from .io import atomic_path
+from .io import TEXT_DIGITS, atomic_path, ply_bytes
 from .mesh import cotangent_weights, laplacian, principal_diagonal
 
 __all__ = ["TargetTransfer", "TransferResult", "transfer_animation", "write_like"]
@@ -353,8 +353,22 @@ def write_like(path: str | os.PathLike, template, V: np.ndarray) -> None:
         process=False,
         validate=False,
     )
-    if suffix == ".obj":
-        text, extra = trimesh.exchange.obj.export_obj(mesh, return_texture=True, mtl_name=f"{path.stem}.mtl")
+    if suffix == ".ply":
+        # double-precision coordinates (io.ply_bytes); colours, UVs and scalar attributes kept
+        colors = uv = None
+        visual = mesh.visual
+        if getattr(visual, "kind", None) == "vertex":
+            colors = np.asarray(visual.vertex_colors)
+        uv_attr = getattr(visual, "uv", None)
+        if uv_attr is not None and np.shape(uv_attr) == (len(V), 2):
+            uv = np.asarray(uv_attr)
+        data = ply_bytes(V, mesh.faces, colors=colors, uv=uv, vertex_attributes=template.vertex_attributes)
+        with atomic_path(path) as tmp:
+            Path(tmp).write_bytes(data)
+    elif suffix == ".obj":
+        text, extra = trimesh.exchange.obj.export_obj(
+            mesh, return_texture=True, mtl_name=f"{path.stem}.mtl", digits=TEXT_DIGITS
+        )
         for name, data in extra.items():
             with atomic_path(path.parent / name) as tmp:
                 Path(tmp).write_bytes(data)
@@ -362,4 +376,4 @@ def write_like(path: str | os.PathLike, template, V: np.ndarray) -> None:
             Path(tmp).write_text(text)
     else:
         with atomic_path(path) as tmp:
-            mesh.export(tmp, file_type=suffix.lstrip("."))
+            mesh.export(tmp, file_type=suffix.lstrip("."), digits=TEXT_DIGITS)
