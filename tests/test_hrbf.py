@@ -132,7 +132,7 @@ def test_signed_distance_in_band(fitted_dense):
 def test_far_field_is_defined_and_signed():
     rng = np.random.default_rng(7)
     P, N = sphere(1000, rng)
-    f = HRBF.fit(P, N)
+    f = HRBF.fit(P, N, voxel=None)  # unaveraged: the points stay exactly on the sphere
     X = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.5], [3.0, 0.0, 0.0], [100.0, 0, 0]])
     v, g = f.evaluate(X)
     assert np.all(np.isfinite(v)) and np.all(np.isfinite(g))
@@ -147,8 +147,9 @@ def test_noisy_positions_degrade_gracefully():
     Q, QN = sphere(1000, rng)
     diag = diagonal(P)
     Pn = P + rng.normal(scale=0.002 * diag, size=P.shape)
-    # setting for noisy scans: stop at 4 spacings and regularise
-    f = HRBF.fit(Pn, N, regularization=1.0, finest_spacing=4 * mean_spacing(Pn))
+    # setting for noisy scans: stop at 4 spacings and regularise; every
+    # sample is fitted (voxel averaging has its own test below)
+    f = HRBF.fit(Pn, N, regularization=1.0, finest_spacing=4 * mean_spacing(Pn), voxel=None)
     v, g = f.evaluate(Q)
     # noise sigma is 0.2% of the diagonal; the fit averages it: measured max
     # |f| = 0.47% of the diagonal (2.3 sigma, the worst of 1000 samples) and
@@ -197,6 +198,50 @@ def test_fit_rejects_bad_input(points, normals, match):
         HRBF.fit(points, normals)
 
 
+def test_fit_errors_name_the_source_and_the_fix():
+    P, N = sphere(100, np.random.default_rng(7))
+    with pytest.raises(ValueError, match=r"all 50 points of scans/003.ply coincide.*remove the frame"):
+        HRBF.fit(np.ones((50, 3)), N[:50], source="scans/003.ply")
+    # a triangle soup: every vertex written once per face, so each has an exact twin
+    with pytest.raises(ValueError, match=r"target.obj: every point has an exact duplicate.*triangle soup"):
+        HRBF.fit(np.vstack([P, P]), np.vstack([N, N]), voxel=None, source="target.obj")
+    Nz = N.copy()
+    Nz[5] = 0
+    with pytest.raises(ValueError, match=r"normals of target.obj hold 1 zero-length.*check_target_mesh"):
+        HRBF.fit(P, Nz, source="target.obj")
+    with pytest.raises(ValueError, match=r"s.ply has 1 point"):
+        HRBF.fit(P[:1], N[:1], source="s.ply")
+    with pytest.raises(ValueError, match="voxel"):
+        HRBF.fit(P, N, voxel=2.0)
+    # with the default averaging the duplicates merge and the fit works
+    f = HRBF.fit(np.vstack([P, P]), np.vstack([N, N]))
+    assert len(f.points) == len(P)
+
+
+@pytest.mark.slow
+def test_dense_scan_fits_at_least_as_well_as_a_sparse_one():
+    """300K noisy samples of the unit sphere with the default voxel averaging
+    against 40K samples fitted point by point (depth noise 0.1% of the
+    diagonal in both), at clean held-out points.
+
+    Measured: median |f| 0.030% vs 0.042% of the diagonal, median gradient
+    angle 3.6 vs 5.0 degrees, from 63K averaged points. The bounds ask for
+    15% better on each.
+    """
+    rng = np.random.default_rng(7)
+    Q, QN = sphere(2000, rng)
+    errs = []
+    for n, vox in ((40_000, None), (300_000, 0.004)):
+        P, N = sphere(n, rng)
+        diag = diagonal(P)
+        Pn = P + rng.normal(scale=0.001 * diag, size=(n, 1)) * N
+        v, g = HRBF.fit(Pn, N, voxel=vox).evaluate(Q)
+        errs.append((np.median(np.abs(v)) / diag, np.median(angle_deg(g, QN))))
+    (f_sparse, a_sparse), (f_dense, a_dense) = errs
+    assert f_dense < 0.85 * f_sparse
+    assert a_dense < 0.85 * a_sparse
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [
@@ -206,6 +251,8 @@ def test_fit_rejects_bad_input(points, normals, match):
         ({"solver": "lu"}, "solver"),
         ({"levels": 0}, "levels"),
         ({"finest_spacing": 0.0}, "finest_spacing"),
+        ({"voxel": -0.1}, "voxel"),
+        ({"voxel": float("nan")}, "voxel"),
     ],
 )
 def test_fit_rejects_bad_parameters(kwargs, match):

@@ -1,3 +1,5 @@
+import logging
+
 import numpy as np
 import pytest
 
@@ -113,3 +115,68 @@ def test_atomic_write_leaves_no_partial_file(tmp_path):
             raise RuntimeError("interrupted")
     assert not target.exists()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_nan_rows_dropped_are_logged_with_count_and_file(tmp_path, caplog):
+    P = np.array([[0, 0, 0], [np.nan, 1, 1], [1, 1, 1.0], [2, np.inf, 0]])
+    np.save(tmp_path / "frame_007.npy", P)
+    with caplog.at_level(logging.WARNING, logger="transplant.io"):
+        ps = io.read_points(tmp_path / "frame_007.npy")
+    assert len(ps.points) == 2
+    assert "dropped 2 of 4 points" in caplog.text and "frame_007.npy" in caplog.text
+
+
+def test_zero_length_normals_are_logged_and_ignored(tmp_path, caplog):
+    A = np.array([[0, 0, 0, 0, 0, 1], [1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 1.0]])
+    np.save(tmp_path / "z.npy", A)
+    with caplog.at_level(logging.WARNING, logger="transplant.io"):
+        ps = io.read_points(tmp_path / "z.npy")
+    assert ps.normals is None
+    assert "1 normals have zero length" in caplog.text and "z.npy" in caplog.text
+
+
+def _binary_ply(path, rec, order="<", extra_element=False):
+    names = rec.dtype.names
+    types = {"f4": "float", "f8": "double", "u1": "uchar", "i4": "int"}
+    header = f"ply\nformat {'binary_little_endian' if order == '<' else 'binary_big_endian'} 1.0\ncomment test\n"
+    header += f"element vertex {len(rec)}\n"
+    header += "".join(f"property {types[rec.dtype[n].str[1:]]} {n}\n" for n in names)
+    if extra_element:
+        header += "element face 0\nproperty list uchar int vertex_indices\n"
+    header += "end_header\n"
+    path.write_bytes(header.encode() + rec.tobytes())
+
+
+@pytest.mark.parametrize("order", ["<", ">"])
+def test_binary_ply_with_mixed_properties(tmp_path, order):
+    """Doubles, colours and big-endian files take the memory-mapped path and read exactly."""
+    rng = np.random.default_rng(7)
+    n = 100
+    dt = [("x", order + "f8"), ("y", order + "f8"), ("z", order + "f8"), ("red", "u1"),
+          ("nx", order + "f4"), ("ny", order + "f4"), ("nz", order + "f4"), ("quality", order + "i4")]
+    rec = np.zeros(n, dtype=dt)
+    P = rng.normal(size=(n, 3))
+    N = rng.normal(size=(n, 3))
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    for k, c in enumerate("xyz"):
+        rec[c] = P[:, k]
+        rec["n" + c] = N[:, k]
+    _binary_ply(tmp_path / "m.ply", rec, order, extra_element=True)
+    ps = io.read_points(tmp_path / "m.ply")
+    np.testing.assert_array_equal(ps.points, P)
+    np.testing.assert_allclose(ps.normals, N, atol=1e-6)
+
+
+def test_truncated_binary_ply_names_file(tmp_path):
+    rec = np.zeros(10, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+    _binary_ply(tmp_path / "cut.ply", rec)
+    data = (tmp_path / "cut.ply").read_bytes()
+    (tmp_path / "cut.ply").write_bytes(data[:-7])
+    with pytest.raises(ValueError, match=r"cut.ply is truncated"):
+        io.read_points(tmp_path / "cut.ply")
+
+
+def test_npy_of_strings_is_rejected(tmp_path):
+    np.save(tmp_path / "s.npy", np.array([["a", "b", "c"]]))
+    with pytest.raises(ValueError, match="s.npy.*as numbers"):
+        io.read_points(tmp_path / "s.npy")

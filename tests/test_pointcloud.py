@@ -9,6 +9,7 @@ from transplant.pointcloud import (
     estimate_normals,
     mean_spacing,
     poisson_disk_subsample,
+    voxel_average,
     voxel_subsample,
 )
 
@@ -83,8 +84,64 @@ def test_poisson_disk_subsample_is_a_maximal_separated_set():
         lambda: estimate_normals(np.eye(3) * np.arange(1, 4), viewpoint=np.ones(2)),
         lambda: voxel_subsample(np.ones((4, 3)), 0.0),
         lambda: poisson_disk_subsample(np.ones((4, 3)), -1.0),
+        lambda: voxel_average(np.ones((4, 3)), np.ones((4, 3)), 0.0),
+        lambda: voxel_average(np.ones((4, 3)), np.ones((3, 3)), 1.0),
+        lambda: voxel_average(np.array([[0.0, 0, 0], [1e7, 1e7, 1e7]]), np.ones((2, 3)), 1e-3),
     ],
 )
 def test_errors(call):
     with pytest.raises(ValueError):
         call()
+
+
+def _noisy_plane(n, sigma, rng, z0=0.0):
+    P = np.column_stack([rng.uniform(0, 1, n), rng.uniform(0, 1, n), z0 + rng.normal(0, sigma, n)])
+    return P, np.tile([0.0, 0.0, 1.0], (n, 1))
+
+
+@pytest.mark.parametrize("z0", [0.0, 0.05])
+def test_voxel_average_reduces_noise_without_layer_bias(z0):
+    """Depth noise averages out, also where the plane runs along a voxel face.
+
+    200K points with sigma 0.01 in voxels of 0.05 (about 500 points per
+    voxel): a plain per-voxel mean splits the plane lying on a voxel face
+    (z0 = 0.05 is a face of the grid anchored at the lowest point, about
+    -0.045 here: close to one) into two layers about 0.8 sigma apart; after
+    the plane projection the residual must be a small fraction of sigma.
+    """
+    rng = np.random.default_rng(7)
+    sigma, h = 0.01, 0.05
+    P, N = _noisy_plane(200_000, sigma, rng, z0)
+    r = voxel_average(P, N, h)
+    assert r.counts.sum() == len(P)
+    # about one cluster per voxel column of the 20 x 20 grid
+    assert 400 <= len(r.points) <= 480
+    dev = r.points[:, 2] - z0
+    assert np.abs(dev).max() < 0.1 * sigma
+    np.testing.assert_allclose(r.normals, np.tile([0, 0, 1.0], (len(r.points), 1)), atol=1e-12)
+    plain = voxel_average(P, N, h, plane_radius=0)
+    assert plain.counts.sum() == len(P)
+
+
+def test_voxel_average_keeps_the_two_sides_of_a_thin_sheet():
+    """Two faces 0.2 voxels apart with opposite normals are not averaged into one."""
+    rng = np.random.default_rng(7)
+    top, ntop = _noisy_plane(5000, 0.0, rng, 0.01)
+    bot, nbot = _noisy_plane(5000, 0.0, rng, -0.01)
+    P = np.vstack([top, bot])
+    N = np.vstack([ntop, -nbot])
+    r = voxel_average(P, N, 0.1)
+    up = r.normals[:, 2] > 0
+    assert up.any() and (~up).any()
+    np.testing.assert_allclose(r.points[up, 2], 0.01, atol=1e-9)
+    np.testing.assert_allclose(r.points[~up, 2], -0.01, atol=1e-9)
+    assert r.counts[up].sum() == 5000 and r.counts[~up].sum() == 5000
+
+
+def test_voxel_average_of_sparse_points_is_the_identity():
+    """Points farther apart than the voxel stay as they are."""
+    g = np.stack(np.meshgrid(np.arange(5.0), np.arange(5.0), [0.0]), -1).reshape(-1, 3)
+    N = np.tile([0.0, 0.0, 1.0], (len(g), 1))
+    r = voxel_average(g + 0.5, N, 0.3)
+    assert len(r.points) == len(g) and (r.counts == 1).all()
+    np.testing.assert_allclose(np.sort(r.points, axis=0), np.sort(g + 0.5, axis=0), atol=1e-12)

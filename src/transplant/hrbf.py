@@ -66,7 +66,7 @@ from scipy.spatial import cKDTree
 
 from transplant.hrbf_kernel import Grid, PointGrid, build_grid, evaluate_grids
 from transplant.io import atomic_path
-from transplant.pointcloud import as_points, mean_spacing, poisson_disk_subsample
+from transplant.pointcloud import as_points, mean_spacing, poisson_disk_subsample, voxel_average
 
 try:  # CHOLMOD supernodal Cholesky; scipy's SuperLU is the fallback
     from sksparse.cholmod import cholesky as _cholmod
@@ -78,6 +78,7 @@ __all__ = ["HRBF", "Evaluation", "fit_hrbf", "wendland_c4"]
 _FORMAT_VERSION = 1
 _CG_MIN = 2000  # levels with more centres are solved by CG with solver='auto'
 _CG_RTOL = 1e-6  # relative residual of the CG solves
+_VOXEL = 0.004  # default averaging voxel, fraction of the bounding-box diagonal
 
 
 class Evaluation(NamedTuple):
@@ -137,15 +138,16 @@ class _Level:
         return self._grid
 
 
-def _normalise(normals: np.ndarray) -> np.ndarray:
-    N = as_points(normals, "normals")
+def _normalise(normals: np.ndarray, where: str) -> np.ndarray:
+    N = as_points(normals, f"normals of {where}")
     nrm = np.linalg.norm(N, axis=1)
     bad = nrm < 1e-12
     if np.any(bad):
         raise ValueError(
-            f"normals hold {int(bad.sum())} zero-length vector(s) "
-            f"(first at index {int(np.flatnonzero(bad)[0])}); drop those points "
-            "or re-estimate normals"
+            f"normals of {where} hold {int(bad.sum())} zero-length vector(s) "
+            f"(first at index {int(np.flatnonzero(bad)[0])}); for a scan drop those points "
+            "or re-estimate normals; for a mesh these are vertices in no triangle or "
+            "whose faces cancel: check it with transplant.mesh.check_target_mesh"
         )
     return N / nrm[:, None]
 
@@ -264,6 +266,8 @@ class HRBF:
         regularization: float = 1e-6,
         ratio: float = 2.0,
         solver: str = "auto",
+        voxel: float | None = _VOXEL,
+        source: str | None = None,
     ) -> "HRBF":
         """Fit the hierarchy to points with normals.
 
@@ -307,6 +311,19 @@ class HRBF:
             relative residual of 1e-6, or ``'auto'`` (CG for levels with
             more than 2000 centres, whose factorisation fill grows
             superlinearly; Cholesky below).
+        voxel : float or None
+            Edge of the averaging grid as a fraction of the bounding-box
+            diagonal. Before the fit the points and normals in each voxel
+            (split by normal side) are replaced by their mean
+            (:func:`transplant.pointcloud.voxel_average`), so a dense scan
+            costs what this resolution needs and its depth noise averages
+            out, while a scan sparser than the grid keeps about one point per
+            sample. The default (1/250 of the diagonal) lies well below the
+            edge of a template of a few thousand vertices (about 1/50 of the
+            diagonal). ``None`` or 0 fits every point.
+            :attr:`points` holds the averaged points.
+        source : str, optional
+            Name of the input (a file path) used in error messages.
 
         Returns
         -------
@@ -315,19 +332,21 @@ class HRBF:
         Raises
         ------
         ValueError
-            On empty input, NaN/inf, mismatched shapes, zero normals or
-            invalid parameters.
+            On empty input, NaN/inf, mismatched shapes, zero normals, points
+            that all coincide or lie at exactly duplicated positions only,
+            or invalid parameters; the message names ``source``.
         RuntimeError
             If conjugate gradients do not converge on a level.
         """
-        P = as_points(points, "points")
-        N = _normalise(normals)
+        where = "the points" if source is None else str(source)
+        P = as_points(points, f"points of {where}")
+        N = _normalise(normals, where)
         if N.shape != P.shape:
             raise ValueError(
-                f"points {P.shape} and normals {N.shape} must have the same shape"
+                f"{where}: points {P.shape} and normals {N.shape} must have the same shape"
             )
         if P.shape[0] < 2:
-            raise ValueError("HRBF.fit needs at least 2 points")
+            raise ValueError(f"{where} has {P.shape[0]} point(s); HRBF.fit needs at least 2")
         if not support > 1.0:
             raise ValueError(f"support must be > 1 (in level spacings), got {support}")
         if not ratio > 1.0:
@@ -336,12 +355,34 @@ class HRBF:
             raise ValueError(f"regularization must be >= 0, got {regularization}")
         if solver not in {"auto", "cholmod", "cg"}:
             raise ValueError(f"solver must be 'auto', 'cholmod' or 'cg', got {solver!r}")
-        spacing = mean_spacing(P)
+        if voxel is not None and not (np.isfinite(voxel) and 0.0 <= voxel < 1.0):
+            raise ValueError(
+                f"voxel must be a fraction of the bounding-box diagonal in [0, 1) or None, got {voxel}"
+            )
         diag = float(np.linalg.norm(P.max(axis=0) - P.min(axis=0)))
+        if not diag > 1e-12 * max(float(np.abs(P).max()), 1e-300):
+            raise ValueError(
+                f"all {P.shape[0]} points of {where} coincide (at {P[0].tolist()}); the scan holds "
+                "no surface: remove the frame or fix the scanner export"
+            )
+        if voxel:
+            avg = voxel_average(P, N, voxel * diag)
+            P, N = avg.points, avg.normals
+            if P.shape[0] < 2:
+                raise ValueError(
+                    f"{where}: the averaging grid (voxel={voxel} of the diagonal) leaves "
+                    f"{P.shape[0]} point; lower voxel"
+                )
+        spacing = mean_spacing(P)
         h0 = 0.5 * diag if base_spacing is None else float(base_spacing)
         if not (np.isfinite(h0) and h0 > 0):
+            raise ValueError(f"base_spacing must be positive, got {h0}")
+        if finest_spacing is None and not spacing > 0:
             raise ValueError(
-                f"base_spacing must be positive, got {h0} (all points coincide?)"
+                f"{where}: every point has an exact duplicate (mean nearest-neighbour "
+                "distance 0), as in a triangle soup or a scan written twice; merge "
+                "duplicate points (trimesh merge_vertices for a mesh) or keep the "
+                "default voxel averaging"
             )
         hmin = spacing * 4.0 if finest_spacing is None else float(finest_spacing)
         if not (np.isfinite(hmin) and hmin > 0):

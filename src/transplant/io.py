@@ -9,6 +9,7 @@ and renames it, so an interrupted job never leaves a truncated artifact.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import re
 import tempfile
@@ -16,6 +17,8 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 MESH_SUFFIXES = {".ply", ".obj", ".off"}
 POINT_SUFFIXES = {".ply", ".xyz", ".txt", ".npy"}
@@ -163,7 +166,75 @@ def write_mesh(path: str | os.PathLike, V: np.ndarray, F: np.ndarray) -> None:
         tm.export(tmp, file_type=path.suffix.lower().lstrip("."))
 
 
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
+    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
+    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}
+_CHUNK_ROWS = 1 << 20  # rows converted at once by the binary PLY reader
+
+
+def _binary_ply_vertices(path: Path):
+    """Memory map of the vertex table of a binary PLY, or None to use the general loader.
+
+    Handles the layout range scanners write: a binary header whose first
+    element is ``vertex`` with scalar properties only. The map holds the
+    file's own record type, so reading a 5M-point scan costs one pass over
+    the file and no per-element Python work.
+    """
+    with open(path, "rb") as fh:
+        head = fh.read(1 << 16)
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0:
+        return None
+    stop = head.index(b"\n", end) + 1 if b"\n" in head[end:] else -1
+    if stop <= 0:
+        return None
+    lines = head[:stop].decode("ascii", errors="replace").splitlines()
+    fmt = next((ln.split()[1] for ln in lines if ln.startswith("format ")), "")
+    order = {"binary_little_endian": "<", "binary_big_endian": ">"}.get(fmt)
+    if order is None:
+        return None
+    elements = [ln.split() for ln in lines if ln.startswith(("element ", "property "))]
+    if not elements or elements[0][:2] != ["element", "vertex"]:
+        return None
+    count = int(elements[0][2])
+    fields = []
+    for tok in elements[1:]:
+        if tok[0] == "element":
+            break
+        if tok[1] == "list" or tok[1] not in _PLY_TYPES or len(tok) != 3:
+            return None
+        fields.append((tok[2], order + _PLY_TYPES[tok[1]]))
+    dtype = np.dtype(fields)
+    if not all(c in dtype.names for c in ("x", "y", "z")):
+        return None
+    if path.stat().st_size < stop + count * dtype.itemsize:
+        raise ValueError(
+            f"point cloud {path} is truncated: its header announces {count} vertices "
+            f"({count * dtype.itemsize} bytes) but the file is shorter; re-export it"
+        )
+    if count == 0:
+        return np.zeros(0, dtype=dtype)
+    return np.memmap(path, dtype=dtype, mode="r", offset=stop, shape=(count,))
+
+
+def _columns(rec, names: tuple[str, ...]) -> np.ndarray:
+    """(n, len(names)) float64 from a structured (memory-mapped) array, converted in chunks."""
+    out = np.empty((len(rec), len(names)))
+    for a in range(0, len(rec), _CHUNK_ROWS):
+        block = rec[a : a + _CHUNK_ROWS]
+        for k, c in enumerate(names):
+            out[a : a + len(block), k] = block[c]
+    return out
+
+
 def _read_ply_points(path: Path) -> PointSet:
+    rec = _binary_ply_vertices(path)
+    if rec is not None:
+        normals = _columns(rec, ("nx", "ny", "nz")) if all(c in rec.dtype.names for c in ("nx", "ny", "nz")) else None
+        return PointSet(_columns(rec, ("x", "y", "z")), normals)
     import trimesh
 
     try:
@@ -186,8 +257,11 @@ def read_points(path: str | os.PathLike) -> PointSet:
     """Read a point cloud (a range scan) with optional normals.
 
     Rows with a non-finite coordinate (scanners write NaN for invalid pixels)
-    are dropped; normals of zero length are treated as missing for the whole
-    file.
+    are dropped, with a warning on the ``transplant.io`` logger that gives
+    the count and the file; normals of zero length are treated as missing
+    for the whole file (also logged). Binary PLY vertex tables and ``.npy``
+    arrays are memory-mapped and converted in chunks, so a scan of millions
+    of points costs about two float64 copies of its coordinates.
 
     Parameters
     ----------
@@ -202,8 +276,8 @@ def read_points(path: str | os.PathLike) -> PointSet:
     Raises
     ------
     ValueError
-        Missing or unreadable file, unsupported format, no points, or no
-        finite point. The message names the file and the fix.
+        Missing, truncated or unreadable file, unsupported format, no points,
+        or no finite point. The message names the file and the fix.
     """
     path = Path(path)
     _check_file(path, "point cloud")
@@ -213,12 +287,15 @@ def read_points(path: str | os.PathLike) -> PointSet:
         P, N = ps.points, ps.normals
     elif suffix in (".xyz", ".txt", ".npy"):
         try:
-            A = np.load(path) if suffix == ".npy" else np.loadtxt(path, ndmin=2)
+            A = np.load(path, mmap_mode="r") if suffix == ".npy" else np.loadtxt(path, ndmin=2)
         except Exception as exc:
             raise ValueError(f"point cloud {path} could not be read ({exc}); expected 3 or 6 numeric columns") from exc
-        A = np.asarray(A, dtype=np.float64)
-        if A.ndim != 2 or A.shape[1] not in (3, 6):
-            raise ValueError(f"point cloud {path} has shape {A.shape}; expected (n, 3) points or (n, 6) points and normals")
+        if A.ndim != 2 or A.shape[1] not in (3, 6) or A.dtype.kind not in "fiu":
+            raise ValueError(
+                f"point cloud {path} has shape {A.shape} and type {A.dtype}; "
+                "expected (n, 3) points or (n, 6) points and normals, as numbers"
+            )
+        A = _chunked_float64(A)
         P, N = A[:, :3], (A[:, 3:6] if A.shape[1] == 6 else None)
     else:
         raise ValueError(f"point cloud {path}: unsupported format {path.suffix!r}; use one of {sorted(POINT_SUFFIXES)}")
@@ -229,12 +306,33 @@ def read_points(path: str | os.PathLike) -> PointSet:
         ok &= np.isfinite(N).all(axis=1)
     if not ok.any():
         raise ValueError(f"scan {path} has no finite point (all {len(P)} are NaN or infinite); remove the frame or fix the scanner export")
-    P = np.ascontiguousarray(P[ok])
+    if not ok.all():
+        log.warning(
+            "scan %s: dropped %d of %d points with NaN or infinite coordinates or normals",
+            path, int(len(ok) - ok.sum()), len(ok),
+        )
+        P = P[ok]
+        N = None if N is None else N[ok]
+    P = np.ascontiguousarray(P)
     if N is not None:
-        N = N[ok]
         length = np.linalg.norm(N, axis=1)
-        N = None if (length < 1e-12).any() else np.ascontiguousarray(N / length[:, None])
+        if (length < 1e-12).any():
+            log.warning(
+                "scan %s: %d normals have zero length; ignoring the file's normals (they will be re-estimated)",
+                path, int((length < 1e-12).sum()),
+            )
+            N = None
+        else:
+            N = np.ascontiguousarray(N / length[:, None])
     return PointSet(P, N)
+
+
+def _chunked_float64(A: np.ndarray) -> np.ndarray:
+    """float64 copy of a (memory-mapped) 2-D array, converted ``_CHUNK_ROWS`` rows at a time."""
+    out = np.empty(A.shape, dtype=np.float64)
+    for a in range(0, len(A), _CHUNK_ROWS):
+        out[a : a + _CHUNK_ROWS] = A[a : a + _CHUNK_ROWS]
+    return out
 
 
 def write_points(path: str | os.PathLike, points: np.ndarray, normals: np.ndarray | None = None) -> None:

@@ -1,4 +1,4 @@
-"""Point-cloud helpers: spacing, PCA normals, voxel and Poisson-disk subsampling.
+"""Point-cloud helpers: spacing, PCA normals, voxel averaging, voxel and Poisson-disk subsampling.
 
 All functions are vectorised over the points (``scipy.spatial.cKDTree`` with
 ``workers=-1`` for neighbour queries, batched ``numpy.linalg.eigh`` for the
@@ -12,9 +12,13 @@ References
 .. [2] M. Luby, "A simple parallel algorithm for the maximal independent set
    problem", SIAM J. Computing 15(4) (1986).
 .. [3] L.-Y. Wei, "Parallel Poisson disk sampling", SIGGRAPH 2008.
+.. [4] M. Alexa, J. Behr, D. Cohen-Or, S. Fleishman, D. Levin, C. T. Silva,
+   "Computing and rendering point set surfaces", IEEE TVCG 9(1) (2003).
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -30,6 +34,8 @@ __all__ = [
     "mean_spacing",
     "estimate_normals",
     "voxel_subsample",
+    "voxel_average",
+    "VoxelAverage",
     "poisson_disk_subsample",
 ]
 
@@ -266,6 +272,151 @@ def voxel_subsample(points, h: float) -> np.ndarray:
     first = np.ones(ks.size, dtype=bool)
     first[1:] = ks[1:] != ks[:-1]
     return np.sort(order[first])
+
+
+_PROJECT_MIN_COUNT = 4  # neighbourhoods averaging fewer input points per cluster are not projected
+
+
+class VoxelAverage(NamedTuple):
+    """Result of :func:`voxel_average`."""
+
+    points: np.ndarray  #: (m, 3) float64, mean position per cluster
+    normals: np.ndarray  #: (m, 3) float64, unit mean normal per cluster
+    counts: np.ndarray  #: (m,) int64, input points per cluster
+
+
+def _cell_keys(P: np.ndarray, h: float) -> np.ndarray:
+    """Linear int64 key of the voxel of edge ``h`` holding each point (n,)."""
+    lo = P.min(axis=0)
+    ext = np.floor((P.max(axis=0) - lo) / h).astype(np.int64) + 1
+    if float(np.prod(ext.astype(np.float64))) >= 2.0**62:
+        raise ValueError(
+            f"voxel size {h} is too small for the extent {P.max(axis=0) - lo} of the points "
+            "(more than 2**62 cells); use a larger voxel"
+        )
+    key = np.zeros(P.shape[0], dtype=np.int64)
+    for ax in range(3):  # one (n,) temporary at a time
+        c = np.floor((P[:, ax] - lo[ax]) / h).astype(np.int64)
+        np.minimum(c, ext[ax] - 1, out=c)
+        key *= ext[ax]
+        key += c
+    return key
+
+
+def _group_sums(label: np.ndarray, m: int, X: np.ndarray) -> np.ndarray:
+    return np.column_stack([np.bincount(label, weights=X[:, k], minlength=m) for k in range(X.shape[1])])
+
+
+def voxel_average(points, normals, h: float, *, plane_radius: float = 1.5) -> VoxelAverage:
+    """Mean point and mean normal per voxel of edge ``h``, split by normal side, then denoised.
+
+    The points of one voxel are split in two clusters by the sign of their
+    normal against the normal of the voxel's first point, so the two sides of a sheet
+    thinner than ``h`` stay apart; each cluster becomes one point (the mean
+    position) with the normalised mean normal. Averaging ``k`` samples of a
+    surface with independent depth noise divides the noise by about
+    ``sqrt(k)``; a dense scan shrinks to about one point per ``h**2`` of
+    surface. Memory is a few (n,) arrays; no neighbour search over the
+    input is needed.
+
+    Voxel faces cut the noise distribution across the surface: where the
+    surface runs close to a face, the points above it and those below it
+    form two clusters whose means are biased apart by about the noise
+    level. The second step removes that bias: each cluster mean is moved
+    along its normal onto the plane through the count-weighted mean of the
+    clusters within ``plane_radius * h`` whose normals agree (dot > 0.5),
+    and takes their weighted mean normal (one step of a moving-least-squares
+    plane projection, Alexa et al. 2003, on the averaged cloud). Only
+    clusters whose neighbourhood averages at least 4 input points per
+    cluster move: a plane would pull the isolated samples of a sparse scan
+    of a curved surface inwards, and they carry no layer bias. Clusters
+    that the projection brings into one voxel are merged.
+
+    Parameters
+    ----------
+    points : (n, 3) array_like
+    normals : (n, 3) array_like
+        Oriented normals (need not be unit length; zero rows count as
+        pointing along the voxel's mean normal).
+    h : float
+        Voxel edge, ``h > 0``, in the units of ``points``.
+    plane_radius : float
+        Radius of the plane-projection neighbourhood in voxels (0 skips the
+        step).
+
+    Returns
+    -------
+    VoxelAverage
+        ``points`` (m, 3), ``normals`` (m, 3) unit, ``counts`` (m,), ordered
+        by voxel (deterministic).
+
+    Examples
+    --------
+    >>> P = np.array([[0.1, 0, 0], [0.3, 0, 0], [1.5, 0, 0]])
+    >>> N = np.array([[0, 0, 1.0], [0, 0, 1], [0, 0, 1]])
+    >>> r = voxel_average(P, N, 1.0)
+    >>> r.points[:, 0].round(2).tolist(), r.counts.tolist()
+    ([0.2, 1.5], [2, 1])
+    """
+    P = as_points(points)
+    N = as_points(normals, "normals")
+    if N.shape != P.shape:
+        raise ValueError(f"points {P.shape} and normals {N.shape} must have the same shape")
+    if not (np.isfinite(h) and h > 0):
+        raise ValueError(f"voxel size h must be a positive number, got {h}")
+    Pm, Nm, counts = _cluster_means(P, N, None, float(h))
+    if plane_radius > 0 and Pm.shape[0] > 1:
+        Pm, Nm = _project_to_local_planes(Pm, Nm, counts, plane_radius * float(h))
+        # clusters of one patch split across a voxel face now nearly coincide: merge them
+        Pm, Nm, counts = _cluster_means(Pm, Nm, counts, float(h))
+    return VoxelAverage(np.ascontiguousarray(Pm), np.ascontiguousarray(Nm), counts)
+
+
+def _cluster_means(P: np.ndarray, N: np.ndarray, w: np.ndarray | None, h: float):
+    """Weighted mean position and unit mean normal per (voxel, normal side) cluster, and total weights."""
+    key = _cell_keys(P, h)
+    _, first, cell = np.unique(key, return_index=True, return_inverse=True)
+    del key
+    m = first.size
+    wN = N if w is None else N * w[:, None]
+    # side of each point: its normal against that of the voxel's first point
+    label = 2 * cell + (np.einsum("ij,ij->i", N, N[first][cell]) < 0)
+    del cell
+    # compact the labels of the non-empty (voxel, side) clusters without a second sort
+    used = np.bincount(label, minlength=2 * m) > 0
+    label = (np.cumsum(used) - 1)[label]
+    m = int(used.sum())
+    if w is None:
+        counts = np.bincount(label, minlength=m)
+        Pm = _group_sums(label, m, P) / counts[:, None]
+    else:
+        counts = np.bincount(label, weights=w, minlength=m).round().astype(np.int64)
+        Pm = _group_sums(label, m, P * w[:, None]) / np.bincount(label, weights=w, minlength=m)[:, None]
+    Nm = _group_sums(label, m, wN)
+    length = np.linalg.norm(Nm, axis=1)
+    keep = length > 1e-12 * counts  # mutually cancelling normals carry no direction
+    return Pm[keep], Nm[keep] / length[keep, None], counts[keep]
+
+
+def _project_to_local_planes(P: np.ndarray, N: np.ndarray, w: np.ndarray, r: float):
+    """Move each point along its plane normal onto the weighted mean plane of its ``r``-ball."""
+    m = P.shape[0]
+    pairs = cKDTree(P).query_pairs(r, output_type="ndarray")
+    i = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(m)])
+    j = np.concatenate([pairs[:, 1], pairs[:, 0], np.arange(m)])
+    same_side = np.einsum("ij,ij->i", N[i], N[j]) > 0.5
+    i, j = i[same_side], j[same_side]
+    W = coo_matrix((w[j].astype(np.float64), (i, j)), shape=(m, m)).tocsr()
+    total = np.asarray(W.sum(axis=1))
+    mean = (W @ P) / total
+    Nw = W @ N
+    length = np.linalg.norm(Nw, axis=1, keepdims=True)
+    # only clusters in averaged neighbourhoods move: sparse samples have no
+    # layer bias, and the plane would pull them off a curved surface
+    dense = total[:, 0] >= _PROJECT_MIN_COUNT * np.bincount(i, minlength=m)
+    move = (length[:, 0] > 1e-12) & dense
+    Nw = np.where(move[:, None], Nw / np.maximum(length, 1e-300), N)
+    return P - (move * np.einsum("ij,ij->i", P - mean, Nw))[:, None] * Nw, Nw
 
 
 def poisson_disk_subsample(points, r: float, *, seed: int = 0) -> np.ndarray:
