@@ -198,6 +198,15 @@ def test_fit_rejects_bad_input(points, normals, match):
         HRBF.fit(points, normals)
 
 
+def test_a_very_sparse_frame_is_logged(caplog):
+    import logging
+
+    P, N = sphere(50, np.random.default_rng(7))
+    with caplog.at_level(logging.WARNING, logger="transplant.hrbf"):
+        HRBF.fit(P, N, source="scans/010.ply")
+    assert "scans/010.ply: only 50 points to fit" in caplog.text
+
+
 def test_fit_errors_name_the_source_and_the_fix():
     P, N = sphere(100, np.random.default_rng(7))
     with pytest.raises(ValueError, match=r"all 50 points of scans/003.ply coincide.*remove the frame"):

@@ -69,3 +69,41 @@ def test_spd_solver_refactor_and_not_pd():
     np.testing.assert_allclose((A * 2) @ s.solve(np.eye(2)), np.eye(2), atol=1e-12)
     with pytest.raises(RuntimeError, match="positive definite"):
         s.refactor(sp.csc_matrix(np.array([[1.0, 2.0], [2.0, 1.0]])))
+
+
+def _octahedron():
+    V = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+    F = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+    return V, F
+
+
+def test_check_target_mesh_names_the_file_and_the_fix(caplog):
+    import logging
+
+    V, F = _icosphere()
+    assert mesh.check_target_mesh(V, F, "t.ply") == 1
+    # triangle soup: one vertex per face corner
+    with pytest.raises(ValueError, match=r"target soup.obj is a triangle soup.*merge_vertices"):
+        mesh.check_target_mesh(V[F.ravel()], np.arange(3 * len(F)).reshape(-1, 3), "soup.obj")
+    # a seam: one vertex duplicated and one face re-pointed at the copy
+    Vd = np.vstack([V, V[:1]])
+    Fd = F.copy()
+    face = np.flatnonzero((F == 0).any(axis=1))[0]
+    Fd[face][Fd[face] == 0] = len(V)
+    with pytest.raises(ValueError, match=r"target seam.ply: 2 of 163 vertices share their position.*weld"):
+        mesh.check_target_mesh(Vd, Fd, "seam.ply")
+    # an unused vertex
+    with pytest.raises(ValueError, match=r"target u.off: 1 of 163 vertices are in no triangle.*remove"):
+        mesh.check_target_mesh(np.vstack([V, [[5.0, 5, 5]]]), F, "u.off")
+    # debris: a lone octahedron beside the sphere (6 < 10 vertices)
+    Vo, Fo = _octahedron()
+    V2 = np.vstack([V, 0.1 * Vo + 3.0])
+    F2 = np.vstack([F, Fo + len(V)])
+    with pytest.raises(ValueError, match=r"target d.ply: 1 of its 2 connected components have fewer than 10 vertices"):
+        mesh.check_target_mesh(V2, F2, "d.ply")
+    # two real components: a warning, not an error
+    V3 = np.vstack([V, V + 3.0])
+    F3 = np.vstack([F, F + len(V)])
+    with caplog.at_level(logging.WARNING, logger="transplant.mesh"):
+        assert mesh.check_target_mesh(V3, F3, "two.ply") == 2
+    assert "target two.ply has 2 connected components (162, 162 vertices)" in caplog.text

@@ -9,6 +9,7 @@ from transplant.pointcloud import (
     estimate_normals,
     mean_spacing,
     poisson_disk_subsample,
+    sparse_frames,
     voxel_average,
     voxel_subsample,
 )
@@ -85,6 +86,9 @@ def test_poisson_disk_subsample_is_a_maximal_separated_set():
         lambda: voxel_subsample(np.ones((4, 3)), 0.0),
         lambda: poisson_disk_subsample(np.ones((4, 3)), -1.0),
         lambda: voxel_average(np.ones((4, 3)), np.ones((4, 3)), 0.0),
+        lambda: sparse_frames([]),
+        lambda: sparse_frames([10, 20], ratio=1.5),
+        lambda: sparse_frames([10, 20], names=["a"]),
         lambda: voxel_average(np.ones((4, 3)), np.ones((3, 3)), 1.0),
         lambda: voxel_average(np.array([[0.0, 0, 0], [1e7, 1e7, 1e7]]), np.ones((2, 3)), 1e-3),
     ],
@@ -145,3 +149,36 @@ def test_voxel_average_of_sparse_points_is_the_identity():
     r = voxel_average(g + 0.5, N, 0.3)
     assert len(r.points) == len(g) and (r.counts == 1).all()
     np.testing.assert_allclose(np.sort(r.points, axis=0), np.sort(g + 0.5, axis=0), atol=1e-12)
+
+
+def test_dense_normals_are_estimated_in_blocks_and_oriented_by_a_subset(monkeypatch):
+    """The bounded-memory path (blocks of PCA, MST on a strided subset) on a
+    small cloud: every normal of a sphere must point outward and lie within
+    a few degrees of the radius, as on the unblocked path."""
+    import transplant.pointcloud as pc
+
+    rng = np.random.default_rng(7)
+    P = rng.normal(size=(4000, 3))
+    P /= np.linalg.norm(P, axis=1, keepdims=True)
+    full = estimate_normals(P)
+    monkeypatch.setattr(pc, "_NORMAL_CHUNK", 700)
+    monkeypatch.setattr(pc, "_MST_MAX", 1000)
+    N = estimate_normals(P)
+    cos = np.einsum("ij,ij->i", N, P)
+    assert (cos > 0.95).all()
+    np.testing.assert_allclose(N, full, atol=1e-12)
+
+
+def test_sparse_frames_are_flagged_in_the_log(caplog):
+    import logging
+
+    counts = [12000, 11800, 10, 12100, 2500]
+    names = [f"scans/{k:03d}.ply" for k in range(5)]
+    with caplog.at_level(logging.WARNING, logger="transplant.pointcloud"):
+        flagged = sparse_frames(counts, names, template_vertices=3000)
+    assert flagged == [2, 4]
+    assert "scans/002.ply has only 10 points" in caplog.text
+    assert "scans/004.ply has only 2500 points" in caplog.text
+    assert "scans/000.ply" not in caplog.text
+    # against the template alone: 600 points for 3000 vertices
+    assert sparse_frames([600, 600], template_vertices=3000) == [0, 1]

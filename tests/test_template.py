@@ -111,6 +111,10 @@ def test_build_template_rejects_bad_input(kwargs, match):
 def test_build_template_rejects_tiny_scan():
     with pytest.raises(ValueError, match="only 5 points"):
         build_template(np.eye(5, 3), np.ones((5, 3)))
+    rng = np.random.default_rng(7)
+    P, N = _cap_scan(rng, n=200)
+    with pytest.raises(ValueError, match=r"scans/000.ply: the scan it is built from has only 10 points.*give a template mesh"):
+        build_template(P[:10], N[:10], name="scans/000.ply")
 
 
 def test_load_template(tmp_path):

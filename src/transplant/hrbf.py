@@ -55,6 +55,7 @@ References
 
 from __future__ import annotations
 
+import logging
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -75,7 +76,10 @@ except ImportError:  # pragma: no cover - scikit-sparse is a hard dependency
 
 __all__ = ["HRBF", "Evaluation", "fit_hrbf", "wendland_c4"]
 
+log = logging.getLogger(__name__)
+
 _FORMAT_VERSION = 1
+_FEW_POINTS = 200  # fits to fewer points are logged as a warning
 _CG_MIN = 2000  # levels with more centres are solved by CG with solver='auto'
 _CG_RTOL = 1e-6  # relative residual of the CG solves
 _VOXEL = 0.004  # default averaging voxel, fraction of the bounding-box diagonal
@@ -373,6 +377,12 @@ class HRBF:
                     f"{where}: the averaging grid (voxel={voxel} of the diagonal) leaves "
                     f"{P.shape[0]} point; lower voxel"
                 )
+        if P.shape[0] < _FEW_POINTS:
+            log.warning(
+                "%s: only %d points to fit; a frame this sparse leaves most template vertices "
+                "without data (the tracker prunes them) - check the scan",
+                where, P.shape[0],
+            )
         spacing = mean_spacing(P)
         h0 = 0.5 * diag if base_spacing is None else float(base_spacing)
         if not (np.isfinite(h0) and h0 > 0):

@@ -6,10 +6,15 @@ kernels that need only weights can take them precomputed.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from ._numba import njit
+
+log = logging.getLogger(__name__)
 
 
 def bbox_diagonal(V: np.ndarray) -> float:
@@ -157,6 +162,91 @@ def validate_mesh(V: np.ndarray, F: np.ndarray, name: str = "mesh") -> None:
             f"{name}: {int(tiny.sum())} of {len(F)} triangles are degenerate (zero area); "
             "remesh it (pymeshlab meshing_isotropic_explicit_remeshing) before use"
         )
+
+
+def check_target_mesh(V: np.ndarray, F: np.ndarray, source: str = "target", *, min_component: int = 10) -> int:
+    """Check a target mesh before it is fitted, registered and transplanted.
+
+    Beyond :func:`validate_mesh` (shapes, NaN, index range, isolated
+    vertices, degenerate faces) this finds what otherwise surfaces late and
+    under another name: vertices at exactly the same position (a mesh split
+    along its seams, or a triangle soup with one vertex per face corner, whose
+    HRBF fit and deformation gradients see no connectivity), and debris
+    components too small for any correspondence to drive.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+    source : str
+        Name of the file, used in every message.
+    min_component : int
+        Components with fewer vertices are debris (an error); larger extra
+        components are reported with a warning on the ``transplant.mesh``
+        logger, since each must overlap the registered reference mesh.
+
+    Returns
+    -------
+    int
+        The number of connected components.
+
+    Raises
+    ------
+    ValueError
+        Naming ``source``, the count and the fix.
+
+    Examples
+    --------
+    >>> V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
+    >>> check_target_mesh(V, np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]))
+    1
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F)
+    if F.ndim == 2 and F.shape[1] == 3 and len(F) and F.min() >= 0 and F.max() < len(V):
+        used = np.zeros(len(V), dtype=bool)
+        used[F.ravel()] = True
+        if not used.all():
+            raise ValueError(
+                f"target {source}: {int((~used).sum())} of {len(V)} vertices are in no triangle (unused); "
+                "remove them (trimesh remove_unreferenced_vertices, or pymeshlab "
+                "meshing_remove_unreferenced_vertices) and keep the vertex order of the rest"
+            )
+    validate_mesh(V, F, f"target {source}")
+    _, inverse, count = np.unique(V, axis=0, return_inverse=True, return_counts=True)
+    dup = int((count[inverse.ravel()] > 1).sum())
+    if dup:
+        if dup == len(V) and len(V) == 3 * len(F):
+            raise ValueError(
+                f"target {source} is a triangle soup: each of its {len(F)} triangles has its own 3 vertices, "
+                "so no two triangles share an edge; weld it (trimesh merge_vertices, or pymeshlab "
+                "meshing_merge_close_vertices) before using it as a target"
+            )
+        raise ValueError(
+            f"target {source}: {dup} of {len(V)} vertices share their position with another vertex "
+            "(the mesh is split along seams); weld them (trimesh merge_vertices, or pymeshlab "
+            "meshing_merge_close_vertices) so the surface is connected"
+        )
+    n = len(V)
+    F = F.astype(np.int64)
+    adj = sp.coo_matrix((np.ones(3 * len(F)), (F.ravel(), np.roll(F, 1, axis=1).ravel())), shape=(n, n))
+    k, label = connected_components(adj, directed=False)
+    if k > 1:
+        sizes = np.bincount(label)
+        small = int((sizes < min_component).sum())
+        if small:
+            raise ValueError(
+                f"target {source}: {small} of its {k} connected components have fewer than "
+                f"{min_component} vertices (debris no correspondence can drive); remove them "
+                "(pymeshlab meshing_remove_connected_component_by_face_number) or keep the largest "
+                "component (transplant.template.largest_component)"
+            )
+        log.warning(
+            "target %s has %d connected components (%s vertices); each must overlap the "
+            "registered reference mesh, or transplanting fails at its first frame",
+            source, k, ", ".join(str(int(c)) for c in np.sort(sizes)[::-1][:6]) + (", ..." if k > 6 else ""),
+        )
+    return int(k)
 
 
 def barycentric(P: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:

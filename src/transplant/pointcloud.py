@@ -18,7 +18,8 @@ References
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import logging
+from typing import NamedTuple, Sequence
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -37,7 +38,14 @@ __all__ = [
     "voxel_average",
     "VoxelAverage",
     "poisson_disk_subsample",
+    "sparse_frames",
 ]
+
+log = logging.getLogger(__name__)
+
+_NORMAL_CHUNK = 1 << 18  # points per block of the PCA normal estimation
+_MST_MAX = 300_000  # larger clouds orient a strided subset over the MST
+_PROJECT_MIN_COUNT = 4  # neighbourhoods averaging fewer input points per cluster are not projected
 
 
 def as_points(points, name: str = "points") -> np.ndarray:
@@ -198,7 +206,10 @@ def estimate_normals(points, k: int = 12, viewpoint=None) -> np.ndarray:
         propagation over a minimum spanning tree of the k-NN graph with edge
         weights ``1 - |n_i . n_j|`` (Hoppe et al. 1992); each connected
         component is rooted at its point farthest from the centroid, oriented
-        away from the centroid, so closed shapes get outward normals.
+        away from the centroid, so closed shapes get outward normals. Clouds
+        of more than 300K points orient an evenly strided subset of 300K
+        that way and give every point the side of its nearest subset point;
+        the PCA runs in blocks of 2**18 points, so memory stays bounded.
 
     Returns
     -------
@@ -215,12 +226,16 @@ def estimate_normals(points, k: int = 12, viewpoint=None) -> np.ndarray:
         raise ValueError(f"k must be >= 3 for a plane fit, got {k}")
     if P.shape[0] < 3:
         raise ValueError("estimate_normals needs at least 3 points")
-    _, idx = _knn(P, k)
-    Q = P[idx]  # (n, k, 3)
-    Q = Q - Q.mean(axis=1, keepdims=True)
-    C = np.einsum("nki,nkj->nij", Q, Q)
-    _, V = np.linalg.eigh(C)
-    N = np.ascontiguousarray(V[:, :, 0])
+    k = min(k, P.shape[0])
+    tree = cKDTree(P)
+    N = np.empty_like(P)
+    for a in range(0, P.shape[0], _NORMAL_CHUNK):  # bounded memory: (chunk, k, 3) at a time
+        _, idx = tree.query(P[a : a + _NORMAL_CHUNK], k=k, workers=-1)
+        Q = P[idx.reshape(-1, k)]
+        Q -= Q.mean(axis=1, keepdims=True)
+        _, V = np.linalg.eigh(np.einsum("nki,nkj->nij", Q, Q))
+        N[a : a + len(idx)] = V[:, :, 0]
+    del tree
     N /= np.linalg.norm(N, axis=1, keepdims=True)
     if viewpoint is not None:
         v = np.asarray(viewpoint, dtype=np.float64)
@@ -231,7 +246,18 @@ def estimate_normals(points, k: int = 12, viewpoint=None) -> np.ndarray:
         s = np.einsum("ij,ij->i", N, np.broadcast_to(v, P.shape) - P)
         N[s < 0] *= -1.0
         return N
-    return _orient_mst(P, N, idx)
+    if P.shape[0] <= _MST_MAX:
+        return _orient_mst(P, N, _knn(P, k)[1])
+    # dense clouds: orient an evenly strided subset over its MST, then every
+    # point takes the side of its nearest oriented subset point
+    sub = np.arange(0, P.shape[0], -(-P.shape[0] // _MST_MAX))
+    Ns = _orient_mst(P[sub], N[sub], _knn(P[sub], k)[1])
+    tree = cKDTree(P[sub])
+    for a in range(0, P.shape[0], _NORMAL_CHUNK):
+        _, near = tree.query(P[a : a + _NORMAL_CHUNK], workers=-1)
+        flip = np.einsum("ij,ij->i", N[a : a + _NORMAL_CHUNK], Ns[near]) < 0
+        N[a : a + _NORMAL_CHUNK][flip] *= -1.0
+    return N
 
 
 def voxel_subsample(points, h: float) -> np.ndarray:
@@ -272,9 +298,6 @@ def voxel_subsample(points, h: float) -> np.ndarray:
     first = np.ones(ks.size, dtype=bool)
     first[1:] = ks[1:] != ks[:-1]
     return np.sort(order[first])
-
-
-_PROJECT_MIN_COUNT = 4  # neighbourhoods averaging fewer input points per cluster are not projected
 
 
 class VoxelAverage(NamedTuple):
@@ -480,3 +503,68 @@ def poisson_disk_subsample(points, r: float, *, seed: int = 0) -> np.ndarray:
         state[win] = 1
         state[j[win[i]]] = -1
     return np.flatnonzero(state == 1)
+
+
+def sparse_frames(
+    counts: Sequence[int],
+    names: Sequence[str] | None = None,
+    *,
+    template_vertices: int | None = None,
+    ratio: float = 0.25,
+) -> list[int]:
+    """Frames with very few points relative to the others or to the template, each logged as a warning.
+
+    A frame far sparser than its neighbours (a dropped camera, an export
+    cut short) gives the tracker data for only part of the template: it
+    prunes the other vertices, which then follow only the deformation prior,
+    and the frame ends off. The test is cheap (point counts only) and runs
+    before any fit.
+
+    Parameters
+    ----------
+    counts : sequence of int
+        Point count of each frame (after NaN rows are dropped).
+    names : sequence of str, optional
+        Frame names (file paths) for the messages; default ``frame <index>``.
+    template_vertices : int, optional
+        Vertex count of the template; a frame with fewer points than
+        ``ratio`` times this is also flagged.
+    ratio : float
+        Threshold, in (0, 1): a frame is flagged when it has fewer than
+        ``ratio`` times the median count of all frames.
+
+    Returns
+    -------
+    list of int
+        Indices of the flagged frames (also logged as warnings on the
+        ``transplant.pointcloud`` logger, one line each, naming the frame).
+
+    Examples
+    --------
+    >>> sparse_frames([12000, 11800, 10, 12100])
+    [2]
+    """
+    c = np.asarray(counts, dtype=np.int64)
+    if c.ndim != 1 or len(c) == 0 or (c < 0).any():
+        raise ValueError(f"counts must be a non-empty list of non-negative point counts, got {counts!r}")
+    if not 0.0 < ratio < 1.0:
+        raise ValueError(f"ratio must be in (0, 1), got {ratio}")
+    names = [f"frame {k}" for k in range(len(c))] if names is None else [str(n) for n in names]
+    if len(names) != len(c):
+        raise ValueError(f"{len(names)} names for {len(c)} frames; give one name per frame")
+    median = float(np.median(c))
+    flagged = []
+    for k, n in enumerate(c):
+        why = []
+        if n < ratio * median:
+            why.append(f"{100.0 * n / median:.1f}% of the median frame ({median:.0f} points)")
+        if template_vertices is not None and n < ratio * template_vertices:
+            why.append(f"fewer than {ratio:g} x the template's {int(template_vertices)} vertices")
+        if why:
+            flagged.append(k)
+            log.warning(
+                "%s has only %d points (%s): the tracker will prune most template vertices there "
+                "and the frame can end off; check the scan or drop the frame",
+                names[k], int(n), "; ".join(why),
+            )
+    return flagged

@@ -37,6 +37,8 @@ from .io import Mesh, read_mesh
 from .mesh import validate_mesh
 from .pointcloud import as_points, mean_spacing
 
+_MIN_POINTS = 100  # fewer scan points cannot carry a remeshed template
+
 __all__ = ["build_template", "load_template", "trim_to_points", "largest_component", "edge_length_for"]
 
 
@@ -203,7 +205,7 @@ def build_template(
     remesh_iterations : int
         Iterations of the isotropic remeshing (``>= 1``).
     name : str
-        Name used in error messages.
+        Name used in error messages (e.g. the scan's path).
 
     Returns
     -------
@@ -214,7 +216,8 @@ def build_template(
     Raises
     ------
     ValueError
-        Bad shapes or parameters (the message names the value).
+        Bad shapes or parameters (the message names the value), or fewer
+        than 100 points.
     RuntimeError
         When reconstruction or trimming leaves no surface.
 
@@ -230,8 +233,12 @@ def build_template(
     if not np.isfinite(N).all() or (length < 1e-12).any():
         raise ValueError(f"{int((~np.isfinite(length) | (length < 1e-12)).sum())} normals are zero or non-finite; re-estimate them")
     N = N / length[:, None]
-    if len(P) < 16:
-        raise ValueError(f"scan has only {len(P)} points; a template needs at least 16")
+    if len(P) < _MIN_POINTS:
+        raise ValueError(
+            f"{name}: the scan it is built from has only {len(P)} points; a template needs at least "
+            f"{_MIN_POINTS} (a usable one thousands): make the first frame a complete scan or give "
+            "a template mesh (the dataset's template: in the config)"
+        )
     if edge_length is not None and target_vertices is not None:
         raise ValueError("give either edge_length or target_vertices, not both")
     if edge_length is not None and not (np.isfinite(edge_length) and edge_length > 0):
