@@ -93,7 +93,7 @@ def test_check_target_mesh_names_the_file_and_the_fix(caplog):
     with pytest.raises(ValueError, match=r"target seam.ply: 2 of 163 vertices share their position.*weld"):
         mesh.check_target_mesh(Vd, Fd, "seam.ply")
     # an unused vertex
-    with pytest.raises(ValueError, match=r"target u.off: 1 of 163 vertices are in no triangle.*remove"):
+    with pytest.raises(ValueError, match=r"target u.off: 1 of 163 vertices are isolated.*remove"):
         mesh.check_target_mesh(np.vstack([V, [[5.0, 5, 5]]]), F, "u.off")
     # debris: a lone octahedron beside the sphere (6 < 10 vertices)
     Vo, Fo = _octahedron()

@@ -152,8 +152,8 @@ def validate_mesh(V: np.ndarray, F: np.ndarray, name: str = "mesh") -> None:
     used[F.ravel()] = True
     if not used.all():
         raise ValueError(
-            f"{name}: {int((~used).sum())} isolated vertices (in no triangle); remove them "
-            "(e.g. pymeshlab meshing_remove_unreferenced_vertices) before using it as a template"
+            f"{name}: {int((~used).sum())} of {len(V)} vertices are isolated (in no triangle); remove them "
+            "(trimesh remove_unreferenced_vertices or pymeshlab meshing_remove_unreferenced_vertices) before use"
         )
     area2 = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
     tiny = area2 <= 1e-12 * max(bbox_diagonal(V), 1e-300) ** 2
@@ -203,15 +203,6 @@ def check_target_mesh(V: np.ndarray, F: np.ndarray, source: str = "target", *, m
     """
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F)
-    if F.ndim == 2 and F.shape[1] == 3 and len(F) and F.min() >= 0 and F.max() < len(V):
-        used = np.zeros(len(V), dtype=bool)
-        used[F.ravel()] = True
-        if not used.all():
-            raise ValueError(
-                f"target {source}: {int((~used).sum())} of {len(V)} vertices are in no triangle (unused); "
-                "remove them (trimesh remove_unreferenced_vertices, or pymeshlab "
-                "meshing_remove_unreferenced_vertices) and keep the vertex order of the rest"
-            )
     validate_mesh(V, F, f"target {source}")
     _, inverse, count = np.unique(V, axis=0, return_inverse=True, return_counts=True)
     dup = int((count[inverse.ravel()] > 1).sum())
