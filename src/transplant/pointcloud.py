@@ -206,10 +206,13 @@ def estimate_normals(points, k: int = 12, viewpoint=None) -> np.ndarray:
         propagation over a minimum spanning tree of the k-NN graph with edge
         weights ``1 - |n_i . n_j|`` (Hoppe et al. 1992); each connected
         component is rooted at its point farthest from the centroid, oriented
-        away from the centroid, so closed shapes get outward normals. Clouds
-        of more than 300K points orient an evenly strided subset of 300K
-        that way and give every point the side of its nearest subset point;
-        the PCA runs in blocks of 2**18 points, so memory stays bounded.
+        away from the centroid, so closed shapes get outward normals.
+
+    Clouds of more than 300K points (dense scans, whose k nearest neighbours
+    span less than their depth noise) are first averaged in voxels sized
+    for about 150K occupied cells; the normals are estimated on the voxel
+    means and every point takes that of its voxel. Memory stays a few (n,)
+    arrays, and the PCA of the smaller cloud runs in blocks of 2**18 points.
 
     Returns
     -------
@@ -226,6 +229,23 @@ def estimate_normals(points, k: int = 12, viewpoint=None) -> np.ndarray:
         raise ValueError(f"k must be >= 3 for a plane fit, got {k}")
     if P.shape[0] < 3:
         raise ValueError("estimate_normals needs at least 3 points")
+    if P.shape[0] > _MST_MAX:
+        means, label = _voxel_means(P, _MST_MAX // 2)
+        Nm = _pca_normals(means, k)
+        if viewpoint is None:
+            return _orient_mst(means, Nm, _knn(means, k)[1])[label]
+        N = Nm[label]
+        _flip_to_viewpoint(P, N, viewpoint)
+        return N
+    N = _pca_normals(P, k)
+    if viewpoint is not None:
+        _flip_to_viewpoint(P, N, viewpoint)
+        return N
+    return _orient_mst(P, N, _knn(P, k)[1])
+
+
+def _pca_normals(P: np.ndarray, k: int) -> np.ndarray:
+    """Unoriented unit PCA normals (n, 3), neighbour queries and eigenproblems in blocks."""
     k = min(k, P.shape[0])
     tree = cKDTree(P)
     N = np.empty_like(P)
@@ -237,27 +257,31 @@ def estimate_normals(points, k: int = 12, viewpoint=None) -> np.ndarray:
         N[a : a + len(idx)] = V[:, :, 0]
     del tree
     N /= np.linalg.norm(N, axis=1, keepdims=True)
-    if viewpoint is not None:
-        v = np.asarray(viewpoint, dtype=np.float64)
-        if v.shape not in {(3,), P.shape}:
-            raise ValueError(
-                f"viewpoint must have shape (3,) or {P.shape}, got {v.shape}"
-            )
-        s = np.einsum("ij,ij->i", N, np.broadcast_to(v, P.shape) - P)
-        N[s < 0] *= -1.0
-        return N
-    if P.shape[0] <= _MST_MAX:
-        return _orient_mst(P, N, _knn(P, k)[1])
-    # dense clouds: orient an evenly strided subset over its MST, then every
-    # point takes the side of its nearest oriented subset point
-    sub = np.arange(0, P.shape[0], -(-P.shape[0] // _MST_MAX))
-    Ns = _orient_mst(P[sub], N[sub], _knn(P[sub], k)[1])
-    tree = cKDTree(P[sub])
-    for a in range(0, P.shape[0], _NORMAL_CHUNK):
-        _, near = tree.query(P[a : a + _NORMAL_CHUNK], workers=-1)
-        flip = np.einsum("ij,ij->i", N[a : a + _NORMAL_CHUNK], Ns[near]) < 0
-        N[a : a + _NORMAL_CHUNK][flip] *= -1.0
     return N
+
+
+def _flip_to_viewpoint(P: np.ndarray, N: np.ndarray, viewpoint) -> None:
+    v = np.asarray(viewpoint, dtype=np.float64)
+    if v.shape not in {(3,), P.shape}:
+        raise ValueError(f"viewpoint must have shape (3,) or {P.shape}, got {v.shape}")
+    s = np.einsum("ij,ij->i", N, np.broadcast_to(v, P.shape) - P)
+    N[s < 0] *= -1.0
+
+
+def _voxel_means(P: np.ndarray, cells: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean point per voxel, for voxels sized to give about ``cells`` occupied ones, and each point's voxel."""
+    diag = float(np.linalg.norm(P.max(axis=0) - P.min(axis=0)))
+    h = diag / 1000.0
+    for _ in range(4):  # occupied cells scale like h**-2 on a surface
+        _, label = np.unique(_cell_keys(P, h), return_inverse=True)
+        m = int(label.max()) + 1
+        if m <= cells:
+            break
+        h *= np.sqrt(m / cells)
+    _, label = np.unique(_cell_keys(P, h), return_inverse=True)
+    m = int(label.max()) + 1
+    means = _group_sums(label, m, P) / np.bincount(label, minlength=m)[:, None]
+    return means, label
 
 
 def voxel_subsample(points, h: float) -> np.ndarray:
