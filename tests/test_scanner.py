@@ -8,7 +8,7 @@ import trimesh
 
 from transplant.demo import make_demo
 from transplant.mesh import bbox_diagonal
-from transplant.scanner import Camera, ScanResult, default_cameras, scan
+from transplant.scanner import Camera, ScanResult, add_outliers, default_cameras, remove_patches, scan
 
 
 @pytest.fixture(scope="module")
@@ -205,7 +205,56 @@ def test_scan_error_paths(sphere):
         scan(V, F, [cam], resolution=(0, 10))
     with pytest.raises(ValueError, match="max_angle"):
         scan(V, F, [cam], max_angle=0.0)
+    with pytest.raises(ValueError, match="holes"):
+        scan(V, F, [cam], holes=1.0)
+    with pytest.raises(ValueError, match="hole_radius"):
+        scan(V, F, [cam], holes=0.1, hole_radius=0.0)
+    with pytest.raises(ValueError, match="outliers"):
+        scan(V, F, [cam], outliers=-0.1)
+    with pytest.raises(ValueError, match="radius"):
+        remove_patches(V, 0.1, -1.0, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="count"):
+        add_outliers(V, -1, np.random.default_rng(0))
     with pytest.raises(ValueError, match="up"):
         Camera(center=(0, 0, 5), look_at=(0, 0, 0), up=(0, 0, 1))
     with pytest.raises(ValueError, match="fov"):
         Camera(center=(0, 0, 5), look_at=(0, 0, 0), up=(0, 1, 0), fov=180.0)
+
+
+def test_holes_remove_exact_fractions_in_patches(sphere):
+    """20% of the points go, in a few ball-shaped patches, not scattered."""
+    V, F = sphere.vertices, sphere.faces
+    cam = _front_camera()
+    full = scan(V, F, [cam], noise=0.0, resolution=(96, 96))
+    holed = scan(V, F, [cam], noise=0.0, resolution=(96, 96), holes=0.2, hole_radius=0.1, rng=3)
+    n = len(full.points)
+    assert len(holed.points) == n - round(0.2 * n)
+    # the removed points are the full scan's points not in the holed one
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(holed.points).query(full.points)
+    removed = full.points[d > 1e-12]
+    assert len(removed) == round(0.2 * n)
+    # patches: a removed point's nearest removed neighbour is as close as in the full scan,
+    # whereas 20% scattered points would be about 2.2x (1/sqrt(0.2)) farther apart
+    dr, _ = cKDTree(removed).query(removed, k=2)
+    df, _ = cKDTree(full.points).query(full.points, k=2)
+    assert np.median(dr[:, 1]) < 1.2 * np.median(df[:, 1])
+    # each patch spans at most 2 radii (0.1 x diagonal 3.46): few patches for 20% of a hemisphere
+    assert np.ptp(removed, axis=0).max() > 0.35
+    np.testing.assert_array_equal(holed.points, scan(V, F, [cam], noise=0.0, resolution=(96, 96), holes=0.2, hole_radius=0.1, rng=3).points)
+
+
+def test_outliers_fill_the_bounding_box(sphere):
+    V, F = sphere.vertices, sphere.faces
+    cam = _front_camera()
+    clean = scan(V, F, [cam], noise=0.0, resolution=(64, 64))
+    dirty = scan(V, F, [cam], noise=0.0, resolution=(64, 64), outliers=0.1, rng=5)
+    k = round(0.1 * len(clean.points))
+    assert len(dirty.points) == len(clean.points) + k
+    extra = dirty.points[-k:]
+    assert (extra >= V.min(axis=0)).all() and (extra <= V.max(axis=0)).all()
+    np.testing.assert_allclose(np.linalg.norm(dirty.normals[-k:], axis=1), 1.0)
+    # uniform in the box: far from the unit sphere on average
+    assert np.abs(np.linalg.norm(extra, axis=1) - 1.0).mean() > 0.2
+    assert dirty.viewpoints.shape == dirty.points.shape

@@ -27,7 +27,7 @@ import numpy as np
 
 from transplant.mesh import bbox_diagonal, vertex_normals
 
-__all__ = ["Camera", "ScanResult", "default_cameras", "scan", "DEFAULT_RESOLUTION"]
+__all__ = ["Camera", "ScanResult", "default_cameras", "scan", "remove_patches", "add_outliers", "DEFAULT_RESOLUTION"]
 
 DEFAULT_RESOLUTION = (256, 192)
 """Image size ``(W, H)``: about 12-16K points per frame on the demo with 2 cameras."""
@@ -249,6 +249,9 @@ def scan(
     *,
     max_angle: float = 80.0,
     normal_noise: float = 0.0,
+    holes: float = 0.0,
+    hole_radius: float = 0.05,
+    outliers: float = 0.0,
 ) -> ScanResult:
     """Range-scan a triangle mesh from one or more pinhole cameras.
 
@@ -273,6 +276,15 @@ def scan(
         many degrees are dropped (grazing views).
     normal_noise : float
         Standard deviation, in radians, of a random tilt of each normal.
+    holes : float
+        Fraction of the scanned points removed in patches (occlusion holes,
+        :func:`remove_patches`), in [0, 1).
+    hole_radius : float
+        Radius of one patch, as a fraction of ``V``'s bounding-box diagonal.
+    outliers : float
+        Outliers added, as a fraction of the (remaining) scanned points:
+        uniform in the bounding box of ``V`` (:func:`add_outliers`), with
+        random unit normals and the first camera as viewpoint.
 
     Returns
     -------
@@ -312,6 +324,12 @@ def scan(
         raise ValueError(f"normal_noise={normal_noise} must be a non-negative angle in radians")
     if not (0.0 < max_angle <= 90.0):
         raise ValueError(f"max_angle={max_angle} must be in (0, 90] degrees")
+    if not (0.0 <= holes < 1.0):
+        raise ValueError(f"holes={holes} must be a fraction of the points in [0, 1)")
+    if not (np.isfinite(hole_radius) and hole_radius > 0):
+        raise ValueError(f"hole_radius={hole_radius} must be a positive fraction of the bounding-box diagonal")
+    if not (np.isfinite(outliers) and outliers >= 0):
+        raise ValueError(f"outliers={outliers} must be a non-negative fraction of the points")
     W, H = (int(x) for x in resolution)
     if W < 1 or H < 1:
         raise ValueError(f"resolution={resolution} must be two positive pixel counts (W, H)")
@@ -348,8 +366,69 @@ def scan(
             N[np.einsum("ij,ij->i", N, D) > 0] *= -1.0  # towards the camera
             nrm.append(N)
     points = np.concatenate(pts)
-    return ScanResult(
-        points=points,
-        normals=np.concatenate(nrm) if normals else None,
-        viewpoints=np.ascontiguousarray(np.concatenate(vps)),
-    )
+    N = np.concatenate(nrm) if normals else None
+    vp = np.concatenate(vps)
+    if holes > 0 and len(points):
+        keep = remove_patches(points, holes, hole_radius * bbox_diagonal(V), rng)
+        points, vp = points[keep], vp[keep]
+        N = None if N is None else N[keep]
+    if outliers > 0 and len(points):
+        Po = add_outliers(V, int(round(outliers * len(points))), rng)
+        points = np.concatenate([points, Po])
+        vp = np.concatenate([vp, np.broadcast_to(np.asarray(cameras[0].center), Po.shape)])
+        if N is not None:
+            No = rng.normal(size=Po.shape)
+            N = np.concatenate([N, No / np.linalg.norm(No, axis=1, keepdims=True)])
+    return ScanResult(points=points, normals=N, viewpoints=np.ascontiguousarray(vp))
+
+
+def remove_patches(points: np.ndarray, fraction: float, radius: float, rng: np.random.Generator) -> np.ndarray:
+    """Keep-mask (n,) bool that removes ``fraction`` of ``points`` in ball-shaped patches.
+
+    Patch centres are drawn one at a time among the points still kept; each
+    removes the kept points within ``radius`` of it, and the last patch
+    only its nearest points needed to reach exactly ``round(fraction * n)``
+    removed. Real scans lose data this way (occlusion, dark or specular
+    regions), not as isolated points.
+
+    Parameters
+    ----------
+    points : (n, 3) float64
+    fraction : float
+        In [0, 1).
+    radius : float
+        Patch radius, in the units of ``points`` (> 0).
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    keep : (n,) bool
+    """
+    P = np.asarray(points, dtype=np.float64)
+    if not (0.0 <= fraction < 1.0):
+        raise ValueError(f"fraction={fraction} must be in [0, 1)")
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"radius={radius} must be positive")
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(P)
+    keep = np.ones(len(P), dtype=bool)
+    todo = int(round(fraction * len(P)))
+    while todo > 0:
+        centre = P[rng.choice(np.flatnonzero(keep))]
+        near = np.asarray(tree.query_ball_point(centre, radius), dtype=np.int64)
+        near = near[keep[near]]
+        if len(near) > todo:  # the last patch: its nearest points only
+            near = near[np.argsort(np.linalg.norm(P[near] - centre, axis=1), kind="stable")[:todo]]
+        keep[near] = False
+        todo -= len(near)
+    return keep
+
+
+def add_outliers(V: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+    """``count`` points (count, 3) uniform in the axis-aligned bounding box of ``V``."""
+    V = np.asarray(V, dtype=np.float64)
+    if count < 0:
+        raise ValueError(f"count={count} must be >= 0")
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    return lo + rng.uniform(size=(int(count), 3)) * (hi - lo)
