@@ -8,7 +8,8 @@ bounding-box diagonal by default) and carries the true normals, as a
 structured-light frame does; it is written as a binary PLY.
 
 Every fit runs in a fresh process under ``/usr/bin/time -v`` (read the PLY,
-fit :class:`transplant.hrbf.HRBF` with the given ``voxel``, save the .npz),
+estimate normals when the file has none, fit :class:`transplant.hrbf.HRBF`
+with the given ``voxel``, save the .npz),
 so the printed wall time and peak resident memory are those of the whole
 job. Accuracy is measured on 20K held-out noise-free surface points: ``|f|``
 (median and 95th percentile, % of the diagonal) and the angle between
@@ -16,7 +17,7 @@ job. Accuracy is measured on 20K held-out noise-free surface points: ``|f|``
 
 Usage::
 
-    python bench/bench_dense.py                 # 50K (every point and default), 500K, 5M
+    python bench/bench_dense.py                 # 50K (every point and default), 500K, 5M (with and without normals)
     python bench/bench_dense.py --quick         # 20K and 200K only
     python bench/bench_dense.py --fit-one IN OUT [--voxel none|FRACTION]   # one job (used internally)
 """
@@ -64,18 +65,22 @@ def sample(V, F, VN, n: int, noise: float, seed: int):
 
 
 def fit_one(src: str, out: str, voxel: str) -> None:
-    """One job: read, fit, save; prints the stage times."""
+    """One job: read, estimate normals if the file has none, fit, save; prints the stage times."""
     from transplant.hrbf import HRBF
     from transplant.io import read_points
+    from transplant.pointcloud import estimate_normals
 
     t0 = time.perf_counter()
     ps = read_points(src)
     t1 = time.perf_counter()
+    N = estimate_normals(ps.points) if ps.normals is None else ps.normals
+    tn = time.perf_counter()
     kw = {} if voxel == "default" else {"voxel": None if voxel == "none" else float(voxel)}
-    f = HRBF.fit(ps.points, ps.normals, source=src, **kw)
+    f = HRBF.fit(ps.points, N, source=src, **kw)
     t2 = time.perf_counter()
     f.save(out)
-    print(f"read {t1 - t0:.2f} s, fit {t2 - t1:.2f} s, {len(f.points)} points fitted, "
+    normals = "" if ps.normals is not None else f"normals estimated {tn - t1:.2f} s, "
+    print(f"read {t1 - t0:.2f} s, {normals}fit {t2 - tn:.2f} s, {len(f.points)} points fitted, "
           f"{sum(len(lv.centres) for lv in f.levels)} centres")
 
 
@@ -113,25 +118,30 @@ def main() -> None:
     V, F, VN = smooth_cactus()
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
     Q, QN = sample(V, F, VN, 20_000, 0.0, seed=99)
-    runs = [(20_000, "none"), (20_000, "default"), (200_000, "default")] if args.quick else [
-        (50_000, "none"), (50_000, "default"), (500_000, "default"), (5_000_000, "default")]
+    # (points, voxel, normals in the file)
+    runs = [(20_000, "none", True), (20_000, "default", True), (200_000, "default", True), (200_000, "default", False)]
+    if not args.quick:
+        runs = [(50_000, "none", True), (50_000, "default", True), (500_000, "default", True),
+                (5_000_000, "default", True), (5_000_000, "default", False)]
     print(f"cactus (Loop x2, {len(V)} vertices), depth noise {100 * args.noise:g}% of the diagonal, "
           f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}")
-    print(f"{'points':>9} {'voxel':>8} | {'wall s':>7} {'peak GB':>7} | {'|f| med %':>9} {'|f| p95 %':>9} | "
+    print(f"{'points':>9} {'voxel':>15} | {'wall s':>7} {'peak GB':>7} | {'|f| med %':>9} {'|f| p95 %':>9} | "
           f"{'angle med':>9} {'angle p95':>9} | job")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        for n, voxel in runs:
-            src = tmp / f"scan_{n}.ply"
+        for n, voxel, with_normals in runs:
+            src = tmp / f"scan_{n}{'' if with_normals else '_no_normals'}.ply"
             if not src.exists():
                 from transplant.io import write_points
 
-                write_points(src, *sample(V, F, VN, n, args.noise, seed=1))
-            out = tmp / f"fit_{n}_{voxel}.npz"
+                P, N = sample(V, F, VN, n, args.noise, seed=1)
+                write_points(src, P, N if with_normals else None)
+                del P, N
+            out = tmp / f"fit_{n}_{voxel}_{with_normals}.npz"
             job = _timed_job(src, out, voxel)
             acc = accuracy(out, Q, QN, diag)
-            label = "every pt" if voxel == "none" else voxel
-            print(f"{n:>9} {label:>8} | {job['wall']:7.2f} {job['rss_gb']:7.2f} | {acc['f_med']:9.4f} {acc['f_p95']:9.4f} | "
+            label = ("every pt" if voxel == "none" else voxel) + ("" if with_normals else ", no N")
+            print(f"{n:>9} {label:>15} | {job['wall']:7.2f} {job['rss_gb']:7.2f} | {acc['f_med']:9.4f} {acc['f_p95']:9.4f} | "
                   f"{acc['ang_med']:9.2f} {acc['ang_p95']:9.2f} | {job['log']}", flush=True)
 
 

@@ -228,10 +228,13 @@ def build_template(
     P = as_points(points, "points")
     N = np.ascontiguousarray(normals, dtype=np.float64)
     if N.shape != P.shape:
-        raise ValueError(f"normals must have the shape of points {P.shape}, got {N.shape}; estimate them with transplant.pointcloud.estimate_normals")
+        raise ValueError(f"{name}: normals must have the shape of points {P.shape}, got {N.shape}; estimate them with transplant.pointcloud.estimate_normals")
     length = np.linalg.norm(N, axis=1)
     if not np.isfinite(N).all() or (length < 1e-12).any():
-        raise ValueError(f"{int((~np.isfinite(length) | (length < 1e-12)).sum())} normals are zero or non-finite; re-estimate them")
+        raise ValueError(
+            f"{name}: {int((~np.isfinite(length) | (length < 1e-12)).sum())} normals are zero or non-finite; "
+            "re-estimate them (transplant.pointcloud.estimate_normals) or drop those points"
+        )
     N = N / length[:, None]
     if len(P) < _MIN_POINTS:
         raise ValueError(
