@@ -234,9 +234,11 @@ class HRBF:
     Attributes
     ----------
     points : (n, 3) float64
-        The input points (kept for hole tests by the tracker).
+        The points fitted: the input after the voxel averaging of
+        :meth:`fit` (kept for hole tests and the coverage term of the
+        tracker).
     spacing : float
-        Mean distance from an input point to its nearest neighbour.
+        Mean distance from one of :attr:`points` to its nearest neighbour.
     levels : list
         Internal per-level data (centres, coefficients, support).
 
