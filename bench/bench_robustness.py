@@ -22,7 +22,12 @@ demo, 3 on the others, framing the frame) with one kind of damage at a time:
 * missing data 0, 10, 20, 40% of every scan removed in patches (balls of 5%
   of the diagonal; ``scan(holes=...)``), with 0.1% noise;
 * outliers 0, 1, 5, 10% of the points, uniform in the bounding box, with
-  0.1% noise.
+  0.1% noise;
+* a target in other units: scaled by 0.001, 0.01, 1, 100 or 1000 and moved
+  50 of its diagonals from the origin (0.1% scan noise). The registration
+  then gets no transform and aligns the target itself
+  (:func:`transplant.rigid.prealign`); errors stay relative to the target's
+  diagonal.
 
 Then the pipeline runs as the workflow does, with default settings (on horse
 and cactus the tracker runs its deformation-graph stage on every frame and
@@ -72,7 +77,9 @@ DAMAGE = {
     "noise": [0.0, 0.001, 0.002, 0.005, 0.01],
     "holes": [0.0, 0.1, 0.2, 0.4],
     "outliers": [0.0, 0.01, 0.05, 0.1],
+    "units": [0.001, 0.01, 1.0, 100.0, 1000.0],
 }
+FAR = 50.0  # "units": the target is also moved this many of its diagonals from the origin
 
 
 def load(name: str) -> dict:
@@ -104,12 +111,18 @@ def run_case(d: dict, kind: str, level: float, seed: int = 7) -> dict:
     X, F = d["X"], d["F"]
     rng = np.random.default_rng(seed)
     opts = {"noise": BASE_NOISE}
+    transform = np.eye(4)
+    VT, FT, corr, truth = d["VT"], d["FT"], d["corr"], d["truth"]
     if kind == "noise":
         opts["noise"] = level
     elif kind == "holes":
         opts["holes"] = level
-    else:
+    elif kind == "outliers":
         opts["outliers"] = level
+    else:  # units: a similarity applied to the target and its truth; alignment left to the registration
+        shift = FAR * level * bbox_diagonal(VT) * np.array([1.0, 0.6, 0.3])
+        VT, corr, truth = (level * np.asarray(A) + shift for A in (VT, corr, truth))
+        transform = None
     row = dict(kind=kind, level=level, track=np.nan, register=np.nan, transplant=np.nan, error="")
     t0 = time.perf_counter()
     try:
@@ -118,14 +131,13 @@ def run_case(d: dict, kind: str, level: float, seed: int = 7) -> dict:
         tracked = [r.V for r in track_sequence(X[0], F, sdfs, **d["track"])]
         diag_s = bbox_diagonal(X[0])
         row["track"] = 100 * np.mean([np.linalg.norm(tracked[k] - X[k], axis=1).mean() for k in range(1, len(X))]) / diag_s
-        VT, FT = d["VT"], d["FT"]
         diag_t = bbox_diagonal(VT)
-        reg = register(tracked[-1], F, VT, FT, target_sdf=HRBF.fit(VT, vertex_normals(VT, FT)), transform=np.eye(4))
-        row["register"] = 100 * np.linalg.norm(reg.V - d["corr"], axis=1).mean() / diag_t
+        reg = register(tracked[-1], F, VT, FT, target_sdf=HRBF.fit(VT, vertex_normals(VT, FT)), transform=transform)
+        row["register"] = 100 * np.linalg.norm(reg.V - corr, axis=1).mean() / diag_t
         dt = DeformationTransfer(tracked[-1], F, reg.V)
         retargeted = np.stack([dt.transfer(V) for V in tracked])
         out = transfer_animation(VT, FT, bind(reg.V, F, VT), reg.V, retargeted)
-        row["transplant"] = 100 * np.mean([np.linalg.norm(out[k] - d["truth"][k], axis=1).mean() for k in range(len(X))]) / diag_t
+        row["transplant"] = 100 * np.mean([np.linalg.norm(out[k] - truth[k], axis=1).mean() for k in range(len(X))]) / diag_t
     except (ValueError, RuntimeError) as exc:  # a stage that breaks is a result here
         row["error"] = str(exc).splitlines()[0][:160]
     row["seconds"] = time.perf_counter() - t0
@@ -138,17 +150,20 @@ def plot(df, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    kinds = list(DAMAGE)
+    kinds = list(dict.fromkeys(df["kind"]))
     datasets = list(dict.fromkeys(df["data"]))
     fig, axes = plt.subplots(len(datasets), len(kinds), figsize=(4.2 * len(kinds), 3.2 * len(datasets)), squeeze=False)
     xlabel = {"noise": "depth noise (% of diagonal)", "holes": "missing data (% of points, patches)",
-              "outliers": "outliers (% of points)"}
+              "outliers": "outliers (% of points)", "units": "target scale (x), moved 50 diagonals"}
     for i, ds in enumerate(datasets):
         for j, kind in enumerate(kinds):
             ax = axes[i, j]
             sub = df[(df["data"] == ds) & (df["kind"] == kind)].sort_values("level")
+            x = sub["level"] if kind == "units" else 100 * sub["level"]
             for stage, style in (("track", "o-"), ("register", "s-"), ("transplant", "^-")):
-                ax.plot(100 * sub["level"], sub[stage], style, label=stage)
+                ax.plot(x, sub[stage], style, label=stage)
+            if kind == "units":
+                ax.set_xscale("log")
             ax.set_yscale("log")
             ax.set_title(f"{ds}: {kind}")
             ax.set_xlabel(xlabel[kind])
@@ -164,6 +179,7 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", nargs="+", default=["demo", "horse", "cactus"])
+    ap.add_argument("--kinds", nargs="+", default=list(DAMAGE), choices=list(DAMAGE), help="damage kinds to run")
     ap.add_argument("--out", default=str(OUT), help="folder of robustness.csv and robustness.png")
     args = ap.parse_args()
     out = Path(args.out)
@@ -173,9 +189,10 @@ def main() -> None:
     for name in args.data:
         d = load(name)
         base = None
-        for kind, levels in DAMAGE.items():
+        for kind in args.kinds:
+            levels = DAMAGE[kind]
             for level in levels:
-                undamaged = (kind == "noise" and level == BASE_NOISE) or (kind != "noise" and level == 0.0)
+                undamaged = (kind == "noise" and level == BASE_NOISE) or (kind in ("holes", "outliers") and level == 0.0)
                 if undamaged and base is not None:  # the 0.1%-noise, undamaged case is run once
                     r = dict(base, kind=kind, level=level)
                 else:
@@ -184,7 +201,7 @@ def main() -> None:
                         base = r
                 r["data"] = name
                 rows.append(r)
-                print(f"{name:7s} {kind:8s} {100 * level:5.1f}%  track {r['track']:7.3f}  register {r['register']:7.3f}  "
+                print(f"{name:7s} {kind:8s} {level:8.3g}  track {r['track']:7.3f}  register {r['register']:7.3f}  "
                       f"transplant {r['transplant']:7.3f}  ({r['seconds']:.1f} s) {r['error']}", flush=True)
     df = pd.DataFrame(rows)[["data", "kind", "level", "track", "register", "transplant", "seconds", "error"]]
     df.to_csv(out / "robustness.csv", index=False)
