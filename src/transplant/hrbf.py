@@ -67,7 +67,7 @@ from scipy.spatial import cKDTree
 
 from transplant.hrbf_kernel import Grid, PointGrid, build_grid, evaluate_grids
 from transplant.io import atomic_path
-from transplant.pointcloud import as_points, mean_spacing, poisson_disk_subsample, voxel_average
+from transplant.pointcloud import as_points, mean_spacing, occupied_voxels, poisson_disk_subsample, voxel_average
 
 try:  # CHOLMOD supernodal Cholesky; scipy's SuperLU is the fallback
     from sksparse.cholmod import cholesky as _cholmod
@@ -83,6 +83,7 @@ _FEW_POINTS = 200  # fits to fewer points are logged as a warning
 _CG_MIN = 2000  # levels with more centres are solved by CG with solver='auto'
 _CG_RTOL = 1e-6  # relative residual of the CG solves
 _VOXEL = 0.004  # default averaging voxel, fraction of the bounding-box diagonal
+_AVERAGE_MIN = 2.0  # average only when occupied voxels hold this many points on average
 
 
 class Evaluation(NamedTuple):
@@ -319,15 +320,16 @@ class HRBF:
             superlinearly; Cholesky below).
         voxel : float or None
             Edge of the averaging grid as a fraction of the bounding-box
-            diagonal. Before the fit the points and normals in each voxel
-            (split by normal side) are replaced by their mean
+            diagonal. When the occupied voxels hold at least 2 points on
+            average, the points and normals in each voxel (split by normal
+            side) are replaced by their mean
             (:func:`transplant.pointcloud.voxel_average`), so a dense scan
             costs what this resolution needs and its depth noise averages
-            out, while a scan sparser than the grid keeps about one point per
-            sample. The default (1/250 of the diagonal) lies well below the
-            edge of a template of a few thousand vertices (about 1/50 of the
-            diagonal). ``None`` or 0 fits every point.
-            :attr:`points` holds the averaged points.
+            out; a scan about as sparse as the grid or sparser is fitted
+            point by point, as with ``None`` or 0. The default (1/250 of
+            the diagonal) lies well below the edge of a template of a few
+            thousand vertices (about 1/50 of the diagonal).
+            :attr:`points` holds the points fitted.
         source : str, optional
             Name of the input (a file path) used in error messages.
 
@@ -371,7 +373,7 @@ class HRBF:
                 f"all {P.shape[0]} points of {where} coincide (at {P[0].tolist()}); the scan holds "
                 "no surface: remove the frame or fix the scanner export"
             )
-        if voxel:
+        if voxel and P.shape[0] >= _AVERAGE_MIN * occupied_voxels(P, voxel * diag):
             avg = voxel_average(P, N, voxel * diag)
             P, N = avg.points, avg.normals
             if P.shape[0] < 2:

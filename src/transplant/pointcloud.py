@@ -37,6 +37,7 @@ __all__ = [
     "voxel_subsample",
     "voxel_average",
     "VoxelAverage",
+    "occupied_voxels",
     "poisson_disk_subsample",
     "sparse_frames",
 ]
@@ -352,6 +353,23 @@ def _cell_keys(P: np.ndarray, h: float) -> np.ndarray:
 
 def _group_sums(label: np.ndarray, m: int, X: np.ndarray) -> np.ndarray:
     return np.column_stack([np.bincount(label, weights=X[:, k], minlength=m) for k in range(X.shape[1])])
+
+
+def occupied_voxels(points, h: float) -> int:
+    """Number of voxels of edge ``h`` that hold at least one of ``points``.
+
+    ``len(points) / occupied_voxels(points, h)`` is the mean number of
+    points per occupied voxel: how much :func:`voxel_average` would merge.
+
+    Examples
+    --------
+    >>> occupied_voxels(np.array([[0.1, 0, 0], [0.2, 0, 0], [1.5, 0, 0]]), 1.0)
+    2
+    """
+    P = as_points(points)
+    if not (np.isfinite(h) and h > 0):
+        raise ValueError(f"voxel size h must be a positive number, got {h}")
+    return int(np.unique(_cell_keys(P, float(h))).size)
 
 
 def voxel_average(points, normals, h: float, *, plane_radius: float = 1.5) -> VoxelAverage:
