@@ -61,7 +61,7 @@ properties:
     properties:
       frames_per_job: {type: integer, minimum: 1, default: 10, description: Frames fitted by one job (each job pays the Python start-up once).}
       normals_k: {type: integer, minimum: 3, default: 12, description: Neighbours used to estimate normals of scans that have none.}
-      voxel: {type: [number, "null"], minimum: 0, exclusiveMaximum: 1, default: 0.004, description: "Edge of the grid in which points and normals are averaged before the fit, as a fraction of the scan's bounding-box diagonal (dense scans shrink to what this resolution needs; 0 or null fits every point)."}
+      voxel: {type: [number, "null"], minimum: 0, exclusiveMaximum: 1, default: 0.004, description: "Edge of the grid in which points and normals are averaged before the fit, as a fraction of the scan's bounding-box diagonal, when its occupied voxels hold 2 or more points on average (dense scans shrink to what this resolution needs; sparser scans and 0 or null fit every point)."}
   template:
     description: Template reconstruction from the first scan (screened Poisson, trimming, uniform remeshing).
     type: object
