@@ -108,10 +108,10 @@ def test_voxel_average_reduces_noise_without_layer_bias(z0):
     """Depth noise averages out, also where the plane runs along a voxel face.
 
     200K points with sigma 0.01 in voxels of 0.05 (about 500 points per
-    voxel): a plain per-voxel mean splits the plane lying on a voxel face
-    (z0 = 0.05 is a face of the grid anchored at the lowest point, about
-    -0.045 here: close to one) into two layers about 0.8 sigma apart; after
-    the plane projection the residual must be a small fraction of sigma.
+    voxel). The grid is anchored at the lowest point, so the plane runs
+    0.4-0.5 sigma from a voxel face for both offsets. A plain per-voxel mean
+    splits it into layers biased by up to 1.2 sigma (measured); after the
+    plane projection the residual must stay below 0.1 sigma (measured 0.07).
     """
     rng = np.random.default_rng(7)
     sigma, h = 0.01, 0.05
@@ -125,6 +125,7 @@ def test_voxel_average_reduces_noise_without_layer_bias(z0):
     np.testing.assert_allclose(r.normals, np.tile([0, 0, 1.0], (len(r.points), 1)), atol=1e-12)
     plain = voxel_average(P, N, h, plane_radius=0)
     assert plain.counts.sum() == len(P)
+    assert np.abs(plain.points[:, 2] - z0).max() > 0.5 * sigma  # the bias the projection removes
 
 
 def test_voxel_average_keeps_the_two_sides_of_a_thin_sheet():
