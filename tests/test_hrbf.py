@@ -432,3 +432,32 @@ def test_point_grid_distances_are_exact_near_and_far():
     np.testing.assert_allclose(d[:-1], ref, rtol=0, atol=1e-12)
     assert np.isnan(d[-1])
     assert grid.distance(np.empty((0, 3))).shape == (0,)
+
+
+
+@pytest.mark.slow
+def test_noisier_dense_scans_get_wider_voxels(caplog):
+    """Depth noise 0.2% of the diagonal, half the default voxel: 400K samples
+    of the unit sphere against 40K fitted point by point.
+
+    Voxels of the default width would leave biased means (measured median
+    |f| 0.098% of the diagonal, worse than the sparse fit's 0.085%). The fit
+    measures the noise and widens the voxels to 3 sigmas: measured 0.014%
+    and a median angle of 0.9 degrees against 8.9. The bounds ask for 3x
+    better on both, and for the widening to be logged.
+    """
+    import logging
+
+    rng = np.random.default_rng(7)
+    Q, QN = sphere(2000, rng)
+    errs = []
+    for n, vox in ((40_000, None), (400_000, 0.004)):
+        P, N = sphere(n, rng)
+        diag = diagonal(P)
+        Pn = P + rng.normal(scale=0.002 * diag, size=(n, 1)) * N
+        with caplog.at_level(logging.INFO, logger="transplant.hrbf"):
+            v, g = HRBF.fit(Pn, N, voxel=vox).evaluate(Q)
+        errs.append((np.median(np.abs(v)) / diag, np.median(angle_deg(g, QN))))
+    (f_sparse, a_sparse), (f_dense, a_dense) = errs
+    assert f_dense * 3 < f_sparse and a_dense * 3 < a_sparse
+    assert "depth noise" in caplog.text

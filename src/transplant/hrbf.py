@@ -84,6 +84,9 @@ _CG_MIN = 2000  # levels with more centres are solved by CG with solver='auto'
 _CG_RTOL = 1e-6  # relative residual of the CG solves
 _VOXEL = 0.004  # default averaging voxel, fraction of the bounding-box diagonal
 _AVERAGE_MIN = 2.0  # average only when occupied voxels hold this many points on average
+_NOISE_VOXELS = 3.0  # the averaging voxel is at least this many times the depth noise ...
+_VOXEL_MAX = 0.02  # ... up to this fraction of the bounding-box diagonal
+_NOISE_SAMPLES = 20_000  # input points that estimate the depth noise
 
 
 class Evaluation(NamedTuple):
@@ -326,9 +329,13 @@ class HRBF:
             (:func:`transplant.pointcloud.voxel_average`), so a dense scan
             costs what this resolution needs and its depth noise averages
             out; a scan about as sparse as the grid or sparser is fitted
-            point by point, as with ``None`` or 0. The default (1/250 of
-            the diagonal) lies well below the edge of a template of a few
-            thousand vertices (about 1/50 of the diagonal).
+            point by point, as with ``None`` or 0. Voxels narrower than 3
+            times the depth noise leave biased means, so the edge then grows
+            to that, up to 1/50 of the diagonal; the noise is estimated from
+            the offsets of the input points along the normals of the nearest
+            means of voxels twice the default width. The default (1/250 of the diagonal) lies well below
+            the edge of a template of a few thousand vertices (about 1/50
+            of the diagonal).
             :attr:`points` holds the points fitted.
         source : str, optional
             Name of the input (a file path) used in error messages.
@@ -374,7 +381,17 @@ class HRBF:
                 "no surface: remove the frame or fix the scanner export"
             )
         if voxel and P.shape[0] >= _AVERAGE_MIN * occupied_voxels(P, voxel * diag):
-            avg = voxel_average(P, N, voxel * diag)
+            h = voxel * diag
+            # voxels narrower than a few noise sigmas leave biased means: the
+            # noise is measured against the means of voxels twice as wide
+            coarse = voxel_average(P, N, 2.0 * h)
+            sigma = _depth_noise(P, coarse.points, coarse.normals)
+            del coarse
+            if _NOISE_VOXELS * sigma > 1.2 * h:
+                h_noise = min(_NOISE_VOXELS * sigma, _VOXEL_MAX * diag)
+                log.info("%s: depth noise %.3g; averaging in voxels of %.3g instead of %.3g", where, sigma, h_noise, h)
+                h = h_noise
+            avg = voxel_average(P, N, h)
             P, N = avg.points, avg.normals
             if P.shape[0] < 2:
                 raise ValueError(
@@ -558,6 +575,18 @@ class HRBF:
                     f"shapes {lv.centres.shape} and {lv.coef.shape}"
                 )
         return cls(points, spacing, levels)
+
+
+def _depth_noise(P: np.ndarray, C: np.ndarray, CN: np.ndarray) -> float:
+    """Robust sigma of the offsets of input points ``P`` along the normal of their nearest averaged point.
+
+    An evenly strided subset of at most ``_NOISE_SAMPLES`` points is used;
+    ``1.4826 * median |(p - c) . n_c|`` is the standard deviation for
+    Gaussian depth noise.
+    """
+    sub = P[:: max(1, P.shape[0] // _NOISE_SAMPLES)]
+    _, j = cKDTree(C).query(sub, workers=-1)
+    return 1.4826 * float(np.median(np.abs(np.einsum("ij,ij->i", sub - C[j], CN[j]))))
 
 
 def fit_hrbf(points, normals, **kwargs) -> HRBF:
