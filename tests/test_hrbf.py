@@ -227,6 +227,22 @@ def test_fit_errors_name_the_source_and_the_fix():
     assert len(f.points) == len(P)
 
 
+def _sparse_and_dense_errors(n_dense: int, noise: float):
+    """Median |f| / diagonal and median angle (deg) at 2000 clean held-out sphere
+    points: 40K noisy samples fitted point by point, then ``n_dense`` with the
+    default voxel averaging (depth noise ``noise`` x diagonal in both)."""
+    rng = np.random.default_rng(7)
+    Q, QN = sphere(2000, rng)
+    errs = []
+    for n, vox in ((40_000, None), (n_dense, 0.004)):
+        P, N = sphere(n, rng)
+        diag = diagonal(P)
+        Pn = P + rng.normal(scale=noise * diag, size=(n, 1)) * N
+        v, g = HRBF.fit(Pn, N, voxel=vox).evaluate(Q)
+        errs.append((np.median(np.abs(v)) / diag, np.median(angle_deg(g, QN))))
+    return errs
+
+
 @pytest.mark.slow
 def test_dense_scan_fits_at_least_as_well_as_a_sparse_one():
     """300K noisy samples of the unit sphere with the default voxel averaging
@@ -237,16 +253,7 @@ def test_dense_scan_fits_at_least_as_well_as_a_sparse_one():
     angle 3.6 vs 5.0 degrees, from 63K averaged points. The bounds ask for
     15% better on each.
     """
-    rng = np.random.default_rng(7)
-    Q, QN = sphere(2000, rng)
-    errs = []
-    for n, vox in ((40_000, None), (300_000, 0.004)):
-        P, N = sphere(n, rng)
-        diag = diagonal(P)
-        Pn = P + rng.normal(scale=0.001 * diag, size=(n, 1)) * N
-        v, g = HRBF.fit(Pn, N, voxel=vox).evaluate(Q)
-        errs.append((np.median(np.abs(v)) / diag, np.median(angle_deg(g, QN))))
-    (f_sparse, a_sparse), (f_dense, a_dense) = errs
+    (f_sparse, a_sparse), (f_dense, a_dense) = _sparse_and_dense_errors(300_000, 0.001)
     assert f_dense < 0.85 * f_sparse
     assert a_dense < 0.85 * a_sparse
 
@@ -448,16 +455,7 @@ def test_noisier_dense_scans_get_wider_voxels(caplog):
     """
     import logging
 
-    rng = np.random.default_rng(7)
-    Q, QN = sphere(2000, rng)
-    errs = []
-    for n, vox in ((40_000, None), (400_000, 0.004)):
-        P, N = sphere(n, rng)
-        diag = diagonal(P)
-        Pn = P + rng.normal(scale=0.002 * diag, size=(n, 1)) * N
-        with caplog.at_level(logging.INFO, logger="transplant.hrbf"):
-            v, g = HRBF.fit(Pn, N, voxel=vox).evaluate(Q)
-        errs.append((np.median(np.abs(v)) / diag, np.median(angle_deg(g, QN))))
-    (f_sparse, a_sparse), (f_dense, a_dense) = errs
+    with caplog.at_level(logging.INFO, logger="transplant.hrbf"):
+        (f_sparse, a_sparse), (f_dense, a_dense) = _sparse_and_dense_errors(400_000, 0.002)
     assert f_dense * 3 < f_sparse and a_dense * 3 < a_sparse
     assert "depth noise" in caplog.text
