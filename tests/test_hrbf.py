@@ -132,7 +132,7 @@ def test_signed_distance_in_band(fitted_dense):
 def test_far_field_is_defined_and_signed():
     rng = np.random.default_rng(7)
     P, N = sphere(1000, rng)
-    f = HRBF.fit(P, N)
+    f = HRBF.fit(P, N, voxel=None)  # unaveraged: the points stay exactly on the sphere
     X = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.5], [3.0, 0.0, 0.0], [100.0, 0, 0]])
     v, g = f.evaluate(X)
     assert np.all(np.isfinite(v)) and np.all(np.isfinite(g))
@@ -147,8 +147,9 @@ def test_noisy_positions_degrade_gracefully():
     Q, QN = sphere(1000, rng)
     diag = diagonal(P)
     Pn = P + rng.normal(scale=0.002 * diag, size=P.shape)
-    # setting for noisy scans: stop at 4 spacings and regularise
-    f = HRBF.fit(Pn, N, regularization=1.0, finest_spacing=4 * mean_spacing(Pn))
+    # setting for noisy scans: stop at 4 spacings and regularise; every
+    # sample is fitted (voxel averaging has its own test below)
+    f = HRBF.fit(Pn, N, regularization=1.0, finest_spacing=4 * mean_spacing(Pn), voxel=None)
     v, g = f.evaluate(Q)
     # noise sigma is 0.2% of the diagonal; the fit averages it: measured max
     # |f| = 0.47% of the diagonal (2.3 sigma, the worst of 1000 samples) and
@@ -197,6 +198,66 @@ def test_fit_rejects_bad_input(points, normals, match):
         HRBF.fit(points, normals)
 
 
+def test_a_very_sparse_frame_is_logged(caplog):
+    import logging
+
+    P, N = sphere(50, np.random.default_rng(7))
+    with caplog.at_level(logging.WARNING, logger="transplant.hrbf"):
+        HRBF.fit(P, N, source="scans/010.ply")
+    assert "scans/010.ply: only 50 points to fit" in caplog.text
+
+
+def test_fit_errors_name_the_source_and_the_fix():
+    P, N = sphere(100, np.random.default_rng(7))
+    with pytest.raises(ValueError, match=r"all 50 points of scans/003.ply coincide.*remove the frame"):
+        HRBF.fit(np.ones((50, 3)), N[:50], source="scans/003.ply")
+    # a triangle soup: every vertex written once per face, so each has an exact twin
+    with pytest.raises(ValueError, match=r"target.obj: every point has an exact duplicate.*triangle soup"):
+        HRBF.fit(np.vstack([P, P]), np.vstack([N, N]), voxel=None, source="target.obj")
+    Nz = N.copy()
+    Nz[5] = 0
+    with pytest.raises(ValueError, match=r"normals of target.obj hold 1 zero-length.*check_target_mesh"):
+        HRBF.fit(P, Nz, source="target.obj")
+    with pytest.raises(ValueError, match=r"s.ply has 1 point"):
+        HRBF.fit(P[:1], N[:1], source="s.ply")
+    with pytest.raises(ValueError, match="voxel"):
+        HRBF.fit(P, N, voxel=2.0)
+    # with the default averaging the duplicates merge and the fit works
+    f = HRBF.fit(np.vstack([P, P]), np.vstack([N, N]))
+    assert len(f.points) == len(P)
+
+
+def _sparse_and_dense_errors(n_dense: int, noise: float):
+    """Median |f| / diagonal and median angle (deg) at 2000 clean held-out sphere
+    points: 40K noisy samples fitted point by point, then ``n_dense`` with the
+    default voxel averaging (depth noise ``noise`` x diagonal in both)."""
+    rng = np.random.default_rng(7)
+    Q, QN = sphere(2000, rng)
+    errs = []
+    for n, vox in ((40_000, None), (n_dense, 0.004)):
+        P, N = sphere(n, rng)
+        diag = diagonal(P)
+        Pn = P + rng.normal(scale=noise * diag, size=(n, 1)) * N
+        v, g = HRBF.fit(Pn, N, voxel=vox).evaluate(Q)
+        errs.append((np.median(np.abs(v)) / diag, np.median(angle_deg(g, QN))))
+    return errs
+
+
+@pytest.mark.slow
+def test_dense_scan_fits_at_least_as_well_as_a_sparse_one():
+    """300K noisy samples of the unit sphere with the default voxel averaging
+    against 40K samples fitted point by point (depth noise 0.1% of the
+    diagonal in both), at clean held-out points.
+
+    Measured: median |f| 0.030% vs 0.042% of the diagonal, median gradient
+    angle 3.6 vs 5.0 degrees, from 63K averaged points. The bounds ask for
+    15% better on each.
+    """
+    (f_sparse, a_sparse), (f_dense, a_dense) = _sparse_and_dense_errors(300_000, 0.001)
+    assert f_dense < 0.85 * f_sparse
+    assert a_dense < 0.85 * a_sparse
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [
@@ -206,6 +267,8 @@ def test_fit_rejects_bad_input(points, normals, match):
         ({"solver": "lu"}, "solver"),
         ({"levels": 0}, "levels"),
         ({"finest_spacing": 0.0}, "finest_spacing"),
+        ({"voxel": -0.1}, "voxel"),
+        ({"voxel": float("nan")}, "voxel"),
     ],
 )
 def test_fit_rejects_bad_parameters(kwargs, match):
@@ -376,3 +439,23 @@ def test_point_grid_distances_are_exact_near_and_far():
     np.testing.assert_allclose(d[:-1], ref, rtol=0, atol=1e-12)
     assert np.isnan(d[-1])
     assert grid.distance(np.empty((0, 3))).shape == (0,)
+
+
+
+@pytest.mark.slow
+def test_noisier_dense_scans_get_wider_voxels(caplog):
+    """Depth noise 0.2% of the diagonal, half the default voxel: 400K samples
+    of the unit sphere against 40K fitted point by point.
+
+    Voxels of the default width would leave biased means (measured median
+    |f| 0.098% of the diagonal, worse than the sparse fit's 0.085%). The fit
+    measures the noise and widens the voxels to 3 sigmas: measured 0.014%
+    and a median angle of 0.9 degrees against 8.9. The bounds ask for 3x
+    better on both, and for the widening to be logged.
+    """
+    import logging
+
+    with caplog.at_level(logging.INFO, logger="transplant.hrbf"):
+        (f_sparse, a_sparse), (f_dense, a_dense) = _sparse_and_dense_errors(400_000, 0.002)
+    assert f_dense * 3 < f_sparse and a_dense * 3 < a_sparse
+    assert "depth noise" in caplog.text

@@ -9,6 +9,8 @@ from transplant.pointcloud import (
     estimate_normals,
     mean_spacing,
     poisson_disk_subsample,
+    sparse_frames,
+    voxel_average,
     voxel_subsample,
 )
 
@@ -83,8 +85,89 @@ def test_poisson_disk_subsample_is_a_maximal_separated_set():
         lambda: estimate_normals(np.eye(3) * np.arange(1, 4), viewpoint=np.ones(2)),
         lambda: voxel_subsample(np.ones((4, 3)), 0.0),
         lambda: poisson_disk_subsample(np.ones((4, 3)), -1.0),
+        lambda: voxel_average(np.ones((4, 3)), np.ones((4, 3)), 0.0),
+        lambda: sparse_frames([]),
+        lambda: sparse_frames([10, 20], ratio=1.5),
+        lambda: sparse_frames([10, 20], names=["a"]),
+        lambda: voxel_average(np.ones((4, 3)), np.ones((3, 3)), 1.0),
+        lambda: voxel_average(np.array([[0.0, 0, 0], [1e7, 1e7, 1e7]]), np.ones((2, 3)), 1e-3),
     ],
 )
 def test_errors(call):
     with pytest.raises(ValueError):
         call()
+
+
+def _noisy_plane(n, sigma, rng, z0=0.0):
+    P = np.column_stack([rng.uniform(0, 1, n), rng.uniform(0, 1, n), z0 + rng.normal(0, sigma, n)])
+    return P, np.tile([0.0, 0.0, 1.0], (n, 1))
+
+
+@pytest.mark.parametrize("z0", [0.0, 0.05])
+def test_voxel_average_reduces_noise_without_layer_bias(z0):
+    """Depth noise averages out, also where the plane runs along a voxel face.
+
+    200K points with sigma 0.01 in voxels of 0.05 (about 500 points per
+    voxel). The grid is anchored at the lowest point, so the plane runs
+    0.4-0.5 sigma from a voxel face for both offsets. A plain per-voxel mean
+    splits it into layers biased by up to 1.2 sigma (measured); after the
+    plane projection the residual must stay below 0.1 sigma (measured 0.07).
+    """
+    rng = np.random.default_rng(7)
+    sigma, h = 0.01, 0.05
+    P, N = _noisy_plane(200_000, sigma, rng, z0)
+    r = voxel_average(P, N, h)
+    assert r.counts.sum() == len(P)
+    # about one cluster per voxel column of the 20 x 20 grid
+    assert 400 <= len(r.points) <= 480
+    dev = r.points[:, 2] - z0
+    assert np.abs(dev).max() < 0.1 * sigma
+    np.testing.assert_allclose(r.normals, np.tile([0, 0, 1.0], (len(r.points), 1)), atol=1e-12)
+    plain = voxel_average(P, N, h, plane_radius=0)
+    assert plain.counts.sum() == len(P)
+    assert np.abs(plain.points[:, 2] - z0).max() > 0.5 * sigma  # the bias the projection removes
+
+
+def test_voxel_average_keeps_the_two_sides_of_a_thin_sheet():
+    """Two faces 0.2 voxels apart with opposite normals are not averaged into one."""
+    rng = np.random.default_rng(7)
+    top, ntop = _noisy_plane(5000, 0.0, rng, 0.01)
+    bot, nbot = _noisy_plane(5000, 0.0, rng, -0.01)
+    P = np.vstack([top, bot])
+    N = np.vstack([ntop, -nbot])
+    r = voxel_average(P, N, 0.1)
+    up = r.normals[:, 2] > 0
+    assert up.any() and (~up).any()
+    np.testing.assert_allclose(r.points[up, 2], 0.01, atol=1e-9)
+    np.testing.assert_allclose(r.points[~up, 2], -0.01, atol=1e-9)
+    assert r.counts[up].sum() == 5000 and r.counts[~up].sum() == 5000
+
+
+def test_voxel_average_of_sparse_points_is_the_identity():
+    """Points farther apart than the voxel stay as they are."""
+    g = np.stack(np.meshgrid(np.arange(5.0), np.arange(5.0), [0.0]), -1).reshape(-1, 3)
+    N = np.tile([0.0, 0.0, 1.0], (len(g), 1))
+    r = voxel_average(g + 0.5, N, 0.3)
+    assert len(r.points) == len(g) and (r.counts == 1).all()
+    np.testing.assert_allclose(np.sort(r.points, axis=0), np.sort(g + 0.5, axis=0), atol=1e-12)
+
+
+def test_dense_normals_come_from_voxel_means(monkeypatch):
+    """The dense-cloud path on a small cloud (the threshold lowered to 1000
+    points, PCA blocks of 300): a noisy sphere of 20K points. Every normal
+    must point outward and the median lie within 6 degrees of the radius
+    (measured 4.3 degrees; per-point PCA 4.9), also with a viewpoint."""
+    import transplant.pointcloud as pc
+
+    rng = np.random.default_rng(7)
+    U = rng.normal(size=(20000, 3))
+    U /= np.linalg.norm(U, axis=1, keepdims=True)
+    P = U * (1.0 + rng.normal(0.0, 0.005, size=(len(U), 1)))
+    monkeypatch.setattr(pc, "_NORMAL_CHUNK", 300)
+    monkeypatch.setattr(pc, "_MST_MAX", 1000)
+    N = estimate_normals(P)
+    cos = np.einsum("ij,ij->i", N, U)
+    assert (cos > 0).all()
+    assert np.degrees(np.arccos(np.clip(np.median(cos), -1, 1))) < 6.0
+    Nv = estimate_normals(P, viewpoint=np.zeros(3))  # all normals turned inward
+    np.testing.assert_allclose(Nv, -N, atol=1e-12)

@@ -125,6 +125,11 @@ class HrbfSettings(_Settings):
         {"type": "integer", "minimum": 3},
         "Neighbours used to estimate normals of scans that have none.",
     )
+    voxel: float | None = setting(
+        0.004,
+        {"type": ["number", "null"], "minimum": 0, "exclusiveMaximum": 1},
+        "Edge of the grid in which points and normals are averaged before the fit, as a fraction of the scan's bounding-box diagonal, when its occupied voxels hold 2 or more points on average (dense scans shrink to what this resolution needs; sparser scans and 0 or null fit every point).",
+    )
 
 
 @dataclass(frozen=True)
