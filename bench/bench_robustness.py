@@ -134,7 +134,7 @@ def run_case(d: dict, kind: str, level: float, seed: int = 7) -> dict:
         diag_t = bbox_diagonal(VT)
         reg = register(tracked[-1], F, VT, FT, target_sdf=HRBF.fit(VT, vertex_normals(VT, FT)), transform=transform)
         row["register"] = 100 * np.linalg.norm(reg.V - corr, axis=1).mean() / diag_t
-        dt = DeformationTransfer(tracked[-1], F, reg.V)
+        dt = DeformationTransfer(tracked[-1], F, reg.V, frame=reg.prealign.transform)  # as the workflow places it
         retargeted = np.stack([dt.transfer(V) for V in tracked])
         out = transfer_animation(VT, FT, bind(reg.V, F, VT), reg.V, retargeted)
         row["transplant"] = 100 * np.mean([np.linalg.norm(out[k] - truth[k], axis=1).mean() for k in range(len(X))]) / diag_t
