@@ -171,3 +171,19 @@ def test_dense_normals_come_from_voxel_means(monkeypatch):
     assert np.degrees(np.arccos(np.clip(np.median(cos), -1, 1))) < 6.0
     Nv = estimate_normals(P, viewpoint=np.zeros(3))  # all normals turned inward
     np.testing.assert_allclose(Nv, -N, atol=1e-12)
+
+
+def test_sparse_frames_are_flagged_in_the_log(caplog):
+    import logging
+
+    counts = [12000, 11800, 10, 12100, 5000]
+    names = [f"scans/{i:03d}.ply" for i in range(len(counts))]
+    with caplog.at_level(logging.WARNING, logger="transplant.pointcloud"):
+        flagged = sparse_frames(counts, names)
+    assert flagged == [2]  # 5000 is above a quarter of the median (11800)
+    assert "scans/002.ply has only 10 points" in caplog.text and "median frame" in caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="transplant.pointcloud"):
+        # every frame sparse against a 30K-vertex template
+        assert sparse_frames([6000, 6100, 5900], names[:3], template_vertices=30000) == [0, 1, 2]
+    assert "template" in caplog.text and "scans/001.ply" in caplog.text
