@@ -67,20 +67,18 @@ def test_thousand_frame_chain_builds_without_recursion_error(tmp_path):
     _ply_header(tmp_path / "target.ply", 3)
     cfg = {"datasets": {"long": {"scans": "scans/s{frame}.ply", "target": "target.ply"}}, "track": {"frames_per_job": 2}}
     (tmp_path / "my.yaml").write_text(yaml.safe_dump(cfg))
-    proc = _snakemake(tmp_path, "--configfile", "my.yaml", "-n", "--quiet", "rules")
-    # the tracking chain is capped at 200 jobs of 6 frames
-    assert _job_counts(proc.stdout)["track"] == 200
+    # the last chunk of the chain needs every chunk before it: the chain is capped at 200 jobs of 6 frames
+    proc = _snakemake(tmp_path, "results/long/track/1194-1199", "--configfile", "my.yaml", "-n", "--quiet", "rules")
+    counts = _job_counts(proc.stdout)
+    assert counts["track"] == 200 and counts["hrbf"] == 4 and "transplant" not in counts  # hrbf: auto, 300 a job
     assert "demo" not in proc.stdout  # the config file replaced the default datasets
-    last = _snakemake(tmp_path, "--configfile", "my.yaml", "-n", "results/long/track/1194-1199")
-    assert "1194-1199" in last.stdout and "1188-1193" in last.stdout
 
 
 @pytest.mark.parametrize(
     "cfg, message",
     [
+        # (the other config errors are tested in test_config.py, without Snakemake)
         ({"datasets": {"d": {"scans": "nowhere/{frame}.ply", "target": "t.ply"}}}, "matched no files"),
-        ({"datasets": {"d": {"demo": {}}}, "track": {"alhpa": 1}}, "unknown config key 'alhpa'"),
-        ({"datasets": {"d": {"scans": "scans/{frame}.ply"}}}, "has no 'target:'"),
         # checked when the workflow starts, not at the job that reads them
         ({"datasets": {"d": {"scans": "scans/{frame}.ply", "target": "target.stl"}}}, "unsupported mesh format '.stl'"),
         ({"datasets": {"d": {"scans": "scans/{frame}.ply", "target": "target.ply",
