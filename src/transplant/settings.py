@@ -41,8 +41,6 @@ class _Settings:
             An unknown key (naming it and the known ones) or a value outside
             its allowed values (naming the key, the value and what is allowed).
         """
-        import jsonschema
-
         params = dict(params or {})
         fields = {f.name: f for f in dataclasses.fields(cls)}
         unknown = sorted(set(params) - set(fields))
@@ -51,7 +49,11 @@ class _Settings:
                 f"unknown setting(s) {', '.join(map(repr, unknown))} for stage {cls.stage!r}; "
                 f"known settings: {', '.join(fields)}"
             )
-        for key, value in params.items():
+        # defaults need no check (and a job given only defaults does not import jsonschema)
+        changed = {k: v for k, v in params.items() if not (type(v) is type(fields[k].default) and v == fields[k].default)}
+        if changed:
+            import jsonschema
+        for key, value in changed.items():
             try:
                 jsonschema.validate(value, fields[key].metadata["schema"])
             except jsonschema.ValidationError as exc:
