@@ -132,6 +132,8 @@ def test_user_data_run_from_another_directory(tmp_path):
     proc = _snakemake(work, "--configfile", "my.yaml", "--report", "report.html")
     assert "table1.md" in proc.stdout + proc.stderr
     assert (work / "report.html").stat().st_size > 10_000
+    # the caption is rendered with the job's wildcards
+    assert "timings of dataset mine in the layout of Table 1" in (work / "report.html").read_text(errors="ignore")
 
 
 @pytest.mark.slow
