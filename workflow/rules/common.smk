@@ -220,16 +220,21 @@ def _target_vertices(ds):
     return int(d.target_vertices or 0)
 
 
-#: stage -> (seconds per frame, MB) as functions of (points, source vertices, target vertices, frames)
+#: stage -> (seconds, MB) of a job as functions of (points, source vertices,
+#: target vertices, frames). Seconds per frame from the demo and the
+#: 1000-frame bench on 2 loaded cores (reading and writing included): HRBF
+#: 1.25 s at 16K points, tracking 0.55 s at 2856 vertices, retargeting 16 ms
+#: at 3000 vertices, transfer 60 ms at 9000 target vertices; memory from the
+#: jobs' max_rss (230-330 MB on the demo).
 COST = {
-    "hrbf": (lambda p, vs, vt, n: n * 2e-5 * p, lambda p, vs, vt, n: 300 + 2e-3 * p),
+    "hrbf": (lambda p, vs, vt, n: n * 5e-5 * p, lambda p, vs, vt, n: 300 + 2e-3 * p),
     "template": (lambda p, vs, vt, n: 2e-4 * p + 2e-3 * vs, lambda p, vs, vt, n: 400 + 5e-3 * p),
-    "track": (lambda p, vs, vt, n: n * (2e-5 * vs + 1e-5 * p), lambda p, vs, vt, n: 400 + 2e-2 * vs + 1e-3 * n * p),
+    "track": (lambda p, vs, vt, n: n * (5e-5 * vs + 1e-5 * p), lambda p, vs, vt, n: 400 + 2e-2 * vs + 1e-3 * n * p),
     "hrbf_target": (lambda p, vs, vt, n: 2e-5 * vt, lambda p, vs, vt, n: 300 + 5e-3 * vt),
-    "register": (lambda p, vs, vt, n: 1e-4 * (vs + vt), lambda p, vs, vt, n: 500 + 2e-2 * (vs + vt)),
-    "retarget": (lambda p, vs, vt, n: n * 1e-6 * vs, lambda p, vs, vt, n: 300 + 1e-2 * vs),
+    "register": (lambda p, vs, vt, n: 3e-4 * (vs + vt), lambda p, vs, vt, n: 500 + 2e-2 * (vs + vt)),
+    "retarget": (lambda p, vs, vt, n: n * (0.01 + 1e-6 * vs), lambda p, vs, vt, n: 300 + 1e-2 * vs),
     "bind": (lambda p, vs, vt, n: 2e-6 * vt, lambda p, vs, vt, n: 300 + 5e-3 * vt),
-    "transplant": (lambda p, vs, vt, n: n * 1e-6 * vt, lambda p, vs, vt, n: 300 + 1e-2 * vt),
+    "transplant": (lambda p, vs, vt, n: n * (0.02 + 1e-6 * vt), lambda p, vs, vt, n: 300 + 1e-2 * vt),
 }
 
 
