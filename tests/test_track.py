@@ -187,18 +187,50 @@ def test_rigidly_moved_sequence_gives_rigidly_moved_template():
 
 
 def test_auto_coarse_stage_follows_a_large_rigid_motion():
-    """A frame far from the current mesh triggers the coarse stage with the defaults."""
+    """A frame far from the current mesh triggers the coarse stage (``coarse='auto'``, no prediction)."""
     V0, F = _asymmetric_blob()
     diag = bbox_diagonal(V0)
     frames = _rigid_sequence(V0, 3, np.radians(12.0), 0.05 * diag / np.linalg.norm([1.0, -0.5, 0.3]))
     sdfs = _blob_sdfs(frames, F)
-    results = track_sequence(V0, F, sdfs)
+    results = track_sequence(V0, F, sdfs, coarse="auto", predict=False)
     assert results[0].coarse_steps == 0  # the template frame is near
     assert all(r.coarse_steps > 0 and r.distance_initial > 1.5 for r in results[1:])
     assert _errors(results, np.array(frames)).max() < 5e-4  # 0.05% of the diagonal
     # without the coarse stage the flip-flop does not reach the frame
-    plain = track_sequence(V0, F, sdfs, coarse="none")
+    plain = track_sequence(V0, F, sdfs, coarse="none", predict=False)
     assert _errors(plain, np.array(frames)).max() > 10 * 5e-4
+
+
+def test_prediction_carries_a_rigid_motion_on():
+    """Constant-velocity prediction by rigid node maps starts the next frame of a steady rigid motion on it.
+
+    12 degrees about the moving centroid and 5% of the diagonal per frame.
+    Repeating the last motion per node (rotation about the node, the node's
+    displacement) differs from that motion by the turn of the lever arms,
+    second order in the angle: measured 0.9% of the diagonal mean vertex
+    error against 5.7% for the previous frame as the start (bound: a
+    quarter of it).
+    """
+    V0, F = _asymmetric_blob()
+    diag = bbox_diagonal(V0)
+    frames = _rigid_sequence(V0, 4, np.radians(12.0), 0.05 * diag / np.linalg.norm([1.0, -0.5, 0.3]))
+    sdfs = _blob_sdfs(frames, F)
+    tr = Tracker(V0, F, coarse="graph")
+    r0 = tr.step(sdfs[0], V0)
+    r1 = tr.step(sdfs[1], r0.V)
+    assert r1.distance_initial > 1.5  # no history yet: starts from frame 0
+    r2 = tr.step(sdfs[2], r1.V)  # the tracker's own history: frames 0 -> 1 predict 2
+    assert r2.distance_initial < 0.5 * r1.distance_initial
+    assert np.linalg.norm(r2.V - frames[2], axis=1).mean() / diag < 5e-4
+    # the prediction itself, with an explicit history; a wrong-shaped one is an error
+    P, X = tr.predicted_start(r1.V, r0.V)
+    assert X.shape == (tr.coarse_solver().m, 3, 4)
+    stay = np.linalg.norm(r1.V - frames[2], axis=1).mean()
+    assert np.linalg.norm(P - frames[2], axis=1).mean() < 0.25 * stay
+    with pytest.raises(ValueError, match="V_before must be a finite"):
+        tr.step(sdfs[3], r2.V, V_before=r2.V[:-1])
+    # without the history (another start than the last result) nothing is predicted
+    assert tr.predicted_start(r2.V + 1e-3, None) is None
 
 
 def _stretched_capsule(factor):

@@ -43,6 +43,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
+from .arap import rotations_newton
 from .mesh import edges as mesh_edges
 
 __all__ = ["DeformationGraph", "farthest_point_sampling"]
@@ -309,6 +310,44 @@ class DeformationGraph:
         """The identity deformation ``X`` (m, 3, 4): ``M_j = I``, ``t_j = 0``."""
         X = np.zeros((self.n_nodes, 3, 4))
         X[:, :, :3] = np.eye(3)
+        return X
+
+    def rigid_maps(self, Y: np.ndarray) -> np.ndarray:
+        """Node maps ``X`` (m, 3, 4) of rigid motions fitted to vertex positions ``Y`` (n, 3).
+
+        Per node ``j``, the rotation and translation that best map the rest
+        vertices it influences onto ``Y``, each vertex weighted by its
+        blending weight ``w_j(v_i)`` (weighted Procrustes: the rotation
+        closest to the weighted covariance, Sorkine & Alexa 2007). A smooth
+        motion of the mesh becomes maps with ``Rot = 0``; e.g. the motion of
+        the previous frame, applied again, extrapolates rotating parts
+        without the shortening of a linear extrapolation of positions.
+
+        Examples
+        --------
+        >>> import trimesh
+        >>> s = trimesh.creation.icosphere(2)
+        >>> g = DeformationGraph.from_mesh(s.vertices, s.faces, n_nodes=20)
+        >>> c, si = np.cos(0.3), np.sin(0.3)
+        >>> R = np.array([[c, -si, 0.0], [si, c, 0.0], [0.0, 0.0, 1.0]])
+        >>> Y = s.vertices @ R.T + [0.1, 0.0, 0.0]
+        >>> bool(np.allclose(g.deform(g.rigid_maps(Y)), Y))
+        True
+        """
+        Y = np.asarray(Y, dtype=np.float64)
+        if Y.shape != self.V.shape or not np.isfinite(Y).all():
+            raise ValueError(f"Y must be finite positions of the graph's {len(self.V)} vertices, shape {self.V.shape}; got {Y.shape}")
+        W = self.weights  # (n, m)
+        mass = np.asarray(W.sum(axis=0)).ravel() + 1e-300  # (m,)
+        WT = W.T.tocsr()
+        c = (WT @ self.V) / mass[:, None]
+        cy = (WT @ Y) / mass[:, None]
+        VY = (WT @ (self.V[:, :, None] * Y[:, None, :]).reshape(-1, 9)).reshape(-1, 3, 3)
+        S = VY - mass[:, None, None] * (c[:, :, None] * cy[:, None, :])  # sum w (v - c)(y - cy)^T
+        R = rotations_newton(S)
+        X = np.empty((self.n_nodes, 3, 4))
+        X[:, :, :3] = R
+        X[:, :, 3] = cy - self.nodes - np.einsum("mab,mb->ma", R, c - self.nodes)
         return X
 
     def deform(self, X: np.ndarray) -> np.ndarray:

@@ -93,7 +93,7 @@ is too unstable for significantly different shapes and registers them with a
 reduced deformation-graph model instead. With ``coarse='auto'`` a frame whose
 median distance ``|f_P|`` at the current vertices exceeds ``coarse_threshold``
 scan spacings is first registered with the embedded deformation graph
-(:class:`transplant.register.GraphRegistration`, Gauss-Newton with the
+(:class:`transplant.graph_registration.GraphRegistration`, Gauss-Newton with the
 ``w_dist`` schedule of Li et al. 2008) from the current mesh, whose positions
 are the graph's rest positions; the flip-flop then starts from that result,
 the ARAP rest shape staying the template. The graph's nodes, blending weights
@@ -120,12 +120,10 @@ solve is still a descent step. ``solver='cholesky'`` is the exact reference:
 the 3n system's symbolic analysis is done once, its numeric factorisation is
 redone each iteration.
 
-The ARAP kernels avoid per-edge Python work: with the sparse ``(3n, n)``
-matrix ``B`` of entries ``w_ij (v_i - v_j)[a]`` (precomputed), the covariances
-are ``S_i[a, b] = r_i[a] v̂_i[b] - (B_a v̂)_i[b]`` with ``r = B 1`` (one sparse
-product with 3 columns), and the ARAP right-hand side
-``sum_j w_ij (R_i + R_j) e_ij = R_i r_i + sum_c (B_c R[:, :, c])_i`` is one
-sparse product with 9 columns. The energy needs no per-edge pass either:
+The ARAP covariances and right-hand sides are those of
+:class:`transplant.arap.ARAPKernel` (sparse products of the weight matrix
+with (n, 12) arrays, no per-edge Python work). The energy needs no per-edge
+pass either:
 ``E_def = 2 tr(V̂^T L V̂) - 2 sum_i tr(R_i S_i) + sum_ij w_ij |e_ij|^2``.
 
 References
@@ -144,28 +142,20 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
-from typing import Iterable, NamedTuple, Protocol
+from typing import Iterable, NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
+from sksparse.cholmod import analyze, cholesky
 
-from .arap import fit_rotations, rotations_newton
+from .arap import ARAPKernel, fit_rotations, rotations_newton
+from .deformation_graph import DeformationGraph
+from .graph_registration import GraphRegistration, data_subset
 from .mesh import bbox_diagonal, boundary_vertices, cotangent_weights, laplacian, validate_mesh, vertex_normals
+from .sdf import NormalisedSDF, SignedDistance, prune_masks
 
 __all__ = ["Tracker", "TrackResult", "track_sequence", "polar_rotations", "SignedDistance"]
-
-
-class SignedDistance(Protocol):
-    """What the tracker needs from a frame's implicit surface (e.g. :class:`transplant.hrbf.HRBF`)."""
-
-    spacing: float
-    points: np.ndarray  # (k, 3) scan points; only needed with ``coverage > 0``
-
-    def evaluate(self, X: np.ndarray):  # -> (f (m,), grad (m, 3))
-        ...
-
-    def nearest_point_distance(self, X: np.ndarray) -> np.ndarray:  # (m,)
-        ...
 
 
 @dataclass
@@ -280,51 +270,6 @@ class _Coverage(NamedTuple):
         return max(float(np.dot(self.c, t * t) - 2.0 * np.dot(self.b, t)) + self.e0, 0.0)
 
 
-class _Normalised:
-    """A signed distance seen in coordinates ``(x - c) / D`` (for the deformation-graph stage)."""
-
-    def __init__(self, sdf: SignedDistance, centre: np.ndarray, diag: float):
-        self.sdf, self.centre, self.diag = sdf, centre, float(diag)
-        self.spacing = float(sdf.spacing) / self.diag
-
-    def evaluate(self, X):
-        f, g = self.sdf.evaluate(np.asarray(X) * self.diag + self.centre)
-        return np.asarray(f, dtype=np.float64) / self.diag, np.asarray(g, dtype=np.float64)
-
-    def nearest_point_distance(self, X):
-        return np.asarray(self.sdf.nearest_point_distance(np.asarray(X) * self.diag + self.centre)) / self.diag
-
-
-def prune_masks(sdf, pc: np.ndarray, VN: np.ndarray, N: np.ndarray, prune_distance: float, cos_max: float):
-    """The correspondence tests of paper Sec. 2, shared by tracking and registration.
-
-    Parameters
-    ----------
-    sdf : SignedDistance
-        Provides ``nearest_point_distance`` and ``spacing``.
-    pc : (m, 3) float64
-        Pseudo-correspondences ``v - f n``.
-    VN : (m, 3) float64
-        Unit vertex normals of the deformed mesh.
-    N : (m, 3) float64
-        Unit gradients of the distance.
-    prune_distance : float
-        Hole test: ``pc`` farther than this many ``sdf.spacing`` from every point.
-    cos_max : float
-        Cosine of the largest allowed angle between ``VN`` and ``N``.
-
-    Returns
-    -------
-    far : (m,) bool
-        Fails the hole test.
-    turned : (m,) bool
-        Passes the hole test but fails the angle test.
-    """
-    far = np.asarray(sdf.nearest_point_distance(pc)).reshape(-1) > prune_distance * float(sdf.spacing)
-    turned = ~far & (np.einsum("ij,ij->i", VN, N) < cos_max)
-    return far, turned
-
-
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
     """``sum(a * b)`` without BLAS.
 
@@ -411,7 +356,7 @@ class Tracker:
         Data vertices of the coarse stage (farthest-point samples weighted by
         the vertices they stand for); ``None``: all. Default 3000.
     coarse_options : dict, optional
-        Keyword arguments of :class:`transplant.register.GraphRegistration`
+        Keyword arguments of :class:`transplant.graph_registration.GraphRegistration`
         (default ``w_rot=1, w_con=10``, the paper's Sec. 3 values, in
         template-diagonal-normalised units; ``w_rot = w_con = 10`` is too
         stiff: 0.36-0.85% mean error on cactus poses 8, 10, 17 and 18
@@ -481,6 +426,7 @@ class Tracker:
         coverage: float = 0.0,
         coverage_angle: float = 90.0,
         coverage_samples: int | None = None,
+        predict: bool = True,
     ):
         V_rest = np.ascontiguousarray(V_rest, dtype=np.float64)
         F = np.ascontiguousarray(F, dtype=np.int64)
@@ -552,7 +498,23 @@ class Tracker:
         self.coverage_samples = n if coverage_samples is None else int(coverage_samples)
         self.coverage_angle = float(coverage_angle)
         self._cos_coverage = float(np.cos(np.radians(coverage_angle)))
-        self._graph = None  # built on first use (the deformation-graph stage)
+        self.predict = bool(predict)
+        self._history: tuple[np.ndarray, np.ndarray] | None = None  # (start, result) of the last step
+        self._coarse_solver = None  # built on first use (the deformation-graph stage)
+        self._centre = 0.5 * (V_rest.min(axis=0) + V_rest.max(axis=0))
+        opts = dict(self.coarse_options)
+        init_keys = ("w_rot", "w_con", "damping", "solver_options", "projection_steps")
+        self._coarse_init = dict(w_rot=1.0, w_con=10.0)
+        self._coarse_init.update({k: opts.pop(k) for k in init_keys if k in opts})
+        self._coarse_run = dict(
+            w_dist_start=1.0 / 128.0,
+            w_dist_max=32.0,
+            max_steps=40,
+            tolerance=1e-3,
+            prune_distance=self.prune_distance,
+            prune_angle=self.prune_angle,
+        )
+        self._coarse_run.update(opts)
         self._sdf_seconds = 0.0  # running total of the time spent in the sdf at all vertices
 
         W = sp.csr_matrix(cotangent_weights(V_rest, F))
@@ -560,14 +522,10 @@ class Tracker:
         self.W = W
         self.L = laplacian(W).tocsr()
         self._K = (4.0 * self.L).tocsr()  # the 4 w_ij (v_i - v_j) block of Eq. 5, per coordinate
-        # ARAP kernels: B = [B_0; B_1; B_2], (B_a)_ij = w_ij (v_i - v_j)[a]
+        # ARAP covariances and right-hand sides by sparse products (transplant.arap)
+        self._arap = ARAPKernel(V_rest, W)
         i = np.repeat(np.arange(n), np.diff(W.indptr))
         j = W.indices.astype(np.int64)
-        we = W.data[:, None] * (V_rest[i] - V_rest[j])
-        self._B = sp.csr_matrix(
-            (we.T.ravel(), (np.concatenate([i, i + n, i + 2 * n]), np.tile(j, 3))), shape=(3 * n, n)
-        )
-        self._r = np.ascontiguousarray(np.stack([np.bincount(i, we[:, a], minlength=n) for a in range(3)], axis=1))
         self._w_i, self._w_j, self._w = i, j, W.data.copy()
         self._e = V_rest[i] - V_rest[j]
         self._we2 = float(np.sum(W.data * np.einsum("ea,ea->e", self._e, self._e)))  # sum_ij w_ij |e_ij|^2
@@ -575,8 +533,6 @@ class Tracker:
         self._boundary = boundary_vertices(F, n)
         # a tiny pull to the current positions keeps the system definite when every vertex is pruned
         self._eps = 1e-9 * float(self.L.diagonal().mean())
-
-        from sksparse.cholmod import analyze, cholesky
 
         if solver == "pcg":
             beta = self.alpha / 3.0
@@ -595,10 +551,11 @@ class Tracker:
         return vertex_normals(V, self.F)
 
     def covariances(self, V: np.ndarray) -> np.ndarray:
-        """ARAP covariances ``S_i = sum_j w_ij e_ij ê_ij^T`` of positions ``V`` (n, 3) -> (n, 3, 3)."""
-        n = self.n
-        BV = (self._B @ V).reshape(3, n, 3)  # [a, i, b]
-        return self._r[:, :, None] * V[:, None, :] - BV.transpose(1, 0, 2)
+        """ARAP covariances ``S_i = sum_j w_ij e_ij ê_ij^T`` of positions ``V`` (n, 3) -> (n, 3, 3).
+
+        :meth:`transplant.arap.ARAPKernel.covariances` (one sparse product).
+        """
+        return self._arap.covariances(V).transpose(2, 0, 1)
 
     def rotations(self, V: np.ndarray, R0: np.ndarray | None = None) -> np.ndarray:
         """Optimal ARAP rotations for positions ``V`` (n, 3) -> (n, 3, 3).
@@ -610,11 +567,11 @@ class Tracker:
         return rotations_newton(self.covariances(V), R0)
 
     def arap_rhs(self, R: np.ndarray) -> np.ndarray:
-        """``b_i = sum_j w_ij (R_i + R_j)(v_i - v_j)`` for rotations ``R`` (n, 3, 3) -> (n, 3)."""
-        n = self.n
-        BR = (self._B @ R.reshape(n, 9)).reshape(3, n, 3, 3)  # [c, i, a, c']
-        cross = BR[0, :, :, 0] + BR[1, :, :, 1] + BR[2, :, :, 2]
-        return np.einsum("iab,ib->ia", R, self._r) + cross
+        """``b_i = sum_j w_ij (R_i + R_j)(v_i - v_j)`` for rotations ``R`` (n, 3, 3) -> (n, 3).
+
+        :meth:`transplant.arap.ARAPKernel.rhs` (one sparse product).
+        """
+        return self._arap.rhs(R.transpose(1, 2, 0))
 
     def arap_energy(self, V: np.ndarray, R: np.ndarray | None = None) -> float:
         """ARAP energy (paper Eq. 2) of positions ``V``; rotations fitted when not given.
@@ -758,8 +715,6 @@ class Tracker:
         template boundary or whose vertex normal and ``G`` differ by more
         than ``coverage_angle`` are dropped. Weights ``coverage * n / s``.
         """
-        from scipy.spatial import cKDTree
-
         M = self.vertex_normals(V)
         _, i = cKDTree(V).query(P)
         keep = ~self._boundary[i] & (np.einsum("ij,ij->i", M[i], G) >= self._cos_coverage)
@@ -824,7 +779,7 @@ class Tracker:
                 return V, k
         return V, self.rigid_iterations
 
-    def coarse_align(self, sdf: SignedDistance, V: np.ndarray):
+    def coarse_align(self, sdf: SignedDistance, V: np.ndarray, X0: np.ndarray | None = None):
         """Deformation-graph registration of the current mesh ``V`` onto the frame (paper Sec. 3).
 
         The graph (nodes, blending weights, edges and data vertices chosen
@@ -837,13 +792,16 @@ class Tracker:
         ----------
         sdf : SignedDistance
         V : (n, 3) float64
-            Current positions.
+            Current positions (the graph's rest positions).
+        X0 : (m, 3, 4) float64, optional
+            Initial node maps (normalised coordinates), e.g. a prediction;
+            default the identity.
 
         Returns
         -------
         V : (n, 3) float64
             Registered positions.
-        result : transplant.register.CoarseResult
+        result : transplant.graph_registration.CoarseResult
             The Gauss-Newton record (normalised coordinates).
 
         References
@@ -851,37 +809,27 @@ class Tracker:
         Süßmuth, Zollhöfer & Greiner 2010, Sec. 3 (``E_reg2``); Sumner et
         al. 2007; Li et al. 2008 (``w_dist`` schedule).
         """
-        from .register import GraphRegistration  # register imports this module
-
-        opts = dict(self.coarse_options)
-        init_keys = ("w_rot", "w_con", "damping", "solver_options")
-        init = {k: opts.pop(k) for k in init_keys if k in opts}
-        init.setdefault("w_rot", 1.0)
-        init.setdefault("w_con", 10.0)
-        run = dict(
-            w_dist_start=1.0 / 128.0,
-            w_dist_max=32.0,
-            max_steps=40,
-            tolerance=1e-3,
-            prune_distance=self.prune_distance,
-            prune_angle=self.prune_angle,
-        )
-        run.update(opts)
-        centre = 0.5 * (self.V_rest.min(axis=0) + self.V_rest.max(axis=0))
+        run = dict(self._coarse_run)
         D = self.diagonal
-        if self._graph is None:
-            from .deformation_graph import DeformationGraph
-            from .register import data_subset
+        reg = self.coarse_solver()
+        reg.rebase((V - self._centre) / D)
+        res = reg.run(NormalisedSDF(sdf, self._centre, D), X0, **run)
+        return res.V * D + self._centre, res
 
-            Y0 = (self.V_rest - centre) / D
+    def coarse_solver(self) -> GraphRegistration:
+        """The coarse stage's Gauss-Newton solver, built on the first call (on the template) and kept.
+
+        Graph nodes, blending weights, edges, data vertices, block pattern
+        and CHOLMOD analysis are chosen once per tracker;
+        :meth:`coarse_align` re-bases it onto the current mesh every frame.
+        Coordinates are normalised by the template's bounding box.
+        """
+        if self._coarse_solver is None:
+            Y0 = (self.V_rest - self._centre) / self.diagonal
             g = DeformationGraph.from_mesh(Y0, self.F, n_nodes=self.coarse_nodes)
-            self._graph = (g,) + data_subset(Y0, self.coarse_samples)
-        g, idx, w = self._graph
-        Y = (V - centre) / D
-        gc = dataclasses.replace(g, V=Y, nodes=Y[g.node_index])
-        reg = GraphRegistration(gc, self.F, data_vertices=idx, data_weights=w, **init)
-        res = reg.run(_Normalised(sdf, centre, D), **run)
-        return res.V * D + centre, res
+            idx, w = data_subset(Y0, self.coarse_samples)
+            self._coarse_solver = GraphRegistration(g, self.F, data_vertices=idx, data_weights=w, **self._coarse_init)
+        return self._coarse_solver
 
     def _check(self, V_init: np.ndarray, sdf) -> np.ndarray:
         V = np.asarray(V_init, dtype=np.float64)
@@ -899,7 +847,40 @@ class Tracker:
             raise ValueError(f"sdf.spacing must be a positive number, got {sdf.spacing}")
         return np.array(V, copy=True)
 
-    def step(self, sdf: SignedDistance, V_init: np.ndarray) -> TrackResult:
+    def predicted_start(self, V_init: np.ndarray, V_before: np.ndarray | None):
+        """Constant-velocity prediction of the next frame from ``V_before`` -> ``V_init``, or None without a history.
+
+        The last motion is fitted by rigid motions of the coarse stage's
+        graph nodes (:meth:`transplant.deformation_graph.DeformationGraph.rigid_maps`
+        on the graph at ``V_before``) and applied once more to ``V_init``,
+        so that rotating parts keep their length (a linear extrapolation of
+        positions shortens them). ``V_before`` defaults to the result of the
+        step before the one that returned ``V_init`` (when ``V_init`` is this
+        tracker's last result).
+
+        Returns
+        -------
+        V : (n, 3) float64
+            Predicted positions.
+        X : (m, 3, 4) float64
+            The node maps that give them from the graph re-based at ``V_init``
+            (normalised coordinates).
+        """
+        if V_before is None and self._history is not None and np.array_equal(V_init, self._history[1]):
+            V_before = self._history[0]
+        if V_before is None:
+            return None
+        V_before = np.asarray(V_before, dtype=np.float64)
+        if V_before.shape != V_init.shape or not np.isfinite(V_before).all():
+            raise ValueError(f"V_before must be a finite ({self.n}, 3) array (the frame before V_init), got shape {V_before.shape}")
+        g = self.coarse_solver().graph
+        c, D = self._centre, self.diagonal
+        Yb, Y = (V_before - c) / D, (V_init - c) / D
+        X = dataclasses.replace(g, V=Yb, nodes=Yb[g.node_index]).rigid_maps(Y)
+        P = dataclasses.replace(g, V=Y, nodes=Y[g.node_index]).deform(X)
+        return P * D + c, X
+
+    def step(self, sdf: SignedDistance, V_init: np.ndarray, V_before: np.ndarray | None = None) -> TrackResult:
         """Fit the template to one frame, starting from ``V_init`` (the previous frame).
 
         Parameters
@@ -933,6 +914,12 @@ class Tracker:
         sdf0 = self._sdf_seconds
         V = self._check(V_init, sdf)
         spacing = float(sdf.spacing)
+        V_start = V
+        X0 = None
+        if self.predict:
+            pred = self.predicted_start(V, V_before)
+            if pred is not None:
+                V, X0 = pred
         tol = self.tolerance * self.diagonal
         if self.rigid_iterations:
             V, _ = self.rigid_align(sdf, V)
@@ -943,7 +930,10 @@ class Tracker:
         coarse_steps, coarse_seconds = 0, 0.0
         if self.coarse == "graph" or (self.coarse == "auto" and distance_initial > self.coarse_threshold):
             tc = time.perf_counter()
-            V, cres = self.coarse_align(sdf, st.V)
+            if X0 is None or self.rigid_iterations:
+                V, cres = self.coarse_align(sdf, st.V)
+            else:  # the graph on the previous frame's mesh, its maps starting at the prediction
+                V, cres = self.coarse_align(sdf, V_start, X0)
             coarse_seconds = time.perf_counter() - tc
             coarse_steps = len(cres.steps)
             st = self._state(sdf, V, st.R, samples)
@@ -978,6 +968,7 @@ class Tracker:
                 break
             eta = min(self.cg_forcing, decrease)
         f, active = st.f, st.active
+        self._history = (V_start, st.V)
         return TrackResult(
             V=st.V,
             iterations=it,

@@ -1,0 +1,179 @@
+"""Tracking accuracy and speed on real captured motion, one row per tracker setting.
+
+Three sequences with per-vertex ground truth, each scanned by the virtual
+scanner (:mod:`transplant.scanner`, 0.1% depth noise) and tracked from the
+true first frame:
+
+* ``horse``: horse-gallop (Sumner & Popović 2004; ``../shared/data``), all
+  48 frames, 8431 vertices; legs move 10-23% of the diagonal between frames.
+  3 cameras framing the whole sequence, points only: the normals of the
+  HRBF fit are PCA normals (:func:`transplant.pointcloud.estimate_normals`)
+  turned towards the camera that saw the point.
+* ``cactus``: the 19 cactus poses (Botsch & Sorkine 2008, courtesy Olga
+  Sorkine-Hornung), as in ``tests/test_track.py``: 3 cameras framing each
+  pose, the scanner's normals.
+* ``demo``: the 40-frame demo with 3000 vertices, 2 cameras, the scanner's
+  normals, as in ``tests/test_track.py::test_demo_tracking_with_hrbf``.
+
+The HRBF fits are cached under ``--cache`` (default ``/tmp/trackbench``), so
+variants and reruns only pay for the tracking. Per variant and sequence the
+table gives the mean vertex error over frames (% of the first frame's
+bounding-box diagonal), the worst frame, the drift ratio (mean of the last 10
+frames over the first 10; last / first 5 on the 19-frame cactus) and the
+median seconds per frame (``Tracker.step``, coarse stage included), plus the
+fraction of frames on which the coarse stage ran.
+
+Usage::
+
+    python bench/bench_track_real.py                       # defaults on all three
+    python bench/bench_track_real.py --data horse --variants default,none
+    python bench/bench_track_real.py --list                # the variants
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+if not SHARED.exists():
+    SHARED = Path("/work/shared/data")
+
+#: Tracker settings compared, by name; ``default`` is the shipped defaults.
+VARIANTS: dict[str, dict] = {
+    "default": {},
+    "paper": dict(coarse="none", predict=False, coverage=0.0, anchor=0.0),
+    "no-predict": dict(predict=False),
+    "no-coverage": dict(coverage=0.0),
+    "no-anchor": dict(anchor=0.0),
+    "coarse-none": dict(coarse="none"),
+    "coarse-graph": dict(coarse="graph"),
+    "old-default": dict(coarse="auto", predict=False, coverage=0.0, anchor=0.0),
+    "old-graph-cov": dict(coarse="graph", predict=False, coverage=1.0, anchor=0.0),
+    "graph-cov": dict(coarse="graph", coverage=1.0),
+    "cur-default": dict(predict=False),
+    "predict-none": dict(predict=True, coarse="none"),
+    "predict-cov": dict(predict=True, coverage=1.0),
+    "cov-only": dict(predict=False, coverage=1.0),
+    "predict-cov-graph-cheap": dict(coverage=1.0, coarse="graph", coarse_nodes=150, coarse_options=dict(w_dist_start=1.0, max_steps=8)),
+    "predict-cov-it10": dict(predict=True, coverage=1.0, max_iterations=10),
+}
+
+
+def _load_horse():
+    z = np.load(SHARED / "horse-gallop" / "horse-gallop.npz")
+    return z["vertices"].astype(np.float64), z["faces"].astype(np.int64)
+
+
+def _load_cactus():
+    from transplant.io import read_mesh
+
+    D = SHARED / "cactus"
+    X = np.stack([read_mesh(D / f"cactus{k}.ply").V for k in range(19)])
+    return X, read_mesh(D / "cactus0.ply").F
+
+
+def _load_demo():
+    from transplant.demo import make_demo
+
+    d = make_demo(seed=0, n_frames=40, source_vertices=3000)
+    return d.source_frames, d.source_faces
+
+
+def sequence(name: str, cache: Path):
+    """Frames ``X`` (T, n, 3), faces ``F`` and one HRBF per frame (fitted once, then read from ``cache``)."""
+    from transplant.hrbf import HRBF
+    from transplant.pointcloud import estimate_normals
+    from transplant.scanner import default_cameras, scan
+
+    X, F = {"horse": _load_horse, "cactus": _load_cactus, "demo": _load_demo}[name]()
+    folder = cache / name
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = [folder / f"hrbf_{k:03d}.npz" for k in range(len(X))]
+    if all(p.exists() for p in paths):
+        return X, F, [HRBF.load(p) for p in paths]
+    rng = np.random.default_rng(7)
+    sdfs = []
+    for k in range(len(X)):
+        if name == "horse":
+            cams = default_cameras(X.reshape(-1, 3), n=3)
+            s = scan(X[k], F, cams, noise=0.001, rng=rng, normals=False)
+            N = estimate_normals(s.points, viewpoint=s.viewpoints)
+        elif name == "cactus":
+            s = scan(X[k], F, default_cameras(X[k], n=3), noise=0.001, rng=rng)
+            N = s.normals
+        else:
+            cams = default_cameras(X.reshape(-1, 3), n=2)
+            s = scan(X[k], F, cams, noise=0.001, rng=rng, normals=True)
+            N = s.normals
+        h = HRBF.fit(s.points, N)
+        h.save(paths[k])
+        sdfs.append(h)
+    return X, F, sdfs
+
+
+def run(X, F, sdfs, **options):
+    """Track ``sdfs`` from ``X[0]``; per-frame errors (fraction of the diagonal), seconds and coarse flags."""
+    from transplant.mesh import bbox_diagonal
+    from transplant.track import track_sequence
+
+    results = track_sequence(X[0], F, sdfs, **options)
+    diag = bbox_diagonal(X[0])
+    err = np.array([np.linalg.norm(r.V - X[k], axis=1).mean() / diag for k, r in enumerate(results)])
+    secs = np.array([r.seconds for r in results])
+    coarse = np.array([r.coarse_steps > 0 for r in results])
+    return err, secs, coarse
+
+
+def drift(err: np.ndarray) -> float:
+    w = 10 if len(err) >= 30 else 5
+    return float(err[-w:].mean() / err[:w].mean())
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default="horse,cactus,demo", help="comma-separated: horse, cactus, demo")
+    ap.add_argument("--variants", default="default", help="comma-separated names of VARIANTS")
+    ap.add_argument("--cache", default="/tmp/trackbench", help="folder of the cached HRBF fits")
+    ap.add_argument("--frames", type=int, default=None, help="track only the first N frames (quick looks)")
+    ap.add_argument("--per-frame", action="store_true", help="also print every frame's error")
+    ap.add_argument("--set", default="{}", help="JSON dict of extra Tracker options applied to every variant")
+    ap.add_argument("--list", action="store_true", help="print the variants and exit")
+    args = ap.parse_args(argv)
+    if args.list:
+        for k, v in VARIANTS.items():
+            print(f"{k:16s} {v}")
+        return
+    names = [v for v in args.variants.split(",") if v]
+    unknown = [v for v in names if v not in VARIANTS]
+    if unknown:
+        raise SystemExit(f"unknown variant(s) {unknown}; known: {', '.join(VARIANTS)}")
+    extra = json.loads(args.set)
+    print(f"load average {os.getloadavg()[0]:.1f}; errors in % of the diagonal")
+    print("| data | variant | mean | worst frame | drift | s/frame | coarse frames |")
+    print("|---|---|---|---|---|---|---|")
+    for data in [d for d in args.data.split(",") if d]:
+        t = time.perf_counter()
+        X, F, sdfs = sequence(data, Path(args.cache))
+        if args.frames:
+            X, sdfs = X[: args.frames], sdfs[: args.frames]
+        load = time.perf_counter() - t
+        for v in names:
+            err, secs, coarse = run(X, F, sdfs, **{**VARIANTS[v], **extra})
+            print(
+                f"| {data} ({len(X)} fr., {X.shape[1]} v.) | {v} | {100 * err.mean():.2f} | {100 * err.max():.2f} "
+                f"(fr. {int(err.argmax())}) | {drift(err):.2f} | {np.median(secs[1:]):.2f} | {coarse[1:].mean():.0%} |",
+                flush=True,
+            )
+            if args.per_frame:
+                print("   per frame:", " ".join(f"{100 * e:.2f}" for e in err))
+        print(f"   ({data}: scans and fits {load:.1f} s)", flush=True)
+
+
+if __name__ == "__main__":
+    main()

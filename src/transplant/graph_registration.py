@@ -1,0 +1,716 @@
+"""Gauss-Newton solver of the embedded deformation graph: one object per graph, re-based per use.
+
+Minimises over the node maps ``X`` (12 unknowns per node) of a
+:class:`transplant.deformation_graph.DeformationGraph`
+
+.. math::
+
+    E_{reg2} = w_{dist} \\sum_i f_P(\\mathrm{Trans}(v_i))^2
+             + w_{rot} \\sum_j \\mathrm{Rot}(n_j)
+             + w_{con} \\sum_{(i,j)} \\mathrm{Con}(e_{ij})
+
+(Süßmuth, Zollhöfer & Greiner 2010, Sec. 3, ``E_reg2``; Sumner et al. 2007),
+optionally with a target-to-source term, by Gauss-Newton with the ``w_dist``
+schedule of Li et al. 2008. Used by the registration
+(:func:`transplant.register.register`) and by the tracker's coarse stage
+(:class:`transplant.track.Tracker`).
+
+**Data term.** The residual per data vertex is ``f / |grad f|`` with the unit
+normal ``grad f / |grad f|`` as its Jacobian direction (first-order distance
+to the zero set; equals ``f`` for an exact signed distance). It may run on an
+evenly spread subset of the vertices (:func:`data_subset`), each weighted by
+the number of vertices it stands for, so a step costs the same for any mesh
+size. Correspondences are pruned with the tests of Sec. 2
+(:func:`transplant.sdf.prune_masks`), the hole test on pseudo-correspondences
+projected onto the zero set (``projection_steps``).
+
+**Built once, re-based per use.** The block sparsity of ``J^T J`` (12x12
+blocks for node pairs that share a vertex or an edge; unknowns node-major) and
+the patterns of the fixed sparse operators that turn per-vertex normals into
+the data term's Hessian blocks and gradient depend only on the graph's
+topology and the data vertices. They are built, and the normal equations
+analysed by CHOLMOD (:class:`transplant.solve.SPDSolver`), once.
+:meth:`GraphRegistration.rebase` moves the graph's rest positions (vertices
+and nodes) to a new shape, e.g. the mesh tracked at the previous frame: only
+the operators' values and the constant ``Con`` Hessian are recomputed, the
+patterns and the symbolic factorisation are kept. Each Gauss-Newton step only
+refactorises new values, written straight into the fixed CSC data array. A
+step that raises the energy (at the same weight and active set) is rejected
+and retried with more Levenberg damping; the damping follows the steps' gain
+ratios (Nielsen 1999).
+
+References
+----------
+Süßmuth, Zollhöfer & Greiner 2010, "Animation Transplantation", CAVW 21,
+Sec. 3 (``E_reg2``, pruning of Sec. 2).
+Sumner, Schmid & Pauly 2007, "Embedded deformation for shape manipulation",
+SIGGRAPH (Rot, Con).
+Li, Sumner & Pauly 2008, "Global correspondence optimization for non-rigid
+registration of depth scans", SGP (the ``w_dist`` schedule).
+Nielsen 1999, "Damping parameter in Marquardt's method", IMM-REP 1999-05.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from .deformation_graph import DeformationGraph, farthest_point_sampling
+from .mesh import boundary_vertices, vertex_normals
+from .sdf import project_to_zero_set, prune_masks
+from .solve import SPDSolver
+
+__all__ = ["GraphRegistration", "CoarseResult", "data_subset"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class CoarseResult:
+    """Outcome of the deformation-graph stage (:meth:`GraphRegistration.run`).
+
+    Attributes
+    ----------
+    X : (m, 3, 4) float64
+        Node affine maps ``[M_j | t_j]``.
+    V : (n, 3) float64
+        Deformed vertices ``Trans(v_i)``.
+    steps : list of dict
+        Per accepted Gauss-Newton step: ``w_dist``, ``E_dist``, ``E_rot``,
+        ``E_con``, ``E`` (weighted total at the step's weight), ``rms``
+        (RMS data residual of active vertices), ``pruned_distance``,
+        ``pruned_angle``, ``damping``.
+    converged : bool
+    """
+
+    X: np.ndarray
+    V: np.ndarray
+    steps: list
+    converged: bool
+
+
+class _Linearisation(NamedTuple):
+    """The data term at one state (internal)."""
+
+    Y: np.ndarray  # (n, 3) deformed vertices, all of them
+    r: np.ndarray  # (s,) residuals at the data vertices, 0 where pruned
+    N: np.ndarray  # (s, 3) unit gradients, 0 where pruned
+    far: np.ndarray  # (s,) bool
+    bad: np.ndarray  # (s,) bool
+    r_raw: np.ndarray  # (s,) residuals before pruning
+    rev: "_Reverse | None" = None  # target-to-source term, None when unused
+
+
+class _Reverse(NamedTuple):
+    """The target-to-source term at one state (internal)."""
+
+    nearest: np.ndarray  # (t,) nearest deformed source vertex of every target sample
+    r: np.ndarray  # (t,) residuals n_q . (y_i - q), 0 where pruned
+    active: np.ndarray  # (t,) bool
+
+
+def _csr_pattern(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]):
+    """The CSR matrix of triplet positions ``(rows, cols)`` (duplicates summed) and the data slot of every triplet.
+
+    ``M.data = np.bincount(slot, weights=values, minlength=M.nnz)`` then
+    sets the matrix of the triplets ``(rows, cols, values)`` without
+    rebuilding its pattern.
+    """
+    M = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=shape)
+    M.sum_duplicates()
+    M.sort_indices()
+    nnz_rows = np.repeat(np.arange(shape[0], dtype=np.int64), np.diff(M.indptr))
+    slot = np.searchsorted(nnz_rows * shape[1] + M.indices, rows.astype(np.int64) * shape[1] + cols)
+    return M, slot
+
+
+class _BlendOperators:
+    """Fixed sparse operators of a data term over vertices ``idx`` of a graph (internal).
+
+    With the blending vectors ``wu[i, a] = w_ia [v_i - p_a, 1]`` (``a`` over
+    the vertex's ``k`` nodes), ``hess`` (nb * 16, s) maps the six distinct
+    entries of ``n_i n_i^T`` to the data term's Hessian blocks (block (a, b)
+    at entry ((alpha, beta), (gamma, delta)) is
+    ``sum_i G_i[alpha, gamma] wu_ia[beta] wu_ib[delta]``) and ``grad``
+    (4 m, s) maps ``r_i n_i`` to the gradient (node a, entry (alpha, beta):
+    ``sum_i (r n)_i[alpha] wu_ia[beta]``). Their patterns depend on the
+    topology only; :meth:`rebase` refills the values for new rest positions.
+    """
+
+    def __init__(self, graph: DeformationGraph, idx: np.ndarray, ukeys: np.ndarray, aa: np.ndarray, bb: np.ndarray):
+        m, k, s = graph.n_nodes, graph.k, len(idx)
+        self.idx, self.aa, self.bb = idx, aa, bb
+        self.vn = graph.vertex_nodes[idx]
+        self.w = graph.vertex_weights[idx]
+        vbid = np.searchsorted(ukeys, self.vn[:, aa] * m + self.vn[:, bb])  # (s, k k)
+        rows = (vbid[:, :, None] * 16 + np.arange(16)).ravel()
+        self.hess, self._hslot = _csr_pattern(rows, np.repeat(np.arange(s), len(aa) * 16), (len(ukeys) * 16, s))
+        rows = (self.vn[:, :, None] * 4 + np.arange(4)).ravel()
+        self.grad, self._gslot = _csr_pattern(rows, np.repeat(np.arange(s), k * 4), (4 * m, s))
+
+    def rebase(self, graph: DeformationGraph) -> None:
+        """Refill the values for the graph's current rest positions."""
+        U = np.concatenate([graph.V[self.idx, None, :] - graph.nodes[self.vn], np.ones(self.vn.shape + (1,))], axis=2)
+        wu = self.w[:, :, None] * U  # (s, k, 4)
+        outer = wu[:, self.aa, :, None] * wu[:, self.bb, None, :]  # (s, k k, 4, 4)
+        self.hess.data = np.bincount(self._hslot, weights=outer.ravel(), minlength=self.hess.nnz)
+        self.grad.data = np.bincount(self._gslot, weights=wu.ravel(), minlength=self.grad.nnz)
+
+
+class GraphRegistration:
+    """Gauss-Newton solver for ``E_reg2`` over one deformation graph.
+
+    Precomputes what does not change: the block sparsity pattern of the
+    normal equations and its CHOLMOD analysis, the constant ``Con`` Hessian,
+    and two fixed sparse operators that turn the per-vertex unit normals
+    into the data term's Hessian blocks and gradient. Coordinates are
+    whatever the graph and ``sdf`` share (:func:`register` passes normalised
+    ones).
+
+    The data term may run on a subset of the vertices (``data_vertices``),
+    each weighted by the number of vertices it stands for (``data_weights``),
+    so that the energy keeps its meaning: with a few hundred nodes a few
+    thousand evenly spread vertices determine the node maps as well as all
+    of them do, and the per-step cost (one distance evaluation per data
+    vertex) no longer grows with the mesh.
+
+    Parameters
+    ----------
+    graph : DeformationGraph
+    F : (f, 3) int64
+        Faces of the source mesh (for the deformed normals of the angle test).
+    w_rot, w_con : float
+        Weights of ``Rot`` and ``Con`` (paper: 1 and 10).
+    damping : float
+        Minimal Levenberg damping, relative to the mean diagonal of ``J^T J``.
+    data_vertices : (s,) int array_like, optional
+        Vertices of the data term (distinct indices); default all.
+    data_weights : (s,) float array_like, optional
+        Their weights in ``E_dist2``; default ``n / s`` each (all ones when
+        every vertex is used).
+    reverse_points, reverse_normals : (t, 3) array_like, optional
+        Target samples ``q`` and their normals for the target-to-source term
+        ``sum_q w_q (n_q . (y(q) - q))^2`` (``y(q)``: nearest deformed
+        vertex, re-found at every linearisation; pruned at mesh boundary
+        vertices and where ``n_q`` and the deformed vertex normal differ by
+        more than ``prune_angle``). Default: no such term.
+    reverse_weights : (t,) array_like, optional
+        ``w_q``; default ``n / t`` each.
+    solver_options : dict, optional
+        Keyword arguments of :class:`transplant.solve.SPDSolver`; default
+        ``mode='supernodal', ordering='metis'``: the factor of the
+        ``12 m x 12 m`` system is dense in 12-column node blocks, which the
+        supernodal (BLAS-3) factorisation exploits.
+    projection_steps : int
+        Newton steps ``x <- x - f g / |g|^2`` that place the hole test's
+        pseudo-correspondence on the zero set, ``>= 1`` (1: the paper's
+        first-order ``x - f n``).
+
+    References
+    ----------
+    Sumner et al. 2007, Sec. 4 (Gauss-Newton on the graph); Süßmuth et al.
+    2010, Sec. 3.
+    """
+
+    def __init__(
+        self,
+        graph: DeformationGraph,
+        F: np.ndarray,
+        *,
+        w_rot: float = 1.0,
+        w_con: float = 10.0,
+        damping: float = 1e-4,
+        data_vertices=None,
+        data_weights=None,
+        reverse_points=None,
+        reverse_normals=None,
+        reverse_weights=None,
+        solver_options: dict | None = None,
+        projection_steps: int = 1,
+    ):
+        self.projection_steps = int(projection_steps)
+        if self.projection_steps < 1:
+            raise ValueError(f"projection_steps must be >= 1, got {projection_steps}")
+        if not (w_rot >= 0 and w_con >= 0 and np.isfinite(w_rot) and np.isfinite(w_con)):
+            raise ValueError(f"w_rot and w_con must be finite and >= 0, got {w_rot}, {w_con}")
+        if not damping > 0:
+            raise ValueError(f"damping must be > 0, got {damping}")
+        self.graph = graph
+        self.F = np.ascontiguousarray(F, dtype=np.int64)
+        self.w_rot = float(w_rot)
+        self.w_con = float(w_con)
+        self.damping = float(damping)
+        self.solver_options = dict(mode="supernodal", ordering="metis") if solver_options is None else dict(solver_options)
+        g = graph
+        n, k, m = len(g.V), g.k, g.n_nodes
+        self.n, self.k, self.m = n, k, m
+        if data_vertices is None:
+            idx = np.arange(n, dtype=np.int64)
+        else:
+            idx = np.asarray(data_vertices, dtype=np.int64).ravel()
+            if idx.size == 0 or idx.min() < 0 or idx.max() >= n or len(np.unique(idx)) != idx.size:
+                raise ValueError(f"data_vertices must be distinct vertex indices in [0, {n}), got {idx.size} entries")
+        s = len(idx)
+        if data_weights is None:
+            wd = np.full(s, n / s)
+        else:
+            wd = np.asarray(data_weights, dtype=np.float64).ravel()
+            if wd.shape != (s,) or not np.isfinite(wd).all() or (wd < 0).any():
+                raise ValueError(f"data_weights must be {s} finite non-negative numbers, got shape {wd.shape}")
+        self.data_index = idx
+        self.data_weights = wd
+        self.s = s
+        # block pattern: diagonal, graph edges (both ways), node pairs of every vertex
+        aa, bb = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
+        aa, bb = aa.ravel(), bb.ravel()
+        vall = g.vertex_nodes
+        e = g.edges
+        keys = np.concatenate(
+            [np.arange(m) * (m + 1), (vall[:, aa] * m + vall[:, bb]).ravel(), e[:, 0] * m + e[:, 1], e[:, 1] * m + e[:, 0]]
+        )
+        ukeys = np.unique(keys)
+        self.nb = len(ukeys)
+        bi, bj = np.divmod(ukeys, m)
+        self.diag_bid = np.searchsorted(ukeys, np.arange(m) * (m + 1))
+        # block data -> CSC data permutation (fixed pattern, analysed once)
+        indptr = np.searchsorted(bi, np.arange(m + 1))
+        probe = np.arange(1, self.nb * 144 + 1, dtype=np.float64).reshape(self.nb, 12, 12)
+        C = sp.bsr_matrix((probe, bj, indptr), shape=(12 * m, 12 * m)).tocsc()
+        C.sort_indices()
+        if C.nnz != self.nb * 144:  # pragma: no cover - scipy conversion invariant
+            raise RuntimeError("block pattern conversion lost entries")
+        self._perm = C.data.astype(np.int64) - 1
+        self._indices = C.indices.copy()
+        self._indptr = C.indptr.copy()
+        iu, ju = np.triu_indices(3)
+        self._g_pairs = (iu, ju)
+        sym = np.zeros((3, 3), dtype=np.int64)
+        sym[iu, ju] = np.arange(6)
+        sym[ju, iu] = np.arange(6)
+        self._g_sym = sym
+        self._data_ops = _BlendOperators(g, idx, ukeys, aa, bb)
+        # Con: residual data and Hessian blocks of both edge directions
+        src = np.concatenate([e[:, 0], e[:, 1]])
+        dst = np.concatenate([e[:, 1], e[:, 0]])
+        self._con_src, self._con_dst = src, dst
+        self._con_bid = (self.diag_bid[src], self.diag_bid[dst], np.searchsorted(ukeys, src * m + dst), np.searchsorted(ukeys, dst * m + src))
+        # Con gradient scatter: rows of (m, 12) from the 2e edge terms
+        ne = len(src)
+        self._con_scatter_i = sp.csr_matrix((np.ones(ne), (src, np.arange(ne))), shape=(m, ne))
+        self._con_scatter_j = sp.csr_matrix((np.ones(ne), (dst, np.arange(ne))), shape=(m, ne))
+        self._init_reverse(reverse_points, reverse_normals, reverse_weights, ukeys, aa, bb)
+        self._set_positions()
+        self._solver: SPDSolver | None = None
+
+    def rebase(self, V: np.ndarray) -> None:
+        """Move the graph's rest positions to ``V`` (n, 3): vertices and nodes (``V[node_index]``).
+
+        Topology, blending weights, data vertices, the block pattern and the
+        CHOLMOD analysis are kept; the blending operators' values and the
+        ``Con`` Hessian are recomputed. The identity maps then reproduce ``V``
+        and ``Rot`` / ``Con`` measure the deviation from a rigid motion of it.
+
+        Raises
+        ------
+        ValueError
+            ``V`` not a finite (n, 3) array.
+        """
+        V = np.ascontiguousarray(V, dtype=np.float64)
+        if V.shape != (self.n, 3) or not np.isfinite(V).all():
+            raise ValueError(f"rebase needs finite positions of the graph's {self.n} vertices, shape ({self.n}, 3); got {V.shape}")
+        self.graph = dataclasses.replace(self.graph, V=V, nodes=V[self.graph.node_index])
+        self._set_positions()
+
+    def _set_positions(self) -> None:
+        """The values that depend on the graph's rest positions (blending operators, ``Con``)."""
+        g = self.graph
+        self._data_ops.rebase(g)
+        if self.has_reverse:
+            self._rev_ops.rebase(g)
+        src, dst = self._con_src, self._con_dst
+        dt = np.concatenate([g.nodes[dst] - g.nodes[src], np.ones((len(src), 1))], axis=1)  # [p_j - p_i, 1]
+        self._con_dt = dt
+        self._con_dp = g.nodes[src] - g.nodes[dst]
+        et = np.array([0.0, 0.0, 0.0, 1.0])
+        I3 = np.eye(3)
+        Hc = np.zeros((self.nb, 12, 12))
+        blk_ii = np.einsum("ac,eb,ed->eabcd", I3, dt, dt).reshape(-1, 12, 12)
+        blk_jj = np.kron(I3, np.outer(et, et))
+        blk_ij = -np.einsum("ac,eb,d->eabcd", I3, dt, et).reshape(-1, 12, 12)
+        bid_ii, bid_jj, bid_ij, bid_ji = self._con_bid
+        np.add.at(Hc, bid_ii, blk_ii)
+        np.add.at(Hc, bid_jj, np.broadcast_to(blk_jj, (len(src), 12, 12)))
+        np.add.at(Hc, bid_ij, blk_ij)
+        np.add.at(Hc, bid_ji, blk_ij.transpose(0, 2, 1))
+        self._H_con = Hc
+
+    def _init_reverse(self, Q, NQ, WQ, ukeys, aa, bb) -> None:
+        """Check and store the target-to-source term's samples; its operators cover all vertices."""
+        self.has_reverse = Q is not None
+        if not self.has_reverse:
+            return
+        n = self.n
+        Q = np.ascontiguousarray(Q, dtype=np.float64)
+        NQ = np.ascontiguousarray(NQ, dtype=np.float64)
+        if Q.ndim != 2 or Q.shape[1] != 3 or len(Q) == 0 or NQ.shape != Q.shape or not (np.isfinite(Q).all() and np.isfinite(NQ).all()):
+            raise ValueError(f"reverse_points and reverse_normals must be finite (t, 3) arrays of one shape, got {Q.shape}, {NQ.shape}")
+        nq = np.linalg.norm(NQ, axis=1)
+        if not (nq > 0).all():
+            raise ValueError("reverse_normals must be non-zero")
+        t = len(Q)
+        WQ = np.full(t, n / t) if WQ is None else np.asarray(WQ, dtype=np.float64).ravel()
+        if WQ.shape != (t,) or not np.isfinite(WQ).all() or (WQ < 0).any():
+            raise ValueError(f"reverse_weights must be {t} finite non-negative numbers, got shape {WQ.shape}")
+        self.rev_points, self.rev_normals, self.rev_weights = Q, NQ / nq[:, None], WQ
+        iu, ju = np.triu_indices(3)
+        self._rev_G6 = self.rev_normals[:, iu] * self.rev_normals[:, ju] * WQ[:, None]  # (t, 6)
+        self.boundary = boundary_vertices(self.F, n)
+        self._rev_ops = _BlendOperators(self.graph, np.arange(n), ukeys, aa, bb)
+
+    def _reverse(self, Y: np.ndarray, VN: np.ndarray, cos_max: float) -> _Reverse:
+        """Nearest deformed vertex of every target sample, residuals and active set."""
+        _, i = cKDTree(Y).query(self.rev_points, workers=-1)
+        i = np.asarray(i, dtype=np.int64)
+        r = np.einsum("ij,ij->i", self.rev_normals, Y[i] - self.rev_points)
+        active = ~self.boundary[i] & (np.einsum("ij,ij->i", self.rev_normals, VN[i]) >= cos_max)
+        return _Reverse(i, np.where(active, r, 0.0), active)
+
+    def reverse_residuals(self, Y: np.ndarray, R: _Reverse) -> np.ndarray:
+        """Residuals (t,) of the reverse term at vertices ``Y`` with the correspondences of ``R``."""
+        r = np.einsum("ij,ij->i", self.rev_normals, Y[R.nearest] - self.rev_points)
+        return np.where(R.active, r, 0.0)
+
+    def _reverse_hessian(self, R: _Reverse) -> np.ndarray:
+        G6 = np.zeros((self.n, 6))
+        np.add.at(G6, R.nearest[R.active], self._rev_G6[R.active])
+        HB = (self._rev_ops.hess @ G6).reshape(self.nb, 4, 4, 6)
+        H = HB[..., self._g_sym]
+        return np.ascontiguousarray(H.transpose(0, 3, 1, 4, 2)).reshape(self.nb, 144)
+
+    def _reverse_gradient(self, R: _Reverse) -> np.ndarray:
+        rn = np.zeros((self.n, 3))
+        np.add.at(rn, R.nearest, (R.r * self.rev_weights)[:, None] * self.rev_normals)
+        gb = (self._rev_ops.grad @ rn).reshape(self.m, 4, 3)
+        return np.ascontiguousarray(gb.transpose(0, 2, 1)).reshape(self.m, 12)
+
+    def reverse_energy(self, r: np.ndarray) -> float:
+        """``sum_q w_q r_q^2`` over the target samples."""
+        return float(self.rev_weights @ (r * r)) if self.has_reverse else 0.0
+
+    # ----------------------------------------------------------------- terms
+    def _con(self, X: np.ndarray):
+        """Con gradient (m, 12) and energy."""
+        r = np.einsum("eab,eb->ea", X[self._con_src], self._con_dt) - X[self._con_dst][:, :, 3] + self._con_dp
+        gi = (r[:, :, None] * self._con_dt[:, None, :]).reshape(-1, 12)
+        grad = self._con_scatter_i @ gi
+        grad.reshape(self.m, 3, 4)[:, :, 3] -= self._con_scatter_j @ r
+        return grad, float(np.sum(r * r))
+
+    def _rot(self, X: np.ndarray):
+        """Rot residuals' Gauss-Newton Hessian (m, 12, 12), gradient (m, 12), energy."""
+        M = X[:, :, :3]
+        c = [M[:, :, 0], M[:, :, 1], M[:, :, 2]]
+        m = self.m
+        r = np.stack(
+            [
+                np.einsum("ij,ij->i", c[0], c[1]),
+                np.einsum("ij,ij->i", c[1], c[2]),
+                np.einsum("ij,ij->i", c[2], c[0]),
+                np.einsum("ij,ij->i", c[0], c[0]) - 1.0,
+                np.einsum("ij,ij->i", c[1], c[1]) - 1.0,
+                np.einsum("ij,ij->i", c[2], c[2]) - 1.0,
+            ],
+            axis=1,
+        )
+        J = np.zeros((m, 6, 3, 4))  # d r / d X[alpha, beta]
+        J[:, 0, :, 0], J[:, 0, :, 1] = c[1], c[0]
+        J[:, 1, :, 1], J[:, 1, :, 2] = c[2], c[1]
+        J[:, 2, :, 2], J[:, 2, :, 0] = c[0], c[2]
+        J[:, 3, :, 0] = 2.0 * c[0]
+        J[:, 4, :, 1] = 2.0 * c[1]
+        J[:, 5, :, 2] = 2.0 * c[2]
+        J = J.reshape(m, 6, 12)
+        H = np.matmul(J.transpose(0, 2, 1), J)
+        grad = np.einsum("mri,mr->mi", J, r)
+        return H, grad, float(np.sum(r * r))
+
+    def _linearise(self, sdf, X: np.ndarray, prune_distance: float, prune_angle: float) -> _Linearisation:
+        Y = self.graph.deform(X)
+        idx = self.data_index
+        Yd = Y[idx]
+        f, gr = sdf.evaluate(Yd)
+        f = np.asarray(f, dtype=np.float64)
+        gr = np.asarray(gr, dtype=np.float64)
+        gn = np.linalg.norm(gr, axis=1)
+        flat = ~(gn > 1e-12)
+        gn = np.where(flat, 1.0, gn)
+        r_raw = f / gn
+        N = gr / gn[:, None]
+        pc = Yd - r_raw[:, None] * N
+        pc = project_to_zero_set(sdf.evaluate, pc, self.projection_steps - 1)
+        VN = vertex_normals(Y, self.F)
+        cos_max = np.cos(np.radians(prune_angle))
+        far, bad_angle = prune_masks(sdf, pc, VN[idx], N, prune_distance, cos_max)
+        bad_angle &= ~flat
+        far |= flat
+        active = ~(far | bad_angle)
+        r = np.where(active, r_raw, 0.0)
+        N = N * active[:, None]
+        rev = self._reverse(Y, VN, cos_max) if self.has_reverse else None
+        return _Linearisation(Y, r, N, far, bad_angle, r_raw, rev)
+
+    def data_terms(self, sdf, X: np.ndarray, *, prune_distance: float, prune_angle: float):
+        """Deformed vertices, data residuals, unit normals and pruning masks.
+
+        Returns
+        -------
+        Y : (n, 3) deformed vertices (all of them)
+        r : (s,) ``f / |grad f|`` at the data vertices (0 where pruned)
+        N : (s, 3) unit gradient directions (0 where pruned)
+        far, bad_angle : (s,) bool
+        """
+        L = self._linearise(sdf, X, prune_distance, prune_angle)
+        return L.Y, L.r, L.N, L.far, L.bad
+
+    def data_energy(self, r: np.ndarray) -> float:
+        """``sum_i w_i r_i^2`` over the data vertices (``w``: ``data_weights``)."""
+        return float(self.data_weights @ (r * r))
+
+    def _data_hessian(self, N: np.ndarray) -> np.ndarray:
+        """``J_d^T W J_d`` block values (nb, 144) for unit normals ``N`` (s, 3) (zero rows pruned)."""
+        iu, ju = self._g_pairs
+        G6 = N[:, iu] * N[:, ju] * self.data_weights[:, None]  # (s, 6)
+        HB = (self._data_ops.hess @ G6).reshape(self.nb, 4, 4, 6)  # (bid, beta, delta, alpha-gamma)
+        H = HB[..., self._g_sym]  # (bid, beta, delta, alpha, gamma)
+        return np.ascontiguousarray(H.transpose(0, 3, 1, 4, 2)).reshape(self.nb, 144)
+
+    def _data_gradient(self, r: np.ndarray, N: np.ndarray) -> np.ndarray:
+        """``J_d^T W r`` per node, (m, 12)."""
+        rn = (r * self.data_weights)[:, None] * N  # (s, 3)
+        gb = (self._data_ops.grad @ rn).reshape(self.m, 4, 3)
+        return np.ascontiguousarray(gb.transpose(0, 2, 1)).reshape(self.m, 12)
+
+    def _matrix(self, blocks: np.ndarray) -> sp.csc_matrix:
+        data = blocks.reshape(-1)[self._perm]
+        n = 12 * self.m
+        return sp.csc_matrix((data, self._indices, self._indptr), shape=(n, n))
+
+    # ------------------------------------------------------------------- run
+    def run(
+        self,
+        sdf,
+        X0: np.ndarray | None = None,
+        *,
+        w_dist_start: float = 1.0 / 128.0,
+        w_dist_max: float = 32.0,
+        w_dist_factor: float = 2.0,
+        max_steps: int = 30,
+        tolerance: float = 1e-4,
+        prune_distance: float = 3.0,
+        prune_angle: float = 45.0,
+        max_retries: int = 6,
+    ) -> CoarseResult:
+        """Minimise ``E_reg2`` by Gauss-Newton with the ``w_dist`` schedule.
+
+        Every step solves the Levenberg-damped normal equations once per
+        trial; the damping follows the gain ratio of the step (actual over
+        predicted decrease; Nielsen's update), so it stays at the level the
+        problem needs instead of being re-raised from its minimum after every
+        accepted step. Each trial evaluates ``sdf`` once, at the data
+        vertices, and the accepted trial's evaluation, ``Rot`` and ``Con``
+        carry over to the next step.
+
+        Parameters
+        ----------
+        sdf : object
+            HRBF-like target distance in the graph's coordinates
+            (``evaluate``, ``spacing``, ``nearest_point_distance``).
+        X0 : (m, 3, 4) float64, optional
+            Initial node maps (default identity).
+        w_dist_start, w_dist_max, w_dist_factor : float
+            ``w_dist`` starts at ``w_dist_start`` and is multiplied by
+            ``w_dist_factor`` after every accepted step up to ``w_dist_max``.
+        max_steps : int
+            Total accepted Gauss-Newton steps (schedule plus steps at the top
+            weight).
+        tolerance : float
+            At the top weight: stop when the energy decreases by less than
+            this fraction in a step, or no vertex moves more than ``tolerance``
+            (in graph coordinates; normalised: a fraction of the target
+            diagonal).
+        prune_distance : float
+            Prune when the pseudo-correspondence is farther than this many
+            target point spacings from the target points (paper: 3).
+        prune_angle : float
+            Prune when the deformed normal and the gradient differ by more
+            than this (degrees; paper: 45).
+        max_retries : int
+            Rejected trials per step (damping raised each time) before the
+            solver stops.
+
+        Returns
+        -------
+        CoarseResult
+
+        Raises
+        ------
+        RuntimeError
+            When every correspondence is pruned (no overlap with the target,
+            or inward-facing normals).
+
+        References
+        ----------
+        H. B. Nielsen, "Damping parameter in Marquardt's method", IMM-REP
+        1999-05, DTU (gain-ratio damping update).
+        """
+        if not (w_dist_start > 0 and w_dist_max >= w_dist_start and w_dist_factor >= 1.0):
+            raise ValueError(
+                f"need 0 < w_dist_start <= w_dist_max and w_dist_factor >= 1, got "
+                f"{w_dist_start}, {w_dist_max}, {w_dist_factor}"
+            )
+        if max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+        X = self.graph.identity() if X0 is None else np.array(X0, dtype=np.float64)
+        if X.shape != (self.m, 3, 4):
+            raise ValueError(f"X0 must have shape ({self.m}, 3, 4), got {X.shape}")
+        L = self._linearise(sdf, X, prune_distance, prune_angle)
+        rot = self._rot(X)
+        con = self._con(X)
+        w = float(w_dist_start)
+        lam, nu = self.damping, 2.0
+        steps: list[dict] = []
+        converged = False
+        eye = np.eye(12).reshape(144)
+        H_con = self._H_con.reshape(self.nb, 144)
+        trials = 0
+        while len(steps) < max_steps:
+            active = ~(L.far | L.bad)
+            if not active.any():
+                raise RuntimeError(
+                    "deformable registration failed: every correspondence is pruned (no source vertex "
+                    "projects onto the target within the distance / normal-angle tests); check the "
+                    "pre-alignment and that both meshes' normals face outwards"
+                )
+            Hr, gr_, Er = rot
+            gc, Ec = con
+            E = w * (self.data_energy(L.r) + self.reverse_energy(L.rev.r if L.rev else None)) + self.w_rot * Er + self.w_con * Ec
+            H = w * self._data_hessian(L.N)
+            gd = self._data_gradient(L.r, L.N)
+            if L.rev is not None:
+                H += w * self._reverse_hessian(L.rev)
+                gd += self._reverse_gradient(L.rev)
+            H += self.w_con * H_con
+            H[self.diag_bid] += self.w_rot * Hr.reshape(self.m, 144)
+            grad = (w * gd + self.w_rot * gr_ + self.w_con * gc).reshape(-1)
+            scale = float(np.mean(H[self.diag_bid][:, ::13].sum(axis=1))) / 12.0
+            diag_blocks = H[self.diag_bid]
+            accepted = False
+            for _ in range(max_retries + 1):
+                mu = lam * scale
+                H[self.diag_bid] = diag_blocks + mu * eye
+                A = self._matrix(H)
+                if self._solver is None:
+                    self._solver = SPDSolver(A, **self.solver_options)
+                else:
+                    self._solver.refactor(A)
+                delta = -self._solver.solve(grad)
+                Xn = X + delta.reshape(self.m, 3, 4)
+                Ln = self._linearise(sdf, Xn, prune_distance, prune_angle)
+                rot_n = self._rot(Xn)
+                con_n = self._con(Xn)
+                trials += 1
+                # energy at the new state with the old active set
+                r_old = np.where(active, Ln.r_raw, 0.0)
+                Ed_n = self.data_energy(r_old)
+                if L.rev is not None:
+                    Ed_n += self.reverse_energy(self.reverse_residuals(Ln.Y, L.rev))
+                En = w * Ed_n + self.w_rot * rot_n[2] + self.w_con * con_n[1]
+                # decrease predicted by the damped Gauss-Newton model
+                pred = float(mu * (delta @ delta) - grad @ delta)
+                if En <= E * (1.0 + 1e-10):
+                    accepted = True
+                    rho = (E - En) / pred if pred > 0 else 1.0
+                    lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * min(rho, 1.0) - 1.0) ** 3), self.damping)
+                    nu = 2.0
+                    break
+                if w >= w_dist_max and En - E <= tolerance * E:
+                    break  # at the top weight and within tolerance: converged
+                lam *= nu
+                nu *= 2.0
+                log.debug("coarse step %d: trial rejected (E %.6g -> %.6g, predicted %.3g), damping %.3g", len(steps) + 1, E, En, pred, lam)
+            if not accepted:
+                log.info("coarse registration: no further decrease (damping %.3g); stopping", lam)
+                converged = True
+                break
+            move = float(np.max(np.linalg.norm(Ln.Y - L.Y, axis=1)))
+            X, L, rot, con = Xn, Ln, rot_n, con_n
+            act = ~(L.far | L.bad)
+            steps.append(
+                dict(
+                    w_dist=w,
+                    E=En,
+                    E_dist=self.data_energy(L.r),
+                    E_reverse=self.reverse_energy(L.rev.r) if L.rev is not None else 0.0,
+                    reverse_active=float(L.rev.active.mean()) if L.rev is not None else float("nan"),
+                    E_rot=rot[2],
+                    E_con=con[1],
+                    rms=float(np.sqrt(np.mean(L.r[act] ** 2))) if act.any() else float("nan"),
+                    pruned_distance=float(L.far.mean()),
+                    pruned_angle=float(L.bad.mean()),
+                    move=move,
+                    damping=lam,
+                    trials=trials,
+                )
+            )
+            trials = 0
+            log.debug("coarse step %d: %s", len(steps), steps[-1])
+            if w >= w_dist_max:
+                if (E - En) <= tolerance * E or move <= tolerance:
+                    converged = True
+                    break
+            w = min(w * w_dist_factor, w_dist_max)
+        return CoarseResult(X, L.Y, steps, converged)
+
+
+def data_subset(V: np.ndarray, count: int | None):
+    """Evenly spread data vertices and the number of vertices each stands for.
+
+    Farthest-point sampling picks ``count`` vertices; every vertex is
+    assigned to its nearest pick, and a pick's weight is the size of its
+    cell, so ``sum_i w_i r_i^2`` over the picks estimates the sum over all
+    vertices (the weights sum to ``n``).
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    count : int or None
+        Number of data vertices; ``None`` or ``count >= n``: all vertices
+        with weight 1.
+
+    Returns
+    -------
+    index : (s,) int64 or None
+        Chosen vertices (sorted), ``None`` for all.
+    weights : (s,) float64 or None
+
+    Examples
+    --------
+    >>> V = np.random.default_rng(7).random((500, 3))
+    >>> idx, w = data_subset(V, 100)
+    >>> len(idx), float(w.sum())
+    (100, 500.0)
+    """
+    n = len(V)
+    if count is None or count >= n:
+        return None, None
+    if count < 1:
+        raise ValueError(f"data_samples must be >= 1 (or None for all vertices), got {count}")
+    idx = np.sort(farthest_point_sampling(V, int(count)))
+    _, owner = cKDTree(V[idx]).query(V, workers=-1)
+    return idx, np.bincount(owner, minlength=len(idx)).astype(np.float64)
