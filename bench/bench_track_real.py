@@ -20,8 +20,9 @@ variants and reruns only pay for the tracking. Per variant and sequence the
 table gives the mean vertex error over frames (% of the first frame's
 bounding-box diagonal), the worst frame, the drift ratio (mean of the last 10
 frames over the first 10; last / first 5 on the 19-frame cactus) and the
-median seconds per frame (``Tracker.step``, coarse stage included), plus the
-fraction of frames on which the coarse stage ran.
+median and mean seconds per frame (``Tracker.step``, coarse stage included),
+the fraction of frames on which the coarse stage ran and on which it was
+retried with the full schedule, and the fraction started from the prediction.
 
 Usage::
 
@@ -47,22 +48,18 @@ if not SHARED.exists():
 #: Tracker settings compared, by name; ``default`` is the shipped defaults.
 VARIANTS: dict[str, dict] = {
     "default": {},
-    "paper": dict(coarse="none", predict=False, coverage=0.0, anchor=0.0),
+    "paper": dict(coarse="none", predict=False, coverage=0.0),
     "no-predict": dict(predict=False),
     "no-coverage": dict(coverage=0.0),
-    "no-anchor": dict(anchor=0.0),
     "coarse-none": dict(coarse="none"),
-    "coarse-graph": dict(coarse="graph"),
-    "old-default": dict(coarse="auto", predict=False, coverage=0.0, anchor=0.0),
-    "old-graph-cov": dict(coarse="graph", predict=False, coverage=1.0, anchor=0.0),
-    "graph-cov": dict(coarse="graph", coverage=1.0),
-    "cur-default": dict(predict=False),
-    "predict-none": dict(predict=True, coarse="none"),
-    "predict-cov": dict(predict=True, coverage=1.0),
-    "cov-only": dict(predict=False, coverage=1.0),
-    "predict-cov-graph-cheap": dict(coverage=1.0, coarse="graph", coarse_nodes=150, coarse_options=dict(w_dist_start=1.0, max_steps=8)),
-    "predict-cov-it10": dict(predict=True, coverage=1.0, max_iterations=10),
+    "coarse-auto": dict(coarse="auto"),
+    # the defaults before this bench existed: coarse stage only when far, no prediction, no coverage
+    "old-default": dict(coarse="auto", predict=False, coverage=0.0, coarse_nodes="old", coarse_samples=3000, coarse_options="old"),
+    "old-graph-cov": dict(coarse="graph", predict=False, coverage=1.0, coarse_nodes="old", coarse_samples=3000, coarse_options="old"),
 }
+
+
+OLD_COARSE = dict(w_dist_start=1.0 / 128.0, max_steps=40, refactor="step", solver_options=dict(mode="supernodal", ordering="metis"))
 
 
 def _load_horse():
@@ -122,12 +119,18 @@ def run(X, F, sdfs, **options):
     from transplant.mesh import bbox_diagonal
     from transplant.track import track_sequence
 
+    if options.get("coarse_nodes") == "old":  # the former default node count
+        options = dict(options, coarse_nodes=int(np.clip(X.shape[1] // 20, 50, 400)))
+    if options.get("coarse_options") == "old":  # the former coarse stage: the registration's long schedule
+        options = dict(options, coarse_options=OLD_COARSE)
     results = track_sequence(X[0], F, sdfs, **options)
     diag = bbox_diagonal(X[0])
     err = np.array([np.linalg.norm(r.V - X[k], axis=1).mean() / diag for k, r in enumerate(results)])
     secs = np.array([r.seconds for r in results])
     coarse = np.array([r.coarse_steps > 0 for r in results])
-    return err, secs, coarse
+    retried = np.array([r.coarse_retried for r in results])
+    predicted = np.array([r.predicted for r in results])
+    return err, secs, coarse, retried, predicted
 
 
 def drift(err: np.ndarray) -> float:
@@ -155,8 +158,8 @@ def main(argv=None) -> None:
         raise SystemExit(f"unknown variant(s) {unknown}; known: {', '.join(VARIANTS)}")
     extra = json.loads(args.set)
     print(f"load average {os.getloadavg()[0]:.1f}; errors in % of the diagonal")
-    print("| data | variant | mean | worst frame | drift | s/frame | coarse frames |")
-    print("|---|---|---|---|---|---|---|")
+    print("| data | variant | mean | worst frame | drift | s/frame median | s/frame mean | coarse / full-schedule frames | predicted frames |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for data in [d for d in args.data.split(",") if d]:
         t = time.perf_counter()
         X, F, sdfs = sequence(data, Path(args.cache))
@@ -164,10 +167,11 @@ def main(argv=None) -> None:
             X, sdfs = X[: args.frames], sdfs[: args.frames]
         load = time.perf_counter() - t
         for v in names:
-            err, secs, coarse = run(X, F, sdfs, **{**VARIANTS[v], **extra})
+            err, secs, coarse, retried, predicted = run(X, F, sdfs, **{**VARIANTS[v], **extra})
             print(
                 f"| {data} ({len(X)} fr., {X.shape[1]} v.) | {v} | {100 * err.mean():.2f} | {100 * err.max():.2f} "
-                f"(fr. {int(err.argmax())}) | {drift(err):.2f} | {np.median(secs[1:]):.2f} | {coarse[1:].mean():.0%} |",
+                f"(fr. {int(err.argmax())}) | {drift(err):.2f} | {np.median(secs[1:]):.2f} | {np.mean(secs[1:]):.2f} "
+                f"| {coarse[1:].mean():.0%} / {retried[1:].mean():.0%} | {predicted[1:].mean():.0%} |",
                 flush=True,
             )
             if args.per_frame:

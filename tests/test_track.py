@@ -131,7 +131,9 @@ def test_pcg_matches_exact_cholesky(demo, demo_scans):
 def test_static_sequence_leaves_template_in_place(demo, demo_scans):
     X, F = demo.source_frames, demo.source_faces
     sdf = MeshSDF(X[0], F, demo_scans[0].points)
-    results = track_sequence(X[0], F, [sdf] * 3)
+    # the paper's energy: the coverage term biases a static frame by O(h^2
+    # curvature) (test_coverage_term_follows_a_stretch)
+    results = track_sequence(X[0], F, [sdf] * 3, coverage=0.0)
     diag = bbox_diagonal(X[0])
     for r in results:
         assert np.abs(r.V - X[0]).max() < 1e-6 * diag
@@ -177,7 +179,8 @@ def test_rigidly_moved_sequence_gives_rigidly_moved_template():
     V0, F = _asymmetric_blob()
     diag = bbox_diagonal(V0)
     frames = _rigid_sequence(V0, 8, np.radians(3.0), 0.01 * diag / np.linalg.norm([1.0, -0.5, 0.3]))
-    results = track_sequence(V0, F, _blob_sdfs(frames, F), coarse="graph")
+    # without the coverage term's O(h^2 curvature) bias (test_coverage_term_follows_a_stretch)
+    results = track_sequence(V0, F, _blob_sdfs(frames, F), coarse="graph", coverage=0.0)
     err = _errors(results, np.array(frames))
     # bound from the brief: a rigid motion is reproduced to 0.05% of the diagonal
     assert err.max() < 5e-4
@@ -192,12 +195,12 @@ def test_auto_coarse_stage_follows_a_large_rigid_motion():
     diag = bbox_diagonal(V0)
     frames = _rigid_sequence(V0, 3, np.radians(12.0), 0.05 * diag / np.linalg.norm([1.0, -0.5, 0.3]))
     sdfs = _blob_sdfs(frames, F)
-    results = track_sequence(V0, F, sdfs, coarse="auto", predict=False)
+    results = track_sequence(V0, F, sdfs, coarse="auto", predict=False, coverage=0.0)
     assert results[0].coarse_steps == 0  # the template frame is near
     assert all(r.coarse_steps > 0 and r.distance_initial > 1.5 for r in results[1:])
     assert _errors(results, np.array(frames)).max() < 5e-4  # 0.05% of the diagonal
     # without the coarse stage the flip-flop does not reach the frame
-    plain = track_sequence(V0, F, sdfs, coarse="none", predict=False)
+    plain = track_sequence(V0, F, sdfs, coarse="none", predict=False, coverage=0.0)
     assert _errors(plain, np.array(frames)).max() > 10 * 5e-4
 
 
@@ -215,7 +218,7 @@ def test_prediction_carries_a_rigid_motion_on():
     diag = bbox_diagonal(V0)
     frames = _rigid_sequence(V0, 4, np.radians(12.0), 0.05 * diag / np.linalg.norm([1.0, -0.5, 0.3]))
     sdfs = _blob_sdfs(frames, F)
-    tr = Tracker(V0, F, coarse="graph")
+    tr = Tracker(V0, F, coarse="graph", coverage=0.0)
     r0 = tr.step(sdfs[0], V0)
     r1 = tr.step(sdfs[1], r0.V)
     assert r1.distance_initial > 1.5  # no history yet: starts from frame 0
@@ -260,7 +263,7 @@ def test_coverage_term_follows_a_stretch():
     sdfs = _blob_sdfs([V0, V1], F)
     diag = bbox_diagonal(V0)
     top = V1[:, 2].max()
-    plain = track_sequence(V0, F, sdfs, coarse="none")
+    plain = track_sequence(V0, F, sdfs, coarse="none", coverage=0.0)
     cov = track_sequence(V0, F, sdfs, coarse="none", coverage=1.0)
     assert top - plain[1].V[:, 2].max() > 0.15 * diag
     assert abs(top - cov[1].V[:, 2].max()) < 0.02 * diag
@@ -313,7 +316,7 @@ def test_cactus_rigidly_moved_gives_rigidly_moved_template():
     m = read_mesh(SHARED / "data" / "cactus" / "cactus0.ply")
     diag = bbox_diagonal(m.V)
     frames = _rigid_sequence(m.V, 6, np.radians(3.0), 0.01 * diag / np.linalg.norm([1.0, -0.5, 0.3]))
-    results = track_sequence(m.V, m.F, _blob_sdfs(frames, m.F), coarse="graph")
+    results = track_sequence(m.V, m.F, _blob_sdfs(frames, m.F), coarse="graph", coverage=0.0)
     assert _errors(results, np.array(frames)).max() < 5e-4  # 0.05% of the diagonal (the brief's bound)
 
 
@@ -458,6 +461,7 @@ def test_step_rejects_bad_input(demo, demo_scans):
         (dict(coverage=-1.0), "coverage must be >= 0"),
         (dict(coverage_angle=0.0), r"coverage_angle must be in \(0, 180\]"),
         (dict(coverage_samples=0), "coverage_samples must be >= 1"),
+        (dict(coarse_retry=1.5), r"coarse_retry must be a fraction in \[0, 1\]"),
     ],
 )
 def test_tracker_rejects_bad_options(demo, kwargs, match):

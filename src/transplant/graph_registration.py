@@ -53,6 +53,7 @@ Nielsen 1999, "Damping parameter in Marquardt's method", IMM-REP 1999-05.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -60,6 +61,7 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
+from threadpoolctl import ThreadpoolController
 
 from .deformation_graph import DeformationGraph, farthest_point_sampling
 from .mesh import boundary_vertices, vertex_normals
@@ -115,19 +117,31 @@ class _Reverse(NamedTuple):
     active: np.ndarray  # (t,) bool
 
 
-def _csr_pattern(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]):
-    """The CSR matrix of triplet positions ``(rows, cols)`` (duplicates summed) and the data slot of every triplet.
+_CONTROLLER: ThreadpoolController | None = None
 
-    ``M.data = np.bincount(slot, weights=values, minlength=M.nnz)`` then
-    sets the matrix of the triplets ``(rows, cols, values)`` without
-    rebuilding its pattern.
+
+def _blas_controller() -> ThreadpoolController:
+    """The process's thread-pool controller (the loaded BLAS libraries are inspected once)."""
+    global _CONTROLLER
+    if _CONTROLLER is None:
+        _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER
+
+
+def _single_threaded_blas(func):
+    """Run ``func`` with BLAS limited to one thread.
+
+    The supernodal CHOLMOD factor of the Gauss-Newton systems calls BLAS on
+    small dense blocks, where OpenBLAS's threads mostly busy-wait against
+    each other, other processes and the compiled HRBF kernel's threads.
     """
-    M = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=shape)
-    M.sum_duplicates()
-    M.sort_indices()
-    nnz_rows = np.repeat(np.arange(shape[0], dtype=np.int64), np.diff(M.indptr))
-    slot = np.searchsorted(nnz_rows * shape[1] + M.indices, rows.astype(np.int64) * shape[1] + cols)
-    return M, slot
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        with _blas_controller().limit(limits=1, user_api="blas"):
+            return func(*args, **kwargs)
+
+    return wrapper
 
 
 class _BlendOperators:
@@ -149,18 +163,22 @@ class _BlendOperators:
         self.vn = graph.vertex_nodes[idx]
         self.w = graph.vertex_weights[idx]
         vbid = np.searchsorted(ukeys, self.vn[:, aa] * m + self.vn[:, bb])  # (s, k k)
-        rows = (vbid[:, :, None] * 16 + np.arange(16)).ravel()
-        self.hess, self._hslot = _csr_pattern(rows, np.repeat(np.arange(s), len(aa) * 16), (len(ukeys) * 16, s))
-        rows = (self.vn[:, :, None] * 4 + np.arange(4)).ravel()
-        self.grad, self._gslot = _csr_pattern(rows, np.repeat(np.arange(s), k * 4), (4 * m, s))
+        # one column per vertex with its k k * 16 (resp. k * 4) entries in a fixed
+        # order: new values are written straight into the CSC data array
+        rows = (vbid[:, :, None] * 16 + np.arange(16)).reshape(s, -1)
+        self.hess = sp.csc_matrix(
+            (np.zeros(rows.size), rows.ravel(), np.arange(0, rows.size + 1, rows.shape[1])), shape=(len(ukeys) * 16, s)
+        )
+        rows = (self.vn[:, :, None] * 4 + np.arange(4)).reshape(s, -1)
+        self.grad = sp.csc_matrix((np.zeros(rows.size), rows.ravel(), np.arange(0, rows.size + 1, rows.shape[1])), shape=(4 * m, s))
 
     def rebase(self, graph: DeformationGraph) -> None:
         """Refill the values for the graph's current rest positions."""
         U = np.concatenate([graph.V[self.idx, None, :] - graph.nodes[self.vn], np.ones(self.vn.shape + (1,))], axis=2)
         wu = self.w[:, :, None] * U  # (s, k, 4)
         outer = wu[:, self.aa, :, None] * wu[:, self.bb, None, :]  # (s, k k, 4, 4)
-        self.hess.data = np.bincount(self._hslot, weights=outer.ravel(), minlength=self.hess.nnz)
-        self.grad.data = np.bincount(self._gslot, weights=wu.ravel(), minlength=self.grad.nnz)
+        self.hess.data[:] = outer.ravel()
+        self.grad.data[:] = wu.ravel()
 
 
 class GraphRegistration:
@@ -496,12 +514,34 @@ class GraphRegistration:
         gb = (self._data_ops.grad @ rn).reshape(self.m, 4, 3)
         return np.ascontiguousarray(gb.transpose(0, 2, 1)).reshape(self.m, 12)
 
+    def _pcg(self, A: sp.csc_matrix, b: np.ndarray, iterations: int, rtol: float = 1e-3) -> np.ndarray:
+        """Solve ``A x = b`` by CG from 0, preconditioned with the stored factor (at most ``iterations``)."""
+        x = np.zeros_like(b)
+        r = b.copy()
+        z = self._solver.solve(r)
+        p = z.copy()
+        rz = float(r @ z)
+        stop = rtol * float(np.sqrt(b @ b))
+        for _ in range(int(iterations)):
+            Ap = A @ p
+            a = rz / float(p @ Ap)
+            x += a * p
+            r -= a * Ap
+            if float(np.sqrt(r @ r)) <= stop:
+                break
+            z = self._solver.solve(r)
+            rz_new = float(r @ z)
+            p = z + (rz_new / rz) * p
+            rz = rz_new
+        return x
+
     def _matrix(self, blocks: np.ndarray) -> sp.csc_matrix:
         data = blocks.reshape(-1)[self._perm]
         n = 12 * self.m
         return sp.csc_matrix((data, self._indices, self._indptr), shape=(n, n))
 
     # ------------------------------------------------------------------- run
+    @_single_threaded_blas
     def run(
         self,
         sdf,
@@ -515,6 +555,8 @@ class GraphRegistration:
         prune_distance: float = 3.0,
         prune_angle: float = 45.0,
         max_retries: int = 6,
+        refactor: str = "step",
+        cg_iterations: int = 8,
     ) -> CoarseResult:
         """Minimise ``E_reg2`` by Gauss-Newton with the ``w_dist`` schedule.
 
@@ -553,6 +595,17 @@ class GraphRegistration:
         max_retries : int
             Rejected trials per step (damping raised each time) before the
             solver stops.
+        refactor : {'step', 'run'}
+            ``'step'``: every trial factorises its normal equations (exact
+            Gauss-Newton steps). ``'run'``: the first trial's factor is kept
+            for the whole run and later trials solve their own normal
+            equations by at most ``cg_iterations`` conjugate-gradient
+            iterations preconditioned with it (inexact steps; for runs that
+            start near the solution, e.g. the tracker's per-frame stage,
+            where the normal equations change little between steps).
+        cg_iterations : int
+            Cap on the preconditioned CG iterations per trial with
+            ``refactor='run'``, ``>= 1``.
 
         Returns
         -------
@@ -576,6 +629,11 @@ class GraphRegistration:
             )
         if max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+        if refactor not in ("step", "run"):
+            raise ValueError(f"refactor must be 'step' or 'run', got {refactor!r}")
+        if int(cg_iterations) < 1:
+            raise ValueError(f"cg_iterations must be >= 1, got {cg_iterations}")
+        factored = False
         X = self.graph.identity() if X0 is None else np.array(X0, dtype=np.float64)
         if X.shape != (self.m, 3, 4):
             raise ValueError(f"X0 must have shape ({self.m}, 3, 4), got {X.shape}")
@@ -617,9 +675,14 @@ class GraphRegistration:
                 A = self._matrix(H)
                 if self._solver is None:
                     self._solver = SPDSolver(A, **self.solver_options)
-                else:
+                    factored = True
+                elif refactor == "step" or not factored:
                     self._solver.refactor(A)
-                delta = -self._solver.solve(grad)
+                    factored = True
+                if refactor == "step":
+                    delta = -self._solver.solve(grad)
+                else:
+                    delta = -self._pcg(A, grad, cg_iterations)
                 Xn = X + delta.reshape(self.m, 3, 4)
                 Ln = self._linearise(sdf, Xn, prune_distance, prune_angle)
                 rot_n = self._rot(Xn)

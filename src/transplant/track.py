@@ -83,21 +83,42 @@ nothing (0.330% vs 0.332%) and costs about a third more time per frame
 the preconditioner not containing the coverage blocks). Scan points lie on
 flat faces between the vertices' tangent planes, which biases a static
 frame by ``O(h^2 kappa)`` (0.08% of the diagonal on a 578-vertex capsule).
-The default 0 is the paper's energy.
+The default is 1; 0 is the paper's energy.
 
-Coarse stage for large motion
------------------------------
+Prediction and coarse stage for large motion (deviations from the paper)
+-----------------------------------------------------------------------
 Point-to-plane flip-flop only converges to the right pose when the frame is
-close to the current mesh. The paper (Sec. 3) notes that the per-vertex model
-is too unstable for significantly different shapes and registers them with a
-reduced deformation-graph model instead. With ``coarse='auto'`` a frame whose
-median distance ``|f_P|`` at the current vertices exceeds ``coarse_threshold``
-scan spacings is first registered with the embedded deformation graph
-(:class:`transplant.graph_registration.GraphRegistration`, Gauss-Newton with the
-``w_dist`` schedule of Li et al. 2008) from the current mesh, whose positions
-are the graph's rest positions; the flip-flop then starts from that result,
-the ARAP rest shape staying the template. The graph's nodes, blending weights
-and data vertices are chosen once per tracker on the template.
+close to the current mesh, and the paper starts every frame from the
+previous one. Two additions carry the tracker across large inter-frame
+motion (limbs moving a tenth of the diagonal and more between frames):
+
+1. **Prediction** (``predict=True``). With the two previous results known,
+   the last motion is fitted by one rigid motion per node of a deformation
+   graph (:meth:`transplant.deformation_graph.DeformationGraph.rigid_maps`)
+   and applied once more: a constant-velocity guess in which rotating limbs
+   keep their length.
+2. **Coarse stage** (``coarse='graph'``, every frame). The paper (Sec. 3)
+   notes that the per-vertex model is too unstable for significantly
+   different shapes and registers them with a reduced deformation-graph
+   model instead. Before the flip-flop, the frame is registered with the
+   embedded deformation graph
+   (:class:`transplant.graph_registration.GraphRegistration`, Gauss-Newton
+   with a short ``w_dist`` schedule) whose rest positions are the previous
+   result and whose node maps start at the prediction, so ``Rot`` and
+   ``Con`` measure the deviation from a rigid motion of the previous pose,
+   never a pull back towards it. The flip-flop then starts from that result,
+   the ARAP rest shape staying the template. The solver (nodes, blending
+   weights, data vertices, block pattern, CHOLMOD analysis) is built once per
+   tracker on the template and re-based onto the previous result every
+   frame (:meth:`~transplant.graph_registration.GraphRegistration.rebase`);
+   within a frame one factorisation preconditions the inexact steps of a
+   quick run from ``w_dist = 1`` (``refactor='run'``). A frame that starts
+   far (median ``|f_P|`` above ``coarse_threshold`` spacings), or whose
+   quick run leaves more than ``coarse_retry`` of the data vertices in the
+   hole test, is registered with the registration's full schedule instead
+   (from ``w_dist = 1/128``, exact steps). ``coarse='auto'`` runs the stage
+   only on far frames; it misses frames whose motion is mostly along the
+   surface.
 
 Solver design
 -------------
@@ -215,6 +236,14 @@ class TrackResult:
     coverage_pairs : int
         Scan-to-mesh pairs of the coverage term at the last linearisation
         (0 when the term is off).
+    predicted : bool
+        The step started from the constant-velocity prediction (it had a
+        history and the prediction fitted the frame better than the
+        previous result).
+    coarse_retried : bool
+        The quick coarse run left more than ``coarse_retry`` of its data
+        vertices in the hole test, and the frame was registered again with
+        the full schedule.
     """
 
     V: np.ndarray
@@ -235,6 +264,8 @@ class TrackResult:
     sdf_seconds: float = 0.0
     coarse_seconds: float = 0.0
     coverage_pairs: int = 0
+    predicted: bool = False
+    coarse_retried: bool = False
 
 
 class _State(NamedTuple):
@@ -340,42 +371,40 @@ class Tracker:
         default) is the paper's method.
     rigid_samples : int
         Vertices (an evenly spread fixed subset) used by the pre-alignment.
-    coarse : {'auto', 'graph', 'none'}
-        Deformation-graph stage before the flip-flop: when the frame is far
-        (``'auto'``, see ``coarse_threshold``), on every frame
-        (``'graph'``), or never (``'none'``).
+    coarse : {'graph', 'auto', 'none'}
+        Deformation-graph stage before the flip-flop: on every frame
+        (``'graph'``, the default), when the frame is far (``'auto'``, see
+        ``coarse_threshold``), or never (``'none'``, the paper's Sec. 2).
+        A deviation from the paper, see the module notes.
     coarse_threshold : float
-        ``'auto'`` runs the coarse stage when the median of ``|f_P|`` at the
-        starting vertices exceeds this many mean scan spacings, ``> 0``. The
-        median ignores the vertices in the scan's holes, where ``f_P`` is
-        extrapolated and can be large at any pose.
+        A frame whose median ``|f_P|`` at the starting vertices exceeds this
+        many mean scan spacings is far: ``'graph'`` registers it with the
+        full ``w_dist`` schedule of the registration (from 1/128, exact
+        Gauss-Newton steps) instead of the quick run, and ``'auto'`` runs
+        the coarse stage only on such frames, ``> 0``. The median ignores
+        the vertices in the scan's holes, where ``f_P`` is extrapolated and
+        can be large at any pose.
     coarse_nodes : int, optional
         Deformation-graph nodes (farthest-point samples of the template);
-        default ``clip(n // 20, 50, 400)``.
+        default 100 (at most ``n``): the stage only has to carry the
+        large-scale motion, the flip-flop adds the detail.
     coarse_samples : int, optional
         Data vertices of the coarse stage (farthest-point samples weighted by
         the vertices they stand for); ``None``: all. Default 3000.
     coarse_options : dict, optional
-        Keyword arguments of :class:`transplant.graph_registration.GraphRegistration`
-        (default ``w_rot=1, w_con=10``, the paper's Sec. 3 values, in
-        template-diagonal-normalised units; ``w_rot = w_con = 10`` is too
-        stiff: 0.36-0.85% mean error on cactus poses 8, 10, 17 and 18
-        registered from the true previous pose, against 0.39-0.44% with
-        ``w_con = 1``. ``w_con = 1`` and ``10`` give the same per-frame
-        error on all cactus poses from the true previous pose (0.35% mean,
-        3 cameras, coverage term on), but along the tracked chain with
-        ``max_iterations=10`` ``w_con = 1`` let the Gauss-Newton steps at the
-        top ``w_dist`` throw the body off at frame 13 (2.7%, carried on to
-        the end: 1.03% mean over the chain; ``w_con = 10``: 0.39%), and with
-        2 cameras the chain's mean error is 0.69% with ``w_con = 1``, 0.58%
-        with ``w_con = 10``) and of its
-        ``run`` (default ``w_dist_start=1/128, w_dist_max=32, max_steps=40,
-        tolerance=1e-3``; the schedule alone takes 13 steps); pruning
-        defaults to the tracker's tests.
+        Keyword arguments of
+        :class:`transplant.graph_registration.GraphRegistration` (default
+        ``w_rot=1, w_con=10``, the paper's Sec. 3 values in
+        template-diagonal-normalised units, and a simplicial factorisation)
+        and of its ``run`` (default ``w_dist_start=1, w_dist_max=32,
+        max_steps=8, tolerance=1e-3, refactor='run'``: the stage starts at
+        the prediction, near the frame, so it needs neither the long
+        schedule of the registration nor a new factorisation per step);
+        pruning defaults to the tracker's tests.
     coverage : float
         Weight of the scan-to-mesh coverage term relative to the paper's
-        distance term (module notes), ``>= 0``; 0 (the default) is the
-        paper's energy. Requires ``sdf.points``.
+        distance term (module notes), ``>= 0``; default 1; 0 is the paper's
+        energy. Requires ``sdf.points``.
     coverage_angle : float
         The coverage term drops a pair whose vertex normal and scan gradient
         differ by more than this many degrees, in ``(0, 180]``.
@@ -383,6 +412,18 @@ class Tracker:
         Scan points used by the coverage term per frame (an evenly spread
         fixed subset when the scan has more), ``>= 1``; default ``n``, about
         one pair per vertex.
+    predict : bool
+        Start each frame from a constant-velocity prediction
+        (:meth:`predicted_start`) when the previous two frames are known:
+        given as ``V_before`` to :meth:`step`, or this tracker's own last two
+        results. A deviation from the paper, which starts from the previous
+        frame. A prediction whose median ``|f_P|`` is larger than the
+        previous result's is not used.
+    coarse_retry : float
+        When the quick coarse run leaves more than this fraction of its data
+        vertices failing the hole test, the frame is registered again from
+        the previous pose with the registration's full ``w_dist`` schedule
+        (from 1/128, exact steps), in ``[0, 1]``; 1 never retries, 0 always.
 
     Examples
     --------
@@ -391,13 +432,15 @@ class Tracker:
     >>> tr = Tracker(s.vertices, s.faces)
     >>> class Sphere:  # exact signed distance of the unit sphere moved by c
     ...     spacing, c = 0.02, np.array([0.03, 0.0, 0.0])
+    ...     points = trimesh.creation.icosphere(4).vertices + c  # the "scan"
     ...     def evaluate(self, X):
     ...         r = np.linalg.norm(X - self.c, axis=1)
     ...         return r - 1.0, (X - self.c) / r[:, None]
     ...     def nearest_point_distance(self, X):  # a complete scan: no holes
     ...         return np.abs(np.linalg.norm(X - self.c, axis=1) - 1.0)
     >>> res = tr.step(Sphere(), s.vertices)
-    >>> bool(np.abs(np.linalg.norm(res.V - Sphere.c, axis=1) - 1.0).max() < 1e-4), res.converged
+    >>> # on the sphere up to the coverage term's O(h^2 curvature) bias (module notes)
+    >>> bool(np.abs(np.linalg.norm(res.V - Sphere.c, axis=1) - 1.0).max() < 2e-3), res.converged
     (True, True)
     """
 
@@ -418,15 +461,16 @@ class Tracker:
         cg_forcing: float = 0.1,
         rigid_iterations: int = 0,
         rigid_samples: int = 4000,
-        coarse: str = "auto",
-        coarse_threshold: float = 1.5,
+        coarse: str = "graph",
+        coarse_threshold: float = 1.0,
         coarse_nodes: int | None = None,
         coarse_samples: int | None = 3000,
         coarse_options: dict | None = None,
-        coverage: float = 0.0,
+        coverage: float = 1.0,
         coverage_angle: float = 90.0,
         coverage_samples: int | None = None,
         predict: bool = True,
+        coarse_retry: float = 0.08,
     ):
         V_rest = np.ascontiguousarray(V_rest, dtype=np.float64)
         F = np.ascontiguousarray(F, dtype=np.int64)
@@ -468,6 +512,8 @@ class Tracker:
             raise ValueError(f"coverage must be >= 0 (0 disables the scan-to-mesh term), got {coverage}")
         if not (0 < coverage_angle <= 180):
             raise ValueError(f"coverage_angle must be in (0, 180] degrees, got {coverage_angle}")
+        if not (np.isfinite(coarse_retry) and 0 <= coarse_retry <= 1):
+            raise ValueError(f"coarse_retry must be a fraction in [0, 1] (1 never retries), got {coarse_retry}")
         if coverage_samples is not None and int(coverage_samples) < 1:
             raise ValueError(f"coverage_samples must be >= 1 (or None for the vertex count), got {coverage_samples}")
 
@@ -490,7 +536,7 @@ class Tracker:
         self._rigid_idx = np.unique(np.linspace(0, n - 1, min(int(rigid_samples), n)).astype(np.int64))
         self.coarse = coarse
         self.coarse_threshold = float(coarse_threshold)
-        self.coarse_nodes = int(np.clip(n // 20, 50, 400)) if coarse_nodes is None else int(coarse_nodes)
+        self.coarse_nodes = 100 if coarse_nodes is None else int(coarse_nodes)
         self.coarse_nodes = min(self.coarse_nodes, n)
         self.coarse_samples = None if coarse_samples is None else int(coarse_samples)
         self.coarse_options = dict(coarse_options or {})
@@ -499,22 +545,25 @@ class Tracker:
         self.coverage_angle = float(coverage_angle)
         self._cos_coverage = float(np.cos(np.radians(coverage_angle)))
         self.predict = bool(predict)
+        self.coarse_retry = float(coarse_retry)
         self._history: tuple[np.ndarray, np.ndarray] | None = None  # (start, result) of the last step
         self._coarse_solver = None  # built on first use (the deformation-graph stage)
         self._centre = 0.5 * (V_rest.min(axis=0) + V_rest.max(axis=0))
         opts = dict(self.coarse_options)
         init_keys = ("w_rot", "w_con", "damping", "solver_options", "projection_steps")
-        self._coarse_init = dict(w_rot=1.0, w_con=10.0)
+        self._coarse_init = dict(w_rot=1.0, w_con=10.0, solver_options=dict(mode="simplicial", ordering="metis"))
         self._coarse_init.update({k: opts.pop(k) for k in init_keys if k in opts})
         self._coarse_run = dict(
-            w_dist_start=1.0 / 128.0,
+            w_dist_start=1.0,
             w_dist_max=32.0,
-            max_steps=40,
+            max_steps=8,
             tolerance=1e-3,
+            refactor="run",
             prune_distance=self.prune_distance,
             prune_angle=self.prune_angle,
         )
         self._coarse_run.update(opts)
+        self._coarse_full = dict(w_dist_start=1.0 / 128.0, max_steps=40, refactor="step")
         self._sdf_seconds = 0.0  # running total of the time spent in the sdf at all vertices
 
         W = sp.csr_matrix(cotangent_weights(V_rest, F))
@@ -779,7 +828,7 @@ class Tracker:
                 return V, k
         return V, self.rigid_iterations
 
-    def coarse_align(self, sdf: SignedDistance, V: np.ndarray, X0: np.ndarray | None = None):
+    def coarse_align(self, sdf: SignedDistance, V: np.ndarray, X0: np.ndarray | None = None, *, full: bool = False):
         """Deformation-graph registration of the current mesh ``V`` onto the frame (paper Sec. 3).
 
         The graph (nodes, blending weights, edges and data vertices chosen
@@ -796,6 +845,10 @@ class Tracker:
         X0 : (m, 3, 4) float64, optional
             Initial node maps (normalised coordinates), e.g. a prediction;
             default the identity.
+        full : bool
+            Run the registration's full ``w_dist`` schedule (from 1/128,
+            exact Gauss-Newton steps, up to 40 steps) instead of the quick
+            run of ``coarse_options``.
 
         Returns
         -------
@@ -809,7 +862,7 @@ class Tracker:
         Süßmuth, Zollhöfer & Greiner 2010, Sec. 3 (``E_reg2``); Sumner et
         al. 2007; Li et al. 2008 (``w_dist`` schedule).
         """
-        run = dict(self._coarse_run)
+        run = dict(self._coarse_run, **self._coarse_full) if full else dict(self._coarse_run)
         D = self.diagonal
         reg = self.coarse_solver()
         reg.rebase((V - self._centre) / D)
@@ -916,24 +969,41 @@ class Tracker:
         spacing = float(sdf.spacing)
         V_start = V
         X0 = None
-        if self.predict:
-            pred = self.predicted_start(V, V_before)
-            if pred is not None:
-                V, X0 = pred
+        pred = self.predicted_start(V, V_before) if self.predict else None
+        if pred is not None and not self.rigid_iterations:
+            V, X0 = pred
         tol = self.tolerance * self.diagonal
         if self.rigid_iterations:
             V, _ = self.rigid_align(sdf, V)
         samples = self.coverage_samples_of(sdf) if self.coverage > 0 else None
         st = self._state(sdf, V, None, samples)
         evaluations = 1
+        predicted = X0 is not None
+        if predicted:  # keep the prediction only where it fits the frame better than the previous result
+            ts = time.perf_counter()
+            f_prev = np.asarray(sdf.evaluate(V_start)[0], dtype=np.float64)
+            self._sdf_seconds += time.perf_counter() - ts
+            evaluations += 1
+            if np.median(np.abs(f_prev)) < np.median(np.abs(st.f)):
+                predicted, X0 = False, None
+                st = self._state(sdf, V_start, None, samples)
+                evaluations += 1
         distance_initial = float(np.median(np.abs(st.f))) / spacing
-        coarse_steps, coarse_seconds = 0, 0.0
+        coarse_steps, coarse_seconds, retried = 0, 0.0, False
         if self.coarse == "graph" or (self.coarse == "auto" and distance_initial > self.coarse_threshold):
             tc = time.perf_counter()
-            if X0 is None or self.rigid_iterations:
-                V, cres = self.coarse_align(sdf, st.V)
-            else:  # the graph on the previous frame's mesh, its maps starting at the prediction
-                V, cres = self.coarse_align(sdf, V_start, X0)
+            # the graph on the previous result (after a rigid pre-alignment: on that), maps from the prediction
+            base = st.V if self.rigid_iterations else V_start
+            if distance_initial > self.coarse_threshold:  # far: the registration's full schedule
+                V, cres = self.coarse_align(sdf, base, X0, full=True)
+                retried = True
+            else:
+                V, cres = self.coarse_align(sdf, base, X0)
+                last = cres.steps[-1] if cres.steps else None
+                if last is not None and last["pruned_distance"] > self.coarse_retry:
+                    # still far from the frame: the full schedule from the previous pose
+                    V, cres = self.coarse_align(sdf, base, None, full=True)
+                    retried = True
             coarse_seconds = time.perf_counter() - tc
             coarse_steps = len(cres.steps)
             st = self._state(sdf, V, st.R, samples)
@@ -988,6 +1058,8 @@ class Tracker:
             sdf_seconds=self._sdf_seconds - sdf0,
             coarse_seconds=coarse_seconds,
             coverage_pairs=0 if st.cov is None else st.cov.pairs,
+            predicted=predicted,
+            coarse_retried=retried,
         )
 
 
