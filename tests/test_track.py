@@ -4,7 +4,9 @@ Ground truth comes from the procedural demo (true vertex positions of every
 frame) and, when /work/shared exists, from the cactus poses (same vertex
 order in every pose; provided by Olga Sorkine-Hornung; from Botsch &
 Sorkine, "On Linear Variational Surface Deformation Methods", IEEE TVCG
-14(1) 2008).
+14(1) 2008) and the horse gallop (48 frames, same connectivity; Sumner &
+Popović, "Deformation Transfer for Triangle Meshes", SIGGRAPH 2004, mesh
+data distributed by the authors for research).
 """
 
 from __future__ import annotations
@@ -360,8 +362,8 @@ def test_demo_tracking_with_hrbf():
     sdfs = [HRBF.fit(*scan(X[k], F, cams, noise=0.001, rng=rng, normals=True)[:2]) for k in range(len(X))]
     err = _errors(track_sequence(X[0], F, sdfs), X)
     # the issue's bounds: mean over frames <= 0.5% of the diagonal, no frame
-    # above 1.5%, last 10 frames at most 2x the first 10 (measured 0.33%,
-    # 0.47%, 1.11)
+    # above 1.5%, last 10 frames at most 2x the first 10 (measured with the
+    # defaults: README-PATCH.md)
     assert err.mean() <= 0.005
     assert err.max() <= 0.015
     assert err[-10:].mean() <= 2.0 * err[:10].mean()
@@ -369,30 +371,23 @@ def test_demo_tracking_with_hrbf():
 
 @pytest.mark.slow
 @pytest.mark.skipif(not SHARED.exists(), reason="shared data folder not available")
-def test_cactus_sequence_with_coarse_stage():
-    """All 19 cactus poses (Botsch & Sorkine 2008 data, courtesy Olga Sorkine-Hornung), scanned and tracked.
+def test_cactus_sequence_default_settings():
+    """All 19 cactus poses (Botsch & Sorkine 2008 data, courtesy Olga Sorkine-Hornung), scanned and tracked with the defaults.
 
-    Consecutive poses differ by 4-17% of the diagonal. Per pose: 3 cameras
-    framing it (120 degrees apart around its long axis), 0.1% depth noise,
-    an HRBF fitted to the scan; tracked 0 -> 1 -> ... -> 18 from pose 0
-    with the deformation-graph stage on every frame and the coverage term
-    (``coverage=1``, a deviation from the paper, see transplant.track).
+    Consecutive poses differ by 4-17% of the diagonal, in no temporal order
+    (the prediction rarely fits better than the previous pose). Per pose: 3
+    cameras framing it, 0.1% depth noise, an HRBF fitted to the scan;
+    tracked 0 -> 1 -> ... -> 18 from pose 0 with the tracker's defaults
+    (prediction, coverage term, coarse stage on every frame).
 
-    Poses 1-3 are not as-rigid-as-possible deformations of pose 0: the
-    lower body is stretched by 14% along its axis (surface area +11-17%)
-    with the base fixed. The paper's one-sided distance cannot see a mesh
-    that does not cover the scan, so the tracker slid the unstretched body
-    up its own axis (ARAP energy 13x lower than the true pose's, distance
-    term as low): 2.7-4.0% error on frames 1-3, 90% of it tangential, and
-    more cameras alone do not change that (3 cameras: 4.0%, 3.9%, 2.4%).
+    Poses 1-3 are not as-rigid-as-possible deformations of pose 0: the lower
+    body is stretched by 14% along its axis with the base fixed. Without the
+    coverage term the tracker slides the unstretched body up its own axis
+    (transplant.track, module notes).
 
-    Measured (3 cameras, coverage on): mean 0.42% of the diagonal over the
-    sequence, worst frame 1.30% (frame 1), mean of the last 5 frames 1.06x
-    that of the first 5. Without the coverage term: 0.81% mean, worst frame
-    4.0%; with 2 cameras and the coverage term: 0.58% mean, worst 1.54%
-    (without it 0.94%, 4.0%).
-    The bounds are the issue's: mean <= 0.5%, no frame above 1.5%, last
-    frames at most 2x the first ones.
+    The bounds are the issue's: mean <= 0.5% of the diagonal, no frame above
+    1.5%, last 5 frames at most 1.5x the first 5 (measured: README-PATCH.md,
+    ``python bench/bench_track_real.py --data cactus``).
     """
     from transplant.hrbf import HRBF
     from transplant.io import read_mesh
@@ -403,12 +398,41 @@ def test_cactus_sequence_with_coarse_stage():
     rng = np.random.default_rng(7)
     scans = [scan(X[k], F, default_cameras(X[k], n=3), noise=0.001, rng=rng) for k in range(len(X))]
     sdfs = [HRBF.fit(s.points, s.normals) for s in scans]
-    results = track_sequence(X[0], F, sdfs, coarse="graph", coverage=1.0)
-    err = _errors(results, X)
-    assert err[0] < 2e-3  # the template frame stays put (measured 0.07%: the scan noise)
+    err = _errors(track_sequence(X[0], F, sdfs), X)
+    assert err[0] < 2e-3  # the template frame stays put (the scan noise and the coverage term's bias)
     assert err.mean() <= 0.005
     assert err.max() <= 0.015
-    assert err[-5:].mean() <= 2.0 * err[:5].mean()
+    assert err[-5:].mean() <= 1.5 * err[:5].mean()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not SHARED.exists(), reason="shared data folder not available")
+def test_horse_gallop_default_settings():
+    """The 48-frame horse gallop (Sumner & Popović 2004 data), scanned and tracked with the defaults.
+
+    The legs move 10-23% of the diagonal between frames, the body 1-2%.
+    3 cameras framing the whole sequence, 0.1% depth noise, points only (PCA
+    normals turned towards their camera), an HRBF per scan, the true first
+    frame as template. Bounds from the issue: mean vertex error <= 1% of the
+    diagonal, no frame above 2%, mean of the last 10 frames at most 1.5x the
+    first 10 (measured: README-PATCH.md, ``python bench/bench_track_real.py
+    --data horse``).
+    """
+    from transplant.hrbf import HRBF
+    from transplant.pointcloud import estimate_normals
+
+    z = np.load(SHARED / "data" / "horse-gallop" / "horse-gallop.npz")
+    X, F = z["vertices"].astype(np.float64), z["faces"].astype(np.int64)
+    cams = default_cameras(X.reshape(-1, 3), n=3)
+    rng = np.random.default_rng(7)
+    sdfs = []
+    for k in range(len(X)):
+        s = scan(X[k], F, cams, noise=0.001, rng=rng, normals=False)
+        sdfs.append(HRBF.fit(s.points, estimate_normals(s.points, viewpoint=s.viewpoints)))
+    err = _errors(track_sequence(X[0], F, sdfs), X)
+    assert err.mean() <= 0.010
+    assert err.max() <= 0.020
+    assert err[-10:].mean() <= 1.5 * err[:10].mean()
 
 
 # ------------------------------------------------------------- error paths

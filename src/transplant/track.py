@@ -114,8 +114,8 @@ motion (limbs moving a tenth of the diagonal and more between frames):
    within a frame one factorisation preconditions the inexact steps of a
    quick run from ``w_dist = 1`` (``refactor='run'``). A frame that starts
    far (median ``|f_P|`` above ``coarse_threshold`` spacings), or whose
-   quick run leaves more than ``coarse_retry`` of the data vertices in the
-   hole test, is registered with the registration's full schedule instead
+   quick run leaves ``coarse_retry`` more of the data vertices in the hole
+   test than the previous result had, is registered with the full schedule instead
    (from ``w_dist = 1/128``, exact steps). ``coarse='auto'`` runs the stage
    only on far frames; it misses frames whose motion is mostly along the
    surface.
@@ -241,9 +241,9 @@ class TrackResult:
         history and the prediction fitted the frame better than the
         previous result).
     coarse_retried : bool
-        The quick coarse run left more than ``coarse_retry`` of its data
-        vertices in the hole test, and the frame was registered again with
-        the full schedule.
+        The frame was registered with the full schedule of the coarse stage
+        (it started far, or the quick run left ``coarse_retry`` more of its
+        data vertices in the hole test than the previous frame had).
     """
 
     V: np.ndarray
@@ -420,10 +420,11 @@ class Tracker:
         frame. A prediction whose median ``|f_P|`` is larger than the
         previous result's is not used.
     coarse_retry : float
-        When the quick coarse run leaves more than this fraction of its data
-        vertices failing the hole test, the frame is registered again from
-        the previous pose with the registration's full ``w_dist`` schedule
-        (from 1/128, exact steps), in ``[0, 1]``; 1 never retries, 0 always.
+        When the fraction of the quick coarse run's data vertices failing the
+        hole test exceeds that of the previous frame's result (the scans'
+        own holes) by more than this, the frame is registered again from the
+        previous pose with the registration's full ``w_dist`` schedule (from
+        1/128, exact steps), in ``[0, 1]``; 1 never retries.
 
     Examples
     --------
@@ -470,7 +471,7 @@ class Tracker:
         coverage_angle: float = 90.0,
         coverage_samples: int | None = None,
         predict: bool = True,
-        coarse_retry: float = 0.08,
+        coarse_retry: float = 0.04,
     ):
         V_rest = np.ascontiguousarray(V_rest, dtype=np.float64)
         F = np.ascontiguousarray(F, dtype=np.int64)
@@ -546,6 +547,7 @@ class Tracker:
         self._cos_coverage = float(np.cos(np.radians(coverage_angle)))
         self.predict = bool(predict)
         self.coarse_retry = float(coarse_retry)
+        self._far_last = 0.0  # fraction of vertices in the hole test at the end of the last step
         self._history: tuple[np.ndarray, np.ndarray] | None = None  # (start, result) of the last step
         self._coarse_solver = None  # built on first use (the deformation-graph stage)
         self._centre = 0.5 * (V_rest.min(axis=0) + V_rest.max(axis=0))
@@ -1000,7 +1002,7 @@ class Tracker:
             else:
                 V, cres = self.coarse_align(sdf, base, X0)
                 last = cres.steps[-1] if cres.steps else None
-                if last is not None and last["pruned_distance"] > self.coarse_retry:
+                if last is not None and last["pruned_distance"] > self._far_last + self.coarse_retry:
                     # still far from the frame: the full schedule from the previous pose
                     V, cres = self.coarse_align(sdf, base, None, full=True)
                     retried = True
@@ -1039,6 +1041,7 @@ class Tracker:
             eta = min(self.cg_forcing, decrease)
         f, active = st.f, st.active
         self._history = (V_start, st.V)
+        self._far_last = float(st.far.mean())
         return TrackResult(
             V=st.V,
             iterations=it,
