@@ -125,6 +125,12 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+#: Settings of :func:`transplant.rigid.prealign` used by :func:`register` unless
+#: ``prealign_options`` overrides them: half the samples and ICP iterations of
+#: its own defaults. The pre-alignment only has to bring the source within the
+#: coarse stage's reach; the graph stage does the rest.
+PREALIGN_DEFAULTS = dict(n_samples=1000, max_iterations=30)
+
 
 @dataclass
 class RegistrationResult:
@@ -317,7 +323,8 @@ def register(
         Gauss-Newton steps overshoot; ``1e-4`` removes the rejected trials
         on the demo and cactus pairs without changing the result measurably.
     prealign_options : dict, optional
-        Extra keyword arguments of :func:`transplant.rigid.prealign`.
+        Keyword arguments of :func:`transplant.rigid.prealign`, over
+        :data:`PREALIGN_DEFAULTS` (``n_samples=1000, max_iterations=30``).
     hrbf_options : dict, optional
         Extra keyword arguments of ``HRBF.fit`` when the target is fitted here.
     coarse_levels_skip : int or 'auto'
@@ -380,7 +387,7 @@ def register(
     seconds: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    pre = prealign(Vs, Vt, F_src=Fs, F_tgt=Ft, transform=transform, **(prealign_options or {}))
+    pre = prealign(Vs, Vt, F_src=Fs, F_tgt=Ft, transform=transform, **{**PREALIGN_DEFAULTS, **(prealign_options or {})})
     seconds["prealign"] = time.perf_counter() - t0
 
     lo, hi = Vt.min(axis=0), Vt.max(axis=0)
