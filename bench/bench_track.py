@@ -10,11 +10,16 @@ same mesh in the same run, libigl's ARAP (``arap_precomputation`` +
 
 Rows per mesh size:
 
-* ``pcg``: the tracker's defaults (energy/move stopping test, inexact PCG);
+* ``pcg``: the flip-flop's defaults (energy/move stopping test, inexact PCG);
 * ``pcg-exact``: every frame runs all ``max_iterations`` flip-flop iterations
   with PCG solved to ``cg_tolerance`` (the settings before the stopping test
   and the forcing term existed: the in-run baseline);
-* ``cholesky``: the exact 3n x 3n factorisation per iteration.
+* ``cholesky``: the exact 3n x 3n factorisation per iteration;
+* ``defaults``: the tracker's defaults (prediction, coverage term, coarse
+  stage on every frame).
+
+The first three run the flip-flop of Sec. 2 alone (``coarse='none'``, no
+coverage term, no prediction), the solver the speed targets were set for.
 
 Times are medians over the tracked frames of a run, then medians over
 ``--runs`` runs. Prints the ratios asked for: ours / libigl, and the cost
@@ -34,10 +39,15 @@ import time
 
 import numpy as np
 
+#: The flip-flop of Sec. 2 alone (no coarse stage, coverage term or prediction):
+#: the solver whose speed the ``pcg`` rows track.
+_FLIP_FLOP = dict(coarse="none", coverage=0.0, predict=False)
+
 VARIANTS = {
-    "pcg": dict(solver="pcg"),
-    "pcg-exact": dict(solver="pcg", energy_tolerance=0.0, cg_forcing=0.0, cg_max_iterations=200),
-    "cholesky": dict(solver="cholesky"),
+    "pcg": dict(solver="pcg", **_FLIP_FLOP),
+    "pcg-exact": dict(solver="pcg", energy_tolerance=0.0, cg_forcing=0.0, cg_max_iterations=200, **_FLIP_FLOP),
+    "cholesky": dict(solver="cholesky", **_FLIP_FLOP),
+    "defaults": dict(),
 }
 
 

@@ -54,8 +54,8 @@ VARIANTS: dict[str, dict] = {
     "coarse-none": dict(coarse="none"),
     "coarse-auto": dict(coarse="auto"),
     # the defaults before this bench existed: coarse stage only when far, no prediction, no coverage
-    "old-default": dict(coarse="auto", predict=False, coverage=0.0, coarse_nodes="old", coarse_samples=3000, coarse_options="old"),
-    "old-graph-cov": dict(coarse="graph", predict=False, coverage=1.0, coarse_nodes="old", coarse_samples=3000, coarse_options="old"),
+    "old-default": dict(coarse="auto", coarse_threshold=1.5, coarse_retry=1.0, predict=False, coverage=0.0, coarse_nodes="old", coarse_samples=3000, coarse_options="old"),
+    "old-graph-cov": dict(coarse="graph", coarse_threshold=1e9, coarse_retry=1.0, predict=False, coverage=1.0, coarse_nodes="old", coarse_samples=3000, coarse_options="old"),
 }
 
 

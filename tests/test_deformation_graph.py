@@ -127,3 +127,19 @@ def test_farthest_point_sampling_matches_plain_reference():
         ref.append(j)
         d = np.minimum(d, np.linalg.norm(P - P[j], axis=1))
     assert farthest_point_sampling(P, 80, start=start).tolist() == ref
+
+
+def test_rigid_maps_reproduce_a_rigid_motion_and_reject_bad_input():
+    from scipy.spatial.transform import Rotation
+
+    s = trimesh.creation.icosphere(3)
+    V = np.asarray(s.vertices) * [1.5, 1.0, 0.6]
+    g = DeformationGraph.from_mesh(V, s.faces, n_nodes=40)
+    R = Rotation.from_rotvec([0.5, -0.2, 0.9]).as_matrix()
+    Y = V @ R.T + [0.3, -0.1, 2.0]
+    X = g.rigid_maps(Y)
+    # every node carries the motion's rotation, and the blend reproduces it
+    assert np.abs(X[:, :, :3] - R).max() < 1e-9
+    assert np.abs(g.deform(X) - Y).max() < 1e-9
+    with pytest.raises(ValueError, match="Y must be finite positions"):
+        g.rigid_maps(Y[:-1])

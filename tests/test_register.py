@@ -392,3 +392,46 @@ def test_reverse_term_prunes_boundary_vertices():
         GraphRegistration(g, F, reverse_points=Q[:, :2], reverse_normals=Q[:, :2])
     with pytest.raises(ValueError, match="projection_steps"):
         GraphRegistration(g, F, projection_steps=0)
+
+
+def test_rebase_equals_a_solver_built_on_the_new_rest_shape():
+    """Re-basing keeps patterns and analysis and gives the operators of a fresh build on the new shape."""
+    import dataclasses
+
+    s = trimesh.creation.icosphere(2)
+    V = np.asarray(s.vertices) * [1.2, 0.9, 0.8]
+    g = DeformationGraph.from_mesh(V, s.faces, n_nodes=20)
+    idx, w = data_subset(V, 60)
+    Q = V[::3] * 1.05
+    rev = dict(reverse_points=Q, reverse_normals=Q, reverse_weights=np.ones(len(Q)))
+    reg = GraphRegistration(g, s.faces, data_vertices=idx, data_weights=w, **rev)
+    Rm = Rotation.from_rotvec([0.2, -0.4, 0.3]).as_matrix()
+    rng = np.random.default_rng(7)
+    V1 = V @ Rm.T + [0.1, 0.0, -0.2] + 0.01 * rng.normal(size=V.shape)
+    reg.run(SphereSDF(), max_steps=2)  # analyse the pattern on the first shape
+    solver = reg._solver
+    reg.rebase(V1)
+    fresh = GraphRegistration(dataclasses.replace(g, V=V1, nodes=V1[g.node_index]), s.faces, data_vertices=idx, data_weights=w, **rev)
+    assert reg._solver is solver  # the symbolic analysis is kept
+    for a, b in ((reg._data_ops, fresh._data_ops), (reg._rev_ops, fresh._rev_ops)):
+        assert abs(a.hess - b.hess).max() < 1e-12 and abs(a.grad - b.grad).max() < 1e-12
+    assert np.abs(reg._H_con - fresh._H_con).max() < 1e-12
+    assert np.allclose(reg.graph.deform(reg.graph.identity()), V1)
+    ra = reg.run(SphereSDF(), max_steps=4)
+    rb = fresh.run(SphereSDF(), max_steps=4)
+    assert np.abs(ra.V - rb.V).max() < 1e-8
+    with pytest.raises(ValueError, match="rebase needs finite positions"):
+        reg.rebase(V1[:-1])
+
+
+def test_preconditioned_steps_reach_the_exact_steps_result(small_problem):
+    """refactor='run' (one factorisation, CG steps) converges to the same registration as exact steps."""
+    solver, _ = small_problem
+    exact = solver.run(SphereSDF(), w_dist_start=1.0, max_steps=30, tolerance=1e-8)
+    inexact = solver.run(SphereSDF(), w_dist_start=1.0, max_steps=30, tolerance=1e-8, refactor="run", cg_iterations=20)
+    diag = bbox_diagonal(solver.graph.V)
+    assert np.abs(exact.V - inexact.V).max() < 1e-3 * diag
+    with pytest.raises(ValueError, match="refactor must be 'step' or 'run'"):
+        solver.run(SphereSDF(), refactor="never")
+    with pytest.raises(ValueError, match="cg_iterations must be >= 1"):
+        solver.run(SphereSDF(), refactor="run", cg_iterations=0)
