@@ -17,8 +17,8 @@ Süßmuth, Zollhöfer & Greiner (2010), Sec. 3, in three phases:
    with ``f_P`` the target's Hermite-RBF signed distance (target vertices and
    vertex normals), plus a target-to-source term (see *Deviations*),
    ``w_con = 30`` (paper: 10) and ``w_rot = 10`` (paper: 1; both in another
-   unit, see :func:`register`) and ``w_dist`` doubling each step from 1/128
-   to 32 (the schedule of Li et al. 2008), then further steps at the top
+   unit, see :func:`register`) and ``w_dist`` growing by ``w_dist_factor = 4``
+   each step from 1/128 to 32 (Li et al. 2008 double it), then further steps at the top
    weight until converged. The data term runs on an evenly spread subset of
    the vertices (about ten per node, each weighted by the number of vertices
    it stands for), so a step costs the same for any mesh size.
@@ -75,6 +75,9 @@ diagonal):
   vertices and by the angle test), with the weights ``w_q`` summing to the
   source vertex count so that both directions weigh alike.
 * ``w_con = 30`` instead of 10 (see :func:`register`).
+* *Faster schedule* (``w_dist_factor = 4``): ``w_dist`` grows by 4 per step
+  instead of doubling, so the top weight is reached in 7 steps instead of
+  13 (README, registration speed).
 
 **Solver.** :class:`transplant.graph_registration.GraphRegistration`
 (patterns and CHOLMOD analysis built once, Levenberg-damped Gauss-Newton).
@@ -231,6 +234,7 @@ def register(
     w_con: float = 30.0,
     w_dist_start: float = 1.0 / 128.0,
     w_dist_max: float = 32.0,
+    w_dist_factor: float = 4.0,
     max_steps: int = 20,
     tolerance: float = 1e-3,
     prune_distance: float = 3.0,
@@ -292,8 +296,10 @@ def register(
         1.09 / 0.98, 0.99 / 0.86, 0.99 / 0.89 on seeds 1-3; 1.01% / 0.90% on
         11K -> 53K; 1.53% / 1.43% on 600 -> 1200; 50 gives 0.94% / 0.89%
         on the first two).
-    w_dist_start, w_dist_max : float
-        The fitting-weight schedule (paper: 1/128 doubling up to 32).
+    w_dist_start, w_dist_max, w_dist_factor : float
+        The fitting-weight schedule: ``w_dist`` starts at ``w_dist_start`` and
+        is multiplied by ``w_dist_factor`` per step up to ``w_dist_max``
+        (paper: 1/128 doubling up to 32).
     max_steps : int
         Gauss-Newton steps in total.
     tolerance : float
@@ -453,6 +459,7 @@ def register(
         coarse_sdf,
         w_dist_start=w_dist_start,
         w_dist_max=w_dist_max,
+        w_dist_factor=w_dist_factor,
         max_steps=max_steps,
         tolerance=tolerance,
         prune_distance=prune_distance,

@@ -111,7 +111,8 @@ properties:
       k: {type: integer, minimum: 1, default: 4, description: Each vertex blends its k nearest nodes (weights from the (k+1)-th).}
       w_rot: {type: number, minimum: 0, default: 10.0, description: "Weight of the rigidity term Rot. The paper uses 1 in its own (unstated) units; coordinates here are scaled by the target's bounding-box diagonal, where 1 lets the graph slide along the surface (2% correspondence error on the demo) and 10 does not."}
       w_con: {type: number, minimum: 0, default: 30.0, description: "Weight of the consistency term Con (the paper's 10, in its own unit). In the diagonal-normalised unit 30 keeps the coarse stage to the large-scale deformation: mean correspondence error 0.96% against 1.05% on the 3K -> 9K demo pair, 0.90% against 1.01% on 11K -> 53K."}
-      w_dist_start: {type: number, exclusiveMinimum: 0, default: 0.0078125, description: Initial weight of the distance term (1/128; doubled every Gauss-Newton step).}
+      w_dist_start: {type: number, exclusiveMinimum: 0, default: 0.0078125, description: Initial weight of the distance term (1/128; multiplied by w_dist_factor every Gauss-Newton step).}
+      w_dist_factor: {type: number, minimum: 1, default: 4.0, description: "Growth of the distance weight per Gauss-Newton step (the paper, after Li et al. 2008, doubles it; 4 reaches the top weight in 7 steps instead of 13: on a 6890 -> 10000-vertex demo pair the coarse stage took 3.0 s instead of 5.5 s at 1.18% instead of 1.22% mean correspondence error)."}
       w_dist_max: {type: number, exclusiveMinimum: 0, default: 32.0, description: Upper bound of the distance weight (the paper's 32).}
       max_steps: {type: integer, minimum: 1, default: 20, description: Cap on Gauss-Newton steps of the coarse stage.}
       tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-3, description: Stop the coarse stage at the top weight once the relative energy decrease falls below this.}
