@@ -167,6 +167,7 @@ def _blob_sdfs(frames, F):
     return [MeshSDF(V, F, scan(V, F, cams, noise=0.0, rng=rng).points) for V in frames]
 
 
+@pytest.mark.slow  # more than 3 s with the coarse stage on every frame
 def test_rigidly_moved_sequence_gives_rigidly_moved_template():
     """On a shape without symmetry a rigid motion gives a rigidly moved template.
 
@@ -206,6 +207,7 @@ def test_auto_coarse_stage_follows_a_large_rigid_motion():
     assert _errors(plain, np.array(frames)).max() > 10 * 5e-4
 
 
+@pytest.mark.slow  # more than 3 s with the coarse stage on every frame
 def test_prediction_carries_a_rigid_motion_on():
     """Constant-velocity prediction by rigid node maps starts the next frame of a steady rigid motion on it.
 
@@ -323,6 +325,7 @@ def test_cactus_rigidly_moved_gives_rigidly_moved_template():
 
 
 # --------------------------------------------------------------- accuracy
+@pytest.mark.slow  # more than 3 s with the coarse stage on every frame
 def test_demo_tracking_exact_distance(demo, demo_scans):
     """Tracking the demo through its scans (occlusion from 2 cameras) with exact distances.
 
