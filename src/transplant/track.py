@@ -395,7 +395,7 @@ class Tracker:
         Keyword arguments of
         :class:`transplant.graph_registration.GraphRegistration` (default
         ``w_rot=1, w_con=10``, the paper's Sec. 3 values in
-        template-diagonal-normalised units, and a simplicial factorisation)
+        template-diagonal-normalised units)
         and of its ``run`` (default ``w_dist_start=1, w_dist_max=32,
         max_steps=8, tolerance=1e-3, refactor='run'``: the stage starts at
         the prediction, near the frame, so it needs neither the long
@@ -553,7 +553,7 @@ class Tracker:
         self._centre = 0.5 * (V_rest.min(axis=0) + V_rest.max(axis=0))
         opts = dict(self.coarse_options)
         init_keys = ("w_rot", "w_con", "damping", "solver_options", "projection_steps")
-        self._coarse_init = dict(w_rot=1.0, w_con=10.0, solver_options=dict(mode="simplicial", ordering="metis"))
+        self._coarse_init = dict(w_rot=1.0, w_con=10.0)
         self._coarse_init.update({k: opts.pop(k) for k in init_keys if k in opts})
         self._coarse_run = dict(
             w_dist_start=1.0,
