@@ -4,7 +4,9 @@ Ground truth comes from the procedural demo (true vertex positions of every
 frame) and, when /work/shared exists, from the cactus poses (same vertex
 order in every pose; provided by Olga Sorkine-Hornung; from Botsch &
 Sorkine, "On Linear Variational Surface Deformation Methods", IEEE TVCG
-14(1) 2008).
+14(1) 2008) and the horse gallop (48 frames, same connectivity; Sumner &
+Popović, "Deformation Transfer for Triangle Meshes", SIGGRAPH 2004, mesh
+data distributed by the authors for research).
 """
 
 from __future__ import annotations
@@ -131,7 +133,9 @@ def test_pcg_matches_exact_cholesky(demo, demo_scans):
 def test_static_sequence_leaves_template_in_place(demo, demo_scans):
     X, F = demo.source_frames, demo.source_faces
     sdf = MeshSDF(X[0], F, demo_scans[0].points)
-    results = track_sequence(X[0], F, [sdf] * 3)
+    # the paper's energy: the coverage term biases a static frame by O(h^2
+    # curvature) (test_coverage_term_follows_a_stretch)
+    results = track_sequence(X[0], F, [sdf] * 3, coverage=0.0)
     diag = bbox_diagonal(X[0])
     for r in results:
         assert np.abs(r.V - X[0]).max() < 1e-6 * diag
@@ -163,6 +167,7 @@ def _blob_sdfs(frames, F):
     return [MeshSDF(V, F, scan(V, F, cams, noise=0.0, rng=rng).points) for V in frames]
 
 
+@pytest.mark.slow  # more than 3 s with the coarse stage on every frame
 def test_rigidly_moved_sequence_gives_rigidly_moved_template():
     """On a shape without symmetry a rigid motion gives a rigidly moved template.
 
@@ -177,7 +182,8 @@ def test_rigidly_moved_sequence_gives_rigidly_moved_template():
     V0, F = _asymmetric_blob()
     diag = bbox_diagonal(V0)
     frames = _rigid_sequence(V0, 8, np.radians(3.0), 0.01 * diag / np.linalg.norm([1.0, -0.5, 0.3]))
-    results = track_sequence(V0, F, _blob_sdfs(frames, F), coarse="graph")
+    # without the coverage term's O(h^2 curvature) bias (test_coverage_term_follows_a_stretch)
+    results = track_sequence(V0, F, _blob_sdfs(frames, F), coarse="graph", coverage=0.0)
     err = _errors(results, np.array(frames))
     # bound from the brief: a rigid motion is reproduced to 0.05% of the diagonal
     assert err.max() < 5e-4
@@ -187,18 +193,51 @@ def test_rigidly_moved_sequence_gives_rigidly_moved_template():
 
 
 def test_auto_coarse_stage_follows_a_large_rigid_motion():
-    """A frame far from the current mesh triggers the coarse stage with the defaults."""
+    """A frame far from the current mesh triggers the coarse stage (``coarse='auto'``, no prediction)."""
     V0, F = _asymmetric_blob()
     diag = bbox_diagonal(V0)
     frames = _rigid_sequence(V0, 3, np.radians(12.0), 0.05 * diag / np.linalg.norm([1.0, -0.5, 0.3]))
     sdfs = _blob_sdfs(frames, F)
-    results = track_sequence(V0, F, sdfs)
+    results = track_sequence(V0, F, sdfs, coarse="auto", predict=False, coverage=0.0)
     assert results[0].coarse_steps == 0  # the template frame is near
     assert all(r.coarse_steps > 0 and r.distance_initial > 1.5 for r in results[1:])
     assert _errors(results, np.array(frames)).max() < 5e-4  # 0.05% of the diagonal
     # without the coarse stage the flip-flop does not reach the frame
-    plain = track_sequence(V0, F, sdfs, coarse="none")
+    plain = track_sequence(V0, F, sdfs, coarse="none", predict=False, coverage=0.0)
     assert _errors(plain, np.array(frames)).max() > 10 * 5e-4
+
+
+@pytest.mark.slow  # more than 3 s with the coarse stage on every frame
+def test_prediction_carries_a_rigid_motion_on():
+    """Constant-velocity prediction by rigid node maps starts the next frame of a steady rigid motion on it.
+
+    12 degrees about the moving centroid and 5% of the diagonal per frame.
+    Repeating the last motion per node (rotation about the node, the node's
+    displacement) differs from that motion by the turn of the lever arms,
+    second order in the angle: measured 0.9% of the diagonal mean vertex
+    error against 5.7% for the previous frame as the start (bound: a
+    quarter of it).
+    """
+    V0, F = _asymmetric_blob()
+    diag = bbox_diagonal(V0)
+    frames = _rigid_sequence(V0, 4, np.radians(12.0), 0.05 * diag / np.linalg.norm([1.0, -0.5, 0.3]))
+    sdfs = _blob_sdfs(frames, F)
+    tr = Tracker(V0, F, coarse="graph", coverage=0.0)
+    r0 = tr.step(sdfs[0], V0)
+    r1 = tr.step(sdfs[1], r0.V)
+    assert r1.distance_initial > 1.5  # no history yet: starts from frame 0
+    r2 = tr.step(sdfs[2], r1.V)  # the tracker's own history: frames 0 -> 1 predict 2
+    assert r2.distance_initial < 0.5 * r1.distance_initial
+    assert np.linalg.norm(r2.V - frames[2], axis=1).mean() / diag < 5e-4
+    # the prediction itself, with an explicit history; a wrong-shaped one is an error
+    P, X = tr.predicted_start(r1.V, r0.V)
+    assert X.shape == (tr.coarse_solver().m, 3, 4)
+    stay = np.linalg.norm(r1.V - frames[2], axis=1).mean()
+    assert np.linalg.norm(P - frames[2], axis=1).mean() < 0.25 * stay
+    with pytest.raises(ValueError, match="V_before must be a finite"):
+        tr.step(sdfs[3], r2.V, V_before=r2.V[:-1])
+    # without the history (another start than the last result) nothing is predicted
+    assert tr.predicted_start(r2.V + 1e-3, None) is None
 
 
 def _stretched_capsule(factor):
@@ -228,7 +267,7 @@ def test_coverage_term_follows_a_stretch():
     sdfs = _blob_sdfs([V0, V1], F)
     diag = bbox_diagonal(V0)
     top = V1[:, 2].max()
-    plain = track_sequence(V0, F, sdfs, coarse="none")
+    plain = track_sequence(V0, F, sdfs, coarse="none", coverage=0.0)
     cov = track_sequence(V0, F, sdfs, coarse="none", coverage=1.0)
     assert top - plain[1].V[:, 2].max() > 0.15 * diag
     assert abs(top - cov[1].V[:, 2].max()) < 0.02 * diag
@@ -281,12 +320,12 @@ def test_cactus_rigidly_moved_gives_rigidly_moved_template():
     m = read_mesh(SHARED / "data" / "cactus" / "cactus0.ply")
     diag = bbox_diagonal(m.V)
     frames = _rigid_sequence(m.V, 6, np.radians(3.0), 0.01 * diag / np.linalg.norm([1.0, -0.5, 0.3]))
-    results = track_sequence(m.V, m.F, _blob_sdfs(frames, m.F), coarse="graph")
+    results = track_sequence(m.V, m.F, _blob_sdfs(frames, m.F), coarse="graph", coverage=0.0)
     assert _errors(results, np.array(frames)).max() < 5e-4  # 0.05% of the diagonal (the brief's bound)
 
 
 # --------------------------------------------------------------- accuracy
-@pytest.mark.slow
+@pytest.mark.slow  # more than 3 s with the coarse stage on every frame
 def test_demo_tracking_exact_distance(demo, demo_scans):
     """Tracking the demo through its scans (occlusion from 2 cameras) with exact distances.
 
@@ -326,8 +365,8 @@ def test_demo_tracking_with_hrbf():
     sdfs = [HRBF.fit(*scan(X[k], F, cams, noise=0.001, rng=rng, normals=True)[:2]) for k in range(len(X))]
     err = _errors(track_sequence(X[0], F, sdfs), X)
     # the issue's bounds: mean over frames <= 0.5% of the diagonal, no frame
-    # above 1.5%, last 10 frames at most 2x the first 10 (measured 0.33%,
-    # 0.47%, 1.11)
+    # above 1.5%, last 10 frames at most 2x the first 10 (measured with the
+    # defaults: README-PATCH.md)
     assert err.mean() <= 0.005
     assert err.max() <= 0.015
     assert err[-10:].mean() <= 2.0 * err[:10].mean()
@@ -335,30 +374,23 @@ def test_demo_tracking_with_hrbf():
 
 @pytest.mark.slow
 @pytest.mark.skipif(not SHARED.exists(), reason="shared data folder not available")
-def test_cactus_sequence_with_coarse_stage():
-    """All 19 cactus poses (Botsch & Sorkine 2008 data, courtesy Olga Sorkine-Hornung), scanned and tracked.
+def test_cactus_sequence_default_settings():
+    """All 19 cactus poses (Botsch & Sorkine 2008 data, courtesy Olga Sorkine-Hornung), scanned and tracked with the defaults.
 
-    Consecutive poses differ by 4-17% of the diagonal. Per pose: 3 cameras
-    framing it (120 degrees apart around its long axis), 0.1% depth noise,
-    an HRBF fitted to the scan; tracked 0 -> 1 -> ... -> 18 from pose 0
-    with the deformation-graph stage on every frame and the coverage term
-    (``coverage=1``, a deviation from the paper, see transplant.track).
+    Consecutive poses differ by 4-17% of the diagonal, in no temporal order
+    (the prediction rarely fits better than the previous pose). Per pose: 3
+    cameras framing it, 0.1% depth noise, an HRBF fitted to the scan;
+    tracked 0 -> 1 -> ... -> 18 from pose 0 with the tracker's defaults
+    (prediction, coverage term, coarse stage on every frame).
 
-    Poses 1-3 are not as-rigid-as-possible deformations of pose 0: the
-    lower body is stretched by 14% along its axis (surface area +11-17%)
-    with the base fixed. The paper's one-sided distance cannot see a mesh
-    that does not cover the scan, so the tracker slid the unstretched body
-    up its own axis (ARAP energy 13x lower than the true pose's, distance
-    term as low): 2.7-4.0% error on frames 1-3, 90% of it tangential, and
-    more cameras alone do not change that (3 cameras: 4.0%, 3.9%, 2.4%).
+    Poses 1-3 are not as-rigid-as-possible deformations of pose 0: the lower
+    body is stretched by 14% along its axis with the base fixed. Without the
+    coverage term the tracker slides the unstretched body up its own axis
+    (transplant.track, module notes).
 
-    Measured (3 cameras, coverage on): mean 0.42% of the diagonal over the
-    sequence, worst frame 1.30% (frame 1), mean of the last 5 frames 1.06x
-    that of the first 5. Without the coverage term: 0.81% mean, worst frame
-    4.0%; with 2 cameras and the coverage term: 0.58% mean, worst 1.54%
-    (without it 0.94%, 4.0%).
-    The bounds are the issue's: mean <= 0.5%, no frame above 1.5%, last
-    frames at most 2x the first ones.
+    The bounds are the issue's: mean <= 0.5% of the diagonal, no frame above
+    1.5%, last 5 frames at most 1.5x the first 5 (measured: README-PATCH.md,
+    ``python bench/bench_track_real.py --data cactus``).
     """
     from transplant.hrbf import HRBF
     from transplant.io import read_mesh
@@ -369,12 +401,41 @@ def test_cactus_sequence_with_coarse_stage():
     rng = np.random.default_rng(7)
     scans = [scan(X[k], F, default_cameras(X[k], n=3), noise=0.001, rng=rng) for k in range(len(X))]
     sdfs = [HRBF.fit(s.points, s.normals) for s in scans]
-    results = track_sequence(X[0], F, sdfs, coarse="graph", coverage=1.0)
-    err = _errors(results, X)
-    assert err[0] < 2e-3  # the template frame stays put (measured 0.07%: the scan noise)
+    err = _errors(track_sequence(X[0], F, sdfs), X)
+    assert err[0] < 2e-3  # the template frame stays put (the scan noise and the coverage term's bias)
     assert err.mean() <= 0.005
     assert err.max() <= 0.015
-    assert err[-5:].mean() <= 2.0 * err[:5].mean()
+    assert err[-5:].mean() <= 1.5 * err[:5].mean()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not SHARED.exists(), reason="shared data folder not available")
+def test_horse_gallop_default_settings():
+    """The 48-frame horse gallop (Sumner & Popović 2004 data), scanned and tracked with the defaults.
+
+    The legs move 10-23% of the diagonal between frames, the body 1-2%.
+    3 cameras framing the whole sequence, 0.1% depth noise, points only (PCA
+    normals turned towards their camera), an HRBF per scan, the true first
+    frame as template. Bounds from the issue: mean vertex error <= 1% of the
+    diagonal, no frame above 2%, mean of the last 10 frames at most 1.5x the
+    first 10 (measured: README-PATCH.md, ``python bench/bench_track_real.py
+    --data horse``).
+    """
+    from transplant.hrbf import HRBF
+    from transplant.pointcloud import estimate_normals
+
+    z = np.load(SHARED / "data" / "horse-gallop" / "horse-gallop.npz")
+    X, F = z["vertices"].astype(np.float64), z["faces"].astype(np.int64)
+    cams = default_cameras(X.reshape(-1, 3), n=3)
+    rng = np.random.default_rng(7)
+    sdfs = []
+    for k in range(len(X)):
+        s = scan(X[k], F, cams, noise=0.001, rng=rng, normals=False)
+        sdfs.append(HRBF.fit(s.points, estimate_normals(s.points, viewpoint=s.viewpoints)))
+    err = _errors(track_sequence(X[0], F, sdfs), X)
+    assert err.mean() <= 0.010
+    assert err.max() <= 0.020
+    assert err[-10:].mean() <= 1.5 * err[:10].mean()
 
 
 # ------------------------------------------------------------- error paths
@@ -427,6 +488,7 @@ def test_step_rejects_bad_input(demo, demo_scans):
         (dict(coverage=-1.0), "coverage must be >= 0"),
         (dict(coverage_angle=0.0), r"coverage_angle must be in \(0, 180\]"),
         (dict(coverage_samples=0), "coverage_samples must be >= 1"),
+        (dict(coarse_retry=1.5), r"coarse_retry must be a fraction in \[0, 1\]"),
     ],
 )
 def test_tracker_rejects_bad_options(demo, kwargs, match):

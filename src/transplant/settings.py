@@ -239,29 +239,34 @@ class TrackSettings(_Settings):
         "Vertices sampled by the rigid pre-alignment.",
     )
     coarse: str = setting(
-        "auto",
+        "graph",
         {"type": "string", "enum": ["auto", "graph", "none"]},
-        "Coarse stage per frame for large inter-frame motion: a deformation-graph registration (Sec. 3) before the flip-flop, always (graph), when the frame is far from the current mesh (auto) or never (none).",
+        "Coarse stage per frame for large inter-frame motion: a deformation-graph registration (Sec. 3) before the flip-flop, always (graph), when the frame is far from the current mesh (auto; misses motion along the surface) or never (none, the paper's Sec. 2).",
     )
     coarse_threshold: float = setting(
-        1.5,
+        1.0,
         {"type": "number", "exclusiveMinimum": 0},
-        "auto: run the coarse stage when the median |f| at the vertices exceeds this many scan spacings.",
+        "A frame whose median |f| at the starting vertices exceeds this many scan spacings is far: graph registers it with the full w_dist schedule instead of the quick run; auto runs the coarse stage only on such frames.",
     )
     coarse_nodes: int | None = setting(
         None,
         {"type": ["integer", "null"], "minimum": 4},
-        "Deformation-graph nodes of the coarse stage (null chooses from the vertex count).",
+        "Deformation-graph nodes of the coarse stage (null is 100).",
     )
     coarse_samples: int | None = setting(
         3000,
         {"type": ["integer", "null"], "minimum": 1},
         "Vertices sampled for the coarse stage's data term.",
     )
+    coarse_retry: float = setting(
+        0.04,
+        {"type": "number", "minimum": 0, "maximum": 1},
+        "When the quick coarse run leaves this fraction more of its data vertices in the hole test than the previous frame's result had, the frame is registered again with the full schedule (1 never retries).",
+    )
     coverage: float = setting(
-        0.0,
+        1.0,
         {"type": "number", "minimum": 0},
-        "Weight of a scan-to-mesh point-to-plane term (each scan point against the tangent plane of its nearest vertex) relative to the paper's distance term; 0 is the paper's one-sided energy. A deviation from the paper: the one-sided distance cannot see a mesh that leaves part of the scan uncovered, so where a body is stretched the template slides along its own axis instead (cactus poses 1-3 at 4% error; with 1.0 at 1.3%, the sequence mean 0.81% -> 0.42%). About a third more time per frame; needs the HRBF's scan points.",
+        "Weight of a scan-to-mesh point-to-plane term (each scan point against the tangent plane of its nearest vertex) relative to the paper's distance term; 0 is the paper's one-sided energy, 1 the default. A deviation from the paper: the one-sided distance cannot see a mesh that leaves part of the scan uncovered, so where a body is stretched the template slides along its own axis instead (cactus poses 1-3 at 4% error; with 1.0 at 1.3%, the sequence mean 0.81% -> 0.42%). About a third more time per frame; needs the HRBF's scan points.",
     )
     coverage_angle: float = setting(
         90.0,
@@ -272,6 +277,11 @@ class TrackSettings(_Settings):
         None,
         {"type": ["integer", "null"], "minimum": 1},
         "Scan points used by the coverage term per frame (an evenly spread subset; null uses the template's vertex count).",
+    )
+    predict: bool = setting(
+        True,
+        {"type": "boolean"},
+        "Start each frame from a constant-velocity prediction (the last motion as rigid motions of the coarse stage's graph nodes, applied once more) instead of the previous frame (the paper). A deviation from the paper for fast motion.",
     )
 
 
@@ -309,7 +319,12 @@ class RegisterSettings(_Settings):
     w_dist_start: float = setting(
         0.0078125,
         {"type": "number", "exclusiveMinimum": 0},
-        "Initial weight of the distance term (1/128; doubled every Gauss-Newton step).",
+        "Initial weight of the distance term (1/128; multiplied by w_dist_factor every Gauss-Newton step).",
+    )
+    w_dist_factor: float = setting(
+        4.0,
+        {"type": "number", "minimum": 1},
+        "Growth of the distance weight per Gauss-Newton step (the paper, after Li et al. 2008, doubles it; 4 reaches the top weight in 7 steps instead of 13: on a 6890 -> 10000-vertex demo pair the coarse stage took 3.0 s instead of 5.5 s at 1.18% instead of 1.22% mean correspondence error).",
     )
     w_dist_max: float = setting(
         32.0,
