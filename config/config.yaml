@@ -11,6 +11,10 @@ datasets:
       target_factor: 3.0
       cameras: 3
       noise: 0.001
+      # a second target: the same creature triangulated anew with twice the
+      # first target's vertices (18K), with its own ground truth; the
+      # reconstruction runs once for both
+      extra_targets: {dense: 6.0}
     reference_frame: first
     # the demo's target is generated in the placement of the first frame: the
     # coarse alignment the paper asks the user for is the identity (without

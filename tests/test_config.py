@@ -32,7 +32,7 @@ def test_default_config_is_valid_and_every_key_is_described(schema, repo):
         for key, sub in node.get("properties", {}).items():
             assert "description" in sub, f"{path}.{key} has no description"
             if sub.get("type") != "object" or "properties" not in sub:
-                assert "default" in sub or path.startswith("datasets") or key in ("scans", "animation", "demo", "template", "target", "target_transform"), f"{path}.{key} has no default"
+                assert "default" in sub or path.startswith("datasets") or key in ("scans", "animation", "demo", "template", "target", "targets", "mesh", "target_transform"), f"{path}.{key} has no default"
             walk(sub, f"{path}.{key}")
         extra = node.get("additionalProperties")
         if isinstance(extra, dict):
@@ -188,3 +188,78 @@ def test_input_files_are_checked_when_the_workflow_starts(tmp_path, schema):
     (tmp_path / "target.stl").write_text("solid\n")
     with pytest.raises(ValueError, match=r"target .*target.stl: unsupported mesh format '.stl'"):
         tconfig.inspect_mesh(tmp_path / "target.stl", "target")
+
+
+# --- several targets --------------------------------------------------------------------
+
+
+def test_single_target_is_named_after_its_file(tmp_path, schema):
+    pattern, target = _scans(tmp_path)
+    cfg = tconfig.validate({"datasets": {"d": {"scans": pattern, "target": target, "target_transform": [[2, 0, 0, 0], [0, 2, 0, 0], [0, 0, 2, 0], [0, 0, 0, 1]]}}}, schema)
+    ds = tconfig.resolve_dataset("d", cfg["datasets"]["d"])
+    assert list(ds.targets) == ["target"]
+    assert ds.target == target and ds.transform[0][0] == 2
+
+
+def test_targets_map_gives_one_target_each_in_order(tmp_path, schema):
+    pattern, target = _scans(tmp_path)
+    _ply(tmp_path / "big.ply", 4)
+    _ply(tmp_path / "target.ply", 3)
+    T = [[1, 0, 0, 0.5], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+    cfg = tconfig.validate({"datasets": {"d": {"scans": pattern, "targets": {
+        "small": {"mesh": target}, "big": {"mesh": str(tmp_path / "big.ply"), "target_transform": T}}}}}, schema)
+    ds = tconfig.resolve_dataset("d", cfg["datasets"]["d"])
+    assert list(ds.targets) == ["small", "big"]
+    assert ds.targets["big"].transform == T and ds.targets["small"].transform is None
+    for f in ("1", "2", "10"):
+        _ply(tmp_path / "scans" / f"scan_{f}.ply", 5)
+    tconfig.check_inputs(ds)
+    assert (ds.targets["small"].vertices, ds.targets["big"].vertices) == (3, 4)
+    # the start-up checks apply to every target, naming its key
+    (tmp_path / "big.ply").write_bytes(b"")
+    with pytest.raises(ValueError, match=r"dataset 'd': datasets.d.targets.big.mesh .*big.ply is empty"):
+        tconfig.check_inputs(ds)
+    cfg = tconfig.validate({"datasets": {"d": {"scans": pattern, "targets": {"gone": {"mesh": str(tmp_path / "gone.obj")}}}}}, schema)
+    with pytest.raises(ValueError, match=r"datasets.d.targets.gone.mesh file .*gone.obj.* not found"):
+        tconfig.resolve_dataset("d", cfg["datasets"]["d"])
+
+
+@pytest.mark.parametrize(
+    "entry, message",
+    [
+        ({"targets": {"../up": {"mesh": "t.ply"}}}, r"datasets.d.targets: target name '../up' is not a safe directory name"),
+        ({"targets": {".hidden": {"mesh": "t.ply"}}}, r"target name '.hidden' is not a safe directory name"),
+        ({"targets": {"track": {"mesh": "t.ply"}}}, r"target name 'track' is taken by the dataset's own results folders"),
+        ({"targets": {"source": {"mesh": "t.ply"}}}, r"target name 'source' is taken"),
+        ({"targets": {"a": {"mesh": "t.ply", "target_transform": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1]]}}},
+         r"datasets.d.targets.a.target_transform is not an invertible affine.*singular"),
+        ({"targets": {"a": {"mesh": "t.ply"}}, "target": "t.ply"}, r"gives both 'targets:' and 'target:'"),
+        ({"targets": {"a": {}}}, r"'mesh' is a required property"),
+        ({"targets": {"a": {"mesh": "t.ply", "scale": 2}}}, r"unknown config key 'scale' in datasets.d.targets.a"),
+        ({}, r"has no 'target:' or 'targets:'"),
+    ],
+)
+def test_bad_targets_are_rejected(schema, entry, message):
+    with pytest.raises(ValueError, match=message):
+        tconfig.validate({"datasets": {"d": {"scans": "s/{frame}.ply", **entry}}}, schema)
+
+
+def test_single_target_with_an_unsafe_file_stem_asks_for_targets(tmp_path, schema):
+    pattern, _ = _scans(tmp_path)
+    (tmp_path / "data.ply").write_text("x")
+    cfg = tconfig.validate({"datasets": {"d": {"scans": pattern, "target": str(tmp_path / "data.ply")}}}, schema)
+    with pytest.raises(ValueError, match=r"datasets.d.target \(a single target is named after its file\): target name 'data' is taken"):
+        tconfig.resolve_dataset("d", cfg["datasets"]["d"])
+
+
+def test_demo_extra_targets(schema):
+    cfg = tconfig.validate({"datasets": {"d": {"demo": {"extra_targets": {"dense": 6.0}}}}}, schema)
+    ds = tconfig.resolve_dataset("d", cfg["datasets"]["d"])
+    assert {n: t.mesh for n, t in ds.targets.items()} == {"target": "results/d/data/target.ply", "dense": "results/d/data/targets/dense/target.ply"}
+    assert ds.targets["dense"].truth_dir == "results/d/data/targets/dense"
+    with pytest.raises(ValueError, match=r"'target' is the demo's first target"):
+        tconfig.validate({"datasets": {"d": {"demo": {"extra_targets": {"target": 6.0}}}}}, schema)
+    with pytest.raises(ValueError, match=r"a demo dataset generates its targets"):
+        tconfig.validate({"datasets": {"d": {"demo": {}, "targets": {"a": {"mesh": "t.ply"}}}}}, schema)
+    with pytest.raises(ValueError, match=r"demo.extra_targets.dense has bad value -1"):
+        tconfig.validate({"datasets": {"d": {"demo": {"extra_targets": {"dense": -1}}}}}, schema)

@@ -61,7 +61,7 @@ def test_algorithm_keyword_defaults_agree(stage):
     # every algorithm setting reaches a function that takes it
     algorithmic = {f.name for f in dataclasses.fields(cls)} - set(settings.WORKFLOW_KEYS) - {"normals_k", "seed"}
     algorithmic -= {k for s, k in DIFFERENT_ON_PURPOSE if s == stage}
-    assert algorithmic <= seen | ({"n_frames", "source_vertices", "target_factor", "cameras", "noise"} if stage == "demo" else set())
+    assert algorithmic <= seen | ({"n_frames", "source_vertices", "target_factor", "cameras", "noise", "extra_targets"} if stage == "demo" else set())
 
 
 def test_settings_are_frozen_and_validated():

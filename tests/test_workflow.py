@@ -51,8 +51,9 @@ def _job_counts(stdout):
 def test_default_config_dag_builds_one_rule_per_stage(tmp_path):
     proc = _snakemake(tmp_path, "-n", "--quiet", "rules")
     counts = _job_counts(proc.stdout)
-    assert counts == {"demo_data": 1, "hrbf": 4, "hrbf_target": 1, "template": 1, "track": 4, "register": 1,
-                      "bind": 1, "retarget": 1, "transplant": 2, "evaluate": 1, "report": 1, "all": 1, "total": 19}
+    # the reconstruction once, registration to evaluation once per target (target and dense)
+    assert counts == {"demo_data": 1, "hrbf": 4, "hrbf_target": 2, "template": 1, "track": 4, "register": 2,
+                      "bind": 2, "retarget": 2, "transplant": 4, "evaluate": 2, "report": 1, "all": 1, "total": 26}
     rules = _snakemake(tmp_path, "--list-rules").stdout.split()
     for stage in ("demo_data", "hrbf", "hrbf_target", "template", "track", "register", "retarget", "bind", "transplant", "evaluate", "report"):
         assert stage in rules
@@ -121,7 +122,7 @@ def test_user_data_run_from_another_directory(tmp_path):
     for f, hrbf_chunk, track_chunk in (("0", "0-2", "0-1"), ("1", "0-2", "0-1"), ("2", "0-2", "2-3"), ("3", "3", "2-3")):
         assert (work / "results" / "mine" / "hrbf" / hrbf_chunk / f"{f}.npz").exists()
         assert (work / "results" / "mine" / "track" / track_chunk / f"{f}.ply").exists()
-        assert (work / "results" / "mine" / "transplant" / "0-3" / f"{f}.ply").exists()
+        assert (work / "results" / "mine" / "target" / "transplant" / "0-3" / f"{f}.ply").exists()
     assert (work / "logs" / "mine" / "track" / "0-1.log").exists()
     assert (work / "benchmarks" / "mine" / "track" / "2-3.tsv").exists()
     table = (work / "results" / "mine" / "report" / "table1.md").read_text()
@@ -153,7 +154,7 @@ def test_animation_dataset_skips_reconstruction(tmp_path, shared_data):
     _snakemake(work, "--configfile", "my.yaml")
     table = (work / "results" / "cactus" / "report" / "table1.md").read_text()
     assert "n/a (animation given)" in table
-    out = io.read_mesh(work / "results" / "cactus" / "transplant" / "0-3" / "3.ply")
+    out = io.read_mesh(work / "results" / "cactus" / "target" / "transplant" / "0-3" / "3.ply")
     assert out.V.shape == m.V.shape
 
 
@@ -199,7 +200,7 @@ def _copy_run(run, tmp_path):
 def test_paths_with_spaces_run_and_logs_hold_stderr(tiny_run):
     work, _ = tiny_run
     for f in ("000", "001", "002", "003"):
-        assert (work / "results" / "tiny" / "transplant" / "000-003" / f"{f}.ply").exists()
+        assert (work / "results" / "tiny" / "target" / "transplant" / "000-003" / f"{f}.ply").exists()
     assert (work / "results" / "tiny" / "metrics" / "track" / "002-003.csv").exists()
     # the job's stderr (the package's log lines) is in the rule's log
     assert "HRBF fitted" in (work / "logs" / "tiny" / "hrbf" / "000-001.log").read_text()
@@ -263,7 +264,7 @@ def test_slurm_profile_parses_and_jobs_carry_resources(tmp_path):
     proc = _snakemake(tmp_path, "-n", "--profile", str(REPO / "profiles" / "slurm"))
     out = proc.stdout + proc.stderr
     jobs = [block for block in out.split("rule ")[1:] if block.startswith(("hrbf:", "track:", "register:", "transplant:"))]
-    assert len(jobs) == 4 + 4 + 1 + 2  # hrbf, track, register, transplant
+    assert len(jobs) == 4 + 4 + 2 + 4  # hrbf, track, register and transplant of the demo's two targets
     for block in jobs:
         res = block.split("resources:")[1].splitlines()[0]
         assert "slurm_partition=your-partition" in res and "slurm_account=your-account" in res
@@ -304,8 +305,8 @@ def test_cluster_run_gives_the_local_run_results(tiny_run, tmp_path):
     proc = _snakemake(work, "--configfile", "my config.yaml", "--profile", str(profile), env_extra=env_extra)
     assert "Nothing to be done" not in proc.stdout + proc.stderr
     for f in ("000", "001", "002", "003"):
-        a = (local / "results" / "tiny" / "transplant" / "000-003" / f"{f}.ply").read_bytes()
-        b = (work / "results" / "tiny" / "transplant" / "000-003" / f"{f}.ply").read_bytes()
+        a = (local / "results" / "tiny" / "target" / "transplant" / "000-003" / f"{f}.ply").read_bytes()
+        b = (work / "results" / "tiny" / "target" / "transplant" / "000-003" / f"{f}.ply").read_bytes()
         assert a == b, f
     import json
 
@@ -317,26 +318,40 @@ def test_cluster_run_gives_the_local_run_results(tiny_run, tmp_path):
         assert p["resources"]["mem_mb"] >= 300 and p["resources"]["runtime"] >= 1
 
 
-def test_tiny_animation_runs_end_to_end(tmp_path):
-    """The fast suite's whole-workflow run: a 3-frame given animation (400 vertices) onto a 600-vertex target."""
+def test_tiny_animation_runs_end_to_end_onto_two_targets(tmp_path):
+    """The fast suite's whole-workflow run: a 3-frame given animation (400 vertices) onto two targets
+    (the target creature triangulated with 600 and with 1000 vertices, each with its true animation)."""
     from transplant import io
     from transplant.demo import make_demo
+    from transplant.mesh import bbox_diagonal
 
     d = make_demo(seed=1, n_frames=3, source_vertices=400, target_factor=1.5)
+    fine = make_demo(seed=1, n_frames=3, source_vertices=400, target_factor=2.5)
+    assert np.array_equal(fine.source_frames, d.source_frames)
     for i, V in enumerate(d.source_frames):
         io.write_mesh(tmp_path / "pose" / f"{i}.ply", V, d.source_faces)
     io.write_mesh(tmp_path / "target.ply", d.target_rest, d.target_faces)
-    cfg = {"datasets": {"tiny": {"animation": "pose/{frame}.ply", "target": "target.ply",
-                                 "target_transform": np.eye(4).tolist()}}}
+    io.write_mesh(tmp_path / "fine mesh.ply", fine.target_rest, fine.target_faces)
+    eye = np.eye(4).tolist()
+    cfg = {"datasets": {"tiny": {"animation": "pose/{frame}.ply", "targets": {
+        "coarse": {"mesh": "target.ply", "target_transform": eye}, "fine": {"mesh": "fine mesh.ply", "target_transform": eye}}}}}
     (tmp_path / "my.yaml").write_text(yaml.safe_dump(cfg))
     _snakemake(tmp_path, "--configfile", "my.yaml")
-    out = [io.read_mesh(tmp_path / "results" / "tiny" / "transplant" / "0-2" / f"{i}.ply") for i in range(3)]
-    assert all(m.V.shape == d.target_rest.shape and np.array_equal(m.F, d.target_faces) for m in out)
-    # against the target's true animation (the frames move 7% and 11% of the diagonal; measured
-    # errors 0.8% and 0.5%, the demo's 3K -> 9K run has 0.6% mean): bound 2% of the diagonal
-    from transplant.mesh import bbox_diagonal
-
-    diag = bbox_diagonal(d.target_rest)
-    for m, truth in zip(out, d.target_frames):
-        assert np.linalg.norm(m.V - truth, axis=1).mean() < 0.02 * diag
-    assert "n/a (animation given)" in (tmp_path / "results" / "tiny" / "report" / "table1.md").read_text()
+    for name, truth in (("coarse", d), ("fine", fine)):
+        out = [io.read_mesh(tmp_path / "results" / "tiny" / name / "transplant" / "0-2" / f"{i}.ply") for i in range(3)]
+        assert all(m.V.shape == truth.target_rest.shape and np.array_equal(m.F, truth.target_faces) for m in out)
+        # against the target's true animation (the frames move 7% and 11% of the diagonal; measured
+        # errors 0.8% and 0.5% on the coarse one, the demo's 3K -> 9K run has 0.6% mean): bound 2% of the diagonal
+        diag = bbox_diagonal(truth.target_rest)
+        for m, V in zip(out, truth.target_frames):
+            assert np.linalg.norm(m.V - V, axis=1).mean() < 0.02 * diag, name
+        assert (tmp_path / "results" / "tiny" / name / "metrics" / "register.json").is_file()
+        assert (tmp_path / "benchmarks" / "tiny" / name / "register" / "reference.tsv").is_file()
+        assert (tmp_path / "logs" / "tiny" / name / "transplant" / "0-2.log").is_file()
+    table = (tmp_path / "results" / "tiny" / "report" / "table1.md").read_text()
+    assert "n/a (animation given)" in table
+    # one Table 1 column per target, each with its own vertex count
+    header = next(line for line in table.splitlines() if line.startswith("| data set |"))
+    assert header == "| data set | tiny/coarse | tiny/fine |"
+    row = next(line for line in table.splitlines() if line.startswith("| # vert_target |"))
+    assert row == f"| # vert_target | {len(d.target_rest)} | {len(fine.target_rest)} |"

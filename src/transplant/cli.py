@@ -59,7 +59,31 @@ def cmd_demo_data(args) -> None:
     d = make_demo(seed=s.seed, n_frames=s.n_frames, source_vertices=s.source_vertices, target_factor=s.target_factor,
                   reference_frame=reference)
     write_demo(args.out, d, cameras=s.cameras, noise=s.noise, seed=s.seed)
+    (Path(args.out) / "targets").mkdir(parents=True, exist_ok=True)
+    for name, factor in s.extra_targets.items():
+        _write_demo_target(Path(args.out) / "targets" / name, s, factor, reference)
     log.info("demo data written to %s in %.2f s", args.out, time.perf_counter() - t)
+
+
+def _write_demo_target(out: Path, s, factor: float, reference: int) -> None:
+    """An extra demo target: the target creature with ``factor`` times the source's vertex count.
+
+    Writes what the evaluation reads for a target: ``target.ply`` (reference
+    pose), ``target_truth/{frame}.ply`` (its true animation) and
+    ``correspondence.ply`` (the true target point of every source vertex).
+    The source animation is the same as the first target's (the generator
+    is seeded), so one reconstruction serves every target.
+    """
+    from .demo import frame_names, make_demo
+    from .io import write_mesh, write_points
+
+    e = make_demo(seed=s.seed, n_frames=s.n_frames, source_vertices=s.source_vertices, target_factor=factor,
+                  reference_frame=reference)
+    for name, V in zip(frame_names(e.n_frames), e.target_frames):
+        write_mesh(out / "target_truth" / f"{name}.ply", V, e.target_faces)
+    write_mesh(out / "target.ply", e.target_rest, e.target_faces)
+    write_points(out / "correspondence.ply", e.true_correspondence())
+    log.info("extra demo target %s: %d vertices", out.name, len(e.target_rest))
 
 
 def _points_with_normals(path: str, k: int):
@@ -297,6 +321,7 @@ def cmd_evaluate(args) -> None:
     per_frame, summary = evaluate_demo(
         args.results, args.truth, args.frames, args.reference,
         track_files=args.track_files, transplant_files=args.transplant_files, registered=args.registered,
+        target_dir=args.target_truth,
     )
     with atomic_path(args.out_csv) as tmp:
         per_frame.to_csv(tmp, index=False)
@@ -305,33 +330,72 @@ def cmd_evaluate(args) -> None:
     log.info("accuracy against ground truth: %s", json.dumps(summary))
 
 
+def _report_columns(args) -> dict:
+    """``{target: {mesh, benchmarks, metrics, accuracy}}`` from ``--columns`` (or the single-target arguments)."""
+    if not args.columns:
+        return {None: {"mesh": args.target, "benchmarks": None, "metrics": None, "accuracy": args.accuracy}}
+    try:
+        cols = json.loads(args.columns)
+    except ValueError as exc:
+        raise ValueError(f"--columns is not JSON ({exc}); give {{target: {{mesh, benchmarks, metrics, accuracy}}}}") from None
+    if not isinstance(cols, dict) or not cols or not all(isinstance(c, dict) and "mesh" in c for c in cols.values()):
+        raise ValueError("--columns must map every target name to an object with at least 'mesh' (and its 'benchmarks', 'metrics', 'accuracy')")
+    return cols
+
+
 def cmd_report(args) -> None:
     from .io import atomic_path, read_mesh
-    from .report import accuracy_markdown, dataset_column, frame_timings, table1, to_markdown
+    from .report import accuracy_markdown, dataset_column, frame_timings, read_benchmarks, table1, to_markdown
 
     results = Path(args.results or f"results/{args.dataset}")
     # the workflow passes exactly its current jobs' files; without them the folders are read
     bench = args.benchmarks or [str(Path(f"benchmarks/{args.dataset}"))]
     bench = bench if len(bench) > 1 or Path(bench[0]).suffix == ".tsv" else bench[0]
     n_src = len(read_mesh(args.source_mesh).V) if args.source_mesh and Path(args.source_mesh).exists() else None
-    n_tgt = len(read_mesh(args.target).V) if args.target and Path(args.target).exists() else None
-    col = dataset_column(results, bench, kind=args.kind, n_vert_source=n_src, n_vert_target=n_tgt,
-                         metrics_files=args.metrics, n_frames=args.n_frames)
-    display, numeric = table1({args.dataset: col})
+    cols = _report_columns(args)
+    several = len(cols) > 1
+    columns, accuracy, metrics_of = {}, {}, {}
+    if None not in cols:
+        shared = list(bench) if isinstance(bench, list) else []
+        every = shared + [f for c in cols.values() for f in c.get("benchmarks", [])]
+    for target, c in cols.items():
+        name = args.dataset if not several else f"{args.dataset}/{target}"
+        mesh = c["mesh"]
+        n_tgt = len(read_mesh(mesh).V) if mesh and Path(mesh).exists() else None
+        if target is None:
+            b, m, totals = bench, args.metrics, None
+        else:
+            b = shared + list(c.get("benchmarks", []))
+            m = list(args.metrics or []) + list(c.get("metrics", []))
+            totals = every
+        columns[name] = dataset_column(results, b, kind=args.kind, n_vert_source=n_src, n_vert_target=n_tgt,
+                                       metrics_files=m, n_frames=args.n_frames, totals_from=totals)
+        metrics_of[target] = m
+        if c.get("accuracy") and Path(c["accuracy"]).exists():
+            accuracy[name] = json.loads(Path(c["accuracy"]).read_text())
+    display, numeric = table1(columns)
     out = Path(args.out_dir or results / "report")
-    text = to_markdown(display, f"Table 1: {args.dataset}")
-    if args.accuracy and Path(args.accuracy).exists():
-        text += accuracy_markdown(json.loads(Path(args.accuracy).read_text()))
+    text = to_markdown(display, f"Table 1: {args.dataset}", shared_note=several)
+    for name, summary in accuracy.items():
+        text += accuracy_markdown(summary, name if several else None)
     if args.warning:
         text += "\n## Warnings\n\n" + "".join(f"- {w}\n" for w in args.warning)
     with atomic_path(args.out_md or out / "table1.md") as tmp:
         Path(tmp).write_text(text)
     table = display.copy()
-    table[f"{args.dataset} [s]"] = numeric[args.dataset]
+    for name in columns:
+        table[f"{name} [s]"] = numeric[name]
     with atomic_path(args.out_csv or out / "table1.csv") as tmp:
         table.to_csv(tmp)
     with atomic_path(args.out_frames or out / "frame_timings.csv") as tmp:
-        frame_timings(results, metrics_files=args.metrics).to_csv(tmp, index=False)
+        timings = None
+        for target, m in metrics_of.items():
+            df = frame_timings(results, metrics_files=m)
+            if several and target is not None:
+                # the reconstruction's columns once, each target's under its name
+                df = df.rename(columns={c: f"{c}[{target}]" for c in ("t_retarget", "t_transplant") if c in df})
+            timings = df if timings is None else timings.merge(df.drop(columns=[c for c in ("t_hrbf", "t_track") if c in df]), on="frame", how="outer")
+        timings.to_csv(tmp, index=False)
     print(text)
 
 
@@ -433,16 +497,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--transplant-files", nargs="+", help="transplanted frames, one per --frames entry")
     p.add_argument("--registered", help="the registered reference mesh")
     p.add_argument("--truth", required=True, help="the demo data directory")
+    p.add_argument("--target-truth", help="the target's ground truth directory (target.ply, target_truth/, correspondence.ply; default: --truth)")
     p.add_argument("--frames", nargs="+", required=True)
     p.add_argument("--reference", required=True)
     p.add_argument("--out-csv", required=True)
     p.add_argument("--out-json", required=True)
 
     p = add("report", cmd_report, "write Table 1 from benchmarks and metrics")
-    p.add_argument("--accuracy", help="accuracy summary JSON to append (demo data)")
+    p.add_argument("--accuracy", help="accuracy summary JSON to append (demo data; single target)")
     p.add_argument("--dataset", required=True)
+    p.add_argument(
+        "--columns",
+        help="one Table 1 column per target, as JSON {target: {mesh, benchmarks: [TSV...], metrics: [CSV...], accuracy: JSON}}: "
+        "that target's files; --benchmarks and --metrics then give the reconstruction's, shared by every column",
+    )
     p.add_argument("--kind", default="scans", choices=["scans", "animation", "demo"])
-    p.add_argument("--target")
+    p.add_argument("--target", help="the target mesh (single target, without --columns)")
     p.add_argument("--source-mesh")
     p.add_argument("--results")
     p.add_argument("--benchmarks", nargs="+", help="benchmark TSVs (default: every one below benchmarks/{dataset})")

@@ -89,14 +89,63 @@ def validate(config: dict, schema: dict) -> dict:
                 f"dataset {name!r} must give exactly one of 'scans', 'animation' or 'demo' (it gives "
                 f"{', '.join(sources) or 'none'}); e.g. scans: 'path/to/scan_{{frame}}.ply'"
             )
-        if "demo" not in ds and "target" not in ds:
-            raise ValueError(f"dataset {name!r} has no 'target:'; give the mesh that receives the animation")
+        if "targets" in ds and ("target" in ds or "target_transform" in ds):
+            raise ValueError(
+                f"dataset {name!r} gives both 'targets:' and 'target:'/'target_transform:'; move the single target "
+                "into the 'targets:' map (name: {mesh: ..., target_transform: ...})"
+            )
+        if "demo" in ds and "targets" in ds:
+            raise ValueError(
+                f"dataset {name!r}: a demo dataset generates its targets; remove 'targets:' and list extra generated "
+                "targets under demo.extra_targets (name: vertex factor)"
+            )
+        if "demo" not in ds and "target" not in ds and "targets" not in ds:
+            raise ValueError(f"dataset {name!r} has no 'target:' or 'targets:'; give the mesh that receives the animation")
         if "animation" in ds and "template" in ds:
             raise ValueError(f"dataset {name!r}: 'template' is only used with 'scans' (an animation is its own template); remove it")
         check_dataset_name(name)
         if ds.get("target_transform") is not None:
             check_transform(ds["target_transform"], f"datasets.{name}.target_transform")
+        for tname, tgt in (ds.get("targets") or {}).items():
+            check_target_name(tname, f"datasets.{name}.targets")
+            if tgt.get("target_transform") is not None:
+                check_transform(tgt["target_transform"], f"datasets.{name}.targets.{tname}.target_transform")
+        for tname in ((ds.get("demo") or {}).get("extra_targets") or {}):
+            check_target_name(tname, f"datasets.{name}.demo.extra_targets")
+            if tname == "target":
+                raise ValueError(
+                    f"datasets.{name}.demo.extra_targets: 'target' is the demo's first target (demo.target_factor); "
+                    "give the extra target another name"
+                )
     return cfg
+
+
+#: Directory names a dataset's results folder already uses: no target may take them.
+RESERVED_TARGET_NAMES = frozenset(
+    {"data", "hrbf", "track", "metrics", "report", "export", "source", "template.ply", "register", "retarget", "bind", "transplant"}
+)
+
+
+def check_target_name(name: str, key: str = "targets") -> None:
+    """Raise ``ValueError`` unless ``name`` can name a target.
+
+    A target's results go to ``results/{dataset}/{name}/``: the name must be
+    a safe directory name (:func:`check_dataset_name`'s rule) and none of
+    :data:`RESERVED_TARGET_NAMES`, the folders the dataset's shared results
+    use (``export/source/`` holds the source's export).
+    """
+    try:
+        check_dataset_name(name)
+    except ValueError:
+        raise ValueError(
+            f"{key}: target name {name!r} is not a safe directory name: use letters, digits, '_', '-' and '.', "
+            "not starting with '.', at most 100 characters (e.g. 'horse_dense')"
+        ) from None
+    if name in RESERVED_TARGET_NAMES:
+        raise ValueError(
+            f"{key}: target name {name!r} is taken by the dataset's own results folders "
+            f"({', '.join(sorted(RESERVED_TARGET_NAMES))}); rename the target (e.g. '{name}_target')"
+        )
 
 
 def check_dataset_name(name: str) -> None:
@@ -365,6 +414,21 @@ def demo_frame_names(n_frames: int) -> list[str]:
 
 
 @dataclass
+class Target:
+    """One target of a dataset: the mesh that receives the animation."""
+
+    name: str
+    mesh: str
+    transform: list | None = None
+    #: config key of the mesh, for error messages (``target`` or ``targets.{name}.mesh``)
+    key: str = "target"
+    #: the demo's ground truth of this target (``target.ply``, ``target_truth/``, ``correspondence.ply``)
+    truth_dir: str | None = None
+    #: vertex count, from the file header; filled by :func:`check_inputs`
+    vertices: int | None = None
+
+
+@dataclass
 class Dataset:
     """A resolved dataset: where its inputs are and which frames it has."""
 
@@ -372,22 +436,60 @@ class Dataset:
     kind: str  # {'scans', 'animation', 'demo'}
     frames: list[str]
     pattern: str  # per-frame input pattern with {frame}
-    target: str
+    targets: dict  # name -> Target, in config order
     template: str | None
     reference: str
-    transform: list | None
     demo: dict | None = None
     demo_dir: str | None = None
     extra: dict = field(default_factory=dict)
     #: points per frame (scans) or vertices (animation), from the file headers; filled by :func:`check_inputs`
     sizes: dict = field(default_factory=dict)
-    #: vertex count of the target, from its header; filled by :func:`check_inputs`
-    target_vertices: int | None = None
     #: problems that do not stop the run (frame-numbering gaps, ...), shown in the log and the report
     warnings: list = field(default_factory=list)
 
     def input(self, frame: str) -> str:
         return self.pattern.replace("{frame}", frame)
+
+    @property
+    def first_target(self) -> Target:
+        return next(iter(self.targets.values()))
+
+    @property
+    def target(self) -> str:
+        """The first target's mesh (the only one of a single-target dataset)."""
+        return self.first_target.mesh
+
+    @property
+    def transform(self) -> list | None:
+        return self.first_target.transform
+
+    @property
+    def target_vertices(self) -> int | None:
+        return self.first_target.vertices
+
+
+def demo_target_dir(demo_dir: str, name: str) -> str:
+    """Where the demo writes target ``name``: ``data/`` for the first (``target``), ``data/targets/{name}`` for extras."""
+    return demo_dir if name == "target" else f"{demo_dir}/targets/{name}"
+
+
+def _targets(name: str, ds: dict, demo_dir: str | None) -> dict:
+    """The targets of one validated dataset entry, in config order."""
+    if "demo" in ds:
+        names = ["target", *((ds["demo"].get("extra_targets") or {}))]
+        return {
+            t: Target(t, f"{demo_target_dir(demo_dir, t)}/target.ply", ds.get("target_transform"), f"datasets.{name}.demo",
+                      demo_target_dir(demo_dir, t))
+            for t in names
+        }
+    if "targets" in ds:
+        return {
+            t: Target(t, spec["mesh"], spec.get("target_transform"), f"datasets.{name}.targets.{t}.mesh")
+            for t, spec in ds["targets"].items()
+        }
+    stem = Path(ds["target"]).stem
+    check_target_name(stem, f"datasets.{name}.target (a single target is named after its file)")
+    return {stem: Target(stem, ds["target"], ds.get("target_transform"), "target")}
 
 
 def resolve_dataset(name: str, ds: dict, results: str = "results") -> Dataset:
@@ -402,7 +504,7 @@ def resolve_dataset(name: str, ds: dict, results: str = "results") -> Dataset:
     if "demo" in ds:
         demo_dir = f"{results}/{name}/data"
         frames = demo_frame_names(int(ds["demo"]["n_frames"]))
-        kind, pattern, target, template = "demo", f"{demo_dir}/scans/{{frame}}.ply", f"{demo_dir}/target.ply", None
+        kind, pattern, template = "demo", f"{demo_dir}/scans/{{frame}}.ply", None
     else:
         demo_dir = None
         kind = "scans" if "scans" in ds else "animation"
@@ -411,8 +513,11 @@ def resolve_dataset(name: str, ds: dict, results: str = "results") -> Dataset:
             frames = discover_frames(pattern)
         except ValueError as exc:
             raise ValueError(f"dataset {name!r}, key {kind!r}: {exc}") from None
-        target, template = ds["target"], ds.get("template")
-        for key, path in (("target", target), ("template", template)):
+        template = ds.get("template")
+    targets = _targets(name, ds, demo_dir)
+    if kind != "demo":
+        files = [(t.key, t.mesh) for t in targets.values()] + [("template", template)]
+        for key, path in files:
             if path is not None and not Path(path).is_file():
                 raise ValueError(
                     f"dataset {name!r}: {key} file {path!r} not found (looked in {Path(path).resolve().parent}); fix the '{key}:' path"
@@ -425,7 +530,7 @@ def resolve_dataset(name: str, ds: dict, results: str = "results") -> Dataset:
             f"dataset {name!r}: reference_frame {ref!r} is not a frame; frames are {frames[0]!r} .. {frames[-1]!r} "
             f"({len(frames)} in all); use one of them or 'first'"
         )
-    out = Dataset(name, kind, frames, pattern, target, template, ref, ds.get("target_transform"), ds.get("demo"), demo_dir)
+    out = Dataset(name, kind, frames, pattern, targets, template, ref, ds.get("demo"), demo_dir)
     out.warnings = [f"dataset {name!r}: {w}" for w in frame_gaps(frames)]
     return out
 
@@ -445,7 +550,8 @@ def check_inputs(ds: Dataset) -> Dataset:
     if ds.kind == "demo":
         return ds
     try:
-        ds.target_vertices = inspect_mesh(ds.target, "target")
+        for t in ds.targets.values():
+            t.vertices = inspect_mesh(t.mesh, t.key)
         if ds.template:
             inspect_mesh(ds.template, "template")
         if ds.kind == "scans":

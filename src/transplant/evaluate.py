@@ -46,6 +46,7 @@ def evaluate_demo(
     track_files: list | None = None,
     transplant_files: list | None = None,
     registered: str | Path | None = None,
+    target_dir: str | Path | None = None,
 ) -> tuple[pd.DataFrame, dict]:
     """Per-frame and summary accuracy of a demo run.
 
@@ -64,6 +65,10 @@ def evaluate_demo(
         ``frames`` (default: ``results/{track,transplant}/{frame}.ply``).
     registered : path-like, optional
         The registered reference (default: ``results/register/reference.ply``).
+    target_dir : path-like, optional
+        Where the target's ground truth is (``target.ply``,
+        ``target_truth/``, ``correspondence.ply``): an extra demo target's
+        directory. Default: ``demo_dir``.
 
     Returns
     -------
@@ -79,7 +84,8 @@ def evaluate_demo(
         the source surface point it sits on in the reference frame.
     """
     results, demo_dir = Path(results), Path(demo_dir)
-    target_rest = read_mesh(demo_dir / "target.ply")
+    target_dir = Path(target_dir) if target_dir else demo_dir
+    target_rest = read_mesh(target_dir / "target.ply")
     diag_t = bbox_diagonal(target_rest.V)
     track_of = dict(zip(frames, map(Path, track_files))) if track_files else {f: results / "track" / f"{f}.ply" for f in frames}
     out_of = dict(zip(frames, map(Path, transplant_files))) if transplant_files else {f: results / "transplant" / f"{f}.ply" for f in frames}
@@ -94,7 +100,7 @@ def evaluate_demo(
             row.update(track_mean=float(d.mean() / diag_s), track_max=float(d.max() / diag_s))
         out = out_of[f]
         if out.exists():
-            truth_t = read_mesh(demo_dir / "target_truth" / f"{f}.ply")
+            truth_t = read_mesh(target_dir / "target_truth" / f"{f}.ply")
             e = np.linalg.norm(read_mesh(out).V - truth_t.V, axis=1)
             row.update(transplant_mean=float(e.mean() / diag_t), transplant_max=float(e.max() / diag_t))
         rows.append(row)
@@ -111,7 +117,7 @@ def evaluate_demo(
     if registered.exists():
         reg = read_mesh(registered)
         truth_ref = read_mesh(demo_dir / "truth" / f"{reference}.ply")
-        corr = read_points(demo_dir / "correspondence.ply").points
+        corr = read_points(target_dir / "correspondence.ply").points
         tracked_ref = read_mesh(track_of[reference])
         # the true target point of each tracked vertex: locate it on the true
         # source surface, interpolate the per-vertex true correspondence there

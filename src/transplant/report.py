@@ -102,6 +102,7 @@ def dataset_column(
     n_vert_target: int | None,
     metrics_files: list | None = None,
     n_frames: int | None = None,
+    totals_from: list | None = None,
 ) -> tuple[dict, dict]:
     """One dataset's Table 1 column.
 
@@ -118,6 +119,11 @@ def dataset_column(
         Exactly the metrics CSVs to read (``.../metrics/{stage}/{chunk}.csv``).
     n_frames : int, optional
         The number of frames (else the tracked frames found are counted).
+    totals_from : list of path-like, optional
+        Benchmark TSVs of the ``total job time`` and ``workflow wall time``
+        rows (default: ``bench_dir``'s). With several targets, every job of
+        the dataset: the column's own files are the reconstruction's and
+        its target's.
 
     Returns
     -------
@@ -155,9 +161,10 @@ def dataset_column(
             values[row], seconds[row] = _fmt_seconds(s), s
         else:
             values[row], seconds[row] = NOT_BUILT, np.nan
-    if len(bm):
-        total = float(bm["s"].sum())
-        wall = float(bm["end"].max() - (bm["end"] - bm["s"]).min())
+    tm = bm if totals_from is None else read_benchmarks(list(totals_from))
+    if len(tm):
+        total = float(tm["s"].sum())
+        wall = float(tm["end"].max() - (tm["end"] - tm["s"]).min())
         values["total job time"], seconds["total job time"] = _fmt_seconds(total), total
         values["workflow wall time"], seconds["workflow wall time"] = _fmt_seconds(wall), wall
     else:
@@ -175,8 +182,12 @@ def table1(columns: dict[str, tuple[dict, dict]]) -> tuple[pd.DataFrame, pd.Data
     return display, numeric
 
 
-def to_markdown(display: pd.DataFrame, title: str = "Table 1") -> str:
-    """A GitHub-flavoured markdown table (no optional dependencies)."""
+def to_markdown(display: pd.DataFrame, title: str = "Table 1", *, shared_note: bool = False) -> str:
+    """A GitHub-flavoured markdown table (no optional dependencies).
+
+    With ``shared_note`` (one column per target of one dataset), the note
+    says which rows the targets share.
+    """
     cols = list(display.columns)
     lines = [f"## {title}", "", "| data set | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     for row, vals in display.iterrows():
@@ -186,8 +197,13 @@ def to_markdown(display: pd.DataFrame, title: str = "Table 1") -> str:
     lines += ["", "Times are sums of the jobs' wall-clock seconds (Snakemake benchmark files); "
               "t_anirec = t_hrbf + t_template + t_track, t_reg includes the target's HRBF fit, "
               "t_transplant includes the binding. Workflow wall time runs from the first job's start "
-              "to the last job's end.", ""]
-    return "\n".join(lines)
+              "to the last job's end."]
+    if shared_note:
+        lines += ["", "One column per target. The reconstruction ran once: # frames, input pts, t_anirec, "
+                  "# vert_source and their parts are the same run in every column, and total job time and workflow "
+                  "wall time cover every job of the data set. t_reg, t_retarget, t_transplant, # vert_target and their "
+                  "parts are the target's own."]
+    return "\n".join(lines + [""])
 
 
 def frame_timings(results_dir: str | Path, metrics_files: list | None = None) -> pd.DataFrame:
@@ -225,9 +241,10 @@ ACCURACY_ROWS = {
 }
 
 
-def accuracy_markdown(summary: dict) -> str:
-    """The accuracy summary of :func:`transplant.evaluate.evaluate_demo` as a markdown table."""
-    lines = ["", "## Accuracy against ground truth", "", "| measure | value |", "|---|---|"]
+def accuracy_markdown(summary: dict, column: str | None = None) -> str:
+    """The accuracy summary of :func:`transplant.evaluate.evaluate_demo` as a markdown table (of target ``column``)."""
+    title = "Accuracy against ground truth" + (f": {column}" if column else "")
+    lines = ["", f"## {title}", "", "| measure | value |", "|---|---|"]
     for key, label in ACCURACY_ROWS.items():
         if key in summary:
             v = summary[key]

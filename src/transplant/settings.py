@@ -12,6 +12,7 @@ keyword defaults of the functions the settings are passed to.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -21,8 +22,19 @@ WORKFLOW_KEYS = ("frames_per_job",)
 
 
 def setting(default: Any, schema: dict, description: str):
-    """A settings field: ``default``, allowed values as a JSON-Schema fragment, and a description."""
-    return dataclasses.field(default=default, metadata={"schema": schema, "description": description})
+    """A settings field: ``default``, allowed values as a JSON-Schema fragment, and a description.
+
+    A mutable default (a dict or list) is copied for every instance.
+    """
+    metadata = {"schema": schema, "description": description}
+    if isinstance(default, (dict, list)):
+        return dataclasses.field(default_factory=lambda: copy.deepcopy(default), metadata=metadata)
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+def default_of(f: dataclasses.Field) -> Any:
+    """The default value of a settings field."""
+    return f.default_factory() if f.default is dataclasses.MISSING else f.default
 
 
 @dataclass(frozen=True)
@@ -66,7 +78,7 @@ class _Settings:
 def schema_section(cls: type[_Settings]) -> dict:
     """``{key: {..., "default": ..., "description": ...}}``: the config schema's properties ``cls`` implies."""
     return {
-        f.name: {**f.metadata["schema"], "default": f.default, "description": f.metadata["description"]}
+        f.name: {**f.metadata["schema"], "default": default_of(f), "description": f.metadata["description"]}
         for f in dataclasses.fields(cls)
     }
 
@@ -106,6 +118,11 @@ class DemoSettings(_Settings):
         0.001,
         {"type": "number", "minimum": 0},
         "Depth noise of the scanner as a fraction of the bounding-box diagonal.",
+    )
+    extra_targets: dict = setting(
+        {},
+        {"type": "object", "additionalProperties": {"type": "number", "exclusiveMinimum": 0}},
+        "More targets to generate besides the first (named target): name -> vertex count as a multiple of the source's. Each is the target creature triangulated anew, with its own ground truth, transplanted from the same reconstruction.",
     )
 
 

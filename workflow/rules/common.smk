@@ -1,11 +1,15 @@
 # Configuration, frame discovery and the chunk table: everything the rules look up.
 #
 # Every rule is one wildcard rule per stage. `{dataset}` names a dataset of the
-# config, `{chunk}` a run of consecutive frames ("000-009", or "007" for a
-# single frame) of one stage; the frames of a chunk come from CHUNKS, built
-# here once, through input functions. A chunk job writes its frames into the
-# directory results/{dataset}/{stage}/{chunk}/ and its per-frame metrics to
-# results/{dataset}/metrics/{stage}/{chunk}.csv.
+# config, `{target}` one of its targets, `{chunk}` a run of consecutive frames
+# ("000-009", or "007" for a single frame) of one stage; the frames of a chunk
+# come from CHUNKS, built here once, through input functions. Reconstruction
+# (hrbf, template, track) runs once per dataset: a chunk job writes its frames
+# into results/{dataset}/{stage}/{chunk}/ and its per-frame metrics to
+# results/{dataset}/metrics/{stage}/{chunk}.csv. The stages after it run once
+# per target, one level down: results/{dataset}/{target}/{stage}/{chunk}/ and
+# results/{dataset}/{target}/metrics/{stage}/{chunk}.csv; logs and benchmarks
+# mirror that.
 import json
 import re
 import shlex
@@ -89,7 +93,36 @@ def _alternatives(names):
 
 wildcard_constraints:
     dataset=_alternatives(DATASETS),
+    target=_alternatives(t for ds in DATASETS.values() for t in ds.targets),
     chunk=_alternatives(c for table in CHUNKS.values() for c in table),
+
+#: stages that run once per target, below results/{dataset}/{target}/
+PER_TARGET = ("hrbf_target", "register", "retarget", "bind", "transplant", "evaluate")
+
+
+class Wildcards:
+    """The wildcards of a (dataset, target) pair, for the input functions outside a rule of that target."""
+
+    def __init__(self, dataset, target):
+        self.dataset, self.target = dataset, target
+
+
+def target_input(w):
+    """The input file of target `w.target`: its mesh, or for a generated extra demo target the directory it is written into."""
+    d, t = DATASETS[w.dataset], target_of(w)
+    if d.kind == "demo" and t.name != "target":
+        return f"{d.demo_dir}/targets"
+    return t.mesh
+
+
+def target_of(w):
+    """The config's target `w.target` of dataset `w.dataset`."""
+    try:
+        return DATASETS[w.dataset].targets[w.target]
+    except KeyError:
+        raise WorkflowError(
+            f"{w.target!r} is not a target of dataset {w.dataset!r}; its targets are {', '.join(DATASETS[w.dataset].targets)}"
+        ) from None
 
 
 def names_of(kind):
@@ -111,18 +144,31 @@ def res(ds, *parts):
     return "/".join(["results", ds, *parts])
 
 
+def tres(ds, target, *parts):
+    """A path of one target's results: results/{ds}/{target}/..."""
+    return res(ds, target, *parts)
+
+
 EXT = {"hrbf": "npz", "track": "ply", "retarget": "ply", "transplant": "ply"}
 
 
-def frame_file(ds, stage, frame):
-    """Where `stage` writes `frame`: inside its chunk's directory."""
-    return res(ds, stage, CHUNK_OF[ds, stage][frame], f"{frame}.{EXT[stage]}")
+def _stage_dir(ds, stage, target):
+    if stage in PER_TARGET:
+        if target is None:
+            raise WorkflowError(f"stage {stage!r} runs per target: name the target")
+        return [ds, target, stage]
+    return [ds, stage]
 
 
-def chunk_dirs(ds, stage, frames):
+def frame_file(ds, stage, frame, target=None):
+    """Where `stage` writes `frame`: inside its chunk's directory (below the target's for per-target stages)."""
+    return "/".join(["results", *_stage_dir(ds, stage, target), CHUNK_OF[ds, stage][frame], f"{frame}.{EXT[stage]}"])
+
+
+def chunk_dirs(ds, stage, frames, target=None):
     """The chunk directories of `stage` that hold `frames` (each once, in order)."""
     seen = dict.fromkeys(CHUNK_OF[ds, stage][f] for f in frames)
-    return [res(ds, stage, c) for c in seen]
+    return ["/".join(["results", *_stage_dir(ds, stage, target), c]) for c in seen]
 
 
 def raw_inputs(ds, frames):
@@ -157,33 +203,45 @@ def params_json(stage, **extra):
     return json.dumps({**tconfig.stage_params(CFG, stage), **extra})
 
 
+def _level(stage):
+    return "{dataset}/{target}" if stage in PER_TARGET else "{dataset}"
+
+
 def log(stage, name="{chunk}"):
-    return f"logs/{{dataset}}/{stage}/{name}.log"
+    return f"logs/{_level(stage)}/{stage}/{name}.log"
 
 
 def bench(stage, name="{chunk}"):
-    return f"benchmarks/{{dataset}}/{stage}/{name}.tsv"
+    return f"benchmarks/{_level(stage)}/{stage}/{name}.tsv"
 
 
-def stage_files(ds, kind):
-    """Every benchmark TSV or metrics CSV the current run's jobs of `ds` write (kind: 'benchmarks' or 'metrics')."""
+def stage_files(ds, kind, target=None):
+    """Every benchmark TSV or metrics CSV the current run's jobs of `ds` write (kind: 'benchmarks' or 'metrics').
+
+    Without `target`: the reconstruction's (shared by every target); with it: that target's jobs'.
+    """
     d = DATASETS[ds]
-    per_chunk = ["retarget", "transplant"] if d.kind == "animation" else ["hrbf", "track", "retarget", "transplant"]
+    if target is None:
+        per_chunk = [] if d.kind == "animation" else ["hrbf", "track"]
+        once = {} if d.kind == "animation" else {"template": "template"}
+        if d.kind == "demo":
+            once["demo"] = "data"
+        top = ["results", ds, "metrics"], ["benchmarks", ds]
+    else:
+        per_chunk = ["retarget", "transplant"]
+        once = {"hrbf_target": "target", "register": "reference", "bind": "binding"}
+        top = ["results", ds, target, "metrics"], ["benchmarks", ds, target]
     if kind == "metrics":
-        return [res(ds, "metrics", st, f"{c}.csv") for st in per_chunk for c in CHUNKS[ds, st]]
-    out = [f"benchmarks/{ds}/{st}/{c}.tsv" for st in per_chunk for c in CHUNKS[ds, st]]
-    once = {"hrbf_target": "target", "register": "reference", "bind": "binding"}
-    if d.kind != "animation":
-        once["template"] = "template"
-    if d.kind == "demo":
-        once["demo"] = "data"
-    return out + [f"benchmarks/{ds}/{st}/{name}.tsv" for st, name in once.items()]
+        return ["/".join([*top[0], st, f"{c}.csv"]) for st in per_chunk for c in CHUNKS[ds, st]]
+    out = ["/".join([*top[1], st, f"{c}.tsv"]) for st in per_chunk for c in CHUNKS[ds, st]]
+    return out + ["/".join([*top[1], st, f"{name}.tsv"]) for st, name in once.items()]
 
 
 def all_outputs():
     out = []
-    for name in DATASETS:
-        out += chunk_dirs(name, "transplant", DATASETS[name].frames)
+    for name, d in DATASETS.items():
+        for target in d.targets:
+            out += chunk_dirs(name, "transplant", d.frames, target)
         out += [res(name, "report", "table1.md"), res(name, "report", "table1.csv")]
     return out
 
@@ -213,11 +271,16 @@ def _source_vertices(ds):
     return int(CFG["template"]["target_vertices"])
 
 
-def _target_vertices(ds):
+def _target_vertices(ds, target=None):
+    """Vertices of `target` (the largest target without one)."""
     d = DATASETS[ds]
     if d.kind == "demo":
-        return int(d.demo.get("source_vertices", 3000) * d.demo.get("target_factor", 3.0))
-    return int(d.target_vertices or 0)
+        factors = {"target": d.demo.get("target_factor", 3.0), **(d.demo.get("extra_targets") or {})}
+        factor = factors[target] if target is not None else max(factors.values())
+        return int(d.demo.get("source_vertices", 3000) * factor)
+    if target is not None:
+        return int(d.targets[target].vertices or 0)
+    return max(int(t.vertices or 0) for t in d.targets.values())
 
 
 #: stage -> (seconds per frame, MB) as functions of (points, source vertices, target vertices, frames)
@@ -244,7 +307,7 @@ def runtime(stage):
 
     def f(wildcards, attempt):
         frames = _frames_of_job(wildcards, stage)
-        args = (_points(wildcards.dataset, frames), _source_vertices(wildcards.dataset), _target_vertices(wildcards.dataset), len(frames))
+        args = (_points(wildcards.dataset, frames), _source_vertices(wildcards.dataset), _target_vertices(wildcards.dataset, getattr(wildcards, "target", None)), len(frames))
         return max(1, int(-(-(STARTUP_S + SAFETY * COST[stage][0](*args)) * attempt // 60)))
 
     return f
@@ -255,7 +318,7 @@ def mem_mb(stage):
 
     def f(wildcards, attempt):
         frames = _frames_of_job(wildcards, stage)
-        args = (_points(wildcards.dataset, frames), _source_vertices(wildcards.dataset), _target_vertices(wildcards.dataset), len(frames))
+        args = (_points(wildcards.dataset, frames), _source_vertices(wildcards.dataset), _target_vertices(wildcards.dataset, getattr(wildcards, "target", None)), len(frames))
         return int(COST[stage][1](*args) * attempt)
 
     return f

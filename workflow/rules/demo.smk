@@ -1,4 +1,4 @@
-# The embedded demo: procedural animation, virtual range scans and a target, with ground truth.
+# The embedded demo: procedural animation, virtual range scans and its targets, with ground truth.
 
 
 rule demo_data:
@@ -10,6 +10,8 @@ rule demo_data:
         template_true="results/{dataset}/data/template_true.ply",
         meta="results/{dataset}/data/meta.json",
         correspondence="results/{dataset}/data/correspondence.ply",
+        # extra targets (demo.extra_targets): targets/{name}/ with target.ply, target_truth/, correspondence.ply
+        extra=directory("results/{dataset}/data/targets"),
     wildcard_constraints:
         dataset=_alternatives(names_of({"demo"})),
     params:

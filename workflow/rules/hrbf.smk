@@ -1,5 +1,5 @@
 # Stage 1: per-frame hierarchical Hermite RBF fit of f_P (paper Eq. 1), one chunk of frames a job;
-# and the target's HRBF for the registration.
+# and each target's HRBF for its registration.
 
 
 rule hrbf:
@@ -28,10 +28,11 @@ rule hrbf:
 
 rule hrbf_target:
     input:
-        target=lambda w: DATASETS[w.dataset].target,
+        target=target_input,
     output:
-        "results/{dataset}/hrbf/target.npz",
+        "results/{dataset}/{target}/hrbf/target.npz",
     params:
+        target_mesh=lambda w: target_of(w).mesh,
         settings=params_json("hrbf"),
     log:
         log("hrbf_target", "target"),
@@ -42,4 +43,4 @@ rule hrbf_target:
         mem_mb=mem_mb("hrbf_target"),
         runtime=runtime("hrbf_target"),
     shell:
-        "{TRANSPLANT} hrbf --mesh {input.target:q} --out {output:q} --params {params.settings:q} --threads {threads} 2> {log:q}"
+        "{TRANSPLANT} hrbf --mesh {params.target_mesh:q} --out {output:q} --params {params.settings:q} --threads {threads} 2> {log:q}"

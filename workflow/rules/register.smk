@@ -1,17 +1,18 @@
-# Stage 3: robust deformable registration of the reference frame onto the target (paper Sec. 3).
+# Stage 3: robust deformable registration of the reference frame onto each target (paper Sec. 3).
 
 
 rule register:
     input:
         source=lambda w: tracked_deps(w.dataset, [DATASETS[w.dataset].reference]),
-        target=lambda w: DATASETS[w.dataset].target,
-        target_hrbf="results/{dataset}/hrbf/target.npz",
+        target=target_input,
+        target_hrbf="results/{dataset}/{target}/hrbf/target.npz",
     output:
-        mesh="results/{dataset}/register/reference.ply",
-        metrics="results/{dataset}/metrics/register.json",
+        mesh="results/{dataset}/{target}/register/reference.ply",
+        metrics="results/{dataset}/{target}/metrics/register.json",
     params:
+        target_mesh=lambda w: target_of(w).mesh,
         source=lambda w: tracked(w.dataset, DATASETS[w.dataset].reference),
-        settings=lambda w: params_json("register", target_transform=DATASETS[w.dataset].transform),
+        settings=lambda w: params_json("register", target_transform=target_of(w).transform),
     log:
         log("register", "reference"),
     benchmark:
@@ -21,6 +22,6 @@ rule register:
         mem_mb=mem_mb("register"),
         runtime=runtime("register"),
     shell:
-        "{TRANSPLANT} register --source {params.source:q} --target {input.target:q}"
+        "{TRANSPLANT} register --source {params.source:q} --target {params.target_mesh:q}"
         " --target-hrbf {input.target_hrbf:q} --out {output.mesh:q} --metrics {output.metrics:q}"
         " --params {params.settings:q} --threads {threads} 2> {log:q}"

@@ -1,21 +1,21 @@
-# Stage 4.1: deformation transfer of every frame onto the registered reference, one chunk of frames a job.
+# Stage 4.1: deformation transfer of every frame onto a target's registered reference, one chunk of frames a job.
 
 
 rule retarget:
     input:
         reference=lambda w: tracked_deps(w.dataset, [DATASETS[w.dataset].reference]),
-        registered="results/{dataset}/register/reference.ply",
+        registered="results/{dataset}/{target}/register/reference.ply",
         # the registration's pre-alignment: the frame the animation is placed in (Sec. 4.1)
-        frame="results/{dataset}/metrics/register.json",
+        frame="results/{dataset}/{target}/metrics/register.json",
         frames=lambda w: tracked_deps(w.dataset, frames_of(w, "retarget")),
         raw=lambda w: [] if DATASETS[w.dataset].kind == "animation" else raw_inputs(w.dataset, frames_of(w, "retarget")),
     output:
-        meshes=directory("results/{dataset}/retarget/{chunk}"),
-        metrics="results/{dataset}/metrics/retarget/{chunk}.csv",
+        meshes=directory("results/{dataset}/{target}/retarget/{chunk}"),
+        metrics="results/{dataset}/{target}/metrics/retarget/{chunk}.csv",
     params:
         reference=lambda w: tracked(w.dataset, DATASETS[w.dataset].reference),
         frames_in=lambda w: [tracked(w.dataset, f) for f in frames_of(w, "retarget")],
-        meshes=lambda w: [frame_file(w.dataset, "retarget", f) for f in frames_of(w, "retarget")],
+        meshes=lambda w: [frame_file(w.dataset, "retarget", f, w.target) for f in frames_of(w, "retarget")],
         frames=lambda w: frames_of(w, "retarget"),
         settings=params_json("retarget"),
     log:

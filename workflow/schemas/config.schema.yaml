@@ -37,12 +37,31 @@ properties:
             target_factor: {type: number, exclusiveMinimum: 0, default: 3.0, description: Target vertex count as a multiple of the source's.}
             cameras: {type: integer, minimum: 1, maximum: 3, default: 2, description: Number of virtual pinhole cameras of the range scanner.}
             noise: {type: number, minimum: 0, default: 0.001, description: Depth noise of the scanner as a fraction of the bounding-box diagonal.}
+            extra_targets: {type: object, additionalProperties: {type: number, exclusiveMinimum: 0}, default: {}, description: "More targets to generate besides the first (named target): name -> vertex count as a multiple of the source's. Each is the target creature triangulated anew, with its own ground truth, transplanted from the same reconstruction."}
         template:
           description: Optional template mesh (PLY, OBJ, OFF). Without it, one is reconstructed from the first scan.
           type: string
         target:
-          description: The target mesh that receives the animation (PLY, OBJ, OFF); its attributes (UVs, colours) are kept.
+          description: "The target mesh that receives the animation (PLY, OBJ, OFF); its attributes (UVs, colours) are kept. One target, named after its file stem (results/{dataset}/{stem}/); for several use `targets:`."
           type: string
+        targets:
+          description: "Several targets for one source animation: name -> {mesh, target_transform}. Reconstruction runs once; registration, retargeting, transfer and export run per target, into results/{dataset}/{name}/. Names are directory names, not one of the dataset's own folders (data, hrbf, track, metrics, report, export, source, register, retarget, bind, transplant, template.ply)."
+          type: object
+          minProperties: 1
+          additionalProperties:
+            type: object
+            additionalProperties: false
+            required: [mesh]
+            properties:
+              mesh:
+                description: The target mesh (PLY, OBJ, OFF); its attributes (UVs, colours) are kept.
+                type: string
+              target_transform:
+                description: Optional 4x4 row-major matrix mapping this target into the source's coordinates (a coarse rigid alignment). Without it, the alignment is found automatically.
+                type: array
+                minItems: 4
+                maxItems: 4
+                items: {type: array, minItems: 4, maxItems: 4, items: {type: number}}
         reference_frame:
           description: Frame registered onto the target (a frame name as it appears in the pattern, or `first`).
           type: [string, integer]
