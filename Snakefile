@@ -13,6 +13,7 @@ include: "workflow/rules/track.smk"
 include: "workflow/rules/register.smk"
 include: "workflow/rules/retarget.smk"
 include: "workflow/rules/transplant.smk"
+include: "workflow/rules/export.smk"
 include: "workflow/rules/report.smk"
 
 

@@ -263,3 +263,17 @@ def test_demo_extra_targets(schema):
         tconfig.validate({"datasets": {"d": {"demo": {}, "targets": {"a": {"mesh": "t.ply"}}}}}, schema)
     with pytest.raises(ValueError, match=r"demo.extra_targets.dense has bad value -1"):
         tconfig.validate({"datasets": {"d": {"demo": {"extra_targets": {"dense": -1}}}}}, schema)
+
+
+def test_export_settings_have_defaults_and_are_checked(schema):
+    cfg = tconfig.validate({"datasets": {"d": {"demo": {}}}}, schema)
+    assert cfg["export"] == {"fps": 25.0, "up_axis": "Y", "meters_per_unit": 1.0, "formats": ["obj", "pc2", "mdd", "usd", "glb"],
+                             "start_frame": 0.0, "pca_components": 16, "pca_rms_tolerance": None}
+    for section, message in (
+        ({"formats": ["obj", "fbx"]}, r"config key export.formats.1 has bad value 'fbx'"),
+        ({"fps": 0}, r"config key export.fps has bad value 0"),
+        ({"up_axis": "X"}, r"config key export.up_axis has bad value 'X'"),
+        ({"formats": []}, r"config key export.formats has bad value \[\]"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            tconfig.validate({"datasets": {"d": {"demo": {}}}, "export": section}, schema)

@@ -29,6 +29,7 @@ def test_schema_section_is_the_settings_class(stage):
 
 def _algorithms():
     from transplant.demo import make_demo, write_demo
+    from transplant.export import export_animation
     from transplant.hrbf import HRBF
     from transplant.register import register
     from transplant.template import build_template
@@ -38,6 +39,7 @@ def _algorithms():
     return {
         "demo": [make_demo, write_demo], "hrbf": [HRBF.fit], "template": [build_template], "track": [Tracker],
         "register": [register], "transplant": [TargetTransfer], "retarget": [],
+        "export": [export_animation],
     }
 
 
@@ -57,7 +59,10 @@ def test_algorithm_keyword_defaults_agree(stage):
         for f in dataclasses.fields(cls):
             if f.name in params and (stage, f.name) not in DIFFERENT_ON_PURPOSE:
                 seen.add(f.name)
-                assert params[f.name].default == f.default, f"{func.__qualname__}({f.name}=...) defaults to {params[f.name].default!r}, the settings to {f.default!r}"
+                default = settings.default_of(f)
+                # a tuple in a signature is the config's list
+                theirs = list(params[f.name].default) if isinstance(params[f.name].default, tuple) else params[f.name].default
+                assert theirs == default, f"{func.__qualname__}({f.name}=...) defaults to {theirs!r}, the settings to {default!r}"
     # every algorithm setting reaches a function that takes it
     algorithmic = {f.name for f in dataclasses.fields(cls)} - set(settings.WORKFLOW_KEYS) - {"normals_k", "seed"}
     algorithmic -= {k for s, k in DIFFERENT_ON_PURPOSE if s == stage}

@@ -53,9 +53,9 @@ def test_default_config_dag_builds_one_rule_per_stage(tmp_path):
     counts = _job_counts(proc.stdout)
     # the reconstruction once, registration to evaluation once per target (target and dense)
     assert counts == {"demo_data": 1, "hrbf": 4, "hrbf_target": 2, "template": 1, "track": 4, "register": 2,
-                      "bind": 2, "retarget": 2, "transplant": 4, "evaluate": 2, "report": 1, "all": 1, "total": 26}
+                      "bind": 2, "retarget": 2, "transplant": 4, "evaluate": 2, "export": 3, "report": 1, "all": 1, "total": 29}
     rules = _snakemake(tmp_path, "--list-rules").stdout.split()
-    for stage in ("demo_data", "hrbf", "hrbf_target", "template", "track", "register", "retarget", "bind", "transplant", "evaluate", "report"):
+    for stage in ("demo_data", "hrbf", "hrbf_target", "template", "track", "register", "retarget", "bind", "transplant", "evaluate", "export", "report"):
         assert stage in rules
     assert not any(r.startswith(("hrbf_demo", "track_demo")) for r in rules)
 
@@ -313,9 +313,20 @@ def test_cluster_run_gives_the_local_run_results(tiny_run, tmp_path):
     props = [json.loads(p.read_text().split("# properties = ", 1)[1].splitlines()[0]) for p in jobscripts.glob("*.sh")]
     rules = sorted(p["rule"] for p in props)
     # every job but the local rules was submitted, and its script carries the declared resources
-    assert rules == ["hrbf", "hrbf", "hrbf_target", "register", "retarget", "template", "track", "track", "transplant"]
+    assert rules == ["export", "export", "hrbf", "hrbf", "hrbf_target", "register", "retarget", "template", "track", "track", "transplant"]
     for p in props:
         assert p["resources"]["mem_mb"] >= 300 and p["resources"]["runtime"] >= 1
+
+
+def read_pc2(path):
+    """(frames, vertices, 3) float32 of a PC2 point cache, read with struct from the format's description."""
+    import struct
+
+    data = Path(path).read_bytes()
+    magic, version, n, start, rate, T = struct.unpack("<12siiffi", data[:32])
+    assert magic == b"POINTCACHE2\0" and version == 1
+    assert len(data) == 32 + 12 * n * T
+    return np.array(struct.unpack(f"<{3 * n * T}f", data[32:]), dtype=np.float32).reshape(T, n, 3)
 
 
 def test_tiny_animation_runs_end_to_end_onto_two_targets(tmp_path):
@@ -348,6 +359,11 @@ def test_tiny_animation_runs_end_to_end_onto_two_targets(tmp_path):
         assert (tmp_path / "results" / "tiny" / name / "metrics" / "register.json").is_file()
         assert (tmp_path / "benchmarks" / "tiny" / name / "register" / "reference.tsv").is_file()
         assert (tmp_path / "logs" / "tiny" / name / "transplant" / "0-2.log").is_file()
+        # the export round-trips: the point cache holds every transplanted frame
+        assert np.array_equal(read_pc2(tmp_path / "results" / "tiny" / "export" / name / "animation.pc2"),
+                              np.stack([m.V for m in out]).astype(np.float32))
+    source = read_pc2(tmp_path / "results" / "tiny" / "export" / "source" / "animation.pc2")
+    assert np.array_equal(source, d.source_frames.astype(np.float32))
     table = (tmp_path / "results" / "tiny" / "report" / "table1.md").read_text()
     assert "n/a (animation given)" in table
     # one Table 1 column per target, each with its own vertex count

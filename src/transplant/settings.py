@@ -444,10 +444,56 @@ class TransplantSettings(_Settings):
     )
 
 
+@dataclass(frozen=True)
+class ExportSettings(_Settings):
+    """Animation files for other programs (OBJ + PC2/MDD point caches, USD, glTF), written for the reconstructed source and for every target."""
+
+    stage: ClassVar[str] = "export"
+
+    fps: float = setting(
+        25.0,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Frames per second of the exported animations.",
+    )
+    up_axis: str = setting(
+        "Y",
+        {"type": "string", "enum": ["Y", "Z"]},
+        "The data's up axis; USD records it, glTF (always +Y up) is turned to it.",
+    )
+    meters_per_unit: float = setting(
+        1.0,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Size of one unit of the data in metres; USD records it, glTF positions are scaled by it.",
+    )
+    formats: list = setting(
+        ["obj", "pc2", "mdd", "usd", "glb"],
+        {"type": "array", "minItems": 1, "uniqueItems": True, "items": {"enum": ["obj", "pc2", "mdd", "usd", "glb", "glb-pca"]}},
+        "Files to write: obj (rest.obj), pc2 (animation.pc2), mdd (animation.mdd), usd (animation.usdc), glb (animation.glb, one morph target per frame), glb-pca (animation-pca.glb, a truncated basis of morph targets).",
+    )
+    start_frame: float = setting(
+        0.0,
+        {"type": "number"},
+        "Frame number of the first frame in PC2 and USD (0: frame k plays at Blender's scene frame k).",
+    )
+    pca_components: int = setting(
+        16,
+        {"type": "integer", "minimum": 1},
+        "Morph targets of glb-pca (the most it uses when pca_rms_tolerance is set).",
+    )
+    pca_rms_tolerance: float | None = setting(
+        None,
+        {"type": ["number", "null"], "exclusiveMinimum": 0},
+        "If set, glb-pca uses the fewest morph targets whose RMS vertex error is at most this fraction of the rest mesh's bounding-box diagonal.",
+    )
+
+
 #: stage name -> its settings class
 STAGES: dict[str, type[_Settings]] = {
     cls.stage: cls
-    for cls in (DemoSettings, HrbfSettings, TemplateSettings, TrackSettings, RegisterSettings, RetargetSettings, TransplantSettings)
+    for cls in (
+        DemoSettings, HrbfSettings, TemplateSettings, TrackSettings, RegisterSettings, RetargetSettings, TransplantSettings,
+        ExportSettings,
+    )
 }
 
 

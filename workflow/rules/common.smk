@@ -50,7 +50,8 @@ for _ds in DATASETS.values():
 
 # The package, run by the interpreter this workflow runs under: works without
 # an activated environment and whatever PATH holds.
-TRANSPLANT = f"{shlex.quote(sys.executable)} -m transplant.cli"
+PYTHON = shlex.quote(sys.executable)
+TRANSPLANT = f"{PYTHON} -m transplant.cli"
 
 # Threads of the jobs on the critical path (the tracking chain, the target's
 # HRBF, the registration) for the compiled HRBF kernel; fan-out jobs use one.
@@ -242,6 +243,7 @@ def all_outputs():
     for name, d in DATASETS.items():
         for target in d.targets:
             out += chunk_dirs(name, "transplant", d.frames, target)
+        out += export_dirs(name)  # workflow/rules/export.smk
         out += [res(name, "report", "table1.md"), res(name, "report", "table1.csv")]
     return out
 

@@ -162,3 +162,16 @@ properties:
       max_iterations: {type: integer, minimum: 1, default: 6, description: Cap on ARAP (flip-flop) iterations per frame.}
       tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-4, description: "Stop when the RMS vertex step between iterations falls below this fraction of the target's size (its bounding-box diagonal in its principal frame, which does not change when the target is turned)."}
       rotation_steps: {type: integer, minimum: 1, default: 2, description: Newton steps of the per-vertex rotation fit in each local step (warm-started from the previous rotations).}
+  export:
+    description: Animation files for other programs (OBJ + PC2/MDD point caches, USD, glTF), written for the reconstructed source and for every target.
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      fps: {"type": "number", "exclusiveMinimum": 0, "default": 25.0, "description": "Frames per second of the exported animations."}
+      up_axis: {"type": "string", "enum": ["Y", "Z"], "default": "Y", "description": "The data's up axis; USD records it, glTF (always +Y up) is turned to it."}
+      meters_per_unit: {"type": "number", "exclusiveMinimum": 0, "default": 1.0, "description": "Size of one unit of the data in metres; USD records it, glTF positions are scaled by it."}
+      formats: {"type": "array", "minItems": 1, "uniqueItems": true, "items": {"enum": ["obj", "pc2", "mdd", "usd", "glb", "glb-pca"]}, "default": ["obj", "pc2", "mdd", "usd", "glb"], "description": "Files to write: obj (rest.obj), pc2 (animation.pc2), mdd (animation.mdd), usd (animation.usdc), glb (animation.glb, one morph target per frame), glb-pca (animation-pca.glb, a truncated basis of morph targets)."}
+      start_frame: {"type": "number", "default": 0.0, "description": "Frame number of the first frame in PC2 and USD (0: frame k plays at Blender's scene frame k)."}
+      pca_components: {"type": "integer", "minimum": 1, "default": 16, "description": "Morph targets of glb-pca (the most it uses when pca_rms_tolerance is set)."}
+      pca_rms_tolerance: {"type": ["number", "null"], "exclusiveMinimum": 0, "default": null, "description": "If set, glb-pca uses the fewest morph targets whose RMS vertex error is at most this fraction of the rest mesh's bounding-box diagonal."}

@@ -1,0 +1,65 @@
+# Animation files for other programs (transplant.export): for every target, its rest mesh and transplanted
+# frames; for the reconstructed source (`source`), the template (or the animation's reference frame) and the
+# tracked frames. One job each, into results/{dataset}/export/{target}/.
+
+
+def export_rest(w):
+    return source_mesh(w.dataset) if w.target == "source" else target_of(w).mesh
+
+
+def export_frames(w):
+    d = DATASETS[w.dataset]
+    if w.target == "source":
+        return [tracked(w.dataset, f) for f in d.frames]
+    return [frame_file(w.dataset, "transplant", f, w.target) for f in d.frames]
+
+
+def export_deps(w):
+    d = DATASETS[w.dataset]
+    if w.target == "source":
+        return tracked_deps(w.dataset, d.frames)
+    return [target_input(w), *chunk_dirs(w.dataset, "transplant", d.frames, w.target)]
+
+
+def export_vertices(w):
+    return _source_vertices(w.dataset) if w.target == "source" else _target_vertices(w.dataset, w.target)
+
+
+def export_args():
+    """The export settings as the module CLI's options."""
+    e = CFG["export"]
+    args = ["--fps", e["fps"], "--up-axis", e["up_axis"], "--meters-per-unit", e["meters_per_unit"],
+            "--start-frame", e["start_frame"], "--pca-components", e["pca_components"], "--formats", *e["formats"]]
+    if e["pca_rms_tolerance"] is not None:
+        args += ["--pca-rms-tolerance", e["pca_rms_tolerance"]]
+    return [str(a) for a in args]
+
+
+def export_dirs(ds):
+    return [res(ds, "export", t) for t in ["source", *DATASETS[ds].targets]]
+
+
+rule export:
+    input:
+        rest=lambda w: [] if w.target != "source" else [source_mesh(w.dataset)],
+        frames=export_deps,
+    output:
+        directory("results/{dataset}/export/{target}"),
+    wildcard_constraints:
+        target=_alternatives(["source", *(t for ds in DATASETS.values() for t in ds.targets)]),
+    params:
+        rest=export_rest,
+        frames=export_frames,
+        settings=export_args(),
+    log:
+        "logs/{dataset}/export/{target}.log",
+    benchmark:
+        "benchmarks/{dataset}/export/{target}.tsv"
+    threads: 1
+    resources:
+        # reading the frames dominates: about 0.1 s and 4 arrays of 12 bytes per vertex per frame
+        mem_mb=lambda w, attempt: int((400 + 5e-5 * len(DATASETS[w.dataset].frames) * export_vertices(w)) * attempt),
+        runtime=lambda w, attempt: max(1, int(-(-(STARTUP_S + SAFETY * 2e-5 * len(DATASETS[w.dataset].frames) * export_vertices(w)) * attempt // 60))),
+    shell:
+        "{PYTHON} -m transplant.export --rest {params.rest:q} --frames {params.frames:q} --out-dir {output:q}"
+        " {params.settings:q} 2> {log:q}"
