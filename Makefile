@@ -31,8 +31,12 @@ demo: $(STAMP)
 	$(BIN)/snakemake --cores $(CORES) --quiet rules && \
 	$(BIN)/snakemake --cores $(CORES) --report results/report.html --quiet && \
 	echo "demo finished in $$(( $$(date +%s) - start )) s" && \
-	echo "Table 1: results/demo/report/table1.md (html: results/report.html)" && \
-	cat results/demo/report/table1.md
+	cat results/demo/report/table1.md && \
+	echo && \
+	echo "Report (Table 1, strips, plots, viewer): results/report.html" && \
+	echo "Pictures with captions: results/demo/report/index.html" && \
+	echo "Viewer (source and targets side by side, offline): results/demo/report/viewer/index.html" && \
+	for d in results/demo/export/*/; do echo "Exports: $$d (rest.obj, animation.pc2/.mdd/.usdc/.glb)"; done
 
 # the fast suite: every module and the workflow on a tiny dataset
 test: $(STAMP)

@@ -27,6 +27,7 @@ localrules:
     bind,
     evaluate,
     report,
+    report_figures,
 
 
 rule all:

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .progress import Progress
+
 log = logging.getLogger("transplant")
 
 
@@ -118,7 +120,7 @@ def cmd_hrbf(args) -> None:
     # read and check every scan of the job first: a bad file fails the job
     # before anything is computed
     clouds = [_points_with_normals(scan, k) for scan in args.scans]
-    rows = []
+    rows, progress = [], Progress(len(frames), "hrbf")
     for frame, (P, N), out in zip(frames, clouds, args.out):
         t = time.perf_counter()
         model = HRBF.fit(P, N, **p)
@@ -126,6 +128,7 @@ def cmd_hrbf(args) -> None:
         dt = time.perf_counter() - t
         rows.append({"frame": frame, "n_points": len(P), "seconds": dt})
         log.info("frame %s: %d points, HRBF fitted in %.2f s", frame, len(P), dt)
+        progress.step(frame)
     _write_metrics(args.metrics, rows)
 
 
@@ -166,7 +169,7 @@ def cmd_track(args) -> None:
     tracker = Tracker(template.V, template.F, **_settings(args, "track").kwargs())
     frames = args.frames or [Path(h).stem for h in args.hrbf]
     sdfs = [HRBF.load(path) for path in args.hrbf]  # fail early on a corrupt fit
-    rows = []
+    rows, progress = [], Progress(len(frames), "track")
     for frame, sdf, out in zip(frames, sdfs, args.out):
         t = time.perf_counter()
         r = tracker.step(sdf, V)
@@ -179,6 +182,7 @@ def cmd_track(args) -> None:
         })
         log.info("frame %s: %d iterations, rms %.3g, pruned %d (distance) %d (angle), %.3f s",
                  frame, r.iterations, r.rms, r.pruned_distance, r.pruned_angle, dt)
+        progress.step(frame)
     _write_metrics(args.metrics, rows)
 
 
@@ -264,7 +268,7 @@ def cmd_retarget(args) -> None:
     dt_solver = DeformationTransfer(ref.V, ref.F, reg.V, frame=frame)
     log.info("deformation transfer set up in %.3f s", time.perf_counter() - t)
     frames = args.frames or [Path(f).stem for f in args.input]
-    rows = []
+    rows, progress = [], Progress(len(frames), "retarget")
     for frame, src, out in zip(frames, args.input, args.out):
         t = time.perf_counter()
         m = read_mesh(src)
@@ -276,6 +280,7 @@ def cmd_retarget(args) -> None:
         V = dt_solver.transfer(m.V)
         write_mesh(out, V, ref.F)
         rows.append({"frame": frame, "seconds": time.perf_counter() - t})
+        progress.step(frame)
     _write_metrics(args.metrics, rows)
 
 
@@ -303,7 +308,7 @@ def cmd_transplant(args) -> None:
     solver = TargetTransfer(np.asarray(target.vertices), np.asarray(target.faces), binding, reg.V, **_settings(args, "transplant").kwargs())
     log.info("transfer set up in %.3f s", time.perf_counter() - t)
     frames = args.frames or [Path(f).stem for f in args.input]
-    rows, V = [], None
+    rows, V, progress = [], None, Progress(len(frames), "transplant")
     for frame, src, out in zip(frames, args.input, args.out):
         t = time.perf_counter()
         m = read_mesh(src)
@@ -311,6 +316,7 @@ def cmd_transplant(args) -> None:
         V = r.V
         write_like(out, target, V)
         rows.append({"frame": frame, "iterations": r.iterations, "seconds": time.perf_counter() - t})
+        progress.step(frame)
     _write_metrics(args.metrics, rows)
 
 
@@ -397,6 +403,108 @@ def cmd_report(args) -> None:
             timings = df if timings is None else timings.merge(df.drop(columns=[c for c in ("t_hrbf", "t_track") if c in df]), on="frame", how="outer")
         timings.to_csv(tmp, index=False)
     print(text)
+
+
+def _load_spec(text: str) -> dict:
+    try:
+        spec = json.loads(text)
+    except ValueError as exc:
+        raise ValueError(f"--spec is not JSON ({exc}); the workflow's report_figures rule writes it") from None
+    missing = [k for k in ("frames", "source", "targets") if k not in spec]
+    if missing:
+        raise ValueError(f"--spec has no {', '.join(map(repr, missing))}; give frames, source ({{frame: mesh}}) and targets")
+    return spec
+
+
+def self_contained(page: str | Path, out: str | Path) -> Path:
+    """Write ``page`` as one file: its local scripts inlined and its images as data URIs.
+
+    Snakemake's HTML report embeds single files only; the viewer directory
+    (page, ``models.js``, ``vendor/``) and the picture page (page and PNGs)
+    become one HTML file each this way. Links stay as they are.
+    """
+    import base64
+    import re
+
+    from .io import atomic_path
+
+    page = Path(page)
+    text = page.read_text()
+
+    def script(m):
+        src = page.parent / m.group(2)
+        if not src.is_file():
+            raise ValueError(f"{page} loads {m.group(2)}, which is not beside it; write the page's files first")
+        return "<script>" + src.read_text().replace("</script", "<\\/script") + "</script>"
+
+    def image(m):
+        src = page.parent / m.group(2)
+        if not src.is_file():
+            raise ValueError(f"{page} shows {m.group(2)}, which is not beside it; write the image first")
+        return f"<img src={m.group(1)}data:image/png;base64," + base64.b64encode(src.read_bytes()).decode("ascii") + m.group(1)
+
+    text = re.sub(r"<script src=([\"'])([^\"']+)\1></script>", script, text)
+    text = re.sub(r"<img src=([\"'])([^\"':]+\.png)\1", image, text)
+    with atomic_path(out) as tmp:
+        Path(tmp).write_text(text)
+    return Path(out)
+
+
+def cmd_report_figures(args) -> None:
+    """The report's pictures: strips, per-frame plots, the side-by-side viewer and the captioned page."""
+    from .gallery import write_gallery
+    from .io import atomic_path, read_mesh
+    from .plots import write_plots
+    from .render import Row, render_strip
+    from .viewer import Model, write_viewer
+
+    spec = _load_spec(args.spec)
+    frames = spec["frames"]
+    figures = Path(args.figures)
+    figures.mkdir(parents=True, exist_ok=True)
+    up = spec.get("up_axis", "Y")
+    images = []
+    t = time.perf_counter()
+    # the source: scans (where there are) and the reconstructed (or given) animation, in its own frame
+    rows = ([Row("scans", "points", spec["scans"])] if spec.get("scans") else []) + [Row(spec.get("source_label", "source"), "mesh", spec["source"])]
+    images.append(figures / "strip-source.png")
+    render_strip(rows, frames, images[-1], up_axis=up, title="source")
+    # every target in its own frame: its transplanted frames and, with ground truth, their error
+    for name, tgt in spec["targets"].items():
+        rows = [Row(name, "mesh", tgt["frames"])]
+        if tgt.get("truth"):
+            rows.append(Row(f"{name} error", "error", tgt["frames"], tgt["truth"]))
+        images.append(figures / f"strip-{name}.png")
+        render_strip(rows, frames, images[-1], up_axis=up, title=f"target {name}")
+    log.info("strips rendered in %.2f s", time.perf_counter() - t)
+    # per-frame plots: the reconstruction's (hrbf, track) once, each target's (retarget, transplant, accuracy)
+    n_template = len(read_mesh(spec["template"]).V) if spec.get("template") else None
+    groups = ([("reconstruction", spec["metrics"])] if spec.get("metrics") else []) + [(n, t["metrics"]) for n, t in spec["targets"].items()]
+    for name, metrics in groups:
+        caps = write_plots(metrics, figures / "plots" / name, n_template)
+        images += [figures / "plots" / name / f for f in caps]
+    # the viewer: the source and every target side by side, playing the exported glbs
+    viewer = Path(args.viewer)
+    glbs = [("source", spec.get("source_glb"), "the reconstructed source animation")] + [
+        (n, t.get("glb"), f"the animation transplanted onto target {n}") for n, t in spec["targets"].items()
+    ]
+    links = []
+    if all(g for _, g, _ in glbs):
+        page = write_viewer([Model(n, g, c) for n, g, c in glbs], viewer, fps=spec.get("fps", 25.0),
+                            title=f"transplant: {spec.get('dataset', '')} source and targets")
+        links.append(("viewer", str(page), "the source and every target playing side by side (the exported animation.glb files, "
+                      "three.js; drag to orbit); it works offline, opened from disk"))
+    else:
+        viewer.mkdir(parents=True, exist_ok=True)
+        with atomic_path(viewer / "index.html") as tmp:
+            Path(tmp).write_text("<!doctype html><p>No viewer: the export formats do not include glb (config export.formats).</p>\n")
+        log.warning("no viewer page: export.formats has no glb")
+    write_gallery(args.gallery, images, links, title=f"transplant report: {spec.get('dataset', '')}")
+    if args.viewer_page:
+        self_contained(viewer / "index.html", args.viewer_page)
+    if args.gallery_page:
+        self_contained(args.gallery, args.gallery_page)
+    log.info("report pictures: %d images, gallery %s", len(images), args.gallery)
 
 
 def _set_threads(n: int) -> None:
@@ -502,6 +610,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference", required=True)
     p.add_argument("--out-csv", required=True)
     p.add_argument("--out-json", required=True)
+
+    p = add("report-figures", cmd_report_figures, "the report's strips, plots, viewer page and captioned picture page")
+    p.add_argument("--spec", required=True, help="JSON: dataset, frames (shown), scans/source ({frame: file}), source_label, "
+                   "template, metrics (dir), source_glb, fps, up_axis, targets ({name: {frames, truth, metrics, glb}})")
+    p.add_argument("--figures", required=True, help="directory of the strips and plots")
+    p.add_argument("--viewer", required=True, help="directory of the viewer page")
+    p.add_argument("--gallery", required=True, help="the captioned picture page (HTML)")
+    p.add_argument("--viewer-page", help="also write the viewer as one self-contained HTML file (for Snakemake's report)")
+    p.add_argument("--gallery-page", help="also write the picture page as one self-contained HTML file")
 
     p = add("report", cmd_report, "write Table 1 from benchmarks and metrics")
     p.add_argument("--accuracy", help="accuracy summary JSON to append (demo data; single target)")

@@ -78,17 +78,25 @@ class Row(NamedTuple):
     kind : {'points', 'mesh', 'error'}
         Scans, shaded meshes, or meshes coloured by their per-vertex distance
         to ``truth`` (fraction of the truth's bounding-box diagonal).
-    pattern : str
-        Path with ``{frame}``.
-    truth : str, optional
-        Path with ``{frame}`` of the true mesh (``error`` rows; same vertex
-        order).
+    pattern : str or dict
+        Path with ``{frame}``, or a map of frame name to path (frames stored
+        in per-job directories that no one pattern covers).
+    truth : str or dict, optional
+        The same for the true mesh (``error`` rows; same vertex order).
     """
 
     label: str
     kind: str
-    pattern: str
-    truth: str | None = None
+    pattern: str | dict
+    truth: str | dict | None = None
+
+
+def _frame_path(pattern: str | dict, frame: str) -> str:
+    if isinstance(pattern, dict):
+        if frame not in pattern:
+            raise ValueError(f"no file given for frame {frame!r}; the map has frames {', '.join(list(pattern)[:5])} ...")
+        return str(pattern[frame])
+    return pattern.format(frame=frame)
 
 
 def _rotation(elev: float, azim: float) -> np.ndarray:
@@ -184,7 +192,7 @@ def _load_row(row: Row, frames: Sequence[str]):
     """Per frame: ('points', P, N) or ('mesh', V, F, colours-or-None, err-or-None)."""
     out = []
     for fr in frames:
-        path = row.pattern.format(frame=fr)
+        path = _frame_path(row.pattern, fr)
         if row.kind == "points":
             ps = read_points(path)
             out.append(("points", ps.points, ps.normals))
@@ -194,7 +202,7 @@ def _load_row(row: Row, frames: Sequence[str]):
             if row.kind == "error":
                 if not row.truth:
                     raise ValueError(f"row {row.label!r} is an error row but has no truth pattern; give the true mesh's path with {{frame}}")
-                tpath = row.truth.format(frame=fr)
+                tpath = _frame_path(row.truth, fr)
                 t = read_mesh(tpath)
                 if t.V.shape != m.V.shape:
                     raise ValueError(f"truth {tpath} has {len(t.V)} vertices but {path} has {len(m.V)}; an error row needs meshes in the same vertex order")

@@ -244,7 +244,7 @@ def all_outputs():
         for target in d.targets:
             out += chunk_dirs(name, "transplant", d.frames, target)
         out += export_dirs(name)  # workflow/rules/export.smk
-        out += [res(name, "report", "table1.md"), res(name, "report", "table1.csv")]
+        out += [res(name, "report", "table1.md"), res(name, "report", "table1.csv"), res(name, "report", "index.html"), res(name, "report", "viewer.html")]
     return out
 
 

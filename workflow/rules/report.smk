@@ -105,3 +105,90 @@ rule report:
         " {params.shared_benchmarks:q} {params.shared_metrics:q} {params.warnings:q}"
         " --out-md {output.md:q} --out-csv {output.csv:q} --out-frames {output.frames:q}"
         " --threads {threads} 2> {log:q}"
+
+
+# --- the report's pictures: strips, per-frame plots, the viewer and the captioned page ------------
+
+#: frames shown in the strips: this many, evenly spread from the first to the last
+STRIP_FRAMES = 5
+
+
+def strip_frames(ds):
+    frames = DATASETS[ds].frames
+    n = min(STRIP_FRAMES, len(frames))
+    return list(dict.fromkeys(frames[round(i * (len(frames) - 1) / max(n - 1, 1))] for i in range(n)))
+
+
+def figures_spec(w):
+    """What the report_figures job draws (its --spec): the shown frames' files of the source and every target."""
+    d, shown = DATASETS[w.dataset], strip_frames(w.dataset)
+    targets = {}
+    for t, tgt in d.targets.items():
+        targets[t] = {
+            "frames": {f: frame_file(w.dataset, "transplant", f, t) for f in shown},
+            "truth": {f: f"{tgt.truth_dir}/target_truth/{f}.ply" for f in shown} if has_truth(w.dataset) else None,
+            "metrics": tres(w.dataset, t, "metrics"),
+            "glb": f"{res(w.dataset, 'export', t)}/animation.glb" if "glb" in CFG["export"]["formats"] else None,
+        }
+    return json.dumps({
+        "dataset": w.dataset,
+        "frames": shown,
+        "scans": {f: d.input(f) for f in shown} if d.kind != "animation" else None,
+        "source": {f: tracked(w.dataset, f) for f in shown},
+        "source_label": "animation" if d.kind == "animation" else "reconstruction",
+        "template": source_mesh(w.dataset),
+        "metrics": res(w.dataset, "metrics") if d.kind != "animation" else None,
+        "source_glb": f"{res(w.dataset, 'export', 'source')}/animation.glb" if "glb" in CFG["export"]["formats"] else None,
+        "fps": CFG["export"]["fps"],
+        "up_axis": CFG["export"]["up_axis"],
+        "targets": targets,
+    })
+
+
+rule report_figures:
+    input:
+        exports=lambda w: export_dirs(w.dataset),
+        source=lambda w: tracked_deps(w.dataset, DATASETS[w.dataset].frames),
+        template=lambda w: source_mesh(w.dataset),
+        scans=lambda w: raw_inputs(w.dataset, strip_frames(w.dataset)) if DATASETS[w.dataset].kind != "animation" else [],
+        metrics=lambda w: stage_files(w.dataset, "metrics") + _all_targets(w, lambda t: stage_files(w.dataset, "metrics", t)),
+        accuracy=report_accuracy,
+        frames=lambda w: _all_targets(w, lambda t: chunk_dirs(w.dataset, "transplant", DATASETS[w.dataset].frames, t)),
+    output:
+        figures=report(
+            directory("results/{dataset}/report/figures"),
+            patterns=["{name}.png"],
+            caption="../report/figures.rst",
+            category="Figures",
+            labels={"dataset": "{dataset}", "figure": "{name}"},
+        ),
+        # the viewer and the picture page as directories that open from disk ...
+        viewer=directory("results/{dataset}/report/viewer"),
+        gallery="results/{dataset}/report/index.html",
+        # ... and each as one self-contained file, for Snakemake's HTML report
+        viewer_page=report(
+            "results/{dataset}/report/viewer.html",
+            caption="../report/viewer.rst",
+            category="Viewer",
+            labels={"dataset": "{dataset}", "page": "viewer"},
+        ),
+        gallery_page=report(
+            "results/{dataset}/report/pictures.html",
+            caption="../report/gallery.rst",
+            category="Figures",
+            labels={"dataset": "{dataset}", "figure": "captioned page"},
+        ),
+    params:
+        spec=figures_spec,
+    log:
+        log("report_figures", "figures"),
+    benchmark:
+        bench("report_figures", "figures")
+    threads: 1
+    resources:
+        mem_mb=lambda w: 800 + _target_vertices(w.dataset) // 20,
+        runtime=lambda w: 2 + len(DATASETS[w.dataset].targets),
+    shell:
+        "{TRANSPLANT} report-figures --spec {params.spec:q} --figures {output.figures:q} --viewer {output.viewer:q}"
+        " --gallery {output.gallery:q} --viewer-page {output.viewer_page:q} --gallery-page {output.gallery_page:q}"
+        " --threads {threads} 2> {log:q}"
