@@ -2,6 +2,7 @@
 status 2 and a message naming the file and the fix, and writes no output."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -203,3 +204,53 @@ def test_retarget_rejects_an_animation_frame_with_other_connectivity(tmp_path, c
                        "--input", str(tmp_path / "f1.ply"), "--out", str(tmp_path / "o1.ply")], caplog)
     assert code == 2 and "f1.ply" in text and "same connectivity" in text
     assert not (tmp_path / "o1.ply").exists()
+
+
+def test_retarget_logs_a_progress_line_per_frame(tmp_path, caplog):
+    import trimesh
+
+    a = trimesh.creation.icosphere(subdivisions=1)
+    io.write_mesh(tmp_path / "f0.ply", a.vertices, a.faces)
+    io.write_mesh(tmp_path / "f1.ply", a.vertices * 1.1, a.faces)
+    with caplog.at_level("INFO"):
+        code = cli.main(["retarget", "--reference", str(tmp_path / "f0.ply"), "--registered", str(tmp_path / "f0.ply"),
+                         "--input", str(tmp_path / "f0.ply"), str(tmp_path / "f1.ply"), "--frames", "a", "b",
+                         "--out", str(tmp_path / "o0.ply"), str(tmp_path / "o1.ply")])
+    text = caplog.text
+    assert code == 0, text
+    assert re.search(r"retarget a \(1/2\): \d+\.\d\d s, elapsed .* s, ETA .* s", text)
+    assert re.search(r"retarget b \(2/2\): .*ETA 0\.0 s", text)
+
+
+def test_report_figures_rejects_a_bad_spec(tmp_path, caplog):
+    out = ["--figures", str(tmp_path / "f"), "--viewer", str(tmp_path / "v"), "--gallery", str(tmp_path / "g.html")]
+    code, text = _run(["report-figures", "--spec", "{not json", *out], caplog)
+    assert code == 2 and "--spec is not JSON" in text
+    code, text = _run(["report-figures", "--spec", '{"frames": ["0"]}', *out], caplog)
+    assert code == 2 and "--spec has no 'source', 'targets'" in text
+
+
+def test_self_contained_page_inlines_scripts_and_images(tmp_path):
+    import base64
+
+    (tmp_path / "v").mkdir()
+    (tmp_path / "v" / "a.js").write_text("var s = '</script>';")
+    png = b"\x89PNG fake"
+    (tmp_path / "v" / "p.png").write_bytes(png)
+    (tmp_path / "v" / "index.html").write_text("<script src=\"a.js\"></script><img src='p.png' alt='p'><a href='x.html'>x</a>")
+    out = cli.self_contained(tmp_path / "v" / "index.html", tmp_path / "one.html").read_text()
+    assert "<script>var s = '<\\/script>';</script>" in out
+    assert "<img src='data:image/png;base64," + base64.b64encode(png).decode() + "'" in out
+    assert "<a href='x.html'>" in out
+    (tmp_path / "v" / "a.js").unlink()
+    with pytest.raises(ValueError, match=r"loads a.js, which is not beside it"):
+        cli.self_contained(tmp_path / "v" / "index.html", tmp_path / "one.html")
+
+
+def test_report_rejects_bad_columns(tmp_path, caplog):
+    base = ["report", "--dataset", "d", "--out-dir", str(tmp_path)]
+    code, text = _run([*base, "--columns", "[1"], caplog)
+    assert code == 2 and "--columns is not JSON" in text
+    code, text = _run([*base, "--columns", '{"a": {"benchmarks": []}}'], caplog)
+    assert code == 2 and "--columns must map every target name to an object with at least 'mesh'" in text
+    assert not (tmp_path / "table1.md").exists()

@@ -82,3 +82,30 @@ def test_frame_timings_merge_stages(tmp_path):
     ft = report.frame_timings(tmp_path)
     assert ft["frame"].tolist() == ["002", "010"]
     assert ft["t_track"].tolist() == [0.2, 0.1]
+
+
+def test_columns_per_target_share_the_reconstruction(tmp_path):
+    """With several targets each column sums the reconstruction's jobs and its own; totals cover every job."""
+    results, bench = tmp_path / "results", tmp_path / "bench"
+    _bench(bench, "hrbf", "000", 4.0, 1000.0)
+    _bench(bench, "template", "template", 2.0, 1002.0)
+    _bench(bench, "track", "000", 8.0, 1010.0)
+    for target, s, end in (("a", 1.0, 1020.0), ("b", 5.0, 1030.0)):
+        for st in ("hrbf_target", "register", "retarget", "bind", "transplant"):
+            _bench(bench / target, st, "job", s, end)
+    shared = sorted(str(p) for p in (bench / st / f"{j}.tsv" for st, j in (("hrbf", "000"), ("template", "template"), ("track", "000"))))
+    every = shared + [str(p) for p in sorted((bench / "a").rglob("*.tsv")) + sorted((bench / "b").rglob("*.tsv"))]
+    cols = {}
+    for target in ("a", "b"):
+        files = shared + [str(p) for p in sorted((bench / target).rglob("*.tsv"))]
+        cols[f"d/{target}"] = report.dataset_column(results, files, kind="scans", n_vert_source=10, n_vert_target=20,
+                                                    metrics_files=[], n_frames=1, totals_from=every)
+    (va, sa), (vb, sb) = cols["d/a"], cols["d/b"]
+    assert sa["t_anirec"] == sb["t_anirec"] == pytest.approx(14.0)
+    assert (sa["t_reg"], sb["t_reg"]) == (pytest.approx(2.0), pytest.approx(10.0))
+    assert (sa["t_transplant"], sb["t_transplant"]) == (pytest.approx(2.0), pytest.approx(10.0))
+    assert sa["total job time"] == sb["total job time"] == pytest.approx(14.0 + 5 * 1.0 + 5 * 5.0)
+    display, _ = report.table1(cols)
+    md = report.to_markdown(display, shared_note=True)
+    assert "| data set | d/a | d/b |" in md and "One column per target" in md
+    assert "One column per target" not in report.to_markdown(display)

@@ -371,3 +371,49 @@ def test_tiny_animation_runs_end_to_end_onto_two_targets(tmp_path):
     assert header == "| data set | tiny/coarse | tiny/fine |"
     row = next(line for line in table.splitlines() if line.startswith("| # vert_target |"))
     assert row == f"| # vert_target | {len(d.target_rest)} | {len(fine.target_rest)} |"
+
+
+@pytest.mark.slow
+def test_demo_runs_through_export_and_report(tmp_path):
+    """`make demo`'s run: two targets, their exports, the pictures, the viewer and Snakemake's report."""
+    import json
+
+    from transplant import io
+    from transplant.gallery import gallery_images
+
+    _snakemake(tmp_path)
+    proc = _snakemake(tmp_path, "--report", "report.html")
+    assert "Report created" in proc.stdout + proc.stderr
+    results = tmp_path / "results" / "demo"
+    frames = [f"{i:03d}" for i in range(40)]
+
+    def frame_files(stage_dir):
+        found = {p.stem: p for p in stage_dir.glob("*/*.ply")}
+        return [found[f] for f in frames]
+
+    for name, stage_dir in (("source", results / "track"), ("target", results / "target" / "transplant"),
+                            ("dense", results / "dense" / "transplant")):
+        out = results / "export" / name
+        for f in ("rest.obj", "animation.pc2", "animation.mdd", "animation.usdc", "animation.glb", "export.json"):
+            assert (out / f).stat().st_size > 0, out / f
+        # the point cache round-trips: every frame equals the frame's PLY (float32)
+        cache = read_pc2(out / "animation.pc2")
+        assert np.array_equal(cache, np.stack([io.read_mesh(p).V for p in frame_files(stage_dir)]).astype(np.float32)), name
+        assert json.loads((out / "export.json").read_text())["frames"] == 40
+    # accuracy is measured per target against its own ground truth (measured 0.63% and 0.62% mean)
+    for name in ("target", "dense"):
+        acc = json.loads((results / name / "metrics" / "accuracy.json").read_text())
+        assert acc["transplant_mean"] < 0.01, (name, acc)
+    # every picture of the captioned page exists and is not empty; the viewer has the three models
+    images = gallery_images(results / "report" / "index.html")
+    names = {p.relative_to(results / "report").as_posix() for p in images}
+    assert {"figures/strip-source.png", "figures/strip-target.png", "figures/strip-dense.png",
+            "figures/plots/reconstruction/tracking.png", "figures/plots/target/accuracy.png", "figures/plots/dense/accuracy.png"} <= names
+    assert all(p.stat().st_size > 10_000 for p in images)
+    models = (results / "report" / "viewer" / "models.js").read_text()
+    assert all(f'"name": "{n}"' in models for n in ("source", "target", "dense"))
+    viewer_page = (results / "report" / "viewer.html").read_text()
+    assert "<script src=" not in viewer_page and "TRANSPLANT_MODELS" in viewer_page
+    report_html = (tmp_path / "report.html").read_text()
+    for item in ("table1.md", "strip-dense.png", "viewer.html", "pictures.html"):
+        assert item in report_html, item

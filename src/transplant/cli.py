@@ -456,7 +456,7 @@ def cmd_report_figures(args) -> None:
     from .io import atomic_path, read_mesh
     from .plots import write_plots
     from .render import Row, render_strip
-    from .viewer import Model, write_viewer
+    from .viewer import Model, find_three, write_viewer
 
     spec = _load_spec(args.spec)
     frames = spec["frames"]
@@ -488,17 +488,26 @@ def cmd_report_figures(args) -> None:
     glbs = [("source", spec.get("source_glb"), "the reconstructed source animation")] + [
         (n, t.get("glb"), f"the animation transplanted onto target {n}") for n, t in spec["targets"].items()
     ]
-    links = []
-    if all(g for _, g, _ in glbs):
+    links, missing = [], None
+    if not all(g for _, g, _ in glbs):
+        missing = "the export formats do not include glb (config export.formats)"
+    else:
+        try:
+            find_three()
+        except ValueError as exc:  # three.js is installed by set-up (make setup); the rest of the report does not need it
+            missing = str(exc)
+    if missing is None:
         page = write_viewer([Model(n, g, c) for n, g, c in glbs], viewer, fps=spec.get("fps", 25.0),
                             title=f"transplant: {spec.get('dataset', '')} source and targets")
         links.append(("viewer", str(page), "the source and every target playing side by side (the exported animation.glb files, "
                       "three.js; drag to orbit); it works offline, opened from disk"))
     else:
+        import html
+
         viewer.mkdir(parents=True, exist_ok=True)
         with atomic_path(viewer / "index.html") as tmp:
-            Path(tmp).write_text("<!doctype html><p>No viewer: the export formats do not include glb (config export.formats).</p>\n")
-        log.warning("no viewer page: export.formats has no glb")
+            Path(tmp).write_text(f"<!doctype html><p>No viewer: {html.escape(missing)}.</p>\n")
+        log.warning("no viewer page: %s", missing)
     write_gallery(args.gallery, images, links, title=f"transplant report: {spec.get('dataset', '')}")
     if args.viewer_page:
         self_contained(viewer / "index.html", args.viewer_page)
