@@ -53,9 +53,10 @@ def test_default_config_dag_builds_one_rule_per_stage(tmp_path):
     counts = _job_counts(proc.stdout)
     # the reconstruction once, registration to evaluation once per target (target and dense)
     assert counts == {"demo_data": 1, "hrbf": 4, "hrbf_target": 2, "template": 1, "track": 4, "register": 2,
-                      "bind": 2, "retarget": 2, "transplant": 4, "evaluate": 2, "export": 3, "report": 1, "all": 1, "total": 29}
+                      "bind": 2, "retarget": 2, "transplant": 4, "evaluate": 2, "export": 3, "report": 1, "report_figures": 1,
+                      "all": 1, "total": 30}
     rules = _snakemake(tmp_path, "--list-rules").stdout.split()
-    for stage in ("demo_data", "hrbf", "hrbf_target", "template", "track", "register", "retarget", "bind", "transplant", "evaluate", "export", "report"):
+    for stage in ("demo_data", "hrbf", "hrbf_target", "template", "track", "register", "retarget", "bind", "transplant", "evaluate", "export", "report", "report_figures"):
         assert stage in rules
     assert not any(r.startswith(("hrbf_demo", "track_demo")) for r in rules)
 
@@ -371,6 +372,15 @@ def test_tiny_animation_runs_end_to_end_onto_two_targets(tmp_path):
     assert header == "| data set | tiny/coarse | tiny/fine |"
     row = next(line for line in table.splitlines() if line.startswith("| # vert_target |"))
     assert row == f"| # vert_target | {len(d.target_rest)} | {len(fine.target_rest)} |"
+    import pandas as pd
+
+    timings = pd.read_csv(tmp_path / "results" / "tiny" / "report" / "frame_timings.csv", dtype={"frame": str})
+    assert list(timings.columns) == ["frame", "t_retarget[coarse]", "t_transplant[coarse]", "t_retarget[fine]", "t_transplant[fine]"]
+    assert list(timings["frame"]) == ["0", "1", "2"] and timings.notna().all().all()
+    # the report's pictures: the given animation's strip and one per target
+    figures = tmp_path / "results" / "tiny" / "report" / "figures"
+    for f in ("strip-source.png", "strip-coarse.png", "strip-fine.png", "plots/coarse/seconds.png", "plots/fine/seconds.png"):
+        assert (figures / f).stat().st_size > 1000, f
 
 
 @pytest.mark.slow

@@ -101,7 +101,7 @@ wildcard_constraints:
 PER_TARGET = ("hrbf_target", "register", "retarget", "bind", "transplant", "evaluate")
 
 
-class Wildcards:
+class TargetWildcards:
     """The wildcards of a (dataset, target) pair, for the input functions outside a rule of that target."""
 
     def __init__(self, dataset, target):

@@ -66,7 +66,7 @@ rule report:
     input:
         frames=lambda w: _all_targets(w, lambda t: chunk_dirs(w.dataset, "transplant", DATASETS[w.dataset].frames, t)),
         source=lambda w: source_mesh(w.dataset),
-        targets=lambda w: list(dict.fromkeys(target_input(Wildcards(w.dataset, t)) for t in DATASETS[w.dataset].targets)),
+        targets=lambda w: list(dict.fromkeys(target_input(TargetWildcards(w.dataset, t)) for t in DATASETS[w.dataset].targets)),
         benchmarks=lambda w: stage_files(w.dataset, "benchmarks") + _all_targets(w, lambda t: stage_files(w.dataset, "benchmarks", t)),
         metrics=lambda w: stage_files(w.dataset, "metrics") + _all_targets(w, lambda t: stage_files(w.dataset, "metrics", t)),
         accuracy=report_accuracy,
