@@ -87,6 +87,11 @@ def test_thousand_frame_chain_builds_without_recursion_error(tmp_path):
         ({"datasets": {"d": {"scans": "scans/{frame}.ply", "target": "target.stl"}}}, "unsupported mesh format '.stl'"),
         ({"datasets": {"d": {"scans": "scans/{frame}.ply", "target": "target.ply",
                              "target_transform": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1]]}}}, "is singular"),
+        # every target is checked, with its key
+        ({"datasets": {"d": {"scans": "scans/{frame}.ply", "targets": {"a": {"mesh": "target.ply"}, "b": {"mesh": "target.stl"}}}}},
+         "datasets.d.targets.b.mesh target.stl: unsupported mesh format '.stl'"),
+        ({"datasets": {"d": {"scans": "scans/{frame}.ply", "targets": {"export": {"mesh": "target.ply"}}}}},
+         "target name 'export' is taken by the dataset's own results folders"),
     ],
 )
 def test_bad_config_is_reported_by_snakemake(tmp_path, cfg, message):
