@@ -36,7 +36,7 @@ demo: $(STAMP)
 	echo "Report (Table 1, strips, plots, viewer): results/report.html" && \
 	echo "Pictures with captions: results/demo/report/index.html" && \
 	echo "Viewer (source and targets side by side, offline): results/demo/report/viewer/index.html" && \
-	for d in results/demo/export/*/; do echo "Exports: $$d (rest.obj, animation.pc2/.mdd/.usdc/.glb)"; done
+	for d in results/demo/export/*/; do echo "Exports: $$d: $$(cd $$d && ls | tr '\n' ' ')"; done
 
 # the fast suite: every module and the workflow on a tiny dataset
 test: $(STAMP)
