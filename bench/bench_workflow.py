@@ -56,12 +56,15 @@ def run(work: Path, *args: str) -> float:
 
 def stage_table(work: Path) -> pd.DataFrame:
     rows = []
-    for stage_dir in sorted((work / "benchmarks" / "anim").iterdir()):
+    bench = work / "benchmarks" / "anim"
+    # benchmarks/anim/{stage}/ for the dataset's jobs, benchmarks/anim/{target}/{stage}/ for a target's
+    for stage_dir in sorted({t.parent for t in bench.rglob("*.tsv")}):
+        *target, stage = stage_dir.relative_to(bench).parts
         tsvs = sorted(stage_dir.glob("*.tsv"))
         job_s = sum(float(pd.read_csv(t, sep="\t")["s"].iloc[-1]) for t in tsvs)
-        metrics = sorted((work / "results" / "anim" / "metrics" / stage_dir.name).glob("*.csv"))
+        metrics = sorted(work.joinpath("results", "anim", *target, "metrics", stage).glob("*.csv"))
         compute = sum(float(pd.read_csv(m)["seconds"].sum()) for m in metrics) if metrics else np.nan
-        rows.append({"stage": stage_dir.name, "jobs": len(tsvs), "job s": job_s, "per-frame computing s": compute,
+        rows.append({"stage": "/".join([*target, stage]), "jobs": len(tsvs), "job s": job_s, "per-frame computing s": compute,
                      "not computing": 1 - compute / job_s if metrics else np.nan})
     return pd.DataFrame(rows)
 
