@@ -2,7 +2,8 @@
 # (needs snakemake-executor-plugin-slurm, pinned in requirements.lock).
 # Set your partition and account below. Every rule declares `threads`
 # (passed to SLURM as CPUs per task) and `mem_mb` / `runtime` computed from
-# the data size; the small rules (all, demo_data, bind, evaluate, report)
+# the data size; the small rules (all, demo_data, bind, evaluate, report,
+# report_figures)
 # run on the submitting node.
 executor: slurm
 jobs: 100
