@@ -3,8 +3,7 @@
 # Set your partition and account below. Every rule declares `threads`
 # (passed to SLURM as CPUs per task) and `mem_mb` / `runtime` computed from
 # the data size; the small rules (all, demo_data, bind, evaluate, report,
-# report_figures)
-# run on the submitting node.
+# report_figures) run on the submitting node.
 executor: slurm
 jobs: 100
 latency-wait: 60
