@@ -254,3 +254,30 @@ def test_report_rejects_bad_columns(tmp_path, caplog):
     code, text = _run([*base, "--columns", '{"a": {"benchmarks": []}}'], caplog)
     assert code == 2 and "--columns must map every target name to an object with at least 'mesh'" in text
     assert not (tmp_path / "table1.md").exists()
+
+
+def test_report_figures_without_glb_writes_the_rest_and_says_why(tmp_path, caplog):
+    import trimesh
+
+    from transplant.gallery import gallery_images
+
+    m = trimesh.creation.icosphere(subdivisions=1)
+    src, tgt = {}, {}
+    for i, f in enumerate(("0", "1")):
+        io.write_mesh(tmp_path / "src" / f"{f}.ply", m.vertices * (1 + 0.1 * i), m.faces)
+        io.write_mesh(tmp_path / "tgt" / f"{f}.ply", m.vertices * (2 + 0.1 * i), m.faces)
+        src[f], tgt[f] = str(tmp_path / "src" / f"{f}.ply"), str(tmp_path / "tgt" / f"{f}.ply")
+    (tmp_path / "metrics" / "transplant").mkdir(parents=True)
+    (tmp_path / "metrics" / "transplant" / "0-1.csv").write_text("frame,iterations,seconds\n0,2,0.1\n1,3,0.2\n")
+    spec = {"dataset": "d", "frames": ["0", "1"], "source": src, "template": src["0"],
+            "targets": {"t": {"frames": tgt, "truth": tgt, "metrics": str(tmp_path / "metrics"), "glb": None}}}
+    rep = tmp_path / "report"
+    with caplog.at_level("INFO"):
+        code = cli.main(["report-figures", "--spec", json.dumps(spec), "--figures", str(rep / "figures"), "--viewer", str(rep / "viewer"),
+                         "--gallery", str(rep / "index.html"), "--gallery-page", str(rep / "pictures.html")])
+    assert code == 0, caplog.text
+    assert "no viewer page: the export formats do not include glb" in caplog.text
+    assert "export.formats" in (rep / "viewer" / "index.html").read_text()
+    names = sorted(p.name for p in gallery_images(rep / "index.html"))
+    assert names == ["seconds.png", "strip-source.png", "strip-t.png"]
+    assert "data:image/png;base64," in (rep / "pictures.html").read_text()
