@@ -270,6 +270,7 @@ def render_strip(
     cam = camera_for([cell[1] for row in data for cell in row], elev=elev, azim=azim, up_axis=up_axis)
     errs = {r.label: [float(c[3].mean()) for c in row] for r, row in zip(rows, data) if r.kind == "error"}
     emax = error_max or max([float(c[3].max()) for row in data for c in row if c[0] == "mesh" and c[3] is not None] or [1.0])
+    emax = emax if emax > 0 else 1e-9  # every shown vertex exactly on its truth: keep the scale finite
     fig, axes = plt.subplots(len(rows), len(frames), figsize=(cell_inches * len(frames) + 0.6, cell_inches * len(rows) + 0.4), squeeze=False)
     for i, (r, row) in enumerate(zip(rows, data)):
         for j, cell in enumerate(row):
