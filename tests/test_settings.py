@@ -80,4 +80,4 @@ def test_settings_are_frozen_and_validated():
         settings.for_stage("track", {"alpha": -1})
     with pytest.raises(ValueError, match=r"setting register.coarse_levels_skip has bad value 'sometimes'"):
         settings.for_stage("register", {"coarse_levels_skip": "sometimes"})
-    assert settings.for_stage("hrbf", {"frames_per_job": "auto"}).kwargs() == {"normals_k": 12}
+    assert settings.for_stage("hrbf", {"frames_per_job": "auto"}).kwargs() == {"normals_k": 12, "voxel": 0.004}

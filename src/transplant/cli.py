@@ -111,7 +111,7 @@ def cmd_hrbf(args) -> None:
 
         m = read_mesh(args.mesh)
         t = time.perf_counter()
-        model = HRBF.fit(m.V, vertex_normals(m.V, m.F), **p)
+        model = HRBF.fit(m.V, vertex_normals(m.V, m.F), **p, source=args.mesh)
         model.save(args.out[0])
         log.info("fitted HRBF to mesh %s (%d vertices) in %.2f s", args.mesh, len(m.V), time.perf_counter() - t)
         return
@@ -121,9 +121,9 @@ def cmd_hrbf(args) -> None:
     # before anything is computed
     clouds = [_points_with_normals(scan, k) for scan in args.scans]
     rows, progress = [], Progress(len(frames), "hrbf")
-    for frame, (P, N), out in zip(frames, clouds, args.out):
+    for frame, (P, N), out, scan in zip(frames, clouds, args.out, args.scans):
         t = time.perf_counter()
-        model = HRBF.fit(P, N, **p)
+        model = HRBF.fit(P, N, **p, source=scan)
         model.save(out)
         dt = time.perf_counter() - t
         rows.append({"frame": frame, "n_points": len(P), "seconds": dt})

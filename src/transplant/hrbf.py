@@ -55,6 +55,7 @@ References
 
 from __future__ import annotations
 
+import logging
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,7 +67,7 @@ from scipy.spatial import cKDTree
 
 from transplant.hrbf_kernel import Grid, PointGrid, build_grid, evaluate_grids
 from transplant.io import atomic_path
-from transplant.pointcloud import as_points, mean_spacing, poisson_disk_subsample
+from transplant.pointcloud import as_points, mean_spacing, occupied_voxels, poisson_disk_subsample, voxel_average
 
 try:  # CHOLMOD supernodal Cholesky; scipy's SuperLU is the fallback
     from sksparse.cholmod import cholesky as _cholmod
@@ -75,9 +76,17 @@ except ImportError:  # pragma: no cover - scikit-sparse is a hard dependency
 
 __all__ = ["HRBF", "Evaluation", "fit_hrbf", "wendland_c4"]
 
+log = logging.getLogger(__name__)
+
 _FORMAT_VERSION = 1
+_FEW_POINTS = 200  # fits to fewer points are logged as a warning
 _CG_MIN = 2000  # levels with more centres are solved by CG with solver='auto'
 _CG_RTOL = 1e-6  # relative residual of the CG solves
+_VOXEL = 0.004  # default averaging voxel, fraction of the bounding-box diagonal
+_AVERAGE_MIN = 2.0  # average only when occupied voxels hold this many points on average
+_NOISE_VOXELS = 3.0  # the averaging voxel is at least this many times the depth noise ...
+_VOXEL_MAX = 0.02  # ... up to this fraction of the bounding-box diagonal
+_NOISE_SAMPLES = 20_000  # input points that estimate the depth noise
 
 
 class Evaluation(NamedTuple):
@@ -137,15 +146,16 @@ class _Level:
         return self._grid
 
 
-def _normalise(normals: np.ndarray) -> np.ndarray:
-    N = as_points(normals, "normals")
+def _normalise(normals: np.ndarray, where: str) -> np.ndarray:
+    N = as_points(normals, f"normals of {where}")
     nrm = np.linalg.norm(N, axis=1)
     bad = nrm < 1e-12
     if np.any(bad):
         raise ValueError(
-            f"normals hold {int(bad.sum())} zero-length vector(s) "
-            f"(first at index {int(np.flatnonzero(bad)[0])}); drop those points "
-            "or re-estimate normals"
+            f"normals of {where} hold {int(bad.sum())} zero-length vector(s) "
+            f"(first at index {int(np.flatnonzero(bad)[0])}); for a scan drop those points "
+            "or re-estimate normals; for a mesh these are vertices in no triangle or "
+            "whose faces cancel: check it with transplant.mesh.check_target_mesh"
         )
     return N / nrm[:, None]
 
@@ -228,9 +238,11 @@ class HRBF:
     Attributes
     ----------
     points : (n, 3) float64
-        The input points (kept for hole tests by the tracker).
+        The points fitted: the input after the voxel averaging of
+        :meth:`fit` (kept for hole tests and the coverage term of the
+        tracker).
     spacing : float
-        Mean distance from an input point to its nearest neighbour.
+        Mean distance from one of :attr:`points` to its nearest neighbour.
     levels : list
         Internal per-level data (centres, coefficients, support).
 
@@ -264,6 +276,8 @@ class HRBF:
         regularization: float = 1e-6,
         ratio: float = 2.0,
         solver: str = "auto",
+        voxel: float | None = _VOXEL,
+        source: str | None = None,
     ) -> "HRBF":
         """Fit the hierarchy to points with normals.
 
@@ -307,6 +321,24 @@ class HRBF:
             relative residual of 1e-6, or ``'auto'`` (CG for levels with
             more than 2000 centres, whose factorisation fill grows
             superlinearly; Cholesky below).
+        voxel : float or None
+            Edge of the averaging grid as a fraction of the bounding-box
+            diagonal. When the occupied voxels hold at least 2 points on
+            average, the points and normals in each voxel (split by normal
+            side) are replaced by their mean
+            (:func:`transplant.pointcloud.voxel_average`), so a dense scan
+            costs what this resolution needs and its depth noise averages
+            out; a scan about as sparse as the grid or sparser is fitted
+            point by point, as with ``None`` or 0. Voxels narrower than 3
+            times the depth noise leave biased means, so the edge then grows
+            to that, up to 1/50 of the diagonal; the noise is estimated from
+            the offsets of the input points along the normals of the nearest
+            means of voxels twice the default width. The default (1/250 of the diagonal) lies well below
+            the edge of a template of a few thousand vertices (about 1/50
+            of the diagonal).
+            :attr:`points` holds the points fitted.
+        source : str, optional
+            Name of the input (a file path) used in error messages.
 
         Returns
         -------
@@ -315,19 +347,21 @@ class HRBF:
         Raises
         ------
         ValueError
-            On empty input, NaN/inf, mismatched shapes, zero normals or
-            invalid parameters.
+            On empty input, NaN/inf, mismatched shapes, zero normals, points
+            that all coincide or lie at exactly duplicated positions only,
+            or invalid parameters; the message names ``source``.
         RuntimeError
             If conjugate gradients do not converge on a level.
         """
-        P = as_points(points, "points")
-        N = _normalise(normals)
+        where = "the points" if source is None else str(source)
+        P = as_points(points, f"points of {where}")
+        N = _normalise(normals, where)
         if N.shape != P.shape:
             raise ValueError(
-                f"points {P.shape} and normals {N.shape} must have the same shape"
+                f"{where}: points {P.shape} and normals {N.shape} must have the same shape"
             )
         if P.shape[0] < 2:
-            raise ValueError("HRBF.fit needs at least 2 points")
+            raise ValueError(f"{where} has {P.shape[0]} point(s); HRBF.fit needs at least 2")
         if not support > 1.0:
             raise ValueError(f"support must be > 1 (in level spacings), got {support}")
         if not ratio > 1.0:
@@ -336,12 +370,50 @@ class HRBF:
             raise ValueError(f"regularization must be >= 0, got {regularization}")
         if solver not in {"auto", "cholmod", "cg"}:
             raise ValueError(f"solver must be 'auto', 'cholmod' or 'cg', got {solver!r}")
-        spacing = mean_spacing(P)
+        if voxel is not None and not (np.isfinite(voxel) and 0.0 <= voxel < 1.0):
+            raise ValueError(
+                f"voxel must be a fraction of the bounding-box diagonal in [0, 1) or None, got {voxel}"
+            )
         diag = float(np.linalg.norm(P.max(axis=0) - P.min(axis=0)))
+        if not diag > 1e-12 * max(float(np.abs(P).max()), 1e-300):
+            raise ValueError(
+                f"all {P.shape[0]} points of {where} coincide (at {P[0].tolist()}); the scan holds "
+                "no surface: remove the frame or fix the scanner export"
+            )
+        if voxel and P.shape[0] >= _AVERAGE_MIN * occupied_voxels(P, voxel * diag):
+            h = voxel * diag
+            # voxels narrower than a few noise sigmas leave biased means: the
+            # noise is measured against the means of voxels twice as wide
+            coarse = voxel_average(P, N, 2.0 * h)
+            sigma = _depth_noise(P, coarse.points, coarse.normals)
+            del coarse
+            if _NOISE_VOXELS * sigma > 1.2 * h:
+                h_noise = min(_NOISE_VOXELS * sigma, _VOXEL_MAX * diag)
+                log.info("%s: depth noise %.3g; averaging in voxels of %.3g instead of %.3g", where, sigma, h_noise, h)
+                h = h_noise
+            avg = voxel_average(P, N, h)
+            P, N = avg.points, avg.normals
+            if P.shape[0] < 2:
+                raise ValueError(
+                    f"{where}: the averaging grid (voxel={voxel} of the diagonal) leaves "
+                    f"{P.shape[0]} point; lower voxel"
+                )
+        if P.shape[0] < _FEW_POINTS:
+            log.warning(
+                "%s: only %d points to fit; a frame this sparse leaves most template vertices "
+                "without data (the tracker prunes them) - check the scan",
+                where, P.shape[0],
+            )
+        spacing = mean_spacing(P)
         h0 = 0.5 * diag if base_spacing is None else float(base_spacing)
         if not (np.isfinite(h0) and h0 > 0):
+            raise ValueError(f"base_spacing must be positive, got {h0}")
+        if finest_spacing is None and not spacing > 0:
             raise ValueError(
-                f"base_spacing must be positive, got {h0} (all points coincide?)"
+                f"{where}: every point has an exact duplicate (mean nearest-neighbour "
+                "distance 0), as in a triangle soup or a scan written twice; merge "
+                "duplicate points (trimesh merge_vertices for a mesh) or keep the "
+                "default voxel averaging"
             )
         hmin = spacing * 4.0 if finest_spacing is None else float(finest_spacing)
         if not (np.isfinite(hmin) and hmin > 0):
@@ -503,6 +575,18 @@ class HRBF:
                     f"shapes {lv.centres.shape} and {lv.coef.shape}"
                 )
         return cls(points, spacing, levels)
+
+
+def _depth_noise(P: np.ndarray, C: np.ndarray, CN: np.ndarray) -> float:
+    """Robust sigma of the offsets of input points ``P`` along the normal of their nearest averaged point.
+
+    An evenly strided subset of at most ``_NOISE_SAMPLES`` points is used;
+    ``1.4826 * median |(p - c) . n_c|`` is the standard deviation for
+    Gaussian depth noise.
+    """
+    sub = P[:: max(1, P.shape[0] // _NOISE_SAMPLES)]
+    _, j = cKDTree(C).query(sub, workers=-1)
+    return 1.4826 * float(np.median(np.abs(np.einsum("ij,ij->i", sub - C[j], CN[j]))))
 
 
 def fit_hrbf(points, normals, **kwargs) -> HRBF:

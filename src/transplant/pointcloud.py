@@ -1,4 +1,4 @@
-"""Point-cloud helpers: spacing, PCA normals, voxel and Poisson-disk subsampling.
+"""Point-cloud helpers: spacing, PCA normals, voxel averaging, voxel and Poisson-disk subsampling.
 
 All functions are vectorised over the points (``scipy.spatial.cKDTree`` with
 ``workers=-1`` for neighbour queries, batched ``numpy.linalg.eigh`` for the
@@ -12,9 +12,14 @@ References
 .. [2] M. Luby, "A simple parallel algorithm for the maximal independent set
    problem", SIAM J. Computing 15(4) (1986).
 .. [3] L.-Y. Wei, "Parallel Poisson disk sampling", SIGGRAPH 2008.
+.. [4] M. Alexa, J. Behr, D. Cohen-Or, S. Fleishman, D. Levin, C. T. Silva,
+   "Computing and rendering point set surfaces", IEEE TVCG 9(1) (2003).
 """
 
 from __future__ import annotations
+
+import logging
+from typing import NamedTuple, Sequence
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -30,8 +35,18 @@ __all__ = [
     "mean_spacing",
     "estimate_normals",
     "voxel_subsample",
+    "voxel_average",
+    "VoxelAverage",
+    "occupied_voxels",
     "poisson_disk_subsample",
+    "sparse_frames",
 ]
+
+log = logging.getLogger(__name__)
+
+_NORMAL_CHUNK = 1 << 18  # points per block of the PCA normal estimation
+_MST_MAX = 300_000  # larger clouds orient a strided subset over the MST
+_PROJECT_MIN_COUNT = 4  # neighbourhoods averaging fewer input points per cluster are not projected
 
 
 def as_points(points, name: str = "points") -> np.ndarray:
@@ -194,6 +209,12 @@ def estimate_normals(points, k: int = 12, viewpoint=None) -> np.ndarray:
         component is rooted at its point farthest from the centroid, oriented
         away from the centroid, so closed shapes get outward normals.
 
+    Clouds of more than 300K points (dense scans, whose k nearest neighbours
+    span less than their depth noise) are first averaged in voxels sized
+    for about 150K occupied cells; the normals are estimated on the voxel
+    means and every point takes that of its voxel. Memory stays a few (n,)
+    arrays, and the PCA of the smaller cloud runs in blocks of 2**18 points.
+
     Returns
     -------
     N : (n, 3) float64
@@ -209,23 +230,59 @@ def estimate_normals(points, k: int = 12, viewpoint=None) -> np.ndarray:
         raise ValueError(f"k must be >= 3 for a plane fit, got {k}")
     if P.shape[0] < 3:
         raise ValueError("estimate_normals needs at least 3 points")
-    _, idx = _knn(P, k)
-    Q = P[idx]  # (n, k, 3)
-    Q = Q - Q.mean(axis=1, keepdims=True)
-    C = np.einsum("nki,nkj->nij", Q, Q)
-    _, V = np.linalg.eigh(C)
-    N = np.ascontiguousarray(V[:, :, 0])
-    N /= np.linalg.norm(N, axis=1, keepdims=True)
-    if viewpoint is not None:
-        v = np.asarray(viewpoint, dtype=np.float64)
-        if v.shape not in {(3,), P.shape}:
-            raise ValueError(
-                f"viewpoint must have shape (3,) or {P.shape}, got {v.shape}"
-            )
-        s = np.einsum("ij,ij->i", N, np.broadcast_to(v, P.shape) - P)
-        N[s < 0] *= -1.0
+    if P.shape[0] > _MST_MAX:
+        means, label = _voxel_means(P, _MST_MAX // 2)
+        Nm = _pca_normals(means, k)
+        if viewpoint is None:
+            return _orient_mst(means, Nm, _knn(means, k)[1])[label]
+        N = Nm[label]
+        _flip_to_viewpoint(P, N, viewpoint)
         return N
-    return _orient_mst(P, N, idx)
+    N = _pca_normals(P, k)
+    if viewpoint is not None:
+        _flip_to_viewpoint(P, N, viewpoint)
+        return N
+    return _orient_mst(P, N, _knn(P, k)[1])
+
+
+def _pca_normals(P: np.ndarray, k: int) -> np.ndarray:
+    """Unoriented unit PCA normals (n, 3), neighbour queries and eigenproblems in blocks."""
+    k = min(k, P.shape[0])
+    tree = cKDTree(P)
+    N = np.empty_like(P)
+    for a in range(0, P.shape[0], _NORMAL_CHUNK):  # bounded memory: (chunk, k, 3) at a time
+        _, idx = tree.query(P[a : a + _NORMAL_CHUNK], k=k, workers=-1)
+        Q = P[idx.reshape(-1, k)]
+        Q -= Q.mean(axis=1, keepdims=True)
+        _, V = np.linalg.eigh(np.einsum("nki,nkj->nij", Q, Q))
+        N[a : a + len(idx)] = V[:, :, 0]
+    del tree
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    return N
+
+
+def _flip_to_viewpoint(P: np.ndarray, N: np.ndarray, viewpoint) -> None:
+    v = np.asarray(viewpoint, dtype=np.float64)
+    if v.shape not in {(3,), P.shape}:
+        raise ValueError(f"viewpoint must have shape (3,) or {P.shape}, got {v.shape}")
+    s = np.einsum("ij,ij->i", N, np.broadcast_to(v, P.shape) - P)
+    N[s < 0] *= -1.0
+
+
+def _voxel_means(P: np.ndarray, cells: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean point per voxel, for voxels sized to give about ``cells`` occupied ones, and each point's voxel."""
+    diag = float(np.linalg.norm(P.max(axis=0) - P.min(axis=0)))
+    h = diag / 1000.0
+    for _ in range(4):  # occupied cells scale like h**-2 on a surface
+        _, label = np.unique(_cell_keys(P, h), return_inverse=True)
+        m = int(label.max()) + 1
+        if m <= cells:
+            break
+        h *= np.sqrt(m / cells)
+    _, label = np.unique(_cell_keys(P, h), return_inverse=True)
+    m = int(label.max()) + 1
+    means = _group_sums(label, m, P) / np.bincount(label, minlength=m)[:, None]
+    return means, label
 
 
 def voxel_subsample(points, h: float) -> np.ndarray:
@@ -266,6 +323,165 @@ def voxel_subsample(points, h: float) -> np.ndarray:
     first = np.ones(ks.size, dtype=bool)
     first[1:] = ks[1:] != ks[:-1]
     return np.sort(order[first])
+
+
+class VoxelAverage(NamedTuple):
+    """Result of :func:`voxel_average`."""
+
+    points: np.ndarray  #: (m, 3) float64, mean position per cluster
+    normals: np.ndarray  #: (m, 3) float64, unit mean normal per cluster
+    counts: np.ndarray  #: (m,) int64, input points per cluster
+
+
+def _cell_keys(P: np.ndarray, h: float) -> np.ndarray:
+    """Linear int64 key of the voxel of edge ``h`` holding each point (n,)."""
+    lo = P.min(axis=0)
+    ext = np.floor((P.max(axis=0) - lo) / h).astype(np.int64) + 1
+    if float(np.prod(ext.astype(np.float64))) >= 2.0**62:
+        raise ValueError(
+            f"voxel size {h} is too small for the extent {P.max(axis=0) - lo} of the points "
+            "(more than 2**62 cells); use a larger voxel"
+        )
+    key = np.zeros(P.shape[0], dtype=np.int64)
+    for ax in range(3):  # one (n,) temporary at a time
+        c = np.floor((P[:, ax] - lo[ax]) / h).astype(np.int64)
+        np.minimum(c, ext[ax] - 1, out=c)
+        key *= ext[ax]
+        key += c
+    return key
+
+
+def _group_sums(label: np.ndarray, m: int, X: np.ndarray) -> np.ndarray:
+    return np.column_stack([np.bincount(label, weights=X[:, k], minlength=m) for k in range(X.shape[1])])
+
+
+def occupied_voxels(points, h: float) -> int:
+    """Number of voxels of edge ``h`` that hold at least one of ``points``.
+
+    ``len(points) / occupied_voxels(points, h)`` is the mean number of
+    points per occupied voxel: how much :func:`voxel_average` would merge.
+
+    Examples
+    --------
+    >>> occupied_voxels(np.array([[0.1, 0, 0], [0.2, 0, 0], [1.5, 0, 0]]), 1.0)
+    2
+    """
+    P = as_points(points)
+    if not (np.isfinite(h) and h > 0):
+        raise ValueError(f"voxel size h must be a positive number, got {h}")
+    return int(np.unique(_cell_keys(P, float(h))).size)
+
+
+def voxel_average(points, normals, h: float, *, plane_radius: float = 1.5) -> VoxelAverage:
+    """Mean point and mean normal per voxel of edge ``h``, split by normal side, then denoised.
+
+    The points of one voxel are split in two clusters by the sign of their
+    normal against the normal of the voxel's first point, so the two sides of a sheet
+    thinner than ``h`` stay apart; each cluster becomes one point (the mean
+    position) with the normalised mean normal. Averaging ``k`` samples of a
+    surface with independent depth noise divides the noise by about
+    ``sqrt(k)``; a dense scan shrinks to about one point per ``h**2`` of
+    surface. Memory is a few (n,) arrays; no neighbour search over the
+    input is needed.
+
+    Voxel faces cut the noise distribution across the surface: where the
+    surface runs close to a face, the points above it and those below it
+    form two clusters whose means are biased apart by about the noise
+    level. The second step removes that bias: each cluster mean is moved
+    along its normal onto the plane through the count-weighted mean of the
+    clusters within ``plane_radius * h`` whose normals agree (dot > 0.5),
+    and takes their weighted mean normal (one step of a moving-least-squares
+    plane projection, Alexa et al. 2003, on the averaged cloud). Only
+    clusters whose neighbourhood averages at least 4 input points per
+    cluster move: a plane would pull the isolated samples of a sparse scan
+    of a curved surface inwards, and they carry no layer bias. Clusters
+    that the projection brings into one voxel are merged.
+
+    Parameters
+    ----------
+    points : (n, 3) array_like
+    normals : (n, 3) array_like
+        Oriented normals (need not be unit length; zero rows count as
+        pointing along the voxel's mean normal).
+    h : float
+        Voxel edge, ``h > 0``, in the units of ``points``.
+    plane_radius : float
+        Radius of the plane-projection neighbourhood in voxels (0 skips the
+        step).
+
+    Returns
+    -------
+    VoxelAverage
+        ``points`` (m, 3), ``normals`` (m, 3) unit, ``counts`` (m,), ordered
+        by voxel (deterministic).
+
+    Examples
+    --------
+    >>> P = np.array([[0.1, 0, 0], [0.3, 0, 0], [1.5, 0, 0]])
+    >>> N = np.array([[0, 0, 1.0], [0, 0, 1], [0, 0, 1]])
+    >>> r = voxel_average(P, N, 1.0)
+    >>> r.points[:, 0].round(2).tolist(), r.counts.tolist()
+    ([0.2, 1.5], [2, 1])
+    """
+    P = as_points(points)
+    N = as_points(normals, "normals")
+    if N.shape != P.shape:
+        raise ValueError(f"points {P.shape} and normals {N.shape} must have the same shape")
+    if not (np.isfinite(h) and h > 0):
+        raise ValueError(f"voxel size h must be a positive number, got {h}")
+    Pm, Nm, counts = _cluster_means(P, N, None, float(h))
+    if plane_radius > 0 and Pm.shape[0] > 1:
+        Pm, Nm = _project_to_local_planes(Pm, Nm, counts, plane_radius * float(h))
+        # clusters of one patch split across a voxel face now nearly coincide: merge them
+        Pm, Nm, counts = _cluster_means(Pm, Nm, counts, float(h))
+    return VoxelAverage(np.ascontiguousarray(Pm), np.ascontiguousarray(Nm), counts)
+
+
+def _cluster_means(P: np.ndarray, N: np.ndarray, w: np.ndarray | None, h: float):
+    """Weighted mean position and unit mean normal per (voxel, normal side) cluster, and total weights."""
+    key = _cell_keys(P, h)
+    _, first, cell = np.unique(key, return_index=True, return_inverse=True)
+    del key
+    m = first.size
+    wN = N if w is None else N * w[:, None]
+    # side of each point: its normal against that of the voxel's first point
+    label = 2 * cell + (np.einsum("ij,ij->i", N, N[first][cell]) < 0)
+    del cell
+    # compact the labels of the non-empty (voxel, side) clusters without a second sort
+    used = np.bincount(label, minlength=2 * m) > 0
+    label = (np.cumsum(used) - 1)[label]
+    m = int(used.sum())
+    if w is None:
+        counts = np.bincount(label, minlength=m)
+        Pm = _group_sums(label, m, P) / counts[:, None]
+    else:
+        counts = np.bincount(label, weights=w, minlength=m).round().astype(np.int64)
+        Pm = _group_sums(label, m, P * w[:, None]) / np.bincount(label, weights=w, minlength=m)[:, None]
+    Nm = _group_sums(label, m, wN)
+    length = np.linalg.norm(Nm, axis=1)
+    keep = length > 1e-12 * counts  # mutually cancelling normals carry no direction
+    return Pm[keep], Nm[keep] / length[keep, None], counts[keep]
+
+
+def _project_to_local_planes(P: np.ndarray, N: np.ndarray, w: np.ndarray, r: float):
+    """Move each point along its plane normal onto the weighted mean plane of its ``r``-ball."""
+    m = P.shape[0]
+    pairs = cKDTree(P).query_pairs(r, output_type="ndarray")
+    i = np.concatenate([pairs[:, 0], pairs[:, 1], np.arange(m)])
+    j = np.concatenate([pairs[:, 1], pairs[:, 0], np.arange(m)])
+    same_side = np.einsum("ij,ij->i", N[i], N[j]) > 0.5
+    i, j = i[same_side], j[same_side]
+    W = coo_matrix((w[j].astype(np.float64), (i, j)), shape=(m, m)).tocsr()
+    total = np.asarray(W.sum(axis=1))
+    mean = (W @ P) / total
+    Nw = W @ N
+    length = np.linalg.norm(Nw, axis=1, keepdims=True)
+    # only clusters in averaged neighbourhoods move: sparse samples have no
+    # layer bias, and the plane would pull them off a curved surface
+    dense = total[:, 0] >= _PROJECT_MIN_COUNT * np.bincount(i, minlength=m)
+    move = (length[:, 0] > 1e-12) & dense
+    Nw = np.where(move[:, None], Nw / np.maximum(length, 1e-300), N)
+    return P - (move * np.einsum("ij,ij->i", P - mean, Nw))[:, None] * Nw, Nw
 
 
 def poisson_disk_subsample(points, r: float, *, seed: int = 0) -> np.ndarray:
@@ -329,3 +545,68 @@ def poisson_disk_subsample(points, r: float, *, seed: int = 0) -> np.ndarray:
         state[win] = 1
         state[j[win[i]]] = -1
     return np.flatnonzero(state == 1)
+
+
+def sparse_frames(
+    counts: Sequence[int],
+    names: Sequence[str] | None = None,
+    *,
+    template_vertices: int | None = None,
+    ratio: float = 0.25,
+) -> list[int]:
+    """Frames with very few points relative to the others or to the template, each logged as a warning.
+
+    A frame far sparser than its neighbours (a dropped camera, an export
+    cut short) gives the tracker data for only part of the template: it
+    prunes the other vertices, which then follow only the deformation prior,
+    and the frame ends off. The test is cheap (point counts only) and runs
+    before any fit.
+
+    Parameters
+    ----------
+    counts : sequence of int
+        Point count of each frame (after NaN rows are dropped).
+    names : sequence of str, optional
+        Frame names (file paths) for the messages; default ``frame <index>``.
+    template_vertices : int, optional
+        Vertex count of the template; a frame with fewer points than
+        ``ratio`` times this is also flagged.
+    ratio : float
+        Threshold, in (0, 1): a frame is flagged when it has fewer than
+        ``ratio`` times the median count of all frames.
+
+    Returns
+    -------
+    list of int
+        Indices of the flagged frames (also logged as warnings on the
+        ``transplant.pointcloud`` logger, one line each, naming the frame).
+
+    Examples
+    --------
+    >>> sparse_frames([12000, 11800, 10, 12100])
+    [2]
+    """
+    c = np.asarray(counts, dtype=np.int64)
+    if c.ndim != 1 or len(c) == 0 or (c < 0).any():
+        raise ValueError(f"counts must be a non-empty list of non-negative point counts, got {counts!r}")
+    if not 0.0 < ratio < 1.0:
+        raise ValueError(f"ratio must be in (0, 1), got {ratio}")
+    names = [f"frame {k}" for k in range(len(c))] if names is None else [str(n) for n in names]
+    if len(names) != len(c):
+        raise ValueError(f"{len(names)} names for {len(c)} frames; give one name per frame")
+    median = float(np.median(c))
+    flagged = []
+    for k, n in enumerate(c):
+        why = []
+        if n < ratio * median:
+            why.append(f"{100.0 * n / median:.1f}% of the median frame ({median:.0f} points)")
+        if template_vertices is not None and n < ratio * template_vertices:
+            why.append(f"fewer than {ratio:g} x the template's {int(template_vertices)} vertices")
+        if why:
+            flagged.append(k)
+            log.warning(
+                "%s has only %d points (%s): the tracker will prune most template vertices there "
+                "and the frame can end off; check the scan or drop the frame",
+                names[k], int(n), "; ".join(why),
+            )
+    return flagged

@@ -53,8 +53,6 @@ class _Settings:
             An unknown key (naming it and the known ones) or a value outside
             its allowed values (naming the key, the value and what is allowed).
         """
-        import jsonschema
-
         params = dict(params or {})
         fields = {f.name: f for f in dataclasses.fields(cls)}
         unknown = sorted(set(params) - set(fields))
@@ -63,7 +61,11 @@ class _Settings:
                 f"unknown setting(s) {', '.join(map(repr, unknown))} for stage {cls.stage!r}; "
                 f"known settings: {', '.join(fields)}"
             )
-        for key, value in params.items():
+        # defaults need no check (and a job given only defaults does not import jsonschema)
+        changed = {k: v for k, v in params.items() if not (type(v) is type(fields[k].default) and v == fields[k].default)}
+        if changed:
+            import jsonschema
+        for key, value in changed.items():
             try:
                 jsonschema.validate(value, fields[key].metadata["schema"])
             except jsonschema.ValidationError as exc:
@@ -141,6 +143,11 @@ class HrbfSettings(_Settings):
         12,
         {"type": "integer", "minimum": 3},
         "Neighbours used to estimate normals of scans that have none.",
+    )
+    voxel: float | None = setting(
+        0.004,
+        {"type": ["number", "null"], "minimum": 0, "exclusiveMaximum": 1},
+        "Edge of the grid in which points and normals are averaged before the fit, as a fraction of the scan's bounding-box diagonal, when its occupied voxels hold 2 or more points on average (dense scans shrink to what this resolution needs; sparser scans and 0 or null fit every point).",
     )
 
 
