@@ -63,8 +63,8 @@ def test_workflow_is_equivariant_under_similarities_of_the_target(tmp_path):
         cwd=tmp_path, env=env, capture_output=True, text=True,
     )
     assert proc.returncode == 0, proc.stderr[-6000:]
-    def transplanted(ds):  # frame -> file; outputs live in per-chunk directories
-        return {p.stem: p for p in (tmp_path / "results" / ds / "transplant").glob("*/*.ply")}
+    def transplanted(ds):  # frame -> file; outputs live in per-chunk directories of the dataset's one target
+        return {p.stem: p for p in (tmp_path / "results" / ds).glob("*/transplant/*/*.ply")}
 
     frames = sorted(transplanted("given"))
     assert len(frames) == 5
