@@ -429,6 +429,13 @@ def test_demo_runs_through_export_and_report(tmp_path):
     assert all(f'"name": "{n}"' in models for n in ("source", "target", "dense"))
     viewer_page = (results / "report" / "viewer.html").read_text()
     assert "<script src=" not in viewer_page and "TRANSPLANT_MODELS" in viewer_page
+    # the self-contained viewer (the report's copy) draws the three models in headless Chromium
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe:
+        dom = subprocess.run([exe, "--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                              "--window-size=1200,560", "--virtual-time-budget=20000", "--dump-dom",
+                              (results / "report" / "viewer.html").as_uri() + "?t=0.5"], capture_output=True, text=True, timeout=180)
+        assert 'data-status="ready"' in dom.stdout, dom.stderr[-2000:]
     report_html = (tmp_path / "report.html").read_text()
     for item in ("table1.md", "strip-dense.png", "viewer.html", "pictures.html"):
         assert item in report_html, item
