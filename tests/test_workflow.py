@@ -51,10 +51,12 @@ def _job_counts(stdout):
 def test_default_config_dag_builds_one_rule_per_stage(tmp_path):
     proc = _snakemake(tmp_path, "-n", "--quiet", "rules")
     counts = _job_counts(proc.stdout)
-    assert counts == {"demo_data": 1, "hrbf": 4, "hrbf_target": 1, "template": 1, "track": 4, "register": 1,
-                      "bind": 1, "retarget": 1, "transplant": 2, "evaluate": 1, "report": 1, "all": 1, "total": 19}
+    # the reconstruction once, registration to evaluation once per target (target and dense)
+    assert counts == {"demo_data": 1, "hrbf": 4, "hrbf_target": 2, "template": 1, "track": 4, "register": 2,
+                      "bind": 2, "retarget": 2, "transplant": 4, "evaluate": 2, "export": 3, "report": 1, "report_figures": 1,
+                      "all": 1, "total": 30}
     rules = _snakemake(tmp_path, "--list-rules").stdout.split()
-    for stage in ("demo_data", "hrbf", "hrbf_target", "template", "track", "register", "retarget", "bind", "transplant", "evaluate", "report"):
+    for stage in ("demo_data", "hrbf", "hrbf_target", "template", "track", "register", "retarget", "bind", "transplant", "evaluate", "export", "report", "report_figures"):
         assert stage in rules
     assert not any(r.startswith(("hrbf_demo", "track_demo")) for r in rules)
 
@@ -83,6 +85,11 @@ def test_thousand_frame_chain_builds_without_recursion_error(tmp_path):
         ({"datasets": {"d": {"scans": "scans/{frame}.ply", "target": "target.stl"}}}, "unsupported mesh format '.stl'"),
         ({"datasets": {"d": {"scans": "scans/{frame}.ply", "target": "target.ply",
                              "target_transform": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1]]}}}, "is singular"),
+        # every target is checked, with its key
+        ({"datasets": {"d": {"scans": "scans/{frame}.ply", "targets": {"a": {"mesh": "target.ply"}, "b": {"mesh": "target.stl"}}}}},
+         "datasets.d.targets.b.mesh target.stl: unsupported mesh format '.stl'"),
+        ({"datasets": {"d": {"scans": "scans/{frame}.ply", "targets": {"export": {"mesh": "target.ply"}}}}},
+         "target name 'export' is taken by the dataset's own results folders"),
     ],
 )
 def test_bad_config_is_reported_by_snakemake(tmp_path, cfg, message):
@@ -119,7 +126,7 @@ def test_user_data_run_from_another_directory(tmp_path):
     for f, hrbf_chunk, track_chunk in (("0", "0-2", "0-1"), ("1", "0-2", "0-1"), ("2", "0-2", "2-3"), ("3", "3", "2-3")):
         assert (work / "results" / "mine" / "hrbf" / hrbf_chunk / f"{f}.npz").exists()
         assert (work / "results" / "mine" / "track" / track_chunk / f"{f}.ply").exists()
-        assert (work / "results" / "mine" / "transplant" / "0-3" / f"{f}.ply").exists()
+        assert (work / "results" / "mine" / "target" / "transplant" / "0-3" / f"{f}.ply").exists()
     assert (work / "logs" / "mine" / "track" / "0-1.log").exists()
     assert (work / "benchmarks" / "mine" / "track" / "2-3.tsv").exists()
     table = (work / "results" / "mine" / "report" / "table1.md").read_text()
@@ -153,7 +160,7 @@ def test_animation_dataset_skips_reconstruction(tmp_path, shared_data):
     _snakemake(work, "--configfile", "my.yaml")
     table = (work / "results" / "cactus" / "report" / "table1.md").read_text()
     assert "n/a (animation given)" in table
-    out = io.read_mesh(work / "results" / "cactus" / "transplant" / "0-3" / "3.ply")
+    out = io.read_mesh(work / "results" / "cactus" / "target" / "transplant" / "0-3" / "3.ply")
     assert out.V.shape == m.V.shape
 
 
@@ -199,7 +206,7 @@ def _copy_run(run, tmp_path):
 def test_paths_with_spaces_run_and_logs_hold_stderr(tiny_run):
     work, _ = tiny_run
     for f in ("000", "001", "002", "003"):
-        assert (work / "results" / "tiny" / "transplant" / "000-003" / f"{f}.ply").exists()
+        assert (work / "results" / "tiny" / "target" / "transplant" / "000-003" / f"{f}.ply").exists()
     assert (work / "results" / "tiny" / "metrics" / "track" / "002-003.csv").exists()
     # the job's stderr (the package's log lines) is in the rule's log
     assert "HRBF fitted" in (work / "logs" / "tiny" / "hrbf" / "000-001.log").read_text()
@@ -263,7 +270,7 @@ def test_slurm_profile_parses_and_jobs_carry_resources(tmp_path):
     proc = _snakemake(tmp_path, "-n", "--profile", str(REPO / "profiles" / "slurm"))
     out = proc.stdout + proc.stderr
     jobs = [block for block in out.split("rule ")[1:] if block.startswith(("hrbf:", "track:", "register:", "transplant:"))]
-    assert len(jobs) == 4 + 4 + 1 + 2  # hrbf, track, register, transplant
+    assert len(jobs) == 4 + 4 + 2 + 4  # hrbf, track, register and transplant of the demo's two targets
     for block in jobs:
         res = block.split("resources:")[1].splitlines()[0]
         assert "slurm_partition=your-partition" in res and "slurm_account=your-account" in res
@@ -304,39 +311,131 @@ def test_cluster_run_gives_the_local_run_results(tiny_run, tmp_path):
     proc = _snakemake(work, "--configfile", "my config.yaml", "--profile", str(profile), env_extra=env_extra)
     assert "Nothing to be done" not in proc.stdout + proc.stderr
     for f in ("000", "001", "002", "003"):
-        a = (local / "results" / "tiny" / "transplant" / "000-003" / f"{f}.ply").read_bytes()
-        b = (work / "results" / "tiny" / "transplant" / "000-003" / f"{f}.ply").read_bytes()
+        a = (local / "results" / "tiny" / "target" / "transplant" / "000-003" / f"{f}.ply").read_bytes()
+        b = (work / "results" / "tiny" / "target" / "transplant" / "000-003" / f"{f}.ply").read_bytes()
         assert a == b, f
     import json
 
     props = [json.loads(p.read_text().split("# properties = ", 1)[1].splitlines()[0]) for p in jobscripts.glob("*.sh")]
     rules = sorted(p["rule"] for p in props)
     # every job but the local rules was submitted, and its script carries the declared resources
-    assert rules == ["hrbf", "hrbf", "hrbf_target", "register", "retarget", "template", "track", "track", "transplant"]
+    assert rules == ["export", "export", "hrbf", "hrbf", "hrbf_target", "register", "retarget", "template", "track", "track", "transplant"]
     for p in props:
         assert p["resources"]["mem_mb"] >= 300 and p["resources"]["runtime"] >= 1
 
 
-def test_tiny_animation_runs_end_to_end(tmp_path):
-    """The fast suite's whole-workflow run: a 3-frame given animation (400 vertices) onto a 600-vertex target."""
+def read_pc2(path):
+    """(frames, vertices, 3) float32 of a PC2 point cache, read with struct from the format's description."""
+    import struct
+
+    data = Path(path).read_bytes()
+    magic, version, n, start, rate, T = struct.unpack("<12siiffi", data[:32])
+    assert magic == b"POINTCACHE2\0" and version == 1
+    assert len(data) == 32 + 12 * n * T
+    return np.array(struct.unpack(f"<{3 * n * T}f", data[32:]), dtype=np.float32).reshape(T, n, 3)
+
+
+def test_tiny_animation_runs_end_to_end_onto_two_targets(tmp_path):
+    """The fast suite's whole-workflow run: a 3-frame given animation (400 vertices) onto two targets
+    (the target creature triangulated with 600 and with 1000 vertices, each with its true animation)."""
     from transplant import io
     from transplant.demo import make_demo
+    from transplant.mesh import bbox_diagonal
 
     d = make_demo(seed=1, n_frames=3, source_vertices=400, target_factor=1.5)
+    fine = make_demo(seed=1, n_frames=3, source_vertices=400, target_factor=2.5)
+    assert np.array_equal(fine.source_frames, d.source_frames)
     for i, V in enumerate(d.source_frames):
         io.write_mesh(tmp_path / "pose" / f"{i}.ply", V, d.source_faces)
     io.write_mesh(tmp_path / "target.ply", d.target_rest, d.target_faces)
-    cfg = {"datasets": {"tiny": {"animation": "pose/{frame}.ply", "target": "target.ply",
-                                 "target_transform": np.eye(4).tolist()}}}
+    io.write_mesh(tmp_path / "fine mesh.ply", fine.target_rest, fine.target_faces)
+    eye = np.eye(4).tolist()
+    cfg = {"datasets": {"tiny": {"animation": "pose/{frame}.ply", "targets": {
+        "coarse": {"mesh": "target.ply", "target_transform": eye}, "fine": {"mesh": "fine mesh.ply", "target_transform": eye}}}}}
     (tmp_path / "my.yaml").write_text(yaml.safe_dump(cfg))
     _snakemake(tmp_path, "--configfile", "my.yaml")
-    out = [io.read_mesh(tmp_path / "results" / "tiny" / "transplant" / "0-2" / f"{i}.ply") for i in range(3)]
-    assert all(m.V.shape == d.target_rest.shape and np.array_equal(m.F, d.target_faces) for m in out)
-    # against the target's true animation (the frames move 7% and 11% of the diagonal; measured
-    # errors 0.8% and 0.5%, the demo's 3K -> 9K run has 0.6% mean): bound 2% of the diagonal
-    from transplant.mesh import bbox_diagonal
+    for name, truth in (("coarse", d), ("fine", fine)):
+        out = [io.read_mesh(tmp_path / "results" / "tiny" / name / "transplant" / "0-2" / f"{i}.ply") for i in range(3)]
+        assert all(m.V.shape == truth.target_rest.shape and np.array_equal(m.F, truth.target_faces) for m in out)
+        # against the target's true animation (the frames move 7% and 11% of the diagonal; measured
+        # errors 0.8% and 0.5% on the coarse one, the demo's 3K -> 9K run has 0.6% mean): bound 2% of the diagonal
+        diag = bbox_diagonal(truth.target_rest)
+        for m, V in zip(out, truth.target_frames):
+            assert np.linalg.norm(m.V - V, axis=1).mean() < 0.02 * diag, name
+        assert (tmp_path / "results" / "tiny" / name / "metrics" / "register.json").is_file()
+        assert (tmp_path / "benchmarks" / "tiny" / name / "register" / "reference.tsv").is_file()
+        assert (tmp_path / "logs" / "tiny" / name / "transplant" / "0-2.log").is_file()
+        # the export round-trips: the point cache holds every transplanted frame
+        assert np.array_equal(read_pc2(tmp_path / "results" / "tiny" / "export" / name / "animation.pc2"),
+                              np.stack([m.V for m in out]).astype(np.float32))
+    source = read_pc2(tmp_path / "results" / "tiny" / "export" / "source" / "animation.pc2")
+    assert np.array_equal(source, d.source_frames.astype(np.float32))
+    table = (tmp_path / "results" / "tiny" / "report" / "table1.md").read_text()
+    assert "n/a (animation given)" in table
+    # one Table 1 column per target, each with its own vertex count
+    header = next(line for line in table.splitlines() if line.startswith("| data set |"))
+    assert header == "| data set | tiny/coarse | tiny/fine |"
+    row = next(line for line in table.splitlines() if line.startswith("| # vert_target |"))
+    assert row == f"| # vert_target | {len(d.target_rest)} | {len(fine.target_rest)} |"
+    import pandas as pd
 
-    diag = bbox_diagonal(d.target_rest)
-    for m, truth in zip(out, d.target_frames):
-        assert np.linalg.norm(m.V - truth, axis=1).mean() < 0.02 * diag
-    assert "n/a (animation given)" in (tmp_path / "results" / "tiny" / "report" / "table1.md").read_text()
+    timings = pd.read_csv(tmp_path / "results" / "tiny" / "report" / "frame_timings.csv", dtype={"frame": str})
+    assert list(timings.columns) == ["frame", "t_retarget[coarse]", "t_transplant[coarse]", "t_retarget[fine]", "t_transplant[fine]"]
+    assert list(timings["frame"]) == ["0", "1", "2"] and timings.notna().all().all()
+    # the report's pictures: the given animation's strip and one per target
+    figures = tmp_path / "results" / "tiny" / "report" / "figures"
+    for f in ("strip-source.png", "strip-coarse.png", "strip-fine.png", "plots/coarse/seconds.png", "plots/fine/seconds.png"):
+        assert (figures / f).stat().st_size > 1000, f
+
+
+@pytest.mark.slow
+def test_demo_runs_through_export_and_report(tmp_path):
+    """`make demo`'s run: two targets, their exports, the pictures, the viewer and Snakemake's report."""
+    import json
+
+    from transplant import io
+    from transplant.gallery import gallery_images
+
+    _snakemake(tmp_path)
+    proc = _snakemake(tmp_path, "--report", "report.html")
+    assert "Report created" in proc.stdout + proc.stderr
+    results = tmp_path / "results" / "demo"
+    frames = [f"{i:03d}" for i in range(40)]
+
+    def frame_files(stage_dir):
+        found = {p.stem: p for p in stage_dir.glob("*/*.ply")}
+        return [found[f] for f in frames]
+
+    for name, stage_dir in (("source", results / "track"), ("target", results / "target" / "transplant"),
+                            ("dense", results / "dense" / "transplant")):
+        out = results / "export" / name
+        for f in ("rest.obj", "animation.pc2", "animation.mdd", "animation.usdc", "animation.glb", "export.json"):
+            assert (out / f).stat().st_size > 0, out / f
+        # the point cache round-trips: every frame equals the frame's PLY (float32)
+        cache = read_pc2(out / "animation.pc2")
+        assert np.array_equal(cache, np.stack([io.read_mesh(p).V for p in frame_files(stage_dir)]).astype(np.float32)), name
+        assert json.loads((out / "export.json").read_text())["frames"] == 40
+    # accuracy is measured per target against its own ground truth (measured 0.63% and 0.62% mean)
+    for name in ("target", "dense"):
+        acc = json.loads((results / name / "metrics" / "accuracy.json").read_text())
+        assert acc["transplant_mean"] < 0.01, (name, acc)
+    # every picture of the captioned page exists and is not empty; the viewer has the three models
+    images = gallery_images(results / "report" / "index.html")
+    names = {p.relative_to(results / "report").as_posix() for p in images}
+    assert {"figures/strip-source.png", "figures/strip-target.png", "figures/strip-dense.png",
+            "figures/plots/reconstruction/tracking.png", "figures/plots/target/accuracy.png", "figures/plots/dense/accuracy.png"} <= names
+    assert all(p.stat().st_size > 10_000 for p in images)
+    models = (results / "report" / "viewer" / "models.js").read_text()
+    assert all(f'"name": "{n}"' in models for n in ("source", "target", "dense"))
+    viewer_page = (results / "report" / "viewer.html").read_text()
+    assert "<script src=" not in viewer_page and "TRANSPLANT_MODELS" in viewer_page
+    # the self-contained viewer (the report's copy) draws the three models in headless Chromium
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe:
+        dom = subprocess.run([exe, "--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                              "--window-size=1200,560", "--virtual-time-budget=20000", "--dump-dom",
+                              (results / "report" / "viewer.html").as_uri() + "?t=0.5"], capture_output=True, text=True, timeout=180)
+        assert 'data-status="ready"' in dom.stdout, dom.stderr[-2000:]
+    report_html = (tmp_path / "report.html").read_text()
+    for item in ("table1.md", "strip-dense.png", "viewer.html", "pictures.html"):
+        assert item in report_html, item

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .progress import Progress
+
 log = logging.getLogger("transplant")
 
 
@@ -59,7 +61,31 @@ def cmd_demo_data(args) -> None:
     d = make_demo(seed=s.seed, n_frames=s.n_frames, source_vertices=s.source_vertices, target_factor=s.target_factor,
                   reference_frame=reference)
     write_demo(args.out, d, cameras=s.cameras, noise=s.noise, seed=s.seed)
+    (Path(args.out) / "targets").mkdir(parents=True, exist_ok=True)
+    for name, factor in s.extra_targets.items():
+        _write_demo_target(Path(args.out) / "targets" / name, s, factor, reference)
     log.info("demo data written to %s in %.2f s", args.out, time.perf_counter() - t)
+
+
+def _write_demo_target(out: Path, s, factor: float, reference: int) -> None:
+    """An extra demo target: the target creature with ``factor`` times the source's vertex count.
+
+    Writes what the evaluation reads for a target: ``target.ply`` (reference
+    pose), ``target_truth/{frame}.ply`` (its true animation) and
+    ``correspondence.ply`` (the true target point of every source vertex).
+    The source animation is the same as the first target's (the generator
+    is seeded), so one reconstruction serves every target.
+    """
+    from .demo import frame_names, make_demo
+    from .io import write_mesh, write_points
+
+    e = make_demo(seed=s.seed, n_frames=s.n_frames, source_vertices=s.source_vertices, target_factor=factor,
+                  reference_frame=reference)
+    for name, V in zip(frame_names(e.n_frames), e.target_frames):
+        write_mesh(out / "target_truth" / f"{name}.ply", V, e.target_faces)
+    write_mesh(out / "target.ply", e.target_rest, e.target_faces)
+    write_points(out / "correspondence.ply", e.true_correspondence())
+    log.info("extra demo target %s: %d vertices", out.name, len(e.target_rest))
 
 
 def _points_with_normals(path: str, k: int):
@@ -94,7 +120,7 @@ def cmd_hrbf(args) -> None:
     # read and check every scan of the job first: a bad file fails the job
     # before anything is computed
     clouds = [_points_with_normals(scan, k) for scan in args.scans]
-    rows = []
+    rows, progress = [], Progress(len(frames), "hrbf")
     for frame, (P, N), out, scan in zip(frames, clouds, args.out, args.scans):
         t = time.perf_counter()
         model = HRBF.fit(P, N, **p, source=scan)
@@ -102,6 +128,7 @@ def cmd_hrbf(args) -> None:
         dt = time.perf_counter() - t
         rows.append({"frame": frame, "n_points": len(P), "seconds": dt})
         log.info("frame %s: %d points, HRBF fitted in %.2f s", frame, len(P), dt)
+        progress.step(frame)
     _write_metrics(args.metrics, rows)
 
 
@@ -142,7 +169,7 @@ def cmd_track(args) -> None:
     tracker = Tracker(template.V, template.F, **_settings(args, "track").kwargs())
     frames = args.frames or [Path(h).stem for h in args.hrbf]
     sdfs = [HRBF.load(path) for path in args.hrbf]  # fail early on a corrupt fit
-    rows = []
+    rows, progress = [], Progress(len(frames), "track")
     for frame, sdf, out in zip(frames, sdfs, args.out):
         t = time.perf_counter()
         r = tracker.step(sdf, V)
@@ -155,6 +182,7 @@ def cmd_track(args) -> None:
         })
         log.info("frame %s: %d iterations, rms %.3g, pruned %d (distance) %d (angle), %.3f s",
                  frame, r.iterations, r.rms, r.pruned_distance, r.pruned_angle, dt)
+        progress.step(frame)
     _write_metrics(args.metrics, rows)
 
 
@@ -240,7 +268,7 @@ def cmd_retarget(args) -> None:
     dt_solver = DeformationTransfer(ref.V, ref.F, reg.V, frame=frame)
     log.info("deformation transfer set up in %.3f s", time.perf_counter() - t)
     frames = args.frames or [Path(f).stem for f in args.input]
-    rows = []
+    rows, progress = [], Progress(len(frames), "retarget")
     for frame, src, out in zip(frames, args.input, args.out):
         t = time.perf_counter()
         m = read_mesh(src)
@@ -252,6 +280,7 @@ def cmd_retarget(args) -> None:
         V = dt_solver.transfer(m.V)
         write_mesh(out, V, ref.F)
         rows.append({"frame": frame, "seconds": time.perf_counter() - t})
+        progress.step(frame)
     _write_metrics(args.metrics, rows)
 
 
@@ -279,7 +308,7 @@ def cmd_transplant(args) -> None:
     solver = TargetTransfer(np.asarray(target.vertices), np.asarray(target.faces), binding, reg.V, **_settings(args, "transplant").kwargs())
     log.info("transfer set up in %.3f s", time.perf_counter() - t)
     frames = args.frames or [Path(f).stem for f in args.input]
-    rows, V = [], None
+    rows, V, progress = [], None, Progress(len(frames), "transplant")
     for frame, src, out in zip(frames, args.input, args.out):
         t = time.perf_counter()
         m = read_mesh(src)
@@ -287,6 +316,7 @@ def cmd_transplant(args) -> None:
         V = r.V
         write_like(out, target, V)
         rows.append({"frame": frame, "iterations": r.iterations, "seconds": time.perf_counter() - t})
+        progress.step(frame)
     _write_metrics(args.metrics, rows)
 
 
@@ -297,6 +327,7 @@ def cmd_evaluate(args) -> None:
     per_frame, summary = evaluate_demo(
         args.results, args.truth, args.frames, args.reference,
         track_files=args.track_files, transplant_files=args.transplant_files, registered=args.registered,
+        target_dir=args.target_truth,
     )
     with atomic_path(args.out_csv) as tmp:
         per_frame.to_csv(tmp, index=False)
@@ -305,34 +336,184 @@ def cmd_evaluate(args) -> None:
     log.info("accuracy against ground truth: %s", json.dumps(summary))
 
 
+def _report_columns(args) -> dict:
+    """``{target: {mesh, benchmarks, metrics, accuracy}}`` from ``--columns`` (or the single-target arguments)."""
+    if not args.columns:
+        return {None: {"mesh": args.target, "benchmarks": None, "metrics": None, "accuracy": args.accuracy}}
+    try:
+        cols = json.loads(args.columns)
+    except ValueError as exc:
+        raise ValueError(f"--columns is not JSON ({exc}); give {{target: {{mesh, benchmarks, metrics, accuracy}}}}") from None
+    if not isinstance(cols, dict) or not cols or not all(isinstance(c, dict) and "mesh" in c for c in cols.values()):
+        raise ValueError("--columns must map every target name to an object with at least 'mesh' (and its 'benchmarks', 'metrics', 'accuracy')")
+    return cols
+
+
 def cmd_report(args) -> None:
     from .io import atomic_path, read_mesh
-    from .report import accuracy_markdown, dataset_column, frame_timings, table1, to_markdown
+    from .report import accuracy_markdown, dataset_column, frame_timings, read_benchmarks, table1, to_markdown
 
     results = Path(args.results or f"results/{args.dataset}")
     # the workflow passes exactly its current jobs' files; without them the folders are read
     bench = args.benchmarks or [str(Path(f"benchmarks/{args.dataset}"))]
     bench = bench if len(bench) > 1 or Path(bench[0]).suffix == ".tsv" else bench[0]
     n_src = len(read_mesh(args.source_mesh).V) if args.source_mesh and Path(args.source_mesh).exists() else None
-    n_tgt = len(read_mesh(args.target).V) if args.target and Path(args.target).exists() else None
-    col = dataset_column(results, bench, kind=args.kind, n_vert_source=n_src, n_vert_target=n_tgt,
-                         metrics_files=args.metrics, n_frames=args.n_frames)
-    display, numeric = table1({args.dataset: col})
+    cols = _report_columns(args)
+    several = len(cols) > 1
+    columns, accuracy, metrics_of = {}, {}, {}
+    if None not in cols:
+        shared = list(bench) if isinstance(bench, list) else []
+        every = shared + [f for c in cols.values() for f in c.get("benchmarks", [])]
+    for target, c in cols.items():
+        name = args.dataset if not several else f"{args.dataset}/{target}"
+        mesh = c["mesh"]
+        n_tgt = len(read_mesh(mesh).V) if mesh and Path(mesh).exists() else None
+        if target is None:
+            b, m, totals = bench, args.metrics, None
+        else:
+            b = shared + list(c.get("benchmarks", []))
+            m = list(args.metrics or []) + list(c.get("metrics", []))
+            totals = every
+        columns[name] = dataset_column(results, b, kind=args.kind, n_vert_source=n_src, n_vert_target=n_tgt,
+                                       metrics_files=m, n_frames=args.n_frames, totals_from=totals)
+        metrics_of[target] = m
+        if c.get("accuracy") and Path(c["accuracy"]).exists():
+            accuracy[name] = json.loads(Path(c["accuracy"]).read_text())
+    display, numeric = table1(columns)
     out = Path(args.out_dir or results / "report")
-    text = to_markdown(display, f"Table 1: {args.dataset}")
-    if args.accuracy and Path(args.accuracy).exists():
-        text += accuracy_markdown(json.loads(Path(args.accuracy).read_text()))
+    text = to_markdown(display, f"Table 1: {args.dataset}", shared_note=several)
+    for name, summary in accuracy.items():
+        text += accuracy_markdown(summary, name if several else None)
     if args.warning:
         text += "\n## Warnings\n\n" + "".join(f"- {w}\n" for w in args.warning)
     with atomic_path(args.out_md or out / "table1.md") as tmp:
         Path(tmp).write_text(text)
     table = display.copy()
-    table[f"{args.dataset} [s]"] = numeric[args.dataset]
+    for name in columns:
+        table[f"{name} [s]"] = numeric[name]
     with atomic_path(args.out_csv or out / "table1.csv") as tmp:
         table.to_csv(tmp)
     with atomic_path(args.out_frames or out / "frame_timings.csv") as tmp:
-        frame_timings(results, metrics_files=args.metrics).to_csv(tmp, index=False)
+        timings = None
+        for target, m in metrics_of.items():
+            df = frame_timings(results, metrics_files=m)
+            if several and target is not None:
+                # the reconstruction's columns once, each target's under its name
+                df = df.rename(columns={c: f"{c}[{target}]" for c in ("t_retarget", "t_transplant") if c in df})
+            timings = df if timings is None else timings.merge(df.drop(columns=[c for c in ("t_hrbf", "t_track") if c in df]), on="frame", how="outer")
+        timings.to_csv(tmp, index=False)
     print(text)
+
+
+def _load_spec(text: str) -> dict:
+    try:
+        spec = json.loads(text)
+    except ValueError as exc:
+        raise ValueError(f"--spec is not JSON ({exc}); the workflow's report_figures rule writes it") from None
+    missing = [k for k in ("frames", "source", "targets") if k not in spec]
+    if missing:
+        raise ValueError(f"--spec has no {', '.join(map(repr, missing))}; give frames, source ({{frame: mesh}}) and targets")
+    return spec
+
+
+def self_contained(page: str | Path, out: str | Path) -> Path:
+    """Write ``page`` as one file: its local scripts inlined and its images as data URIs.
+
+    Snakemake's HTML report embeds single files only; the viewer directory
+    (page, ``models.js``, ``vendor/``) and the picture page (page and PNGs)
+    become one HTML file each this way. Links stay as they are.
+    """
+    import base64
+    import re
+
+    from .io import atomic_path
+
+    page = Path(page)
+    text = page.read_text()
+
+    def script(m):
+        src = page.parent / m.group(2)
+        if not src.is_file():
+            raise ValueError(f"{page} loads {m.group(2)}, which is not beside it; write the page's files first")
+        return "<script>" + src.read_text().replace("</script", "<\\/script") + "</script>"
+
+    def image(m):
+        src = page.parent / m.group(2)
+        if not src.is_file():
+            raise ValueError(f"{page} shows {m.group(2)}, which is not beside it; write the image first")
+        return f"<img src={m.group(1)}data:image/png;base64," + base64.b64encode(src.read_bytes()).decode("ascii") + m.group(1)
+
+    text = re.sub(r"<script src=([\"'])([^\"']+)\1></script>", script, text)
+    text = re.sub(r"<img src=([\"'])([^\"':]+\.png)\1", image, text)
+    with atomic_path(out) as tmp:
+        Path(tmp).write_text(text)
+    return Path(out)
+
+
+def cmd_report_figures(args) -> None:
+    """The report's pictures: strips, per-frame plots, the side-by-side viewer and the captioned page."""
+    from .gallery import write_gallery
+    from .io import atomic_path, read_mesh
+    from .plots import write_plots
+    from .render import Row, render_strip
+    from .viewer import Model, find_three, write_viewer
+
+    spec = _load_spec(args.spec)
+    frames = spec["frames"]
+    figures = Path(args.figures)
+    figures.mkdir(parents=True, exist_ok=True)
+    up = spec.get("up_axis", "Y")
+    images = []
+    t = time.perf_counter()
+    # the source: scans (where there are) and the reconstructed (or given) animation, in its own frame
+    rows = ([Row("scans", "points", spec["scans"])] if spec.get("scans") else []) + [Row(spec.get("source_label", "source"), "mesh", spec["source"])]
+    images.append(figures / "strip-source.png")
+    render_strip(rows, frames, images[-1], up_axis=up, title="source")
+    # every target in its own frame: its transplanted frames and, with ground truth, their error
+    for name, tgt in spec["targets"].items():
+        rows = [Row(name, "mesh", tgt["frames"])]
+        if tgt.get("truth"):
+            rows.append(Row(f"{name} error", "error", tgt["frames"], tgt["truth"]))
+        images.append(figures / f"strip-{name}.png")
+        render_strip(rows, frames, images[-1], up_axis=up, title=f"target {name}")
+    log.info("strips rendered in %.2f s", time.perf_counter() - t)
+    # per-frame plots: the reconstruction's (hrbf, track) once, each target's (retarget, transplant, accuracy)
+    n_template = len(read_mesh(spec["template"]).V) if spec.get("template") else None
+    groups = ([("reconstruction", spec["metrics"])] if spec.get("metrics") else []) + [(n, t["metrics"]) for n, t in spec["targets"].items()]
+    for name, metrics in groups:
+        caps = write_plots(metrics, figures / "plots" / name, n_template)
+        images += [figures / "plots" / name / f for f in caps]
+    # the viewer: the source and every target side by side, playing the exported glbs
+    viewer = Path(args.viewer)
+    glbs = [("source", spec.get("source_glb"), "the reconstructed source animation")] + [
+        (n, t.get("glb"), f"the animation transplanted onto target {n}") for n, t in spec["targets"].items()
+    ]
+    links, missing = [], None
+    if not all(g for _, g, _ in glbs):
+        missing = "the export formats do not include glb (config export.formats)"
+    else:
+        try:
+            find_three()
+        except ValueError as exc:  # three.js is installed by set-up (make setup); the rest of the report does not need it
+            missing = str(exc)
+    if missing is None:
+        page = write_viewer([Model(n, g, c) for n, g, c in glbs], viewer, fps=spec.get("fps", 25.0),
+                            title=f"transplant: {spec.get('dataset', '')} source and targets")
+        links.append(("viewer", str(page), "the source and every target playing side by side (the exported animation.glb files, "
+                      "three.js; drag to orbit); it works offline, opened from disk"))
+    else:
+        import html
+
+        viewer.mkdir(parents=True, exist_ok=True)
+        with atomic_path(viewer / "index.html") as tmp:
+            Path(tmp).write_text(f"<!doctype html><p>No viewer: {html.escape(missing)}.</p>\n")
+        log.warning("no viewer page: %s", missing)
+    write_gallery(args.gallery, images, links, title=f"transplant report: {spec.get('dataset', '')}")
+    if args.viewer_page:
+        self_contained(viewer / "index.html", args.viewer_page)
+    if args.gallery_page:
+        self_contained(args.gallery, args.gallery_page)
+    log.info("report pictures: %d images, gallery %s", len(images), args.gallery)
 
 
 def _set_threads(n: int) -> None:
@@ -433,16 +614,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--transplant-files", nargs="+", help="transplanted frames, one per --frames entry")
     p.add_argument("--registered", help="the registered reference mesh")
     p.add_argument("--truth", required=True, help="the demo data directory")
+    p.add_argument("--target-truth", help="the target's ground truth directory (target.ply, target_truth/, correspondence.ply; default: --truth)")
     p.add_argument("--frames", nargs="+", required=True)
     p.add_argument("--reference", required=True)
     p.add_argument("--out-csv", required=True)
     p.add_argument("--out-json", required=True)
 
+    p = add("report-figures", cmd_report_figures, "the report's strips, plots, viewer page and captioned picture page")
+    p.add_argument("--spec", required=True, help="JSON: dataset, frames (shown), scans/source ({frame: file}), source_label, "
+                   "template, metrics (dir), source_glb, fps, up_axis, targets ({name: {frames, truth, metrics, glb}})")
+    p.add_argument("--figures", required=True, help="directory of the strips and plots")
+    p.add_argument("--viewer", required=True, help="directory of the viewer page")
+    p.add_argument("--gallery", required=True, help="the captioned picture page (HTML)")
+    p.add_argument("--viewer-page", help="also write the viewer as one self-contained HTML file (for Snakemake's report)")
+    p.add_argument("--gallery-page", help="also write the picture page as one self-contained HTML file")
+
     p = add("report", cmd_report, "write Table 1 from benchmarks and metrics")
-    p.add_argument("--accuracy", help="accuracy summary JSON to append (demo data)")
+    p.add_argument("--accuracy", help="accuracy summary JSON to append (demo data; single target)")
     p.add_argument("--dataset", required=True)
+    p.add_argument(
+        "--columns",
+        help="one Table 1 column per target, as JSON {target: {mesh, benchmarks: [TSV...], metrics: [CSV...], accuracy: JSON}}: "
+        "that target's files; --benchmarks and --metrics then give the reconstruction's, shared by every column",
+    )
     p.add_argument("--kind", default="scans", choices=["scans", "animation", "demo"])
-    p.add_argument("--target")
+    p.add_argument("--target", help="the target mesh (single target, without --columns)")
     p.add_argument("--source-mesh")
     p.add_argument("--results")
     p.add_argument("--benchmarks", nargs="+", help="benchmark TSVs (default: every one below benchmarks/{dataset})")

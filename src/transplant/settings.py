@@ -12,6 +12,7 @@ keyword defaults of the functions the settings are passed to.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -21,8 +22,19 @@ WORKFLOW_KEYS = ("frames_per_job",)
 
 
 def setting(default: Any, schema: dict, description: str):
-    """A settings field: ``default``, allowed values as a JSON-Schema fragment, and a description."""
-    return dataclasses.field(default=default, metadata={"schema": schema, "description": description})
+    """A settings field: ``default``, allowed values as a JSON-Schema fragment, and a description.
+
+    A mutable default (a dict or list) is copied for every instance.
+    """
+    metadata = {"schema": schema, "description": description}
+    if isinstance(default, (dict, list)):
+        return dataclasses.field(default_factory=lambda: copy.deepcopy(default), metadata=metadata)
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+def default_of(f: dataclasses.Field) -> Any:
+    """The default value of a settings field."""
+    return f.default_factory() if f.default is dataclasses.MISSING else f.default
 
 
 @dataclass(frozen=True)
@@ -68,7 +80,7 @@ class _Settings:
 def schema_section(cls: type[_Settings]) -> dict:
     """``{key: {..., "default": ..., "description": ...}}``: the config schema's properties ``cls`` implies."""
     return {
-        f.name: {**f.metadata["schema"], "default": f.default, "description": f.metadata["description"]}
+        f.name: {**f.metadata["schema"], "default": default_of(f), "description": f.metadata["description"]}
         for f in dataclasses.fields(cls)
     }
 
@@ -108,6 +120,11 @@ class DemoSettings(_Settings):
         0.001,
         {"type": "number", "minimum": 0},
         "Depth noise of the scanner as a fraction of the bounding-box diagonal.",
+    )
+    extra_targets: dict = setting(
+        {},
+        {"type": "object", "additionalProperties": {"type": "number", "exclusiveMinimum": 0}},
+        "More targets to generate besides the first (named target): name -> vertex count as a multiple of the source's. Each is the target creature triangulated anew, with its own ground truth, transplanted from the same reconstruction.",
     )
 
 
@@ -449,10 +466,56 @@ class TransplantSettings(_Settings):
     )
 
 
+@dataclass(frozen=True)
+class ExportSettings(_Settings):
+    """Animation files for other programs (OBJ + PC2/MDD point caches, USD, glTF), written for the reconstructed source and for every target."""
+
+    stage: ClassVar[str] = "export"
+
+    fps: float = setting(
+        25.0,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Frames per second of the exported animations.",
+    )
+    up_axis: str = setting(
+        "Y",
+        {"type": "string", "enum": ["Y", "Z"]},
+        "The data's up axis; USD records it, glTF (always +Y up) is turned to it.",
+    )
+    meters_per_unit: float = setting(
+        1.0,
+        {"type": "number", "exclusiveMinimum": 0},
+        "Size of one unit of the data in metres; USD records it, glTF positions are scaled by it.",
+    )
+    formats: list = setting(
+        ["obj", "pc2", "mdd", "usd", "glb"],
+        {"type": "array", "minItems": 1, "uniqueItems": True, "items": {"enum": ["obj", "pc2", "mdd", "usd", "glb", "glb-pca"]}},
+        "Files to write: obj (rest.obj), pc2 (animation.pc2), mdd (animation.mdd), usd (animation.usdc), glb (animation.glb, one morph target per frame), glb-pca (animation-pca.glb, a truncated basis of morph targets).",
+    )
+    start_frame: float = setting(
+        0.0,
+        {"type": "number"},
+        "Frame number of the first frame in PC2 and USD (0: frame k plays at Blender's scene frame k).",
+    )
+    pca_components: int = setting(
+        16,
+        {"type": "integer", "minimum": 1},
+        "Morph targets of glb-pca (the most it uses when pca_rms_tolerance is set).",
+    )
+    pca_rms_tolerance: float | None = setting(
+        None,
+        {"type": ["number", "null"], "exclusiveMinimum": 0},
+        "If set, glb-pca uses the fewest morph targets whose RMS vertex error is at most this fraction of the rest mesh's bounding-box diagonal.",
+    )
+
+
 #: stage name -> its settings class
 STAGES: dict[str, type[_Settings]] = {
     cls.stage: cls
-    for cls in (DemoSettings, HrbfSettings, TemplateSettings, TrackSettings, RegisterSettings, RetargetSettings, TransplantSettings)
+    for cls in (
+        DemoSettings, HrbfSettings, TemplateSettings, TrackSettings, RegisterSettings, RetargetSettings, TransplantSettings,
+        ExportSettings,
+    )
 }
 
 

@@ -37,12 +37,31 @@ properties:
             target_factor: {type: number, exclusiveMinimum: 0, default: 3.0, description: Target vertex count as a multiple of the source's.}
             cameras: {type: integer, minimum: 1, maximum: 3, default: 2, description: Number of virtual pinhole cameras of the range scanner.}
             noise: {type: number, minimum: 0, default: 0.001, description: Depth noise of the scanner as a fraction of the bounding-box diagonal.}
+            extra_targets: {type: object, additionalProperties: {type: number, exclusiveMinimum: 0}, default: {}, description: "More targets to generate besides the first (named target): name -> vertex count as a multiple of the source's. Each is the target creature triangulated anew, with its own ground truth, transplanted from the same reconstruction."}
         template:
           description: Optional template mesh (PLY, OBJ, OFF). Without it, one is reconstructed from the first scan.
           type: string
         target:
-          description: The target mesh that receives the animation (PLY, OBJ, OFF); its attributes (UVs, colours) are kept.
+          description: "The target mesh that receives the animation (PLY, OBJ, OFF); its attributes (UVs, colours) are kept. One target, named after its file stem (results/{dataset}/{stem}/); for several use `targets:`."
           type: string
+        targets:
+          description: "Several targets for one source animation: name -> {mesh, target_transform}. Reconstruction runs once; registration, retargeting, transfer and export run per target, into results/{dataset}/{name}/. Names are directory names, not one of the dataset's own folders (data, hrbf, track, metrics, report, export, source, register, retarget, bind, transplant, template.ply)."
+          type: object
+          minProperties: 1
+          additionalProperties:
+            type: object
+            additionalProperties: false
+            required: [mesh]
+            properties:
+              mesh:
+                description: The target mesh (PLY, OBJ, OFF); its attributes (UVs, colours) are kept.
+                type: string
+              target_transform:
+                description: Optional 4x4 row-major matrix mapping this target into the source's coordinates (a coarse rigid alignment). Without it, the alignment is found automatically.
+                type: array
+                minItems: 4
+                maxItems: 4
+                items: {type: array, minItems: 4, maxItems: 4, items: {type: number}}
         reference_frame:
           description: Frame registered onto the target (a frame name as it appears in the pattern, or `first`).
           type: [string, integer]
@@ -147,3 +166,16 @@ properties:
       max_iterations: {type: integer, minimum: 1, default: 6, description: Cap on ARAP (flip-flop) iterations per frame.}
       tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-4, description: "Stop when the RMS vertex step between iterations falls below this fraction of the target's size (its bounding-box diagonal in its principal frame, which does not change when the target is turned)."}
       rotation_steps: {type: integer, minimum: 1, default: 2, description: Newton steps of the per-vertex rotation fit in each local step (warm-started from the previous rotations).}
+  export:
+    description: Animation files for other programs (OBJ + PC2/MDD point caches, USD, glTF), written for the reconstructed source and for every target.
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      fps: {"type": "number", "exclusiveMinimum": 0, "default": 25.0, "description": "Frames per second of the exported animations."}
+      up_axis: {"type": "string", "enum": ["Y", "Z"], "default": "Y", "description": "The data's up axis; USD records it, glTF (always +Y up) is turned to it."}
+      meters_per_unit: {"type": "number", "exclusiveMinimum": 0, "default": 1.0, "description": "Size of one unit of the data in metres; USD records it, glTF positions are scaled by it."}
+      formats: {"type": "array", "minItems": 1, "uniqueItems": true, "items": {"enum": ["obj", "pc2", "mdd", "usd", "glb", "glb-pca"]}, "default": ["obj", "pc2", "mdd", "usd", "glb"], "description": "Files to write: obj (rest.obj), pc2 (animation.pc2), mdd (animation.mdd), usd (animation.usdc), glb (animation.glb, one morph target per frame), glb-pca (animation-pca.glb, a truncated basis of morph targets)."}
+      start_frame: {"type": "number", "default": 0.0, "description": "Frame number of the first frame in PC2 and USD (0: frame k plays at Blender's scene frame k)."}
+      pca_components: {"type": "integer", "minimum": 1, "default": 16, "description": "Morph targets of glb-pca (the most it uses when pca_rms_tolerance is set)."}
+      pca_rms_tolerance: {"type": ["number", "null"], "exclusiveMinimum": 0, "default": null, "description": "If set, glb-pca uses the fewest morph targets whose RMS vertex error is at most this fraction of the rest mesh's bounding-box diagonal."}
