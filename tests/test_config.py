@@ -1,5 +1,6 @@
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -149,6 +150,15 @@ def test_similarity_transform_is_accepted():
     assert tconfig.check_transform(T).shape == (4, 4)
 
 
+def _target_ply(path, n):
+    """A valid target mesh with ``n`` (3 or 4) vertices: the start-up checks read targets whole."""
+    from transplant.io import write_mesh
+
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])[:n]
+    F = np.array([[0, 2, 1]]) if n == 3 else np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    write_mesh(path, V, F)
+
+
 def _ply(path, n, body=True):
     rows = "".join("0 0 0\n" for _ in range(n)) if body else ""
     path.write_text(f"ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\nend_header\n{rows}")
@@ -162,7 +172,7 @@ def test_input_files_are_checked_when_the_workflow_starts(tmp_path, schema):
     _ply(d / "1.ply", 5)
     np.save(d / "2.npy", np.zeros((7, 6)))
     (d / "3.xyz").write_text("0 0 0\n1 1 1\n")
-    _ply(tmp_path / "target.ply", 3)
+    _target_ply(tmp_path / "target.ply", 3)
     cfg = tconfig.validate({"datasets": {"d": {"scans": str(d / "{frame}.ply"), "target": str(tmp_path / "target.ply")}}}, schema)
     ds = tconfig.check_inputs(tconfig.resolve_dataset("d", cfg["datasets"]["d"]))
     assert ds.sizes == {"1": 5} and ds.target_vertices == 3
@@ -203,8 +213,8 @@ def test_single_target_is_named_after_its_file(tmp_path, schema):
 
 def test_targets_map_gives_one_target_each_in_order(tmp_path, schema):
     pattern, target = _scans(tmp_path)
-    _ply(tmp_path / "big.ply", 4)
-    _ply(tmp_path / "target.ply", 3)
+    _target_ply(tmp_path / "big.ply", 4)
+    _target_ply(tmp_path / "target.ply", 3)
     T = [[1, 0, 0, 0.5], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
     cfg = tconfig.validate({"datasets": {"d": {"scans": pattern, "targets": {
         "small": {"mesh": target}, "big": {"mesh": str(tmp_path / "big.ply"), "target_transform": T}}}}}, schema)

@@ -107,3 +107,23 @@ def test_check_target_mesh_names_the_file_and_the_fix(caplog):
     with caplog.at_level(logging.WARNING, logger="transplant.mesh"):
         assert mesh.check_target_mesh(V3, F3, "two.ply") == 2
     assert "target two.ply has 2 connected components (162, 162 vertices)" in caplog.text
+
+
+def test_seams_can_be_a_warning(caplog):
+    import logging
+
+    import trimesh
+
+    from transplant.mesh import check_target_mesh
+
+    s = trimesh.creation.icosphere(2)
+    V = np.vstack([s.vertices, s.vertices[:1]])  # vertex 0 split in two along a "seam"
+    F = np.asarray(s.faces).copy()
+    F[np.flatnonzero((F == 0).any(axis=1))[0]] = np.where(F[np.flatnonzero((F == 0).any(axis=1))[0]] == 0, len(V) - 1, F[np.flatnonzero((F == 0).any(axis=1))[0]])
+    with pytest.raises(ValueError, match="split along seams"):
+        check_target_mesh(V, F, "seam.obj")
+    with caplog.at_level(logging.WARNING, logger="transplant.mesh"):
+        assert check_target_mesh(V, F, "seam.obj", seams="warn") == 1
+    assert "seam.obj" in caplog.text and "part slightly" in caplog.text
+    with pytest.raises(ValueError, match="seams must be"):
+        check_target_mesh(V, F, "seam.obj", seams="ignore")

@@ -438,3 +438,12 @@ def test_preconditioned_steps_reach_the_exact_steps_result(small_problem):
         solver.run(SphereSDF(), refactor="never")
     with pytest.raises(ValueError, match="cg_iterations must be >= 1"):
         solver.run(SphereSDF(), refactor="run", cg_iterations=0)
+
+
+def test_pruned_everything_is_diagnosed():
+    # the registration says why nothing corresponds (the other causes, scale
+    # and no overlap, are tested on transplant.diagnose itself)
+    s = trimesh.creation.icosphere(2)
+    V, F = s.vertices * [1.0, 0.8, 0.6], np.asarray(s.faces)
+    with pytest.raises(RuntimeError, match="Diagnosis: inverted normals"):
+        register(V, F[:, ::-1], V, F, target_sdf=MeshSDF(V, F), transform=np.eye(4), final_warp=False)

@@ -38,6 +38,13 @@ def _ply_header(path, n=1):
     Path(path).write_text(f"ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\nend_header\n{body}")
 
 
+def _target_ply(path):
+    """A small valid target mesh (a tetrahedron): the start-up checks read targets whole."""
+    from transplant.io import write_mesh
+
+    write_mesh(path, np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]), np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]))
+
+
 def _job_counts(stdout):
     """Rule -> job count from the `Job stats` table of a (dry) run."""
     counts = {}
@@ -66,7 +73,7 @@ def test_thousand_frame_chain_builds_without_recursion_error(tmp_path):
     scans.mkdir()
     for i in range(1200):
         _ply_header(scans / f"s{i}.ply")
-    _ply_header(tmp_path / "target.ply", 3)
+    _target_ply(tmp_path / "target.ply")
     cfg = {"datasets": {"long": {"scans": "scans/s{frame}.ply", "target": "target.ply"}}, "track": {"frames_per_job": 2}}
     (tmp_path / "my.yaml").write_text(yaml.safe_dump(cfg))
     # the last chunk of the chain needs every chunk before it: the chain is capped at 200 jobs of 6 frames
@@ -95,7 +102,7 @@ def test_thousand_frame_chain_builds_without_recursion_error(tmp_path):
 def test_bad_config_is_reported_by_snakemake(tmp_path, cfg, message):
     (tmp_path / "scans").mkdir()
     _ply_header(tmp_path / "scans" / "001.ply")
-    _ply_header(tmp_path / "target.ply", 3)
+    _target_ply(tmp_path / "target.ply")
     (tmp_path / "target.stl").write_text("solid x\nendsolid x\n")
     (tmp_path / "bad.yaml").write_text(yaml.safe_dump(cfg))
     proc = _snakemake(tmp_path, "--configfile", "bad.yaml", "-n", check=False)

@@ -549,13 +549,35 @@ def check_inputs(ds: Dataset) -> Dataset:
     """
     if ds.kind == "demo":
         return ds
+    import statistics
+
+    from .io import read_mesh
+    from .mesh import check_target_mesh
+    from .pointcloud import sparse_frames
+
     try:
         for t in ds.targets.values():
             t.vertices = inspect_mesh(t.mesh, t.key)
+            # seams, triangle soups, unused vertices and debris components
+            # surface only in late jobs otherwise, under other names
+            V, F = read_mesh(t.mesh)
+            n_components = check_target_mesh(V, F, f"{t.key} {t.mesh}", seams="warn")
+            if n_components > 1:
+                ds.warnings.append(
+                    f"dataset {ds.name!r}: target {t.mesh} has {n_components} connected components; each must "
+                    "overlap the registered reference mesh, or transplanting fails at its first frame"
+                )
         if ds.template:
             inspect_mesh(ds.template, "template")
         if ds.kind == "scans":
             ds.sizes = {f: inspect_points(ds.input(f)) for f in ds.frames}
+            counts = [ds.sizes[f] for f in ds.frames]
+            for k in sparse_frames(counts, [ds.input(f) for f in ds.frames]):
+                ds.warnings.append(
+                    f"dataset {ds.name!r}: scan {ds.input(ds.frames[k])} has only {counts[k]} points, under a quarter "
+                    f"of the median frame ({int(statistics.median(counts))}); the tracker prunes most template vertices "
+                    "there and the frame can end off: check the scan or drop the frame"
+                )
         else:
             ds.sizes = {f: inspect_mesh(ds.input(f), "animation frame") for f in ds.frames}
     except ValueError as exc:

@@ -179,7 +179,9 @@ def validate_mesh(V: np.ndarray, F: np.ndarray, name: str = "mesh") -> None:
         )
 
 
-def check_target_mesh(V: np.ndarray, F: np.ndarray, source: str = "target", *, min_component: int = 10) -> int:
+def check_target_mesh(
+    V: np.ndarray, F: np.ndarray, source: str = "target", *, min_component: int = 10, seams: str = "error"
+) -> int:
     """Check a target mesh before it is fitted, registered and transplanted.
 
     Beyond :func:`validate_mesh` (shapes, NaN, index range, isolated
@@ -199,6 +201,12 @@ def check_target_mesh(V: np.ndarray, F: np.ndarray, source: str = "target", *, m
         Components with fewer vertices are debris (an error); larger extra
         components are reported with a warning on the ``transplant.mesh``
         logger, since each must overlap the registered reference mesh.
+    seams : {'error', 'warn'}
+        What a mesh split along seams (some vertices at the same position,
+        as a textured OBJ's UV seams give) is: an error, or a warning on the
+        ``transplant.mesh`` logger (the transfer then moves the two sides of
+        a seam independently, and they can part slightly). A triangle soup
+        is always an error.
 
     Returns
     -------
@@ -228,11 +236,16 @@ def check_target_mesh(V: np.ndarray, F: np.ndarray, source: str = "target", *, m
                 "so no two triangles share an edge; weld it (trimesh merge_vertices, or pymeshlab "
                 "meshing_merge_close_vertices) before using it as a target"
             )
-        raise ValueError(
+        message = (
             f"target {source}: {dup} of {len(V)} vertices share their position with another vertex "
             "(the mesh is split along seams); weld them (trimesh merge_vertices, or pymeshlab "
             "meshing_merge_close_vertices) so the surface is connected"
         )
+        if seams == "error":
+            raise ValueError(message)
+        if seams != "warn":
+            raise ValueError(f"seams must be 'error' or 'warn', got {seams!r}")
+        log.warning("%s; the two sides of a seam are moved independently and can part slightly", message)
     n = len(V)
     F = F.astype(np.int64)
     adj = sp.coo_matrix((np.ones(3 * len(F)), (F.ravel(), np.roll(F, 1, axis=1).ravel())), shape=(n, n))

@@ -109,6 +109,7 @@ import igl
 import numpy as np
 
 from .deformation_graph import DeformationGraph
+from .diagnose import diagnose_pruning
 from .graph_registration import CoarseResult, GraphRegistration, data_subset
 from .hrbf import HRBF
 from .mesh import bbox_diagonal, validate_mesh, vertex_normals
@@ -466,16 +467,23 @@ def register(
     seconds["graph"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    coarse = solver.run(
-        coarse_sdf,
-        w_dist_start=w_dist_start,
-        w_dist_max=w_dist_max,
-        w_dist_factor=w_dist_factor,
-        max_steps=max_steps,
-        tolerance=tolerance,
-        prune_distance=prune_distance,
-        prune_angle=prune_angle,
-    )
+    try:
+        coarse = solver.run(
+            coarse_sdf,
+            w_dist_start=w_dist_start,
+            w_dist_max=w_dist_max,
+            w_dist_factor=w_dist_factor,
+            max_steps=max_steps,
+            tolerance=tolerance,
+            prune_distance=prune_distance,
+            prune_angle=prune_angle,
+        )
+    except RuntimeError as exc:
+        if "every correspondence is pruned" not in str(exc):
+            raise
+        # say which it is: a scale mismatch, no overlap or inverted normals
+        why = diagnose_pruning(Ys, vertex_normals(Ys, Fs), sdf)
+        raise RuntimeError(f"{exc}. Diagnosis: {why.message}") from None
     seconds["coarse"] = time.perf_counter() - t0
     Y = coarse.V
     metrics: dict = {
