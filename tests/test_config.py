@@ -287,3 +287,22 @@ def test_export_settings_have_defaults_and_are_checked(schema):
     ):
         with pytest.raises(ValueError, match=message):
             tconfig.validate({"datasets": {"d": {"demo": {}}}, "export": section}, schema)
+
+
+def test_a_seam_split_target_is_a_warning_when_the_workflow_starts(tmp_path, schema):
+    import trimesh
+
+    from transplant.io import write_mesh
+
+    pattern, _ = _scans(tmp_path)
+    s = trimesh.creation.icosphere(2)
+    V = np.vstack([s.vertices, s.vertices[:1]])  # vertex 0 doubled: the mesh is split there
+    F = np.asarray(s.faces).copy()
+    k = np.flatnonzero((F == 0).any(axis=1))[0]
+    F[k][F[k] == 0] = len(V) - 1
+    write_mesh(tmp_path / "seam.ply", V, F)
+    for f in ("1", "2", "10"):
+        _ply(tmp_path / "scans" / f"scan_{f}.ply", 5)
+    cfg = tconfig.validate({"datasets": {"d": {"scans": pattern, "target": str(tmp_path / "seam.ply")}}}, schema)
+    ds = tconfig.check_inputs(tconfig.resolve_dataset("d", cfg["datasets"]["d"]))
+    assert any("split along seams" in w and "seam.ply" in w for w in ds.warnings)

@@ -119,7 +119,8 @@ def test_seams_can_be_a_warning(caplog):
     s = trimesh.creation.icosphere(2)
     V = np.vstack([s.vertices, s.vertices[:1]])  # vertex 0 split in two along a "seam"
     F = np.asarray(s.faces).copy()
-    F[np.flatnonzero((F == 0).any(axis=1))[0]] = np.where(F[np.flatnonzero((F == 0).any(axis=1))[0]] == 0, len(V) - 1, F[np.flatnonzero((F == 0).any(axis=1))[0]])
+    k = np.flatnonzero((F == 0).any(axis=1))[0]  # one face around vertex 0 takes the copy
+    F[k][F[k] == 0] = len(V) - 1
     with pytest.raises(ValueError, match="split along seams"):
         check_target_mesh(V, F, "seam.obj")
     with caplog.at_level(logging.WARNING, logger="transplant.mesh"):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import glob
+import logging
 import math
 import os
 import re
@@ -561,7 +562,23 @@ def check_inputs(ds: Dataset) -> Dataset:
             # seams, triangle soups, unused vertices and debris components
             # surface only in late jobs otherwise, under other names
             V, F = read_mesh(t.mesh)
-            n_components = check_target_mesh(V, F, f"{t.key} {t.mesh}", seams="warn")
+            try:
+                n_components = check_target_mesh(V, F, t.mesh)
+            except ValueError as exc:
+                if "split along seams" not in str(exc):
+                    raise
+                # a seam-split target (a textured OBJ) still runs: a warning, in the log and the report
+                ds.warnings.append(
+                    f"dataset {ds.name!r}: {exc}; otherwise the two sides of a seam are moved independently "
+                    "and can part slightly"
+                )
+                mesh_log = logging.getLogger("transplant.mesh")
+                level = mesh_log.level
+                mesh_log.setLevel(logging.ERROR)  # said once, above
+                try:
+                    n_components = check_target_mesh(V, F, t.mesh, seams="warn")
+                finally:
+                    mesh_log.setLevel(level)
             if n_components > 1:
                 ds.warnings.append(
                     f"dataset {ds.name!r}: target {t.mesh} has {n_components} connected components; each must "
