@@ -663,22 +663,19 @@ class Tracker:
         """Solve Eq. 5 (with the coverage blocks of ``cov``) for (n, 3) positions.
 
         Returns the solution and the CG iteration count. PCG from ``X0``
-        stops when ``|r| <= max(cg_tolerance |rhs'|, eta |r_0|)``, with
-        ``rhs'`` the right-hand side of the system for positions relative to
-        the centroid ``c`` of ``X0`` (``rhs - A c``): the test then does not
-        depend on where the scan lies, only on its shape and unit.
+        stops when ``|r| <= max(cg_tolerance |rhs|, eta |r_0|)``. The test is
+        relative, so it does not depend on the unit; it does depend on where
+        the scans lie relative to the origin (``|rhs|`` grows with it).
         """
         if self.solver == "cholesky":
             self._chol.cholesky_inplace(self._assemble_big(N, cov))
             return self._chol(rhs.ravel()).reshape(self.n, 3), 0
-        shift = np.broadcast_to(X0.mean(axis=0), X0.shape)
-        rhs = rhs - self._matvec(shift, N, cov)
-        X = X0 - shift
+        X = X0.copy()
         R = rhs - self._matvec(X, N, cov)
         r0 = _norm(R)
         stop = max(self.cg_tolerance * _norm(rhs), eta * r0)
         if r0 <= stop:
-            return X + shift, 0
+            return X, 0
         Z = self._precond(R)
         P = Z.copy()
         rz = _dot(R, Z)
@@ -688,13 +685,13 @@ class Tracker:
             X += a * P
             R -= a * AP
             if _norm(R) <= stop:
-                return X + shift, k
+                return X, k
             Z = self._precond(R)
             rz_new = _dot(R, Z)
             P *= rz_new / rz
             P += Z
             rz = rz_new
-        return X + shift, self.cg_max_iterations
+        return X, self.cg_max_iterations
 
     # ---------------------------------------------------------------- tracking
     def linearise(self, sdf: SignedDistance, V: np.ndarray, idx: np.ndarray | None = None):
