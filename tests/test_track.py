@@ -366,7 +366,7 @@ def test_demo_tracking_with_hrbf():
     err = _errors(track_sequence(X[0], F, sdfs), X)
     # the issue's bounds: mean over frames <= 0.5% of the diagonal, no frame
     # above 1.5%, last 10 frames at most 2x the first 10 (measured with the
-    # defaults: README-PATCH.md)
+    # defaults: README.md)
     assert err.mean() <= 0.005
     assert err.max() <= 0.015
     assert err[-10:].mean() <= 2.0 * err[:10].mean()
@@ -389,7 +389,7 @@ def test_cactus_sequence_default_settings():
     (transplant.track, module notes).
 
     The bounds are the issue's: mean <= 0.5% of the diagonal, no frame above
-    1.5%, last 5 frames at most 1.5x the first 5 (measured: README-PATCH.md,
+    1.5%, last 5 frames at most 1.5x the first 5 (measured: README.md,
     ``python bench/bench_track_real.py --data cactus``).
     """
     from transplant.hrbf import HRBF
@@ -418,7 +418,7 @@ def test_horse_gallop_default_settings():
     normals turned towards their camera), an HRBF per scan, the true first
     frame as template. Bounds from the issue: mean vertex error <= 1% of the
     diagonal, no frame above 2%, mean of the last 10 frames at most 1.5x the
-    first 10 (measured: README-PATCH.md, ``python bench/bench_track_real.py
+    first 10 (measured: README.md, ``python bench/bench_track_real.py
     --data horse``).
     """
     from transplant.hrbf import HRBF
