@@ -24,6 +24,37 @@ def add_common_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
+def configure_logging(log_path: str | None, verbose: bool) -> None:
+    """Log to stderr and, when ``log_path`` is given, to that file (replacing earlier handlers)."""
+    fmt = logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
+    handlers: list[logging.Handler] = [logging.StreamHandler(sys.stderr)]
+    if log_path:
+        Path(log_path).parent.mkdir(parents=True, exist_ok=True)
+        handlers.append(logging.FileHandler(log_path, mode="w"))
+    for h in list(log.handlers):
+        log.removeHandler(h)
+        h.close()
+    for h in handlers:
+        h.setFormatter(fmt)
+        log.addHandler(h)
+    log.setLevel(logging.DEBUG if verbose else logging.INFO)
+
+
+def call(name: str, func: Callable[[argparse.Namespace], None], args: argparse.Namespace) -> int:
+    """Call ``func(args)`` and map its errors to exit codes (2: ``ValueError``, 3: ``RuntimeError``)."""
+    t = time.perf_counter()
+    try:
+        func(args)
+    except ValueError as exc:
+        log.error("transplant %s: error: %s", name, exc)
+        return 2
+    except RuntimeError as exc:
+        log.error("transplant %s: failed: %s", name, exc)
+        return 3
+    log.info("%s done in %.2f s", name, time.perf_counter() - t)
+    return 0
+
+
 def run(name: str, ap: argparse.ArgumentParser, func: Callable[[argparse.Namespace], None], argv: list[str] | None = None) -> int:
     """Parse ``argv``, configure logging and call ``func(args)``.
 
@@ -44,26 +75,5 @@ def run(name: str, ap: argparse.ArgumentParser, func: Callable[[argparse.Namespa
         0 on success, 2 on a ``ValueError``, 3 on a ``RuntimeError``.
     """
     args = ap.parse_args(argv)
-    fmt = logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
-    handlers: list[logging.Handler] = [logging.StreamHandler(sys.stderr)]
-    if args.log:
-        Path(args.log).parent.mkdir(parents=True, exist_ok=True)
-        handlers.append(logging.FileHandler(args.log, mode="w"))
-    for h in list(log.handlers):
-        log.removeHandler(h)
-        h.close()
-    for h in handlers:
-        h.setFormatter(fmt)
-        log.addHandler(h)
-    log.setLevel(logging.DEBUG if args.verbose else logging.INFO)
-    t = time.perf_counter()
-    try:
-        func(args)
-    except ValueError as exc:
-        log.error("transplant %s: error: %s", name, exc)
-        return 2
-    except RuntimeError as exc:
-        log.error("transplant %s: failed: %s", name, exc)
-        return 3
-    log.info("%s done in %.2f s", name, time.perf_counter() - t)
-    return 0
+    configure_logging(args.log, args.verbose)
+    return call(name, func, args)

@@ -653,33 +653,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    fmt = logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
-    handlers = [logging.StreamHandler(sys.stderr)]
-    if args.log:
-        Path(args.log).parent.mkdir(parents=True, exist_ok=True)
-        handlers.append(logging.FileHandler(args.log, mode="w"))
-    for h in list(log.handlers):
-        log.removeHandler(h)
-        h.close()
-    for h in handlers:
-        h.setFormatter(fmt)
-        log.addHandler(h)
-    log.setLevel(logging.DEBUG if args.verbose else logging.INFO)
-    t = time.perf_counter()
-    try:
-        if args.threads is not None:
-            _set_threads(args.threads)
-        args.func(args)
-    except ValueError as exc:
-        log.error("transplant %s: error: %s", args.command, exc)
-        return 2
-    except RuntimeError as exc:
-        log.error("transplant %s: failed: %s", args.command, exc)
-        return 3
-    log.info("%s done in %.2f s", args.command, time.perf_counter() - t)
-    return 0
+    from ._modcli import call, configure_logging
 
+    args = build_parser().parse_args(argv)
+    configure_logging(args.log, args.verbose)
+
+    def stage(a) -> None:
+        if a.threads is not None:
+            _set_threads(a.threads)
+        a.func(a)
+
+    return call(args.command, stage, args)
 
 if __name__ == "__main__":
     sys.exit(main())
