@@ -68,9 +68,13 @@ from .mesh import boundary_vertices, vertex_normals
 from .sdf import project_to_zero_set, prune_masks
 from .solve import SPDSolver
 
-__all__ = ["GraphRegistration", "CoarseResult", "data_subset"]
+__all__ = ["GraphRegistration", "CoarseResult", "NoCorrespondences", "data_subset"]
 
 log = logging.getLogger(__name__)
+
+
+class NoCorrespondences(RuntimeError):
+    """Every correspondence of the data term was pruned (:meth:`GraphRegistration.run`)."""
 
 
 @dataclass
@@ -650,7 +654,7 @@ class GraphRegistration:
         while len(steps) < max_steps:
             active = ~(L.far | L.bad)
             if not active.any():
-                raise RuntimeError(
+                raise NoCorrespondences(
                     "deformable registration failed: every correspondence is pruned (no source vertex "
                     "projects onto the target within the distance / normal-angle tests); check the "
                     "pre-alignment and that both meshes' normals face outwards"

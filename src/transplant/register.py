@@ -110,7 +110,7 @@ import numpy as np
 
 from .deformation_graph import DeformationGraph
 from .diagnose import diagnose_pruning
-from .graph_registration import CoarseResult, GraphRegistration, data_subset
+from .graph_registration import CoarseResult, GraphRegistration, NoCorrespondences, data_subset
 from .hrbf import HRBF
 from .mesh import bbox_diagonal, validate_mesh, vertex_normals
 from .pointcloud import mean_spacing
@@ -478,9 +478,7 @@ def register(
             prune_distance=prune_distance,
             prune_angle=prune_angle,
         )
-    except RuntimeError as exc:
-        if "every correspondence is pruned" not in str(exc):
-            raise
+    except NoCorrespondences as exc:
         # say which it is: a scale mismatch, no overlap or inverted normals
         why = diagnose_pruning(Ys, vertex_normals(Ys, Fs), sdf)
         raise RuntimeError(f"{exc}. Diagnosis: {why.message}") from None
