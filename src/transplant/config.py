@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import copy
 import glob
-import logging
 import math
 import os
 import re
@@ -562,28 +561,9 @@ def check_inputs(ds: Dataset) -> Dataset:
             # seams, triangle soups, unused vertices and debris components
             # surface only in late jobs otherwise, under other names
             V, F = read_mesh(t.mesh)
-            try:
-                n_components = check_target_mesh(V, F, t.mesh)
-            except ValueError as exc:
-                if "split along seams" not in str(exc):
-                    raise
-                # a seam-split target (a textured OBJ) still runs: a warning, in the log and the report
-                ds.warnings.append(
-                    f"dataset {ds.name!r}: {exc}; otherwise the two sides of a seam are moved independently "
-                    "and can part slightly"
-                )
-                mesh_log = logging.getLogger("transplant.mesh")
-                level = mesh_log.level
-                mesh_log.setLevel(logging.ERROR)  # said once, above
-                try:
-                    n_components = check_target_mesh(V, F, t.mesh, seams="warn")
-                finally:
-                    mesh_log.setLevel(level)
-            if n_components > 1:
-                ds.warnings.append(
-                    f"dataset {ds.name!r}: target {t.mesh} has {n_components} connected components; each must "
-                    "overlap the registered reference mesh, or transplanting fails at its first frame"
-                )
+            notes: list[str] = []
+            check_target_mesh(V, F, t.mesh, seams="warn", warnings=notes)
+            ds.warnings += [f"dataset {ds.name!r}: {note}" for note in notes]
         if ds.template:
             inspect_mesh(ds.template, "template")
         if ds.kind == "scans":

@@ -179,8 +179,21 @@ def validate_mesh(V: np.ndarray, F: np.ndarray, name: str = "mesh") -> None:
         )
 
 
+def _warn(message: str, collected: list | None) -> None:
+    """Log ``message`` as a warning and append it to ``collected`` when given."""
+    log.warning("%s", message)
+    if collected is not None:
+        collected.append(message)
+
+
 def check_target_mesh(
-    V: np.ndarray, F: np.ndarray, source: str = "target", *, min_component: int = 10, seams: str = "error"
+    V: np.ndarray,
+    F: np.ndarray,
+    source: str = "target",
+    *,
+    min_component: int = 10,
+    seams: str = "error",
+    warnings: list | None = None,
 ) -> int:
     """Check a target mesh before it is fitted, registered and transplanted.
 
@@ -207,6 +220,8 @@ def check_target_mesh(
         ``transplant.mesh`` logger (the transfer then moves the two sides of
         a seam independently, and they can part slightly). A triangle soup
         is always an error.
+    warnings : list, optional
+        Every warning is also appended here as a string (e.g. for a report).
 
     Returns
     -------
@@ -245,7 +260,7 @@ def check_target_mesh(
             raise ValueError(message)
         if seams != "warn":
             raise ValueError(f"seams must be 'error' or 'warn', got {seams!r}")
-        log.warning("%s; the two sides of a seam are moved independently and can part slightly", message)
+        _warn(f"{message}; the two sides of a seam are moved independently and can part slightly", warnings)
     n = len(V)
     F = F.astype(np.int64)
     adj = sp.coo_matrix((np.ones(3 * len(F)), (F.ravel(), np.roll(F, 1, axis=1).ravel())), shape=(n, n))
@@ -260,10 +275,11 @@ def check_target_mesh(
                 "(pymeshlab meshing_remove_connected_component_by_face_number) or keep the largest "
                 "component (transplant.template.largest_component)"
             )
-        log.warning(
-            "target %s has %d connected components (%s vertices); each must overlap the "
+        listed = ", ".join(str(int(c)) for c in np.sort(sizes)[::-1][:6]) + (", ..." if k > 6 else "")
+        _warn(
+            f"target {source} has {k} connected components ({listed} vertices); each must overlap the "
             "registered reference mesh, or transplanting fails at its first frame",
-            source, k, ", ".join(str(int(c)) for c in np.sort(sizes)[::-1][:6]) + (", ..." if k > 6 else ""),
+            warnings,
         )
     return int(k)
 
