@@ -262,8 +262,9 @@ class DeformationTransfer:
         self.V_tgt_ref = V_tgt_ref.copy()
         # the similarity between the source's and the target's frames (module
         # docstring, "Frame of the target"): the solve runs in the source's frame
+        self._w_src = _vertex_areas(V_src_ref, F)
         if frame is None:
-            self.frame = fit_similarity(V_src_ref, V_tgt_ref, _vertex_areas(V_src_ref, F))
+            self.frame = fit_similarity(V_src_ref, V_tgt_ref, self._w_src)
         elif isinstance(frame, Similarity):
             self.frame = frame
         else:
@@ -331,7 +332,6 @@ class DeformationTransfer:
         self._K1 = (MP @ Dfull).tocsr()
         self._K3 = (MP @ J3).tocsr()
 
-        self._w_src = _vertex_areas(V_src_ref, F)
         self._w_tgt = _vertex_areas(V_tgt_ref, F)
         self._V_tgt_canonical = V_tgt_ref
 
