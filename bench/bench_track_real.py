@@ -52,7 +52,7 @@ VARIANTS: dict[str, dict] = {
     "no-predict": dict(predict=False),
     "no-coverage": dict(coverage=0.0),
     "coarse-none": dict(coarse="none"),
-    "coarse-auto": dict(coarse="auto"),
+    "coarse-graph": dict(coarse="graph"),
     # the defaults before this bench existed: coarse stage only when far, no prediction, no coverage
     "old-default": dict(coarse="auto", coarse_threshold=1.5, coarse_retry=1.0, predict=False, coverage=0.0, coarse_nodes="old", coarse_samples=3000, coarse_options="old"),
     "old-graph-cov": dict(coarse="graph", coarse_threshold=1e9, coarse_retry=1.0, predict=False, coverage=1.0, coarse_nodes="old", coarse_samples=3000, coarse_options="old"),

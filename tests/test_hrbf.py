@@ -439,6 +439,12 @@ def test_point_grid_distances_are_exact_near_and_far():
     np.testing.assert_allclose(d[:-1], ref, rtol=0, atol=1e-12)
     assert np.isnan(d[-1])
     assert grid.distance(np.empty((0, 3))).shape == (0,)
+    # the indices are rows of the points as given (the grid stores them in cell order)
+    d2, j = grid.nearest(X)
+    _, ref_j = cKDTree(P).query(X[:-1])
+    np.testing.assert_array_equal(j[:-1], ref_j)
+    np.testing.assert_array_equal(d2, d)
+    assert j[-1] == -1
 
 
 

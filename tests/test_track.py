@@ -192,19 +192,34 @@ def test_rigidly_moved_sequence_gives_rigidly_moved_template():
         assert r.energies[-1] < 1e-6 * diag**2
 
 
-def test_auto_coarse_stage_follows_a_large_rigid_motion():
-    """A frame far from the current mesh triggers the coarse stage (``coarse='auto'``, no prediction)."""
+def test_auto_coarse_stage_runs_where_the_prediction_does_not_carry_the_motion():
+    """``coarse='auto'`` on a steady rigid motion (3 degrees and 5% of the diagonal per frame).
+
+    Every frame is the one before moved by the same rigid motion. The
+    template frame and the first moved frame have no prediction that
+    carries the motion: the coarse stage runs (on the moved frame most
+    vertices are off). From the third frame on the prediction repeats the
+    motion, almost no vertex is off, and the stage is skipped.
+    """
     V0, F = _asymmetric_blob()
     diag = bbox_diagonal(V0)
-    frames = _rigid_sequence(V0, 3, np.radians(12.0), 0.05 * diag / np.linalg.norm([1.0, -0.5, 0.3]))
+    # frame k + 1 = T(frame k) for one rigid motion T: the motion the prediction repeats
+    R, c, t = _rotation([0.3, 1.0, 0.2], np.radians(3.0)), V0.mean(axis=0), 0.05 * diag * np.array([1.0, -0.5, 0.3]) / np.linalg.norm([1.0, -0.5, 0.3])
+    frames = [V0]
+    for _ in range(3):
+        frames.append((frames[-1] - c) @ R.T + c + t)
     sdfs = _blob_sdfs(frames, F)
-    results = track_sequence(V0, F, sdfs, coarse="auto", predict=False, coverage=0.0)
-    assert results[0].coarse_steps == 0  # the template frame is near
-    assert all(r.coarse_steps > 0 and r.distance_initial > 1.5 for r in results[1:])
+    results = track_sequence(V0, F, sdfs, coarse="auto", coverage=0.0)
+    assert [r.coarse_steps > 0 for r in results] == [True, True, False, False]
+    assert results[1].off_initial > 0.5 and results[1].distance_initial > 1.5
+    assert all(r.predicted and r.off_initial <= 0.05 for r in results[2:])
     assert _errors(results, np.array(frames)).max() < 5e-4  # 0.05% of the diagonal
     # without the coarse stage the flip-flop does not reach the frame
     plain = track_sequence(V0, F, sdfs, coarse="none", predict=False, coverage=0.0)
     assert _errors(plain, np.array(frames)).max() > 10 * 5e-4
+    # without a prediction nothing shows that the motion is carried: the stage runs on every frame
+    unpredicted = track_sequence(V0, F, sdfs[:2], coarse="auto", predict=False, coverage=0.0)
+    assert all(r.coarse_steps > 0 for r in unpredicted)
 
 
 @pytest.mark.slow  # more than 3 s with the coarse stage on every frame

@@ -53,7 +53,6 @@ Nielsen 1999, "Damping parameter in Marquardt's method", IMM-REP 1999-05.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import logging
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -61,8 +60,8 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
-from threadpoolctl import ThreadpoolController
 
+from ._threads import single_threaded_blas
 from .deformation_graph import DeformationGraph, farthest_point_sampling
 from .mesh import boundary_vertices, vertex_normals
 from .sdf import project_to_zero_set, prune_masks
@@ -119,33 +118,6 @@ class _Reverse(NamedTuple):
     nearest: np.ndarray  # (t,) nearest deformed source vertex of every target sample
     r: np.ndarray  # (t,) residuals n_q . (y_i - q), 0 where pruned
     active: np.ndarray  # (t,) bool
-
-
-_CONTROLLER: ThreadpoolController | None = None
-
-
-def _blas_controller() -> ThreadpoolController:
-    """The process's thread-pool controller (the loaded BLAS libraries are inspected once)."""
-    global _CONTROLLER
-    if _CONTROLLER is None:
-        _CONTROLLER = ThreadpoolController()
-    return _CONTROLLER
-
-
-def _single_threaded_blas(func):
-    """Run ``func`` with BLAS limited to one thread.
-
-    The supernodal CHOLMOD factor of the Gauss-Newton systems calls BLAS on
-    small dense blocks, where OpenBLAS's threads mostly busy-wait against
-    each other, other processes and the compiled HRBF kernel's threads.
-    """
-
-    @functools.wraps(func)
-    def wrapper(*args, **kwargs):
-        with _blas_controller().limit(limits=1, user_api="blas"):
-            return func(*args, **kwargs)
-
-    return wrapper
 
 
 class _BlendOperators:
@@ -322,8 +294,21 @@ class GraphRegistration:
         dst = np.concatenate([e[:, 1], e[:, 0]])
         self._con_src, self._con_dst = src, dst
         self._con_bid = (self.diag_bid[src], self.diag_bid[dst], np.searchsorted(ukeys, src * m + dst), np.searchsorted(ukeys, dst * m + src))
-        # Con gradient scatter: rows of (m, 12) from the 2e edge terms
+        # Con Hessian: the 3 per-edge blocks that depend on the rest positions summed into their
+        # block ids by one sparse product; the constant (j, j) blocks summed once
         ne = len(src)
+        bid_ii, bid_jj, bid_ij, bid_ji = self._con_bid
+        rows = np.concatenate([bid_ii, bid_ij, bid_ji])
+        self._con_scatter_H = sp.csr_matrix((np.ones(3 * ne), (rows, np.arange(3 * ne))), shape=(self.nb, 3 * ne))
+        et = np.array([0.0, 0.0, 0.0, 1.0])
+        self._con_H_jj = np.bincount(bid_jj, minlength=self.nb)[:, None] * np.kron(np.eye(3), np.outer(et, et)).reshape(1, 144)
+        # deformation of all vertices as one sparse product: Y = D X^T + offset
+        vn = g.vertex_nodes
+        cols = (vn[:, :, None] * 4 + np.arange(4)).reshape(n, -1)
+        self._deform_op = sp.csr_matrix(
+            (np.zeros(cols.size), cols.ravel(), np.arange(0, cols.size + 1, cols.shape[1])), shape=(n, 4 * m)
+        )
+        # Con gradient scatter: rows of (m, 12) from the 2e edge terms
         self._con_scatter_i = sp.csr_matrix((np.ones(ne), (src, np.arange(ne))), shape=(m, ne))
         self._con_scatter_j = sp.csr_matrix((np.ones(ne), (dst, np.arange(ne))), shape=(m, ne))
         self._init_reverse(reverse_points, reverse_normals, reverse_weights, ukeys, aa, bb)
@@ -361,16 +346,19 @@ class GraphRegistration:
         self._con_dp = g.nodes[src] - g.nodes[dst]
         et = np.array([0.0, 0.0, 0.0, 1.0])
         I3 = np.eye(3)
-        Hc = np.zeros((self.nb, 12, 12))
         blk_ii = np.einsum("ac,eb,ed->eabcd", I3, dt, dt).reshape(-1, 12, 12)
-        blk_jj = np.kron(I3, np.outer(et, et))
         blk_ij = -np.einsum("ac,eb,d->eabcd", I3, dt, et).reshape(-1, 12, 12)
-        bid_ii, bid_jj, bid_ij, bid_ji = self._con_bid
-        np.add.at(Hc, bid_ii, blk_ii)
-        np.add.at(Hc, bid_jj, np.broadcast_to(blk_jj, (len(src), 12, 12)))
-        np.add.at(Hc, bid_ij, blk_ij)
-        np.add.at(Hc, bid_ji, blk_ij.transpose(0, 2, 1))
-        self._H_con = Hc
+        blocks = np.concatenate([blk_ii, blk_ij, blk_ij.transpose(0, 2, 1)]).reshape(-1, 144)
+        self._H_con = (self._con_H_jj + self._con_scatter_H @ blocks).reshape(self.nb, 12, 12)
+        # the deformation operator's values: w_ia [v_i - p_a, 1], and sum_a w_ia p_a
+        U = np.concatenate([g.V[:, None, :] - g.nodes[g.vertex_nodes], np.ones(g.vertex_nodes.shape + (1,))], axis=2)
+        self._deform_op.data[:] = (g.vertex_weights[:, :, None] * U).ravel()
+        self._deform_offset = np.einsum("nk,nka->na", g.vertex_weights, g.nodes[g.vertex_nodes])
+
+    def deform(self, X: np.ndarray) -> np.ndarray:
+        """Deformed vertices (n, 3) for node maps ``X`` (m, 3, 4): the graph's
+        :meth:`~transplant.deformation_graph.DeformationGraph.deform` as one sparse product."""
+        return self._deform_op @ np.ascontiguousarray(X.transpose(0, 2, 1)).reshape(4 * self.m, 3) + self._deform_offset
 
     def _init_reverse(self, Q, NQ, WQ, ukeys, aa, bb) -> None:
         """Check and store the target-to-source term's samples; its operators cover all vertices."""
@@ -463,7 +451,7 @@ class GraphRegistration:
         return H, grad, float(np.sum(r * r))
 
     def _linearise(self, sdf, X: np.ndarray, prune_distance: float, prune_angle: float) -> _Linearisation:
-        Y = self.graph.deform(X)
+        Y = self.deform(X)
         idx = self.data_index
         Yd = Y[idx]
         f, gr = sdf.evaluate(Yd)
@@ -545,7 +533,7 @@ class GraphRegistration:
         return sp.csc_matrix((data, self._indices, self._indptr), shape=(n, n))
 
     # ------------------------------------------------------------------- run
-    @_single_threaded_blas
+    @single_threaded_blas
     def run(
         self,
         sdf,

@@ -101,7 +101,7 @@ def build_grid(centres: np.ndarray, coef: np.ndarray, support: float) -> Grid:
 
 
 class PointGrid:
-    """Exact distances from queries to the nearest of a fixed point set.
+    """Exact nearest points of a fixed point set: distances (:meth:`distance`) and indices (:meth:`nearest`).
 
     The points are bucketed in cells of edge ``cell``. The compiled search
     visits the rings of cells around a query's cell, nearest first; after
@@ -125,22 +125,39 @@ class PointGrid:
             cell = max(float(cell), float(np.prod(box) / P.shape[0]) ** (1.0 / 3.0))
         self.cell = _cell_edge(P, cell)
         order, self.start, self.dims, self.origin = _bucket(P, self.cell)
+        self.order = order
         self.points = np.ascontiguousarray(P[order])
         self._tree = None
 
     def distance(self, X: np.ndarray) -> np.ndarray:
         """Distance of every query (m, 3) to the nearest point, (m,) float64 (NaN for NaN queries)."""
+        return self.nearest(X)[0]
+
+    def nearest(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance to and index of the nearest point of every query (m, 3).
+
+        Returns
+        -------
+        d : (m,) float64
+            NaN for NaN queries.
+        index : (m,) int64
+            Row of ``points`` as given to the constructor; -1 for NaN queries.
+            Among points at the same distance the one found first is returned.
+        """
         X = np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 3)
         d = np.empty(X.shape[0])
+        j = np.empty(X.shape[0], dtype=np.int64)
         if X.shape[0] == 0:
-            return d
-        _nearest_kernel(X, self.points, self.start, self.dims, self.origin, self.cell, _MAX_RING, d)
+            return d, j
+        _nearest_kernel(X, self.points, self.start, self.dims, self.origin, self.cell, _MAX_RING, d, j)
         rest = np.flatnonzero(d < 0.0)  # nothing within _MAX_RING cells
         if rest.size:
             if self._tree is None:
                 self._tree = cKDTree(self.points)
-            d[rest], _ = self._tree.query(X[rest], k=1)
-        return d
+            d[rest], j[rest] = self._tree.query(X[rest], k=1)
+        ok = j >= 0
+        j[ok] = self.order[j[ok]]
+        return d, j
 
 
 def evaluate_grids(grids: list[Grid], X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -276,7 +293,7 @@ def _kernel(X, C, K, coff, start, soff, dims, origin, cell, reach, support, f, g
 
 
 @njit(inline="always")
-def _scan_cells(px, py, pz, P, start, a, b, best):  # pragma: no cover - compiled
+def _scan_cells(px, py, pz, P, a, b, best, arg):  # pragma: no cover - compiled
     for j in range(a, b):
         dx = px - P[j, 0]
         dy = py - P[j, 1]
@@ -284,15 +301,17 @@ def _scan_cells(px, py, pz, P, start, a, b, best):  # pragma: no cover - compile
         d2 = dx * dx + dy * dy + dz * dz
         if d2 < best:
             best = d2
-    return best
+            arg = j
+    return best, arg
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def _nearest_kernel(X, P, start, dims, origin, cell, max_ring, out):  # pragma: no cover - compiled
+def _nearest_kernel(X, P, start, dims, origin, cell, max_ring, out, arg):  # pragma: no cover - compiled
     q = X.shape[0]
     nx, ny, nz = dims[0], dims[1], dims[2]
     for i in prange(q):
         px, py, pz = X[i, 0], X[i, 1], X[i, 2]
+        arg[i] = -1
         if not (np.isfinite(px) and np.isfinite(py) and np.isfinite(pz)):
             out[i] = np.nan
             continue
@@ -301,6 +320,7 @@ def _nearest_kernel(X, P, start, dims, origin, cell, max_ring, out):  # pragma: 
         cy = int(min(max(np.floor((py - origin[1]) / cell), -lim), ny + lim))
         cz = int(min(max(np.floor((pz - origin[2]) / cell), -lim), nz + lim))
         best = np.inf
+        j = -1
         out[i] = -1.0
         # ring r: the cells at Chebyshev distance r from the query's cell;
         # after ring r every point within r cells of the query has been seen
@@ -311,15 +331,16 @@ def _nearest_kernel(X, P, start, dims, origin, cell, max_ring, out):  # pragma: 
                     if abs(ix - cx) == r or abs(iy - cy) == r:  # the whole z-run is on the ring
                         z0, z1 = max(cz - r, 0), min(cz + r, nz - 1)
                         if z0 <= z1:
-                            best = _scan_cells(px, py, pz, P, start, start[row + z0], start[row + z1 + 1], best)
+                            best, j = _scan_cells(px, py, pz, P, start[row + z0], start[row + z1 + 1], best, j)
                     else:  # only the two end cells of the z-run
                         z = cz - r
                         if 0 <= z < nz:
-                            best = _scan_cells(px, py, pz, P, start, start[row + z], start[row + z + 1], best)
+                            best, j = _scan_cells(px, py, pz, P, start[row + z], start[row + z + 1], best, j)
                         z = cz + r
                         if r > 0 and 0 <= z < nz:
-                            best = _scan_cells(px, py, pz, P, start, start[row + z], start[row + z + 1], best)
+                            best, j = _scan_cells(px, py, pz, P, start[row + z], start[row + z + 1], best, j)
             reach = r * cell
             if best <= reach * reach:
                 out[i] = np.sqrt(best)
+                arg[i] = j
                 break

@@ -256,14 +256,19 @@ class TrackSettings(_Settings):
         "Vertices sampled by the rigid pre-alignment.",
     )
     coarse: str = setting(
-        "graph",
+        "auto",
         {"type": "string", "enum": ["auto", "graph", "none"]},
-        "Coarse stage per frame for large inter-frame motion: a deformation-graph registration (Sec. 3) before the flip-flop, always (graph), when the frame is far from the current mesh (auto; misses motion along the surface) or never (none, the paper's Sec. 2).",
+        "Coarse stage per frame for large inter-frame motion: a deformation-graph registration (Sec. 3) before the flip-flop, on the frames that need it (auto: every frame except those that start from an accepted prediction with at most coarse_fraction of their vertices off the scan), on every frame (graph), or never (none, the paper's Sec. 2).",
     )
     coarse_threshold: float = setting(
         1.0,
         {"type": "number", "exclusiveMinimum": 0},
-        "A frame whose median |f| at the starting vertices exceeds this many scan spacings is far: graph registers it with the full w_dist schedule instead of the quick run; auto runs the coarse stage only on such frames.",
+        "Distance in scan spacings beyond which a starting vertex counts as off the frame. A frame whose median |f| at the starting vertices exceeds it is far: the coarse stage registers it with the full w_dist schedule instead of the quick run.",
+    )
+    coarse_fraction: float = setting(
+        0.05,
+        {"type": "number", "minimum": 0, "exclusiveMaximum": 1},
+        "With coarse: auto, a frame that starts from an accepted prediction skips the coarse stage when at most this fraction of its starting vertices outside the scan's holes are off the frame (farther than coarse_threshold spacings).",
     )
     coarse_nodes: int | None = setting(
         None,

@@ -167,12 +167,13 @@ from typing import Iterable, NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 from sksparse.cholmod import analyze, cholesky
 
+from ._threads import single_threaded_blas
 from .arap import ARAPKernel, fit_rotations, rotations_newton
 from .deformation_graph import DeformationGraph
 from .graph_registration import GraphRegistration, data_subset
+from .hrbf_kernel import PointGrid
 from .mesh import bbox_diagonal, boundary_vertices, cotangent_weights, laplacian, validate_mesh, vertex_normals
 from .sdf import NormalisedSDF, SignedDistance, prune_masks
 
@@ -220,7 +221,11 @@ class TrackResult:
         ``energy_tolerance`` (or the energy rose), or the cap was reached.
     distance_initial : float
         Median of ``|f_P|`` at the starting positions, in mean scan spacings
-        (the quantity the ``coarse='auto'`` test compares).
+        (above ``coarse_threshold``: the full schedule).
+    off_initial : float
+        Fraction of the starting vertices outside the scan's holes farther
+        than ``coarse_threshold`` spacings from the frame (the quantity the
+        ``coarse='auto'`` test compares with ``coarse_fraction``).
     coarse_steps : int
         Accepted Gauss-Newton steps of the deformation-graph stage (0 when it
         did not run).
@@ -259,6 +264,7 @@ class TrackResult:
     cg_iterations: int = 0
     stop: str = "max_iterations"
     distance_initial: float = float("nan")
+    off_initial: float = float("nan")
     coarse_steps: int = 0
     evaluations: int = 0
     sdf_seconds: float = 0.0
@@ -298,7 +304,7 @@ class _Coverage(NamedTuple):
     def energy(self, X: np.ndarray) -> float:
         """``E_cov`` (weights included) at positions ``X`` (n, 3) with these pairs and normals."""
         t = np.einsum("ij,ij->i", X, self.M)
-        return max(float(np.dot(self.c, t * t) - 2.0 * np.dot(self.b, t)) + self.e0, 0.0)
+        return max(_dot(self.c, t * t) - 2.0 * _dot(self.b, t) + self.e0, 0.0)
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
@@ -371,19 +377,29 @@ class Tracker:
         default) is the paper's method.
     rigid_samples : int
         Vertices (an evenly spread fixed subset) used by the pre-alignment.
-    coarse : {'graph', 'auto', 'none'}
-        Deformation-graph stage before the flip-flop: on every frame
-        (``'graph'``, the default), when the frame is far (``'auto'``, see
-        ``coarse_threshold``), or never (``'none'``, the paper's Sec. 2).
-        A deviation from the paper, see the module notes.
+    coarse : {'auto', 'graph', 'none'}
+        Deformation-graph stage before the flip-flop: on the frames that
+        need it (``'auto'``, the default: see ``coarse_fraction``), on every
+        frame (``'graph'``), or never (``'none'``, the paper's Sec. 2). A
+        deviation from the paper, see the module notes.
     coarse_threshold : float
-        A frame whose median ``|f_P|`` at the starting vertices exceeds this
-        many mean scan spacings is far: ``'graph'`` registers it with the
-        full ``w_dist`` schedule of the registration (from 1/128, exact
-        Gauss-Newton steps) instead of the quick run, and ``'auto'`` runs
-        the coarse stage only on such frames, ``> 0``. The median ignores
-        the vertices in the scan's holes, where ``f_P`` is extrapolated and
-        can be large at any pose.
+        Distance, in mean scan spacings, beyond which a starting vertex
+        counts as off the frame, ``> 0``. A frame whose median ``|f_P|`` at
+        the starting vertices exceeds it is far: the coarse stage registers
+        it with the full ``w_dist`` schedule of the registration (from
+        1/128, exact Gauss-Newton steps) instead of the quick run.
+    coarse_fraction : float
+        With ``coarse='auto'``, the coarse stage is skipped on a frame that
+        starts from the prediction (``predict``) with at most this fraction
+        of its starting vertices outside the scan's holes (where ``f_P`` is
+        extrapolated and can be large at any pose) off the frame, in
+        ``[0, 1)``; it runs on every other frame. Gentle, smooth motion,
+        which the prediction carries and the flip-flop follows on its own,
+        leaves almost no vertex off; a limb that moves faster than the
+        prediction leaves its whole region off. Without an accepted
+        prediction (a job's first frame, motion that is not smooth) the
+        stage always runs: sliding along the surface does not show in
+        ``|f_P|``.
     coarse_nodes : int, optional
         Deformation-graph nodes (farthest-point samples of the template);
         default 100 (at most ``n``): the stage only has to carry the
@@ -422,7 +438,8 @@ class Tracker:
     coarse_retry : float
         When the fraction of the quick coarse run's data vertices failing the
         hole test exceeds that of the previous frame's result (the scans'
-        own holes) by more than this, the frame is registered again from the
+        own holes; on the tracker's first frame: that of the starting
+        vertices) by more than this, the frame is registered again from the
         previous pose with the registration's full ``w_dist`` schedule (from
         1/128, exact steps), in ``[0, 1]``; 1 never retries.
 
@@ -462,8 +479,9 @@ class Tracker:
         cg_forcing: float = 0.1,
         rigid_iterations: int = 0,
         rigid_samples: int = 4000,
-        coarse: str = "graph",
+        coarse: str = "auto",
         coarse_threshold: float = 1.0,
+        coarse_fraction: float = 0.05,
         coarse_nodes: int | None = None,
         coarse_samples: int | None = 3000,
         coarse_options: dict | None = None,
@@ -504,6 +522,8 @@ class Tracker:
             raise ValueError(f"coarse must be 'auto', 'graph' or 'none', got {coarse!r}")
         if not (np.isfinite(coarse_threshold) and coarse_threshold > 0):
             raise ValueError(f"coarse_threshold must be positive (in mean scan spacings), got {coarse_threshold}")
+        if not (np.isfinite(coarse_fraction) and 0 <= coarse_fraction < 1):
+            raise ValueError(f"coarse_fraction must be a fraction in [0, 1) (0 runs the coarse stage on every frame), got {coarse_fraction}")
         n = len(V_rest)
         if coarse_nodes is not None and not 5 <= int(coarse_nodes) <= n:
             raise ValueError(f"coarse_nodes must be in [5, {n}] (the template has {n} vertices), got {coarse_nodes}")
@@ -537,6 +557,7 @@ class Tracker:
         self._rigid_idx = np.unique(np.linspace(0, n - 1, min(int(rigid_samples), n)).astype(np.int64))
         self.coarse = coarse
         self.coarse_threshold = float(coarse_threshold)
+        self.coarse_fraction = float(coarse_fraction)
         self.coarse_nodes = 100 if coarse_nodes is None else int(coarse_nodes)
         self.coarse_nodes = min(self.coarse_nodes, n)
         self.coarse_samples = None if coarse_samples is None else int(coarse_samples)
@@ -547,7 +568,7 @@ class Tracker:
         self._cos_coverage = float(np.cos(np.radians(coverage_angle)))
         self.predict = bool(predict)
         self.coarse_retry = float(coarse_retry)
-        self._far_last = 0.0  # fraction of vertices in the hole test at the end of the last step
+        self._far_last: float | None = None  # fraction of vertices in the hole test at the end of the last step
         self._history: tuple[np.ndarray, np.ndarray] | None = None  # (start, result) of the last step
         self._coarse_solver = None  # built on first use (the deformation-graph stage)
         self._centre = 0.5 * (V_rest.min(axis=0) + V_rest.max(axis=0))
@@ -580,6 +601,8 @@ class Tracker:
         self._w_i, self._w_j, self._w = i, j, W.data.copy()
         self._e = V_rest[i] - V_rest[j]
         self._we2 = float(np.sum(W.data * np.einsum("ea,ea->e", self._e, self._e)))  # sum_ij w_ij |e_ij|^2
+        # grid cell of the coverage term's nearest-vertex search: two mean edge lengths
+        self._pair_cell = 2.0 * float(np.sqrt(np.einsum("ea,ea->e", self._e, self._e)).mean())
         # template boundary vertices: the coverage term pairs no scan point with them
         self._boundary = boundary_vertices(F, n)
         # a tiny pull to the current positions keeps the system definite when every vertex is pruned
@@ -769,14 +792,14 @@ class Tracker:
         than ``coverage_angle`` are dropped. Weights ``coverage * n / s``.
         """
         M = self.vertex_normals(V)
-        _, i = cKDTree(V).query(P)
+        _, i = PointGrid(V, self._pair_cell).nearest(P)
         keep = ~self._boundary[i] & (np.einsum("ij,ij->i", M[i], G) >= self._cos_coverage)
         i, Pk = i[keep], P[keep]
         w = self.coverage * self.n / len(P)
         pm = np.einsum("ij,ij->i", Pk, M[i])
         c = w * np.bincount(i, minlength=self.n).astype(np.float64)
         b = w * np.bincount(i, weights=pm, minlength=self.n)
-        return _Coverage(M, c, b, w * float(np.dot(pm, pm)), int(keep.sum()))
+        return _Coverage(M, c, b, w * _dot(pm, pm), int(keep.sum()))
 
     def _state(self, sdf: SignedDistance, V: np.ndarray, R0: np.ndarray | None, samples=None) -> _State:
         f, N, far, turned = self.linearise(sdf, V)
@@ -937,6 +960,7 @@ class Tracker:
         P = dataclasses.replace(g, V=Y, nodes=Y[g.node_index]).deform(X)
         return P * D + c, X
 
+    @single_threaded_blas
     def step(self, sdf: SignedDistance, V_init: np.ndarray, V_before: np.ndarray | None = None) -> TrackResult:
         """Fit the template to one frame, starting from ``V_init`` (the previous frame).
 
@@ -993,8 +1017,10 @@ class Tracker:
                 st = self._state(sdf, V_start, None, samples)
                 evaluations += 1
         distance_initial = float(np.median(np.abs(st.f))) / spacing
+        inside = ~st.far
+        off = float(np.mean(np.abs(st.f[inside]) > self.coarse_threshold * spacing)) if inside.any() else 1.0
         coarse_steps, coarse_seconds, retried = 0, 0.0, False
-        if self.coarse == "graph" or (self.coarse == "auto" and distance_initial > self.coarse_threshold):
+        if self.coarse == "graph" or (self.coarse == "auto" and not (predicted and off <= self.coarse_fraction)):
             tc = time.perf_counter()
             # the graph on the previous result (after a rigid pre-alignment: on that), maps from the prediction
             base = st.V if self.rigid_iterations else V_start
@@ -1004,7 +1030,9 @@ class Tracker:
             else:
                 V, cres = self.coarse_align(sdf, base, X0)
                 last = cres.steps[-1] if cres.steps else None
-                if last is not None and last["pruned_distance"] > self._far_last + self.coarse_retry:
+                # the scan's own holes: the last result's hole fraction (first frame: the start's)
+                holes = float(st.far.mean()) if self._far_last is None else self._far_last
+                if last is not None and last["pruned_distance"] > holes + self.coarse_retry:
                     # still far from the frame: the full schedule from the previous pose
                     V, cres = self.coarse_align(sdf, base, None, full=True)
                     retried = True
@@ -1058,6 +1086,7 @@ class Tracker:
             cg_iterations=cg_total,
             stop=stop,
             distance_initial=distance_initial,
+            off_initial=off,
             coarse_steps=coarse_steps,
             evaluations=evaluations,
             sdf_seconds=self._sdf_seconds - sdf0,
