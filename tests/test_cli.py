@@ -281,3 +281,64 @@ def test_report_figures_without_glb_writes_the_rest_and_says_why(tmp_path, caplo
     names = sorted(p.name for p in gallery_images(rep / "index.html"))
     assert names == ["seconds.png", "strip-source.png", "strip-t.png"]
     assert "data:image/png;base64," in (rep / "pictures.html").read_text()
+
+
+def test_chunked_tracking_starts_each_chunk_from_the_prediction(tmp_path):
+    """Frames 0-5 tracked in one call and in two chunks (``--init`` / ``--before``) give the same meshes.
+
+    The second chunk's first frame is predicted from the last two frames of
+    the first, as in the single call; without ``--before`` it is not.
+    """
+    import pandas as pd
+
+    from transplant.demo import make_demo
+    from transplant.hrbf import HRBF
+    from transplant.scanner import default_cameras, scan
+
+    d = make_demo(seed=0, n_frames=6, source_vertices=600, duration=10)
+    X, F = d.source_frames, d.source_faces
+    cams = default_cameras(X.reshape(-1, 3), n=2)
+    rng = np.random.default_rng(7)
+    hrbf = []
+    for k in range(len(X)):
+        s = scan(X[k], F, cams, noise=0.001, rng=rng, normals=True, resolution=(128, 96))
+        hrbf.append(str(tmp_path / f"{k}.npz"))
+        HRBF.fit(s.points, s.normals).save(hrbf[-1])
+    tpl = tmp_path / "template.ply"
+    io.write_mesh(tpl, X[0], F)
+
+    def track(frames, out, *extra):
+        outs = [str(tmp_path / out / f"{k}.ply") for k in frames]
+        metrics = tmp_path / f"{out}.csv"
+        argv = ["track", "--template", str(tpl), "--hrbf", *[hrbf[k] for k in frames], "--out", *outs, "--metrics", str(metrics), *extra]
+        assert cli.main(argv) == 0
+        return np.array([io.read_mesh(o).V for o in outs]), pd.read_csv(metrics)
+
+    whole, m_whole = track(range(6), "whole")
+    first, _ = track(range(3), "a")
+    a = str(tmp_path / "a")
+    second, m_second = track(range(3, 6), "b", "--init", f"{a}/2.ply", "--before", f"{a}/1.ply")
+    assert bool(m_whole["predicted"].iloc[3]) and bool(m_second["predicted"].iloc[0])
+    diag = np.linalg.norm(X[0].max(axis=0) - X[0].min(axis=0))
+    assert np.abs(np.concatenate([first, second]) - whole).max() < 1e-9 * diag
+    _, m_plain = track(range(3, 6), "c", "--init", f"{a}/2.ply")
+    assert not bool(m_plain["predicted"].iloc[0])
+
+
+def test_before_needs_init(tmp_path, caplog):
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=1)
+    tpl = tmp_path / "tpl.ply"
+    io.write_mesh(tpl, s.vertices, s.faces)
+    fit = tmp_path / "f.npz"
+    from transplant.hrbf import HRBF
+
+    HRBF.fit(np.asarray(s.vertices), np.asarray(s.vertex_normals)).save(fit)
+    code, text = _run(["track", "--template", str(tpl), "--hrbf", str(fit), "--before", str(tpl), "--out", str(tmp_path / "t.ply")], caplog)
+    assert code == 2 and "--before" in text and "--init" in text
+    other = trimesh.creation.icosphere(subdivisions=2)
+    io.write_mesh(tmp_path / "other.ply", other.vertices, other.faces)
+    code, text = _run(["track", "--template", str(tpl), "--hrbf", str(fit), "--init", str(tpl), "--before", str(tmp_path / "other.ply"),
+                       "--out", str(tmp_path / "t.ply")], caplog)
+    assert code == 2 and "other.ply" in text and "connectivity" in text

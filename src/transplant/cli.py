@@ -166,19 +166,28 @@ def cmd_track(args) -> None:
         if init.V.shape != V.shape or not np.array_equal(init.F, template.F):
             raise ValueError(f"tracked frame {args.init} does not have the template's connectivity; delete it and rerun the tracking")
         V = init.V
+    V_before = None
+    if args.before:
+        if not args.init:
+            raise ValueError("--before (the frame tracked before --init) needs --init")
+        before = read_mesh(args.before)
+        if before.V.shape != V.shape or not np.array_equal(before.F, template.F):
+            raise ValueError(f"tracked frame {args.before} does not have the template's connectivity; delete it and rerun the tracking")
+        V_before = before.V
     tracker = Tracker(template.V, template.F, **_settings(args, "track").kwargs())
     frames = args.frames or [Path(h).stem for h in args.hrbf]
     sdfs = [HRBF.load(path) for path in args.hrbf]  # fail early on a corrupt fit
     rows, progress = [], Progress(len(frames), "track")
     for frame, sdf, out in zip(frames, sdfs, args.out):
         t = time.perf_counter()
-        r = tracker.step(sdf, V)
-        V = r.V
+        r = tracker.step(sdf, V, V_before)
+        V, V_before = r.V, None  # later frames: the tracker's own history
         write_mesh(out, V, template.F)
         dt = time.perf_counter() - t
         rows.append({
             "frame": frame, "iterations": r.iterations, "rms": r.rms, "pruned_distance": r.pruned_distance,
-            "pruned_angle": r.pruned_angle, "seconds": dt,
+            "pruned_angle": r.pruned_angle, "predicted": r.predicted, "coarse_steps": r.coarse_steps,
+            "coarse_retried": r.coarse_retried, "seconds": dt,
         })
         log.info("frame %s: %d iterations, rms %.3g, pruned %d (distance) %d (angle), %.3f s",
                  frame, r.iterations, r.rms, r.pruned_distance, r.pruned_angle, dt)
@@ -565,6 +574,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--template", required=True)
     p.add_argument("--hrbf", nargs="+", required=True)
     p.add_argument("--init", help="the tracked previous frame (default: the template)")
+    p.add_argument("--before", help="the frame tracked before --init: the first frame is then predicted from the two")
     p.add_argument("--out", nargs="+", required=True)
     p.add_argument("--frames", nargs="+")
     p.add_argument("--metrics")

@@ -11,12 +11,17 @@ def previous_chunk(w):
 
 
 def init_args(w):
+    """``--init`` the previous chunk's last frame and, when it has two, ``--before`` the one before
+    it: the chunk's first frame then starts from the same prediction as in one long job."""
     prev = previous_chunk(w)
     if not prev:
         return []
     names = list(CHUNKS[w.dataset, "track"])
-    last = CHUNKS[w.dataset, "track"][names[names.index(w.chunk) - 1]][-1]
-    return ["--init", frame_file(w.dataset, "track", last)]
+    frames = CHUNKS[w.dataset, "track"][names[names.index(w.chunk) - 1]]
+    args = ["--init", frame_file(w.dataset, "track", frames[-1])]
+    if len(frames) >= 2:
+        args += ["--before", frame_file(w.dataset, "track", frames[-2])]
+    return args
 
 
 rule track:
