@@ -29,6 +29,7 @@ Usage::
     python bench/bench_track_real.py                       # defaults on all three
     python bench/bench_track_real.py --data horse --variants default,none
     python bench/bench_track_real.py --list                # the variants
+    python bench/bench_track_real.py --seeds 7,8,9         # three scan-noise draws: median and range
 """
 
 from __future__ import annotations
@@ -82,19 +83,22 @@ def _load_demo():
     return d.source_frames, d.source_faces
 
 
-def sequence(name: str, cache: Path):
-    """Frames ``X`` (T, n, 3), faces ``F`` and one HRBF per frame (fitted once, then read from ``cache``)."""
+def sequence(name: str, cache: Path, seed: int = 7):
+    """Frames ``X`` (T, n, 3), faces ``F`` and one HRBF per frame (fitted once, then read from ``cache``).
+
+    ``seed`` draws the scanner's depth noise; seed 7 is the reference scan set.
+    """
     from transplant.hrbf import HRBF
     from transplant.pointcloud import estimate_normals
     from transplant.scanner import default_cameras, scan
 
     X, F = {"horse": _load_horse, "cactus": _load_cactus, "demo": _load_demo}[name]()
-    folder = cache / name
+    folder = cache / (name if seed == 7 else f"{name}-seed{seed}")
     folder.mkdir(parents=True, exist_ok=True)
     paths = [folder / f"hrbf_{k:03d}.npz" for k in range(len(X))]
     if all(p.exists() for p in paths):
         return X, F, [HRBF.load(p) for p in paths]
-    rng = np.random.default_rng(7)
+    rng = np.random.default_rng(seed)
     sdfs = []
     for k in range(len(X)):
         if name == "horse":
@@ -147,6 +151,7 @@ def main(argv=None) -> None:
     ap.add_argument("--per-frame", action="store_true", help="also print every frame's error")
     ap.add_argument("--set", default="{}", help="JSON dict of extra Tracker options applied to every variant")
     ap.add_argument("--list", action="store_true", help="print the variants and exit")
+    ap.add_argument("--seeds", default="7", help="comma-separated noise seeds of the scans: one row per seed, then the median and range over them")
     args = ap.parse_args(argv)
     if args.list:
         for k, v in VARIANTS.items():
@@ -160,23 +165,36 @@ def main(argv=None) -> None:
     print(f"load average {os.getloadavg()[0]:.1f}; errors in % of the diagonal")
     print("| data | variant | mean | worst frame | drift | s/frame median | s/frame mean | coarse / full-schedule frames | predicted frames |")
     print("|---|---|---|---|---|---|---|---|---|")
+    seeds = [int(x) for x in args.seeds.split(",") if x]
+    spread = {}
     for data in [d for d in args.data.split(",") if d]:
-        t = time.perf_counter()
-        X, F, sdfs = sequence(data, Path(args.cache))
-        if args.frames:
-            X, sdfs = X[: args.frames], sdfs[: args.frames]
-        load = time.perf_counter() - t
-        for v in names:
-            err, secs, coarse, retried, predicted = run(X, F, sdfs, **{**VARIANTS[v], **extra})
-            print(
-                f"| {data} ({len(X)} fr., {X.shape[1]} v.) | {v} | {100 * err.mean():.2f} | {100 * err.max():.2f} "
-                f"(fr. {int(err.argmax())}) | {drift(err):.2f} | {np.median(secs[1:]):.2f} | {np.mean(secs[1:]):.2f} "
-                f"| {coarse[1:].mean():.0%} / {retried[1:].mean():.0%} | {predicted[1:].mean():.0%} |",
-                flush=True,
-            )
-            if args.per_frame:
-                print("   per frame:", " ".join(f"{100 * e:.2f}" for e in err))
-        print(f"   ({data}: scans and fits {load:.1f} s)", flush=True)
+        for seed in seeds:
+            t = time.perf_counter()
+            X, F, sdfs = sequence(data, Path(args.cache), seed)
+            if args.frames:
+                X, sdfs = X[: args.frames], sdfs[: args.frames]
+            load = time.perf_counter() - t
+            label = data if len(seeds) == 1 else f"{data} seed {seed}"
+            for v in names:
+                err, secs, coarse, retried, predicted = run(X, F, sdfs, **{**VARIANTS[v], **extra})
+                spread.setdefault((data, v), []).append((err.mean(), err.max(), drift(err), np.mean(secs[1:])))
+                print(
+                    f"| {label} ({len(X)} fr., {X.shape[1]} v.) | {v} | {100 * err.mean():.2f} | {100 * err.max():.2f} "
+                    f"(fr. {int(err.argmax())}) | {drift(err):.2f} | {np.median(secs[1:]):.2f} | {np.mean(secs[1:]):.2f} "
+                    f"| {coarse[1:].mean():.0%} / {retried[1:].mean():.0%} | {predicted[1:].mean():.0%} |",
+                    flush=True,
+                )
+                if args.per_frame:
+                    print("   per frame:", " ".join(f"{100 * e:.2f}" for e in err))
+            print(f"   ({label}: scans and fits {load:.1f} s)", flush=True)
+    if len(seeds) > 1:
+        print(f"\nover the {len(seeds)} scan seeds {args.seeds}: median [min, max]")
+        print("| data | variant | mean | worst frame | drift | s/frame mean |")
+        print("|---|---|---|---|---|---|")
+        for (data, v), rows in spread.items():
+            a = np.array(rows)
+            cell = lambda j, scale=100.0, fmt=".2f": f"{scale * np.median(a[:, j]):{fmt}} [{scale * a[:, j].min():{fmt}}, {scale * a[:, j].max():{fmt}}]"
+            print(f"| {data} | {v} | {cell(0)} | {cell(1)} | {cell(2, 1.0)} | {cell(3, 1.0)} |")
 
 
 if __name__ == "__main__":

@@ -504,6 +504,8 @@ def test_step_rejects_bad_input(demo, demo_scans):
         (dict(coverage_angle=0.0), r"coverage_angle must be in \(0, 180\]"),
         (dict(coverage_samples=0), "coverage_samples must be >= 1"),
         (dict(coarse_retry=1.5), r"coarse_retry must be a fraction in \[0, 1\]"),
+        (dict(coarse_fraction=1.0), r"coarse_fraction must be a fraction in \[0, 1\)"),
+        (dict(coarse_fraction=-0.1), r"coarse_fraction must be a fraction in \[0, 1\)"),
     ],
 )
 def test_tracker_rejects_bad_options(demo, kwargs, match):

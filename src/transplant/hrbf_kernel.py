@@ -60,7 +60,8 @@ def _bucket(P: np.ndarray, cell: float):
     np.minimum(key, dims - 1, out=key)
     lin = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
     order = np.argsort(lin, kind="stable")
-    start = np.searchsorted(lin[order], np.arange(int(np.prod(dims)) + 1)).astype(np.int64)
+    start = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(lin, minlength=start.size - 1), out=start[1:])
     return order, start, dims, lo.astype(np.float64)
 
 
