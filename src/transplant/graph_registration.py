@@ -61,7 +61,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from ._threads import single_threaded_blas
+from ._blas import single_threaded_blas
 from .deformation_graph import DeformationGraph, farthest_point_sampling
 from .mesh import boundary_vertices, vertex_normals
 from .sdf import project_to_zero_set, prune_masks

@@ -169,7 +169,7 @@ import numpy as np
 import scipy.sparse as sp
 from sksparse.cholmod import analyze, cholesky
 
-from ._threads import single_threaded_blas
+from ._blas import single_threaded_blas
 from .arap import ARAPKernel, fit_rotations, rotations_newton
 from .deformation_graph import DeformationGraph
 from .graph_registration import GraphRegistration, data_subset
