@@ -506,6 +506,7 @@ def test_step_rejects_bad_input(demo, demo_scans):
         (dict(coarse_retry=1.5), r"coarse_retry must be a fraction in \[0, 1\]"),
         (dict(coarse_fraction=1.0), r"coarse_fraction must be a fraction in \[0, 1\)"),
         (dict(coarse_fraction=-0.1), r"coarse_fraction must be a fraction in \[0, 1\)"),
+        (dict(recover=0.5), "recover must be 0 \(off\) or a factor >= 1"),
     ],
 )
 def test_tracker_rejects_bad_options(demo, kwargs, match):
@@ -526,3 +527,25 @@ def test_non_convergence_is_reported_not_raised(demo, demo_scans):
     r = Tracker(X[0], F, max_iterations=1, tolerance=1e-12).step(sdf, X[0])
     assert not r.converged and r.iterations == 1 and r.max_move > 0
     assert len(r.energies) == 2 and r.energies[1] < r.energies[0]
+
+
+@pytest.mark.slow  # four full-schedule registrations
+def test_an_energy_jump_is_recovered_from_the_template():
+    """A wrong previous result (the shape turned by 90 degrees about its centre) makes the frame's
+    energy jump; the tracker registers the frame again from the previous pose and from the
+    template and keeps the result of lowest truncated energy: the template's, on the truth.
+    With ``recover=0`` the wrong start stays wrong."""
+    V0, F = _asymmetric_blob()
+    sdfs = _blob_sdfs([V0, V0], F)
+    diag = bbox_diagonal(V0)
+    c = V0.mean(axis=0)
+    wrong = (V0 - c) @ _rotation([0.2, 0.3, 1.0], np.radians(90.0)).T + c
+    err = {}
+    for recover in (3.0, 0.0):
+        tr = Tracker(V0, F, recover=recover, coverage=0.0)
+        r0 = tr.step(sdfs[0], V0)
+        assert not r0.recovered  # no previous frame: nothing to compare with
+        r1 = tr.step(sdfs[1], wrong)
+        err[recover] = np.linalg.norm(r1.V - V0, axis=1).mean() / diag
+        assert r1.recovered == (recover > 0)
+    assert err[3.0] < 1e-3 < 0.1 < err[0.0]

@@ -300,6 +300,11 @@ class TrackSettings(_Settings):
         {"type": ["integer", "null"], "minimum": 1},
         "Scan points used by the coverage term per frame (an evenly spread subset; null uses the template's vertex count).",
     )
+    recover: float = setting(
+        3.0,
+        {"anyOf": [{"const": 0}, {"type": "number", "minimum": 1}]},
+        "When a frame's final energy exceeds this many times the previous frame's, the frame is registered again with the full schedule from the previous pose and from the template, and the result with the lowest truncated energy is kept (0 never does).",
+    )
     predict: bool = setting(
         True,
         {"type": "boolean"},

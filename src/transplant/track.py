@@ -249,6 +249,11 @@ class TrackResult:
         The frame was registered with the full schedule of the coarse stage
         (it started far, or the quick run left ``coarse_retry`` more of its
         data vertices in the hole test than the previous frame had).
+    recovered : bool
+        The result's truncated energy jumped by more than ``recover`` times
+        the previous frame's, and registering the frame again from the
+        previous pose with the full schedule gave the lower one, which was
+        kept.
     """
 
     V: np.ndarray
@@ -272,6 +277,7 @@ class TrackResult:
     coverage_pairs: int = 0
     predicted: bool = False
     coarse_retried: bool = False
+    recovered: bool = False
 
 
 class _State(NamedTuple):
@@ -442,6 +448,14 @@ class Tracker:
         vertices) by more than this, the frame is registered again from the
         previous pose with the registration's full ``w_dist`` schedule (from
         1/128, exact steps), in ``[0, 1]``; 1 never retries.
+    recover : float
+        When a frame's final energy exceeds ``recover`` times the previous
+        frame's (and the energy of every vertex 0.1 spacings off), the
+        frame is registered again with the full schedule from the previous
+        pose and from the template, each followed by the flip-flop, and the
+        result of lowest truncated energy (:meth:`_score`) is kept: a
+        deviation from the paper that recovers from a frame lost in a wrong
+        local minimum instead of carrying it on. 0 never does; else ``>= 1``.
 
     Examples
     --------
@@ -490,6 +504,7 @@ class Tracker:
         coverage_samples: int | None = None,
         predict: bool = True,
         coarse_retry: float = 0.04,
+        recover: float = 3.0,
     ):
         V_rest = np.ascontiguousarray(V_rest, dtype=np.float64)
         F = np.ascontiguousarray(F, dtype=np.int64)
@@ -535,6 +550,8 @@ class Tracker:
             raise ValueError(f"coverage_angle must be in (0, 180] degrees, got {coverage_angle}")
         if not (np.isfinite(coarse_retry) and 0 <= coarse_retry <= 1):
             raise ValueError(f"coarse_retry must be a fraction in [0, 1] (1 never retries), got {coarse_retry}")
+        if not (np.isfinite(recover) and (recover == 0 or recover >= 1)):
+            raise ValueError(f"recover must be 0 (off) or a factor >= 1, got {recover}")
         if coverage_samples is not None and int(coverage_samples) < 1:
             raise ValueError(f"coverage_samples must be >= 1 (or None for the vertex count), got {coverage_samples}")
 
@@ -568,6 +585,8 @@ class Tracker:
         self._cos_coverage = float(np.cos(np.radians(coverage_angle)))
         self.predict = bool(predict)
         self.coarse_retry = float(coarse_retry)
+        self.recover = float(recover)
+        self._E_last: float | None = None  # energy of the last step's result
         self._far_last: float | None = None  # fraction of vertices in the hole test at the end of the last step
         self._history: tuple[np.ndarray, np.ndarray] | None = None  # (start, result) of the last step
         self._coarse_solver = None  # built on first use (the deformation-graph stage)
@@ -960,6 +979,53 @@ class Tracker:
         P = dataclasses.replace(g, V=Y, nodes=Y[g.node_index]).deform(X)
         return P * D + c, X
 
+    def _flip_flop(self, sdf: SignedDistance, st: _State, samples):
+        """The flip-flop iterations of Sec. 2 from state ``st``: (state, energies, stop, move, CG iterations, iterations, evaluations)."""
+        tol = self.tolerance * self.diagonal
+        evaluations = 0
+        energies = [self._energy(st)]
+        stop, move, cg_total, it = "max_iterations", np.inf, 0, 0
+        eta = self.cg_forcing
+        while it < self.max_iterations:
+            c = np.einsum("ij,ij->i", st.V, st.N) - st.f * st.active
+            rhs = (self.alpha * c)[:, None] * st.N + 2.0 * self.arap_rhs(st.R) + self._eps * st.V
+            if st.cov is not None:
+                rhs += (self.alpha * st.cov.b)[:, None] * st.cov.M
+            V_new, k = self._solve(st.N, rhs, st.V, eta, st.cov)
+            cg_total += k
+            it += 1
+            move = float(np.sqrt(np.max(np.sum((V_new - st.V) ** 2, axis=1))))
+            new = self._state(sdf, V_new, st.R, samples)
+            evaluations += 1
+            E_old = energies[-1]
+            E_same = self._energy(new, st.active, st.cov)  # same active set and pairs as E_old
+            if E_same > E_old:  # the linearisation overshot: keep the better iterate
+                stop = "energy"
+                break
+            st = new
+            energies.append(self._energy(st))
+            decrease = (E_old - E_same) / E_old if E_old > 0 else 0.0
+            if move < tol:
+                stop = "move"
+                break
+            if decrease < self.energy_tolerance:
+                stop = "energy"
+                break
+            eta = min(self.cg_forcing, decrease)
+        return st, energies, stop, move, cg_total, it, evaluations
+
+    def _score(self, st: _State, spacing: float) -> float:
+        """Truncated energy of a state, comparable across active sets: ``E_def`` plus ``alpha`` times
+        ``min(f^2, (prune_distance spacing)^2)`` over all vertices (a pruned vertex counts as
+        pruned) and the coverage term."""
+        tau2 = (self.prune_distance * spacing) ** 2
+        f2 = np.minimum(st.f * st.f, tau2)
+        f2[~st.active] = tau2
+        E = self.alpha * float(f2.sum()) + st.E_def
+        if st.cov is not None:
+            E += self.alpha * st.cov.energy(st.V)
+        return E
+
     @single_threaded_blas
     def step(self, sdf: SignedDistance, V_init: np.ndarray, V_before: np.ndarray | None = None) -> TrackResult:
         """Fit the template to one frame, starting from ``V_init`` (the previous frame).
@@ -1040,37 +1106,30 @@ class Tracker:
             coarse_steps = len(cres.steps)
             st = self._state(sdf, V, st.R, samples)
             evaluations += 1
-        energies = [self._energy(st)]
-        stop, move, cg_total, it = "max_iterations", np.inf, 0, 0
-        eta = self.cg_forcing
-        while it < self.max_iterations:
-            c = np.einsum("ij,ij->i", st.V, st.N) - st.f * st.active
-            rhs = (self.alpha * c)[:, None] * st.N + 2.0 * self.arap_rhs(st.R) + self._eps * st.V
-            if st.cov is not None:
-                rhs += (self.alpha * st.cov.b)[:, None] * st.cov.M
-            V_new, k = self._solve(st.N, rhs, st.V, eta, st.cov)
-            cg_total += k
-            it += 1
-            move = float(np.sqrt(np.max(np.sum((V_new - st.V) ** 2, axis=1))))
-            new = self._state(sdf, V_new, st.R, samples)
-            evaluations += 1
-            E_old = energies[-1]
-            E_same = self._energy(new, st.active, st.cov)  # same active set and pairs as E_old
-            if E_same > E_old:  # the linearisation overshot: keep the better iterate
-                stop = "energy"
-                break
-            st = new
-            energies.append(self._energy(st))
-            decrease = (E_old - E_same) / E_old if E_old > 0 else 0.0
-            if move < tol:
-                stop = "move"
-                break
-            if decrease < self.energy_tolerance:
-                stop = "energy"
-                break
-            eta = min(self.cg_forcing, decrease)
+        st, energies, stop, move, cg_total, it, ev = self._flip_flop(sdf, st, samples)
+        evaluations += ev
+        recovered = False
+        score = self._score(st, spacing)
+        # jumps below the energy of every vertex 0.1 spacings off are not failures (exact data)
+        floor = self.alpha * self.n * (0.1 * spacing) ** 2
+        if self.recover and self._E_last is not None and energies[-1] > self.recover * max(self._E_last, floor):
+            # an energy jump: the frame is registered again from the previous pose with the
+            # full schedule, and the better of the two results (by the truncated energy) is kept
+            for base in (V_start, self.V_rest):
+                tc = time.perf_counter()
+                V2, cres2 = self.coarse_align(sdf, base, None, full=True)
+                coarse_seconds += time.perf_counter() - tc
+                alt = self._state(sdf, V2, None, samples)
+                alt, energies2, stop2, move2, cg2, it2, ev2 = self._flip_flop(sdf, alt, samples)
+                evaluations += ev2 + 1
+                cg_total += cg2
+                score2 = self._score(alt, spacing)
+                if score2 < score:
+                    st, energies, stop, move, it, score, recovered = alt, energies2, stop2, move2, it2, score2, True
+                    coarse_steps, retried = len(cres2.steps), True
         f, active = st.f, st.active
         self._history = (V_start, st.V)
+        self._E_last = energies[-1]
         self._far_last = float(st.far.mean())
         return TrackResult(
             V=st.V,
@@ -1094,6 +1153,7 @@ class Tracker:
             coverage_pairs=0 if st.cov is None else st.cov.pairs,
             predicted=predicted,
             coarse_retried=retried,
+            recovered=recovered,
         )
 
 
