@@ -68,28 +68,20 @@ gradient of ``f_P`` at ``p_k`` differ by more than ``coverage_angle``
 (default 90 degrees: only opposite-facing pairs, e.g. the two sides of a
 thin part). The paper's 45 degrees would drop exactly the pairs that
 matter: at a retracted end the end cap's normals are nearly orthogonal to
-the side wall's gradient (cactus pose 1 from the true pose 0, 3 cameras:
-2.2% mean error with 45 degrees, 1.3% with 90; 2 cameras: 3.1% and 1.5%).
+the side wall's gradient.
 The system of Eq. 5 keeps its structure: the diagonal block of vertex ``i``
 becomes ``alpha (n_i n_i^T + coverage c_i m_i m_i^T)`` with ``c_i`` the
 pair count (scaled by ``n / s``), the right-hand side gains ``alpha
-coverage (n / s) sum_k <p_k, m_i> m_i``. On the cactus poses 0 -> 18 (0.1%
-depth noise, coarse stage on every frame; tests/test_track.py)
-``coverage=1`` lowers the mean vertex error from 0.81% to 0.42% of the
-diagonal and the worst frame from 4.0% to 1.3% with 3 cameras (2 cameras:
-0.94% to 0.58%, worst 4.0% to 1.5%). On the 40-frame demo it changes
-nothing (0.330% vs 0.332%) and costs about a third more time per frame
-(the pairing's nearest-vertex queries; CG iterations 24 -> 36 per frame,
-the preconditioner not containing the coverage blocks). Scan points lie on
-flat faces between the vertices' tangent planes, which biases a static
-frame by ``O(h^2 kappa)`` (0.08% of the diagonal on a 578-vertex capsule).
+coverage (n / s) sum_k <p_k, m_i> m_i``. Scan points lie on flat faces
+between the vertices' tangent planes, which biases a static frame by
+``O(h^2 kappa)``; the README quotes the term's measured effect and cost.
 The default is 1; 0 is the paper's energy.
 
-Prediction and coarse stage for large motion (deviations from the paper)
------------------------------------------------------------------------
+Prediction, coarse stage and recovery for large motion (deviations from the paper)
+-----------------------------------------------------------------------------------
 Point-to-plane flip-flop only converges to the right pose when the frame is
 close to the current mesh, and the paper starts every frame from the
-previous one. Two additions carry the tracker across large inter-frame
+previous one. Three additions carry the tracker across large inter-frame
 motion (limbs moving a tenth of the diagonal and more between frames):
 
 1. **Prediction** (``predict=True``). With the two previous results known,
@@ -97,11 +89,11 @@ motion (limbs moving a tenth of the diagonal and more between frames):
    graph (:meth:`transplant.deformation_graph.DeformationGraph.rigid_maps`)
    and applied once more: a constant-velocity guess in which rotating limbs
    keep their length.
-2. **Coarse stage** (``coarse='graph'``, every frame). The paper (Sec. 3)
-   notes that the per-vertex model is too unstable for significantly
-   different shapes and registers them with a reduced deformation-graph
-   model instead. Before the flip-flop, the frame is registered with the
-   embedded deformation graph
+2. **Coarse stage** (``coarse='auto'``: on the frames that need it). The
+   paper (Sec. 3) notes that the per-vertex model is too unstable for
+   significantly different shapes and registers them with a reduced
+   deformation-graph model instead. Before the flip-flop, the frame is
+   registered with the embedded deformation graph
    (:class:`transplant.graph_registration.GraphRegistration`, Gauss-Newton
    with a short ``w_dist`` schedule) whose rest positions are the previous
    result and whose node maps start at the prediction, so ``Rot`` and
@@ -115,10 +107,23 @@ motion (limbs moving a tenth of the diagonal and more between frames):
    quick run from ``w_dist = 1`` (``refactor='run'``). A frame that starts
    far (median ``|f_P|`` above ``coarse_threshold`` spacings), or whose
    quick run leaves ``coarse_retry`` more of the data vertices in the hole
-   test than the previous result had, is registered with the full schedule instead
-   (from ``w_dist = 1/128``, exact steps). ``coarse='auto'`` runs the stage
-   only on far frames; it misses frames whose motion is mostly along the
-   surface.
+   test than the previous result had, is registered with the full schedule
+   instead (from ``w_dist = 1/128``, exact steps). The stage is skipped on
+   a frame that starts from an accepted prediction with at most
+   ``coarse_fraction`` of its vertices (outside the scan's holes) farther
+   than ``coarse_threshold`` spacings from the frame: smooth motion that the
+   prediction carries. Without an accepted prediction it always runs, since
+   motion along the surface does not show in ``|f_P|``. ``coarse='graph'``
+   runs it on every frame.
+3. **Recovery** (``recover=3``). A frame lost in a wrong local minimum
+   shows as a jump of the final energy (the ARAP energy against the
+   template grows with a misplaced limb). When the energy exceeds
+   ``recover`` times the previous frame's, the frame is registered again
+   with the full schedule from the previous pose and from the template,
+   each followed by the flip-flop, and of the three results the one with
+   the lowest truncated energy (every vertex's ``f^2`` capped at the hole
+   test's distance, so that results with different pruned sets compare) is
+   kept.
 
 Solver design
 -------------
@@ -349,9 +354,7 @@ class Tracker:
         dimensionless cotangent weights both terms are squared lengths.
     max_iterations : int
         Cap on flip-flop iterations per frame, ``>= 1``. Default 5 (the
-        paper: "usually 3-5"): on the 40-frame demo, 5 instead of 10
-        iterations change the mean vertex error from 0.32% to 0.33% of the
-        diagonal at 0.66x the time.
+        paper: "usually 3-5"; the README gives the effect of 10).
     tolerance : float
         Stop when the largest vertex move of an iteration is below
         ``tolerance`` times the template's bounding-box diagonal, ``> 0``.
