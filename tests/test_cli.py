@@ -342,3 +342,82 @@ def test_before_needs_init(tmp_path, caplog):
     code, text = _run(["track", "--template", str(tpl), "--hrbf", str(fit), "--init", str(tpl), "--before", str(tmp_path / "other.ply"),
                        "--out", str(tmp_path / "t.ply")], caplog)
     assert code == 2 and "other.ply" in text and "connectivity" in text
+
+
+def test_threads_of_a_command_without_numba_go_to_the_environment(monkeypatch):
+    """A job that never loads numba (retarget) does not import it for --threads: the count goes to
+    NUMBA_NUM_THREADS, which numba reads when a kernel module imports it; bad counts are still rejected."""
+    import os
+    import sys
+
+    monkeypatch.delitem(sys.modules, "numba", raising=False)
+    monkeypatch.delenv("NUMBA_NUM_THREADS", raising=False)
+    top = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    for bad in (0, top + 1):
+        with pytest.raises(ValueError, match=rf"--threads must be between 1 and {top} "):
+            cli._set_threads(bad)
+    assert "NUMBA_NUM_THREADS" not in os.environ
+    cli._set_threads(1)
+    assert os.environ["NUMBA_NUM_THREADS"] == "1" and "numba" not in sys.modules
+    with pytest.raises(ValueError, match=r"--threads must be between 1 and 1 "):  # the environment's limit is numba's
+        cli._set_threads(2)
+
+
+def test_retarget_job_loads_neither_numba_nor_trimesh_nor_pandas(tmp_path):
+    """Start-up of a retarget job: it reads and writes the package's own PLYs with numpy, so the
+    libraries it does not need stay unloaded (each costs a sizeable part of a job's start-up)."""
+    import subprocess
+    import sys
+    import textwrap
+
+    import trimesh
+
+    a = trimesh.creation.icosphere(subdivisions=2)
+    io.write_mesh(tmp_path / "f0.ply", a.vertices, a.faces)
+    io.write_mesh(tmp_path / "f1.ply", a.vertices * 1.1, a.faces)
+    argv = ["retarget", "--reference", str(tmp_path / "f0.ply"), "--registered", str(tmp_path / "f0.ply"),
+            "--input", str(tmp_path / "f0.ply"), str(tmp_path / "f1.ply"), "--frames", "a", "b",
+            "--out", str(tmp_path / "o0.ply"), str(tmp_path / "o1.ply"), "--metrics", str(tmp_path / "m.csv"),
+            "--params", "{}", "--threads", "1"]
+    code = textwrap.dedent(f"""
+        import sys
+        from transplant import cli
+        assert cli.main({argv!r}) == 0
+        print(sorted(m for m in ("numba", "trimesh", "pandas") if m in sys.modules))
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out
+    np.testing.assert_allclose(io.read_mesh(tmp_path / "o1.ply").V, a.vertices * 1.1, atol=1e-9)
+    assert (tmp_path / "m.csv").read_text().splitlines()[0] == "frame,seconds"
+
+
+def _transplant_inputs(tmp_path):
+    import trimesh
+
+    reg = trimesh.creation.icosphere(subdivisions=2)
+    tgt = trimesh.creation.icosphere(subdivisions=3)
+    io.write_mesh(tmp_path / "reg.ply", reg.vertices, reg.faces)
+    io.write_mesh(tmp_path / "frame.ply", reg.vertices * [1.2, 1.0, 0.9] + 0.1, reg.faces)
+    assert cli.main(["bind", "--registered", str(tmp_path / "reg.ply"), "--target", str(tmp_path / "reg.ply"), "--out", str(tmp_path / "b0.npz")]) == 0
+    return tgt
+
+
+def test_transplant_gives_the_same_frames_for_an_own_ply_target_and_another_file(tmp_path):
+    """The target in the package's PLY layout (numpy path) and as OBJ (trimesh path) transplant alike."""
+    tgt = _transplant_inputs(tmp_path)
+    V = np.asarray(tgt.vertices) * 1.01
+    io.write_mesh(tmp_path / "target.ply", V, tgt.faces)
+    io.write_mesh(tmp_path / "target.obj", V, tgt.faces)  # 17 digits: the same doubles
+    assert io.read_ply_mesh(tmp_path / "target.ply") is not None
+    assert cli.main(["bind", "--registered", str(tmp_path / "reg.ply"), "--target", str(tmp_path / "target.ply"),
+                     "--out", str(tmp_path / "b.npz")]) == 0
+    outs = {}
+    for ext in ("ply", "obj"):
+        out = tmp_path / f"out_{ext}.ply"
+        assert cli.main(["transplant", "--target", str(tmp_path / f"target.{ext}"), "--binding", str(tmp_path / "b.npz"),
+                         "--registered", str(tmp_path / "reg.ply"), "--input", str(tmp_path / "frame.ply"),
+                         "--out", str(out), "--params", "{}"]) == 0
+        outs[ext] = io.read_mesh(out)
+    np.testing.assert_allclose(outs["ply"].V, outs["obj"].V, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(outs["ply"].F, outs["obj"].F)
+    assert np.abs(outs["ply"].V - V).max() > 0.05  # it moved

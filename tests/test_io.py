@@ -214,3 +214,153 @@ def test_npy_of_strings_is_rejected(tmp_path):
     np.save(tmp_path / "s.npy", np.array([["a", "b", "c"]]))
     with pytest.raises(ValueError, match="s.npy.*as numbers"):
         io.read_points(tmp_path / "s.npy")
+
+
+# --- the numpy reader of the package's own PLY layout (io.read_ply_mesh) ---------------
+
+
+def _sphere():
+    import trimesh
+
+    tm = trimesh.creation.icosphere(subdivisions=1)
+    return np.asarray(tm.vertices), np.asarray(tm.faces)
+
+
+def test_own_ply_is_read_without_trimesh(tmp_path, monkeypatch):
+    """write_mesh's files are read bit-exactly by the numpy reader; trimesh is not imported."""
+    import sys
+
+    V, F = _sphere()
+    V = 1e4 + V * np.pi  # every bit of a double must survive
+    io.write_mesh(tmp_path / "m.ply", V, F)
+    monkeypatch.setitem(sys.modules, "trimesh", None)  # `import trimesh` now fails
+    m = io.read_mesh(tmp_path / "m.ply")
+    assert m.V.dtype == np.float64 and m.F.dtype == np.int64
+    np.testing.assert_array_equal(m.V, V)
+    np.testing.assert_array_equal(m.F, F)
+
+
+def test_own_ply_keeps_colours_uvs_and_attributes(tmp_path):
+    rng = np.random.default_rng(7)
+    V, F = _sphere()
+    n = len(V)
+    colors, uv = rng.integers(0, 256, (n, 4), dtype=np.uint8), rng.random((n, 2))
+    attrs = {"quality": rng.random(n), "label": rng.integers(-5, 5, n).astype(np.int16)}
+    data = io.ply_bytes(V, F, colors=colors, uv=uv, vertex_attributes=attrs)
+    (tmp_path / "c.ply").write_bytes(data)
+    own = io.read_ply_mesh(tmp_path / "c.ply")
+    assert own is not None
+    np.testing.assert_array_equal(own.V, V)
+    np.testing.assert_array_equal(own.F, F)
+    for k, c in enumerate(("red", "green", "blue", "alpha")):
+        np.testing.assert_array_equal(own.vertex[c], colors[:, k])
+    np.testing.assert_array_equal(own.vertex["s"], uv[:, 0].astype(np.float32))
+    np.testing.assert_array_equal(own.vertex["quality"], attrs["quality"])
+    np.testing.assert_array_equal(own.vertex["label"], attrs["label"])
+    # rewriting with new positions gives what ply_bytes writes for them, every property kept
+    V2 = V * 2.0 - 1.0
+    assert own.ply_bytes(V2) == io.ply_bytes(V2, F, colors=colors, uv=uv, vertex_attributes=attrs)
+    assert own.ply_bytes(V) == data
+    with pytest.raises(ValueError, match=r"V has shape \(3, 3\)"):
+        own.ply_bytes(V[:3])
+
+
+def _trimesh_export(path, V, F, **kw):
+    import trimesh
+
+    trimesh.Trimesh(V, F, process=False).export(path, **kw)
+
+
+@pytest.mark.parametrize("kind", ["ascii", "float32", "quads", "extra element", "big endian", "uchar indices"])
+def test_other_plys_fall_back_to_trimesh(tmp_path, kind):
+    """Files not in the own layout give None from read_ply_mesh and are read by trimesh as before."""
+    V, F = _sphere()
+    path = tmp_path / "m.ply"
+    expect_F = F
+    if kind == "ascii":
+        _trimesh_export(path, V, F, encoding="ascii")
+    elif kind == "float32":
+        _trimesh_export(path, V, F)  # trimesh writes float vertices
+    elif kind == "quads":
+        quad = np.array([[0, 1, 2, 3]])
+        V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0.0]])
+        rec = np.zeros(4, dtype=[("x", "<f8"), ("y", "<f8"), ("z", "<f8")])
+        rec["x"], rec["y"], rec["z"] = V.T
+        faces = np.zeros(1, dtype=[("count", "u1"), ("index", "<i4", (4,))])
+        faces["count"], faces["index"] = 4, quad
+        header = ("ply\nformat binary_little_endian 1.0\nelement vertex 4\nproperty double x\nproperty double y\n"
+                  "property double z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n")
+        path.write_bytes(header.encode() + rec.tobytes() + faces.tobytes())
+        expect_F = None  # triangulated by the loader
+    elif kind == "extra element":
+        data = io.ply_bytes(V, F)
+        head, body = data.split(b"end_header\n")
+        path.write_bytes(head + b"element camera 1\nproperty float k\nend_header\n" + body + np.float32(1).tobytes())
+    elif kind == "big endian":
+        data = io.ply_bytes(V, F)
+        head, body = data.split(b"end_header\n")
+        n = len(V)
+        vert = np.frombuffer(body[: 24 * n], dtype="<f8").astype(">f8")
+        faces = np.frombuffer(body[24 * n :], dtype=[("count", "u1"), ("index", "<i4", (3,))]).astype([("count", "u1"), ("index", ">i4", (3,))])
+        path.write_bytes(head.replace(b"binary_little_endian", b"binary_big_endian") + b"end_header\n" + vert.tobytes() + faces.tobytes())
+    else:  # list uchar uchar: another index type
+        data = io.ply_bytes(V, F)
+        head, body = data.split(b"end_header\n")
+        faces = np.zeros(len(F), dtype=[("count", "u1"), ("index", "u1", (3,))])
+        faces["count"], faces["index"] = 3, F
+        path.write_bytes(head.replace(b"list uchar int", b"list uchar uchar") + b"end_header\n" + body[: 24 * len(V)] + faces.tobytes())
+    assert io.read_ply_mesh(path) is None
+    m = io.read_mesh(path)
+    np.testing.assert_allclose(m.V, V, atol=1e-6)
+    if expect_F is not None:
+        np.testing.assert_array_equal(m.F, expect_F)
+    else:
+        assert m.F.shape == (2, 3)
+
+
+def test_truncated_own_ply_names_the_file(tmp_path):
+    V, F = _sphere()
+    io.write_mesh(tmp_path / "cut.ply", V, F)
+    data = (tmp_path / "cut.ply").read_bytes()
+    for keep in (len(data) - 5, len(data) - 13 * len(F) - 3):  # in the faces, in the vertices
+        (tmp_path / "cut.ply").write_bytes(data[:keep])
+        with pytest.raises(ValueError, match=r"mesh file .*cut\.ply is truncated: .*re-export it"):
+            io.read_mesh(tmp_path / "cut.ply")
+
+
+def test_own_ply_with_a_face_index_out_of_range_names_the_file(tmp_path):
+    V, F = _sphere()
+    F = F.copy()
+    F[3, 1] = len(V)
+    (tmp_path / "bad.ply").write_bytes(io.ply_bytes(V, F))
+    with pytest.raises(ValueError, match=rf"bad\.ply has face indices from 0 to {len(V)} but {len(V)} vertices"):
+        io.read_mesh(tmp_path / "bad.ply")
+
+
+def test_own_ply_without_faces_has_no_triangles(tmp_path):
+    V, _ = _sphere()
+    (tmp_path / "v.ply").write_bytes(io.ply_bytes(V, np.zeros((0, 3), dtype=int)))
+    with pytest.raises(ValueError, match="v.ply has no triangles"):
+        io.read_mesh(tmp_path / "v.ply")
+
+
+def test_write_like_with_an_own_ply_template(tmp_path):
+    """The transplant command's path for targets in the own layout: colours kept as stored, PLY only."""
+    from transplant.transfer import write_like
+
+    rng = np.random.default_rng(7)
+    V, F = _sphere()
+    colors = rng.integers(0, 256, (len(V), 3), dtype=np.uint8)
+    (tmp_path / "t.ply").write_bytes(io.ply_bytes(V, F, colors=colors))
+    template = io.read_ply_mesh(tmp_path / "t.ply")
+    V2 = 5e6 + V * 1e-3
+    write_like(tmp_path / "out.ply", template, V2)
+    out = io.read_ply_mesh(tmp_path / "out.ply")
+    np.testing.assert_array_equal(out.V, V2)
+    np.testing.assert_array_equal(out.F, F)
+    assert out.vertex.dtype.names == ("x", "y", "z", "red", "green", "blue")
+    np.testing.assert_array_equal(out.vertex["green"], colors[:, 1])
+    with pytest.raises(ValueError, match=r"a\.obj from a PlyMesh template: it writes \.ply only"):
+        write_like(tmp_path / "a.obj", template, V2)
+    with pytest.raises(ValueError, match="V has shape"):
+        write_like(tmp_path / "a.ply", template, V2[:-1])

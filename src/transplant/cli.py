@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -39,14 +40,18 @@ def _same_length(args, a: str, b: str) -> None:
 
 
 def _write_metrics(path: str | None, rows: list[dict]) -> None:
+    """Per-frame metrics as CSV, one row per frame, the columns in order of first appearance."""
     if not path:
         return
-    import pandas as pd
+    import csv
 
     from .io import atomic_path
 
-    with atomic_path(path) as tmp:
-        pd.DataFrame(rows).to_csv(tmp, index=False)
+    columns = list(dict.fromkeys(k for row in rows for k in row))
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=columns, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
 
 
 # --- commands -------------------------------------------------------------------------
@@ -306,15 +311,18 @@ def cmd_bind(args) -> None:
 
 def cmd_transplant(args) -> None:
     from .binding import Binding
-    from .io import load_trimesh, read_mesh
+    from .io import load_trimesh, read_mesh, read_ply_mesh
     from .transfer import TargetTransfer, write_like
 
     _same_length(args, "input", "out")
-    target = load_trimesh(args.target)
+    tgt = read_mesh(args.target)
+    # the package's own PLY layout keeps every vertex property without trimesh; other files need it
+    own = read_ply_mesh(args.target) if all(Path(f).suffix.lower() == ".ply" for f in [args.target, *args.out]) else None
+    template = own if own is not None else load_trimesh(args.target)
     reg = read_mesh(args.registered)
     binding = Binding.load(args.binding)
     t = time.perf_counter()
-    solver = TargetTransfer(np.asarray(target.vertices), np.asarray(target.faces), binding, reg.V, **_settings(args, "transplant").kwargs())
+    solver = TargetTransfer(tgt.V, tgt.F, binding, reg.V, **_settings(args, "transplant").kwargs())
     log.info("transfer set up in %.3f s", time.perf_counter() - t)
     frames = args.frames or [Path(f).stem for f in args.input]
     rows, V, progress = [], None, Progress(len(frames), "transplant")
@@ -323,7 +331,7 @@ def cmd_transplant(args) -> None:
         m = read_mesh(src)
         r = solver.frame(m.V, V_init=V)
         V = r.V
-        write_like(out, target, V)
+        write_like(out, template, V)
         rows.append({"frame": frame, "iterations": r.iterations, "seconds": time.perf_counter() - t})
         progress.step(frame)
     _write_metrics(args.metrics, rows)
@@ -526,12 +534,23 @@ def cmd_report_figures(args) -> None:
 
 
 def _set_threads(n: int) -> None:
-    import numba
+    """Threads of the compiled kernels. A command that never loads numba (e.g. ``retarget``)
+    does not pay for importing it: the count then goes to ``NUMBA_NUM_THREADS``, which
+    numba reads when a kernel module first imports it."""
+    if "numba" in sys.modules:
+        import numba
 
-    top = int(numba.config.NUMBA_NUM_THREADS)
+        top = int(numba.config.NUMBA_NUM_THREADS)
+    elif os.environ.get("NUMBA_NUM_THREADS"):
+        top = int(os.environ["NUMBA_NUM_THREADS"])
+    else:  # numba's own default (numba.core.config): the cores this process may run on
+        top = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     if not 1 <= n <= top:
         raise ValueError(f"--threads must be between 1 and {top} (the cores numba may use), got {n}")
-    numba.set_num_threads(n)
+    if "numba" in sys.modules:
+        numba.set_num_threads(n)
+    else:
+        os.environ["NUMBA_NUM_THREADS"] = str(n)
 
 
 # --- parser ---------------------------------------------------------------------------

@@ -374,9 +374,12 @@ def chunks(frames: list[str], per_job: int, *, chained: bool = False) -> list[li
 
 #: Least frames a job of each per-frame stage gets with ``frames_per_job: auto``:
 #: enough that the job's start-up (interpreter, imports, set-up) stays small
-#: against its computing. A retargeted frame costs little and does not depend
-#: on the other frames of its job, so retargeting takes many a job.
-MIN_FRAMES_PER_JOB = {"hrbf": 10, "track": 10, "retarget": 500, "transplant": 20}
+#: against its computing. A retargeted frame costs about as much as reading
+#: and writing it (one solve with a factorisation made once per job) and does
+#: not depend on the other frames of its job, so retargeting takes a thousand
+#: frames a job: a long animation of a few thousand vertices is retargeted
+#: faster by one job than by several that each pay the start-up.
+MIN_FRAMES_PER_JOB = {"hrbf": 10, "track": 10, "retarget": 1000, "transplant": 20}
 
 #: Jobs per stage that ``frames_per_job: auto`` aims at on long runs (a
 #: laptop's or workstation's cores). It does not depend on ``--cores``, so

@@ -4,6 +4,11 @@ Meshes: PLY (ascii or binary), OBJ, OFF. Point clouds: PLY (with or without
 per-vertex normals ``nx, ny, nz``), XYZ text (3 or 6 columns), NPY ((n, 3) or
 (n, 6)). Every writer is atomic: it writes a temporary file beside the target
 and renames it, so an interrupted job never leaves a truncated artifact.
+
+The package's own meshes (binary PLY with double-precision coordinates and
+triangles, :func:`ply_bytes`) are read by a numpy reader
+(:func:`read_ply_mesh`); every other mesh file goes through trimesh, which is
+imported only then.
 """
 
 from __future__ import annotations
@@ -122,21 +127,31 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
     Raises
     ------
     ValueError
-        When the file is missing, unreadable, has no triangles, or has
-        non-finite coordinates. The message names the file.
+        When the file is missing, unreadable, truncated, has no triangles,
+        has face indices out of range, or has non-finite coordinates. The
+        message names the file.
+
+    Notes
+    -----
+    Binary PLY files in the layout :func:`ply_bytes` writes are read by
+    :func:`read_ply_mesh` (numpy only); other files by trimesh.
     """
     path = Path(path)
     _check_file(path, "mesh")
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise ValueError(f"mesh file {path}: unsupported format {path.suffix!r}; use one of {sorted(MESH_SUFFIXES)}")
-    import trimesh
+    own = read_ply_mesh(path) if path.suffix.lower() == ".ply" else None
+    if own is not None:
+        V, F = own.V, own.F
+    else:
+        import trimesh
 
-    try:
-        tm = trimesh.load(str(path), process=False, maintain_order=True, force="mesh")
-    except Exception as exc:  # the loaders raise many exception types
-        raise ValueError(f"mesh file {path} could not be read ({exc}); check that it is a valid {path.suffix} file") from exc
-    V = np.asarray(getattr(tm, "vertices", np.zeros((0, 3))), dtype=np.float64)
-    F = np.asarray(getattr(tm, "faces", np.zeros((0, 3))), dtype=np.int64)
+        try:
+            tm = trimesh.load(str(path), process=False, maintain_order=True, force="mesh")
+        except Exception as exc:  # the loaders raise many exception types
+            raise ValueError(f"mesh file {path} could not be read ({exc}); check that it is a valid {path.suffix} file") from exc
+        V = np.asarray(getattr(tm, "vertices", np.zeros((0, 3))), dtype=np.float64)
+        F = np.asarray(getattr(tm, "faces", np.zeros((0, 3))), dtype=np.int64)
     if len(V) == 0 or F.ndim != 2 or len(F) == 0:
         raise ValueError(f"mesh file {path} has no triangles; a triangle mesh is needed here")
     if not np.isfinite(V).all():
@@ -209,25 +224,188 @@ def ply_bytes(
         values = np.asarray(values)
         if values.shape != (n,) or values.dtype.kind not in "biuf" or name in {f for f, _ in fields}:
             continue  # only scalar numeric properties have a PLY type
-        fields.append((name, values.dtype.newbyteorder("<").str))
+        dt = values.dtype.newbyteorder("<").str
+        if dt.lstrip("<>|") not in _PLY_NAMES:  # booleans as uchar, e.g. 64-bit integers as double
+            dt = "u1" if values.dtype.kind == "b" else "<f8"
+        fields.append((name, dt))
         columns.append(values)
-    ply_type = {"f8": "double", "f4": "float", "u1": "uchar", "i1": "char", "u2": "ushort", "i2": "short",
-                "u4": "uint", "i4": "int", "b1": "uchar"}
-    header = ["ply", "format binary_little_endian 1.0", f"element vertex {n}"]
-    vertex = np.empty(n, dtype=[(name, dt if dt != "|b1" else "u1") for name, dt in fields])
+    vertex = np.empty(n, dtype=fields)
     for (name, _), col in zip(fields, columns):
         vertex[name] = col
-    for name in vertex.dtype.names:
-        code = vertex.dtype[name].str.lstrip("<>|")
-        if code not in ply_type:  # e.g. 64-bit integers: stored as double
-            vertex = vertex.astype([(k, "<f8" if k == name else vertex.dtype[k]) for k in vertex.dtype.names])
-            code = "f8"
-        header.append(f"property {ply_type[code]} {name}")
-    faces = np.empty(len(F), dtype=[("count", "u1"), ("index", "<i4", (3,))])
+    return _ply_file(vertex, F)
+
+
+#: numpy scalar type of each PLY property type
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
+    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
+    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}
+#: PLY property type of each little-endian numpy scalar type that :func:`ply_bytes` writes
+_PLY_NAMES = {"f8": "double", "f4": "float", "u1": "uchar", "i1": "char", "u2": "ushort", "i2": "short",
+              "u4": "uint", "i4": "int"}
+
+
+def _ply_file(vertex: np.ndarray, F: np.ndarray) -> bytes:
+    """Binary little-endian PLY of a vertex record (scalar fields of :data:`_PLY_NAMES` types) and triangles."""
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(vertex)}"]
+    header += [f"property {_PLY_NAMES[vertex.dtype[name].str.lstrip('<>|')]} {name}" for name in vertex.dtype.names]
+    faces = np.empty(len(F), dtype=_FACE_RECORD)
     faces["count"] = 3
     faces["index"] = F
     header += [f"element face {len(F)}", "property list uchar int vertex_indices", "end_header"]
-    return ("\n".join(header) + "\n").encode("ascii") + vertex.tobytes() + faces.tobytes()
+    return ("\n".join(header) + "\n").encode("ascii") + vertex.astype(vertex.dtype.newbyteorder("<")).tobytes() + faces.tobytes()
+
+
+#: a triangle of a binary PLY face list ``list uchar int vertex_indices``
+_FACE_RECORD = np.dtype([("count", "u1"), ("index", "<i4", (3,))])
+
+
+class PlyMesh(NamedTuple):
+    """A triangle mesh read from a PLY file in the layout :func:`ply_bytes` writes, with every vertex property.
+
+    Attributes
+    ----------
+    vertex : (n,) structured array
+        The file's vertex record: ``x, y, z`` float64 and any further scalar
+        properties (colours ``red, green, blue[, alpha]``, UVs ``s, t``, ...).
+    F : (m, 3) int64
+        Triangle vertex indices.
+    """
+
+    vertex: np.ndarray
+    F: np.ndarray
+
+    @property
+    def V(self) -> np.ndarray:
+        """(n, 3) float64 vertex positions."""
+        V = np.empty((len(self.vertex), 3))
+        for k, c in enumerate("xyz"):
+            V[:, k] = self.vertex[c]
+        return V
+
+    def ply_bytes(self, V: np.ndarray) -> bytes:
+        """The same file with the vertex positions ``V`` (n, 3); faces and every other property kept."""
+        V = np.asarray(V, dtype=np.float64)
+        if V.shape != (len(self.vertex), 3):
+            raise ValueError(f"V has shape {V.shape} but the mesh has {len(self.vertex)} vertices; pass (n, 3) positions in its vertex order")
+        vertex = self.vertex.copy()
+        for k, c in enumerate("xyz"):
+            vertex[c] = V[:, k]
+        return _ply_file(vertex, self.F)
+
+
+_HEADER_BYTES = 1 << 16  # a PLY header longer than this is left to the general loaders
+
+
+class _PlyHeader(NamedTuple):
+    format: str  # {'ascii', 'binary_little_endian', 'binary_big_endian'} or what the file says
+    elements: list  # [(name, count, [property tokens after 'property', ...]), ...] in file order
+    offset: int  # byte offset of the data after ``end_header``
+
+    @property
+    def order(self) -> str | None:
+        """Byte order ``'<'`` or ``'>'`` of a binary file, None for any other format."""
+        return {"binary_little_endian": "<", "binary_big_endian": ">"}.get(self.format)
+
+
+def _ply_header(head: bytes) -> _PlyHeader | None:
+    """The header of a PLY file from its first bytes, or None when they hold no complete, well-formed header."""
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0:
+        return None
+    stop = head.find(b"\n", end)
+    if stop < 0:
+        return None
+    fmt, elements = "", []
+    for line in head[:stop].decode("ascii", errors="replace").splitlines():
+        tok = line.split()
+        if len(tok) >= 2 and tok[0] == "format":
+            fmt = tok[1]
+        elif tok[:1] == ["element"]:
+            if len(tok) != 3 or not tok[2].isdigit():
+                return None
+            elements.append((tok[1], int(tok[2]), []))
+        elif tok[:1] == ["property"]:
+            if not elements:
+                return None
+            elements[-1][2].append(tok[1:])
+    return _PlyHeader(fmt, elements, stop + 1)
+
+
+def _scalar_record(properties: list, order: str) -> np.dtype | None:
+    """The record type of an element whose properties are all scalars of known types, else None."""
+    fields = []
+    for tok in properties:
+        if len(tok) != 2 or tok[0] not in _PLY_TYPES:
+            return None
+        fields.append((tok[1], order + _PLY_TYPES[tok[0]]))
+    try:
+        return np.dtype(fields)
+    except (TypeError, ValueError):  # duplicate or empty names
+        return None
+
+
+def read_ply_mesh(path: str | os.PathLike) -> PlyMesh | None:
+    """Read a mesh in the layout :func:`ply_bytes` writes, without trimesh; None for any other file.
+
+    The layout: binary little-endian; a ``vertex`` element of scalar
+    properties with ``x, y, z`` as ``double``; then a ``face`` element whose
+    one property is a ``list uchar int`` (or ``uint``) of exactly three
+    indices per face; nothing else. Other files (ASCII, single-precision
+    coordinates, polygons, further elements) give None: read them with
+    :func:`read_mesh`, which then uses trimesh.
+
+    Parameters
+    ----------
+    path : path-like
+
+    Returns
+    -------
+    PlyMesh or None
+
+    Raises
+    ------
+    ValueError
+        The file is shorter than its header announces (truncated), or a face
+        index is outside the vertex table. The message names the file.
+    """
+    path = Path(path)
+    with open(path, "rb") as fh:
+        h = _ply_header(fh.read(_HEADER_BYTES))
+        if h is None or h.order != "<" or [e[0] for e in h.elements] != ["vertex", "face"]:
+            return None
+        (_, n, vprops), (_, m, fprops) = h.elements
+        vertex = _scalar_record(vprops, "<")
+        if vertex is None or any(vertex.fields.get(c, (None,))[0] != np.dtype("<f8") for c in "xyz"):
+            return None
+        if len(fprops) != 1 or len(fprops[0]) != 4 or fprops[0][0] != "list" or fprops[0][3] not in ("vertex_indices", "vertex_index"):
+            return None
+        count, index = (_PLY_TYPES.get(t) for t in fprops[0][1:3])
+        if count != "u1" or index not in ("i4", "u4"):
+            return None
+        face = np.dtype([("count", "u1"), ("index", "<" + index, (3,))])
+        need = h.offset + n * vertex.itemsize + m * face.itemsize
+        size = os.fstat(fh.fileno()).st_size
+        if size < need:
+            raise ValueError(
+                f"mesh file {path} is truncated: its header announces {n} vertices and {m} triangles "
+                f"({need} bytes) but the file has {size} bytes; re-export it"
+            )
+        if size > need:  # polygons or trailing data: the general loader's business
+            return None
+        fh.seek(h.offset)
+        V = np.fromfile(fh, dtype=vertex, count=n)
+        faces = np.fromfile(fh, dtype=face, count=m)
+    if (faces["count"] != 3).any():
+        return None
+    F = faces["index"].astype(np.int64)
+    if m and (F.min() < 0 or F.max() >= n):
+        raise ValueError(
+            f"mesh file {path} has face indices from {F.min()} to {F.max()} but {n} vertices; the file is damaged, re-export it"
+        )
+    return PlyMesh(V, F)
 
 
 def write_mesh(path: str | os.PathLike, V: np.ndarray, F: np.ndarray) -> None:
@@ -256,12 +434,6 @@ def write_mesh(path: str | os.PathLike, V: np.ndarray, F: np.ndarray) -> None:
         tm.export(tmp, file_type=suffix.lstrip("."), digits=TEXT_DIGITS)
 
 
-_PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
-}
 _CHUNK_ROWS = 1 << 20  # rows converted at once by the binary PLY reader
 
 
@@ -274,40 +446,20 @@ def _binary_ply_vertices(path: Path):
     the file and no per-element Python work.
     """
     with open(path, "rb") as fh:
-        head = fh.read(1 << 16)
-    end = head.find(b"end_header")
-    if not head.startswith(b"ply") or end < 0:
+        h = _ply_header(fh.read(_HEADER_BYTES))
+    if h is None or h.order is None or not h.elements or h.elements[0][0] != "vertex":
         return None
-    stop = head.index(b"\n", end) + 1 if b"\n" in head[end:] else -1
-    if stop <= 0:
+    count, dtype = h.elements[0][1], _scalar_record(h.elements[0][2], h.order)
+    if dtype is None or not all(c in dtype.names for c in ("x", "y", "z")):
         return None
-    lines = head[:stop].decode("ascii", errors="replace").splitlines()
-    fmt = next((ln.split()[1] for ln in lines if ln.startswith("format ")), "")
-    order = {"binary_little_endian": "<", "binary_big_endian": ">"}.get(fmt)
-    if order is None:
-        return None
-    elements = [ln.split() for ln in lines if ln.startswith(("element ", "property "))]
-    if not elements or elements[0][:2] != ["element", "vertex"]:
-        return None
-    count = int(elements[0][2])
-    fields = []
-    for tok in elements[1:]:
-        if tok[0] == "element":
-            break
-        if tok[1] == "list" or tok[1] not in _PLY_TYPES or len(tok) != 3:
-            return None
-        fields.append((tok[2], order + _PLY_TYPES[tok[1]]))
-    dtype = np.dtype(fields)
-    if not all(c in dtype.names for c in ("x", "y", "z")):
-        return None
-    if path.stat().st_size < stop + count * dtype.itemsize:
+    if path.stat().st_size < h.offset + count * dtype.itemsize:
         raise ValueError(
             f"point cloud {path} is truncated: its header announces {count} vertices "
             f"({count * dtype.itemsize} bytes) but the file is shorter; re-export it"
         )
     if count == 0:
         return np.zeros(0, dtype=dtype)
-    return np.memmap(path, dtype=dtype, mode="r", offset=stop, shape=(count,))
+    return np.memmap(path, dtype=dtype, mode="r", offset=h.offset, shape=(count,))
 
 
 def _columns(rec, names: tuple[str, ...]) -> np.ndarray:

@@ -12,8 +12,6 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from ._numba import njit
-
 log = logging.getLogger(__name__)
 
 
@@ -113,34 +111,17 @@ def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals (n, 3); zero rows for vertices in no face.
 
     Each face adds its cross product (twice its area times its unit normal)
-    to its three corners; compiled, one pass over the faces.
+    to its three corners; compiled, one pass over the faces. The kernel
+    (:mod:`transplant._mesh_kernels`) is imported here, so that the
+    module's other operators do not load numba.
     """
+    from ._mesh_kernels import vertex_normals_kernel
+
     V = np.ascontiguousarray(V, dtype=np.float64)
     F = np.ascontiguousarray(F, dtype=np.int64)
     N = np.zeros_like(V)
-    _vertex_normals(V, F, N)
+    vertex_normals_kernel(V, F, N)
     return N
-
-
-@njit(cache=True, nogil=True)
-def _vertex_normals(V, F, N):  # pragma: no cover - compiled
-    for f in range(F.shape[0]):
-        i, j, k = F[f, 0], F[f, 1], F[f, 2]
-        ax, ay, az = V[j, 0] - V[i, 0], V[j, 1] - V[i, 1], V[j, 2] - V[i, 2]
-        bx, by, bz = V[k, 0] - V[i, 0], V[k, 1] - V[i, 1], V[k, 2] - V[i, 2]
-        nx = ay * bz - az * by
-        ny = az * bx - ax * bz
-        nz = ax * by - ay * bx
-        for v in (i, j, k):
-            N[v, 0] += nx
-            N[v, 1] += ny
-            N[v, 2] += nz
-    for v in range(N.shape[0]):
-        length = np.sqrt(N[v, 0] * N[v, 0] + N[v, 1] * N[v, 1] + N[v, 2] * N[v, 2])
-        inv = 1.0 / max(length, 1e-300)
-        N[v, 0] *= inv
-        N[v, 1] *= inv
-        N[v, 2] *= inv
 
 
 def validate_mesh(V: np.ndarray, F: np.ndarray, name: str = "mesh") -> None:

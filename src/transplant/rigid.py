@@ -41,7 +41,6 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .mesh import bbox_diagonal
 
@@ -314,6 +313,8 @@ def robust_residual(X: np.ndarray, Y: np.ndarray, *, tree_X=None, tree_Y=None, t
     float
         Mean of the two directions' trimmed means (same unit as the points).
     """
+    from scipy.spatial import cKDTree
+
     tree_X = cKDTree(X) if tree_X is None else tree_X
     tree_Y = cKDTree(Y) if tree_Y is None else tree_Y
     d1, _ = tree_Y.query(X, workers=_workers(len(X)))
@@ -520,6 +521,8 @@ def prealign(
         raise ValueError("V_tgt: all target points coincide; the target has no extent")
     if not bbox_diagonal(Vs) > 0:
         raise ValueError("V_src: all source points coincide; the source has no extent")
+
+    from scipy.spatial import cKDTree  # here: the similarity fits of this module need no KD-tree
 
     rng = np.random.default_rng(seed)
     S = _surface_samples(Vs, F_src, 4 * n_samples, rng)

@@ -439,7 +439,7 @@ class RetargetSettings(_Settings):
     frames_per_job: int | str = setting(
         "auto",
         {"anyOf": [{"type": "integer", "minimum": 1}, {"const": "auto"}]},
-        "Frames retargeted by one job; auto: about 4 jobs, at least 500 frames a job (a frame costs little, and its result does not depend on the chunking).",
+        "Frames retargeted by one job; auto: about 4 jobs, at least 1000 frames a job (a frame costs little, and its result does not depend on the chunking).",
     )
 
 

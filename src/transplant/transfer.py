@@ -60,7 +60,7 @@ from scipy.sparse.csgraph import connected_components
 from .arap import ARAPKernel, _newton_soa, fit_rotations, rotations_newton  # noqa: F401 (re-exported)
 from .binding import Binding
 from .solve import SPDSolver
-from .io import TEXT_DIGITS, atomic_path, ply_bytes
+from .io import TEXT_DIGITS, PlyMesh, atomic_path, ply_bytes
 from .mesh import cotangent_weights, laplacian, principal_diagonal
 
 __all__ = ["TargetTransfer", "TransferResult", "transfer_animation", "write_like"]
@@ -319,23 +319,39 @@ def write_like(path: str | os.PathLike, template, V: np.ndarray) -> None:
     path : path-like
         ``.ply`` (vertex colours, UVs as ``s, t``), ``.obj`` (UVs, material
         written beside it as ``<stem>.mtl``) or ``.off``.
-    template : trimesh.Trimesh
-        The target as loaded by :func:`transplant.io.load_trimesh`.
+    template : trimesh.Trimesh or transplant.io.PlyMesh
+        The target as loaded by :func:`transplant.io.load_trimesh`, or, for
+        ``.ply`` output, by :func:`transplant.io.read_ply_mesh` (the
+        package's own PLY layout; every vertex property is kept as stored,
+        without trimesh).
     V : (nt, 3) float64
         New vertex positions in the template's vertex order.
 
     Raises
     ------
     ValueError
-        If ``V`` does not match the template's vertex count, or the suffix
-        is not supported.
+        If ``V`` does not match the template's vertex count, the suffix is
+        not supported, or a ``PlyMesh`` template is to be written other
+        than as ``.ply``.
     """
-    import trimesh
-
     path = Path(path)
     V = np.asarray(V, dtype=np.float64)
+    if isinstance(template, PlyMesh):
+        if path.suffix.lower() != ".ply":
+            raise ValueError(
+                f"cannot write {path} from a PlyMesh template: it writes .ply only; "
+                "load the target with io.load_trimesh to write .obj or .off"
+            )
+        data = template.ply_bytes(V)
+        with atomic_path(path) as tmp:
+            Path(tmp).write_bytes(data)
+        return
+    import trimesh
+
     if not isinstance(template, trimesh.Trimesh):
-        raise ValueError(f"template must be a trimesh.Trimesh (io.load_trimesh), got {type(template).__name__}")
+        raise ValueError(
+            f"template must be a trimesh.Trimesh (io.load_trimesh) or an io.PlyMesh (io.read_ply_mesh), got {type(template).__name__}"
+        )
     if V.shape != template.vertices.shape:
         raise ValueError(
             f"V has shape {V.shape} but the template has {template.vertices.shape}; pass target-frame positions "

@@ -156,7 +156,7 @@ properties:
     additionalProperties: false
     default: {}
     properties:
-      frames_per_job: {anyOf: [{type: integer, minimum: 1}, {const: auto}], default: auto, description: "Frames retargeted by one job; auto: about 4 jobs, at least 500 frames a job (a frame costs little, and its result does not depend on the chunking)."}
+      frames_per_job: {anyOf: [{type: integer, minimum: 1}, {const: auto}], default: auto, description: "Frames retargeted by one job; auto: about 4 jobs, at least 1000 frames a job (a frame costs little, and its result does not depend on the chunking)."}
   transplant:
     description: Transfer of the retargeted animation onto the target mesh (paper Sec. 4.2).
     type: object
