@@ -5,6 +5,7 @@ import dataclasses
 import inspect
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -29,6 +30,7 @@ def test_schema_section_is_the_settings_class(stage):
 
 def _algorithms():
     from transplant.demo import make_demo, write_demo
+    from transplant.deformation_transfer import DeformationTransfer
     from transplant.export import export_animation
     from transplant.hrbf import HRBF
     from transplant.register import register
@@ -38,9 +40,13 @@ def _algorithms():
 
     return {
         "demo": [make_demo, write_demo], "hrbf": [HRBF.fit], "template": [build_template], "track": [Tracker],
-        "register": [register], "transplant": [TargetTransfer], "retarget": [],
+        "register": [register], "transplant": [TargetTransfer], "retarget": [DeformationTransfer],
         "export": [export_animation],
     }
+
+
+#: stages whose entry points do not take their settings object yet
+NO_SETTINGS_PARAMETER = {"demo", "track"}
 
 
 #: (stage, key): why the algorithm's own default differs from the workflow's
@@ -81,3 +87,146 @@ def test_settings_are_frozen_and_validated():
     with pytest.raises(ValueError, match=r"setting register.coarse_levels_skip has bad value 'sometimes'"):
         settings.for_stage("register", {"coarse_levels_skip": "sometimes"})
     assert settings.for_stage("hrbf", {"frames_per_job": "auto"}).kwargs() == {"normals_k": 12, "voxel": 0.004}
+
+
+@pytest.mark.parametrize("stage", sorted(set(settings.STAGES) - NO_SETTINGS_PARAMETER))
+def test_entry_points_take_their_settings_object(stage):
+    """Each stage's entry point has a ``settings`` keyword for its own class (settings.takes_settings)."""
+    cls = settings.STAGES[stage]
+    for func in _algorithms()[stage]:
+        target = func.__init__ if inspect.isclass(func) else func
+        assert getattr(target, "settings_class", None) is cls, func.__qualname__
+        param = inspect.signature(func).parameters["settings"]
+        assert param.kind is inspect.Parameter.KEYWORD_ONLY and param.default is None
+
+
+# --- settings.takes_settings ----------------------------------------------------------
+
+
+def test_takes_settings_fills_what_the_caller_does_not_pass():
+    @settings.takes_settings(settings.TransplantSettings)
+    def solve(x, *, max_iterations=6, tolerance=1e-4, rotation_steps=2, other=None):
+        return x, max_iterations, tolerance, rotation_steps, other
+
+    s = settings.TransplantSettings(max_iterations=9, tolerance=1e-6)
+    assert solve(1) == (1, 6, 1e-4, 2, None)  # no settings: the function's own defaults
+    assert solve(1, settings=s) == (1, 9, 1e-6, 2, None)
+    assert solve(1, settings=s, tolerance=0.5, other="o") == (1, 9, 0.5, 2, "o")  # a keyword wins
+    assert solve(1, settings=None, max_iterations=3) == (1, 3, 1e-4, 2, None)
+    assert list(inspect.signature(solve).parameters)[-1] == "settings"
+    with pytest.raises(ValueError, match=r"solve: settings must be a transplant.settings.TransplantSettings, got TrackSettings; "
+                                         r"build one with TransplantSettings\(...\) or settings.for_stage\('transplant', params\)"):
+        solve(1, settings=settings.TrackSettings())
+
+
+def test_takes_settings_rejects_a_signature_that_disagrees_with_the_class():
+    with pytest.raises(TypeError, match=r"cannot take TransplantSettings: rotation_steps must be keyword-only"):
+        @settings.takes_settings(settings.TransplantSettings)
+        def positional(x, rotation_steps=2, *, max_iterations=6, tolerance=1e-4):
+            pass
+
+    with pytest.raises(TypeError, match=r"cannot take TransplantSettings: tolerance must be keyword-only"):
+        @settings.takes_settings(settings.TransplantSettings)
+        def missing(x, *, max_iterations=6, rotation_steps=2):
+            pass
+
+    with pytest.raises(TypeError, match=r"already has a 'settings' parameter"):
+        @settings.takes_settings(settings.RetargetSettings)
+        def twice(x, *, settings=None):
+            pass
+
+
+# --- the object gives what the equivalent keywords give --------------------------------
+
+
+def _sphere(subdivisions):
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=subdivisions)
+    return np.asarray(m.vertices), np.asarray(m.faces)
+
+
+def test_hrbf_settings_object_equals_keywords():
+    from transplant.hrbf import HRBF
+
+    V, _ = _sphere(3)
+    s = settings.HrbfSettings(voxel=0.1, normals_k=5)  # voxels of 0.1 diagonals average this sphere's points
+    X = np.random.default_rng(7).normal(size=(50, 3))
+    a = HRBF.fit(V, V, settings=s).value(X)
+    b = HRBF.fit(V, V, voxel=0.1).value(X)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, HRBF.fit(V, V).value(X))  # the setting matters here
+
+
+def test_template_settings_object_equals_keywords():
+    from transplant.template import build_template
+
+    V, _ = _sphere(4)
+    s = settings.TemplateSettings(target_vertices=300, poisson_depth=6, remesh_iterations=3)
+    a = build_template(V, V, settings=s)
+    b = build_template(V, V, target_vertices=300, poisson_depth=6, remesh_iterations=3, trim_spacings=3.0)
+    np.testing.assert_array_equal(a.V, b.V)
+    np.testing.assert_array_equal(a.F, b.F)
+
+
+def test_register_settings_object_equals_keywords():
+    from transplant.register import register
+
+    Vs, Fs = _sphere(2)
+    Vt, Ft = _sphere(3)
+    Vt = Vt * [1.2, 1.0, 0.9]
+    kw = {"final_warp": False, "n_nodes": 30, "max_steps": 4, "w_rot": 5.0}
+    a = register(Vs, Fs, Vt, Ft, transform=np.eye(4), settings=settings.RegisterSettings(**kw))
+    b = register(Vs, Fs, Vt, Ft, transform=np.eye(4), **kw)
+    np.testing.assert_array_equal(a.V, b.V)
+    assert len(a.metrics["steps"]) == len(b.metrics["steps"]) <= 4
+
+
+def test_retarget_and_transplant_settings_objects_equal_keywords():
+    from transplant.binding import bind
+    from transplant.deformation_transfer import DeformationTransfer
+    from transplant.transfer import TargetTransfer
+
+    V, F = _sphere(2)
+    frame = V * [1.3, 1.0, 0.8] + 0.1
+    dt = DeformationTransfer(V, F, 1.1 * V, settings=settings.RetargetSettings())
+    np.testing.assert_array_equal(dt.transfer(frame), DeformationTransfer(V, F, 1.1 * V).transfer(frame))
+    VT, FT = _sphere(3)
+    b = bind(V, F, VT)
+    kw = {"max_iterations": 3, "tolerance": 1e-6, "rotation_steps": 1}
+    a = TargetTransfer(VT, FT, b, V, settings=settings.TransplantSettings(**kw)).frame(frame)
+    c = TargetTransfer(VT, FT, b, V, **kw).frame(frame)
+    np.testing.assert_array_equal(a.V, c.V)
+    assert a.iterations == c.iterations == 3
+    with pytest.raises(ValueError, match="settings must be a transplant.settings.TransplantSettings"):
+        TargetTransfer(VT, FT, b, V, settings=settings.RetargetSettings())
+
+
+def test_export_settings_object_equals_keywords_and_the_module_cli(tmp_path):
+    from transplant import export
+    from transplant.io import write_mesh
+
+    V, F = _sphere(1)
+    paths = []
+    for t in range(3):
+        paths.append(tmp_path / "frames" / f"{t}.ply")
+        write_mesh(paths[-1], V * (1 + 0.1 * t), F)
+    write_mesh(tmp_path / "rest.ply", V, F)
+    kw = {"fps": 30.0, "formats": ["pc2", "mdd"], "start_frame": 2.0}
+    export.export_animation(tmp_path / "rest.ply", paths, tmp_path / "a", settings=settings.ExportSettings(**kw))
+    export.export_animation(tmp_path / "rest.ply", paths, tmp_path / "b", **kw)
+    assert export.main(["--rest", str(tmp_path / "rest.ply"), "--frames", *map(str, paths), "--out-dir", str(tmp_path / "c"),
+                        "--fps", "30", "--formats", "pc2", "mdd", "--start-frame", "2"]) == 0
+    for name in ("animation.pc2", "animation.mdd"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes() == (tmp_path / "c" / name).read_bytes()
+    # the module CLI's options are validated as the settings: a bad value names the key
+    assert export.main(["--rest", str(tmp_path / "rest.ply"), "--frames", *map(str, paths), "--out-dir", str(tmp_path / "d"),
+                        "--fps", "0"]) == 2
+    assert not (tmp_path / "d").exists()
+
+
+def test_export_module_cli_defaults_are_the_settings():
+    from transplant import export
+
+    args = export.build_parser().parse_args(["--rest", "r.ply", "--frames", "f.ply", "--out-dir", "o"])
+    assert export.settings_of(args) == settings.ExportSettings()

@@ -109,14 +109,13 @@ def cmd_hrbf(args) -> None:
     from .hrbf import HRBF
 
     s = _settings(args, "hrbf")
-    p, k = s.kwargs(drop=("frames_per_job", "normals_k")), s.normals_k
     if args.mesh:
         from .io import read_mesh
         from .mesh import vertex_normals
 
         m = read_mesh(args.mesh)
         t = time.perf_counter()
-        model = HRBF.fit(m.V, vertex_normals(m.V, m.F), **p, source=args.mesh)
+        model = HRBF.fit(m.V, vertex_normals(m.V, m.F), settings=s, source=args.mesh)
         model.save(args.out[0])
         log.info("fitted HRBF to mesh %s (%d vertices) in %.2f s", args.mesh, len(m.V), time.perf_counter() - t)
         return
@@ -124,11 +123,11 @@ def cmd_hrbf(args) -> None:
     frames = args.frames or [Path(s).stem for s in args.scans]
     # read and check every scan of the job first: a bad file fails the job
     # before anything is computed
-    clouds = [_points_with_normals(scan, k) for scan in args.scans]
+    clouds = [_points_with_normals(scan, s.normals_k) for scan in args.scans]
     rows, progress = [], Progress(len(frames), "hrbf")
     for frame, (P, N), out, scan in zip(frames, clouds, args.out, args.scans):
         t = time.perf_counter()
-        model = HRBF.fit(P, N, **p, source=scan)
+        model = HRBF.fit(P, N, settings=s, source=scan)
         model.save(out)
         dt = time.perf_counter() - t
         rows.append({"frame": frame, "n_points": len(P), "seconds": dt})
@@ -140,7 +139,7 @@ def cmd_hrbf(args) -> None:
 def cmd_template(args) -> None:
     from .io import write_mesh
 
-    p = _settings(args, "template").kwargs()
+    s = _settings(args, "template")
     if args.given:
         from .template import load_template
 
@@ -153,7 +152,7 @@ def cmd_template(args) -> None:
 
         P, N = _points_with_normals(args.scan, args.normals_k or HrbfSettings().normals_k)
         t = time.perf_counter()
-        m = build_template(P, N, **p)
+        m = build_template(P, N, settings=s)
         log.info("template reconstructed from %s: %d vertices, %d faces in %.2f s", args.scan, len(m.V), len(m.F), time.perf_counter() - t)
     write_mesh(args.out, m.V, m.F)
 
@@ -224,7 +223,7 @@ def cmd_register(args) -> None:
 
     from .config import check_transform
 
-    p = _settings(args, "register", drop=("target_transform",)).kwargs()
+    s = _settings(args, "register", drop=("target_transform",))
     transform = json.loads(args.params).get("target_transform") if args.params else None
     if transform is not None:
         # the config gives target -> source; the registration wants source -> target
@@ -232,7 +231,7 @@ def cmd_register(args) -> None:
     src = read_mesh(args.source)
     tgt = read_mesh(args.target)
     sdf = HRBF.load(args.target_hrbf)
-    r = register(src.V, src.F, tgt.V, tgt.F, target_sdf=sdf, transform=transform, **p)
+    r = register(src.V, src.F, tgt.V, tgt.F, target_sdf=sdf, transform=transform, settings=s)
     write_mesh(args.out, r.V, src.F)
     if args.metrics:
         with atomic_path(args.metrics) as tmp, open(tmp, "w") as fh:
@@ -272,14 +271,14 @@ def cmd_retarget(args) -> None:
     from .io import read_mesh, write_mesh
 
     _same_length(args, "input", "out")
-    _settings(args, "retarget")  # no algorithm settings yet: rejects unknown keys
+    s = _settings(args, "retarget")
     ref = read_mesh(args.reference)
     reg = read_mesh(args.registered)
     if reg.V.shape != ref.V.shape:
         raise ValueError(f"registered mesh {args.registered} does not have the reference frame's {len(ref.V)} vertices; rerun the registration")
     frame = _registration_frame(args.frame) if args.frame else None
     t = time.perf_counter()
-    dt_solver = DeformationTransfer(ref.V, ref.F, reg.V, frame=frame)
+    dt_solver = DeformationTransfer(ref.V, ref.F, reg.V, frame=frame, settings=s)
     log.info("deformation transfer set up in %.3f s", time.perf_counter() - t)
     frames = args.frames or [Path(f).stem for f in args.input]
     rows, progress = [], Progress(len(frames), "retarget")
@@ -322,7 +321,7 @@ def cmd_transplant(args) -> None:
     reg = read_mesh(args.registered)
     binding = Binding.load(args.binding)
     t = time.perf_counter()
-    solver = TargetTransfer(tgt.V, tgt.F, binding, reg.V, **_settings(args, "transplant").kwargs())
+    solver = TargetTransfer(tgt.V, tgt.F, binding, reg.V, settings=_settings(args, "transplant"))
     log.info("transfer set up in %.3f s", time.perf_counter() - t)
     frames = args.frames or [Path(f).stem for f in args.input]
     rows, V, progress = [], None, Progress(len(frames), "transplant")

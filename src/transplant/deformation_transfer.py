@@ -88,6 +88,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from .rigid import Similarity, fit_similarity, similarity_from_matrix
+from .settings import RetargetSettings, takes_settings
 from .solve import SPDSolver
 
 __all__ = ["DeformationTransfer", "retarget", "naive_transfer", "triangle_frames"]
@@ -193,6 +194,9 @@ class DeformationTransfer:
         (:attr:`transplant.rigid.PrealignResult.transform`). Default: the
         least-squares similarity of ``V_src_ref`` onto ``V_tgt_ref``
         (module docstring, "Frame of the target").
+    settings : transplant.settings.RetargetSettings, optional
+        The stage's settings object (:func:`transplant.settings.takes_settings`);
+        it holds no option of the transfer itself yet, only the workflow's chunking.
 
     Raises
     ------
@@ -217,10 +221,14 @@ class DeformationTransfer:
     >>> V = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
     >>> F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
     >>> dt = DeformationTransfer(V, F, 2.0 * V)
-    >>> bool(np.allclose(dt.transfer(V + [5.0, 0, 0]), 2.0 * V + [5.0, 0, 0]))
+
+    The target is the source at twice the size, so a move by 5 is a move by 10 there:
+
+    >>> bool(np.allclose(dt.transfer(V + [5.0, 0, 0]), 2.0 * V + [10.0, 0, 0]))
     True
     """
 
+    @takes_settings(RetargetSettings)
     def __init__(self, V_src_ref: np.ndarray, F: np.ndarray, V_tgt_ref: np.ndarray, frame=None):
         V_src_ref = np.asarray(V_src_ref, dtype=np.float64)
         V_tgt_ref = np.asarray(V_tgt_ref, dtype=np.float64)

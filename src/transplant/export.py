@@ -49,6 +49,7 @@ import numpy as np
 
 from .io import atomic_path, load_trimesh, read_mesh
 from .progress import Progress
+from .settings import ExportSettings, takes_settings
 
 log = logging.getLogger("transplant")
 
@@ -602,10 +603,12 @@ def _check_formats(formats: Sequence[str]) -> tuple:
     return formats
 
 
+@takes_settings(ExportSettings)
 def export_animation(
     rest_mesh_path: str | os.PathLike,
     frame_paths: Sequence[str | os.PathLike],
     out_dir: str | os.PathLike,
+    *,
     fps: float = 25.0,
     up_axis: str = "Y",
     meters_per_unit: float = 1.0,
@@ -641,6 +644,9 @@ def export_animation(
     pca_rms_tolerance : float, optional
         Make ``glb-pca``'s K the smallest whose RMS vertex error is at most
         this fraction of the rest mesh's bounding-box diagonal.
+    settings : transplant.settings.ExportSettings, optional
+        The stage's settings object: it gives every option above that is
+        not passed as a keyword (:func:`transplant.settings.takes_settings`).
 
     Returns
     -------
@@ -708,29 +714,39 @@ def export_animation(
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The module CLI's parser; the options' defaults are :class:`transplant.settings.ExportSettings`'s."""
     from ._modcli import add_common_arguments
 
+    d = ExportSettings()
     ap = argparse.ArgumentParser(prog="python -m transplant.export", description="Write a mesh animation as OBJ + PC2/MDD, USD and glTF.")
     ap.add_argument("--rest", required=True, help="rest mesh (the target, or the template for the source)")
     ap.add_argument("--frames", nargs="+", required=True, help="frame meshes in playing order")
     ap.add_argument("--out-dir", required=True, help="directory of the exported files")
-    ap.add_argument("--fps", type=float, default=25.0, help="frames per second (default 25)")
-    ap.add_argument("--up-axis", default="Y", choices=UP_AXES, help="the data's up axis (default Y)")
-    ap.add_argument("--meters-per-unit", type=float, default=1.0, help="metres per unit (default 1)")
-    ap.add_argument("--start-frame", type=float, default=0.0, help="frame number of the first frame in PC2/USD (default 0)")
-    ap.add_argument("--formats", nargs="+", default=list(DEFAULT_FORMATS), help=f"any of {', '.join(FORMATS)} (default: {' '.join(DEFAULT_FORMATS)})")
-    ap.add_argument("--pca-components", type=int, default=16, help="basis size of glb-pca (default 16; the largest with --pca-rms-tolerance)")
-    ap.add_argument("--pca-rms-tolerance", type=float, help="glb-pca: smallest basis whose RMS error is at most this fraction of the diagonal")
+    ap.add_argument("--fps", type=float, default=d.fps, help=f"frames per second (default {d.fps:g})")
+    ap.add_argument("--up-axis", default=d.up_axis, choices=UP_AXES, help=f"the data's up axis (default {d.up_axis})")
+    ap.add_argument("--meters-per-unit", type=float, default=d.meters_per_unit, help=f"metres per unit (default {d.meters_per_unit:g})")
+    ap.add_argument("--start-frame", type=float, default=d.start_frame, help=f"frame number of the first frame in PC2/USD (default {d.start_frame:g})")
+    ap.add_argument("--formats", nargs="+", default=list(d.formats), help=f"any of {', '.join(FORMATS)} (default: {' '.join(d.formats)})")
+    ap.add_argument("--pca-components", type=int, default=d.pca_components,
+                    help=f"basis size of glb-pca (default {d.pca_components}; the largest with --pca-rms-tolerance)")
+    ap.add_argument("--pca-rms-tolerance", type=float, default=d.pca_rms_tolerance,
+                    help="glb-pca: smallest basis whose RMS error is at most this fraction of the diagonal")
     add_common_arguments(ap)
     return ap
 
 
+def settings_of(args: argparse.Namespace) -> ExportSettings:
+    """The :class:`~transplant.settings.ExportSettings` the module CLI's options give (validated there)."""
+    from .settings import for_stage
+
+    return for_stage("export", {
+        "fps": args.fps, "up_axis": args.up_axis, "meters_per_unit": args.meters_per_unit, "formats": list(args.formats),
+        "start_frame": args.start_frame, "pca_components": args.pca_components, "pca_rms_tolerance": args.pca_rms_tolerance,
+    })
+
+
 def _run(args) -> None:
-    export_animation(
-        args.rest, args.frames, args.out_dir, fps=args.fps, up_axis=args.up_axis, meters_per_unit=args.meters_per_unit,
-        formats=args.formats, start_frame=args.start_frame, pca_components=args.pca_components,
-        pca_rms_tolerance=args.pca_rms_tolerance,
-    )
+    export_animation(args.rest, args.frames, args.out_dir, settings=settings_of(args))
 
 
 def main(argv: list[str] | None = None) -> int:

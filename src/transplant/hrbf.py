@@ -68,6 +68,7 @@ from scipy.spatial import cKDTree
 from transplant.hrbf_kernel import Grid, PointGrid, build_grid, evaluate_grids
 from transplant.io import atomic_path
 from transplant.pointcloud import as_points, mean_spacing, occupied_voxels, poisson_disk_subsample, voxel_average
+from transplant.settings import HrbfSettings, takes_settings
 
 try:  # CHOLMOD supernodal Cholesky; scipy's SuperLU is the fallback
     from sksparse.cholmod import cholesky as _cholmod
@@ -264,6 +265,7 @@ class HRBF:
 
     # ------------------------------------------------------------------ fit
     @classmethod
+    @takes_settings(HrbfSettings, ignore=("normals_k",))
     def fit(
         cls,
         points,
@@ -339,6 +341,9 @@ class HRBF:
             :attr:`points` holds the points fitted.
         source : str, optional
             Name of the input (a file path) used in error messages.
+        settings : transplant.settings.HrbfSettings, optional
+            The stage's settings object: it gives every option above that is
+            not passed as a keyword (:func:`transplant.settings.takes_settings`).
 
         Returns
         -------

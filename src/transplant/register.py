@@ -116,6 +116,7 @@ from .mesh import bbox_diagonal, validate_mesh, vertex_normals
 from .pointcloud import mean_spacing
 from .rigid import PrealignResult, prealign
 from .sdf import NormalisedSDF, SmoothedSDF, project_to_zero_set
+from .settings import RegisterSettings, takes_settings
 from .track import Tracker
 
 # GraphRegistration, CoarseResult, data_subset, NormalisedSDF, SmoothedSDF and
@@ -227,6 +228,7 @@ def surface_distance(X: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum(d2, 0.0))
 
 
+@takes_settings(RegisterSettings)
 def register(
     V_src,
     F_src,
@@ -376,6 +378,9 @@ def register(
         first-order ``x - f n``). Default 3: on the 11K -> 53K demo pair the
         first step prunes 0% instead of 11% of the correspondences (error
         0.98% against 5.9%, with ``w_con = 10`` and no target-to-source term).
+    settings : transplant.settings.RegisterSettings, optional
+        The stage's settings object: it gives every option above that is
+        not passed as a keyword (:func:`transplant.settings.takes_settings`).
 
     Returns
     -------

@@ -8,14 +8,29 @@ unknown keys and bad values with the key named; the workflow's config schema
 descriptions, and ``tests/test_settings.py`` checks that it does
 (:func:`schema_section` gives the section a class implies), as well as the
 keyword defaults of the functions the settings are passed to.
+
+The algorithms take the object: each stage's entry point (``HRBF.fit``,
+``build_template``, ``register``, ``DeformationTransfer``,
+``TargetTransfer``, ``export_animation``) is decorated with
+:func:`takes_settings`, which gives it a ``settings=`` keyword. The object
+fills every keyword option the caller does not pass; a keyword passed
+explicitly wins over it, so ``register(..., settings=s, w_rot=5.0)`` is ``s``
+with one option changed, and calls with keywords only work as before::
+
+    s = RegisterSettings(max_steps=30)
+    register(V_src, F_src, V_tgt, F_tgt, settings=s)              # s's values
+    register(V_src, F_src, V_tgt, F_tgt, settings=s, k=6)         # s's values, k=6
+    register(V_src, F_src, V_tgt, F_tgt, max_steps=30)            # keywords only
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
+import inspect
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, Callable, ClassVar
 
 #: Keys of a stage's config section that steer the workflow, not the algorithm.
 WORKFLOW_KEYS = ("frames_per_job",)
@@ -75,6 +90,69 @@ class _Settings:
     def kwargs(self, drop: tuple[str, ...] = WORKFLOW_KEYS) -> dict:
         """The settings as keyword arguments of the stage's algorithm (workflow keys left out)."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in drop}
+
+
+def takes_settings(cls: type[_Settings], *, ignore: tuple[str, ...] = ()) -> Callable:
+    """Decorator: give an entry point a ``settings`` keyword taking a ``cls`` object.
+
+    The wrapped function (or ``__init__``) keeps its keyword options and their
+    defaults. Called with ``settings=obj``, every field of ``obj`` that the
+    caller did not pass as a keyword is passed with ``obj``'s value; keywords
+    the caller passes win. Without ``settings`` the call is unchanged.
+
+    Parameters
+    ----------
+    cls : type
+        The stage's settings class, e.g. :class:`RegisterSettings`.
+    ignore : tuple of str
+        Fields of ``cls`` the function does not take (used elsewhere in the
+        stage, e.g. ``HrbfSettings.normals_k`` by the normal estimation).
+        :data:`WORKFLOW_KEYS` are always left out.
+
+    Raises
+    ------
+    TypeError
+        At decoration, when a field of ``cls`` (not ignored) is not a
+        keyword-only parameter of the function, or the function already has
+        a ``settings`` parameter: the settings and the signature disagree.
+
+    Notes
+    -----
+    The wrapper raises ``ValueError`` when ``settings`` is not a ``cls``
+    object, naming the class expected and how to build one.
+    """
+
+    def decorate(func: Callable) -> Callable:
+        sig = inspect.signature(func)
+        params = sig.parameters
+        names = tuple(f.name for f in dataclasses.fields(cls) if f.name not in WORKFLOW_KEYS and f.name not in ignore)
+        bad = [n for n in names if n not in params or params[n].kind is not inspect.Parameter.KEYWORD_ONLY]
+        if bad or "settings" in params:
+            raise TypeError(
+                f"{func.__qualname__} cannot take {cls.__name__}: "
+                + (f"{', '.join(bad)} must be keyword-only parameters of it" if bad else "it already has a 'settings' parameter")
+            )
+
+        @functools.wraps(func)
+        def wrapper(*args, settings: _Settings | None = None, **kwargs):
+            if settings is not None:
+                if not isinstance(settings, cls):
+                    raise ValueError(
+                        f"{func.__qualname__}: settings must be a transplant.settings.{cls.__name__}, got "
+                        f"{type(settings).__name__}; build one with {cls.__name__}(...) or settings.for_stage({cls.stage!r}, params)"
+                    )
+                for name in names:
+                    kwargs.setdefault(name, getattr(settings, name))
+            return func(*args, **kwargs)
+
+        extra = inspect.Parameter("settings", inspect.Parameter.KEYWORD_ONLY, default=None, annotation=f"{cls.__name__} | None")
+        plist = list(params.values())
+        at = next((i for i, q in enumerate(plist) if q.kind is inspect.Parameter.VAR_KEYWORD), len(plist))
+        wrapper.__signature__ = sig.replace(parameters=[*plist[:at], extra, *plist[at:]])
+        wrapper.settings_class = cls
+        return wrapper
+
+    return decorate
 
 
 def schema_section(cls: type[_Settings]) -> dict:

@@ -36,6 +36,7 @@ from scipy.spatial import cKDTree
 from .io import Mesh, read_mesh
 from .mesh import validate_mesh
 from .pointcloud import as_points, mean_spacing
+from .settings import TemplateSettings, takes_settings
 
 _MIN_POINTS = 100  # fewer scan points cannot carry a remeshed template
 
@@ -171,6 +172,7 @@ def _area(V: np.ndarray, F: np.ndarray) -> float:
     return float(0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1).sum())
 
 
+@takes_settings(TemplateSettings)
 def build_template(
     points: np.ndarray,
     normals: np.ndarray,
@@ -208,6 +210,9 @@ def build_template(
         Iterations of the isotropic remeshing (``>= 1``).
     name : str
         Name used in error messages (e.g. the scan's path).
+    settings : transplant.settings.TemplateSettings, optional
+        The stage's settings object: it gives every option above that is
+        not passed as a keyword (:func:`transplant.settings.takes_settings`).
 
     Returns
     -------

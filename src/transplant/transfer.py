@@ -59,6 +59,7 @@ from scipy.sparse.csgraph import connected_components
 
 from .arap import ARAPKernel, _newton_soa, fit_rotations, rotations_newton  # noqa: F401 (re-exported)
 from .binding import Binding
+from .settings import TransplantSettings, takes_settings
 from .solve import SPDSolver
 from .io import TEXT_DIGITS, PlyMesh, atomic_path, ply_bytes
 from .mesh import cotangent_weights, laplacian, principal_diagonal
@@ -115,6 +116,9 @@ class TargetTransfer:
         rotations (:func:`rotations_newton`). The local step then increases
         rather than maximises the rotation fit, which leaves the fixed points
         of the flip-flop iteration (exact ARAP solutions) unchanged.
+    settings : transplant.settings.TransplantSettings, optional
+        The stage's settings object: it gives every option above that is
+        not passed as a keyword (:func:`transplant.settings.takes_settings`).
 
     Raises
     ------
@@ -135,6 +139,7 @@ class TargetTransfer:
     Süßmuth, Zollhöfer & Greiner 2010, "Animation Transplantation", Sec. 4.2.
     """
 
+    @takes_settings(TransplantSettings)
     def __init__(
         self,
         V_T: np.ndarray,
