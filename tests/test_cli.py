@@ -363,7 +363,7 @@ def test_threads_of_a_command_without_numba_go_to_the_environment(monkeypatch):
         cli._set_threads(2)
 
 
-def test_retarget_job_loads_neither_numba_nor_trimesh_nor_pandas(tmp_path):
+def test_retarget_job_loads_only_what_it_uses(tmp_path):
     """Start-up of a retarget job: it reads and writes the package's own PLYs with numpy, so the
     libraries it does not need stay unloaded (each costs a sizeable part of a job's start-up)."""
     import subprocess
@@ -383,7 +383,7 @@ def test_retarget_job_loads_neither_numba_nor_trimesh_nor_pandas(tmp_path):
         import sys
         from transplant import cli
         assert cli.main({argv!r}) == 0
-        print(sorted(m for m in ("numba", "trimesh", "pandas") if m in sys.modules))
+        print(sorted(m for m in ("numba", "trimesh", "pandas", "scipy.sparse.csgraph", "scipy.spatial", "jsonschema") if m in sys.modules))
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]", out

@@ -128,3 +128,28 @@ def test_seams_can_be_a_warning(caplog):
     assert "seam.obj" in caplog.text and "part slightly" in caplog.text
     with pytest.raises(ValueError, match="seams must be"):
         check_target_mesh(V, F, "seam.obj", seams="ignore")
+
+
+def test_vertex_components_match_scipy_csgraph():
+    """The numpy union-find gives scipy's count and labels (components in order of their lowest vertex)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    from transplant.mesh import vertex_components
+
+    rng = np.random.default_rng(7)
+    for n, m in [(1, 0), (5, 0), (50, 10), (200, 60), (300, 400), (1000, 2000)]:
+        F = rng.integers(0, n, size=(m, 3))
+        F[: m // 2] = np.sort(F[: m // 2], axis=1)  # some structure: long chains through low indices
+        n_isolated = 3
+        N = n + n_isolated  # vertices in no face are components of their own
+        adj = sp.coo_matrix((np.ones(3 * m), (F.ravel(), np.roll(F, 1, axis=1).ravel())), shape=(N, N))
+        k_ref, labels_ref = connected_components(adj, directed=False)
+        k, labels = vertex_components(F, N)
+        assert k == k_ref and labels.dtype == np.int64
+        np.testing.assert_array_equal(labels, labels_ref)
+    # a long path whose vertex order is shuffled needs several rounds
+    perm = rng.permutation(5000)
+    path = np.column_stack([perm[:-2], perm[1:-1], perm[2:]])
+    assert vertex_components(path, 5000)[0] == 1
+    assert vertex_components(np.zeros((0, 3), dtype=int), 0)[0] == 0

@@ -85,8 +85,8 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
+from .mesh import vertex_components
 from .rigid import Similarity, fit_similarity, similarity_from_matrix
 from .settings import RetargetSettings, takes_settings
 from .solve import SPDSolver
@@ -307,8 +307,7 @@ class DeformationTransfer:
         self._rhs_op = (Av.T - Kv4_s @ A4.T).tocsr()  # (n, 3m), includes the sqrt(a) row weights
 
         # one pinned vertex per connected component fixes the translation null space
-        adj = sp.coo_matrix((np.ones(3 * m), (F.ravel(), np.roll(F, 1, axis=1).ravel())), shape=(n, n))
-        k, labels = connected_components(adj, directed=False)
+        k, labels = vertex_components(F, n)
         self.n_components = int(k)
         self._labels = labels.astype(np.int64)
         _, pins = np.unique(labels, return_index=True)  # first vertex of each component

@@ -10,7 +10,6 @@ import logging
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +41,55 @@ def edges(F: np.ndarray) -> np.ndarray:
     E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     E.sort(axis=1)
     return np.unique(E, axis=0)
+
+
+def vertex_components(F: np.ndarray, n: int) -> tuple[int, np.ndarray]:
+    """Connected components of the vertices of a triangle mesh (vertices joined by a face edge).
+
+    Union-find on the edges, vectorised: each round hooks the root of every
+    edge's larger root onto the smaller one, then halves paths until every
+    vertex points at its root; no scipy.sparse.csgraph (whose import loads
+    scipy's dense and sparse linear algebra).
+
+    Parameters
+    ----------
+    F : (m, 3) int
+        Triangles.
+    n : int
+        Number of vertices; a vertex in no triangle is a component of its own.
+
+    Returns
+    -------
+    k : int
+        Number of components.
+    labels : (n,) int64
+        Component of each vertex, ``0 .. k-1`` in the order of each
+        component's lowest vertex index (the labels of
+        ``scipy.sparse.csgraph.connected_components``).
+
+    Examples
+    --------
+    >>> vertex_components(np.array([[0, 1, 2], [3, 4, 5], [2, 6, 1]]), 8)
+    (3, array([0, 0, 0, 1, 1, 1, 0, 2]))
+    """
+    F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
+    a = F.ravel()
+    b = F[:, [1, 2, 0]].ravel()
+    root = np.arange(int(n), dtype=np.int64)
+    while True:
+        ra, rb = root[a], root[b]
+        differ = ra != rb
+        if not differ.any():
+            break
+        # hook: every root seen across an edge points at the smallest root it meets
+        np.minimum.at(root, np.maximum(ra, rb)[differ], np.minimum(ra, rb)[differ])
+        while True:  # compress until root[v] is a root for every v
+            up = root[root]
+            if np.array_equal(up, root):
+                break
+            root = up
+    _, labels = np.unique(root, return_inverse=True)
+    return int(labels.max(initial=-1) + 1), labels.astype(np.int64)
 
 
 def boundary_vertices(F: np.ndarray, n: int) -> np.ndarray:
@@ -244,8 +292,7 @@ def check_target_mesh(
         _warn(f"{message}; the two sides of a seam are moved independently and can part slightly", warnings)
     n = len(V)
     F = F.astype(np.int64)
-    adj = sp.coo_matrix((np.ones(3 * len(F)), (F.ravel(), np.roll(F, 1, axis=1).ravel())), shape=(n, n))
-    k, label = connected_components(adj, directed=False)
+    k, label = vertex_components(F, n)
     if k > 1:
         sizes = np.bincount(label)
         small = int((sizes < min_component).sum())

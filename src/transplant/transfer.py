@@ -54,15 +54,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from .arap import ARAPKernel, _newton_soa, fit_rotations, rotations_newton  # noqa: F401 (re-exported)
 from .binding import Binding
 from .settings import TransplantSettings, takes_settings
 from .solve import SPDSolver
 from .io import TEXT_DIGITS, PlyMesh, atomic_path, ply_bytes
-from .mesh import cotangent_weights, laplacian, principal_diagonal
+from .mesh import cotangent_weights, laplacian, principal_diagonal, vertex_components
 
 __all__ = ["TargetTransfer", "TransferResult", "transfer_animation", "write_like"]
 
@@ -186,8 +184,7 @@ class TargetTransfer:
 
         constrained = np.zeros(nt, dtype=bool)
         constrained[binding.vertices] = True
-        adj = sp.coo_matrix((np.ones(3 * len(F_T)), (F_T.ravel(), np.roll(F_T, 1, axis=1).ravel())), shape=(nt, nt))
-        k, labels = connected_components(adj, directed=False)
+        k, labels = vertex_components(F_T, nt)
         driven = np.zeros(k, dtype=bool)
         driven[labels[constrained]] = True
         if not driven.all():
