@@ -67,3 +67,24 @@ def test_docstring_examples_of_the_export_and_report_modules():
     for mod in (export, progress, render):
         failed, tried = doctest.testmod(mod)
         assert tried > 0 and failed == 0, mod.__name__
+
+
+def test_quick_frames_get_a_line_at_most_every_min_interval(caplog):
+    # frames of 0.5 s, a line at most every 2 s: the first frame, then whenever 2 s have passed, and the last
+    clock = FakeClock([0.5 * i for i in range(11)])
+    p = Progress(10, "retarget", clock=clock, min_interval=2.0)
+    with caplog.at_level(logging.INFO, logger="transplant"):
+        steps = [p.step(f"{i:03d}") for i in range(10)]
+    assert [s.index for s in steps] == list(range(1, 11))  # every frame is still counted and returned
+    assert [m.split(":")[0] for m in caplog.messages] == [
+        "retarget 000 (1/10)", "retarget 004 (5/10)", "retarget 008 (9/10)", "retarget 009 (10/10)",
+    ]
+    # frames slower than the (default) interval each get their line
+    p = Progress(3, "track", clock=FakeClock([0.0, 0.25, 0.5, 0.75]))
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="transplant"):
+        for name in "abc":
+            p.step(name)
+    assert len(caplog.messages) == 3
+    with pytest.raises(ValueError, match="min_interval must be a non-negative number of seconds, got -1"):
+        Progress(3, "x", min_interval=-1)

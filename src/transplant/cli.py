@@ -536,9 +536,8 @@ def _set_threads(n: int) -> None:
     """Threads of the compiled kernels. A command that never loads numba (e.g. ``retarget``)
     does not pay for importing it: the count then goes to ``NUMBA_NUM_THREADS``, which
     numba reads when a kernel module first imports it."""
-    if "numba" in sys.modules:
-        import numba
-
+    numba = sys.modules.get("numba")
+    if numba is not None:
         top = int(numba.config.NUMBA_NUM_THREADS)
     elif os.environ.get("NUMBA_NUM_THREADS"):
         top = int(os.environ["NUMBA_NUM_THREADS"])
@@ -546,7 +545,7 @@ def _set_threads(n: int) -> None:
         top = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     if not 1 <= n <= top:
         raise ValueError(f"--threads must be between 1 and {top} (the cores numba may use), got {n}")
-    if "numba" in sys.modules:
+    if numba is not None:
         numba.set_num_threads(n)
     else:
         os.environ["NUMBA_NUM_THREADS"] = str(n)

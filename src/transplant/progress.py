@@ -1,9 +1,9 @@
 """Progress lines for jobs that loop over frames.
 
 A stage loop calls :meth:`Progress.step` once per finished frame, and the
-job's log gets one line per frame with the frame's name, its seconds, the
-elapsed time and the estimated time left in the job (the mean seconds per
-finished frame times the frames still to do)::
+job's log gets a line with the frame's name, its seconds, the elapsed time
+and the estimated time left in the job (the mean seconds per finished frame
+times the frames still to do)::
 
     from transplant.progress import Progress
 
@@ -15,6 +15,12 @@ finished frame times the frames still to do)::
 or, wrapping the iterable, ``for name in progress_iter(frames, "track"): ...``.
 The clock is ``time.perf_counter``; a step measures from the previous step
 (or from the construction for the first).
+
+Every frame gets its line when frames take ``min_interval`` (0.2 s) or more.
+Faster frames (retargeting takes milliseconds) get a line at most every
+``min_interval``, besides the first and the last frame, so that a job of
+thousands of quick frames does not spend its time writing its log; each line
+still counts every frame done.
 """
 
 from __future__ import annotations
@@ -93,6 +99,9 @@ class Progress:
     clock : callable, optional
         Returns seconds; ``time.perf_counter`` by default (tests pass a
         fake clock).
+    min_interval : float
+        Least seconds between two lines; the first and the last frame are
+        always logged.
 
     Raises
     ------
@@ -100,18 +109,29 @@ class Progress:
         If ``total`` is not a positive integer.
     """
 
-    def __init__(self, total: int, label: str, logger: logging.Logger | None = None, clock: Callable[[], float] = time.perf_counter):
+    def __init__(
+        self,
+        total: int,
+        label: str,
+        logger: logging.Logger | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+        min_interval: float = 0.2,
+    ):
         if int(total) != total or total < 1:
             raise ValueError(f"progress total must be a positive number of frames, got {total!r}")
+        if not min_interval >= 0:
+            raise ValueError(f"progress min_interval must be a non-negative number of seconds, got {min_interval!r}")
         self.total = int(total)
         self.label = label
         self.logger = logger or log
         self.clock = clock
+        self.min_interval = float(min_interval)
         self.done = 0
         self._start = self._last = clock()
+        self._logged: float | None = None  # when the last line was written
 
     def step(self, frame) -> Step:
-        """Record one finished frame, log its line and return it.
+        """Record one finished frame, log its line (see ``min_interval``) and return it.
 
         Raises
         ------
@@ -126,7 +146,9 @@ class Progress:
         eta = elapsed / self.done * (self.total - self.done)
         s = Step(str(frame), self.done, self.total, now - self._last, elapsed, eta)
         self._last = now
-        self.logger.info(s.line(self.label))
+        if self._logged is None or self.done == self.total or now - self._logged >= self.min_interval:
+            self._logged = now
+            self.logger.info(s.line(self.label))
         return s
 
 

@@ -522,7 +522,7 @@ def prealign(
     if not bbox_diagonal(Vs) > 0:
         raise ValueError("V_src: all source points coincide; the source has no extent")
 
-    from scipy.spatial import cKDTree  # here: the similarity fits of this module need no KD-tree
+    from scipy.spatial import cKDTree  # imported here: a job that only fits similarities (retargeting) does not load it
 
     rng = np.random.default_rng(seed)
     S = _surface_samples(Vs, F_src, 4 * n_samples, rng)
