@@ -344,23 +344,47 @@ def test_before_needs_init(tmp_path, caplog):
     assert code == 2 and "other.ply" in text and "connectivity" in text
 
 
-def test_threads_of_a_command_without_numba_go_to_the_environment(monkeypatch):
-    """A job that never loads numba (retarget) does not import it for --threads: the count goes to
-    NUMBA_NUM_THREADS, which numba reads when a kernel module imports it; bad counts are still rejected."""
+def test_threads_requested_before_numba_is_loaded_are_applied_when_it_is(monkeypatch):
+    """A job that never loads numba (retarget) does not import it for --threads: the count is
+    recorded and set when transplant._numba loads numba; bad counts are still rejected, and
+    nothing goes into the environment of processes started later."""
     import os
     import sys
 
+    from transplant import _threads
+
     monkeypatch.delitem(sys.modules, "numba", raising=False)
-    monkeypatch.delenv("NUMBA_NUM_THREADS", raising=False)
+    monkeypatch.setattr(_threads, "requested", None)
+    monkeypatch.setenv("NUMBA_NUM_THREADS", "")  # unset for numba; restored afterwards
     top = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     for bad in (0, top + 1):
         with pytest.raises(ValueError, match=rf"--threads must be between 1 and {top} "):
             cli._set_threads(bad)
-    assert "NUMBA_NUM_THREADS" not in os.environ
     cli._set_threads(1)
-    assert os.environ["NUMBA_NUM_THREADS"] == "1" and "numba" not in sys.modules
-    with pytest.raises(ValueError, match=r"--threads must be between 1 and 1 "):  # the environment's limit is numba's
+    assert _threads.requested == 1 and "numba" not in sys.modules and os.environ["NUMBA_NUM_THREADS"] == ""
+
+    class FakeNumba:
+        calls = []
+
+        def set_num_threads(self, n):
+            self.calls.append(n)
+
+    fake = FakeNumba()
+    _threads.apply(fake)
+    assert fake.calls == [1] and _threads.requested is None
+    _threads.apply(fake)  # nothing recorded: nothing set
+    assert fake.calls == [1]
+    monkeypatch.setenv("NUMBA_NUM_THREADS", "1")  # the environment's limit is numba's
+    with pytest.raises(ValueError, match=r"--threads must be between 1 and 1 "):
         cli._set_threads(2)
+
+
+def test_threads_requested_before_numba_reach_the_kernels():
+    import subprocess
+    import sys
+
+    code = "from transplant import cli\ncli._set_threads(1)\nimport transplant.arap, numba\nprint(numba.get_num_threads())"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "1"
 
 
 def test_retarget_job_loads_only_what_it_uses(tmp_path):

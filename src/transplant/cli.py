@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import sys
 import time
 from pathlib import Path
@@ -533,22 +532,10 @@ def cmd_report_figures(args) -> None:
 
 
 def _set_threads(n: int) -> None:
-    """Threads of the compiled kernels. A command that never loads numba (e.g. ``retarget``)
-    does not pay for importing it: the count then goes to ``NUMBA_NUM_THREADS``, which
-    numba reads when a kernel module first imports it."""
-    numba = sys.modules.get("numba")
-    if numba is not None:
-        top = int(numba.config.NUMBA_NUM_THREADS)
-    elif os.environ.get("NUMBA_NUM_THREADS"):
-        top = int(os.environ["NUMBA_NUM_THREADS"])
-    else:  # numba's own default (numba.core.config): the cores this process may run on
-        top = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    if not 1 <= n <= top:
-        raise ValueError(f"--threads must be between 1 and {top} (the cores numba may use), got {n}")
-    if numba is not None:
-        numba.set_num_threads(n)
-    else:
-        os.environ["NUMBA_NUM_THREADS"] = str(n)
+    """Threads of the compiled kernels; a command that never loads numba (e.g. ``retarget``) does not import it."""
+    from ._threads import request
+
+    request(n)
 
 
 # --- parser ---------------------------------------------------------------------------
