@@ -10,9 +10,6 @@ import logging
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
-
-from ._numba import njit
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +41,55 @@ def edges(F: np.ndarray) -> np.ndarray:
     E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     E.sort(axis=1)
     return np.unique(E, axis=0)
+
+
+def vertex_components(F: np.ndarray, n: int) -> tuple[int, np.ndarray]:
+    """Connected components of the vertices of a triangle mesh (vertices joined by a face edge).
+
+    Union-find on the edges, vectorised: each round hooks the root of every
+    edge's larger root onto the smaller one, then halves paths until every
+    vertex points at its root; no scipy.sparse.csgraph (whose import loads
+    scipy's dense and sparse linear algebra).
+
+    Parameters
+    ----------
+    F : (m, 3) int
+        Triangles.
+    n : int
+        Number of vertices; a vertex in no triangle is a component of its own.
+
+    Returns
+    -------
+    k : int
+        Number of components.
+    labels : (n,) int64
+        Component of each vertex, ``0 .. k-1`` in the order of each
+        component's lowest vertex index (the labels of
+        ``scipy.sparse.csgraph.connected_components``).
+
+    Examples
+    --------
+    >>> vertex_components(np.array([[0, 1, 2], [3, 4, 5], [2, 6, 1]]), 8)
+    (3, array([0, 0, 0, 1, 1, 1, 0, 2]))
+    """
+    F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
+    a = F.ravel()
+    b = F[:, [1, 2, 0]].ravel()
+    root = np.arange(int(n), dtype=np.int64)
+    while True:
+        ra, rb = root[a], root[b]
+        differ = ra != rb
+        if not differ.any():
+            break
+        # hook: every root seen across an edge points at the smallest root it meets
+        np.minimum.at(root, np.maximum(ra, rb)[differ], np.minimum(ra, rb)[differ])
+        while True:  # compress until root[v] is a root for every v
+            up = root[root]
+            if np.array_equal(up, root):
+                break
+            root = up
+    _, labels = np.unique(root, return_inverse=True)
+    return int(labels.max(initial=-1) + 1), labels.astype(np.int64)
 
 
 def boundary_vertices(F: np.ndarray, n: int) -> np.ndarray:
@@ -113,34 +159,17 @@ def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals (n, 3); zero rows for vertices in no face.
 
     Each face adds its cross product (twice its area times its unit normal)
-    to its three corners; compiled, one pass over the faces.
+    to its three corners; compiled, one pass over the faces. The kernel
+    (:mod:`transplant._mesh_kernels`) is imported here, so that the
+    module's other operators do not load numba.
     """
+    from ._mesh_kernels import vertex_normals_kernel
+
     V = np.ascontiguousarray(V, dtype=np.float64)
     F = np.ascontiguousarray(F, dtype=np.int64)
     N = np.zeros_like(V)
-    _vertex_normals(V, F, N)
+    vertex_normals_kernel(V, F, N)
     return N
-
-
-@njit(cache=True, nogil=True)
-def _vertex_normals(V, F, N):  # pragma: no cover - compiled
-    for f in range(F.shape[0]):
-        i, j, k = F[f, 0], F[f, 1], F[f, 2]
-        ax, ay, az = V[j, 0] - V[i, 0], V[j, 1] - V[i, 1], V[j, 2] - V[i, 2]
-        bx, by, bz = V[k, 0] - V[i, 0], V[k, 1] - V[i, 1], V[k, 2] - V[i, 2]
-        nx = ay * bz - az * by
-        ny = az * bx - ax * bz
-        nz = ax * by - ay * bx
-        for v in (i, j, k):
-            N[v, 0] += nx
-            N[v, 1] += ny
-            N[v, 2] += nz
-    for v in range(N.shape[0]):
-        length = np.sqrt(N[v, 0] * N[v, 0] + N[v, 1] * N[v, 1] + N[v, 2] * N[v, 2])
-        inv = 1.0 / max(length, 1e-300)
-        N[v, 0] *= inv
-        N[v, 1] *= inv
-        N[v, 2] *= inv
 
 
 def validate_mesh(V: np.ndarray, F: np.ndarray, name: str = "mesh") -> None:
@@ -263,8 +292,7 @@ def check_target_mesh(
         _warn(f"{message}; the two sides of a seam are moved independently and can part slightly", warnings)
     n = len(V)
     F = F.astype(np.int64)
-    adj = sp.coo_matrix((np.ones(3 * len(F)), (F.ravel(), np.roll(F, 1, axis=1).ravel())), shape=(n, n))
-    k, label = connected_components(adj, directed=False)
+    k, label = vertex_components(F, n)
     if k > 1:
         sizes = np.bincount(label)
         small = int((sizes < min_component).sum())

@@ -54,14 +54,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from .arap import ARAPKernel, _newton_soa, fit_rotations, rotations_newton  # noqa: F401 (re-exported)
 from .binding import Binding
+from .settings import TransplantSettings, takes_settings
 from .solve import SPDSolver
-from .io import TEXT_DIGITS, atomic_path, ply_bytes
-from .mesh import cotangent_weights, laplacian, principal_diagonal
+from .io import TEXT_DIGITS, PlyMesh, atomic_path, ply_bytes
+from .mesh import cotangent_weights, laplacian, principal_diagonal, vertex_components
 
 __all__ = ["TargetTransfer", "TransferResult", "transfer_animation", "write_like"]
 
@@ -115,6 +114,9 @@ class TargetTransfer:
         rotations (:func:`rotations_newton`). The local step then increases
         rather than maximises the rotation fit, which leaves the fixed points
         of the flip-flop iteration (exact ARAP solutions) unchanged.
+    settings : transplant.settings.TransplantSettings, optional
+        The stage's settings object: it gives every option above that is
+        not passed as a keyword (:func:`transplant.settings.takes_settings`).
 
     Raises
     ------
@@ -135,6 +137,7 @@ class TargetTransfer:
     Süßmuth, Zollhöfer & Greiner 2010, "Animation Transplantation", Sec. 4.2.
     """
 
+    @takes_settings(TransplantSettings)
     def __init__(
         self,
         V_T: np.ndarray,
@@ -181,8 +184,7 @@ class TargetTransfer:
 
         constrained = np.zeros(nt, dtype=bool)
         constrained[binding.vertices] = True
-        adj = sp.coo_matrix((np.ones(3 * len(F_T)), (F_T.ravel(), np.roll(F_T, 1, axis=1).ravel())), shape=(nt, nt))
-        k, labels = connected_components(adj, directed=False)
+        k, labels = vertex_components(F_T, nt)
         driven = np.zeros(k, dtype=bool)
         driven[labels[constrained]] = True
         if not driven.all():
@@ -319,23 +321,39 @@ def write_like(path: str | os.PathLike, template, V: np.ndarray) -> None:
     path : path-like
         ``.ply`` (vertex colours, UVs as ``s, t``), ``.obj`` (UVs, material
         written beside it as ``<stem>.mtl``) or ``.off``.
-    template : trimesh.Trimesh
-        The target as loaded by :func:`transplant.io.load_trimesh`.
+    template : trimesh.Trimesh or transplant.io.PlyMesh
+        The target as loaded by :func:`transplant.io.load_trimesh`, or, for
+        ``.ply`` output, by :func:`transplant.io.read_ply_mesh` (the
+        package's own PLY layout; every vertex property is kept as stored,
+        without trimesh).
     V : (nt, 3) float64
         New vertex positions in the template's vertex order.
 
     Raises
     ------
     ValueError
-        If ``V`` does not match the template's vertex count, or the suffix
-        is not supported.
+        If ``V`` does not match the template's vertex count, the suffix is
+        not supported, or a ``PlyMesh`` template is to be written other
+        than as ``.ply``.
     """
-    import trimesh
-
     path = Path(path)
     V = np.asarray(V, dtype=np.float64)
+    if isinstance(template, PlyMesh):
+        if path.suffix.lower() != ".ply":
+            raise ValueError(
+                f"cannot write {path} from a PlyMesh template: it writes .ply only; "
+                "load the target with io.load_trimesh to write .obj or .off"
+            )
+        data = template.ply_bytes(V)
+        with atomic_path(path) as tmp:
+            Path(tmp).write_bytes(data)
+        return
+    import trimesh
+
     if not isinstance(template, trimesh.Trimesh):
-        raise ValueError(f"template must be a trimesh.Trimesh (io.load_trimesh), got {type(template).__name__}")
+        raise ValueError(
+            f"template must be a trimesh.Trimesh (io.load_trimesh) or an io.PlyMesh (io.read_ply_mesh), got {type(template).__name__}"
+        )
     if V.shape != template.vertices.shape:
         raise ValueError(
             f"V has shape {V.shape} but the template has {template.vertices.shape}; pass target-frame positions "
