@@ -46,7 +46,7 @@ def _algorithms():
 
 
 #: stages whose entry points do not take their settings object yet
-NO_SETTINGS_PARAMETER = {"demo", "track"}
+NO_SETTINGS_PARAMETER = {"demo"}
 
 
 #: (stage, key): why the algorithm's own default differs from the workflow's
@@ -156,6 +156,30 @@ def test_hrbf_settings_object_equals_keywords():
     b = HRBF.fit(V, V, voxel=0.1).value(X)
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, HRBF.fit(V, V).value(X))  # the setting matters here
+
+
+def test_track_settings_object_equals_keywords():
+    from transplant.track import Tracker
+
+    V, F = _sphere(3)
+
+    class Sphere:  # the unit sphere moved along x: exact distances, a complete scan
+        spacing, c = 0.05, np.array([0.04, 0.0, 0.0])
+        points = V + c
+
+        def evaluate(self, X):
+            r = np.linalg.norm(X - self.c, axis=1)
+            return r - 1.0, (X - self.c) / r[:, None]
+
+        def nearest_point_distance(self, X):
+            return np.abs(np.linalg.norm(X - self.c, axis=1) - 1.0)
+
+    kw = {"coarse": "none", "max_iterations": 2, "coverage": 0.5}
+    a = Tracker(V, F, settings=settings.TrackSettings(**kw)).step(Sphere(), V)
+    b = Tracker(V, F, **kw).step(Sphere(), V)
+    np.testing.assert_array_equal(a.V, b.V)
+    assert a.iterations == b.iterations <= 2 and a.coarse_steps == 0
+    assert not np.array_equal(a.V, Tracker(V, F).step(Sphere(), V).V)  # the settings matter here
 
 
 def test_template_settings_object_equals_keywords():

@@ -177,7 +177,7 @@ def cmd_track(args) -> None:
         if before.V.shape != V.shape or not np.array_equal(before.F, template.F):
             raise ValueError(f"tracked frame {args.before} does not have the template's connectivity; delete it and rerun the tracking")
         V_before = before.V
-    tracker = Tracker(template.V, template.F, **_settings(args, "track").kwargs())
+    tracker = Tracker(template.V, template.F, settings=_settings(args, "track"))
     frames = args.frames or [Path(h).stem for h in args.hrbf]
     sdfs = [HRBF.load(path) for path in args.hrbf]  # fail early on a corrupt fit
     rows, progress = [], Progress(len(frames), "track")

@@ -181,6 +181,7 @@ from .graph_registration import GraphRegistration, data_subset
 from .hrbf_kernel import PointGrid
 from .mesh import bbox_diagonal, boundary_vertices, cotangent_weights, laplacian, validate_mesh, vertex_normals
 from .sdf import NormalisedSDF, SignedDistance, prune_masks
+from .settings import TrackSettings, takes_settings
 
 __all__ = ["Tracker", "TrackResult", "track_sequence", "polar_rotations", "SignedDistance"]
 
@@ -459,6 +460,9 @@ class Tracker:
         result of lowest truncated energy (:meth:`_score`) is kept: a
         deviation from the paper that recovers from a frame lost in a wrong
         local minimum instead of carrying it on. 0 never does; else ``>= 1``.
+    settings : transplant.settings.TrackSettings, optional
+        The stage's settings object: it gives every option above that is not
+        passed as a keyword (:func:`transplant.settings.takes_settings`).
 
     Examples
     --------
@@ -479,6 +483,7 @@ class Tracker:
     (True, True)
     """
 
+    @takes_settings(TrackSettings)
     def __init__(
         self,
         V_rest: np.ndarray,
