@@ -49,18 +49,15 @@ if not SHARED.exists():
 #: Tracker settings compared, by name; ``default`` is the shipped defaults.
 VARIANTS: dict[str, dict] = {
     "default": {},
-    "paper": dict(coarse="none", predict=False, coverage=0.0),
+    "paper": dict(coarse="none", predict=False, coverage=0.0, recover=0.0),
     "no-predict": dict(predict=False),
     "no-coverage": dict(coverage=0.0),
     "coarse-none": dict(coarse="none"),
     "coarse-graph": dict(coarse="graph"),
-    # the defaults before this bench existed: coarse stage only when far, no prediction, no coverage
-    "old-default": dict(coarse="auto", coarse_threshold=1.5, coarse_retry=1.0, predict=False, coverage=0.0, coarse_nodes="old", coarse_samples=3000, coarse_options="old"),
-    "old-graph-cov": dict(coarse="graph", coarse_threshold=1e9, coarse_retry=1.0, predict=False, coverage=1.0, coarse_nodes="old", coarse_samples=3000, coarse_options="old"),
+    "no-recover": dict(recover=0.0),
 }
 
 
-OLD_COARSE = dict(w_dist_start=1.0 / 128.0, max_steps=40, refactor="step", solver_options=dict(mode="supernodal", ordering="metis"))
 
 
 def _load_horse():
@@ -123,10 +120,6 @@ def run(X, F, sdfs, **options):
     from transplant.mesh import bbox_diagonal
     from transplant.track import track_sequence
 
-    if options.get("coarse_nodes") == "old":  # the former default node count
-        options = dict(options, coarse_nodes=int(np.clip(X.shape[1] // 20, 50, 400)))
-    if options.get("coarse_options") == "old":  # the former coarse stage: the registration's long schedule
-        options = dict(options, coarse_options=OLD_COARSE)
     results = track_sequence(X[0], F, sdfs, **options)
     diag = bbox_diagonal(X[0])
     err = np.array([np.linalg.norm(r.V - X[k], axis=1).mean() / diag for k, r in enumerate(results)])
