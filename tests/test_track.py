@@ -541,11 +541,11 @@ def test_an_energy_jump_is_recovered_from_the_template():
     c = V0.mean(axis=0)
     wrong = (V0 - c) @ _rotation([0.2, 0.3, 1.0], np.radians(90.0)).T + c
     err = {}
-    for recover in (3.0, 0.0):
+    for recover in (2.0, 0.0):
         tr = Tracker(V0, F, recover=recover, coverage=0.0)
         r0 = tr.step(sdfs[0], V0)
         assert not r0.recovered  # no previous frame: nothing to compare with
         r1 = tr.step(sdfs[1], wrong)
         err[recover] = np.linalg.norm(r1.V - V0, axis=1).mean() / diag
         assert r1.recovered == (recover > 0)
-    assert err[3.0] < 1e-3 < 0.1 < err[0.0]
+    assert err[2.0] < 1e-3 < 0.1 < err[0.0]

@@ -379,7 +379,7 @@ class TrackSettings(_Settings):
         "Scan points used by the coverage term per frame (an evenly spread subset; null uses the template's vertex count).",
     )
     recover: float = setting(
-        3.0,
+        2.0,
         {"anyOf": [{"const": 0}, {"type": "number", "minimum": 1}]},
         "When a frame's final energy exceeds this many times the previous frame's, the frame is registered again with the full schedule from the previous pose and from the template, and the result with the lowest truncated energy is kept (0 never does).",
     )

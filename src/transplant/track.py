@@ -115,7 +115,7 @@ motion (limbs moving a tenth of the diagonal and more between frames):
    prediction carries. Without an accepted prediction it always runs, since
    motion along the surface does not show in ``|f_P|``. ``coarse='graph'``
    runs it on every frame.
-3. **Recovery** (``recover=3``). A frame lost in a wrong local minimum
+3. **Recovery** (``recover=2``). A frame lost in a wrong local minimum
    shows as a jump of the final energy (the ARAP energy against the
    template grows with a misplaced limb). When the energy exceeds
    ``recover`` times the previous frame's, the frame is registered again
@@ -256,10 +256,10 @@ class TrackResult:
         (it started far, or the quick run left ``coarse_retry`` more of its
         data vertices in the hole test than the previous frame had).
     recovered : bool
-        The result's truncated energy jumped by more than ``recover`` times
-        the previous frame's, and registering the frame again from the
-        previous pose with the full schedule gave the lower one, which was
-        kept.
+        The frame's final energy jumped by more than ``recover`` times the
+        previous frame's, and registering it again with the full schedule
+        (from the previous pose or from the template) gave a lower truncated
+        energy; that result was kept.
     """
 
     V: np.ndarray
@@ -512,7 +512,7 @@ class Tracker:
         coverage_samples: int | None = None,
         predict: bool = True,
         coarse_retry: float = 0.04,
-        recover: float = 3.0,
+        recover: float = 2.0,
     ):
         V_rest = np.ascontiguousarray(V_rest, dtype=np.float64)
         F = np.ascontiguousarray(F, dtype=np.int64)
