@@ -29,7 +29,7 @@ def test_schema_section_is_the_settings_class(stage):
 
 
 def _algorithms():
-    from transplant.demo import make_demo, write_demo
+    from transplant.demo import make_demo, write_demo, write_demo_dataset
     from transplant.deformation_transfer import DeformationTransfer
     from transplant.export import export_animation
     from transplant.hrbf import HRBF
@@ -39,14 +39,14 @@ def _algorithms():
     from transplant.transfer import TargetTransfer
 
     return {
-        "demo": [make_demo, write_demo], "hrbf": [HRBF.fit], "template": [build_template], "track": [Tracker],
+        "demo": [write_demo_dataset, make_demo, write_demo], "hrbf": [HRBF.fit], "template": [build_template], "track": [Tracker],
         "register": [register], "transplant": [TargetTransfer], "retarget": [DeformationTransfer],
         "export": [export_animation],
     }
 
 
 #: stages whose entry points do not take their settings object yet
-NO_SETTINGS_PARAMETER = {"demo"}
+NO_SETTINGS_PARAMETER: set[str] = set()
 
 
 #: (stage, key): why the algorithm's own default differs from the workflow's
@@ -91,9 +91,9 @@ def test_settings_are_frozen_and_validated():
 
 @pytest.mark.parametrize("stage", sorted(set(settings.STAGES) - NO_SETTINGS_PARAMETER))
 def test_entry_points_take_their_settings_object(stage):
-    """Each stage's entry point has a ``settings`` keyword for its own class (settings.takes_settings)."""
+    """Each stage's entry point (the first function listed) has a ``settings`` keyword for its own class (settings.takes_settings)."""
     cls = settings.STAGES[stage]
-    for func in _algorithms()[stage]:
+    for func in _algorithms()[stage][:1]:
         target = func.__init__ if inspect.isclass(func) else func
         assert getattr(target, "settings_class", None) is cls, func.__qualname__
         param = inspect.signature(func).parameters["settings"]
@@ -254,3 +254,14 @@ def test_export_module_cli_defaults_are_the_settings():
 
     args = export.build_parser().parse_args(["--rest", "r.ply", "--frames", "f.ply", "--out-dir", "o"])
     assert export.settings_of(args) == settings.ExportSettings()
+
+
+def test_demo_settings_object_equals_keywords(tmp_path):
+    from transplant.demo import write_demo_dataset
+
+    kw = {"n_frames": 2, "source_vertices": 300, "target_factor": 1.5, "cameras": 1, "extra_targets": {"more": 2.0}}
+    a = write_demo_dataset(tmp_path / "a", settings=settings.DemoSettings(**kw))
+    b = write_demo_dataset(tmp_path / "b", **kw)
+    assert a == b and a["n_frames"] == 2 and len(a["cameras"]) == 1
+    for rel in ("scans/000.ply", "target.ply", "targets/more/target.ply", "targets/more/target_truth/001.ply"):
+        assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel

@@ -57,39 +57,13 @@ def _write_metrics(path: str | None, rows: list[dict]) -> None:
 
 
 def cmd_demo_data(args) -> None:
-    from .demo import make_demo, write_demo
+    from .demo import write_demo_dataset
 
     s = _settings(args, "demo", drop=("reference_frame",))
     reference = json.loads(args.params).get("reference_frame", 0) if args.params else 0
     t = time.perf_counter()
-    d = make_demo(seed=s.seed, n_frames=s.n_frames, source_vertices=s.source_vertices, target_factor=s.target_factor,
-                  reference_frame=reference)
-    write_demo(args.out, d, cameras=s.cameras, noise=s.noise, seed=s.seed)
-    (Path(args.out) / "targets").mkdir(parents=True, exist_ok=True)
-    for name, factor in s.extra_targets.items():
-        _write_demo_target(Path(args.out) / "targets" / name, s, factor, reference)
+    write_demo_dataset(args.out, settings=s, reference_frame=reference)
     log.info("demo data written to %s in %.2f s", args.out, time.perf_counter() - t)
-
-
-def _write_demo_target(out: Path, s, factor: float, reference: int) -> None:
-    """An extra demo target: the target creature with ``factor`` times the source's vertex count.
-
-    Writes what the evaluation reads for a target: ``target.ply`` (reference
-    pose), ``target_truth/{frame}.ply`` (its true animation) and
-    ``correspondence.ply`` (the true target point of every source vertex).
-    The source animation is the same as the first target's (the generator
-    is seeded), so one reconstruction serves every target.
-    """
-    from .demo import frame_names, make_demo
-    from .io import write_mesh, write_points
-
-    e = make_demo(seed=s.seed, n_frames=s.n_frames, source_vertices=s.source_vertices, target_factor=factor,
-                  reference_frame=reference)
-    for name, V in zip(frame_names(e.n_frames), e.target_frames):
-        write_mesh(out / "target_truth" / f"{name}.ply", V, e.target_faces)
-    write_mesh(out / "target.ply", e.target_rest, e.target_faces)
-    write_points(out / "correspondence.ply", e.true_correspondence())
-    log.info("extra demo target %s: %d vertices", out.name, len(e.target_rest))
 
 
 def _points_with_normals(path: str, k: int):

@@ -56,11 +56,14 @@ import functools
 import json
 import os
 from dataclasses import asdict, dataclass, field
+from collections.abc import Mapping
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
 from .mesh import barycentric
+from .settings import DemoSettings, takes_settings
 
 __all__ = [
     "CreatureShape",
@@ -71,6 +74,8 @@ __all__ = [
     "DemoData",
     "make_demo",
     "write_demo",
+    "write_demo_dataset",
+    "write_demo_target",
     "creature_mesh",
     "spiral_param",
     "frame_names",
@@ -875,3 +880,72 @@ def write_demo(
             json.dump(meta, fh, indent=2)
     return meta
 
+
+
+@takes_settings(DemoSettings)
+def write_demo_dataset(
+    out_dir: str | os.PathLike,
+    *,
+    seed: int = 0,
+    n_frames: int = 40,
+    source_vertices: int = 3000,
+    target_factor: float = 3.0,
+    cameras: int = 2,
+    noise: float = 0.001,
+    extra_targets: Mapping[str, float] = MappingProxyType({}),
+    reference_frame: int = 0,
+) -> dict:
+    """Generate and write the whole demo data set: what the workflow's ``demo_data`` job writes.
+
+    :func:`make_demo` and :func:`write_demo` for the source, its scans and
+    the first target, then one folder ``targets/{name}`` per entry of
+    ``extra_targets`` (:func:`write_demo_target`).
+
+    Parameters
+    ----------
+    out_dir : path
+    seed, n_frames, source_vertices, target_factor : see :func:`make_demo`
+    cameras, noise : see :func:`write_demo`
+    extra_targets : mapping of str to float
+        More targets: name -> vertex count as a multiple of the source's.
+    reference_frame : int
+        The target's pose (see :func:`make_demo`).
+    settings : transplant.settings.DemoSettings, optional
+        The stage's settings object: it gives every option above that is not
+        passed as a keyword (:func:`transplant.settings.takes_settings`).
+
+    Returns
+    -------
+    dict
+        The metadata :func:`write_demo` wrote.
+    """
+    d = make_demo(seed=seed, n_frames=n_frames, source_vertices=source_vertices, target_factor=target_factor,
+                  reference_frame=reference_frame)
+    meta = write_demo(out_dir, d, cameras=cameras, noise=noise, seed=seed)
+    (Path(out_dir) / "targets").mkdir(parents=True, exist_ok=True)
+    for name, factor in extra_targets.items():
+        write_demo_target(Path(out_dir) / "targets" / name, factor, seed=seed, n_frames=n_frames,
+                          source_vertices=source_vertices, reference_frame=reference_frame)
+    return meta
+
+
+def write_demo_target(
+    out: str | os.PathLike, factor: float, *, seed: int = 0, n_frames: int = 40, source_vertices: int = 3000, reference_frame: int = 0
+) -> None:
+    """An extra demo target: the target creature with ``factor`` times the source's vertex count.
+
+    Writes what the evaluation reads for a target: ``target.ply`` (reference
+    pose), ``target_truth/{frame}.ply`` (its true animation) and
+    ``correspondence.ply`` (the true target point of every source vertex).
+    The source animation is the same as the first target's (the generator
+    is seeded), so one reconstruction serves every target.
+    """
+    from .io import write_mesh, write_points
+
+    out = Path(out)
+    e = make_demo(seed=seed, n_frames=n_frames, source_vertices=source_vertices, target_factor=factor,
+                  reference_frame=reference_frame)
+    for name, V in zip(frame_names(e.n_frames), e.target_frames):
+        write_mesh(out / "target_truth" / f"{name}.ply", V, e.target_faces)
+    write_mesh(out / "target.ply", e.target_rest, e.target_faces)
+    write_points(out / "correspondence.ply", e.true_correspondence())
