@@ -506,7 +506,7 @@ def test_step_rejects_bad_input(demo, demo_scans):
         (dict(coarse_retry=1.5), r"coarse_retry must be a fraction in \[0, 1\]"),
         (dict(coarse_fraction=1.0), r"coarse_fraction must be a fraction in \[0, 1\)"),
         (dict(coarse_fraction=-0.1), r"coarse_fraction must be a fraction in \[0, 1\)"),
-        (dict(recover=0.5), "recover must be 0 \(off\) or a factor >= 1"),
+        (dict(recover=0.5), r"recover must be 0 \(off\) or a factor >= 1"),
     ],
 )
 def test_tracker_rejects_bad_options(demo, kwargs, match):
