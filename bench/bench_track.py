@@ -39,9 +39,9 @@ import time
 
 import numpy as np
 
-#: The flip-flop of Sec. 2 alone (no coarse stage, coverage term or prediction):
+#: The flip-flop of Sec. 2 alone (no coarse stage, coverage term, prediction or recovery):
 #: the solver whose speed the ``pcg`` rows track.
-_FLIP_FLOP = dict(coarse="none", coverage=0.0, predict=False)
+_FLIP_FLOP = dict(coarse="none", coverage=0.0, predict=False, recover=0.0)
 
 VARIANTS = {
     "pcg": dict(solver="pcg", **_FLIP_FLOP),
