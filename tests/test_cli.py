@@ -317,12 +317,39 @@ def test_chunked_tracking_starts_each_chunk_from_the_prediction(tmp_path):
     whole, m_whole = track(range(6), "whole")
     first, _ = track(range(3), "a")
     a = str(tmp_path / "a")
-    second, m_second = track(range(3, 6), "b", "--init", f"{a}/2.ply", "--before", f"{a}/1.ply")
+    second, m_second = track(range(3, 6), "b", "--init", f"{a}/2.ply", "--before", f"{a}/1.ply", "--resume", str(tmp_path / "a.csv"))
     assert bool(m_whole["predicted"].iloc[3]) and bool(m_second["predicted"].iloc[0])
     diag = np.linalg.norm(X[0].max(axis=0) - X[0].min(axis=0))
     assert np.abs(np.concatenate([first, second]) - whole).max() < 1e-9 * diag
+    np.testing.assert_allclose(m_second["energy"], m_whole["energy"].iloc[3:], rtol=1e-9)
     _, m_plain = track(range(3, 6), "c", "--init", f"{a}/2.ply")
     assert not bool(m_plain["predicted"].iloc[0])
+
+
+def test_resume_errors_name_the_metrics_file(tmp_path, caplog):
+    import trimesh
+
+    from transplant.hrbf import HRBF
+
+    s = trimesh.creation.icosphere(subdivisions=1)
+    tpl = tmp_path / "tpl.ply"
+    io.write_mesh(tpl, s.vertices, s.faces)
+    fit = tmp_path / "f.npz"
+    HRBF.fit(np.asarray(s.vertices), np.asarray(s.vertex_normals)).save(fit)
+    base = ["track", "--template", str(tpl), "--hrbf", str(fit), "--out", str(tmp_path / "t.ply")]
+    old = tmp_path / "old.csv"
+    old.write_text("frame,iterations\n000,5\n")
+    bad = tmp_path / "bad.csv"
+    bad.write_text("frame,energy,holes\n000,x,0.1\n")
+    for extra, words in (
+        (["--resume", str(old)], ["--resume", "--init"]),
+        (["--init", str(tpl), "--resume", str(tmp_path / "missing.csv")], ["missing.csv", "cannot be read", "rerun"]),
+        (["--init", str(tpl), "--resume", str(old)], ["old.csv", "'energy'", "rerun"]),
+        (["--init", str(tpl), "--resume", str(bad)], ["bad.csv", "not a number"]),
+    ):
+        code, text = _run(base + extra, caplog)
+        assert code == 2 and all(w in text for w in words), text
+        assert not (tmp_path / "t.ply").exists()
 
 
 def test_before_needs_init(tmp_path, caplog):

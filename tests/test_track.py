@@ -549,3 +549,13 @@ def test_an_energy_jump_is_recovered_from_the_template():
         err[recover] = np.linalg.norm(r1.V - V0, axis=1).mean() / diag
         assert r1.recovered == (recover > 0)
     assert err[2.0] < 1e-3 < 0.1 < err[0.0]
+
+
+def test_resume_rejects_bad_state(demo):
+    tr = Tracker(demo.source_frames[0], demo.source_faces)
+    with pytest.raises(ValueError, match=r"energy must be a finite number >= 0"):
+        tr.resume(float("nan"), 0.1)
+    with pytest.raises(ValueError, match=r"holes must be a fraction in \[0, 1\]"):
+        tr.resume(1.0, 1.5)
+    tr.resume(1.0, 0.2)
+    assert (tr._E_last, tr._far_last) == (1.0, 0.2)

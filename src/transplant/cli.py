@@ -152,6 +152,10 @@ def cmd_track(args) -> None:
             raise ValueError(f"tracked frame {args.before} does not have the template's connectivity; delete it and rerun the tracking")
         V_before = before.V
     tracker = Tracker(template.V, template.F, settings=_settings(args, "track"))
+    if args.resume:
+        if not args.init:
+            raise ValueError("--resume (the tracking metrics of the frames before --init) needs --init")
+        tracker.resume(*_last_track_state(args.resume))
     frames = args.frames or [Path(h).stem for h in args.hrbf]
     sdfs = [HRBF.load(path) for path in args.hrbf]  # fail early on a corrupt fit
     rows, progress = [], Progress(len(frames), "track")
@@ -164,12 +168,30 @@ def cmd_track(args) -> None:
         rows.append({
             "frame": frame, "iterations": r.iterations, "rms": r.rms, "pruned_distance": r.pruned_distance,
             "pruned_angle": r.pruned_angle, "predicted": r.predicted, "coarse_steps": r.coarse_steps,
-            "coarse_retried": r.coarse_retried, "seconds": dt,
+            "coarse_retried": r.coarse_retried, "energy": r.energies[-1], "holes": r.pruned_distance / tracker.n,
+            "seconds": dt,
         })
         log.info("frame %s: %d iterations, rms %.3g, pruned %d (distance) %d (angle), %.3f s",
                  frame, r.iterations, r.rms, r.pruned_distance, r.pruned_angle, dt)
         progress.step(frame)
     _write_metrics(args.metrics, rows)
+
+
+def _last_track_state(path: str) -> tuple[float, float]:
+    """Final energy and hole fraction of the last frame in a tracking job's metrics CSV."""
+    import csv
+
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError as e:
+        raise ValueError(f"tracking metrics {path} cannot be read ({e.strerror}); rerun the tracking job that writes it") from e
+    if not rows or not {"energy", "holes"} <= set(rows[-1]):
+        raise ValueError(f"tracking metrics {path} has no 'energy' and 'holes' of its last frame; rerun the tracking job that writes it")
+    try:
+        return float(rows[-1]["energy"]), float(rows[-1]["holes"])
+    except ValueError as e:
+        raise ValueError(f"tracking metrics {path}: the last frame's energy or holes is not a number; rerun the tracking job that writes it") from e
 
 
 def cmd_import_animation(args) -> None:
@@ -553,6 +575,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hrbf", nargs="+", required=True)
     p.add_argument("--init", help="the tracked previous frame (default: the template)")
     p.add_argument("--before", help="the frame tracked before --init: the first frame is then predicted from the two")
+    p.add_argument("--resume", help="the tracking metrics CSV of the frames up to --init: the run continues with its last energy and hole fraction")
     p.add_argument("--out", nargs="+", required=True)
     p.add_argument("--frames", nargs="+")
     p.add_argument("--metrics")

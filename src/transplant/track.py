@@ -647,6 +647,27 @@ class Tracker:
             self._chol = analyze(self._assemble_big(np.ones((n, 3)) / np.sqrt(3.0)))
 
     # ------------------------------------------------------------------ kernels
+    def resume(self, energy: float, holes: float) -> None:
+        """Continue a run whose last frame ended with final energy ``energy`` and hole fraction ``holes``.
+
+        What :meth:`step` carries from one frame to the next besides the
+        positions: the recovery's reference energy (``TrackResult.energies[-1]``)
+        and the retry test's hole fraction (``TrackResult.pruned_distance /
+        n``). With these and ``V_before`` (the frame before the last), a run
+        split into several trackers gives the same frames as one tracker.
+
+        Raises
+        ------
+        ValueError
+            ``energy`` negative or not finite, ``holes`` outside ``[0, 1]``.
+        """
+        energy, holes = float(energy), float(holes)
+        if not (np.isfinite(energy) and energy >= 0):
+            raise ValueError(f"energy must be a finite number >= 0 (the last frame's final energy), got {energy}")
+        if not 0 <= holes <= 1:
+            raise ValueError(f"holes must be a fraction in [0, 1] (the last frame's pruned_distance / n), got {holes}")
+        self._E_last, self._far_last = energy, holes
+
     def vertex_normals(self, V: np.ndarray) -> np.ndarray:
         """Area-weighted unit vertex normals of the template connectivity at positions ``V`` (n, 3)."""
         return vertex_normals(V, self.F)

@@ -11,17 +11,25 @@ def previous_chunk(w):
 
 
 def init_args(w):
-    """``--init`` the previous chunk's last frame and, when it has two, ``--before`` the one before
-    it: the chunk's first frame then starts from the same prediction as in one long job."""
+    """``--init`` the previous chunk's last frame, ``--resume`` its metrics and, when it has two
+    frames, ``--before`` the one before it: the chunk then continues as one long job would."""
     prev = previous_chunk(w)
     if not prev:
         return []
     names = list(CHUNKS[w.dataset, "track"])
     frames = CHUNKS[w.dataset, "track"][names[names.index(w.chunk) - 1]]
-    args = ["--init", frame_file(w.dataset, "track", frames[-1])]
+    prev_chunk = names[names.index(w.chunk) - 1]
+    args = ["--init", frame_file(w.dataset, "track", frames[-1]), "--resume", f"results/{w.dataset}/metrics/track/{prev_chunk}.csv"]
     if len(frames) >= 2:
         args += ["--before", frame_file(w.dataset, "track", frames[-2])]
     return args
+
+
+def previous_metrics(w):
+    """The tracking metrics of the chunk before `w.chunk` ([] for the first): its last energy and holes."""
+    names = list(CHUNKS[w.dataset, "track"])
+    i = names.index(w.chunk)
+    return [f"results/{w.dataset}/metrics/track/{names[i - 1]}.csv"] if i else []
 
 
 rule track:
@@ -29,6 +37,7 @@ rule track:
         template="results/{dataset}/template.ply",
         hrbf=lambda w: chunk_dirs(w.dataset, "hrbf", frames_of(w, "track")),
         previous=previous_chunk,
+        previous_metrics=previous_metrics,
         scans=lambda w: raw_inputs(w.dataset, frames_of(w, "track")),
     output:
         meshes=directory("results/{dataset}/track/{chunk}"),
