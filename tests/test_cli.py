@@ -326,7 +326,8 @@ def test_chunked_tracking_starts_each_chunk_from_the_prediction(tmp_path):
     assert not bool(m_plain["predicted"].iloc[0])
 
 
-def test_resume_errors_name_the_metrics_file(tmp_path, caplog):
+def _sphere_track_inputs(tmp_path):
+    """A 42-vertex sphere template and an HRBF of its vertices: the smallest inputs of ``transplant track``."""
     import trimesh
 
     from transplant.hrbf import HRBF
@@ -336,7 +337,11 @@ def test_resume_errors_name_the_metrics_file(tmp_path, caplog):
     io.write_mesh(tpl, s.vertices, s.faces)
     fit = tmp_path / "f.npz"
     HRBF.fit(np.asarray(s.vertices), np.asarray(s.vertex_normals)).save(fit)
-    base = ["track", "--template", str(tpl), "--hrbf", str(fit), "--out", str(tmp_path / "t.ply")]
+    return ["track", "--template", str(tpl), "--hrbf", str(fit), "--out", str(tmp_path / "t.ply")], tpl
+
+
+def test_resume_errors_name_the_metrics_file(tmp_path, caplog):
+    base, tpl = _sphere_track_inputs(tmp_path)
     old = tmp_path / "old.csv"
     old.write_text("frame,iterations\n000,5\n")
     bad = tmp_path / "bad.csv"
@@ -355,19 +360,12 @@ def test_resume_errors_name_the_metrics_file(tmp_path, caplog):
 def test_before_needs_init(tmp_path, caplog):
     import trimesh
 
-    s = trimesh.creation.icosphere(subdivisions=1)
-    tpl = tmp_path / "tpl.ply"
-    io.write_mesh(tpl, s.vertices, s.faces)
-    fit = tmp_path / "f.npz"
-    from transplant.hrbf import HRBF
-
-    HRBF.fit(np.asarray(s.vertices), np.asarray(s.vertex_normals)).save(fit)
-    code, text = _run(["track", "--template", str(tpl), "--hrbf", str(fit), "--before", str(tpl), "--out", str(tmp_path / "t.ply")], caplog)
+    base, tpl = _sphere_track_inputs(tmp_path)
+    code, text = _run(base + ["--before", str(tpl)], caplog)
     assert code == 2 and "--before" in text and "--init" in text
     other = trimesh.creation.icosphere(subdivisions=2)
     io.write_mesh(tmp_path / "other.ply", other.vertices, other.faces)
-    code, text = _run(["track", "--template", str(tpl), "--hrbf", str(fit), "--init", str(tpl), "--before", str(tmp_path / "other.ply"),
-                       "--out", str(tmp_path / "t.ply")], caplog)
+    code, text = _run(base + ["--init", str(tpl), "--before", str(tmp_path / "other.ply")], caplog)
     assert code == 2 and "other.ply" in text and "connectivity" in text
 
 
