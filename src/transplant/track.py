@@ -1045,8 +1045,8 @@ class Tracker:
 
     def _score(self, st: _State, spacing: float) -> float:
         """Truncated energy of a state, comparable across active sets: ``E_def`` plus ``alpha`` times
-        ``min(f^2, (prune_distance spacing)^2)`` over all vertices (a pruned vertex counts as
-        pruned) and the coverage term."""
+        ``min(f^2, (prune_distance spacing)^2)`` over all vertices (a pruned vertex counts the cap)
+        and the coverage term."""
         tau2 = (self.prune_distance * spacing) ** 2
         f2 = np.minimum(st.f * st.f, tau2)
         f2[~st.active] = tau2
@@ -1095,7 +1095,6 @@ class Tracker:
         pred = self.predicted_start(V, V_before) if self.predict else None
         if pred is not None and not self.rigid_iterations:
             V, X0 = pred
-        tol = self.tolerance * self.diagonal
         if self.rigid_iterations:
             V, _ = self.rigid_align(sdf, V)
         samples = self.coverage_samples_of(sdf) if self.coverage > 0 else None
@@ -1138,12 +1137,12 @@ class Tracker:
         st, energies, stop, move, cg_total, it, ev = self._flip_flop(sdf, st, samples)
         evaluations += ev
         recovered = False
-        score = self._score(st, spacing)
         # jumps below the energy of every vertex 0.1 spacings off are not failures (exact data)
         floor = self.alpha * self.n * (0.1 * spacing) ** 2
         if self.recover and self._E_last is not None and energies[-1] > self.recover * max(self._E_last, floor):
-            # an energy jump: the frame is registered again from the previous pose with the
-            # full schedule, and the better of the two results (by the truncated energy) is kept
+            # an energy jump: the frame is registered again with the full schedule from the previous
+            # pose and from the template; of the three results the lowest truncated energy is kept
+            score = self._score(st, spacing)
             for base in (V_start, self.V_rest):
                 tc = time.perf_counter()
                 V2, cres2 = self.coarse_align(sdf, base, None, full=True)

@@ -1,35 +1,39 @@
 # Stage 2: tracking (paper Sec. 2), a chain of jobs of consecutive frames: a
-# chunk starts from the last tracked frame of the chunk before it. An
+# chunk continues from the last two tracked frames and the last metrics row of
+# the chunk before it. An
 # `animation:` dataset has no tracking: its frames are read where they are.
+
+
+def _previous(w):
+    """Name of the chunk before `w.chunk`, None for the first."""
+    names = list(CHUNKS[w.dataset, "track"])
+    i = names.index(w.chunk)
+    return names[i - 1] if i else None
 
 
 def previous_chunk(w):
     """The track directory of the chunk before `w.chunk` ([] for the first)."""
-    names = list(CHUNKS[w.dataset, "track"])
-    i = names.index(w.chunk)
-    return [res(w.dataset, "track", names[i - 1])] if i else []
+    prev = _previous(w)
+    return [res(w.dataset, "track", prev)] if prev else []
+
+
+def previous_metrics(w):
+    """The tracking metrics of the chunk before `w.chunk` ([] for the first): its last energy and holes."""
+    prev = _previous(w)
+    return [res(w.dataset, "metrics", "track", f"{prev}.csv")] if prev else []
 
 
 def init_args(w):
     """``--init`` the previous chunk's last frame, ``--resume`` its metrics and, when it has two
     frames, ``--before`` the one before it: the chunk then continues as one long job would."""
-    prev = previous_chunk(w)
+    prev = _previous(w)
     if not prev:
         return []
-    names = list(CHUNKS[w.dataset, "track"])
-    frames = CHUNKS[w.dataset, "track"][names[names.index(w.chunk) - 1]]
-    prev_chunk = names[names.index(w.chunk) - 1]
-    args = ["--init", frame_file(w.dataset, "track", frames[-1]), "--resume", f"results/{w.dataset}/metrics/track/{prev_chunk}.csv"]
+    frames = CHUNKS[w.dataset, "track"][prev]
+    args = ["--init", frame_file(w.dataset, "track", frames[-1]), "--resume", *previous_metrics(w)]
     if len(frames) >= 2:
         args += ["--before", frame_file(w.dataset, "track", frames[-2])]
     return args
-
-
-def previous_metrics(w):
-    """The tracking metrics of the chunk before `w.chunk` ([] for the first): its last energy and holes."""
-    names = list(CHUNKS[w.dataset, "track"])
-    i = names.index(w.chunk)
-    return [f"results/{w.dataset}/metrics/track/{names[i - 1]}.csv"] if i else []
 
 
 rule track:
