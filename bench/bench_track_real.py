@@ -9,6 +9,9 @@ true first frame:
   3 cameras framing the whole sequence, points only: the normals of the
   HRBF fit are PCA normals (:func:`transplant.pointcloud.estimate_normals`)
   turned towards the camera that saw the point.
+* ``horse10k``: horse-gallop with its longest edges split at their
+  midpoints (no two in one triangle) to 10000 vertices, scanned the same
+  way: the speed target's vertex count on the same fast motion.
 * ``cactus``: the 19 cactus poses (Botsch & Sorkine 2008, courtesy Olga
   Sorkine-Hornung), as in ``tests/test_track.py``: 3 cameras framing each
   pose, the scanner's normals.
@@ -65,6 +68,51 @@ def _load_horse():
     return z["vertices"].astype(np.float64), z["faces"].astype(np.int64)
 
 
+def _split_edges(X: np.ndarray, F: np.ndarray, n_new: int) -> tuple[np.ndarray, np.ndarray]:
+    """Split the ``n_new`` longest edges of frame 0 (no two in one face) at their midpoints, in every frame.
+
+    The sequence keeps one vertex order and its ground truth (a new vertex is
+    its edge's midpoint in every frame); used to measure the tracker at a
+    given vertex count on the same motion.
+    """
+    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    E, inverse = np.unique(E, axis=0, return_inverse=True)
+    face_edges = inverse.reshape(3, -1).T  # (m, 3): edge of (0,1), (1,2), (2,0)
+    length = np.linalg.norm(X[0, E[:, 0]] - X[0, E[:, 1]], axis=1)
+    used = np.zeros(len(F), dtype=bool)
+    faces_of = [[] for _ in range(len(E))]
+    for f, row in enumerate(face_edges):
+        for e in row:
+            faces_of[e].append(f)
+    chosen = []
+    for e in np.argsort(-length, kind="stable"):
+        if len(chosen) == n_new:
+            break
+        fs = faces_of[e]
+        if not used[fs].any():
+            used[fs] = True
+            chosen.append(e)
+    n = X.shape[1]
+    mid = {int(e): n + k for k, e in enumerate(chosen)}
+    faces = []
+    for f, (a, b, c) in enumerate(F):
+        split = [(k, mid[int(face_edges[f, k])]) for k in range(3) if int(face_edges[f, k]) in mid]
+        if not split:
+            faces.append((a, b, c))
+            continue
+        k, m = split[0]
+        a, b, c = np.roll([a, b, c], -k)  # the split edge is (a, b)
+        faces += [(a, m, c), (m, b, c)]
+    ends = E[chosen]
+    X2 = np.concatenate([X, 0.5 * (X[:, ends[:, 0]] + X[:, ends[:, 1]])], axis=1)
+    return X2, np.asarray(faces, dtype=np.int64)
+
+
+def _load_horse10k():
+    X, F = _load_horse()
+    return _split_edges(X, F, 10000 - X.shape[1])
+
+
 def _load_cactus():
     from transplant.io import read_mesh
 
@@ -89,7 +137,7 @@ def sequence(name: str, cache: Path, seed: int = 7):
     from transplant.pointcloud import estimate_normals
     from transplant.scanner import default_cameras, scan
 
-    X, F = {"horse": _load_horse, "cactus": _load_cactus, "demo": _load_demo}[name]()
+    X, F = {"horse": _load_horse, "horse10k": _load_horse10k, "cactus": _load_cactus, "demo": _load_demo}[name]()
     folder = cache / (name if seed == 7 else f"{name}-seed{seed}")
     folder.mkdir(parents=True, exist_ok=True)
     paths = [folder / f"hrbf_{k:03d}.npz" for k in range(len(X))]
@@ -98,7 +146,7 @@ def sequence(name: str, cache: Path, seed: int = 7):
     rng = np.random.default_rng(seed)
     sdfs = []
     for k in range(len(X)):
-        if name == "horse":
+        if name in ("horse", "horse10k"):
             cams = default_cameras(X.reshape(-1, 3), n=3)
             s = scan(X[k], F, cams, noise=0.001, rng=rng, normals=False)
             N = estimate_normals(s.points, viewpoint=s.viewpoints)
@@ -137,7 +185,7 @@ def drift(err: np.ndarray) -> float:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default="horse,cactus,demo", help="comma-separated: horse, cactus, demo")
+    ap.add_argument("--data", default="horse,cactus,demo", help="comma-separated: horse, horse10k, cactus, demo")
     ap.add_argument("--variants", default="default", help="comma-separated names of VARIANTS")
     ap.add_argument("--cache", default="/tmp/trackbench", help="folder of the cached HRBF fits")
     ap.add_argument("--frames", type=int, default=None, help="track only the first N frames (quick looks)")

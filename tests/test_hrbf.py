@@ -448,6 +448,22 @@ def test_point_grid_distances_are_exact_near_and_far():
 
 
 
+def test_bucketing_is_a_stable_sort_by_cell():
+    """The compiled counting sort gives the order of a stable argsort of the linear cell index."""
+    from transplant.hrbf_kernel import _bucket
+
+    rng = np.random.default_rng(5)
+    P = np.concatenate([rng.random((3000, 3)), np.zeros((20, 3)), np.ones((20, 3))])  # ties and the top corner
+    for cell in (0.013, 0.1, 2.0):
+        order, start, dims, lo = _bucket(P, cell)
+        key = np.minimum(np.floor((P - lo) / cell).astype(np.int64), dims - 1)
+        lin = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
+        np.testing.assert_array_equal(order, np.argsort(lin, kind="stable"))
+        np.testing.assert_array_equal(np.diff(start), np.bincount(lin, minlength=int(np.prod(dims))))
+    order, start, dims, _ = _bucket(np.empty((0, 3)), 0.1)
+    assert order.shape == (0,) and start.tolist() == [0, 0]
+
+
 @pytest.mark.slow
 def test_noisier_dense_scans_get_wider_voxels(caplog):
     """Depth noise 0.2% of the diagonal, half the default voxel: 400K samples

@@ -428,13 +428,20 @@ def test_rebase_equals_a_solver_built_on_the_new_rest_shape():
 
 
 def test_preconditioned_steps_reach_the_exact_steps_result(small_problem):
-    """refactor='run' (one factorisation, CG steps) converges to the same registration as exact steps."""
+    """refactor='run' (one factorisation, CG steps) and 'schedule' (exact steps while w_dist rises, one
+    factorisation at the top weight) converge to the same registration as exact steps."""
     solver, _ = small_problem
     exact = solver.run(SphereSDF(), w_dist_start=1.0, max_steps=30, tolerance=1e-8)
     inexact = solver.run(SphereSDF(), w_dist_start=1.0, max_steps=30, tolerance=1e-8, refactor="run", cg_iterations=20)
     diag = bbox_diagonal(solver.graph.V)
     assert np.abs(exact.V - inexact.V).max() < 1e-3 * diag
-    with pytest.raises(ValueError, match="refactor must be 'step' or 'run'"):
+    full = solver.run(SphereSDF(), max_steps=30, tolerance=1e-8)
+    scheduled = solver.run(SphereSDF(), max_steps=30, tolerance=1e-8, refactor="schedule", cg_iterations=20)
+    assert np.abs(full.V - scheduled.V).max() < 1e-3 * diag
+    # the rising part of the schedule is exact: identical steps until the top weight
+    rising = [k for k, s in enumerate(full.steps) if s["w_dist"] < 32.0]
+    assert rising and all(scheduled.steps[k]["E"] == full.steps[k]["E"] for k in rising)
+    with pytest.raises(ValueError, match="refactor must be 'step', 'run' or 'schedule'"):
         solver.run(SphereSDF(), refactor="never")
     with pytest.raises(ValueError, match="cg_iterations must be >= 1"):
         solver.run(SphereSDF(), refactor="run", cg_iterations=0)

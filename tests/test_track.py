@@ -192,14 +192,16 @@ def test_rigidly_moved_sequence_gives_rigidly_moved_template():
         assert r.energies[-1] < 1e-6 * diag**2
 
 
-def test_auto_coarse_stage_runs_where_the_prediction_does_not_carry_the_motion():
+def test_auto_coarse_stage_runs_where_the_start_is_off_the_frame():
     """``coarse='auto'`` on a steady rigid motion (3 degrees and 5% of the diagonal per frame).
 
     Every frame is the one before moved by the same rigid motion. The
-    template frame and the first moved frame have no prediction that
-    carries the motion: the coarse stage runs (on the moved frame most
-    vertices are off). From the third frame on the prediction repeats the
-    motion, almost no vertex is off, and the stage is skipped.
+    template frame starts on itself: no vertex is off, and neither the
+    prediction nor the coarse stage is needed. The first moved frame has no
+    prediction that carries the motion (the history is the static template
+    frame): most vertices start off and the stage runs. From the third frame
+    on the prediction repeats the motion, almost no vertex is off, and the
+    stage is skipped.
     """
     V0, F = _asymmetric_blob()
     diag = bbox_diagonal(V0)
@@ -210,16 +212,67 @@ def test_auto_coarse_stage_runs_where_the_prediction_does_not_carry_the_motion()
         frames.append((frames[-1] - c) @ R.T + c + t)
     sdfs = _blob_sdfs(frames, F)
     results = track_sequence(V0, F, sdfs, coarse="auto", coverage=0.0)
-    assert [r.coarse_steps > 0 for r in results] == [True, True, False, False]
+    assert [r.coarse_steps > 0 for r in results] == [False, True, False, False]
+    assert results[0].off_initial <= 0.05 and not results[0].predicted
     assert results[1].off_initial > 0.5 and results[1].distance_initial > 1.5
     assert all(r.predicted and r.off_initial <= 0.05 for r in results[2:])
     assert _errors(results, np.array(frames)).max() < 5e-4  # 0.05% of the diagonal
     # without the coarse stage the flip-flop does not reach the frame
     plain = track_sequence(V0, F, sdfs, coarse="none", predict=False, coverage=0.0)
     assert _errors(plain, np.array(frames)).max() > 10 * 5e-4
-    # without a prediction nothing shows that the motion is carried: the stage runs on every frame
-    unpredicted = track_sequence(V0, F, sdfs[:2], coarse="auto", predict=False, coverage=0.0)
-    assert all(r.coarse_steps > 0 for r in unpredicted)
+    # without a prediction the stage runs on every frame that starts off
+    unpredicted = track_sequence(V0, F, sdfs, coarse="auto", predict=False, coverage=0.0)
+    assert [r.coarse_steps > 0 for r in unpredicted] == [False, True, True, True]
+    assert _errors(unpredicted, np.array(frames)).max() < 5e-4
+
+
+def test_gentle_frames_start_from_the_previous_result():
+    """A frame the previous result already fits (at most ``coarse_fraction`` of its vertices off) is tracked
+    from that result, as in the paper: no prediction, no coarse stage; a frame it does not fit is predicted."""
+    V0, F = _asymmetric_blob()
+    diag = bbox_diagonal(V0)
+    c = V0.mean(axis=0)
+
+    def move(V, degrees, t):
+        return (V - c) @ _rotation([0.0, 0.0, 1.0], np.radians(degrees)).T + c + t
+
+    # two frames of a tiny motion (0.05% of the diagonal), then two of a large one (5%)
+    small, large = 5e-4 * diag * np.array([1.0, 0.0, 0.0]), 5e-2 * diag * np.array([1.0, 0.0, 0.0])
+    frames = [V0, move(V0, 0.05, small)]
+    frames.append(move(frames[-1], 0.05, small))
+    frames.append(move(frames[-1], 3.0, large))
+    frames.append(move(frames[-1], 3.0, large))
+    res = track_sequence(V0, F, _blob_sdfs(frames, F), coarse="auto", coverage=0.0)
+    assert [r.predicted for r in res[:3]] == [False, False, False]
+    assert [r.coarse_steps for r in res[:3]] == [0, 0, 0]
+    assert all(r.off_initial <= 0.05 for r in res[:3])
+    assert res[4].predicted  # the large motion does not fit: the prediction carries it on
+    assert _errors(res, np.array(frames)).max() < 1e-3
+
+
+def test_a_rejected_prediction_is_registered_too():
+    """When the prediction fits the frame worse (median ``|f|``) than the previous result, the coarse stage
+    runs from both and keeps the lower truncated energy.
+
+    The median test is made to reject every prediction (the previous result's probe reports zero
+    distances while counting all its vertices off the frame); on a steady rigid motion of 12 degrees and
+    5% of the diagonal per frame the run from the prediction still wins on the third frame.
+    """
+    V0, F = _asymmetric_blob()
+    diag = bbox_diagonal(V0)
+    frames = _rigid_sequence(V0, 3, np.radians(12.0), 0.05 * diag / np.linalg.norm([1.0, -0.5, 0.3]))
+    sdfs = _blob_sdfs(frames, F)
+
+    class Rejecting(Tracker):
+        def _probe(self, sdf, X):
+            return np.zeros(len(X)), 1.0
+
+    tr = Rejecting(V0, F, coverage=0.0)
+    r0 = tr.step(sdfs[0], V0)
+    r1 = tr.step(sdfs[1], r0.V)
+    r2 = tr.step(sdfs[2], r1.V)
+    assert r2.predicted and r2.coarse_steps > 0
+    assert np.linalg.norm(r2.V - frames[2], axis=1).mean() / diag < 5e-4
 
 
 @pytest.mark.slow  # more than 3 s with the coarse stage on every frame

@@ -587,7 +587,7 @@ class GraphRegistration:
         max_retries : int
             Rejected trials per step (damping raised each time) before the
             solver stops.
-        refactor : {'step', 'run'}
+        refactor : {'step', 'run', 'schedule'}
             ``'step'``: every trial factorises its normal equations (exact
             Gauss-Newton steps). ``'run'``: the first trial's factor is kept
             for the whole run and later trials solve their own normal
@@ -595,6 +595,9 @@ class GraphRegistration:
             iterations preconditioned with it (inexact steps; for runs that
             start near the solution, e.g. the tracker's per-frame stage,
             where the normal equations change little between steps).
+            ``'schedule'``: exact steps while ``w_dist`` rises; at the top
+            weight, where only the linearisation changes, the first trial's
+            factor is kept as with ``'run'``.
         cg_iterations : int
             Cap on the preconditioned CG iterations per trial with
             ``refactor='run'``, ``>= 1``.
@@ -621,11 +624,11 @@ class GraphRegistration:
             )
         if max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
-        if refactor not in ("step", "run"):
-            raise ValueError(f"refactor must be 'step' or 'run', got {refactor!r}")
+        if refactor not in ("step", "run", "schedule"):
+            raise ValueError(f"refactor must be 'step', 'run' or 'schedule', got {refactor!r}")
         if int(cg_iterations) < 1:
             raise ValueError(f"cg_iterations must be >= 1, got {cg_iterations}")
-        factored = False
+        factored = top_factored = False
         X = self.graph.identity() if X0 is None else np.array(X0, dtype=np.float64)
         if X.shape != (self.m, 3, 4):
             raise ValueError(f"X0 must have shape ({self.m}, 3, 4), got {X.shape}")
@@ -668,10 +671,12 @@ class GraphRegistration:
                 if self._solver is None:
                     self._solver = SPDSolver(A, **self.solver_options)
                     factored = True
-                elif refactor == "step" or not factored:
+                elif refactor == "step" or not factored or (refactor == "schedule" and not top_factored):
                     self._solver.refactor(A)
                     factored = True
-                if refactor == "step":
+                exact = refactor == "step" or (refactor == "schedule" and not top_factored)
+                top_factored = top_factored or (refactor == "schedule" and w >= w_dist_max)
+                if exact:
                     delta = -self._solver.solve(grad)
                 else:
                     delta = -self._pcg(A, grad, cg_iterations)

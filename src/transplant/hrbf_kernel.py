@@ -52,17 +52,41 @@ class Grid(NamedTuple):
 
 
 def _bucket(P: np.ndarray, cell: float):
-    """Cell-sorted order of points ``P`` (m, 3): order, cell starts, dims, origin."""
+    """Cell-sorted order of points ``P`` (m, 3): order, cell starts, dims, origin.
+
+    A stable counting sort by linear cell index (points of one cell keep
+    their input order), compiled.
+    """
+    P = np.ascontiguousarray(P, dtype=np.float64)
     lo = P.min(axis=0) if P.shape[0] else np.zeros(3)
     hi = P.max(axis=0) if P.shape[0] else np.zeros(3)
     dims = (np.floor((hi - lo) / cell).astype(np.int64) + 1).astype(np.int64)
-    key = np.floor((P - lo) / cell).astype(np.int64)
-    np.minimum(key, dims - 1, out=key)
-    lin = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
-    order = np.argsort(lin, kind="stable")
     start = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
-    np.cumsum(np.bincount(lin, minlength=start.size - 1), out=start[1:])
+    order = np.empty(P.shape[0], dtype=np.int64)
+    _bucket_kernel(P, lo.astype(np.float64), float(cell), dims, start, order)
     return order, start, dims, lo.astype(np.float64)
+
+
+@njit(cache=True, nogil=True)
+def _bucket_kernel(P, lo, cell, dims, start, order):  # pragma: no cover - compiled
+    m = P.shape[0]
+    lin = np.empty(m, dtype=np.int64)
+    for q in range(m):
+        k = 0
+        for a in range(3):
+            c = int(np.floor((P[q, a] - lo[a]) / cell))
+            if c > dims[a] - 1:
+                c = dims[a] - 1
+            k = k * dims[a] + c
+        lin[q] = k
+        start[k + 1] += 1
+    for c in range(1, start.shape[0]):
+        start[c] += start[c - 1]
+    fill = start[:-1].copy()
+    for q in range(m):
+        k = lin[q]
+        order[fill[k]] = q
+        fill[k] += 1
 
 
 def _cell_edge(P: np.ndarray, edge: float) -> float:

@@ -279,9 +279,9 @@ class TrackSettings(_Settings):
         "Weight of the distance term E_dist against the ARAP term E_def (paper Eq. 3; the paper's 1.0).",
     )
     max_iterations: int = setting(
-        5,
+        8,
         {"type": "integer", "minimum": 1},
-        "Cap on flip-flop iterations per frame (the paper: usually 3-5).",
+        "Cap on flip-flop iterations per frame (the paper: usually 3-5; 8 holds fast motion, whose frames use them all).",
     )
     tolerance: float = setting(
         0.0001,
@@ -336,7 +336,7 @@ class TrackSettings(_Settings):
     coarse: str = setting(
         "auto",
         {"type": "string", "enum": ["auto", "graph", "none"]},
-        "Coarse stage per frame for large inter-frame motion: a deformation-graph registration (Sec. 3) before the flip-flop, on the frames that need it (auto: every frame except those that start from an accepted prediction with at most coarse_fraction of their vertices off the scan), on every frame (graph), or never (none, the paper's Sec. 2).",
+        "Coarse stage per frame for large inter-frame motion: a deformation-graph registration (Sec. 3) before the flip-flop, on the frames that need it (auto: the frames whose start, the prediction or the previous result, has more than coarse_fraction of its vertices off the scan), on every frame (graph), or never (none, the paper's Sec. 2).",
     )
     coarse_threshold: float = setting(
         1.0,
@@ -346,7 +346,7 @@ class TrackSettings(_Settings):
     coarse_fraction: float = setting(
         0.05,
         {"type": "number", "minimum": 0, "exclusiveMaximum": 1},
-        "With coarse: auto, a frame that starts from an accepted prediction skips the coarse stage when at most this fraction of its starting vertices outside the scan's holes are off the frame (farther than coarse_threshold spacings).",
+        "Fraction of the starting vertices outside the scan's holes that may be off the frame (farther than coarse_threshold spacings) for the start to fit it: a previous result that fits is the start without a prediction, and with coarse: auto a frame whose start fits skips the coarse stage.",
     )
     coarse_nodes: int | None = setting(
         None,
@@ -354,7 +354,7 @@ class TrackSettings(_Settings):
         "Deformation-graph nodes of the coarse stage (null is 100).",
     )
     coarse_samples: int | None = setting(
-        3000,
+        2000,
         {"type": ["integer", "null"], "minimum": 1},
         "Vertices sampled for the coarse stage's data term.",
     )
@@ -386,7 +386,7 @@ class TrackSettings(_Settings):
     predict: bool = setting(
         True,
         {"type": "boolean"},
-        "Start each frame from a constant-velocity prediction (the last motion as rigid motions of the coarse stage's graph nodes, applied once more) instead of the previous frame (the paper). A deviation from the paper for fast motion.",
+        "Start a frame that the previous result does not fit (coarse_fraction) from a constant-velocity prediction (the last motion as rigid motions of the coarse stage's graph nodes, applied once more) instead of the previous frame (the paper). A deviation from the paper for fast motion.",
     )
 
 

@@ -84,11 +84,18 @@ close to the current mesh, and the paper starts every frame from the
 previous one. Three additions carry the tracker across large inter-frame
 motion (limbs moving a tenth of the diagonal and more between frames):
 
-1. **Prediction** (``predict=True``). With the two previous results known,
-   the last motion is fitted by one rigid motion per node of a deformation
-   graph (:meth:`transplant.deformation_graph.DeformationGraph.rigid_maps`)
-   and applied once more: a constant-velocity guess in which rotating limbs
-   keep their length.
+1. **Prediction** (``predict=True``). When the two previous results are
+   known and the previous result does not fit the frame (more than
+   ``coarse_fraction`` of an evenly spread subset of its vertices, outside
+   the scan's holes, farther than ``coarse_threshold`` spacings), the last
+   motion is fitted by one rigid motion per node of a deformation graph
+   (:meth:`transplant.deformation_graph.DeformationGraph.rigid_maps`) and
+   applied once more: a constant-velocity guess in which rotating limbs
+   keep their length. On gentle frames, which the previous result already
+   fits, the frame starts from that result as in the paper: extrapolating
+   the tracked motion there also extrapolates its tangential error (the
+   demo: 0.35% mean vertex error with the prediction on every frame, 0.32%
+   without it on gentle frames; README, Stage 2).
 2. **Coarse stage** (``coarse='auto'``: on the frames that need it). The
    paper (Sec. 3) notes that the per-vertex model is too unstable for
    significantly different shapes and registers them with a reduced
@@ -108,20 +115,25 @@ motion (limbs moving a tenth of the diagonal and more between frames):
    far (median ``|f_P|`` above ``coarse_threshold`` spacings), or whose
    quick run leaves ``coarse_retry`` more of the data vertices in the hole
    test than the previous result had, is registered with the full schedule
-   instead (from ``w_dist = 1/128``, exact steps). The stage is skipped on
-   a frame that starts from an accepted prediction with at most
-   ``coarse_fraction`` of its vertices (outside the scan's holes) farther
-   than ``coarse_threshold`` spacings from the frame: smooth motion that the
-   prediction carries. Without an accepted prediction it always runs, since
-   motion along the surface does not show in ``|f_P|``. ``coarse='graph'``
-   runs it on every frame.
+   instead (from ``w_dist = 1/128``, exact steps while the weight rises,
+   then one factorisation for the steps at the top weight:
+   ``refactor='schedule'``). The stage runs on a frame
+   whose start (the prediction, or the previous result) has more than
+   ``coarse_fraction`` of its vertices off the frame, as above, and is
+   skipped on the others. A prediction that fits the frame worse than the
+   previous result (a larger median ``|f_P|``) is not the start, but it can
+   still be the better one (a limb past its turning point): the stage then
+   also runs a quick registration from it, and the result of lower
+   truncated energy (below) goes on to the flip-flop. ``coarse='graph'``
+   runs the stage on every frame.
 3. **Recovery** (``recover=2``). A frame lost in a wrong local minimum
    shows as a jump of the final energy (the ARAP energy against the
    template grows with a misplaced limb). When the energy exceeds
    ``recover`` times the previous frame's, the frame is registered again
-   with the full schedule from the previous pose and from the template,
-   each followed by the flip-flop, and of the three results the one with
-   the lowest truncated energy (every vertex's ``f^2`` capped at the hole
+   with the full schedule from the previous pose and from the template
+   (and, when the prediction was not the start, by a quick run from it),
+   each followed by the flip-flop, and of the results the one with the
+   lowest truncated energy (every vertex's ``f^2`` capped at the hole
    test's distance, so that results with different pruned sets compare) is
    kept.
 
@@ -248,9 +260,10 @@ class TrackResult:
         Scan-to-mesh pairs of the coverage term at the last linearisation
         (0 when the term is off).
     predicted : bool
-        The step started from the constant-velocity prediction (it had a
-        history and the prediction fitted the frame better than the
-        previous result).
+        The step's result comes from the constant-velocity prediction: it
+        started there (the previous result did not fit the frame and the
+        prediction fitted it better), or the coarse stage's run from it won
+        over the run from the previous result.
     coarse_retried : bool
         The frame was registered with the full schedule of the coarse stage
         (it started far, or the quick run left ``coarse_retry`` more of its
@@ -284,6 +297,11 @@ class TrackResult:
     predicted: bool = False
     coarse_retried: bool = False
     recovered: bool = False
+
+
+#: Vertices (an evenly spread fixed subset) on which the prediction's median ``|f_P|`` is compared
+#: with the previous result's.
+_PROBE_SAMPLES = 2000
 
 
 class _State(NamedTuple):
@@ -354,8 +372,9 @@ class Tracker:
         It multiplies ``sum_i f_i^2`` directly, as in the paper: with
         dimensionless cotangent weights both terms are squared lengths.
     max_iterations : int
-        Cap on flip-flop iterations per frame, ``>= 1``. Default 5 (the
-        paper: "usually 3-5"; the README gives the effect of 10).
+        Cap on flip-flop iterations per frame, ``>= 1``. Default 8 (the
+        paper: "usually 3-5"): on fast motion every frame uses all of them,
+        and 5 leaves horse-gallop less converged (README, Stage 2).
     tolerance : float
         Stop when the largest vertex move of an iteration is below
         ``tolerance`` times the template's bounding-box diagonal, ``> 0``.
@@ -399,24 +418,23 @@ class Tracker:
         it with the full ``w_dist`` schedule of the registration (from
         1/128, exact Gauss-Newton steps) instead of the quick run.
     coarse_fraction : float
-        With ``coarse='auto'``, the coarse stage is skipped on a frame that
-        starts from the prediction (``predict``) with at most this fraction
-        of its starting vertices outside the scan's holes (where ``f_P`` is
-        extrapolated and can be large at any pose) off the frame, in
-        ``[0, 1)``; it runs on every other frame. Gentle, smooth motion,
-        which the prediction carries and the flip-flop follows on its own,
-        leaves almost no vertex off; a limb that moves faster than the
-        prediction leaves its whole region off. Without an accepted
-        prediction (a job's first frame, motion that is not smooth) the
-        stage always runs: sliding along the surface does not show in
-        ``|f_P|``.
+        Fraction of the starting vertices outside the scan's holes (where
+        ``f_P`` is extrapolated and can be large at any pose) that may be
+        off the frame (farther than ``coarse_threshold`` spacings) for the
+        start to count as fitting it, in ``[0, 1)``. A previous result that
+        fits is the start, without a prediction; with ``coarse='auto'`` the
+        coarse stage is skipped on a frame whose start fits and runs on
+        every other frame. Gentle motion leaves almost no vertex off (noise
+        and thin parts: up to 2.4% on the demo, about 5% at the true pose
+        on horse-gallop's points-only scans); a limb that moves faster than
+        the prediction leaves its whole region off (18-34% on horse-gallop).
     coarse_nodes : int, optional
         Deformation-graph nodes (farthest-point samples of the template);
         default 100 (at most ``n``): the stage only has to carry the
         large-scale motion, the flip-flop adds the detail.
     coarse_samples : int, optional
         Data vertices of the coarse stage (farthest-point samples weighted by
-        the vertices they stand for); ``None``: all. Default 3000.
+        the vertices they stand for); ``None``: all. Default 2000.
     coarse_options : dict, optional
         Keyword arguments of
         :class:`transplant.graph_registration.GraphRegistration` (default
@@ -439,19 +457,22 @@ class Tracker:
         fixed subset when the scan has more), ``>= 1``; default ``n``, about
         one pair per vertex.
     predict : bool
-        Start each frame from a constant-velocity prediction
+        Start a frame that the previous result does not fit
+        (``coarse_fraction``) from a constant-velocity prediction
         (:meth:`predicted_start`) when the previous two frames are known:
         given as ``V_before`` to :meth:`step`, or this tracker's own last two
         results. A deviation from the paper, which starts from the previous
-        frame. A prediction whose median ``|f_P|`` is larger than the
-        previous result's is not used.
+        frame. A prediction whose median ``|f_P|`` (over an evenly spread
+        fixed subset of 2000 vertices) is larger than the previous result's
+        is not the start; the coarse stage then also registers the frame
+        from it and keeps the better of the two (module notes).
     coarse_retry : float
         When the fraction of the quick coarse run's data vertices failing the
         hole test exceeds that of the previous frame's result (the scans'
         own holes; on the tracker's first frame: that of the starting
         vertices) by more than this, the frame is registered again from the
         previous pose with the registration's full ``w_dist`` schedule (from
-        1/128, exact steps), in ``[0, 1]``; 1 never retries.
+        1/128), in ``[0, 1]``; 1 never retries.
     recover : float
         When a frame's final energy exceeds ``recover`` times the previous
         frame's (and the energy of every vertex 0.1 spacings off), the
@@ -490,7 +511,7 @@ class Tracker:
         F: np.ndarray,
         *,
         alpha: float = 1.0,
-        max_iterations: int = 5,
+        max_iterations: int = 8,
         tolerance: float = 1e-4,
         energy_tolerance: float = 1e-3,
         prune_distance: float = 3.0,
@@ -505,7 +526,7 @@ class Tracker:
         coarse_threshold: float = 1.0,
         coarse_fraction: float = 0.05,
         coarse_nodes: int | None = None,
-        coarse_samples: int | None = 3000,
+        coarse_samples: int | None = 2000,
         coarse_options: dict | None = None,
         coverage: float = 1.0,
         coverage_angle: float = 90.0,
@@ -580,6 +601,8 @@ class Tracker:
         self.rigid_iterations = int(rigid_iterations)
         # an evenly spread, fixed vertex subset for the 6-DOF pre-alignment
         self._rigid_idx = np.unique(np.linspace(0, n - 1, min(int(rigid_samples), n)).astype(np.int64))
+        # an evenly spread, fixed vertex subset on which a prediction is compared with the previous result
+        self._probe_idx = np.unique(np.linspace(0, n - 1, min(_PROBE_SAMPLES, n)).astype(np.int64))
         self.coarse = coarse
         self.coarse_threshold = float(coarse_threshold)
         self.coarse_fraction = float(coarse_fraction)
@@ -613,7 +636,7 @@ class Tracker:
             prune_angle=self.prune_angle,
         )
         self._coarse_run.update(opts)
-        self._coarse_full = dict(w_dist_start=1.0 / 128.0, max_steps=40, refactor="step")
+        self._coarse_full = dict(w_dist_start=1.0 / 128.0, max_steps=40, refactor="schedule")
         self._sdf_seconds = 0.0  # running total of the time spent in the sdf at all vertices
 
         W = sp.csr_matrix(cotangent_weights(V_rest, F))
@@ -922,8 +945,9 @@ class Tracker:
             default the identity.
         full : bool
             Run the registration's full ``w_dist`` schedule (from 1/128,
-            exact Gauss-Newton steps, up to 40 steps) instead of the quick
-            run of ``coarse_options``.
+            exact Gauss-Newton steps while the weight rises, inexact ones at
+            the top weight, up to 40 steps; ``refactor='schedule'``) instead
+            of the quick run of ``coarse_options``.
 
         Returns
         -------
@@ -1007,6 +1031,20 @@ class Tracker:
         X = dataclasses.replace(g, V=Yb, nodes=Yb[g.node_index]).rigid_maps(Y)
         P = dataclasses.replace(g, V=Y, nodes=Y[g.node_index]).deform(X)
         return P * D + c, X
+
+    def _probe(self, sdf: SignedDistance, X: np.ndarray) -> tuple[np.ndarray, float]:
+        """``f_P`` at points ``X`` (m, 3) and the fraction of those outside the scan's holes farther than ``coarse_threshold`` spacings."""
+        ts = time.perf_counter()
+        f, g = sdf.evaluate(X)
+        f = np.asarray(f, dtype=np.float64).reshape(-1)
+        g = np.asarray(g, dtype=np.float64)
+        gl = np.linalg.norm(g, axis=1)
+        pc = X - (f / np.maximum(gl, 1e-300))[:, None] * g
+        far = np.asarray(sdf.nearest_point_distance(pc)).reshape(-1) > self.prune_distance * float(sdf.spacing)
+        self._sdf_seconds += time.perf_counter() - ts
+        inside = ~far
+        off = float(np.mean(np.abs(f[inside]) > self.coarse_threshold * float(sdf.spacing))) if inside.any() else 1.0
+        return f, off
 
     def _flip_flop(self, sdf: SignedDistance, st: _State, samples):
         """The flip-flop iterations of Sec. 2 from state ``st``: (state, energies, stop, move, CG iterations, iterations, evaluations)."""
@@ -1092,7 +1130,14 @@ class Tracker:
         spacing = float(sdf.spacing)
         V_start = V
         X0 = None
-        pred = self.predicted_start(V, V_before) if self.predict else None
+        probe = self._probe_idx
+        f_prev = off_prev = None
+        pred = None
+        if self.predict and (V_before is not None or self._history is not None):
+            # the previous result on an evenly spread fixed subset: does it fit the frame already?
+            f_prev, off_prev = self._probe(sdf, V_start[probe])
+            if off_prev > self.coarse_fraction:
+                pred = self.predicted_start(V, V_before)
         if pred is not None and not self.rigid_iterations:
             V, X0 = pred
         if self.rigid_iterations:
@@ -1101,20 +1146,16 @@ class Tracker:
         st = self._state(sdf, V, None, samples)
         evaluations = 1
         predicted = X0 is not None
-        if predicted:  # keep the prediction only where it fits the frame better than the previous result
-            ts = time.perf_counter()
-            f_prev = np.asarray(sdf.evaluate(V_start)[0], dtype=np.float64)
-            self._sdf_seconds += time.perf_counter() - ts
+        if predicted and np.median(np.abs(f_prev)) < np.median(np.abs(st.f[probe])):
+            # the prediction fits the frame worse than the previous result: not used
+            predicted, X0 = False, None
+            st = self._state(sdf, V_start, None, samples)
             evaluations += 1
-            if np.median(np.abs(f_prev)) < np.median(np.abs(st.f)):
-                predicted, X0 = False, None
-                st = self._state(sdf, V_start, None, samples)
-                evaluations += 1
         distance_initial = float(np.median(np.abs(st.f))) / spacing
         inside = ~st.far
         off = float(np.mean(np.abs(st.f[inside]) > self.coarse_threshold * spacing)) if inside.any() else 1.0
         coarse_steps, coarse_seconds, retried = 0, 0.0, False
-        if self.coarse == "graph" or (self.coarse == "auto" and not (predicted and off <= self.coarse_fraction)):
+        if self.coarse == "graph" or (self.coarse == "auto" and off > self.coarse_fraction):
             tc = time.perf_counter()
             # the graph on the previous result (after a rigid pre-alignment: on that), maps from the prediction
             base = st.V if self.rigid_iterations else V_start
@@ -1130,22 +1171,35 @@ class Tracker:
                     # still far from the frame: the full schedule from the previous pose
                     V, cres = self.coarse_align(sdf, base, None, full=True)
                     retried = True
-            coarse_seconds = time.perf_counter() - tc
             coarse_steps = len(cres.steps)
-            st = self._state(sdf, V, st.R, samples)
+            R0 = st.R
+            st = self._state(sdf, V, R0, samples)
             evaluations += 1
+            if pred is not None and not predicted:
+                # the prediction fitted worse than the previous result, yet it can be the better start
+                # (a limb past its turning point): a quick run from it too, the lower truncated energy kept
+                V2, cres2 = self.coarse_align(sdf, base, pred[1])
+                st2 = self._state(sdf, V2, R0, samples)
+                evaluations += 1
+                if self._score(st2, spacing) < self._score(st, spacing):
+                    st, coarse_steps, retried, predicted = st2, len(cres2.steps), False, True
+            coarse_seconds = time.perf_counter() - tc
         st, energies, stop, move, cg_total, it, ev = self._flip_flop(sdf, st, samples)
         evaluations += ev
         recovered = False
         # jumps below the energy of every vertex 0.1 spacings off are not failures (exact data)
         floor = self.alpha * self.n * (0.1 * spacing) ** 2
         if self.recover and self._E_last is not None and energies[-1] > self.recover * max(self._E_last, floor):
-            # an energy jump: the frame is registered again with the full schedule from the previous
-            # pose and from the template; of the three results the lowest truncated energy is kept
+            # an energy jump: the frame is registered again from a rejected prediction (quick run) and
+            # with the full schedule from the previous pose and from the template; the result of
+            # lowest truncated energy is kept
             score = self._score(st, spacing)
-            for base in (V_start, self.V_rest):
+            starts = [(V_start, None, True), (self.V_rest, None, True)]
+            if pred is not None and not predicted:
+                starts.insert(0, (V_start, pred[1], False))
+            for base, X_start, full in starts:
                 tc = time.perf_counter()
-                V2, cres2 = self.coarse_align(sdf, base, None, full=True)
+                V2, cres2 = self.coarse_align(sdf, base, X_start, full=full)
                 coarse_seconds += time.perf_counter() - tc
                 alt = self._state(sdf, V2, None, samples)
                 alt, energies2, stop2, move2, cg2, it2, ev2 = self._flip_flop(sdf, alt, samples)
@@ -1154,7 +1208,7 @@ class Tracker:
                 score2 = self._score(alt, spacing)
                 if score2 < score:
                     st, energies, stop, move, it, score, recovered = alt, energies2, stop2, move2, it2, score2, True
-                    coarse_steps, retried = len(cres2.steps), True
+                    coarse_steps, retried = len(cres2.steps), full
         f, active = st.f, st.active
         self._history = (V_start, st.V)
         self._E_last = energies[-1]
