@@ -16,10 +16,11 @@ Rows per mesh size:
   and the forcing term existed: the in-run baseline);
 * ``cholesky``: the exact 3n x 3n factorisation per iteration;
 * ``defaults``: the tracker's defaults (prediction, coverage term, coarse
-  stage on every frame).
+  stage where the start is off the frame, recovery, 8 iterations).
 
 The first three run the flip-flop of Sec. 2 alone (``coarse='none'``, no
-coverage term, no prediction), the solver the speed targets were set for.
+coverage term, no prediction, at most 5 iterations), the solver the speed
+targets were set for.
 
 Times are medians over the tracked frames of a run, then medians over
 ``--runs`` runs. Prints the ratios asked for: ours / libigl, and the cost
@@ -39,9 +40,9 @@ import time
 
 import numpy as np
 
-#: The flip-flop of Sec. 2 alone (no coarse stage, coverage term, prediction or recovery):
-#: the solver whose speed the ``pcg`` rows track.
-_FLIP_FLOP = dict(coarse="none", coverage=0.0, predict=False, recover=0.0)
+#: The flip-flop of Sec. 2 alone (no coarse stage, coverage term, prediction or recovery; at most
+#: the paper's 5 iterations): the solver whose speed the ``pcg`` rows track.
+_FLIP_FLOP = dict(coarse="none", coverage=0.0, predict=False, recover=0.0, max_iterations=5)
 
 VARIANTS = {
     "pcg": dict(solver="pcg", **_FLIP_FLOP),

@@ -52,12 +52,13 @@ if not SHARED.exists():
 #: Tracker settings compared, by name; ``default`` is the shipped defaults.
 VARIANTS: dict[str, dict] = {
     "default": {},
-    "paper": dict(coarse="none", predict=False, coverage=0.0, recover=0.0),
+    "paper": dict(coarse="none", predict=False, coverage=0.0, recover=0.0, max_iterations=5),
     "no-predict": dict(predict=False),
     "no-coverage": dict(coverage=0.0),
     "coarse-none": dict(coarse="none"),
     "coarse-graph": dict(coarse="graph"),
     "no-recover": dict(recover=0.0),
+    "iterations-5": dict(max_iterations=5),
 }
 
 

@@ -549,6 +549,8 @@ def test_step_rejects_bad_input(demo, demo_scans):
         (dict(rigid_samples=3), "rigid_samples must be >= 6"),
         (dict(energy_tolerance=-1e-3), "energy_tolerance must be >= 0"),
         (dict(cg_forcing=1.0), r"cg_forcing must be in \[0, 1\)"),
+        (dict(cg_forcing_min=-0.1), r"cg_forcing_min must be >= 0"),
+        (dict(cg_forcing_min=float("nan")), r"cg_forcing_min must be >= 0"),
         (dict(coarse="always"), "coarse must be 'auto', 'graph' or 'none'"),
         (dict(coarse_threshold=0.0), "coarse_threshold must be positive"),
         (dict(coarse_nodes=2), r"coarse_nodes must be in \[5, "),

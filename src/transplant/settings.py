@@ -323,6 +323,11 @@ class TrackSettings(_Settings):
         {"type": "number", "exclusiveMinimum": 0},
         "Loosest relative residual of the inner solves early in a frame (inexact Newton forcing term).",
     )
+    cg_forcing_min: float = setting(
+        0.05,
+        {"type": "number", "minimum": 0},
+        "Tightest relative residual the forcing term asks of the inner solves late in a frame, unless cg_tolerance is reached first (0: it follows the energy decrease down).",
+    )
     rigid_iterations: int = setting(
         0,
         {"type": "integer", "minimum": 0},

@@ -149,8 +149,13 @@ isotropic average of the data term: ``trace(n n^T) / 3 = 1/3``) is factorised
 by CHOLMOD once per template and applied to the three coordinate columns in
 one back-substitution. The inner solves are inexact (a Newton-Krylov forcing
 term): PCG stops when its residual has dropped by the factor
-``min(cg_forcing, relative energy decrease of the previous iteration)``, so
-early, far-from-converged iterations solve loosely and late ones tightly.
+``min(cg_forcing, max(cg_forcing_min, relative energy decrease of the
+previous iteration))``, so early, far-from-converged iterations solve
+loosely and late ones more tightly. The floor ``cg_forcing_min`` (0.05)
+keeps the late iterations of a slowly converging frame (fast motion: 1-2%
+energy decrease per iteration) from solving tighter than that progress
+needs; without it horse-gallop at 10K vertices takes 10% longer per frame
+(README, Stage 2).
 The coverage term's blocks enter the matrix-vector products only, not the
 preconditioner.
 Warm-started CG lowers the quadratic model monotonically, so an inexact
@@ -398,8 +403,11 @@ class Tracker:
     cg_forcing : float
         Largest forcing term of the inexact solves, in ``[0, 1)``: PCG also
         stops when its residual is below ``eta |r_0|`` with ``eta =
-        min(cg_forcing, previous relative energy decrease)``; 0 solves every
-        system to ``cg_tolerance``.
+        min(cg_forcing, max(cg_forcing_min, previous relative energy
+        decrease))``; 0 solves every system to ``cg_tolerance``.
+    cg_forcing_min : float
+        Smallest forcing term (see ``cg_forcing``), ``>= 0``; 0 lets the
+        forcing term follow the energy decrease all the way down.
     rigid_iterations : int
         Gauss-Newton iterations of an optional 6-DOF point-to-plane
         pre-alignment per frame (:meth:`rigid_align`), ``>= 0``; 0 (the
@@ -520,6 +528,7 @@ class Tracker:
         cg_tolerance: float = 1e-5,
         cg_max_iterations: int = 30,
         cg_forcing: float = 0.1,
+        cg_forcing_min: float = 0.05,
         rigid_iterations: int = 0,
         rigid_samples: int = 4000,
         coarse: str = "auto",
@@ -558,6 +567,8 @@ class Tracker:
             raise ValueError(f"cg_max_iterations must be >= 1, got {cg_max_iterations}")
         if not (0 <= cg_forcing < 1):
             raise ValueError(f"cg_forcing must be in [0, 1) (0 solves every system to cg_tolerance), got {cg_forcing}")
+        if not (np.isfinite(cg_forcing_min) and cg_forcing_min >= 0):
+            raise ValueError(f"cg_forcing_min must be >= 0 (0: no floor on the forcing term), got {cg_forcing_min}")
         if int(rigid_iterations) < 0:
             raise ValueError(f"rigid_iterations must be >= 0 (0 disables the rigid pre-alignment), got {rigid_iterations}")
         if int(rigid_samples) < 6:
@@ -597,6 +608,7 @@ class Tracker:
         self.cg_tolerance = float(cg_tolerance)
         self.cg_max_iterations = int(cg_max_iterations)
         self.cg_forcing = float(cg_forcing)
+        self.cg_forcing_min = float(cg_forcing_min)
         self.diagonal = bbox_diagonal(V_rest)
         self.rigid_iterations = int(rigid_iterations)
         # an evenly spread, fixed vertex subset for the 6-DOF pre-alignment
@@ -1078,7 +1090,7 @@ class Tracker:
             if decrease < self.energy_tolerance:
                 stop = "energy"
                 break
-            eta = min(self.cg_forcing, decrease)
+            eta = min(self.cg_forcing, max(self.cg_forcing_min, decrease))
         return st, energies, stop, move, cg_total, it, evaluations
 
     def _score(self, st: _State, spacing: float) -> float:

@@ -109,6 +109,7 @@ properties:
       cg_tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-5, description: Tightest relative residual of the inner conjugate-gradient solves.}
       cg_max_iterations: {type: integer, minimum: 1, default: 30, description: Cap on conjugate-gradient iterations per solve.}
       cg_forcing: {type: number, exclusiveMinimum: 0, default: 0.1, description: Loosest relative residual of the inner solves early in a frame (inexact Newton forcing term).}
+      cg_forcing_min: {type: number, minimum: 0, default: 0.05, description: "Tightest relative residual the forcing term asks of the inner solves late in a frame, unless cg_tolerance is reached first (0: it follows the energy decrease down)."}
       rigid_iterations: {type: integer, minimum: 0, default: 0, description: Point-to-plane rigid pre-alignment steps per frame (0 = off).}
       rigid_samples: {type: integer, minimum: 1, default: 4000, description: Vertices sampled by the rigid pre-alignment.}
       coarse: {type: string, enum: [auto, graph, none], default: auto, description: "Coarse stage per frame for large inter-frame motion: a deformation-graph registration (Sec. 3) before the flip-flop, on the frames that need it (auto: the frames whose start, the prediction or the previous result, has more than coarse_fraction of its vertices off the scan), on every frame (graph), or never (none, the paper's Sec. 2)."}
