@@ -449,7 +449,8 @@ def test_cactus_sequence_default_settings():
     (the prediction rarely fits better than the previous pose). Per pose: 3
     cameras framing it, 0.1% depth noise, an HRBF fitted to the scan;
     tracked 0 -> 1 -> ... -> 18 from pose 0 with the tracker's defaults
-    (prediction, coverage term, coarse stage on every frame).
+    (prediction, coverage term, coarse stage where the start is off the
+    frame, recovery).
 
     Poses 1-3 are not as-rigid-as-possible deformations of pose 0: the lower
     body is stretched by 14% along its axis with the base fixed. Without the

@@ -578,7 +578,7 @@ class Tracker:
         if not (np.isfinite(coarse_threshold) and coarse_threshold > 0):
             raise ValueError(f"coarse_threshold must be positive (in mean scan spacings), got {coarse_threshold}")
         if not (np.isfinite(coarse_fraction) and 0 <= coarse_fraction < 1):
-            raise ValueError(f"coarse_fraction must be a fraction in [0, 1) (0 runs the coarse stage on every frame), got {coarse_fraction}")
+            raise ValueError(f"coarse_fraction must be a fraction in [0, 1) (0: the coarse stage runs wherever a starting vertex is off the frame), got {coarse_fraction}")
         n = len(V_rest)
         if coarse_nodes is not None and not 5 <= int(coarse_nodes) <= n:
             raise ValueError(f"coarse_nodes must be in [5, {n}] (the template has {n} vertices), got {coarse_nodes}")
