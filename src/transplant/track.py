@@ -1187,7 +1187,7 @@ class Tracker:
             R0 = st.R
             st = self._state(sdf, V, R0, samples)
             evaluations += 1
-            if pred is not None and not predicted:
+            if pred is not None and not predicted and not self.rigid_iterations:
                 # the prediction fitted worse than the previous result, yet it can be the better start
                 # (a limb past its turning point): a quick run from it too, the lower truncated energy kept
                 V2, cres2 = self.coarse_align(sdf, base, pred[1])
