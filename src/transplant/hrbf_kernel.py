@@ -60,11 +60,11 @@ def _bucket(P: np.ndarray, cell: float):
     P = np.ascontiguousarray(P, dtype=np.float64)
     lo = P.min(axis=0) if P.shape[0] else np.zeros(3)
     hi = P.max(axis=0) if P.shape[0] else np.zeros(3)
-    dims = (np.floor((hi - lo) / cell).astype(np.int64) + 1).astype(np.int64)
+    dims = np.floor((hi - lo) / cell).astype(np.int64) + 1
     start = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
     order = np.empty(P.shape[0], dtype=np.int64)
-    _bucket_kernel(P, lo.astype(np.float64), float(cell), dims, start, order)
-    return order, start, dims, lo.astype(np.float64)
+    _bucket_kernel(P, lo, float(cell), dims, start, order)
+    return order, start, dims, lo
 
 
 @njit(cache=True, nogil=True)

@@ -13,7 +13,8 @@ holds
 * :class:`SmoothedSDF`, the coarse part of a hierarchical distance (its finest
   levels left out);
 * :func:`project_to_zero_set`, Newton steps onto ``f = 0``;
-* :func:`prune_masks`, the correspondence tests of Sec. 2 (hole and angle).
+* :func:`prune_masks`, the correspondence tests of Sec. 2 (hole and angle);
+  :func:`hole_mask`, the hole test alone.
 
 References
 ----------
@@ -27,7 +28,7 @@ from typing import Protocol
 
 import numpy as np
 
-__all__ = ["SignedDistance", "NormalisedSDF", "SmoothedSDF", "project_to_zero_set", "prune_masks"]
+__all__ = ["SignedDistance", "NormalisedSDF", "SmoothedSDF", "project_to_zero_set", "prune_masks", "hole_mask"]
 
 
 class SignedDistance(Protocol):
@@ -175,6 +176,11 @@ def project_to_zero_set(evaluate, X: np.ndarray, steps: int) -> np.ndarray:
     return P
 
 
+def hole_mask(sdf, pc: np.ndarray, prune_distance: float) -> np.ndarray:
+    """The hole test of paper Sec. 2: pseudo-correspondences ``pc`` (m, 3) farther than ``prune_distance`` ``sdf.spacing`` from every scan point, (m,) bool."""
+    return np.asarray(sdf.nearest_point_distance(pc)).reshape(-1) > prune_distance * float(sdf.spacing)
+
+
 def prune_masks(sdf, pc: np.ndarray, VN: np.ndarray, N: np.ndarray, prune_distance: float, cos_max: float):
     """The correspondence tests of paper Sec. 2, shared by tracking and registration.
 
@@ -200,6 +206,6 @@ def prune_masks(sdf, pc: np.ndarray, VN: np.ndarray, N: np.ndarray, prune_distan
     turned : (m,) bool
         Passes the hole test but fails the angle test.
     """
-    far = np.asarray(sdf.nearest_point_distance(pc)).reshape(-1) > prune_distance * float(sdf.spacing)
+    far = hole_mask(sdf, pc, prune_distance)
     turned = ~far & (np.einsum("ij,ij->i", VN, N) < cos_max)
     return far, turned

@@ -197,7 +197,7 @@ from .deformation_graph import DeformationGraph
 from .graph_registration import GraphRegistration, data_subset
 from .hrbf_kernel import PointGrid
 from .mesh import bbox_diagonal, boundary_vertices, cotangent_weights, laplacian, validate_mesh, vertex_normals
-from .sdf import NormalisedSDF, SignedDistance, prune_masks
+from .sdf import NormalisedSDF, SignedDistance, hole_mask, prune_masks
 from .settings import TrackSettings, takes_settings
 
 __all__ = ["Tracker", "TrackResult", "track_sequence", "polar_rotations", "SignedDistance"]
@@ -1044,19 +1044,21 @@ class Tracker:
         P = dataclasses.replace(g, V=Y, nodes=Y[g.node_index]).deform(X)
         return P * D + c, X
 
+    def _off_fraction(self, f: np.ndarray, far: np.ndarray, spacing: float) -> float:
+        """Fraction of the points outside the scan's holes (``~far``) whose ``|f|`` exceeds ``coarse_threshold`` spacings (1 when all are in holes)."""
+        inside = ~far
+        return float(np.mean(np.abs(f[inside]) > self.coarse_threshold * spacing)) if inside.any() else 1.0
+
     def _probe(self, sdf: SignedDistance, X: np.ndarray) -> tuple[np.ndarray, float]:
-        """``f_P`` at points ``X`` (m, 3) and the fraction of those outside the scan's holes farther than ``coarse_threshold`` spacings."""
+        """``f_P`` at points ``X`` (m, 3) and the fraction of those off the frame (:meth:`_off_fraction`)."""
         ts = time.perf_counter()
         f, g = sdf.evaluate(X)
         f = np.asarray(f, dtype=np.float64).reshape(-1)
         g = np.asarray(g, dtype=np.float64)
         gl = np.linalg.norm(g, axis=1)
-        pc = X - (f / np.maximum(gl, 1e-300))[:, None] * g
-        far = np.asarray(sdf.nearest_point_distance(pc)).reshape(-1) > self.prune_distance * float(sdf.spacing)
+        far = hole_mask(sdf, X - (f / np.maximum(gl, 1e-300))[:, None] * g, self.prune_distance)
         self._sdf_seconds += time.perf_counter() - ts
-        inside = ~far
-        off = float(np.mean(np.abs(f[inside]) > self.coarse_threshold * float(sdf.spacing))) if inside.any() else 1.0
-        return f, off
+        return f, self._off_fraction(f, far, float(sdf.spacing))
 
     def _flip_flop(self, sdf: SignedDistance, st: _State, samples):
         """The flip-flop iterations of Sec. 2 from state ``st``: (state, energies, stop, move, CG iterations, iterations, evaluations)."""
@@ -1143,8 +1145,8 @@ class Tracker:
         V_start = V
         X0 = None
         probe = self._probe_idx
-        f_prev = off_prev = None
-        pred = None
+        f_prev = pred = None
+        pred_coarse = None  # the quick coarse run from a rejected prediction, once done
         if self.predict and (V_before is not None or self._history is not None):
             # the previous result on an evenly spread fixed subset: does it fit the frame already?
             f_prev, off_prev = self._probe(sdf, V_start[probe])
@@ -1164,8 +1166,7 @@ class Tracker:
             st = self._state(sdf, V_start, None, samples)
             evaluations += 1
         distance_initial = float(np.median(np.abs(st.f))) / spacing
-        inside = ~st.far
-        off = float(np.mean(np.abs(st.f[inside]) > self.coarse_threshold * spacing)) if inside.any() else 1.0
+        off = self._off_fraction(st.f, st.far, spacing)
         coarse_steps, coarse_seconds, retried = 0, 0.0, False
         if self.coarse == "graph" or (self.coarse == "auto" and off > self.coarse_fraction):
             tc = time.perf_counter()
@@ -1190,7 +1191,8 @@ class Tracker:
             if pred is not None and not predicted and not self.rigid_iterations:
                 # the prediction fitted worse than the previous result, yet it can be the better start
                 # (a limb past its turning point): a quick run from it too, the lower truncated energy kept
-                V2, cres2 = self.coarse_align(sdf, base, pred[1])
+                pred_coarse = self.coarse_align(sdf, base, pred[1])
+                V2, cres2 = pred_coarse
                 st2 = self._state(sdf, V2, R0, samples)
                 evaluations += 1
                 if self._score(st2, spacing) < self._score(st, spacing):
@@ -1211,7 +1213,10 @@ class Tracker:
                 starts.insert(0, (V_start, pred[1], False))
             for base, X_start, full in starts:
                 tc = time.perf_counter()
-                V2, cres2 = self.coarse_align(sdf, base, X_start, full=full)
+                if X_start is not None and pred_coarse is not None:
+                    V2, cres2 = pred_coarse  # already registered by the coarse stage
+                else:
+                    V2, cres2 = self.coarse_align(sdf, base, X_start, full=full)
                 coarse_seconds += time.perf_counter() - tc
                 alt = self._state(sdf, V2, None, samples)
                 alt, energies2, stop2, move2, cg2, it2, ev2 = self._flip_flop(sdf, alt, samples)
