@@ -15,8 +15,12 @@ SCHEMA = yaml.safe_load((Path(__file__).resolve().parents[1] / "workflow" / "sch
 
 
 def _schema_section(stage):
+    dataset = SCHEMA["properties"]["datasets"]["additionalProperties"]["properties"]
     if stage == "demo":
-        return SCHEMA["properties"]["datasets"]["additionalProperties"]["properties"]["demo"]
+        return dataset["demo"]
+    if stage == "capture":  # keys of each dataset itself
+        return {"properties": {k: dataset[k] for k in settings.schema_section(settings.CaptureSettings) if k in dataset},
+                "description": inspect.getdoc(settings.CaptureSettings)}
     return SCHEMA["properties"][stage]
 
 
@@ -29,6 +33,7 @@ def test_schema_section_is_the_settings_class(stage):
 
 
 def _algorithms():
+    from transplant.capture import convert
     from transplant.demo import make_demo, write_demo, write_demo_dataset
     from transplant.deformation_transfer import DeformationTransfer
     from transplant.export import export_animation
@@ -41,7 +46,7 @@ def _algorithms():
     return {
         "demo": [write_demo_dataset, make_demo, write_demo], "hrbf": [HRBF.fit], "template": [build_template], "track": [Tracker],
         "register": [register], "transplant": [TargetTransfer], "retarget": [DeformationTransfer],
-        "export": [export_animation],
+        "export": [export_animation], "capture": [convert],
     }
 
 
@@ -72,6 +77,7 @@ def test_algorithm_keyword_defaults_agree(stage):
     # every algorithm setting reaches a function that takes it
     algorithmic = {f.name for f in dataclasses.fields(cls)} - set(settings.WORKFLOW_KEYS) - {"normals_k", "seed"}
     algorithmic -= {k for s, k in DIFFERENT_ON_PURPOSE if s == stage}
+    algorithmic -= {"frames", "stride"} if stage == "capture" else set()  # frame selection, in transplant.config
     assert algorithmic <= seen | ({"n_frames", "source_vertices", "target_factor", "cameras", "noise", "extra_targets"} if stage == "demo" else set())
 
 

@@ -510,6 +510,8 @@ def read_points(path: str | os.PathLike) -> PointSet:
     path : path-like
         ``.ply`` (vertices; normals from ``nx, ny, nz``), ``.xyz``/``.txt``
         (3 or 6 whitespace-separated columns) or ``.npy`` ((n, 3) or (n, 6)).
+        Meshes (a PLY with faces, OBJ, glb, ...), PCD, E57, LAS/LAZ and
+        CloudCompare ASCII files are read by :mod:`transplant.capture`.
 
     Returns
     -------
@@ -521,10 +523,15 @@ def read_points(path: str | os.PathLike) -> PointSet:
         Missing, truncated or unreadable file, unsupported format, no points,
         or no finite point. The message names the file and the fix.
     """
+    from .capture import SUFFIXES as CAPTURE_SUFFIXES, is_capture_file, read_capture
+
     path = Path(path)
     _check_file(path, "point cloud")
     suffix = path.suffix.lower()
-    if suffix == ".ply":
+    if is_capture_file(path):  # meshes, PCD, E57, LAS/LAZ, CloudCompare ASCII
+        ps = read_capture(path)
+        P, N = ps.points, ps.normals
+    elif suffix == ".ply":
         ps = _read_ply_points(path)
         P, N = ps.points, ps.normals
     elif suffix in (".xyz", ".txt", ".npy"):
@@ -540,7 +547,7 @@ def read_points(path: str | os.PathLike) -> PointSet:
         A = _chunked_float64(A)
         P, N = A[:, :3], (A[:, 3:6] if A.shape[1] == 6 else None)
     else:
-        raise ValueError(f"point cloud {path}: unsupported format {path.suffix!r}; use one of {sorted(POINT_SUFFIXES)}")
+        raise ValueError(f"point cloud {path}: unsupported format {path.suffix!r}; use one of {sorted(POINT_SUFFIXES | CAPTURE_SUFFIXES)}")
     if len(P) == 0:
         raise ValueError(f"scan {path} has 0 points; remove the frame or fix the scanner export")
     ok = np.isfinite(P).all(axis=1)

@@ -602,12 +602,46 @@ class ExportSettings(_Settings):
     )
 
 
+@dataclass(frozen=True)
+class CaptureSettings(_Settings):
+    """How a dataset's capture is read: the frames used, and the crop, unit and up axis that bring its scans into the pipeline's frame."""
+
+    stage: ClassVar[str] = "capture"
+
+    crop: list | None = setting(
+        None,
+        {"type": ["array", "null"], "minItems": 2, "maxItems": 2,
+         "items": {"type": "array", "minItems": 3, "maxItems": 3, "items": {"type": "number"}}},
+        "Keep only the scan points inside this box, [[x0, y0, z0], [x1, y1, z1]], in the scan files' own coordinates and unit (for depth images: the world coordinates of the camera poses); null keeps every point.",
+    )
+    unit: str | None = setting(
+        None,
+        {"enum": ["mm", "cm", "m", "in", None]},
+        "Unit of the scan files' coordinates; the scans are scaled to the export's unit (export.meters_per_unit metres). null: no scaling.",
+    )
+    up_axis: str | None = setting(
+        None,
+        {"enum": ["X", "Y", "Z", "-X", "-Y", "-Z", None]},
+        "Up direction of the scan files' coordinates; the scans are turned so that it becomes the export's up_axis. null: no turn.",
+    )
+    frames: list | None = setting(
+        None,
+        {"type": ["array", "null"], "minItems": 2, "maxItems": 2, "items": {"type": ["string", "integer"]}},
+        "First and last frame to use, [first, last], both included (frame names, or numbers of numbered frames); null uses every frame found.",
+    )
+    stride: int = setting(
+        1,
+        {"type": "integer", "minimum": 1},
+        "Use every stride-th frame from the first one used.",
+    )
+
+
 #: stage name -> its settings class
 STAGES: dict[str, type[_Settings]] = {
     cls.stage: cls
     for cls in (
         DemoSettings, HrbfSettings, TemplateSettings, TrackSettings, RegisterSettings, RetargetSettings, TransplantSettings,
-        ExportSettings,
+        ExportSettings, CaptureSettings,
     )
 }
 

@@ -9,7 +9,8 @@ properties:
     description: >
       Map from dataset name to its inputs. A dataset gives either `scans:` (range
       scans, reconstructed in Sec. 2) or `animation:` (a mesh sequence with fixed
-      connectivity that skips reconstruction), or `demo:` (generate the synthetic
+      connectivity that skips reconstruction), `depth:` (depth images of calibrated
+      cameras, reconstructed like scans), or `demo:` (generate the synthetic
       demo data with ground truth).
     type: object
     minProperties: 1
@@ -19,13 +20,21 @@ properties:
       additionalProperties: false
       properties:
         scans:
-          description: Path pattern of the per-frame point clouds with a `{frame}` placeholder (PLY, XYZ or NPY).
+          description: "Path pattern of the per-frame scans with a `{frame}` placeholder: point clouds (PLY, XYZ/TXT, NPY, PCD, E57, LAS/LAZ, CloudCompare ASCII) or meshes (OBJ, PLY with faces, glb/glTF, OFF, STL)."
           type: string
           pattern: "\\{frame\\}"
         animation:
           description: Path pattern of a mesh sequence (PLY, OBJ or OFF) with a `{frame}` placeholder; same connectivity in every frame.
           type: string
           pattern: "\\{frame\\}"
+        depth:
+          description: "Per-frame depth images of calibrated cameras, fused into one scan per frame (reconstructed in Sec. 2 like `scans:`). `images` is the path pattern of the 16-bit PNG depth images with `{camera}` and `{frame}` placeholders; `cameras` a JSON file with each camera's fx, fy, cx, cy, width, height, depth_scale and 4x4 camera-to-world pose (all cameras in one world frame)."
+          type: object
+          additionalProperties: false
+          required: [images, cameras]
+          properties:
+            images: {type: string, pattern: "\\{frame\\}", description: "Path pattern of the depth images with `{camera}` (a camera name of the cameras file) and `{frame}` placeholders."}
+            cameras: {type: string, description: "JSON file of the cameras: {depth_scale, cameras: {name: {fx, fy, cx, cy, width, height, pose, [depth_scale]}}}."}
         demo:
           description: Generate the synthetic demo data set (procedural animation, virtual range scans, target) with these settings.
           type: object
@@ -62,6 +71,11 @@ properties:
                 minItems: 4
                 maxItems: 4
                 items: {type: array, minItems: 4, maxItems: 4, items: {type: number}}
+        crop: {"type": ["array", "null"], "minItems": 2, "maxItems": 2, "items": {"type": "array", "minItems": 3, "maxItems": 3, "items": {"type": "number"}}, "default": null, "description": "Keep only the scan points inside this box, [[x0, y0, z0], [x1, y1, z1]], in the scan files' own coordinates and unit (for depth images: the world coordinates of the camera poses); null keeps every point."}
+        unit: {"enum": ["mm", "cm", "m", "in", null], "default": null, "description": "Unit of the scan files' coordinates; the scans are scaled to the export's unit (export.meters_per_unit metres). null: no scaling."}
+        up_axis: {"enum": ["X", "Y", "Z", "-X", "-Y", "-Z", null], "default": null, "description": "Up direction of the scan files' coordinates; the scans are turned so that it becomes the export's up_axis. null: no turn."}
+        frames: {"type": ["array", "null"], "minItems": 2, "maxItems": 2, "items": {"type": ["string", "integer"]}, "default": null, "description": "First and last frame to use, [first, last], both included (frame names, or numbers of numbered frames); null uses every frame found."}
+        stride: {"type": "integer", "minimum": 1, "default": 1, "description": "Use every stride-th frame from the first one used."}
         reference_frame:
           description: Frame registered onto the target (a frame name as it appears in the pattern, or `first`).
           type: [string, integer]
