@@ -33,7 +33,7 @@ def test_default_config_is_valid_and_every_key_is_described(schema, repo):
         for key, sub in node.get("properties", {}).items():
             assert "description" in sub, f"{path}.{key} has no description"
             if sub.get("type") != "object" or "properties" not in sub:
-                assert "default" in sub or path.startswith("datasets") or key in ("scans", "animation", "demo", "template", "target", "targets", "mesh", "target_transform"), f"{path}.{key} has no default"
+                assert "default" in sub or path.startswith(".datasets") or key in ("scans", "animation", "demo", "template", "target", "targets", "mesh", "target_transform"), f"{path}.{key} has no default"
             walk(sub, f"{path}.{key}")
         extra = node.get("additionalProperties")
         if isinstance(extra, dict):
@@ -151,11 +151,15 @@ def test_similarity_transform_is_accepted():
 
 
 def _target_ply(path, n):
-    """A valid target mesh with ``n`` (3 or 4) vertices: the start-up checks read targets whole."""
+    """A valid closed target mesh with ``n`` (4: a tetrahedron, 5: a pyramid) vertices: the start-up checks read targets whole."""
     from transplant.io import write_mesh
 
-    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])[:n]
-    F = np.array([[0, 2, 1]]) if n == 3 else np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    if n == 4:
+        V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+        F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    else:
+        V = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 0.5, 1]])
+        F = np.array([[0, 2, 1], [0, 3, 2], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
     write_mesh(path, V, F)
 
 
@@ -172,10 +176,10 @@ def test_input_files_are_checked_when_the_workflow_starts(tmp_path, schema):
     _ply(d / "1.ply", 5)
     np.save(d / "2.npy", np.zeros((7, 6)))
     (d / "3.xyz").write_text("0 0 0\n1 1 1\n")
-    _target_ply(tmp_path / "target.ply", 3)
+    _target_ply(tmp_path / "target.ply", 4)
     cfg = tconfig.validate({"datasets": {"d": {"scans": str(d / "{frame}.ply"), "target": str(tmp_path / "target.ply")}}}, schema)
     ds = tconfig.check_inputs(tconfig.resolve_dataset("d", cfg["datasets"]["d"]))
-    assert ds.sizes == {"1": 5} and ds.target_vertices == 3
+    assert ds.sizes == {"1": 5} and ds.target_vertices == 4
     assert tconfig.inspect_points(d / "2.npy") == 7 and tconfig.inspect_points(d / "3.xyz") == 2
     bad = {
         "empty.ply": (b"", "is empty"),
@@ -213,8 +217,8 @@ def test_single_target_is_named_after_its_file(tmp_path, schema):
 
 def test_targets_map_gives_one_target_each_in_order(tmp_path, schema):
     pattern, target = _scans(tmp_path)
-    _target_ply(tmp_path / "big.ply", 4)
-    _target_ply(tmp_path / "target.ply", 3)
+    _target_ply(tmp_path / "big.ply", 5)
+    _target_ply(tmp_path / "target.ply", 4)
     T = [[1, 0, 0, 0.5], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
     cfg = tconfig.validate({"datasets": {"d": {"scans": pattern, "targets": {
         "small": {"mesh": target}, "big": {"mesh": str(tmp_path / "big.ply"), "target_transform": T}}}}}, schema)
@@ -224,7 +228,7 @@ def test_targets_map_gives_one_target_each_in_order(tmp_path, schema):
     for f in ("1", "2", "10"):
         _ply(tmp_path / "scans" / f"scan_{f}.ply", 5)
     tconfig.check_inputs(ds)
-    assert (ds.targets["small"].vertices, ds.targets["big"].vertices) == (3, 4)
+    assert (ds.targets["small"].vertices, ds.targets["big"].vertices) == (4, 5)
     # the start-up checks apply to every target, naming its key
     (tmp_path / "big.ply").write_bytes(b"")
     with pytest.raises(ValueError, match=r"dataset 'd': datasets.d.targets.big.mesh .*big.ply is empty"):

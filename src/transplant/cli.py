@@ -38,6 +38,18 @@ def _same_length(args, a: str, b: str) -> None:
         raise ValueError(f"--{a} has {len(getattr(args, a))} entries but --{b} has {len(getattr(args, b))}; give one per frame")
 
 
+def _target(path: str, mirror: bool):
+    """The target mesh at ``path``; with ``mirror`` mirrored across its ``x = 0`` plane, faces reversed (outward normals kept)."""
+    from .io import Mesh, read_mesh
+
+    m = read_mesh(path)
+    return Mesh(m.V * _MIRROR, m.F[:, ::-1].copy()) if mirror else m
+
+
+#: the mirror x -> -x of a mirrored target (config.split_mirror), as a row of factors
+_MIRROR = np.array([-1.0, 1.0, 1.0])
+
+
 def _write_metrics(path: str | None, rows: list[dict]) -> None:
     """Per-frame metrics as CSV, one row per frame, the columns in order of first appearance."""
     if not path:
@@ -68,14 +80,10 @@ def cmd_demo_data(args) -> None:
 
 def _points_with_normals(path: str, k: int):
     from .io import read_points
-    from .pointcloud import estimate_normals
+    from .pointcloud import scan_normals
 
     ps = read_points(path)
-    normals = ps.normals
-    if normals is None:
-        log.info("%s has no normals; estimating them from %d neighbours", path, k)
-        normals = estimate_normals(ps.points, k=k)
-    return ps.points, normals
+    return ps.points, scan_normals(ps.points, ps.normals, k=k, name=path)
 
 
 def cmd_hrbf(args) -> None:
@@ -83,10 +91,9 @@ def cmd_hrbf(args) -> None:
 
     s = _settings(args, "hrbf")
     if args.mesh:
-        from .io import read_mesh
         from .mesh import vertex_normals
 
-        m = read_mesh(args.mesh)
+        m = _target(args.mesh, args.mirror)
         t = time.perf_counter()
         model = HRBF.fit(m.V, vertex_normals(m.V, m.F), settings=s, source=args.mesh)
         model.save(args.out[0])
@@ -103,7 +110,7 @@ def cmd_hrbf(args) -> None:
         model = HRBF.fit(P, N, settings=s, source=scan)
         model.save(out)
         dt = time.perf_counter() - t
-        rows.append({"frame": frame, "n_points": len(P), "seconds": dt})
+        rows.append({"frame": frame, "n_points": len(P), "seconds": dt, "inside_out": model.inside_out})
         log.info("frame %s: %d points, HRBF fitted in %.2f s", frame, len(P), dt)
         progress.step(frame)
     _write_metrics(args.metrics, rows)
@@ -221,10 +228,16 @@ def cmd_register(args) -> None:
     s = _settings(args, "register", drop=("target_transform",))
     transform = json.loads(args.params).get("target_transform") if args.params else None
     if transform is not None:
+        T = check_transform(transform, "target_transform")
+        if np.linalg.det(T[:3, :3]) < 0:
+            raise ValueError(
+                "target_transform reflects (its determinant is negative); give T @ diag(-1, 1, 1, 1) with --mirror, "
+                "as the workflow does for a mirrored target (transplant.config.split_mirror)"
+            )
         # the config gives target -> source; the registration wants source -> target
-        transform = np.linalg.inv(check_transform(transform, "target_transform"))
+        transform = np.linalg.inv(T)
     src = read_mesh(args.source)
-    tgt = read_mesh(args.target)
+    tgt = _target(args.target, args.mirror)
     sdf = HRBF.load(args.target_hrbf)
     r = register(src.V, src.F, tgt.V, tgt.F, target_sdf=sdf, transform=transform, settings=s)
     write_mesh(args.out, r.V, src.F)
@@ -297,7 +310,7 @@ def cmd_bind(args) -> None:
     from .io import read_mesh
 
     reg = read_mesh(args.registered)
-    tgt = read_mesh(args.target)
+    tgt = _target(args.target, args.mirror)
     b = bind(reg.V, reg.F, tgt.V)
     b.save(args.out)
     log.info("bound %d of %d target vertices to %s", len(b.vertices), len(tgt.V), args.registered)
@@ -309,7 +322,7 @@ def cmd_transplant(args) -> None:
     from .transfer import TargetTransfer, write_like
 
     _same_length(args, "input", "out")
-    tgt = read_mesh(args.target)
+    tgt = _target(args.target, args.mirror)
     # the package's own PLY layout keeps every vertex property without trimesh; other files need it
     own = read_ply_mesh(args.target) if all(Path(f).suffix.lower() == ".ply" for f in [args.target, *args.out]) else None
     template = own if own is not None else load_trimesh(args.target)
@@ -325,7 +338,7 @@ def cmd_transplant(args) -> None:
         m = read_mesh(src)
         r = solver.frame(m.V, V_init=V)
         V = r.V
-        write_like(out, template, V)
+        write_like(out, template, V * _MIRROR if args.mirror else V)
         rows.append({"frame": frame, "iterations": r.iterations, "seconds": time.perf_counter() - t})
         progress.step(frame)
     _write_metrics(args.metrics, rows)
@@ -536,6 +549,10 @@ def _set_threads(n: int) -> None:
 
 # --- parser ---------------------------------------------------------------------------
 
+MIRROR_HELP = ("the target is mirrored: use it mirrored across its x = 0 plane (faces reversed), as the workflow does "
+               "for a target_transform with a negative determinant")
+
+
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="transplant", description=__doc__.split("\n")[0])
@@ -558,10 +575,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("hrbf", cmd_hrbf, "fit the HRBF signed distance to scans (or to a mesh)")
     g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--scans", nargs="+")
+    g.add_argument("--scans", nargs="+", action="extend")
     g.add_argument("--mesh")
-    p.add_argument("--out", nargs="+", required=True)
-    p.add_argument("--frames", nargs="+")
+    p.add_argument("--mirror", action="store_true", help=MIRROR_HELP)
+    p.add_argument("--out", nargs="+", action="extend", required=True)
+    p.add_argument("--frames", nargs="+", action="extend")
     p.add_argument("--metrics")
 
     p = add("template", cmd_template, "reconstruct (or validate) the template mesh")
@@ -572,23 +590,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("track", cmd_track, "track the template through frames (paper Sec. 2)")
     p.add_argument("--template", required=True)
-    p.add_argument("--hrbf", nargs="+", required=True)
+    p.add_argument("--hrbf", nargs="+", action="extend", required=True)
     p.add_argument("--init", help="the tracked previous frame (default: the template)")
     p.add_argument("--before", help="the frame tracked before --init: the first frame is then predicted from the two")
     p.add_argument("--resume", help="the tracking metrics CSV of the frames up to --init: the run continues with its last energy and hole fraction")
-    p.add_argument("--out", nargs="+", required=True)
-    p.add_argument("--frames", nargs="+")
+    p.add_argument("--out", nargs="+", action="extend", required=True)
+    p.add_argument("--frames", nargs="+", action="extend")
     p.add_argument("--metrics")
 
     p = add("import-animation", cmd_import_animation, "check and copy a given animation's frames")
-    p.add_argument("--frames", nargs="+", required=True)
+    p.add_argument("--frames", nargs="+", action="extend", required=True)
     p.add_argument("--reference", required=True)
-    p.add_argument("--out", nargs="+", required=True)
+    p.add_argument("--out", nargs="+", action="extend", required=True)
 
     p = add("register", cmd_register, "register the reference frame onto the target (paper Sec. 3)")
     p.add_argument("--source", required=True)
     p.add_argument("--target", required=True)
     p.add_argument("--target-hrbf", required=True)
+    p.add_argument("--mirror", action="store_true", help=MIRROR_HELP)
     p.add_argument("--out", required=True)
     p.add_argument("--metrics")
 
@@ -600,33 +619,35 @@ def build_parser() -> argparse.ArgumentParser:
         help="the registration's metrics JSON: its source -> target pre-alignment places the animation "
         "in the target's frame (default: a similarity fitted to the registered mesh)",
     )
-    p.add_argument("--input", nargs="+", required=True)
-    p.add_argument("--out", nargs="+", required=True)
-    p.add_argument("--frames", nargs="+")
+    p.add_argument("--input", nargs="+", action="extend", required=True)
+    p.add_argument("--out", nargs="+", action="extend", required=True)
+    p.add_argument("--frames", nargs="+", action="extend")
     p.add_argument("--metrics")
 
     p = add("bind", cmd_bind, "bind the target mesh to the registered reference (paper Sec. 4.2)")
     p.add_argument("--registered", required=True)
     p.add_argument("--target", required=True)
+    p.add_argument("--mirror", action="store_true", help=MIRROR_HELP)
     p.add_argument("--out", required=True)
 
     p = add("transplant", cmd_transplant, "transfer retargeted frames onto the target mesh (paper Sec. 4.2)")
     p.add_argument("--target", required=True)
+    p.add_argument("--mirror", action="store_true", help=MIRROR_HELP + "; the transplanted frames are mirrored back")
     p.add_argument("--binding", required=True)
     p.add_argument("--registered", required=True)
-    p.add_argument("--input", nargs="+", required=True)
-    p.add_argument("--out", nargs="+", required=True)
-    p.add_argument("--frames", nargs="+")
+    p.add_argument("--input", nargs="+", action="extend", required=True)
+    p.add_argument("--out", nargs="+", action="extend", required=True)
+    p.add_argument("--frames", nargs="+", action="extend")
     p.add_argument("--metrics")
 
     p = add("evaluate", cmd_evaluate, "accuracy of a run against ground truth (demo data)")
     p.add_argument("--results", default=".", help="results/{dataset} (where files not given below are looked for)")
-    p.add_argument("--track-files", nargs="+", help="tracked frames, one per --frames entry")
-    p.add_argument("--transplant-files", nargs="+", help="transplanted frames, one per --frames entry")
+    p.add_argument("--track-files", nargs="+", action="extend", help="tracked frames, one per --frames entry")
+    p.add_argument("--transplant-files", nargs="+", action="extend", help="transplanted frames, one per --frames entry")
     p.add_argument("--registered", help="the registered reference mesh")
     p.add_argument("--truth", required=True, help="the demo data directory")
     p.add_argument("--target-truth", help="the target's ground truth directory (target.ply, target_truth/, correspondence.ply; default: --truth)")
-    p.add_argument("--frames", nargs="+", required=True)
+    p.add_argument("--frames", nargs="+", action="extend", required=True)
     p.add_argument("--reference", required=True)
     p.add_argument("--out-csv", required=True)
     p.add_argument("--out-json", required=True)
@@ -652,8 +673,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target", help="the target mesh (single target, without --columns)")
     p.add_argument("--source-mesh")
     p.add_argument("--results")
-    p.add_argument("--benchmarks", nargs="+", help="benchmark TSVs (default: every one below benchmarks/{dataset})")
-    p.add_argument("--metrics", nargs="+", help="per-frame metrics CSVs (default: every one below results/{dataset}/metrics)")
+    p.add_argument("--benchmarks", nargs="+", action="extend", help="benchmark TSVs (default: every one below benchmarks/{dataset})")
+    p.add_argument("--metrics", nargs="+", action="extend", help="per-frame metrics CSVs (default: every one below results/{dataset}/metrics)")
     p.add_argument("--n-frames", type=int, help="number of frames (default: the tracked frames found)")
     p.add_argument("--warning", action="append", default=[], help="a warning to list in the report (repeatable)")
     p.add_argument("--out-dir", help="write table1.md, table1.csv and frame_timings.csv here (default: results/{dataset}/report)")

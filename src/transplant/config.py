@@ -12,11 +12,13 @@ import glob
 import math
 import os
 import re
+import reprlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
 
+from .inputs import check_folder, inspect_mesh, inspect_points  # noqa: F401 - part of this module's interface
 from .io import natural_key
 
 #: Longest chain of dependent jobs the workflow creates (Snakemake's DAG
@@ -24,22 +26,77 @@ from .io import natural_key
 MAX_CHAIN = 200
 
 
+#: Longest value shown in a validation message, and most problems listed.
+MAX_SHOWN = 120
+MAX_PROBLEMS = 20
+
+_SHORT = reprlib.Repr()
+_SHORT.maxstring = _SHORT.maxother = 60
+_SHORT.maxlist = _SHORT.maxtuple = _SHORT.maxdict = 6
+_SHORT.maxlevel = 3
+
+
+def short(value) -> str:
+    """``repr(value)`` bounded to :data:`MAX_SHOWN` characters, whatever the value's size.
+
+    Examples
+    --------
+    >>> short(list(range(1000)))
+    '[0, 1, 2, 3, 4, 5, ...]'
+    """
+    text = _SHORT.repr(value)
+    return text if len(text) <= MAX_SHOWN else text[: MAX_SHOWN - 3] + "..."
+
+
 def _path(err) -> str:
-    return ".".join(str(p) for p in err.absolute_path) or "<top level>"
+    return short(".".join(str(p) for p in err.absolute_path) or "<top level>").strip("'\"")
+
+
+def allowed(schema: dict) -> str:
+    """The values a schema allows, in words (for error messages).
+
+    Examples
+    --------
+    >>> allowed({"anyOf": [{"type": "integer", "minimum": 1}, {"const": "auto"}]})
+    "a whole number >= 1, or 'auto'"
+    >>> allowed({"type": ["number", "null"], "exclusiveMinimum": 0})
+    'a number > 0, or null'
+    """
+    for key in ("anyOf", "oneOf"):
+        if key in schema:
+            return ", or ".join(allowed(sub) for sub in schema[key])
+    if "const" in schema:
+        return short(schema["const"])
+    if "enum" in schema:
+        return "one of " + ", ".join(short(v) for v in schema["enum"])
+    types = schema.get("type", [])
+    types = [types] if isinstance(types, str) else list(types)
+    words = {"integer": "a whole number", "number": "a number", "string": "a text", "boolean": "true or false",
+             "array": "a list", "object": "a mapping"}
+    bounds = [f"{op} {schema[k]}" for k, op in (("minimum", ">="), ("exclusiveMinimum", ">"), ("maximum", "<="),
+                                                  ("exclusiveMaximum", "<")) if k in schema]
+    main = [f"{words.get(t, t)}{' ' + ' and '.join(bounds) if bounds else ''}" for t in types if t != "null"]
+    return ", or ".join(main + (["null"] if "null" in types else [])) or "a value the schema describes"
 
 
 def _describe(err) -> str:
     where = _path(err)
     if err.validator == "additionalProperties":
-        allowed = sorted(err.schema.get("properties", {}))
-        extra = sorted(set(err.instance) - set(allowed)) if isinstance(err.instance, dict) else []
-        keys = ", ".join(repr(k) for k in extra)
-        return f"unknown config key {keys} in {where}; allowed keys there: {', '.join(allowed)}"
+        allowed_keys = sorted(err.schema.get("properties", {}))
+        extra = sorted(set(err.instance) - set(allowed_keys)) if isinstance(err.instance, dict) else []
+        keys = ", ".join(short(k) for k in extra[:10]) + (f" and {len(extra) - 10} more" if len(extra) > 10 else "")
+        return f"unknown config key {keys} in {where}; allowed keys there: {', '.join(allowed_keys)}"
     if err.validator == "pattern" and "frame" in str(err.schema.get("pattern", "")):
-        return f"config key {where} = {err.instance!r} has no {{frame}} placeholder; write e.g. 'scans/{{frame}}.ply'"
+        return f"config key {where} = {short(err.instance)} has no {{frame}} placeholder; write e.g. 'scans/{{frame}}.ply'"
     if err.validator == "required":
-        return f"config {where}: {err.message}"
-    return f"config key {where} has bad value {err.instance!r}: {err.message}"
+        return f"config {where}: {short(err.message)}"
+    hint = ""
+    if isinstance(err.instance, str) and re.fullmatch(r"[-+]?0[0-9]+", err.instance):
+        hint = " (a number with a leading zero is read as text, as frame names are: write it without the zero)"
+    if err.validator in ("anyOf", "oneOf", "type", "minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum", "enum", "const"):
+        # the key's own sub-schema: every alternative, not one branch's complaint
+        return f"config key {where} has bad value {short(err.instance)}{hint}; allowed: {allowed(err.schema)}"
+    return f"config key {where} has bad value {short(err.instance)}{hint}: {short(err.message)}"
 
 
 def _fill_defaults(schema: dict, data):
@@ -80,7 +137,10 @@ def validate(config: dict, schema: dict) -> dict:
     validator = jsonschema.Draft202012Validator(schema)
     errors = sorted(validator.iter_errors(cfg), key=lambda e: list(map(str, e.absolute_path)))
     if errors:
-        raise ValueError("invalid configuration:\n  " + "\n  ".join(_describe(e) for e in errors))
+        lines = [_describe(e) for e in errors[:MAX_PROBLEMS]]
+        if len(errors) > MAX_PROBLEMS:
+            lines.append(f"... and {len(errors) - MAX_PROBLEMS} more problems")
+        raise ValueError("invalid configuration:\n  " + "\n  ".join(lines))
     _fill_defaults(schema, cfg)
     for name, ds in cfg["datasets"].items():
         sources = [k for k in ("scans", "animation", "demo") if k in ds]
@@ -138,12 +198,12 @@ def check_target_name(name: str, key: str = "targets") -> None:
         check_dataset_name(name)
     except ValueError:
         raise ValueError(
-            f"{key}: target name {name!r} is not a safe directory name: use letters, digits, '_', '-' and '.', "
+            f"{key}: target name {short(name)} is not a safe directory name: use letters, digits, '_', '-' and '.', "
             "not starting with '.', at most 100 characters (e.g. 'horse_dense')"
         ) from None
     if name in RESERVED_TARGET_NAMES:
         raise ValueError(
-            f"{key}: target name {name!r} is taken by the dataset's own results folders "
+            f"{key}: target name {short(name)} is taken by the dataset's own results folders "
             f"({', '.join(sorted(RESERVED_TARGET_NAMES))}); rename the target (e.g. '{name}_target')"
         )
 
@@ -158,19 +218,28 @@ def check_dataset_name(name: str) -> None:
     """
     if not re.fullmatch(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,99}", str(name)):
         raise ValueError(
-            f"dataset name {name!r} is not a safe directory name: use letters, digits, '_', '-' and '.', "
+            f"dataset name {short(name)} is not a safe directory name: use letters, digits, '_', '-' and '.', "
             "not starting with '.', at most 100 characters (e.g. 'face_2024')"
         )
 
 
+#: Largest relative difference between the scales of a ``target_transform``'s
+#: axes that still counts as a uniform scale (rotations typed with 4 digits pass).
+SCALE_TOLERANCE = 1e-3
+
+
 def check_transform(T, key: str = "target_transform"):
-    """``T`` as a (4, 4) float array after checking it is an invertible affine map.
+    """``T`` as a (4, 4) float array after checking it is a similarity: rotation, uniform scale, translation.
+
+    A reflection (a negative determinant: a mirrored target) is allowed;
+    :func:`split_mirror` separates it.
 
     Raises
     ------
     ValueError
         Naming ``key`` when ``T`` is not 4x4, holds a non-finite entry, has a
-        last row other than ``0 0 0 1`` or a singular linear part.
+        last row other than ``0 0 0 1``, a singular linear part, or scales
+        its axes differently (more than :data:`SCALE_TOLERANCE` apart).
     """
     import numpy as np
 
@@ -180,7 +249,7 @@ def check_transform(T, key: str = "target_transform"):
         A = np.empty(0)
     bad = f"config key {key} is not an invertible affine 4x4 matrix"
     if A.shape != (4, 4):
-        raise ValueError(f"{bad}: got {T!r}; give 4 rows of 4 numbers")
+        raise ValueError(f"{bad}: got {short(T)}; give 4 rows of 4 numbers")
     if not np.isfinite(A).all():
         raise ValueError(f"{bad}: it has a non-finite entry (NaN or inf) in {A.tolist()}; give finite numbers")
     if not np.allclose(A[3], [0, 0, 0, 1]):
@@ -192,7 +261,83 @@ def check_transform(T, key: str = "target_transform"):
             f"{bad}: its 3x3 linear part {L.tolist()} is singular (determinant {np.linalg.det(L):.3g}); "
             "give a rigid or similarity transform"
         )
+    sv = np.linalg.svd(L, compute_uv=False)
+    if sv[0] > sv[-1] * (1 + SCALE_TOLERANCE):
+        raise ValueError(
+            f"config key {key} scales the target's axes differently (by {', '.join(f'{x:.4g}' for x in sv)} along its "
+            "principal axes); it must be a similarity (rotation, one uniform scale, translation, optionally a mirror): "
+            "stretch the target mesh itself (e.g. trimesh apply_transform) and give the similarity here"
+        )
     return A
+
+
+def split_mirror(T) -> tuple:
+    """``(T', mirrored)``: a checked ``target_transform`` as ``T' @ M``, ``M`` the mirror ``x -> -x``, when it reflects.
+
+    A mirrored target (``det < 0``) is handled by mirroring the target mesh
+    across its own ``x = 0`` plane (its faces reversed, so its normals still
+    point outwards) and registering it with ``T' = T @ M``, a proper
+    similarity; the transplanted frames are mirrored back. A transform that
+    does not reflect gives ``(T, False)``.
+
+    Examples
+    --------
+    >>> T, m = split_mirror([[-2, 0, 0, 1], [0, 2, 0, 0], [0, 0, 2, 0], [0, 0, 0, 1]])
+    >>> T.tolist()[0], m
+    ([2.0, 0.0, 0.0, 1.0], True)
+    """
+    import numpy as np
+
+    A = check_transform(T)
+    if np.linalg.det(A[:3, :3]) > 0:
+        return A, False
+    return A @ np.diag([-1.0, 1.0, 1.0, 1.0]), True
+
+
+#: Longest frame name in UTF-8 bytes: a chunk folder is named ``{first}-{last}``
+#: and a frame's file ``{frame}.npz``, which keeps both far below the 255 bytes
+#: a file name may have.
+MAX_FRAME_BYTES = 100
+
+#: Characters no frame name may hold: path separators, the wildcard braces
+#: of Snakemake's patterns, glob and shell metacharacters, quotes and controls.
+_FRAME_FORBIDDEN = re.compile(r"[/\\{}*?\[\]<>|:\"'`$\x00-\x1f\x7f]")
+
+
+def check_frame_name(frame: str, pattern: str = "{frame}") -> None:
+    """Raise ``ValueError`` unless ``frame`` (the ``{frame}`` part of a file name) can name a frame.
+
+    A frame names files and, with the frames around it, a chunk folder
+    (``results/{dataset}/{stage}/{first}-{last}/``), and it is passed to
+    the jobs on their command line. So it must not be ``.`` or ``..`` or
+    start with ``.`` (a frame ``..`` would make a chunk folder the target's
+    own results folder), must not start with ``-`` (read as an option), must
+    hold none of ``/ \\ { } * ? [ ] < > | : " ' ` $`` or control characters,
+    and must be at most :data:`MAX_FRAME_BYTES` bytes long.
+
+    Examples
+    --------
+    >>> check_frame_name("0042")
+    >>> check_frame_name("..", "f_{frame}.ply")
+    Traceback (most recent call last):
+    ...
+    ValueError: file 'f_...ply' (pattern 'f_{frame}.ply') has the frame name '..', which cannot name a frame: it starts with '.'; rename the file (frame names are the part '{frame}' matches: letters, digits, '_', '-', '.', '+', '=', '@', ',', '~', spaces, not starting with '.' or '-', at most 100 bytes)
+    """
+    why = None
+    if frame.startswith((".", "-")):
+        why = f"it starts with {frame[0]!r}"
+    elif _FRAME_FORBIDDEN.search(frame):
+        why = f"it holds {_FRAME_FORBIDDEN.search(frame).group()!r}"
+    elif len(frame.encode("utf-8", "surrogateescape")) > MAX_FRAME_BYTES:
+        why = f"it is {len(frame.encode('utf-8', 'surrogateescape'))} bytes long, more than {MAX_FRAME_BYTES}"
+    elif frame != frame.strip():
+        why = "it starts or ends with a space"
+    if why:
+        raise ValueError(
+            f"file {short(pattern.replace('{frame}', frame))} (pattern {short(pattern)}) has the frame name {short(frame)}, "
+            f"which cannot name a frame: {why}; rename the file (frame names are the part '{{frame}}' matches: letters, "
+            f"digits, '_', '-', '.', '+', '=', '@', ',', '~', spaces, not starting with '.' or '-', at most {MAX_FRAME_BYTES} bytes)"
+        )
 
 
 def discover_frames(pattern: str) -> list[str]:
@@ -206,9 +351,11 @@ def discover_frames(pattern: str) -> list[str]:
     Raises
     ------
     ValueError
-        When nothing matches (naming the pattern and the directory searched),
-        or when numbered frames come with files whose frame part is not a
-        number (a stray ``001_backup.ply`` beside ``001.ply``).
+        When nothing matches (naming the pattern and the directory searched,
+        or that directory when it cannot be read), when a frame name breaks
+        :func:`check_frame_name`'s rule, or when numbered frames come with
+        files whose frame part is not a number (a stray ``001_backup.ply``
+        beside ``001.ply``).
 
     Examples
     --------
@@ -228,12 +375,16 @@ def discover_frames(pattern: str) -> list[str]:
         if m:
             frames.append(m.group("frame"))
     if not frames:
-        where = Path(head).parent if head else Path(".")
+        # the folder the frame part's files are in: 'scans/' of 'scans/{frame}.ply' and of 'scans/f_{frame}.ply'
+        where = Path(os.path.dirname(head) or ".")
+        check_folder(where, "scans")
         raise ValueError(
-            f"pattern {pattern!r} matched no files (searched {Path(where).resolve()}); check the path, "
+            f"pattern {pattern!r} matched no files (searched {where.resolve()}); check the path, "
             "which is relative to the directory snakemake runs in"
         )
     frames = sorted(frames, key=natural_key)
+    for frame in frames:
+        check_frame_name(frame, pattern)
     numeric = [f for f in frames if f.isdigit()]
     stray = [f for f in frames if not f.isdigit()]
     if numeric and stray:
@@ -264,100 +415,6 @@ def frame_gaps(frames: list[str]) -> list[str]:
             missing = f"{int(a) + 1}" if int(b) - int(a) == 2 else f"{int(a) + 1}-{int(b) - 1}"
             out.append(f"frame numbering has a gap: {missing} missing between {a} and {b} (the tracker goes from {a} straight to {b})")
     return out
-
-
-def inspect_points(path: str | os.PathLike) -> int:
-    """Number of points in a scan file, read from its header (cheap, no data read).
-
-    PLY: the ``element vertex`` count; NPY: the array's first dimension;
-    XYZ/TXT: the number of non-empty lines (the file is read).
-
-    Raises
-    ------
-    ValueError
-        Naming the file when it is missing, empty, has an unreadable header
-        or no points, or has an unsupported extension.
-    """
-    from .io import POINT_SUFFIXES
-
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in POINT_SUFFIXES:
-        raise ValueError(f"scan {path}: unsupported format {path.suffix!r}; use one of {sorted(POINT_SUFFIXES)}")
-    if not path.is_file():
-        raise ValueError(f"scan {path} does not exist or is not a file; check the 'scans:' pattern")
-    if path.stat().st_size == 0:
-        raise ValueError(f"scan {path} is empty (0 bytes); re-export it or remove the frame")
-    if suffix == ".ply":
-        n = _ply_vertex_count(path)
-    elif suffix == ".npy":
-        import numpy as np
-
-        try:
-            arr = np.load(path, mmap_mode="r")
-        except Exception as exc:  # noqa: BLE001 - any unreadable header
-            raise ValueError(f"scan {path} is not a readable .npy file ({exc}); re-export it") from None
-        if arr.ndim != 2 or arr.shape[1] not in (3, 6):
-            raise ValueError(f"scan {path} holds an array of shape {arr.shape}; expected (n, 3) or (n, 6)")
-        n = int(arr.shape[0])
-    else:
-        with open(path, "rb") as fh:
-            n = sum(1 for line in fh if line.strip() and not line.lstrip().startswith(b"#"))
-    if n == 0:
-        raise ValueError(f"scan {path} has 0 points; re-export it or remove the frame")
-    return n
-
-
-def _ply_vertex_count(path: Path) -> int:
-    with open(path, "rb") as fh:
-        head = fh.read(4096)
-    if not head.startswith(b"ply"):
-        raise ValueError(f"{path} is not a PLY file (it does not start with 'ply'); re-export it")
-    end = head.find(b"end_header")
-    if end < 0:
-        raise ValueError(f"{path}: PLY header has no 'end_header' in its first 4 KB; re-export it")
-    m = re.search(rb"element\s+vertex\s+(\d+)", head[:end])
-    if not m:
-        raise ValueError(f"{path}: PLY header has no 'element vertex' line; re-export it")
-    return int(m.group(1))
-
-
-def inspect_mesh(path: str | os.PathLike, key: str) -> int:
-    """Vertex count of a mesh file after checking its format (cheap for PLY and OFF).
-
-    Raises
-    ------
-    ValueError
-        Naming ``key`` and the file when the extension is not a supported
-        mesh format or the file is empty.
-    """
-    from .io import MESH_SUFFIXES
-
-    path = Path(path)
-    if path.suffix.lower() not in MESH_SUFFIXES:
-        raise ValueError(
-            f"{key} {path}: unsupported mesh format {path.suffix!r}; use one of {sorted(MESH_SUFFIXES)} "
-            "(convert it, e.g. with meshlab or trimesh)"
-        )
-    if not path.is_file():
-        raise ValueError(f"{key} {path} does not exist or is not a file; fix the path in the config")
-    if path.stat().st_size == 0:
-        raise ValueError(f"{key} {path} is empty (0 bytes); re-export it")
-    suffix = path.suffix.lower()
-    if suffix == ".ply":
-        return _ply_vertex_count(path)
-    with open(path, "rb") as fh:
-        if suffix == ".off":
-            words = []
-            for line in fh:
-                words += line.split(b"#")[0].split()
-                if len(words) >= 4:
-                    break
-            try:
-                return int(words[1] if words[0].upper().endswith(b"OFF") else words[0])
-            except (IndexError, ValueError):
-                raise ValueError(f"{key} {path}: unreadable OFF header; re-export it") from None
-        return sum(1 for line in fh if line.startswith(b"v "))
 
 
 def chunks(frames: list[str], per_job: int, *, chained: bool = False) -> list[list[str]]:
@@ -522,6 +579,7 @@ def resolve_dataset(name: str, ds: dict, results: str = "results") -> Dataset:
         files = [(t.key, t.mesh) for t in targets.values()] + [("template", template)]
         for key, path in files:
             if path is not None and not Path(path).is_file():
+                check_folder(Path(path).parent, f"dataset {name!r}: {key}")
                 raise ValueError(
                     f"dataset {name!r}: {key} file {path!r} not found (looked in {Path(path).resolve().parent}); fix the '{key}:' path"
                 )
@@ -529,8 +587,10 @@ def resolve_dataset(name: str, ds: dict, results: str = "results") -> Dataset:
     if ref == "first":
         ref = frames[0]
     if ref not in frames:
+        same = [f for f in frames if f.isdigit() and ref.isdigit() and int(f) == int(ref)]
+        hint = f" (did you mean {same[0]!r}? write it as it is in the file name, quoted)" if same else ""
         raise ValueError(
-            f"dataset {name!r}: reference_frame {ref!r} is not a frame; frames are {frames[0]!r} .. {frames[-1]!r} "
+            f"dataset {name!r}: reference_frame {short(ref)} is not a frame{hint}; frames are {frames[0]!r} .. {frames[-1]!r} "
             f"({len(frames)} in all); use one of them or 'first'"
         )
     out = Dataset(name, kind, frames, pattern, targets, template, ref, ds.get("demo"), demo_dir)
@@ -554,6 +614,7 @@ def check_inputs(ds: Dataset) -> Dataset:
         return ds
     import statistics
 
+    from .inputs import file_faces, target_geometry_problem, unreadable
     from .io import read_mesh
     from .mesh import check_target_mesh
     from .pointcloud import sparse_frames
@@ -563,9 +624,21 @@ def check_inputs(ds: Dataset) -> Dataset:
             t.vertices = inspect_mesh(t.mesh, t.key)
             # seams, triangle soups, unused vertices and debris components
             # surface only in late jobs otherwise, under other names
-            V, F = read_mesh(t.mesh)
+            try:
+                V, F = read_mesh(t.mesh)
+            except OSError as exc:
+                raise unreadable(t.mesh, exc, t.key) from None
+            problem = target_geometry_problem(V, F, t.mesh)
+            if problem:
+                raise ValueError(f"{t.key}: {problem}")
             notes: list[str] = []
             check_target_mesh(V, F, t.mesh, seams="warn", warnings=notes)
+            polygons = file_faces(t.mesh)
+            if polygons is not None and polygons < len(F):
+                notes.append(
+                    f"target {t.mesh} holds quads or polygons of more than 3 sides ({polygons} faces read as {len(F)} "
+                    "triangles); they are split into triangles, and the transplanted frames and exports are triangle meshes"
+                )
             ds.warnings += [f"dataset {ds.name!r}: {note}" for note in notes]
         if ds.template:
             inspect_mesh(ds.template, "template")

@@ -720,7 +720,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = ExportSettings()
     ap = argparse.ArgumentParser(prog="python -m transplant.export", description="Write a mesh animation as OBJ + PC2/MDD, USD and glTF.")
     ap.add_argument("--rest", required=True, help="rest mesh (the target, or the template for the source)")
-    ap.add_argument("--frames", nargs="+", required=True, help="frame meshes in playing order")
+    ap.add_argument("--frames", nargs="+", action="extend", required=True, help="frame meshes in playing order (or --frames=FILE once a frame)")
     ap.add_argument("--out-dir", required=True, help="directory of the exported files")
     ap.add_argument("--fps", type=float, default=d.fps, help=f"frames per second (default {d.fps:g})")
     ap.add_argument("--up-axis", default=d.up_axis, choices=UP_AXES, help=f"the data's up axis (default {d.up_axis})")

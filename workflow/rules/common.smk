@@ -16,16 +16,15 @@ import shlex
 import sys
 from pathlib import Path
 
-import yaml
 from snakemake.exceptions import WorkflowError
 
 from transplant import config as tconfig
+from transplant import configfile, manifest
 
 
 def _merged_config(user):
     """Defaults from config/config.yaml; a user config with `datasets:` replaces the demo."""
-    with open(Path(workflow.basedir) / "config" / "config.yaml") as fh:
-        base = yaml.safe_load(fh)
+    base = configfile.load_file(Path(workflow.basedir) / "config" / "config.yaml")
     if "datasets" in user:
         base["datasets"] = user["datasets"]
     for key, value in user.items():
@@ -37,16 +36,48 @@ def _merged_config(user):
     return base
 
 
+def _user_config():
+    """The files given to --configfile, read by transplant.configfile (YAML 1.2 scalars, bounded aliases), then --config."""
+    settings = workflow.config_settings
+    if not settings.configfiles:
+        return dict(config)
+    return configfile.user_config(settings.configfiles, settings.config)
+
+
+def _refresh_stamps(d):
+    """Bring the content stamps of dataset `d`'s input files up to date (transplant.manifest)."""
+    if d.kind == "demo":
+        return
+    for f in d.frames:
+        manifest.refresh(d.input(f), manifest.stamp_path("results", d.name, "frames", f))
+    for t in d.targets.values():
+        manifest.refresh(t.mesh, manifest.stamp_path("results", d.name, "targets", t.name))
+    if d.template:
+        manifest.refresh(d.template, manifest.stamp_path("results", d.name, "template", "template"))
+
+
 try:
-    CFG, DATASETS = tconfig.load(
-        _merged_config(dict(config)), Path(workflow.basedir) / "workflow" / "schemas" / "config.schema.yaml"
-    )
+    CFG, DATASETS = tconfig.load(_merged_config(_user_config()), Path(workflow.basedir) / "workflow" / "schemas" / "config.schema.yaml")
+    for _ds in DATASETS.values():
+        _refresh_stamps(_ds)
 except ValueError as exc:
     raise WorkflowError(str(exc)) from None
 
 for _ds in DATASETS.values():
     for _warning in _ds.warnings:
         print(f"warning: {_warning}", file=sys.stderr)
+
+
+def opt(name, values):
+    """`name=value` for each of `values` (one value or a list), each shell-quoted.
+
+    With the `=` form the command's parser takes every value as the option's
+    argument, so a value that starts with `-` is never read as an option.
+    """
+    if isinstance(values, (str, int, float)):
+        values = [values]
+    return " ".join(shlex.quote(f"{name}={v}") for v in values)
+
 
 # The package, run by the interpreter this workflow runs under: works without
 # an activated environment and whatever PATH holds.
@@ -109,11 +140,23 @@ class TargetWildcards:
 
 
 def target_input(w):
-    """The input file of target `w.target`: its mesh, or for a generated extra demo target the directory it is written into."""
+    """The input files of target `w.target`: its mesh (by content: its stamp), or for a demo target what writes it."""
     d, t = DATASETS[w.dataset], target_of(w)
-    if d.kind == "demo" and t.name != "target":
-        return f"{d.demo_dir}/targets"
-    return t.mesh
+    if d.kind == "demo":
+        return [f"{d.demo_dir}/targets"] if t.name != "target" else [t.mesh]
+    return [ancient(t.mesh), manifest.stamp_path("results", d.name, "targets", t.name)]
+
+
+def mirror_arg(w):
+    """`--mirror` when target `w.target`'s transform reflects (a mirrored target, `tconfig.split_mirror`), else ''."""
+    T = target_of(w).transform
+    return "--mirror" if T is not None and tconfig.split_mirror(T)[1] else ""
+
+
+def target_transform(w):
+    """Target `w.target`'s transform without its mirror (`tconfig.split_mirror`), as a list, or None."""
+    T = target_of(w).transform
+    return None if T is None else tconfig.split_mirror(T)[0].tolist()
 
 
 def target_of(w):
@@ -175,11 +218,20 @@ def chunk_dirs(ds, stage, frames, target=None):
 def raw_inputs(ds, frames):
     """The user's files of `frames` (or the generated demo scans): every
     per-frame stage depends on them, so a changed input file is always seen
-    even when an intermediate result has been deleted."""
+    even when an intermediate result has been deleted. A file counts by its
+    content: the rules depend on its stamp (`transplant.manifest`), and on
+    the file itself only as `ancient` (it must exist; its time stamp does
+    not count)."""
     d = DATASETS[ds]
     if d.kind == "demo":
         return [f"{d.demo_dir}/scans"]
-    return [d.input(f) for f in frames]
+    return [ancient(d.input(f)) for f in frames] + [manifest.stamp_path("results", ds, "frames", f) for f in frames]
+
+
+def template_inputs(ds):
+    """The given template of `ds` and its stamp ([] when the template is reconstructed)."""
+    d = DATASETS[ds]
+    return [ancient(d.template), manifest.stamp_path("results", ds, "template", "template")] if d.template else []
 
 
 def tracked(ds, frame):
@@ -190,13 +242,19 @@ def tracked(ds, frame):
 
 def tracked_deps(ds, frames):
     d = DATASETS[ds]
-    return [d.input(f) for f in frames] if d.kind == "animation" else chunk_dirs(ds, "track", frames)
+    return raw_inputs(ds, frames) if d.kind == "animation" else chunk_dirs(ds, "track", frames)
 
 
 def source_mesh(ds):
     """The source's mesh in the reference pose's connectivity: template or the animation's reference frame."""
     d = DATASETS[ds]
     return d.input(d.reference) if d.kind == "animation" else res(ds, "template.ply")
+
+
+def source_deps(ds):
+    """What `source_mesh(ds)` depends on, as input files."""
+    d = DATASETS[ds]
+    return raw_inputs(ds, [d.reference]) if d.kind == "animation" else [res(ds, "template.ply")]
 
 
 def params_json(stage, **extra):

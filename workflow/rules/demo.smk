@@ -28,4 +28,4 @@ rule demo_data:
         mem_mb=lambda w: 500 + int(DATASETS[w.dataset].demo.get("source_vertices", 3000)) // 2,
         runtime=lambda w: 1 + int(DATASETS[w.dataset].demo.get("n_frames", 40)) // 20,
     shell:
-        "{TRANSPLANT} demo-data --out {params.out:q} --params {params.settings:q} --threads {threads} 2> {log:q}"
+        "{TRANSPLANT} demo-data --out={params.out:q} --params={params.settings:q} --threads={threads} 2> {log:q}"

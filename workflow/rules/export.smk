@@ -18,7 +18,7 @@ def export_deps(w):
     d = DATASETS[w.dataset]
     if w.target == "source":
         return tracked_deps(w.dataset, d.frames)
-    return [target_input(w), *chunk_dirs(w.dataset, "transplant", d.frames, w.target)]
+    return [*target_input(w), *chunk_dirs(w.dataset, "transplant", d.frames, w.target)]
 
 
 def export_vertices(w):
@@ -28,11 +28,13 @@ def export_vertices(w):
 def export_args():
     """The export settings as the module CLI's options."""
     e = CFG["export"]
-    args = ["--fps", e["fps"], "--up-axis", e["up_axis"], "--meters-per-unit", e["meters_per_unit"],
-            "--start-frame", e["start_frame"], "--pca-components", e["pca_components"], "--formats", *e["formats"]]
+    args = [opt("--fps", e["fps"]), opt("--up-axis", e["up_axis"]), opt("--meters-per-unit", e["meters_per_unit"]),
+            opt("--start-frame", e["start_frame"]), opt("--pca-components", e["pca_components"]),
+            # (the formats are the schema's names; the option is one list with a default)
+            "--formats " + " ".join(shlex.quote(f) for f in e["formats"])]
     if e["pca_rms_tolerance"] is not None:
-        args += ["--pca-rms-tolerance", e["pca_rms_tolerance"]]
-    return [str(a) for a in args]
+        args.append(opt("--pca-rms-tolerance", e["pca_rms_tolerance"]))
+    return " ".join(args)
 
 
 def export_dirs(ds):
@@ -41,15 +43,15 @@ def export_dirs(ds):
 
 rule export:
     input:
-        rest=lambda w: [] if w.target != "source" else [source_mesh(w.dataset)],
+        rest=lambda w: [] if w.target != "source" else source_deps(w.dataset),
         frames=export_deps,
     output:
         directory("results/{dataset}/export/{target}"),
     wildcard_constraints:
         target=_alternatives(["source", *(t for ds in DATASETS.values() for t in ds.targets)]),
     params:
-        rest=export_rest,
-        frames=export_frames,
+        rest=lambda w: opt("--rest", export_rest(w)),
+        frames=lambda w: opt("--frames", export_frames(w)),
         settings=export_args(),
     log:
         "logs/{dataset}/export/{target}.log",
@@ -61,5 +63,5 @@ rule export:
         mem_mb=lambda w, attempt: int((400 + 5e-5 * len(DATASETS[w.dataset].frames) * export_vertices(w)) * attempt),
         runtime=lambda w, attempt: max(1, int(-(-(STARTUP_S + SAFETY * 2e-5 * len(DATASETS[w.dataset].frames) * export_vertices(w)) * attempt // 60))),
     shell:
-        "{PYTHON} -m transplant.export --rest {params.rest:q} --frames {params.frames:q} --out-dir {output:q}"
-        " {params.settings:q} 2> {log:q}"
+        "{PYTHON} -m transplant.export {params.rest} {params.frames} --out-dir={output:q}"
+        " {params.settings} 2> {log:q}"

@@ -9,9 +9,9 @@ rule hrbf:
         fits=directory("results/{dataset}/hrbf/{chunk}"),
         metrics="results/{dataset}/metrics/hrbf/{chunk}.csv",
     params:
-        scans=lambda w: [DATASETS[w.dataset].input(f) for f in frames_of(w, "hrbf")],
-        fits=lambda w: [frame_file(w.dataset, "hrbf", f) for f in frames_of(w, "hrbf")],
-        frames=lambda w: frames_of(w, "hrbf"),
+        scans=lambda w: opt("--scans", [DATASETS[w.dataset].input(f) for f in frames_of(w, "hrbf")]),
+        fits=lambda w: opt("--out", [frame_file(w.dataset, "hrbf", f) for f in frames_of(w, "hrbf")]),
+        frames=lambda w: opt("--frames", frames_of(w, "hrbf")),
         settings=params_json("hrbf"),
     log:
         log("hrbf"),
@@ -22,8 +22,8 @@ rule hrbf:
         mem_mb=mem_mb("hrbf"),
         runtime=runtime("hrbf"),
     shell:
-        "{TRANSPLANT} hrbf --scans {params.scans:q} --out {params.fits:q} --frames {params.frames:q}"
-        " --metrics {output.metrics:q} --params {params.settings:q} --threads {threads} 2> {log:q}"
+        "{TRANSPLANT} hrbf {params.scans} {params.fits} {params.frames}"
+        " --metrics={output.metrics:q} --params={params.settings:q} --threads={threads} 2> {log:q}"
 
 
 rule hrbf_target:
@@ -33,6 +33,7 @@ rule hrbf_target:
         "results/{dataset}/{target}/hrbf/target.npz",
     params:
         target_mesh=lambda w: target_of(w).mesh,
+        mirror=mirror_arg,
         settings=params_json("hrbf"),
     log:
         log("hrbf_target", "target"),
@@ -43,4 +44,5 @@ rule hrbf_target:
         mem_mb=mem_mb("hrbf_target"),
         runtime=runtime("hrbf_target"),
     shell:
-        "{TRANSPLANT} hrbf --mesh {params.target_mesh:q} --out {output:q} --params {params.settings:q} --threads {threads} 2> {log:q}"
+        "{TRANSPLANT} hrbf --mesh={params.target_mesh:q} {params.mirror} --out={output:q} --params={params.settings:q}"
+        " --threads={threads} 2> {log:q}"

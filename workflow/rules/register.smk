@@ -12,7 +12,8 @@ rule register:
     params:
         target_mesh=lambda w: target_of(w).mesh,
         source=lambda w: tracked(w.dataset, DATASETS[w.dataset].reference),
-        settings=lambda w: params_json("register", target_transform=target_of(w).transform),
+        mirror=mirror_arg,
+        settings=lambda w: params_json("register", target_transform=target_transform(w)),
     log:
         log("register", "reference"),
     benchmark:
@@ -22,6 +23,6 @@ rule register:
         mem_mb=mem_mb("register"),
         runtime=runtime("register"),
     shell:
-        "{TRANSPLANT} register --source {params.source:q} --target {params.target_mesh:q}"
-        " --target-hrbf {input.target_hrbf:q} --out {output.mesh:q} --metrics {output.metrics:q}"
-        " --params {params.settings:q} --threads {threads} 2> {log:q}"
+        "{TRANSPLANT} register --source={params.source:q} --target={params.target_mesh:q} {params.mirror}"
+        " --target-hrbf={input.target_hrbf:q} --out={output.mesh:q} --metrics={output.metrics:q}"
+        " --params={params.settings:q} --threads={threads} 2> {log:q}"

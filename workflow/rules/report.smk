@@ -16,10 +16,10 @@ rule evaluate:
     params:
         truth=lambda w: DATASETS[w.dataset].demo_dir,
         target_truth=lambda w: target_of(w).truth_dir,
-        frames=lambda w: DATASETS[w.dataset].frames,
+        frames=lambda w: opt("--frames", DATASETS[w.dataset].frames),
         reference=lambda w: DATASETS[w.dataset].reference,
-        track=lambda w: [frame_file(w.dataset, "track", f) for f in DATASETS[w.dataset].frames],
-        transplant=lambda w: [frame_file(w.dataset, "transplant", f, w.target) for f in DATASETS[w.dataset].frames],
+        track=lambda w: opt("--track-files", [frame_file(w.dataset, "track", f) for f in DATASETS[w.dataset].frames]),
+        transplant=lambda w: opt("--transplant-files", [frame_file(w.dataset, "transplant", f, w.target) for f in DATASETS[w.dataset].frames]),
     log:
         log("evaluate", "accuracy"),
     benchmark:
@@ -29,10 +29,10 @@ rule evaluate:
         mem_mb=lambda w: 500 + _target_vertices(w.dataset, w.target) // 10,
         runtime=lambda w: 1 + len(DATASETS[w.dataset].frames) // 100,
     shell:
-        "{TRANSPLANT} evaluate --truth {params.truth:q} --target-truth {params.target_truth:q}"
-        " --frames {params.frames:q} --reference {params.reference:q}"
-        " --track-files {params.track:q} --transplant-files {params.transplant:q} --registered {input.registered:q}"
-        " --out-csv {output.csv:q} --out-json {output.json:q} --threads {threads} 2> {log:q}"
+        "{TRANSPLANT} evaluate --truth={params.truth:q} --target-truth={params.target_truth:q}"
+        " {params.frames} --reference={params.reference:q}"
+        " {params.track} {params.transplant} --registered={input.registered:q}"
+        " --out-csv={output.csv:q} --out-json={output.json:q} --threads={threads} 2> {log:q}"
 
 
 def has_truth(ds):
@@ -65,8 +65,8 @@ def _all_targets(w, f):
 rule report:
     input:
         frames=lambda w: _all_targets(w, lambda t: chunk_dirs(w.dataset, "transplant", DATASETS[w.dataset].frames, t)),
-        source=lambda w: source_mesh(w.dataset),
-        targets=lambda w: list(dict.fromkeys(target_input(TargetWildcards(w.dataset, t)) for t in DATASETS[w.dataset].targets)),
+        source=lambda w: source_deps(w.dataset),
+        targets=lambda w: list(dict.fromkeys(f for t in DATASETS[w.dataset].targets for f in target_input(TargetWildcards(w.dataset, t)))),
         benchmarks=lambda w: stage_files(w.dataset, "benchmarks") + _all_targets(w, lambda t: stage_files(w.dataset, "benchmarks", t)),
         metrics=lambda w: stage_files(w.dataset, "metrics") + _all_targets(w, lambda t: stage_files(w.dataset, "metrics", t)),
         accuracy=report_accuracy,
@@ -87,10 +87,11 @@ rule report:
     params:
         kind=lambda w: DATASETS[w.dataset].kind,
         n_frames=lambda w: len(DATASETS[w.dataset].frames),
-        shared_benchmarks=lambda w: ["--benchmarks", *stage_files(w.dataset, "benchmarks")] if stage_files(w.dataset, "benchmarks") else [],
-        shared_metrics=lambda w: ["--metrics", *stage_files(w.dataset, "metrics")] if stage_files(w.dataset, "metrics") else [],
+        source=lambda w: source_mesh(w.dataset),
+        shared_benchmarks=lambda w: opt("--benchmarks", stage_files(w.dataset, "benchmarks")),
+        shared_metrics=lambda w: opt("--metrics", stage_files(w.dataset, "metrics")),
         columns=report_columns,
-        warnings=lambda w: [a for text in DATASETS[w.dataset].warnings for a in ("--warning", text)],
+        warnings=lambda w: opt("--warning", DATASETS[w.dataset].warnings),
     log:
         log("report", "table1"),
     benchmark:
@@ -100,11 +101,11 @@ rule report:
         mem_mb=500,
         runtime=lambda w: 1 + len(DATASETS[w.dataset].frames) // 1000,
     shell:
-        "{TRANSPLANT} report --dataset {wildcards.dataset:q} --kind {params.kind:q}"
-        " --source-mesh {input.source:q} --n-frames {params.n_frames} --columns {params.columns:q}"
-        " {params.shared_benchmarks:q} {params.shared_metrics:q} {params.warnings:q}"
-        " --out-md {output.md:q} --out-csv {output.csv:q} --out-frames {output.frames:q}"
-        " --threads {threads} 2> {log:q}"
+        "{TRANSPLANT} report --dataset={wildcards.dataset:q} --kind={params.kind:q}"
+        " --source-mesh={params.source:q} --n-frames={params.n_frames} --columns={params.columns:q}"
+        " {params.shared_benchmarks} {params.shared_metrics} {params.warnings}"
+        " --out-md={output.md:q} --out-csv={output.csv:q} --out-frames={output.frames:q}"
+        " --threads={threads} 2> {log:q}"
 
 
 # --- the report's pictures: strips, per-frame plots, the viewer and the captioned page ------------
@@ -149,7 +150,7 @@ rule report_figures:
     input:
         exports=lambda w: export_dirs(w.dataset),
         source=lambda w: tracked_deps(w.dataset, DATASETS[w.dataset].frames),
-        template=lambda w: source_mesh(w.dataset),
+        template=lambda w: source_deps(w.dataset),
         scans=lambda w: raw_inputs(w.dataset, strip_frames(w.dataset)) if DATASETS[w.dataset].kind != "animation" else [],
         metrics=lambda w: stage_files(w.dataset, "metrics") + _all_targets(w, lambda t: stage_files(w.dataset, "metrics", t)),
         accuracy=report_accuracy,
@@ -189,6 +190,6 @@ rule report_figures:
         mem_mb=lambda w: 800 + _target_vertices(w.dataset) // 20,
         runtime=lambda w: 2 + len(DATASETS[w.dataset].targets),
     shell:
-        "{TRANSPLANT} report-figures --spec {params.spec:q} --figures {output.figures:q} --viewer {output.viewer:q}"
-        " --gallery {output.gallery:q} --viewer-page {output.viewer_page:q} --gallery-page {output.gallery_page:q}"
-        " --threads {threads} 2> {log:q}"
+        "{TRANSPLANT} report-figures --spec={params.spec:q} --figures={output.figures:q} --viewer={output.viewer:q}"
+        " --gallery={output.gallery:q} --viewer-page={output.viewer_page:q} --gallery-page={output.gallery_page:q}"
+        " --threads={threads} 2> {log:q}"

@@ -14,9 +14,9 @@ rule retarget:
         metrics="results/{dataset}/{target}/metrics/retarget/{chunk}.csv",
     params:
         reference=lambda w: tracked(w.dataset, DATASETS[w.dataset].reference),
-        frames_in=lambda w: [tracked(w.dataset, f) for f in frames_of(w, "retarget")],
-        meshes=lambda w: [frame_file(w.dataset, "retarget", f, w.target) for f in frames_of(w, "retarget")],
-        frames=lambda w: frames_of(w, "retarget"),
+        frames_in=lambda w: opt("--input", [tracked(w.dataset, f) for f in frames_of(w, "retarget")]),
+        meshes=lambda w: opt("--out", [frame_file(w.dataset, "retarget", f, w.target) for f in frames_of(w, "retarget")]),
+        frames=lambda w: opt("--frames", frames_of(w, "retarget")),
         settings=params_json("retarget"),
     log:
         log("retarget"),
@@ -27,7 +27,6 @@ rule retarget:
         mem_mb=mem_mb("retarget"),
         runtime=runtime("retarget"),
     shell:
-        "{TRANSPLANT} retarget --reference {params.reference:q} --registered {input.registered:q}"
-        " --frame {input.frame:q}"
-        " --input {params.frames_in:q} --out {params.meshes:q} --frames {params.frames:q}"
-        " --metrics {output.metrics:q} --params {params.settings:q} --threads {threads} 2> {log:q}"
+        "{TRANSPLANT} retarget --reference={params.reference:q} --registered={input.registered:q}"
+        " --frame={input.frame:q} {params.frames_in} {params.meshes} {params.frames}"
+        " --metrics={output.metrics:q} --params={params.settings:q} --threads={threads} 2> {log:q}"

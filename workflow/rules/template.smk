@@ -4,14 +4,14 @@
 rule template:
     input:
         scan=lambda w: raw_inputs(w.dataset, DATASETS[w.dataset].frames[:1]),
-        given=lambda w: [DATASETS[w.dataset].template] if DATASETS[w.dataset].template else [],
+        given=lambda w: template_inputs(w.dataset),
     output:
         "results/{dataset}/template.ply",
     wildcard_constraints:
         dataset=_alternatives(names_of({"scans", "demo"})),
     params:
-        scan=lambda w: DATASETS[w.dataset].input(DATASETS[w.dataset].frames[0]),
-        given=lambda w: ["--given", DATASETS[w.dataset].template] if DATASETS[w.dataset].template else [],
+        scan=lambda w: opt("--scan", DATASETS[w.dataset].input(DATASETS[w.dataset].frames[0])),
+        given=lambda w: opt("--given", DATASETS[w.dataset].template) if DATASETS[w.dataset].template else "",
         settings=params_json("template"),
         normals_k=CFG["hrbf"]["normals_k"],
     log:
@@ -23,5 +23,5 @@ rule template:
         mem_mb=mem_mb("template"),
         runtime=runtime("template"),
     shell:
-        "{TRANSPLANT} template --scan {params.scan:q} {params.given:q} --normals-k {params.normals_k} --out {output:q}"
-        " --params {params.settings:q} --threads {threads} 2> {log:q}"
+        "{TRANSPLANT} template {params.scan} {params.given} --normals-k={params.normals_k} --out={output:q}"
+        " --params={params.settings:q} --threads={threads} 2> {log:q}"

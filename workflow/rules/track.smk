@@ -28,12 +28,12 @@ def init_args(w):
     frames, ``--before`` the one before it: the chunk then continues as one long job would."""
     prev = _previous(w)
     if not prev:
-        return []
+        return ""
     frames = CHUNKS[w.dataset, "track"][prev]
-    args = ["--init", frame_file(w.dataset, "track", frames[-1]), "--resume", *previous_metrics(w)]
+    args = [opt("--init", frame_file(w.dataset, "track", frames[-1])), opt("--resume", previous_metrics(w))]
     if len(frames) >= 2:
-        args += ["--before", frame_file(w.dataset, "track", frames[-2])]
-    return args
+        args.append(opt("--before", frame_file(w.dataset, "track", frames[-2])))
+    return " ".join(args)
 
 
 rule track:
@@ -47,9 +47,9 @@ rule track:
         meshes=directory("results/{dataset}/track/{chunk}"),
         metrics="results/{dataset}/metrics/track/{chunk}.csv",
     params:
-        hrbf=lambda w: [frame_file(w.dataset, "hrbf", f) for f in frames_of(w, "track")],
-        meshes=lambda w: [frame_file(w.dataset, "track", f) for f in frames_of(w, "track")],
-        frames=lambda w: frames_of(w, "track"),
+        hrbf=lambda w: opt("--hrbf", [frame_file(w.dataset, "hrbf", f) for f in frames_of(w, "track")]),
+        meshes=lambda w: opt("--out", [frame_file(w.dataset, "track", f) for f in frames_of(w, "track")]),
+        frames=lambda w: opt("--frames", frames_of(w, "track")),
         init=init_args,
         settings=params_json("track"),
     log:
@@ -61,6 +61,6 @@ rule track:
         mem_mb=mem_mb("track"),
         runtime=runtime("track"),
     shell:
-        "{TRANSPLANT} track --template {input.template:q} --hrbf {params.hrbf:q} {params.init:q}"
-        " --out {params.meshes:q} --frames {params.frames:q} --metrics {output.metrics:q}"
-        " --params {params.settings:q} --threads {threads} 2> {log:q}"
+        "{TRANSPLANT} track --template={input.template:q} {params.hrbf} {params.init}"
+        " {params.meshes} {params.frames} --metrics={output.metrics:q}"
+        " --params={params.settings:q} --threads={threads} 2> {log:q}"

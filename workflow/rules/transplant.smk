@@ -9,6 +9,7 @@ rule bind:
         "results/{dataset}/{target}/bind/binding.npz",
     params:
         target_mesh=lambda w: target_of(w).mesh,
+        mirror=mirror_arg,
     log:
         log("bind", "binding"),
     benchmark:
@@ -18,8 +19,8 @@ rule bind:
         mem_mb=mem_mb("bind"),
         runtime=runtime("bind"),
     shell:
-        "{TRANSPLANT} bind --registered {input.registered:q} --target {params.target_mesh:q} --out {output:q}"
-        " --threads {threads} 2> {log:q}"
+        "{TRANSPLANT} bind --registered={input.registered:q} --target={params.target_mesh:q} {params.mirror}"
+        " --out={output:q} --threads={threads} 2> {log:q}"
 
 
 rule transplant:
@@ -34,9 +35,10 @@ rule transplant:
         metrics="results/{dataset}/{target}/metrics/transplant/{chunk}.csv",
     params:
         target_mesh=lambda w: target_of(w).mesh,
-        frames_in=lambda w: [frame_file(w.dataset, "retarget", f, w.target) for f in frames_of(w, "transplant")],
-        meshes=lambda w: [frame_file(w.dataset, "transplant", f, w.target) for f in frames_of(w, "transplant")],
-        frames=lambda w: frames_of(w, "transplant"),
+        mirror=mirror_arg,
+        frames_in=lambda w: opt("--input", [frame_file(w.dataset, "retarget", f, w.target) for f in frames_of(w, "transplant")]),
+        meshes=lambda w: opt("--out", [frame_file(w.dataset, "transplant", f, w.target) for f in frames_of(w, "transplant")]),
+        frames=lambda w: opt("--frames", frames_of(w, "transplant")),
         settings=params_json("transplant"),
     log:
         log("transplant"),
@@ -47,7 +49,7 @@ rule transplant:
         mem_mb=mem_mb("transplant"),
         runtime=runtime("transplant"),
     shell:
-        "{TRANSPLANT} transplant --target {params.target_mesh:q} --binding {input.binding:q}"
-        " --registered {input.registered:q} --input {params.frames_in:q} --out {params.meshes:q}"
-        " --frames {params.frames:q} --metrics {output.metrics:q} --params {params.settings:q}"
-        " --threads {threads} 2> {log:q}"
+        "{TRANSPLANT} transplant --target={params.target_mesh:q} {params.mirror} --binding={input.binding:q}"
+        " --registered={input.registered:q} {params.frames_in} {params.meshes}"
+        " {params.frames} --metrics={output.metrics:q} --params={params.settings:q}"
+        " --threads={threads} 2> {log:q}"
