@@ -101,3 +101,85 @@ def test_errors(setup, tmp_path):
         bind(MR, d.source_faces.astype(float), d.target_rest)
     with pytest.raises(ValueError, match="outside"):
         bind(MR, d.source_faces + 1, d.target_rest)
+
+
+# ---------------------------------------------------------------- the binding rule on shapes that differ
+
+
+@pytest.fixture(scope="module")
+def glued_leg():
+    """A registration gone wrong: M_R is the trunkless elephant with its front-left leg swung
+    forward against the trunk of the target (the elephant at rest). Parts of both are known."""
+    from transplant.demo_parts import Gait, PartsDemo, quadruped, skeleton_mesh, skin, without
+    from transplant.demo_parts import _rotation
+
+    E = quadruped("elephant")
+    S = without(E, "trunk")
+    Vs, Fs = skeleton_mesh(S, 1500, 50)
+    Vt, Ft = skeleton_mesh(E, 2500, 50)
+    Ws, Wt = S.weights(Vs), E.weights(Vt)
+    MR = skin(S, Vs, Ws, {"leg_fl_upper": _rotation((1, 0, 0), np.deg2rad(-55.0))})
+    return PartsDemo(Fs, MR[None], Ft, Vt, Vt[None], Ws, Wt, S, E, Gait())
+
+
+def _wrong(d, b):
+    tp, sp = d.target_parts, d.source_triangle_parts()
+    return [int(v) for v, t in zip(b.vertices, b.triangles) if not (tp[v] & sp[t])]
+
+
+def test_rule_never_binds_a_part_to_another(glued_leg):
+    d = glued_leg
+    MR, F = d.source_frames[0], d.source_faces
+    trunk = d.unmatched_target_vertices()
+    assert len(trunk) > 50
+    paper = bind(MR, F, d.target_rest)
+    # the paper's rule ties trunk vertices to the leg that lies against it (the tear of the issue)
+    assert len(_wrong(d, paper)) >= 5 and len(np.intersect1d(paper.vertices, trunk)) >= 5
+    b = bind(MR, F, d.target_rest, d.target_faces)
+    assert _wrong(d, b) == []
+    assert len(np.intersect1d(b.vertices, trunk)) == 0
+    # the rest of the body stays driven: at least 90% of the paper's driving set
+    assert len(b) >= 0.9 * len(paper)
+    assert set(b.vertices) <= set(paper.vertices)
+
+
+def test_rule_keeps_a_corresponding_target(setup):
+    # the demo pair with the true correspondence as M_R: (almost) every candidate binds
+    d, MR, b = setup
+    ruled = bind(MR, d.source_faces, d.target_rest, d.target_faces)
+    assert len(ruled) >= 0.98 * len(b)
+    P = ruled.positions(MR)
+    diag = bbox_diagonal(MR)
+    assert np.linalg.norm(P - d.target_rest[ruled.vertices], axis=1).max() < 0.02 * diag
+
+
+def test_each_test_of_the_rule():
+    from transplant.binding import correspondence_tests, medial_radius
+    from transplant.mesh import vertex_normals
+
+    # medial radius: a sphere's inner ball is the sphere itself; a thin cylinder's its radius
+    s = trimesh.creation.icosphere(4, radius=2.0)
+    V, F = np.asarray(s.vertices), np.asarray(s.faces)
+    h = np.linalg.norm(V[F[:, 0]] - V[F[:, 1]], axis=1).mean()
+    assert np.median(medial_radius(V, V / 2.0)) == pytest.approx(2.0, rel=1e-9)  # exact normals: exact
+    # vertex normals are off by up to 0.3 degrees, which tilts the ball; neighbours within 2 edges are ignored
+    r = medial_radius(V, vertex_normals(V, F), 2.0 * h)
+    assert np.median(r) == pytest.approx(2.0, rel=0.1) and r.min() > 1.6 and r.max() <= 2.0 + 1e-9
+    c = trimesh.creation.cylinder(radius=0.1, height=4.0, sections=48)
+    c = c.subdivide().subdivide()
+    Vc, Fc = np.asarray(c.vertices), np.asarray(c.faces)
+    rc = medial_radius(Vc, vertex_normals(Vc, Fc), 0.02)
+    side = np.abs(Vc[:, 2]) < 1.5
+    assert np.median(rc[side]) == pytest.approx(0.1, rel=0.2)
+    # distance: a copy of the sphere moved off by more than half its radius fails, by less passes
+    for shift, expect in ((0.4, True), (1.4, False)):
+        t = correspondence_tests(V + [shift, 0.0, 0.0], F, V, F)
+        opposite = V[:, 0] < -1.9  # where the moved copy is farthest
+        assert t.near[opposite].all() == expect
+    # normals: an inside-out M_R fails the normal test everywhere, the distance test nowhere
+    t = correspondence_tests(V, F[:, ::-1], V, F)
+    assert not t.normal.any() and t.near.all() and not t.passed.any()
+    with pytest.raises(ValueError, match="binding tests"):
+        bind(V, F[:, ::-1], V, F)
+    with pytest.raises(ValueError, match="F_T"):
+        bind(V, F, V, F + len(V))

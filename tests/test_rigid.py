@@ -209,3 +209,51 @@ def test_prealign_identity_is_a_hypothesis_and_wins_near_ties():
     # orientation='keep' tries the input orientation only
     keep = prealign(Vs, d.target_rest, F_src=d.source_faces, F_tgt=d.target_faces, orientation="keep")
     assert list(keep.residuals) == ["identity"]
+
+
+def test_prealign_accepts_other_proportions_and_a_refusal_says_what_to_add():
+    # a horse-like quadruped onto an elephant-like one with a trunk, both Y up facing +Z:
+    # no placement overlaps within max_residual, but the best is clearly better than the worst
+    import yaml
+
+    from transplant.demo_parts import make_parts_demo
+
+    d = make_parts_demo(n_frames=1, source_vertices=1000, target_vertices=1500, resolution=50)
+    args = (d.source_frames[0], d.target_rest)
+    kw = dict(F_src=d.source_faces, F_tgt=d.target_faces, n_samples=1000, max_iterations=30)
+    res = prealign(*args, **kw)
+    assert res.residual > 0.02 and res.accepted_by == "max_relative_residual"
+    assert res.relative_residual == pytest.approx(res.residual / max(res.residuals.values()))
+    assert res.relative_residual < 0.7
+    assert _angle_deg(res.similarity.rotation, np.eye(3)) < 5.0
+    # without the relative test it refuses, listing every hypothesis and the config line of the best
+    with pytest.raises(RuntimeError, match="pre-alignment failed") as exc:
+        prealign(*args, max_relative_residual=0.0, **kw)
+    msg = str(exc.value)
+    for label in res.residuals:
+        assert f"{label}: " in msg
+    assert "deg" in msg and "residual" in msg
+    line = msg[msg.index("target_transform: ") : msg.index("]]") + 2]
+    T = np.asarray(yaml.safe_load(line)["target_transform"])
+    # the line maps the target into the source's frame: the inverse of the accepted similarity
+    np.testing.assert_allclose(np.linalg.inv(T), res.transform, rtol=1e-6, atol=1e-7)
+    from transplant.config import check_transform
+
+    check_transform(T.tolist(), "target_transform")
+    with pytest.raises(ValueError, match="max_relative_residual"):
+        prealign(*args, max_relative_residual=1.0, **kw)
+
+
+def test_target_transform_line_and_rotation_text():
+    from transplant.rigid import _rotation_text, target_transform_line
+
+    S = _random_similarity(np.random.default_rng(3), 2.5)
+    import yaml
+
+    T = np.asarray(yaml.safe_load(target_transform_line(S))["target_transform"])
+    X = np.random.default_rng(4).normal(size=(5, 3))
+    np.testing.assert_allclose(apply_transform(T, S.apply(X)), X, atol=1e-7)
+    assert _rotation_text(np.eye(3)) == "0.0 deg"
+    assert _rotation_text(np.diag([-1.0, 1.0, -1.0])) == "180.0 deg about (0.00, 1.00, 0.00)"
+    Rz = Rotation.from_rotvec([0.0, 0.0, np.pi / 2]).as_matrix()
+    assert _rotation_text(Rz) == "90.0 deg about (0.00, 0.00, 1.00)"

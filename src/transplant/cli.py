@@ -311,7 +311,8 @@ def cmd_bind(args) -> None:
 
     reg = read_mesh(args.registered)
     tgt = _target(args.target, args.mirror)
-    b = bind(reg.V, reg.F, tgt.V)
+    # with the target's faces: only where target and M_R correspond (distance, normals, neighbours)
+    b = bind(reg.V, reg.F, tgt.V, tgt.F)
     b.save(args.out)
     log.info("bound %d of %d target vertices to %s", len(b.vertices), len(tgt.V), args.registered)
 

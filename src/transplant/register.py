@@ -491,7 +491,8 @@ def register(
     Y = coarse.V
     metrics: dict = {
         # the source -> target similarity: retargeting places the animation with it
-        "prealign": {"transform": pre.transform.tolist(), "hypothesis": pre.hypothesis, "residual": float(pre.residual)},
+        "prealign": {"transform": pre.transform.tolist(), "hypothesis": pre.hypothesis, "residual": float(pre.residual),
+                     "relative_residual": float(pre.relative_residual), "accepted_by": pre.accepted_by},
         "n_nodes": graph.n_nodes, "data_samples": solver.s, "coarse_levels_skip": skip, "steps": coarse.steps, "converged": coarse.converged}
     last = coarse.steps[-1] if coarse.steps else {"pruned_distance": float("nan"), "pruned_angle": float("nan")}
     metrics["pruned_fraction"] = last["pruned_distance"] + last["pruned_angle"]

@@ -16,7 +16,18 @@ automatically:
    (point-to-point, both directions, Umeyama fit of the kept pairs);
 4. the winner is the hypothesis with the smallest robust residual: the
    trimmed mean of the closest-point distances in both directions, as a
-   fraction of the target's bounding-box diagonal.
+   fraction of the target's bounding-box diagonal (near-ties go to the
+   hypothesis closest to the input orientation);
+5. the winner is accepted when its residual is small in absolute terms
+   (``max_residual``) or small relative to the shapes' own mismatch, the
+   residual of the worst-fitting hypothesis (``max_relative_residual``).
+   Shapes of one kind in other proportions (a horse-like quadruped onto an
+   elephant-like one with a trunk, two human bodies) cannot overlap closely
+   in any placement, but their hypotheses differ a lot (best / worst 0.5-0.6
+   measured), while unrelated shapes (a bumpy blob onto a torus, a sphere,
+   a box, a cylinder, random points) fit every placement alike (0.84-0.98).
+   A refusal lists every hypothesis with its rotation and residual and the
+   ``target_transform:`` line that gives the best one to the workflow.
 
 :func:`fit_similarity` (weighted Kabsch / Umeyama) is the kernel, usable on
 its own for any rigid placement from correspondences.
@@ -51,6 +62,7 @@ __all__ = [
     "apply_transform",
     "prealign",
     "robust_residual",
+    "target_transform_line",
 ]
 
 log = logging.getLogger(__name__)
@@ -351,6 +363,11 @@ class PrealignResult:
         Residual of every refined hypothesis, same unit.
     iterations : int
         ICP iterations of the winner.
+    relative_residual : float
+        ``residual`` over the largest residual of the hypotheses (the shapes'
+        own mismatch); NaN with a single hypothesis or a given transform.
+    accepted_by : str
+        ``'given'``, ``'max_residual'`` (absolute) or ``'max_relative_residual'``.
     """
 
     transform: np.ndarray
@@ -359,10 +376,44 @@ class PrealignResult:
     residual: float
     residuals: dict = field(default_factory=dict)
     iterations: int = 0
+    relative_residual: float = float("nan")
+    accepted_by: str = "given"
 
     def apply(self, X: np.ndarray) -> np.ndarray:
         """Transform source points ``X`` (m, 3) onto the target."""
         return self.similarity.apply(X)
+
+
+def target_transform_line(sim: Similarity) -> str:
+    """The workflow's ``target_transform:`` YAML line for a source -> target similarity.
+
+    The config gives the inverse map (target -> source coordinates), row
+    major, with 9 significant digits (enough for the orthogonality check of
+    :func:`similarity_from_matrix`).
+
+    Examples
+    --------
+    >>> target_transform_line(Similarity(np.eye(3), 2.0, np.array([1.0, 0.0, 0.0])))
+    'target_transform: [[0.5, 0, 0, -0.5], [0, 0.5, 0, 0], [0, 0, 0.5, 0], [0, 0, 0, 1]]'
+    """
+    T = np.eye(4)
+    T[:3, :3] = sim.rotation.T / sim.scale
+    T[:3, 3] = -(sim.rotation.T @ sim.translation) / sim.scale
+    rows = ", ".join("[" + ", ".join(f"{v + 0.0:.9g}" for v in row) + "]" for row in T)
+    return f"target_transform: [{rows}]"
+
+
+def _rotation_text(R: np.ndarray) -> str:
+    """``R`` as an angle in degrees about a unit axis, e.g. ``'180.0 deg about (0, 1, 0)'``."""
+    angle = _rotation_angle(R)
+    if angle < 1e-9:
+        return "0.0 deg"
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if np.linalg.norm(w) < 1e-6:  # 180 degrees: the axis from R + I
+        B = R + np.eye(3)
+        w = B[:, int(np.argmax(np.linalg.norm(B, axis=0)))]
+    w = w / np.linalg.norm(w)
+    return f"{np.degrees(angle):.1f} deg about ({w[0]:.2f}, {w[1]:.2f}, {w[2]:.2f})"
 
 
 def _icp(
@@ -430,6 +481,7 @@ def prealign(
     max_iterations: int = 60,
     tolerance: float = 1e-5,
     max_residual: float = 0.02,
+    max_relative_residual: float = 0.7,
     tie_tolerance: float = 0.10,
     seed: int = 0,
 ) -> PrealignResult:
@@ -471,8 +523,18 @@ def prealign(
     tolerance : float
         Relative decrease of the ICP error below which ICP stops.
     max_residual : float
-        Largest acceptable robust residual, as a fraction of the target's
-        bounding-box diagonal.
+        Largest robust residual accepted on its own, as a fraction of the
+        target's bounding-box diagonal.
+    max_relative_residual : float
+        A winner above ``max_residual`` is still accepted when its residual
+        is at most this fraction of the worst hypothesis's (the shapes'
+        own mismatch: how far apart they stay when placed wrongly). Shapes
+        of one kind in other proportions have a distinct best placement
+        (ratio 0.5-0.6 on a horse-like quadruped onto an elephant-like one
+        with a trunk and on two human bodies); unrelated shapes fit every
+        placement alike (0.84-0.98 for a bumpy blob onto a torus, a sphere,
+        a box, a cylinder or random points). 0 disables the test; it needs
+        at least two hypotheses (not with ``orientation='keep'``).
     tie_tolerance : float
         Hypotheses whose residual is within this relative margin of the best
         count as ties (symmetric shapes); among ties the one with the
@@ -494,9 +556,12 @@ def prealign(
     ValueError
         On malformed input or an invalid ``transform``.
     RuntimeError
-        When no hypothesis reaches ``max_residual``: the shapes do not
-        overlap after any tried alignment (unrelated shapes, or a pose too
-        different for a rigid fit); pass ``transform`` explicitly.
+        When the winner passes neither ``max_residual`` nor
+        ``max_relative_residual``: the shapes do not overlap after any tried
+        alignment, or overlap equally badly in all of them (unrelated shapes,
+        or a pose too different for a rigid fit). The message lists every
+        hypothesis (rotation, residual) and the ``target_transform:`` line
+        of the best one; pass ``transform`` explicitly.
 
     Examples
     --------
@@ -516,6 +581,8 @@ def prealign(
         raise ValueError(f"n_samples must be >= 10, got {n_samples}")
     if not max_residual > 0:
         raise ValueError(f"max_residual must be positive, got {max_residual}")
+    if not 0.0 <= max_relative_residual < 1.0:
+        raise ValueError(f"max_relative_residual must be in [0, 1), got {max_relative_residual}")
     diag = bbox_diagonal(Vt)
     if not diag > 0:
         raise ValueError("V_tgt: all target points coincide; the target has no extent")
@@ -588,11 +655,24 @@ def prealign(
         sim.scale,
         ", ".join(f"{k}: {v:.3g}" for k, v in sorted(residuals.items(), key=lambda kv: kv[1])),
     )
-    if r > max_residual:
+    worst = max(residuals.values())
+    relative = r / worst if len(residuals) > 1 and worst > 0 else float("nan")
+    if r <= max_residual:
+        accepted_by = "max_residual"
+    elif relative <= max_relative_residual:
+        accepted_by = "max_relative_residual"
+        log.info("prealign: residual %.3g above max_residual, accepted at %.2f of the worst hypothesis's", r, relative)
+    else:
+        listing = "; ".join(
+            f"{h[1]}: {_rotation_text(h[2].rotation)}, scale {h[2].scale:.4g}, residual {h[0]:.3g}"
+            for h in sorted(refined, key=lambda h: h[0])
+        )
         raise RuntimeError(
             f"rigid pre-alignment failed: the best of {len(residuals)} hypotheses ({label}) leaves a "
-            f"residual of {r:.3g} of the target diagonal (> max_residual={max_residual}); the shapes "
-            "do not overlap after any tried alignment - pass transform= (a 4x4 source->target "
-            "similarity) or raise max_residual"
+            f"residual of {r:.3g} of the target diagonal (> max_residual={max_residual}), "
+            f"{relative:.2f} of the worst one's (> max_relative_residual={max_relative_residual}); the "
+            f"shapes do not overlap in any tried alignment, or overlap alike in all. Hypotheses: {listing}. "
+            f"If the best one is right, add to the target's config entry: {target_transform_line(sim)} "
+            "(or pass transform=, the 4x4 source->target similarity)"
         )
-    return PrealignResult(sim.matrix, sim, label, r, residuals, it)
+    return PrealignResult(sim.matrix, sim, label, r, residuals, it, relative, accepted_by)
