@@ -21,8 +21,16 @@ def shapes():
 
 
 def _target(V, F, invert=False):
-    F = F[:, ::-1] if invert else F
-    return HRBF.fit(V, vertex_normals(V, F))
+    f = HRBF.fit(V, vertex_normals(V, F))
+    # the fit itself never returns an inside-out distance (it flips one);
+    # an inverted distance is built by flipping the sign
+    return f.flipped() if invert else f
+
+
+def test_the_fit_to_inward_wound_faces_is_not_inverted(shapes):
+    V, F, N, Vt = shapes
+    d = diagnose_pruning(V, N, HRBF.fit(Vt, vertex_normals(Vt, F[:, ::-1])))
+    assert d.kind != "inverted_normals" and d.normal_agreement > 0.9
 
 
 def test_matching_shapes_are_not_blamed(shapes):

@@ -164,7 +164,7 @@ def test_dense_normals_come_from_voxel_means(monkeypatch):
     U /= np.linalg.norm(U, axis=1, keepdims=True)
     P = U * (1.0 + rng.normal(0.0, 0.005, size=(len(U), 1)))
     monkeypatch.setattr(pc, "_NORMAL_CHUNK", 300)
-    monkeypatch.setattr(pc, "_MST_MAX", 1000)
+    monkeypatch.setattr(pc, "_ORIENT_MAX", 1000)
     N = estimate_normals(P)
     cos = np.einsum("ij,ij->i", N, U)
     assert (cos > 0).all()

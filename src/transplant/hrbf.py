@@ -246,6 +246,10 @@ class HRBF:
         Mean distance from one of :attr:`points` to its nearest neighbour.
     levels : list
         Internal per-level data (centres, coefficients, support).
+    inside_out : float
+        Share of the points just outside the data's convex hull at which the
+        fit was negative before :meth:`fit`'s inside-out check (above 0.5
+        the fit was flipped; NaN for a loaded model).
 
     Examples
     --------
@@ -261,6 +265,7 @@ class HRBF:
         self.points = points
         self.spacing = float(spacing)
         self.levels = levels
+        self.inside_out = float("nan")  # share found by the fit's inside-out check (nan: not checked)
         self._point_grid: PointGrid | None = None
 
     # ------------------------------------------------------------------ fit
@@ -348,6 +353,9 @@ class HRBF:
         Returns
         -------
         HRBF
+            Never inside out: a fit negative at most points just outside
+            the data's convex hull (normals pointing into the body) is
+            returned flipped, with a warning (:attr:`inside_out`).
 
         Raises
         ------
@@ -461,7 +469,16 @@ class HRBF:
                 df, dg = _evaluate_levels([level], Xf)
                 rv -= df
                 rg -= dg
-        return cls(P, spacing, out)
+        return _outward(cls(P, spacing, out), where)
+
+    def flipped(self) -> "HRBF":
+        """The same surface with inside and outside exchanged: ``-f``.
+
+        The fit is linear in the normals (the value constraints are zero),
+        so this is exactly the fit to the negated normals.
+        """
+        levels = [_Level(lv.centres, -lv.coef, lv.support) for lv in self.levels]
+        return type(self)(self.points, self.spacing, levels)
 
     # ------------------------------------------------------------- evaluate
     def evaluate(self, X, max_level: int | None = None) -> Evaluation:
@@ -580,6 +597,29 @@ class HRBF:
                     f"shapes {lv.centres.shape} and {lv.coef.shape}"
                 )
         return cls(points, spacing, levels)
+
+
+def _outward(model: HRBF, where: str) -> HRBF:
+    """``model``, or its flip when it is inside out; the share found is kept as ``model.inside_out``.
+
+    The check of :func:`transplant.sdf.inside_out_share`: a fit whose
+    value is negative at more than half of the points just outside the
+    convex hull of its data had normals pointing into the body (an
+    inverted normal file, an inward-wound mesh); its sign is flipped with
+    a warning naming the input, so no inside-out distance leaves the fit.
+    """
+    from transplant.sdf import inside_out_share
+
+    share = inside_out_share(model)
+    if share > 0.5:
+        log.warning(
+            "%s: the fitted distance was inside out (negative at %.0f%% of the points just outside the data's "
+            "convex hull: its normals point into the body); using it with its sign flipped",
+            where, 100.0 * share,
+        )
+        model = model.flipped()
+    model.inside_out = share
+    return model
 
 
 def _depth_noise(P: np.ndarray, C: np.ndarray, CN: np.ndarray) -> float:

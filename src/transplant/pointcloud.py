@@ -8,7 +8,7 @@ References
 ----------
 .. [1] H. Hoppe, T. DeRose, T. Duchamp, J. McDonald, W. Stuetzle, "Surface
    reconstruction from unorganized points", SIGGRAPH 1992 (PCA normals,
-   orientation propagation over a minimum spanning tree).
+   consistent orientation over the k-NN graph).
 .. [2] M. Luby, "A simple parallel algorithm for the maximal independent set
    problem", SIAM J. Computing 15(4) (1986).
 .. [3] L.-Y. Wei, "Parallel Poisson disk sampling", SIGGRAPH 2008.
@@ -23,17 +23,16 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import (
-    breadth_first_order,
-    connected_components,
-    minimum_spanning_tree,
-)
+from scipy.sparse import diags as sp_diags
 from scipy.spatial import cKDTree
 
 __all__ = [
     "as_points",
     "mean_spacing",
     "estimate_normals",
+    "scan_normals",
+    "outward_score",
+    "outside_probes",
     "voxel_subsample",
     "voxel_average",
     "VoxelAverage",
@@ -45,7 +44,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 _NORMAL_CHUNK = 1 << 18  # points per block of the PCA normal estimation
-_MST_MAX = 300_000  # larger clouds orient a strided subset over the MST
+_ORIENT_MAX = 300_000  # larger clouds are oriented on their voxel means
 _PROJECT_MIN_COUNT = 4  # neighbourhoods averaging fewer input points per cluster are not projected
 
 
@@ -115,80 +114,165 @@ def mean_spacing(points, k: int = 1) -> float:
     return float(np.mean(d[:, 1:]))
 
 
-def _knn(P: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    k = min(k, P.shape[0])
-    d, idx = cKDTree(P).query(P, k=k, workers=-1)
-    return d.reshape(P.shape[0], k), idx.reshape(P.shape[0], k)
+def _orient(P: np.ndarray, N: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Turn the unoriented normals ``N`` outward: signs from one sparse least-squares solve.
 
+    Each point gets a sign ``s_i``; for every k-NN pair the signs should
+    agree with the pair's normals, ``s_i = sigma_ij s_j`` with
+    ``sigma_ij = sign(n_i . n_j)``, with confidence
 
-def _orient_mst(P: np.ndarray, N: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """Flip ``N`` consistently by propagation over a k-NN minimum spanning tree.
+        c_ij = |n_i . n_j| * max(0, 1 - |n_i . d| - |n_j . d|)**2
 
-    Edge weights are ``1 - |n_i . n_j|`` (Hoppe et al. 1992), so the tree
-    prefers propagating between nearly parallel normals. Every connected
-    component is rooted at its point farthest from the cloud centroid, whose
-    normal is turned to point away from the centroid (that point lies on the
-    convex hull, where "outward" is unambiguous for closed shapes). Signs are
-    propagated with pointer jumping: O(n log depth), no Python loop over points.
+    for the unit edge direction ``d``: an edge that leaves the tangent plane
+    (across a thin part, or from a limb to the body it lies against, whose
+    normals are parallel but opposite) carries no weight. Points on the
+    convex hull know which side is outside (:func:`outward_score`): there
+    ``s_i`` is drawn towards ``sign(n_i . h_i)`` with weight
+    ``0.1 |n_i . h_i|``. Every point is drawn, with a weight a thousand
+    times smaller, towards ``sign(n_i . (p_i - c))`` about the centroid
+    ``c``: the flux vote that decides pieces the hull does not reach (an
+    outward closed surface has positive flux, three times its volume).
+    Minimising
+
+        sum_ij c_ij (s_i - sigma_ij s_j)**2 + sum_i w_i (s_i - b_i)**2
+
+    is one symmetric positive-definite solve (CHOLMOD), and ``sign(s)`` is
+    the orientation. Unlike propagation along a spanning tree (Hoppe et al.
+    1992), where one wrong edge flips everything below it, every point is
+    decided by all the paths that reach it, so a bad edge is outvoted, and
+    no single root point (a sharp tip whose normal says nothing about
+    outside) decides a whole component. A flat cloud (no hull volume) is
+    turned towards the side its mean normal points to.
     """
+    from .solve import SPDSolver
+
     n, k = idx.shape
     rows = np.repeat(np.arange(n), k)
     cols = idx.ravel()
     keep = rows != cols
     rows, cols = rows[keep], cols[keep]
-    w = 1.0 - np.abs(np.einsum("ij,ij->i", N[rows], N[cols])) + 1e-6
-    G = coo_matrix((w, (rows, cols)), shape=(n, n)).tocsr()
-    G = G.maximum(G.T)
-    T = minimum_spanning_tree(G)
-    T = T + T.T
-    ncomp, label = connected_components(T, directed=False)
-    centroid = P.mean(axis=0)
-    r = np.linalg.norm(P - centroid, axis=1)
-    # component roots: farthest point from the centroid in each component
-    order = np.lexsort((-r, label))
-    first = np.ones(n, dtype=bool)
-    first[1:] = label[order][1:] != label[order][:-1]
-    roots = order[first]
-    # super-root (index n) connected to all component roots
-    Ts = T.tocoo()
-    sr = np.concatenate([Ts.row, np.full(ncomp, n), roots])
-    sc = np.concatenate([Ts.col, roots, np.full(ncomp, n)])
-    S = coo_matrix((np.ones(sr.size), (sr, sc)), shape=(n + 1, n + 1)).tocsr()
-    _, pred = breadth_first_order(S, n, directed=False, return_predecessors=True)
-    parent = pred[:n].copy()
-    is_root = parent == n
-    parent[is_root] = np.flatnonzero(is_root)  # roots point to themselves
-    edge = np.sign(np.einsum("ij,ij->i", N, N[parent]))
-    edge[edge == 0] = 1.0
-    edge[is_root] = 1.0
-    out = np.einsum("ij,ij->i", N, P - centroid)
-    root_sign = np.where(out < 0, -1.0, 1.0)
-    s = _pointer_jump(edge, parent, is_root)
-    return N * (s * root_sign[_root_of(parent, is_root)])[:, None]
+    D = P[cols] - P[rows]
+    D /= np.maximum(np.linalg.norm(D, axis=1), 1e-300)[:, None]
+    dot = np.einsum("ij,ij->i", N[rows], N[cols])
+    tangent = np.abs(np.einsum("ij,ij->i", N[rows], D)) + np.abs(np.einsum("ij,ij->i", N[cols], D))
+    c = np.abs(dot) * np.clip(1.0 - tangent, 0.0, None) ** 2
+    # symmetric: a pair found from both ends counts twice
+    W = coo_matrix((np.r_[c, c], (np.r_[rows, cols], np.r_[cols, rows])), shape=(n, n)).tocsr()
+    cs = c * np.sign(dot)
+    Sg = coo_matrix((np.r_[cs, cs], (np.r_[rows, cols], np.r_[cols, rows])), shape=(n, n)).tocsr()
+    w = np.full(n, 1e-4)
+    hull = _hull_normals(P)
+    if hull is None:
+        _, vecs = np.linalg.eigh(N.T @ N)
+        e = vecs[:, 2] * np.sign(vecs[np.argmax(np.abs(vecs[:, 2])), 2])
+        b = np.where(N @ e < 0, -1.0, 1.0)
+    else:
+        b = np.where(np.einsum("ij,ij->i", N, P - P.mean(axis=0)) < 0, -1.0, 1.0)
+        verts, H = hull
+        h = np.einsum("ij,ij->i", N[verts], H)
+        w[verts] += 0.1 * np.abs(h)
+        b[verts] = np.where(h < 0, -1.0, 1.0)
+    deg = np.asarray(W.sum(axis=1)).ravel()
+    A = sp_diags(deg + w) - Sg
+    sign = SPDSolver(A).solve(w * b)
+    return N * np.where(sign < 0, -1.0, 1.0)[:, None]
 
 
-def _root_of(parent: np.ndarray, is_root: np.ndarray) -> np.ndarray:
-    a = parent.copy()
-    while not np.all(is_root[a]):
-        a = a[a]
-    return a
+def _hull_normals(P: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Vertices of the convex hull of ``P`` (h,) and their outward unit normals (h, 3).
 
-
-def _pointer_jump(edge: np.ndarray, parent: np.ndarray, is_root: np.ndarray):
-    """Products of ``edge`` along parent pointers from each node to its root.
-
-    ``edge[i]`` relates node i to its parent (1 for roots). Pointer jumping
-    (path doubling) needs O(log depth) vectorised passes.
+    A vertex normal is the area-weighted mean of its facets' outward
+    normals. ``None`` for a degenerate (flat or collinear) cloud.
     """
-    s = edge.copy()
-    a = parent.copy()
-    # invariant: s[i] = product of edge signs on the path from i up to a[i]
-    while True:
-        todo = ~is_root[a]
-        if not np.any(todo):
-            return s
-        s = np.where(todo, s * s[a], s)
-        a = np.where(todo, a[a], a)
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        hull = ConvexHull(P)
+    except (QhullError, ValueError):
+        return None
+    S = hull.simplices
+    area = 0.5 * np.linalg.norm(np.cross(P[S[:, 1]] - P[S[:, 0]], P[S[:, 2]] - P[S[:, 0]]), axis=1)
+    acc = np.zeros((P.shape[0], 3))
+    wn = hull.equations[:, :3] * area[:, None]
+    for c in range(3):
+        np.add.at(acc, S[:, c], wn)
+    verts = np.unique(S)
+    H = acc[verts]
+    length = np.linalg.norm(H, axis=1)
+    ok = length > 0
+    return verts[ok], H[ok] / length[ok, None]
+
+
+def outward_score(points, normals) -> float:
+    """How far normals point out of the shape, from the convex hull: in [-1, 1].
+
+    Every point on the convex hull of a closed surface (or of a scan of its
+    outside) has its outward normal inside the hull's normal cone there, so
+    ``n . h >= 0`` for the hull's vertex normal ``h``. The score is the
+    mean of ``n . h`` over the hull's vertices: near 1 for outward normals,
+    near -1 for normals that point into the body, and near 0 only for
+    clouds whose inside and outside the hull cannot tell (one flat patch).
+    A degenerate (flat) cloud scores 0.
+
+    Parameters
+    ----------
+    points : (n, 3) array_like
+    normals : (n, 3) array_like
+        Need not be unit length.
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> P = rng.normal(size=(500, 3)); P /= np.linalg.norm(P, axis=1)[:, None]
+    >>> round(outward_score(P, P), 2), round(outward_score(P, -P), 2)
+    (1.0, -1.0)
+    """
+    P = as_points(points)
+    N = np.asarray(normals, dtype=np.float64)
+    if N.shape != P.shape:
+        raise ValueError(f"normals must have the shape of points {P.shape}, got {N.shape}")
+    hull = _hull_normals(P)
+    if hull is None:
+        return 0.0
+    verts, H = hull
+    Nv = N[verts]
+    Nv = Nv / np.maximum(np.linalg.norm(Nv, axis=1), 1e-300)[:, None]
+    return float(np.mean(np.einsum("ij,ij->i", Nv, H)))
+
+
+def outside_probes(points, offset: float) -> np.ndarray:
+    """Points known to lie outside the shape: the convex hull's vertices moved ``offset`` outward.
+
+    Every point outside the convex hull of a surface's samples is outside
+    the surface, so a distance fitted to them with outward normals is
+    positive there. Used to check that a fitted ``f_P`` is not inside out
+    (:func:`transplant.sdf.inside_out_share`).
+
+    Parameters
+    ----------
+    points : (n, 3) array_like
+    offset : float
+        Distance moved along the hull's vertex normal, ``> 0`` (a few
+        point spacings: beyond the depth noise, within the reach of the
+        finest levels).
+
+    Returns
+    -------
+    (h, 3) float64
+        Empty (0, 3) for a degenerate (flat) cloud, whose hull has no inside.
+    """
+    P = as_points(points)
+    if not (np.isfinite(offset) and offset > 0):
+        raise ValueError(f"offset must be a positive number, got {offset}")
+    hull = _hull_normals(P)
+    if hull is None:
+        return np.empty((0, 3))
+    verts, H = hull
+    return P[verts] + offset * H
 
 
 def estimate_normals(points, k: int = 12, viewpoint=None) -> np.ndarray:
@@ -203,11 +287,12 @@ def estimate_normals(points, k: int = 12, viewpoint=None) -> np.ndarray:
     viewpoint : (3,) or (n, 3) array_like, optional
         Scanner position(s). When given, every normal is flipped to point
         toward its viewpoint (``n . (v - p) >= 0``), the natural choice for
-        range scans. When omitted, normals are oriented consistently by
-        propagation over a minimum spanning tree of the k-NN graph with edge
-        weights ``1 - |n_i . n_j|`` (Hoppe et al. 1992); each connected
-        component is rooted at its point farthest from the centroid, oriented
-        away from the centroid, so closed shapes get outward normals.
+        range scans. When omitted (a scan file carries no camera), they are
+        oriented consistently over the k-NN graph and outward by the vote of
+        the convex hull's points (see :func:`_orient`: one least-squares
+        solve for the signs, edges that leave the tangent plane carry no
+        weight), so closed shapes and multi-view captures of them get
+        outward normals with no single point deciding.
 
     Clouds of more than 300K points (dense scans, whose k nearest neighbours
     span less than their depth noise) are first averaged in voxels sized
@@ -230,35 +315,77 @@ def estimate_normals(points, k: int = 12, viewpoint=None) -> np.ndarray:
         raise ValueError(f"k must be >= 3 for a plane fit, got {k}")
     if P.shape[0] < 3:
         raise ValueError("estimate_normals needs at least 3 points")
-    if P.shape[0] > _MST_MAX:
-        means, label = _voxel_means(P, _MST_MAX // 2)
+    if P.shape[0] > _ORIENT_MAX:
+        means, label = _voxel_means(P, _ORIENT_MAX // 2)
         Nm = _pca_normals(means, k)
         if viewpoint is None:
-            return _orient_mst(means, Nm, _knn(means, k)[1])[label]
-        N = Nm[label]
+            return _orient(means, *Nm)[label]
+        N = Nm[0][label]
         _flip_to_viewpoint(P, N, viewpoint)
         return N
-    N = _pca_normals(P, k)
+    N, idx = _pca_normals(P, k)
     if viewpoint is not None:
         _flip_to_viewpoint(P, N, viewpoint)
         return N
-    return _orient_mst(P, N, _knn(P, k)[1])
+    return _orient(P, N, idx)
 
 
-def _pca_normals(P: np.ndarray, k: int) -> np.ndarray:
-    """Unoriented unit PCA normals (n, 3), neighbour queries and eigenproblems in blocks."""
+def scan_normals(points, normals=None, *, k: int = 12, name: str = "the scan") -> np.ndarray:
+    """Outward normals for a scan as read from a file: estimated when missing, checked when given.
+
+    Without normals they are estimated and oriented by
+    :func:`estimate_normals` (no viewpoint: a point file carries none).
+    Given normals are kept unless :func:`outward_score` finds them
+    pointing into the body (score < 0: an exporter's inverted convention),
+    in which case all of them are flipped, with a warning naming the file.
+
+    Parameters
+    ----------
+    points : (n, 3) array_like
+    normals : (n, 3) array_like, optional
+    k : int
+        Neighbourhood size of the estimate.
+    name : str
+        The scan's name (its path) for the log.
+
+    Returns
+    -------
+    (n, 3) float64
+    """
+    P = as_points(points, f"points of {name}")
+    if normals is None:
+        log.info("%s has no normals; estimating them from %d neighbours", name, k)
+        return estimate_normals(P, k=k)
+    N = np.asarray(normals, dtype=np.float64)
+    if N.shape != P.shape:
+        raise ValueError(f"{name}: normals {N.shape} must have the shape of the points {P.shape}")
+    score = outward_score(P, N)
+    if score < 0:
+        log.warning(
+            "%s: its normals point into the body (mean %.2f against the convex hull's outward normals); "
+            "using them flipped", name, score,
+        )
+        return -N
+    return N
+
+
+def _pca_normals(P: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unoriented unit PCA normals (n, 3) and the k-NN indices (n, k); queries and eigenproblems in blocks."""
     k = min(k, P.shape[0])
     tree = cKDTree(P)
     N = np.empty_like(P)
+    nbr = np.empty((P.shape[0], k), dtype=np.int64)
     for a in range(0, P.shape[0], _NORMAL_CHUNK):  # bounded memory: (chunk, k, 3) at a time
         _, idx = tree.query(P[a : a + _NORMAL_CHUNK], k=k, workers=-1)
-        Q = P[idx.reshape(-1, k)]
+        idx = idx.reshape(-1, k)
+        nbr[a : a + len(idx)] = idx
+        Q = P[idx]
         Q -= Q.mean(axis=1, keepdims=True)
         _, V = np.linalg.eigh(np.einsum("nki,nkj->nij", Q, Q))
         N[a : a + len(idx)] = V[:, :, 0]
     del tree
     N /= np.linalg.norm(N, axis=1, keepdims=True)
-    return N
+    return N, nbr
 
 
 def _flip_to_viewpoint(P: np.ndarray, N: np.ndarray, viewpoint) -> None:

@@ -27,7 +27,7 @@ import numpy as np
 
 from transplant.mesh import bbox_diagonal, vertex_normals
 
-__all__ = ["Camera", "ScanResult", "default_cameras", "scan", "remove_patches", "add_outliers", "DEFAULT_RESOLUTION"]
+__all__ = ["Camera", "ScanResult", "default_cameras", "ring_cameras", "scan", "remove_patches", "add_outliers", "DEFAULT_RESOLUTION"]
 
 DEFAULT_RESOLUTION = (256, 192)
 """Image size ``(W, H)``: about 12-16K points per frame on the demo with 2 cameras."""
@@ -167,6 +167,79 @@ def default_cameras(V: np.ndarray, n: int = 2, *, distance: float = 2.5, elevati
         az = np.deg2rad(120.0 * (k - (int(n) - 1) / 2.0))
         direction = np.cos(el) * (np.cos(az) * view + np.sin(az) * side) + np.sin(el) * up
         cams.append(Camera(center=tuple(centre + dist * direction), look_at=tuple(centre), up=tuple(up), fov=float(fov)))
+    return cams
+
+
+def ring_cameras(
+    V: np.ndarray,
+    n: int,
+    up,
+    rng: np.random.Generator | int | None = None,
+    *,
+    elevation: tuple[float, float] = (-10.0, 45.0),
+    distance: tuple[float, float] = (1.5, 3.5),
+    jitter: float = 20.0,
+) -> list[Camera]:
+    """``n`` cameras on a ring around the ``up`` axis, each at its own random height and distance.
+
+    A capture rig as studios build one: the cameras stand around the
+    subject, evenly spread in azimuth (from a random phase, each moved by up
+    to ``jitter`` degrees), each at a random elevation and distance, all
+    looking at the centre of ``V``'s bounding box with a field of view that
+    just contains its bounding sphere.
+
+    Parameters
+    ----------
+    V : (n_v, 3) float64
+        Points to frame (e.g. all frames of an animation stacked).
+    n : int
+        Number of cameras, ``>= 1``.
+    up : (3,) array_like
+        Vertical axis of the rig.
+    rng : numpy.random.Generator or int, optional
+        Source of the placement; ``None`` means seed 0.
+    elevation : (float, float)
+        Range of the elevation above the horizontal plane, in degrees.
+    distance : (float, float)
+        Range of the distance from the box centre, in bounding-box diagonals (> 0.5).
+    jitter : float
+        Largest deviation from the even azimuth spread, in degrees.
+
+    Returns
+    -------
+    list of Camera
+
+    Examples
+    --------
+    >>> V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 2]])
+    >>> cams = ring_cameras(V, 3, up=(0, 0, 1), rng=1)
+    >>> len(cams), all(c.up == (0.0, 0.0, 1.0) for c in cams)
+    (3, True)
+    """
+    V = np.asarray(V, dtype=np.float64).reshape(-1, 3)
+    if int(n) != n or int(n) < 1:
+        raise ValueError(f"n={n} cameras: use a positive whole number")
+    if not min(distance) > 0.5:
+        raise ValueError(f"distance={distance} bounding-box diagonals puts a camera inside the bounding sphere; use > 0.5")
+    u = np.asarray(up, dtype=np.float64)
+    if u.shape != (3,) or not np.linalg.norm(u) > 0:
+        raise ValueError(f"up={up!r} must be a non-zero 3-vector")
+    u = u / np.linalg.norm(u)
+    rng = np.random.default_rng(0 if rng is None else rng)
+    centre = 0.5 * (V.min(axis=0) + V.max(axis=0))
+    diag = bbox_diagonal(V)
+    a = np.cross(u, [1.0, 0.0, 0.0] if abs(u[0]) < 0.9 else [0.0, 0.0, 1.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(u, a)
+    phase = rng.uniform(0.0, 2.0 * np.pi)
+    cams = []
+    for k in range(int(n)):
+        az = phase + 2.0 * np.pi * k / int(n) + np.deg2rad(rng.uniform(-jitter, jitter))
+        el = np.deg2rad(rng.uniform(*elevation))
+        dist = rng.uniform(*distance)
+        direction = np.cos(el) * (np.cos(az) * a + np.sin(az) * b) + np.sin(el) * u
+        fov = 2.0 * np.degrees(np.arcsin(min(0.5 / dist, 1.0))) * 1.05
+        cams.append(Camera(center=tuple(centre + dist * diag * direction), look_at=tuple(centre), up=tuple(u), fov=float(fov)))
     return cams
 
 
@@ -432,3 +505,104 @@ def add_outliers(V: np.ndarray, count: int, rng: np.random.Generator) -> np.ndar
         raise ValueError(f"count={count} must be >= 0")
     lo, hi = V.min(axis=0), V.max(axis=0)
     return lo + rng.uniform(size=(int(count), 3)) * (hi - lo)
+
+
+def depth_camera(cam: Camera, resolution: tuple[int, int], depth_scale: float, name: str):
+    """The :class:`transplant.capture.DepthCamera` of a virtual camera: OpenCV intrinsics and camera-to-world pose.
+
+    The virtual camera's pixel (column c, row r) has its centre at image
+    coordinates (c, r), so ``cx = W / 2 - 1/2`` and ``cy = H / 2 - 1/2``; its
+    axes are right, down (the negated up) and forward.
+    """
+    from transplant.capture import DepthCamera
+
+    W, H = resolution
+    right, up, fwd = cam.basis()
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([right, -up, fwd])
+    pose[:3, 3] = cam.center
+    f = cam.focal(H)
+    return DepthCamera(name, f, f, 0.5 * W - 0.5, 0.5 * H - 0.5, int(W), int(H), float(depth_scale), pose)
+
+
+def depth_images(result: ScanResult, cameras: Sequence, resolution: tuple[int, int] = DEFAULT_RESOLUTION) -> list[np.ndarray]:
+    """The depth image of each camera of a scan: every point in its pixel, with its depth along the optical axis.
+
+    Each point of :func:`scan` lies on the ray through its pixel's centre
+    (the depth noise moves it along the ray), so projecting it back gives
+    its pixel and its depth ``z``.
+
+    Parameters
+    ----------
+    result : ScanResult
+        A scan by ``cameras`` without outliers.
+    cameras : sequence of Camera
+    resolution : (int, int)
+        The scan's image size ``(W, H)``.
+
+    Returns
+    -------
+    list of (H, W) float64
+        Depth in the scan's units, 0 where the camera saw nothing.
+    """
+    W, H = resolution
+    images = []
+    for cam in cameras:
+        mine = np.all(result.viewpoints == np.asarray(cam.center), axis=1)
+        q = (result.points[mine] - np.asarray(cam.center)) @ cam.basis().T
+        f = cam.focal(H)
+        col = np.rint(f * q[:, 0] / q[:, 2] + 0.5 * W - 0.5).astype(np.int64)
+        row = np.rint(0.5 * H - 0.5 - f * q[:, 1] / q[:, 2]).astype(np.int64)
+        inside = (col >= 0) & (col < W) & (row >= 0) & (row < H) & (q[:, 2] > 0)
+        D = np.zeros((H, W))
+        D[row[inside], col[inside]] = q[inside, 2]
+        images.append(D)
+    return images
+
+
+def write_depth_capture(
+    out_dir,
+    scans: Sequence[tuple[str, ScanResult]],
+    cameras: Sequence[Camera],
+    resolution: tuple[int, int] = DEFAULT_RESOLUTION,
+) -> str:
+    """Write scans as a depth capture: 16-bit PNG depth images per camera and frame, and the cameras JSON.
+
+    Layout of ``out_dir``: ``cam{k}/{frame}.png`` and ``cameras.json``
+    (:func:`transplant.capture.load_cameras` reads it). One depth step is
+    the largest depth over 65000, so the quantisation error stays below
+    1/130000 of the farthest depth.
+
+    Parameters
+    ----------
+    out_dir : path-like
+    scans : sequence of (str, ScanResult)
+        Frame name and its scan by ``cameras`` (:func:`scan`, no outliers).
+    cameras : sequence of Camera
+    resolution : (int, int)
+
+    Returns
+    -------
+    str
+        The images' path pattern, ``out_dir/{camera}/{frame}.png``.
+    """
+    from pathlib import Path
+
+    from PIL import Image
+
+    from transplant.capture import write_cameras
+    from transplant.io import atomic_path
+
+    out = Path(out_dir)
+    frames = [(name, depth_images(res, cameras, resolution)) for name, res in scans]
+    top = max(max(float(D.max()) for D in images) for _, images in frames)
+    scale = max(top, 1e-300) / 65000.0
+    names = [f"cam{k}" for k in range(len(cameras))]
+    for name, images in frames:
+        for cam_name, D in zip(names, images):
+            raw = np.rint(D / scale).astype(np.uint16)
+            path = out / cam_name / f"{name}.png"
+            with atomic_path(path) as tmp:
+                Image.fromarray(raw).save(tmp, format="PNG")
+    write_cameras(out / "cameras.json", [depth_camera(c, resolution, scale, n) for c, n in zip(cameras, names)])
+    return str(out / "{camera}" / "{frame}.png")

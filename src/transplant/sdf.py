@@ -14,7 +14,9 @@ holds
   levels left out);
 * :func:`project_to_zero_set`, Newton steps onto ``f = 0``;
 * :func:`prune_masks`, the correspondence tests of Sec. 2 (hole and angle);
-  :func:`hole_mask`, the hole test alone.
+  :func:`hole_mask`, the hole test alone;
+* :func:`inside_out_share`, the check that a fitted distance is positive
+  outside its points.
 
 References
 ----------
@@ -28,7 +30,15 @@ from typing import Protocol
 
 import numpy as np
 
-__all__ = ["SignedDistance", "NormalisedSDF", "SmoothedSDF", "project_to_zero_set", "prune_masks", "hole_mask"]
+__all__ = [
+    "SignedDistance",
+    "NormalisedSDF",
+    "SmoothedSDF",
+    "project_to_zero_set",
+    "prune_masks",
+    "hole_mask",
+    "inside_out_share",
+]
 
 
 class SignedDistance(Protocol):
@@ -209,3 +219,44 @@ def prune_masks(sdf, pc: np.ndarray, VN: np.ndarray, N: np.ndarray, prune_distan
     far = hole_mask(sdf, pc, prune_distance)
     turned = ~far & (np.einsum("ij,ij->i", VN, N) < cos_max)
     return far, turned
+
+
+def inside_out_share(sdf, probe_spacings: float = 3.0) -> float:
+    """Share of points known to be outside at which ``sdf`` is negative, in [0, 1].
+
+    The probes are the convex hull's vertices of ``sdf.points`` moved
+    ``probe_spacings * sdf.spacing`` outward
+    (:func:`transplant.pointcloud.outside_probes`): outside every surface
+    the points sample. A distance fitted with outward normals is positive
+    at nearly all of them (a few probes over holes of an open scan may
+    not be); above one half, the distance is inside out (its normals
+    pointed into the body) and must be flipped. A flat cloud, whose hull
+    has no outside, gives 0.
+
+    Parameters
+    ----------
+    sdf : SignedDistance
+        With ``points`` and ``spacing`` (e.g. :class:`transplant.hrbf.HRBF`).
+    probe_spacings : float
+        Probe offset in point spacings (> 0).
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> from transplant.hrbf import HRBF
+    >>> rng = np.random.default_rng(1)
+    >>> P = rng.normal(size=(1500, 3)); P /= np.linalg.norm(P, axis=1)[:, None]
+    >>> f = HRBF.fit(P, P)
+    >>> inside_out_share(f), inside_out_share(f.flipped())
+    (0.0, 1.0)
+    """
+    from .pointcloud import outside_probes
+
+    probes = outside_probes(sdf.points, probe_spacings * float(sdf.spacing))
+    if probes.shape[0] == 0:
+        return 0.0
+    f = np.asarray(sdf.evaluate(probes)[0], dtype=np.float64)
+    return float(np.mean(f < 0))

@@ -34,8 +34,8 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .io import Mesh, read_mesh
-from .mesh import validate_mesh
-from .pointcloud import as_points, mean_spacing
+from .mesh import validate_mesh, vertex_normals
+from .pointcloud import as_points, mean_spacing, outward_score
 from .settings import TemplateSettings, takes_settings
 
 _MIN_POINTS = 100  # fewer scan points cannot carry a remeshed template
@@ -226,7 +226,8 @@ def build_template(
         Bad shapes or parameters (the message names the value), or fewer
         than 100 points.
     RuntimeError
-        When reconstruction or trimming leaves no surface.
+        When reconstruction or trimming leaves no surface, or the surface is
+        inside out (normals that point into the body).
 
     References
     ----------
@@ -297,6 +298,12 @@ def build_template(
     V, F = largest_component(V, F)
     V = V * diag + centre
     validate_mesh(V, F, name)
+    if outward_score(V, vertex_normals(V, F)) < 0:
+        raise RuntimeError(
+            f"{name}: the reconstructed template is inside out (its faces turn into the body): the scan's normals "
+            "point inwards where its convex hull says outwards; check the scan's normals or give a template "
+            "mesh (the dataset's template: in the config)"
+        )
     return Mesh(V, F)
 
 
@@ -317,8 +324,10 @@ def load_template(path: str | os.PathLike) -> Mesh:
     ValueError
         Unreadable file, NaN coordinates, isolated vertices, many degenerate
         faces (see :func:`transplant.mesh.validate_mesh`), more than one
-        connected component, or non-manifold edges (an edge in more than two
-        triangles breaks the cotangent weights). The message names the file.
+        connected component, non-manifold edges (an edge in more than two
+        triangles breaks the cotangent weights), or faces wound inwards
+        (:func:`transplant.pointcloud.outward_score` < 0). The message names
+        the file.
     """
     V, F = read_mesh(path)
     validate_mesh(V, F, str(path))
@@ -336,5 +345,12 @@ def load_template(path: str | os.PathLike) -> Mesh:
         raise ValueError(
             f"template {path}: {n_comp} connected components; keep the largest "
             "(transplant.template.largest_component) or track each separately"
+        )
+    score = outward_score(V, vertex_normals(V, F))
+    if score < 0:
+        raise ValueError(
+            f"template {path}: its faces are wound inwards (its normals point into the body: mean {score:.2f} "
+            "against the convex hull's outward normals); flip every face's vertex order (trimesh: mesh.invert()) "
+            "and give it again"
         )
     return Mesh(V, F)
