@@ -431,3 +431,25 @@ def test_export_with_a_basis_tolerance(anim, tmp_path):
     if K > 1:  # one target fewer would miss the tolerance
         diag = np.linalg.norm(np.ptp(anim["V"], axis=0))
         assert export.morph_basis(anim["V"], anim["frames"], K - 1).rms_error > 1e-3 * diag
+
+
+def test_transplant_export_console_command_equals_the_module_cli(anim, tmp_path):
+    """`transplant export` (the console script) and `python -m transplant.export` write the same files."""
+    import sys
+
+    exe = Path(sys.executable).with_name("transplant")
+    if not exe.exists():
+        pytest.skip("the console script is not installed beside this interpreter")
+    args = ["--rest", str(anim["rest"]), "--frames", *map(str, anim["paths"]), "--formats", "obj", "pc2"]
+    console = subprocess.run([str(exe), "export", *args, "--out-dir", str(tmp_path / "a")], capture_output=True, text=True, timeout=120)
+    assert console.returncode == 0, console.stderr
+    module = subprocess.run([sys.executable, "-m", "transplant.export", *args, "--out-dir", str(tmp_path / "b")],
+                            capture_output=True, text=True, timeout=120)
+    assert module.returncode == 0, module.stderr
+    for name in ("rest.obj", "animation.pc2"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    usage = subprocess.run([str(exe), "export", "--help"], capture_output=True, text=True, timeout=60)
+    assert usage.returncode == 0 and usage.stdout.startswith("usage: transplant export")
+    bad = subprocess.run([str(exe), "export", "--rest", str(tmp_path / "missing.obj"), "--frames", str(anim["paths"][0]),
+                          "--out-dir", str(tmp_path / "c")], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "missing.obj" in bad.stderr

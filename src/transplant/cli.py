@@ -662,6 +662,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--viewer-page", help="also write the viewer as one self-contained HTML file (for Snakemake's report)")
     p.add_argument("--gallery-page", help="also write the picture page as one self-contained HTML file")
 
+    # listed for --help only: main() hands `transplant export ...` to transplant.export's own parser
+    sub.add_parser("export", add_help=False, help="write a mesh animation as OBJ + PC2/MDD, USD and glTF (see transplant export --help)")
+
     p = add("report", cmd_report, "write Table 1 from benchmarks and metrics")
     p.add_argument("--accuracy", help="accuracy summary JSON to append (demo data; single target)")
     p.add_argument("--dataset", required=True)
@@ -688,6 +691,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from ._modcli import call, configure_logging
 
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["export"]:  # the export module's own command line (transplant export --help)
+        from .export import main as export_main
+
+        return export_main(argv[1:], prog="transplant export")
     args = build_parser().parse_args(argv)
     configure_logging(args.log, args.verbose)
 

@@ -713,12 +713,12 @@ def export_animation(
     return ExportResult(files, sizes, seconds, basis)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The module CLI's parser; the options' defaults are :class:`transplant.settings.ExportSettings`'s."""
+def build_parser(prog: str = "python -m transplant.export") -> argparse.ArgumentParser:
+    """The module CLI's parser (named ``prog``); the options' defaults are :class:`transplant.settings.ExportSettings`'s."""
     from ._modcli import add_common_arguments
 
     d = ExportSettings()
-    ap = argparse.ArgumentParser(prog="python -m transplant.export", description="Write a mesh animation as OBJ + PC2/MDD, USD and glTF.")
+    ap = argparse.ArgumentParser(prog=prog, description="Write a mesh animation as OBJ + PC2/MDD, USD and glTF.")
     ap.add_argument("--rest", required=True, help="rest mesh (the target, or the template for the source)")
     ap.add_argument("--frames", nargs="+", action="extend", required=True, help="frame meshes in playing order (or --frames=FILE once a frame)")
     ap.add_argument("--out-dir", required=True, help="directory of the exported files")
@@ -749,11 +749,12 @@ def _run(args) -> None:
     export_animation(args.rest, args.frames, args.out_dir, settings=settings_of(args))
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Module CLI: ``python -m transplant.export --rest R --frames F1 F2 ... --out-dir D``."""
+def main(argv: list[str] | None = None, prog: str = "python -m transplant.export") -> int:
+    """Module CLI: ``python -m transplant.export --rest R --frames F1 F2 ... --out-dir D``
+    (also the console command ``transplant export``, with ``prog`` its name)."""
     from ._modcli import run
 
-    return run("export", build_parser(), _run, argv)
+    return run("export", build_parser(prog), _run, argv)
 
 
 if __name__ == "__main__":
