@@ -147,6 +147,20 @@ def test_register_uses_the_given_target_transform(tmp_path):
     assert err < 0.03
 
 
+def test_register_takes_the_landmarks_of_its_params(tmp_path):
+    """landmarks in --params reach the registration and come back with their residuals in the metrics."""
+    d, Vt = _register_inputs(tmp_path, np.zeros(3))
+    truth = d.true_correspondence()
+    lms = [[0, truth[0].tolist()], [5, truth[5].tolist()]]
+    args = ["register", "--source", str(tmp_path / "src.ply"), "--target", str(tmp_path / "tgt.ply"),
+            "--target-hrbf", str(tmp_path / "tgt.npz"), "--out", str(tmp_path / "reg.ply"),
+            "--metrics", str(tmp_path / "reg.json"), "--params", json.dumps({"landmarks": lms, "w_landmark": 500.0})]
+    assert cli.main(args) == 0
+    m = json.loads((tmp_path / "reg.json").read_text())
+    assert [x["source_vertex"] for x in m["landmarks"]] == [0, 5]
+    assert all(x["residual"] < 0.05 for x in m["landmarks"])
+
+
 def test_register_rejects_a_singular_target_transform(tmp_path, caplog):
     _register_inputs(tmp_path, np.zeros(3))
     T = np.zeros((4, 4)).tolist()

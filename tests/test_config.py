@@ -33,7 +33,7 @@ def test_default_config_is_valid_and_every_key_is_described(schema, repo):
         for key, sub in node.get("properties", {}).items():
             assert "description" in sub, f"{path}.{key} has no description"
             if sub.get("type") != "object" or "properties" not in sub:
-                assert "default" in sub or path.startswith(".datasets") or key in ("scans", "animation", "demo", "template", "target", "targets", "mesh", "target_transform"), f"{path}.{key} has no default"
+                assert "default" in sub or path.startswith(".datasets") or key in ("scans", "animation", "demo", "template", "target", "targets", "mesh", "target_transform", "landmarks"), f"{path}.{key} has no default"
             walk(sub, f"{path}.{key}")
         extra = node.get("additionalProperties")
         if isinstance(extra, dict):
@@ -310,3 +310,15 @@ def test_a_seam_split_target_is_a_warning_when_the_workflow_starts(tmp_path, sch
     cfg = tconfig.validate({"datasets": {"d": {"scans": pattern, "target": str(tmp_path / "seam.ply")}}}, schema)
     ds = tconfig.check_inputs(tconfig.resolve_dataset("d", cfg["datasets"]["d"]))
     assert any("split along seams" in w and "seam.ply" in w for w in ds.warnings)
+
+
+def test_landmarks_reach_the_target_and_bad_ones_are_rejected(tmp_path, schema):
+    pattern, target = _scans(tmp_path)
+    lms = [[12, 3], [[0.0, 1.0, 2.0], [0.5, 0.5, 0.5]]]
+    cfg = tconfig.validate({"datasets": {"d": {"scans": pattern, "targets": {"t": {"mesh": target, "landmarks": lms}}}}}, schema)
+    assert tconfig.resolve_dataset("d", cfg["datasets"]["d"]).targets["t"].landmarks == lms
+    cfg = tconfig.validate({"datasets": {"d": {"scans": pattern, "target": target, "landmarks": lms}}}, schema)
+    assert tconfig.resolve_dataset("d", cfg["datasets"]["d"]).first_target.landmarks == lms
+    for bad in ([[1, 2, 3]], [[1, [0.0, 1.0]]], [[-1, 2]]):
+        with pytest.raises(ValueError, match="landmarks"):
+            tconfig.validate({"datasets": {"d": {"scans": pattern, "target": target, "landmarks": bad}}}, schema)

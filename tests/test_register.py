@@ -454,3 +454,81 @@ def test_pruned_everything_is_diagnosed():
     V, F = s.vertices * [1.0, 0.8, 0.6], np.asarray(s.faces)
     with pytest.raises(RuntimeError, match="Diagnosis: inverted normals"):
         register(V, F[:, ::-1], V, F, target_sdf=MeshSDF(V, F), transform=np.eye(4), final_warp=False)
+
+
+# ---------------------------------------------------------------- landmarks
+
+
+def _faust_pair(data, src, tgt):
+    f = np.load(data / "faust-dev" / "faust-dev.npz")
+    o, q = f["remeshed_vertex_offsets"], f["remeshed_face_offsets"]
+    Vt = f["remeshed_vertices"][o[tgt] : o[tgt + 1]].astype(float)
+    Ft = f["remeshed_faces"][q[tgt] : q[tgt + 1]].astype(np.int64)
+    return f["vertices"][src].astype(float), f["faces"].astype(np.int64), Vt, Ft
+
+
+@pytest.mark.slow
+def test_landmarks_stop_the_arms_sliding(shared_data):
+    # faust-dev body 0 onto body 20 (another subject, remeshed; its first 6890 vertices are the truth):
+    # the arms lie against the torso and slide without landmarks; three pairs (the vertices of
+    # the worst 5% of the run without them, farthest-point picked) fix it
+    from transplant.register import register
+
+    Vs, Fs, Vt, Ft = _faust_pair(shared_data, 0, 20)
+    diag = bbox_diagonal(Vt)
+    plain = register(Vs, Fs, Vt, Ft)
+    e0 = np.linalg.norm(plain.V - Vt[:6890], axis=1) / diag
+    assert e0.mean() > 0.02  # measured 3.16% / 22% (p95)
+    lms = [[2401, 2401], [2719, 2719], [2274, Vt[2274].tolist()]]  # a target vertex index or a point
+    r = register(Vs, Fs, Vt, Ft, landmarks=lms)
+    e = np.linalg.norm(r.V - Vt[:6890], axis=1) / diag
+    assert e.mean() <= 0.008 and np.percentile(e, 95) <= 0.02  # measured 0.57% / 1.19%
+    res = r.metrics["landmarks"]
+    assert [x["source_vertex"] for x in res] == [2401, 2719, 2274]
+    for x, (i, _) in zip(res, lms):
+        # (metrics divide by the diagonal of the target box in the source frame)
+        assert x["residual"] == pytest.approx(np.linalg.norm(r.V[i] - Vt[i]) / diag, rel=0.01)
+        assert x["residual"] < 0.01 and x["residual_coarse"] < 0.01
+
+
+def test_landmarks_pull_and_are_reported():
+    from transplant.register import register
+
+    d = make_demo(seed=0, n_frames=1, source_vertices=400, target_factor=2.0)
+    V0 = d.source_frames[0]
+    truth = d.true_correspondence()
+    diag = bbox_diagonal(d.target_rest)
+    # a pair that disagrees with the truth by 5% of the diagonal: a heavy landmark wins in the coarse stage
+    i = 17
+    q = truth[i] + 0.05 * diag * np.array([0.0, 0.0, 1.0])
+    kw = dict(final_warp=False, max_steps=8)
+    free = register(V0, d.source_faces, d.target_rest, d.target_faces, **kw)
+    pulled = register(V0, d.source_faces, d.target_rest, d.target_faces, landmarks=[[V0[i].tolist(), q.tolist()]], w_landmark=1e5, **kw)
+    (lm,) = pulled.metrics["landmarks"]
+    assert lm["source_vertex"] == i and lm["target"] == pytest.approx(q.tolist())
+    assert lm["residual"] < 0.5 * np.linalg.norm(free.V[i] - q) / diag
+    assert "landmarks" not in free.metrics
+
+
+def test_landmark_errors():
+    from transplant.graph_registration import GraphRegistration
+    from transplant.register import landmark_pairs
+
+    V = np.random.default_rng(0).normal(size=(10, 3))
+    with pytest.raises(ValueError, match=r"landmarks\[0\].*not a pair"):
+        landmark_pairs([[1, 2, 3]], V, V)
+    with pytest.raises(ValueError, match=r"landmarks\[1\]: target vertex 10 is outside"):
+        landmark_pairs([[0, 0], [1, 10]], V, V)
+    with pytest.raises(ValueError, match=r"landmarks\[0\]: the source side"):
+        landmark_pairs([[[1.0, 2.0], 0]], V, V)
+    with pytest.raises(ValueError, match="several pairs on source vertex 3"):
+        landmark_pairs([[3, 0], [V[3].tolist(), 1]], V, V)
+    assert landmark_pairs(None, V, V)[0].shape == (0,)
+    s = trimesh.creation.icosphere(2)
+    g = DeformationGraph.from_mesh(np.asarray(s.vertices), np.asarray(s.faces), n_nodes=20)
+    with pytest.raises(ValueError, match="landmark source vertices"):
+        GraphRegistration(g, s.faces, landmark_vertices=[len(s.vertices)], landmark_points=[[0.0, 0.0, 0.0]], w_landmark=1.0)
+    with pytest.raises(ValueError, match="landmark points"):
+        GraphRegistration(g, s.faces, landmark_vertices=[0], landmark_points=[[0.0, 0.0]], w_landmark=1.0)
+    with pytest.raises(ValueError, match="landmark weight"):
+        GraphRegistration(g, s.faces, landmark_vertices=[0], landmark_points=[[0.0, 0.0, 0.0]], w_landmark=-1.0)

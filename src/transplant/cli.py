@@ -225,8 +225,9 @@ def cmd_register(args) -> None:
 
     from .config import check_transform
 
-    s = _settings(args, "register", drop=("target_transform",))
+    s = _settings(args, "register", drop=("target_transform", "landmarks"))
     transform = json.loads(args.params).get("target_transform") if args.params else None
+    landmarks = json.loads(args.params).get("landmarks") if args.params else None
     if transform is not None:
         T = check_transform(transform, "target_transform")
         if np.linalg.det(T[:3, :3]) < 0:
@@ -239,7 +240,10 @@ def cmd_register(args) -> None:
     src = read_mesh(args.source)
     tgt = _target(args.target, args.mirror)
     sdf = HRBF.load(args.target_hrbf)
-    r = register(src.V, src.F, tgt.V, tgt.F, target_sdf=sdf, transform=transform, settings=s)
+    if landmarks and args.mirror:
+        # the target is read mirrored (x -> -x): so are its landmark points (indices stay)
+        landmarks = [[a, b if isinstance(b, int) else (np.asarray(b, dtype=np.float64) * _MIRROR).tolist()] for a, b in landmarks]
+    r = register(src.V, src.F, tgt.V, tgt.F, target_sdf=sdf, transform=transform, landmarks=landmarks, settings=s)
     write_mesh(args.out, r.V, src.F)
     if args.metrics:
         with atomic_path(args.metrics) as tmp, open(tmp, "w") as fh:

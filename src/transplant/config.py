@@ -489,6 +489,8 @@ class Target:
 
 
 @dataclass
+    #: landmark pairs [source, target] of the registration (vertex indices or points), or None
+    landmarks: list | None = None
 class Dataset:
     """A resolved dataset: where its inputs are and which frames it has."""
 
@@ -539,17 +541,18 @@ def _targets(name: str, ds: dict, demo_dir: str | None) -> dict:
         names = ["target", *((ds["demo"].get("extra_targets") or {}))]
         return {
             t: Target(t, f"{demo_target_dir(demo_dir, t)}/target.ply", ds.get("target_transform"), f"datasets.{name}.demo",
-                      demo_target_dir(demo_dir, t))
+                      demo_target_dir(demo_dir, t), landmarks=ds.get("landmarks"))
             for t in names
         }
     if "targets" in ds:
         return {
-            t: Target(t, spec["mesh"], spec.get("target_transform"), f"datasets.{name}.targets.{t}.mesh")
+            t: Target(t, spec["mesh"], spec.get("target_transform"), f"datasets.{name}.targets.{t}.mesh",
+                      landmarks=spec.get("landmarks"))
             for t, spec in ds["targets"].items()
         }
     stem = Path(ds["target"]).stem
     check_target_name(stem, f"datasets.{name}.target (a single target is named after its file)")
-    return {stem: Target(stem, ds["target"], ds.get("target_transform"), "target")}
+    return {stem: Target(stem, ds["target"], ds.get("target_transform"), "target", landmarks=ds.get("landmarks"))}
 
 
 def resolve_dataset(name: str, ds: dict, results: str = "results") -> Dataset:

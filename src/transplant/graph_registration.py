@@ -10,7 +10,8 @@ Minimises over the node maps ``X`` (12 unknowns per node) of a
              + w_{con} \\sum_{(i,j)} \\mathrm{Con}(e_{ij})
 
 (Süßmuth, Zollhöfer & Greiner 2010, Sec. 3, ``E_reg2``; Sumner et al. 2007),
-optionally with a target-to-source term, by Gauss-Newton with the ``w_dist``
+optionally with a target-to-source term and user landmark pairs (soft
+point-to-point constraints), by Gauss-Newton with the ``w_dist``
 schedule of Li et al. 2008. Used by the registration
 (:func:`transplant.register.register`) and by the tracker's coarse stage
 (:class:`transplant.track.Tracker`).
@@ -205,6 +206,15 @@ class GraphRegistration:
         Newton steps ``x <- x - f g / |g|^2`` that place the hole test's
         pseudo-correspondence on the zero set, ``>= 1`` (1: the paper's
         first-order ``x - f n``).
+    landmark_vertices : (l,) int array_like, optional
+        Source vertices of user landmark pairs (soft constraints, not in the
+        paper): ``w_landmark sum_l |Trans(v_l) - q_l|^2`` at a constant weight
+        through the ``w_dist`` schedule, so they steer the early, nearly rigid
+        steps most.
+    landmark_points : (l, 3) array_like, optional
+        Their target points ``q_l``, in the graph's coordinates.
+    w_landmark : float
+        Weight of the landmark term.
 
     References
     ----------
@@ -227,6 +237,9 @@ class GraphRegistration:
         reverse_weights=None,
         solver_options: dict | None = None,
         projection_steps: int = 1,
+        landmark_vertices=None,
+        landmark_points=None,
+        w_landmark: float = 0.0,
     ):
         self.projection_steps = int(projection_steps)
         if self.projection_steps < 1:
@@ -312,6 +325,7 @@ class GraphRegistration:
         self._con_scatter_i = sp.csr_matrix((np.ones(ne), (src, np.arange(ne))), shape=(m, ne))
         self._con_scatter_j = sp.csr_matrix((np.ones(ne), (dst, np.arange(ne))), shape=(m, ne))
         self._init_reverse(reverse_points, reverse_normals, reverse_weights, ukeys, aa, bb)
+        self._init_landmarks(landmark_vertices, landmark_points, w_landmark, ukeys, aa, bb)
         self._set_positions()
         self._solver: SPDSolver | None = None
 
@@ -340,6 +354,10 @@ class GraphRegistration:
         self._data_ops.rebase(g)
         if self.has_reverse:
             self._rev_ops.rebase(g)
+        if self.has_landmarks:
+            # point-to-point in all three axes: G = I for every pair, a constant Hessian per rest shape
+            self._lm_ops.rebase(g)
+            self._lm_H = self.w_landmark * self._blocks(self._lm_ops, np.tile([1.0, 0.0, 0.0, 1.0, 0.0, 1.0], (len(self.landmark_vertices), 1)))
         src, dst = self._con_src, self._con_dst
         dt = np.concatenate([g.nodes[dst] - g.nodes[src], np.ones((len(src), 1))], axis=1)  # [p_j - p_i, 1]
         self._con_dt = dt
@@ -399,15 +417,12 @@ class GraphRegistration:
     def _reverse_hessian(self, R: _Reverse) -> np.ndarray:
         G6 = np.zeros((self.n, 6))
         np.add.at(G6, R.nearest[R.active], self._rev_G6[R.active])
-        HB = (self._rev_ops.hess @ G6).reshape(self.nb, 4, 4, 6)
-        H = HB[..., self._g_sym]
-        return np.ascontiguousarray(H.transpose(0, 3, 1, 4, 2)).reshape(self.nb, 144)
+        return self._blocks(self._rev_ops, G6)
 
     def _reverse_gradient(self, R: _Reverse) -> np.ndarray:
         rn = np.zeros((self.n, 3))
         np.add.at(rn, R.nearest, (R.r * self.rev_weights)[:, None] * self.rev_normals)
-        gb = (self._rev_ops.grad @ rn).reshape(self.m, 4, 3)
-        return np.ascontiguousarray(gb.transpose(0, 2, 1)).reshape(self.m, 12)
+        return self._node_gradient(self._rev_ops, rn)
 
     def reverse_energy(self, r: np.ndarray) -> float:
         """``sum_q w_q r_q^2`` over the target samples."""
@@ -492,19 +507,53 @@ class GraphRegistration:
         """``sum_i w_i r_i^2`` over the data vertices (``w``: ``data_weights``)."""
         return float(self.data_weights @ (r * r))
 
-    def _data_hessian(self, N: np.ndarray) -> np.ndarray:
-        """``J_d^T W J_d`` block values (nb, 144) for unit normals ``N`` (s, 3) (zero rows pruned)."""
-        iu, ju = self._g_pairs
-        G6 = N[:, iu] * N[:, ju] * self.data_weights[:, None]  # (s, 6)
-        HB = (self._data_ops.hess @ G6).reshape(self.nb, 4, 4, 6)  # (bid, beta, delta, alpha-gamma)
+    def _blocks(self, ops: _BlendOperators, G6: np.ndarray) -> np.ndarray:
+        """Hessian block values (nb, 144) of a term over ``ops``' vertices with per-vertex ``G6`` (six entries of ``G``)."""
+        HB = (ops.hess @ G6).reshape(self.nb, 4, 4, 6)  # (bid, beta, delta, alpha-gamma)
         H = HB[..., self._g_sym]  # (bid, beta, delta, alpha, gamma)
         return np.ascontiguousarray(H.transpose(0, 3, 1, 4, 2)).reshape(self.nb, 144)
 
+    def _node_gradient(self, ops: _BlendOperators, rn: np.ndarray) -> np.ndarray:
+        """Gradient per node (m, 12) of a term over ``ops``' vertices with per-vertex weighted residual vectors ``rn``."""
+        gb = (ops.grad @ rn).reshape(self.m, 4, 3)
+        return np.ascontiguousarray(gb.transpose(0, 2, 1)).reshape(self.m, 12)
+
+    def _data_hessian(self, N: np.ndarray) -> np.ndarray:
+        """``J_d^T W J_d`` block values (nb, 144) for unit normals ``N`` (s, 3) (zero rows pruned)."""
+        iu, ju = self._g_pairs
+        return self._blocks(self._data_ops, N[:, iu] * N[:, ju] * self.data_weights[:, None])
+
     def _data_gradient(self, r: np.ndarray, N: np.ndarray) -> np.ndarray:
         """``J_d^T W r`` per node, (m, 12)."""
-        rn = (r * self.data_weights)[:, None] * N  # (s, 3)
-        gb = (self._data_ops.grad @ rn).reshape(self.m, 4, 3)
-        return np.ascontiguousarray(gb.transpose(0, 2, 1)).reshape(self.m, 12)
+        return self._node_gradient(self._data_ops, (r * self.data_weights)[:, None] * N)
+
+    # --------------------------------------------------------------- landmarks
+    def _init_landmarks(self, vertices, points, weight, ukeys, aa, bb) -> None:
+        """Check and store the landmark pairs (source vertex -> point); their Hessian is constant per rest shape."""
+        self.has_landmarks = vertices is not None and len(vertices) > 0
+        if not self.has_landmarks:
+            return
+        idx = np.asarray(vertices, dtype=np.int64).ravel()
+        Q = np.ascontiguousarray(points, dtype=np.float64)
+        if idx.min() < 0 or idx.max() >= self.n:
+            raise ValueError(f"landmark source vertices must be in [0, {self.n}), got {idx.min()}..{idx.max()}")
+        if Q.shape != (len(idx), 3) or not np.isfinite(Q).all():
+            raise ValueError(f"landmark points must be a finite ({len(idx)}, 3) array, got shape {Q.shape}")
+        if not (np.isfinite(weight) and weight >= 0):
+            raise ValueError(f"landmark weight must be finite and >= 0, got {weight}")
+        self.landmark_vertices, self.landmark_points, self.w_landmark = idx, Q, float(weight)
+        self._lm_ops = _BlendOperators(self.graph, idx, ukeys, aa, bb)
+
+    def landmark_residuals(self, Y: np.ndarray) -> np.ndarray:
+        """``Trans(v_l) - q_l`` (l, 3) of the landmark pairs at deformed vertices ``Y`` (n, 3)."""
+        return Y[self.landmark_vertices] - self.landmark_points
+
+    def landmark_energy(self, Y: np.ndarray) -> float:
+        """``w_landmark sum_l |Trans(v_l) - q_l|^2`` (0 without landmarks)."""
+        if not self.has_landmarks:
+            return 0.0
+        r = self.landmark_residuals(Y)
+        return self.w_landmark * float(np.sum(r * r))
 
     def _pcg(self, A: sp.csc_matrix, b: np.ndarray, iterations: int, rtol: float = 1e-3) -> np.ndarray:
         """Solve ``A x = b`` by CG from 0, preconditioned with the stored factor (at most ``iterations``)."""
@@ -653,6 +702,7 @@ class GraphRegistration:
             Hr, gr_, Er = rot
             gc, Ec = con
             E = w * (self.data_energy(L.r) + self.reverse_energy(L.rev.r if L.rev else None)) + self.w_rot * Er + self.w_con * Ec
+            E += self.landmark_energy(L.Y)
             H = w * self._data_hessian(L.N)
             gd = self._data_gradient(L.r, L.N)
             if L.rev is not None:
@@ -661,6 +711,9 @@ class GraphRegistration:
             H += self.w_con * H_con
             H[self.diag_bid] += self.w_rot * Hr.reshape(self.m, 144)
             grad = (w * gd + self.w_rot * gr_ + self.w_con * gc).reshape(-1)
+            if self.has_landmarks:
+                H += self._lm_H
+                grad += self.w_landmark * self._node_gradient(self._lm_ops, self.landmark_residuals(L.Y)).reshape(-1)
             scale = float(np.mean(H[self.diag_bid][:, ::13].sum(axis=1))) / 12.0
             diag_blocks = H[self.diag_bid]
             accepted = False
@@ -690,7 +743,7 @@ class GraphRegistration:
                 Ed_n = self.data_energy(r_old)
                 if L.rev is not None:
                     Ed_n += self.reverse_energy(self.reverse_residuals(Ln.Y, L.rev))
-                En = w * Ed_n + self.w_rot * rot_n[2] + self.w_con * con_n[1]
+                En = w * Ed_n + self.w_rot * rot_n[2] + self.w_con * con_n[1] + self.landmark_energy(Ln.Y)
                 # decrease predicted by the damped Gauss-Newton model
                 pred = float(mu * (delta @ delta) - grad @ delta)
                 if En <= E * (1.0 + 1e-10):
@@ -720,6 +773,7 @@ class GraphRegistration:
                     reverse_active=float(L.rev.active.mean()) if L.rev is not None else float("nan"),
                     E_rot=rot[2],
                     E_con=con[1],
+                    E_landmark=self.landmark_energy(L.Y),
                     rms=float(np.sqrt(np.mean(L.r[act] ** 2))) if act.any() else float("nan"),
                     pruned_distance=float(L.far.mean()),
                     pruned_angle=float(L.bad.mean()),

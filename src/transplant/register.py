@@ -127,6 +127,7 @@ __all__ = [
     "register",
     "surface_distance",
     "coarse_skip",
+    "landmark_pairs",
     "GraphRegistration",
     "CoarseResult",
     "data_subset",
@@ -220,6 +221,61 @@ def coarse_skip(sdf, Q: np.ndarray, n_levels: int, prune_distance: float, projec
     return skip
 
 
+def landmark_pairs(landmarks, V_src: np.ndarray, V_tgt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Source vertices and target points of user landmark pairs.
+
+    Parameters
+    ----------
+    landmarks : sequence of (source, target) pairs or None
+        Each side a vertex index (int) or a point (3 numbers) of its mesh;
+        a source point stands for its nearest source vertex.
+    V_src : (n, 3) float64
+    V_tgt : (nt, 3) float64
+
+    Returns
+    -------
+    vertices : (l,) int64
+    points : (l, 3) float64
+        Target coordinates.
+
+    Raises
+    ------
+    ValueError
+        A pair that is not two entries, an index outside its mesh, a point
+        that is not 3 finite numbers, or two pairs on one source vertex;
+        the message names the pair (``landmarks[i]``).
+    """
+    if landmarks is None or len(landmarks) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    from scipy.spatial import cKDTree
+
+    def side(value, V, what, i):
+        if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+            if not 0 <= int(value) < len(V):
+                raise ValueError(f"landmarks[{i}]: {what} vertex {value} is outside [0, {len(V)}) of the {what} mesh")
+            return int(value), V[int(value)]
+        try:
+            p = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            p = None
+        if p is None or p.shape != (3,) or not np.isfinite(p).all():
+            raise ValueError(f"landmarks[{i}]: the {what} side {value!r} is neither a vertex index nor a point [x, y, z]")
+        return None, p
+
+    src, tgt = [], []
+    for i, pair in enumerate(landmarks):
+        if not isinstance(pair, (list, tuple, np.ndarray)) or len(pair) != 2:
+            raise ValueError(f"landmarks[{i}] = {pair!r} is not a pair [source, target] (each a vertex index or a point [x, y, z])")
+        j, p = side(pair[0], V_src, "source", i)
+        src.append(int(cKDTree(V_src).query(p)[1]) if j is None else j)
+        tgt.append(side(pair[1], V_tgt, "target", i)[1])
+    src = np.asarray(src, dtype=np.int64)
+    u, c = np.unique(src, return_counts=True)
+    if (c > 1).any():
+        raise ValueError(f"landmarks: several pairs on source vertex {int(u[c > 1][0])}; give each source vertex one target")
+    return src, np.asarray(tgt, dtype=np.float64)
+
+
 def surface_distance(X: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Unsigned distance of points ``X`` (m, 3) to the mesh ``(V, F)``, (m,)."""
     d2, _, _ = igl.point_mesh_squared_distance(
@@ -262,6 +318,8 @@ def register(
     w_reverse: float = 1.0,
     reverse_samples: int | None = None,
     projection_steps: int = 3,
+    landmarks=None,
+    w_landmark: float = 1000.0,
 ) -> RegistrationResult:
     """Register a source frame onto a target mesh (paper Sec. 3).
 
@@ -378,6 +436,18 @@ def register(
         first-order ``x - f n``). Default 3: on the 11K -> 53K demo pair the
         first step prunes 0% instead of 11% of the correspondences (error
         0.98% against 5.9%, with ``w_con = 10`` and no target-to-source term).
+    landmarks : sequence of (source, target) pairs, optional
+        A few user correspondences, soft constraints of the coarse stage
+        (not in the paper): ``source`` a source vertex index or a point
+        (source coordinates; its nearest source vertex is used), ``target``
+        a target vertex index or a point (target coordinates). Reported with
+        their residuals in ``metrics['landmarks']``.
+    w_landmark : float
+        Weight of the landmark term ``w_landmark sum_l |Trans(v_l) - q_l|^2``
+        (normalised coordinates) at every coarse step; the fitting term's
+        weight grows from ``w_dist_start`` to ``w_dist_max`` per vertex, so
+        the landmarks steer the early, nearly rigid steps and the data
+        decides at the end.
     settings : transplant.settings.RegisterSettings, optional
         The stage's settings object: it gives every option above that is
         not passed as a keyword (:func:`transplant.settings.takes_settings`).
@@ -468,7 +538,12 @@ def register(
             log.debug("target_sdf is not hierarchical: coarse_levels_skip=%d ignored", skip)
             skip = 0
     coarse_sdf = SmoothedSDF(sdf, -1 - skip if skip else None, spacing=unit)
-    solver = GraphRegistration(graph, Fs, w_rot=w_rot, w_con=w_con, data_vertices=data_vertices, data_weights=data_weights, damping=damping, projection_steps=projection_steps, **rev)
+    lm_src, lm_tgt = landmark_pairs(landmarks, Vs, Vt)
+    lm = {}
+    if len(lm_src):
+        lm = dict(landmark_vertices=lm_src, landmark_points=(((lm_tgt - sim.translation) @ sim.rotation) / sim.scale - centre) / D,
+                  w_landmark=w_landmark)
+    solver = GraphRegistration(graph, Fs, w_rot=w_rot, w_con=w_con, data_vertices=data_vertices, data_weights=data_weights, damping=damping, projection_steps=projection_steps, **rev, **lm)
     seconds["graph"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -528,6 +603,13 @@ def register(
     metrics["residual_p95"] = float(np.percentile(d, 95))
     metrics["coarse_residual_mean"] = float(dc.mean())
     metrics["coarse_residual_p95"] = float(np.percentile(dc, 95))
+    if len(lm_src):
+        diag = sim.scale * D
+        metrics["landmarks"] = [
+            {"source_vertex": int(i), "target": q.tolist(), "residual_coarse": float(np.linalg.norm(V_coarse[i] - q) / diag),
+             "residual": float(np.linalg.norm(V_out[i] - q) / diag)}
+            for i, q in zip(lm_src, lm_tgt)
+        ]
     seconds["total"] = time.perf_counter() - t_all
     metrics["seconds"] = seconds
     log.info(

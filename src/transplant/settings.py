@@ -516,6 +516,11 @@ class RegisterSettings(_Settings):
         {"type": "integer", "minimum": 1},
         "Newton steps onto the zero set for the pseudo-correspondences of the coarse stage's hole test (1: the paper's first-order estimate, which misses the surface when the source is far and prunes valid correspondences on dense targets: 5.9% against 0.98% error on the 11K -> 53K demo pair).",
     )
+    w_landmark: float = setting(
+        1000.0,
+        {"type": "number", "minimum": 0},
+        "Weight of a target's landmarks (its landmarks: pairs, soft point-to-point constraints of the coarse stage, not in the paper) at every coarse step, in the diagonal-normalised unit; the distance term's weight per vertex grows from w_dist_start to w_dist_max, so the landmarks steer the early steps and the data decides at the end.",
+    )
 
 
 @dataclass(frozen=True)

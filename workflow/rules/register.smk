@@ -13,7 +13,7 @@ rule register:
         target_mesh=lambda w: target_of(w).mesh,
         source=lambda w: tracked(w.dataset, DATASETS[w.dataset].reference),
         mirror=mirror_arg,
-        settings=lambda w: params_json("register", target_transform=target_transform(w)),
+        settings=lambda w: params_json("register", target_transform=target_transform(w), landmarks=target_of(w).landmarks),
     log:
         log("register", "reference"),
     benchmark:

@@ -71,6 +71,17 @@ properties:
                 minItems: 4
                 maxItems: 4
                 items: {type: array, minItems: 4, maxItems: 4, items: {type: number}}
+              landmarks:
+                description: "Optional landmark pairs [source, target], each side a vertex index of its mesh or a point [x, y, z] in its coordinates (a source point stands for its nearest source vertex): soft constraints of the coarse registration, reported with their residuals in metrics/register.json. A few pairs (up to 5) keep parts that lie against each other (arms against a torso) from sliding."
+                type: array
+                items:
+                  type: array
+                  minItems: 2
+                  maxItems: 2
+                  items:
+                    anyOf:
+                      - {type: integer, minimum: 0}
+                      - {type: array, minItems: 3, maxItems: 3, items: {type: number}}
         crop: {"type": ["array", "null"], "minItems": 2, "maxItems": 2, "items": {"type": "array", "minItems": 3, "maxItems": 3, "items": {"type": "number"}}, "default": null, "description": "Keep only the scan points inside this box, [[x0, y0, z0], [x1, y1, z1]], in the scan files' own coordinates and unit (for depth images: the world coordinates of the camera poses); null keeps every point."}
         unit: {"enum": ["mm", "cm", "m", "in", null], "default": null, "description": "Unit of the scan files' coordinates; the scans are scaled to the export's unit (export.meters_per_unit metres). null: no scaling."}
         up_axis: {"enum": ["X", "Y", "Z", "-X", "-Y", "-Z", null], "default": null, "description": "Up direction of the scan files' coordinates; the scans are turned so that it becomes the export's up_axis. null: no turn."}
@@ -86,6 +97,17 @@ properties:
           minItems: 4
           maxItems: 4
           items: {type: array, minItems: 4, maxItems: 4, items: {type: number}}
+        landmarks:
+            description: "Optional landmark pairs [source, target], each side a vertex index of its mesh or a point [x, y, z] in its coordinates (a source point stands for its nearest source vertex): soft constraints of the coarse registration, reported with their residuals in metrics/register.json. A few pairs (up to 5) keep parts that lie against each other (arms against a torso) from sliding."
+            type: array
+            items:
+              type: array
+              minItems: 2
+              maxItems: 2
+              items:
+                anyOf:
+                  - {type: integer, minimum: 0}
+                  - {type: array, minItems: 3, maxItems: 3, items: {type: number}}
   hrbf:
     description: Per-frame hierarchical Hermite RBF fit of the signed distance f_P (paper Eq. 1).
     type: object
@@ -166,6 +188,7 @@ properties:
       w_reverse: {type: number, minimum: 0, default: 1.0, description: "Weight of the target-to-source term (evenly spread target samples pulled onto their nearest deformed source vertex, point-to-plane; not in the paper). It makes a smaller source cover the whole target: 0.96% against 1.26% mean correspondence error on the 3K -> 9K demo pair. 0: the paper's energy."}
       reverse_samples: {type: [integer, "null"], minimum: 1, default: null, description: "Target samples of the target-to-source term and of coarse_levels_skip: auto; null uses data_samples."}
       projection_steps: {type: integer, minimum: 1, default: 3, description: "Newton steps onto the zero set for the pseudo-correspondences of the coarse stage's hole test (1: the paper's first-order estimate, which misses the surface when the source is far and prunes valid correspondences on dense targets: 5.9% against 0.98% error on the 11K -> 53K demo pair)."}
+      w_landmark: {type: number, minimum: 0, default: 1000.0, description: "Weight of a target's landmarks (its landmarks: pairs, soft point-to-point constraints of the coarse stage, not in the paper) at every coarse step, in the diagonal-normalised unit; the distance term's weight per vertex grows from w_dist_start to w_dist_max, so the landmarks steer the early steps and the data decides at the end."}
   retarget:
     description: Deformation transfer of the animation onto the registered reference (paper Sec. 4.1).
     type: object
