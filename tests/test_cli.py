@@ -484,3 +484,60 @@ def test_transplant_gives_the_same_frames_for_an_own_ply_target_and_another_file
     np.testing.assert_allclose(outs["ply"].V, outs["obj"].V, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(outs["ply"].F, outs["obj"].F)
     assert np.abs(outs["ply"].V - V).max() > 0.05  # it moved
+
+
+def test_values_that_look_like_options_are_values_in_the_name_equals_form():
+    args = cli.build_parser().parse_args([
+        "hrbf", "--scans=-scans/a.ply", "--scans=--target=evil.ply", "--out=a.npz", "--out=b.npz",
+        "--frames=-rf", "--frames=--target=evil.ply", "--metrics=m.csv",
+    ])
+    assert args.scans == ["-scans/a.ply", "--target=evil.ply"] and args.frames == ["-rf", "--target=evil.ply"]
+    assert args.out == ["a.npz", "b.npz"] and args.mesh is None
+    # the list options still take several values after one flag, as typed by hand
+    assert cli.build_parser().parse_args(["hrbf", "--scans", "a.ply", "b.ply", "--out", "a.npz", "b.npz"]).scans == ["a.ply", "b.ply"]
+
+
+def test_a_full_disk_ends_the_stage_with_one_line(tmp_path):
+    import shlex
+    import shutil
+    import subprocess
+    import sys
+
+    if not shutil.which("unshare") or subprocess.run(["unshare", "-rm", "true"], capture_output=True).returncode != 0:
+        pytest.skip("needs unshare -rm (user and mount namespaces) to mount a small tmpfs")
+    import trimesh
+
+    s = trimesh.creation.icosphere(4)
+    V, F = np.asarray(s.vertices), np.asarray(s.faces)
+    io.write_mesh(tmp_path / "a.ply", V, F)
+    full = tmp_path / "full"
+    full.mkdir()
+    cmd = [sys.executable, "-m", "transplant.cli", "import-animation", f"--frames={tmp_path / 'a.ply'}",
+           f"--reference={tmp_path / 'a.ply'}", f"--out={full / 'a.ply'}"]
+    script = f"mount -t tmpfs -o size=16k tmpfs {full} && {shlex.join(cmd)}"
+    proc = subprocess.run(["unshare", "-rm", "sh", "-c", script], capture_output=True, text=True)
+    assert proc.returncode == 4, proc.stderr
+    assert f"transplant import-animation: cannot write {full / 'a.ply'}: no space left on the device; free space" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_a_reflecting_transform_needs_the_mirror_option(tmp_path, caplog):
+    M = np.diag([-1.0, 1, 1, 1]).tolist()
+    code, text = _run(["register", "--source=s.ply", "--target=t.ply", "--target-hrbf=t.npz", f"--out={tmp_path / 'r.ply'}",
+                       "--params=" + json.dumps({"target_transform": M})], caplog)
+    assert code == 2 and "target_transform reflects" in text and "--mirror" in text
+
+
+def test_a_mirrored_target_keeps_outward_normals(tmp_path):
+    import trimesh
+
+    s = trimesh.creation.icosphere(2)
+    V, F = np.asarray(s.vertices), np.asarray(s.faces)
+    V = V + [2.0, 0, 0]
+    io.write_mesh(tmp_path / "t.ply", V, F)
+    m = cli._target(str(tmp_path / "t.ply"), mirror=True)
+
+    def volume(V, F):
+        return np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6
+
+    assert np.allclose(m.V, V * [-1, 1, 1]) and volume(m.V, m.F) > 0 and np.isclose(volume(m.V, m.F), volume(V, F))

@@ -1,3 +1,5 @@
+import re
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -310,6 +312,235 @@ def test_a_seam_split_target_is_a_warning_when_the_workflow_starts(tmp_path, sch
     cfg = tconfig.validate({"datasets": {"d": {"scans": pattern, "target": str(tmp_path / "seam.ply")}}}, schema)
     ds = tconfig.check_inputs(tconfig.resolve_dataset("d", cfg["datasets"]["d"]))
     assert any("split along seams" in w and "seam.ply" in w for w in ds.warnings)
+
+
+# --- hostile and careless input (issue: frame names, YAML, messages, transforms, targets) ----------------
+
+
+@pytest.mark.parametrize(
+    "frame, why",
+    [("..", "starts with '.'"), (".", "starts with '.'"), ("{x}", "holds '{'"), ("-rf", "starts with '-'"),
+     ("--target=evil", "starts with '-'"), ("a" * 101, "is 101 bytes long"), ("a\nb", r"holds '\n'")],
+)
+def test_frame_names_are_checked_like_dataset_names(tmp_path, frame, why):
+    d = tmp_path / "scans"
+    d.mkdir()
+    (d / "f_a.ply").write_text("x")
+    (d / f"f_{frame}.ply").write_text("x")
+    with pytest.raises(ValueError, match=r"has the frame name .* which cannot name a frame: it " + re.escape(why)) as err:
+        tconfig.discover_frames(str(d / "f_{frame}.ply"))
+    assert "rename the file" in str(err.value) and len(str(err.value)) < 700
+
+
+def test_a_long_frame_name_keeps_chunk_folders_short():
+    frame = "a" * tconfig.MAX_FRAME_BYTES
+    tconfig.check_frame_name(frame)
+    assert len(f"{frame}-{frame}".encode()) < 255
+    with pytest.raises(ValueError, match="bytes long"):
+        tconfig.check_frame_name("é" * 51)  # 102 bytes
+
+
+def test_config_files_read_yaml_1_2_scalars(tmp_path):
+    from transplant import configfile
+
+    path = tmp_path / "my.yaml"
+    path.write_text("datasets:\n  d:\n    reference_frame: 010\ntrack: {tolerance: 1e-300, alpha: 2}\nregister: {final_warp: yes}\n")
+    data = configfile.load_file(path)
+    assert data["datasets"]["d"]["reference_frame"] == "010"  # not the octal 8
+    assert data["track"] == {"tolerance": 1e-300, "alpha": 2}
+    assert data["register"]["final_warp"] == "yes"  # YAML 1.2: only true/false are booleans
+
+
+def test_a_zero_padded_reference_frame_selects_that_frame(tmp_path, schema):
+    pattern, target = _scans(tmp_path, names=("008", "009", "010"))
+    from transplant import configfile
+
+    ds = configfile.load_text(f"scans: '{pattern}'\ntarget: '{target}'\nreference_frame: 010\n")
+    cfg = tconfig.validate({"datasets": {"d": ds}}, schema)
+    assert tconfig.resolve_dataset("d", cfg["datasets"]["d"]).reference == "010"
+    cfg = tconfig.validate({"datasets": {"d": {**ds, "reference_frame": 8}}}, schema)
+    with pytest.raises(ValueError, match=r"reference_frame '8' is not a frame \(did you mean '008'"):
+        tconfig.resolve_dataset("d", cfg["datasets"]["d"])
+
+
+def test_a_leading_zero_number_in_a_numeric_key_says_why(schema):
+    with pytest.raises(ValueError, match=r"track.alpha has bad value '010' \(a number with a leading zero is read as text"):
+        tconfig.validate({"datasets": {"d": {"demo": {}}}, "track": {"alpha": "010"}}, schema)
+
+
+def test_garbage_yaml_names_the_line(tmp_path):
+    from transplant import configfile
+
+    path = tmp_path / "bad.yaml"
+    path.write_text("datasets:\n  d:\n    scans: 'x/{frame}.ply'\n   target: t.ply\n")
+    with pytest.raises(ValueError, match=r"config file .*bad.yaml is not valid YAML at line 4, column 4"):
+        configfile.load_file(path)
+
+
+def test_a_yaml_alias_bomb_is_refused_at_once(tmp_path, schema):
+    import time
+
+    from transplant import configfile
+
+    text = "a0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\n"
+    text += "".join(f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]\n" for i in range(1, 10))
+    text += "track: {alpha: *a9}\n"  # 557 bytes, 10^10 values expanded
+    (tmp_path / "bomb.yaml").write_text(text)
+    t = time.perf_counter()
+    with pytest.raises(ValueError, match=r"bomb.yaml: it expands to more than 100000 values"):
+        configfile.load_file(tmp_path / "bomb.yaml")
+    with pytest.raises(ValueError, match=r"refers to a value that contains it"):
+        configfile.load_text("a: &a [*a]")
+    assert time.perf_counter() - t < 1.0
+
+
+def test_validation_messages_are_bounded(schema):
+    big = list(range(50_000))
+    with pytest.raises(ValueError) as err:
+        tconfig.validate({"datasets": {"d": {"demo": {}}}, "track": {"alpha": big, "max_iterations": big}}, schema)
+    text = str(err.value)
+    assert "track.alpha has bad value [0, 1, 2, 3, 4, 5, ...]" in text and len(text) < 1000
+    with pytest.raises(ValueError) as err:
+        tconfig.validate({"datasets": {f"d{i}": {"demo": {"n_frames": 0}} for i in range(100)}}, schema)
+    assert "... and 80 more problems" in str(err.value) and len(str(err.value)) < 5000
+
+
+@pytest.mark.parametrize("value", [0, -3, 2.5, "two"])
+def test_frames_per_job_names_the_allowed_values(schema, value):
+    with pytest.raises(ValueError, match=rf"track.frames_per_job has bad value {value!r}; allowed: a whole number >= 1, or 'auto'"):
+        tconfig.validate({"datasets": {"d": {"demo": {}}}, "track": {"frames_per_job": value}}, schema)
+
+
+def test_a_non_uniform_scale_is_refused_and_a_mirror_is_split_off(schema):
+    S = [[1, 0, 0, 0], [0, 2, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+    with pytest.raises(ValueError, match=r"datasets.d.target_transform scales the target's axes differently"):
+        tconfig.validate({"datasets": {"d": {"demo": {}, "target_transform": S}}}, schema)
+    M = [[0, -1, 0, 3], [-1, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]  # a reflection (det -1) and a shift
+    tconfig.validate({"datasets": {"d": {"demo": {}, "target_transform": M}}}, schema)
+    T, mirrored = tconfig.split_mirror(M)
+    assert mirrored and np.linalg.det(T[:3, :3]) > 0
+    x = np.array([0.3, -0.2, 0.5, 1.0])
+    assert np.allclose(T @ (np.diag([-1, 1, 1, 1]) @ x), np.asarray(M) @ x)  # the mirrored target, then T', is M
+    assert not tconfig.split_mirror(np.eye(4))[1]
+
+
+def _targets_cfg(tmp_path, schema, V, F, name="target.obj"):
+    from transplant.io import write_mesh
+
+    tmp_path.mkdir(exist_ok=True)
+    pattern, _ = _scans(tmp_path)
+    for f in ("1", "2", "10"):
+        _ply(tmp_path / "scans" / f"scan_{f}.ply", 5)
+    write_mesh(tmp_path / name, np.asarray(V, float), np.asarray(F))
+    cfg = tconfig.validate({"datasets": {"d": {"scans": pattern, "target": str(tmp_path / name)}}}, schema)
+    return tconfig.resolve_dataset("d", cfg["datasets"]["d"])
+
+
+def test_tiny_far_off_and_flat_targets_stop_the_start(tmp_path, schema):
+    tetra_V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    tetra_F = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]
+    ds = _targets_cfg(tmp_path / "a", schema, tetra_V[:3], [[0, 2, 1]])
+    with pytest.raises(ValueError, match=r"dataset 'd': target: target .*target.obj has 1 triangle\(s\); a target needs"):
+        tconfig.check_inputs(ds)
+    ds = _targets_cfg(tmp_path / "b", schema, tetra_V * 1e20, tetra_F)
+    with pytest.raises(ValueError, match=r"coordinates of magnitude 1e\+20 .* rescale the mesh"):
+        tconfig.check_inputs(ds)
+    grid = np.array([[x, y, 0.0] for y in range(3) for x in range(3)])
+    quads = [[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4], [3, 4, 7], [3, 7, 6], [4, 5, 8], [4, 8, 7]]
+    ds = _targets_cfg(tmp_path / "c", schema, grid, quads)
+    with pytest.raises(ValueError, match=r"target .*target.obj is flat: all its vertices lie in one plane"):
+        tconfig.check_inputs(ds)
+
+
+def test_a_quad_target_is_a_warning_naming_the_file(tmp_path, schema):
+    ds = _targets_cfg(tmp_path, schema, np.eye(3), [[0, 1, 2]])  # replaced below by a quad pyramid
+    (tmp_path / "target.obj").write_text(
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0.5 0.5 1\nf 1 4 3 2\nf 1 2 5\nf 2 3 5\nf 3 4 5\nf 4 1 5\n")
+    tconfig.check_inputs(ds)
+    assert any("target.obj holds quads or polygons of more than 3 sides (5 faces read as 6 triangles)" in w for w in ds.warnings)
+
+
+def test_ply_headers_a_comment_and_a_long_header(tmp_path):
+    path = tmp_path / "s.ply"
+    path.write_text("ply\nformat ascii 1.0\ncomment element vertex 7\nelement vertex 300\nproperty float x\n"
+                    "property float y\nproperty float z\nend_header\n" + "0 0 0\n" * 300)
+    assert tconfig.inspect_points(path) == 300
+    long = "".join(f"comment {'x' * 70}\n" for _ in range(120))  # an 8.5 KB header, under the readers' 64 KB
+    path.write_text(f"ply\nformat ascii 1.0\n{long}element vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n1 1 1\n")
+    assert tconfig.inspect_points(path) == 2
+    path.write_text("ply\nformat ascii 1.0\n" + "comment x\n" * 7000 + "element vertex 2\nend_header\n")
+    with pytest.raises(ValueError, match=r"no 'end_header' in its first 64 KB"):
+        tconfig.inspect_points(path)
+
+
+@pytest.mark.parametrize(
+    "rows, message",
+    [("0,0,0\n1,1,1\n", r"line 1: the columns are separated by ',' or ';'"),
+     ("0 0 0 1\n1 1 1 1\n", r"line 1 has 4 columns; an XYZ scan has 3 \(x y z\) or 6"),
+     ("x y z\n0 0 0\n", r"line 1: 'x y z' is not a row of numbers")],
+)
+def test_xyz_columns_are_checked_at_start(tmp_path, rows, message):
+    (tmp_path / "s.xyz").write_text(rows)
+    with pytest.raises(ValueError, match=message):
+        tconfig.inspect_points(tmp_path / "s.xyz")
+    (tmp_path / "ok.xyz").write_text("# x y z\n0 0 0\n1 1 1 # a comment\n")
+    assert tconfig.inspect_points(tmp_path / "ok.xyz") == 2
+
+
+def test_an_unmatched_pattern_names_the_folder_it_searched(tmp_path):
+    (tmp_path / "scans").mkdir()
+    with pytest.raises(ValueError, match=rf"matched no files \(searched {tmp_path / 'scans'}\)"):
+        tconfig.discover_frames(str(tmp_path / "scans" / "{frame}.ply"))
+
+
+def _as_nobody(code: str, cwd) -> subprocess.CompletedProcess:
+    """Run python ``code`` as the user nobody (who cannot bypass file permissions), or skip."""
+    import os
+    import shutil
+    import sys
+
+    if os.geteuid() != 0 or not shutil.which("setpriv"):
+        if os.geteuid() != 0:
+            return subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True)
+        pytest.skip("needs setpriv to drop to an unprivileged user")
+    return subprocess.run(["setpriv", "--reuid=nobody", "--regid=nogroup", "--clear-groups", sys.executable, "-c", code],
+                          cwd=cwd, capture_output=True, text=True)
+
+
+def test_unreadable_inputs_are_named_for_a_user_without_access(tmp_path_factory):
+    import os
+    import tempfile
+
+    base = Path(tempfile.mkdtemp(prefix="perm-", dir="/tmp"))
+    os.chmod(base, 0o755)
+    (base / "scans").mkdir()
+    for f in ("1", "2"):
+        _ply(base / "scans" / f"{f}.ply", 5)
+    _target_ply(base / "target.ply", 4)
+    (base / "hidden").mkdir()
+    _ply(base / "hidden" / "1.ply", 5)
+    for p in base.rglob("*"):
+        os.chmod(p, 0o755 if p.is_dir() else 0o644)
+    os.chmod(base / "scans" / "2.ply", 0o000)
+    os.chmod(base / "hidden", 0o000)
+    code = (
+        "import sys\nfrom transplant import config as c\n"
+        "cfg = {{'datasets': {{'d': {{'scans': {scans!r}, 'target': 'target.ply'}}}}}}\n"
+        "try:\n    c.load(cfg, {schema!r})\nexcept ValueError as e:\n    print(e)\n"
+    )
+    schema = str(SCHEMA)
+    out = _as_nobody(code.format(scans="scans/{frame}.ply", schema=schema), base)
+    assert "scan scans/2.ply cannot be read (Permission denied); make it readable" in out.stdout, out.stdout + out.stderr
+    out = _as_nobody(code.format(scans="hidden/{frame}.ply", schema=schema), base)
+    assert f"scans folder {base / 'hidden'} cannot be read (permission denied)" in out.stdout, out.stdout + out.stderr
+    os.chmod(base / "scans" / "2.ply", 0o644)
+    os.chmod(base / "target.ply", 0o000)
+    out = _as_nobody(code.format(scans="scans/{frame}.ply", schema=schema), base)
+    assert "target target.ply cannot be read (Permission denied)" in out.stdout, out.stdout + out.stderr
+    os.chmod(base / "hidden", 0o755)
+    import shutil
+
+    shutil.rmtree(base)
 
 
 def test_landmarks_reach_the_target_and_bad_ones_are_rejected(tmp_path, schema):

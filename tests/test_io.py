@@ -364,3 +364,43 @@ def test_write_like_with_an_own_ply_template(tmp_path):
         write_like(tmp_path / "a.obj", template, V2)
     with pytest.raises(ValueError, match="V has shape"):
         write_like(tmp_path / "a.ply", template, V2[:-1])
+
+
+def test_an_output_replaces_a_link_planted_in_its_place(tmp_path):
+    outside = tmp_path / "outside.csv"
+    outside.write_text("someone else's file\n")
+    out = tmp_path / "results" / "m.ply"
+    out.parent.mkdir()
+    out.symlink_to(outside)
+    io.write_mesh(out, np.eye(3), np.array([[0, 1, 2]]))
+    assert outside.read_text() == "someone else's file\n"
+    assert not out.is_symlink() and len(io.read_mesh(out).V) == 3
+
+
+def test_obj_with_tab_separators_reads(tmp_path):
+    path = tmp_path / "tab.obj"
+    path.write_text("v\t0 0 0\nv\t1\t0\t0\nv 0 1 0\nv 0 0 1\nf\t1 3 2\nf 1\t2 4\nf 1 4 3\nf 2 3 4\n")
+    m = io.read_mesh(path)
+    assert m.V.shape == (4, 3) and m.F.shape == (4, 3)
+
+
+def test_a_full_disk_names_the_output_and_the_fix(tmp_path):
+    """A write onto a full file system (a 64 KB tmpfs in a private mount namespace) gives one line, no partial file."""
+    import shutil
+    import subprocess
+    import sys
+
+    if not shutil.which("unshare") or subprocess.run(["unshare", "-rm", "true"], capture_output=True).returncode != 0:
+        pytest.skip("needs unshare -rm (user and mount namespaces) to mount a small tmpfs")
+    full = tmp_path / "full"
+    full.mkdir()
+    import shlex
+
+    code = (
+        "import numpy as np; from transplant import io; "
+        f"io.write_mesh({str(full / 'big.ply')!r}, np.random.rand(20000, 3), np.array([[0, 1, 2]]))"
+    )
+    script = f"mount -t tmpfs -o size=64k tmpfs {full} && {sys.executable} -c {shlex.quote(code)}; ls -A {full}"
+    proc = subprocess.run(["unshare", "-rm", "sh", "-c", script], capture_output=True, text=True)
+    assert "OutputError: [Errno 28] cannot write " in proc.stderr and "big.ply: no space left on the device; free space" in proc.stderr
+    assert proc.stdout.strip() == ""  # the temporary file is gone

@@ -446,3 +446,97 @@ def test_demo_runs_through_export_and_report(tmp_path):
     report_html = (tmp_path / "report.html").read_text()
     for item in ("table1.md", "strip-dense.png", "viewer.html", "pictures.html"):
         assert item in report_html, item
+
+
+# --- hostile and careless input: argv, frame names, content changes, planted links --------------
+
+
+def _sphere(path, subdivisions=2):
+    import trimesh
+
+    from transplant.io import write_mesh
+
+    s = trimesh.creation.icosphere(subdivisions)
+    write_mesh(path, np.asarray(s.vertices), np.asarray(s.faces))
+
+
+def _shell_commands(stdout):
+    """The stage commands of a dry run with --printshellcmds, as argument lists after the module."""
+    out = []
+    for line in stdout.splitlines():
+        line = line.strip()
+        if "-m transplant." not in line:
+            continue
+        argv = shlex.split(line.split(" 2> ")[0])
+        module = argv.index("-m") + 1
+        out.append((argv[module], argv[module + 1:]))
+    return out
+
+
+def test_job_command_lines_carry_values_that_look_like_options_as_values(tmp_path):
+    from transplant import cli
+    from transplant.export import build_parser as export_parser
+
+    scans = tmp_path / "-scans"
+    scans.mkdir()
+    for f in ("a", "b"):
+        _ply_header(scans / f"{f}.ply")
+    _target_ply(tmp_path / "-t.ply")
+    cfg = {"datasets": {"d": {"scans": "-scans/{frame}.ply", "targets": {"t": {"mesh": "-t.ply"}}}}}
+    (tmp_path / "my.yaml").write_text(yaml.safe_dump(cfg))
+    proc = _snakemake(tmp_path, "--configfile", "my.yaml", "-n", "-p")
+    commands = _shell_commands(proc.stdout)
+    assert {c[1][0] for c in commands if c[0] == "transplant.cli"} >= {"hrbf", "template", "track", "register", "bind", "transplant"}
+    for module, argv in commands:
+        args = (cli.build_parser() if module == "transplant.cli" else export_parser()).parse_args(argv)
+        if getattr(args, "command", None) == "hrbf" and args.scans:
+            assert args.scans == ["-scans/a.ply", "-scans/b.ply"] and args.frames == ["a", "b"]
+        if getattr(args, "command", None) in ("register", "bind", "transplant"):
+            assert args.target == "-t.ply"
+
+
+def test_a_frame_named_dotdot_stops_the_start_and_the_results_stay(tmp_path):
+    (tmp_path / "scans").mkdir()
+    for f in ("a", ".."):
+        _ply_header(tmp_path / "scans" / f"f_{f}.ply")
+    _target_ply(tmp_path / "target.ply")
+    kept = tmp_path / "results" / "d" / "target" / "hrbf" / "target.npz"
+    kept.parent.mkdir(parents=True)
+    kept.write_text("finished")
+    cfg = {"datasets": {"d": {"scans": "scans/f_{frame}.ply", "target": "target.ply"}}, "retarget": {"frames_per_job": 1}}
+    (tmp_path / "my.yaml").write_text(yaml.safe_dump(cfg))
+    for args in (["-n"], []):
+        proc = _snakemake(tmp_path, "--configfile", "my.yaml", *args, check=False)
+        assert proc.returncode != 0 and "has the frame name '..', which cannot name a frame" in proc.stderr + proc.stdout
+    assert kept.read_text() == "finished"
+
+
+def test_inputs_count_by_content_and_a_planted_benchmark_link_is_replaced(tmp_path):
+    """A template job (a given template: quick): its inputs' content, not their time stamps, decides a rerun."""
+    (tmp_path / "scans").mkdir()
+    for f in ("1", "2"):
+        _ply_header(tmp_path / "scans" / f"{f}.ply", 5)
+    _target_ply(tmp_path / "target.ply")
+    _sphere(tmp_path / "template.ply")
+    cfg = {"datasets": {"d": {"scans": "scans/{frame}.ply", "target": "target.ply", "template": "template.ply"}}}
+    (tmp_path / "my.yaml").write_text(yaml.safe_dump(cfg))
+    outside = tmp_path / "outside.tsv"
+    outside.write_text("not the workflow's\n")
+    bench = tmp_path / "benchmarks" / "d" / "template" / "template.tsv"
+    bench.parent.mkdir(parents=True)
+    bench.symlink_to(outside)
+    _snakemake(tmp_path, "results/d/template.ply", "--configfile", "my.yaml")
+    assert outside.read_text() == "not the workflow's\n" and not bench.is_symlink() and "max_rss" in bench.read_text()
+
+    def todo():
+        return _job_counts(_snakemake(tmp_path, "results/d/template.ply", "-n", "--configfile", "my.yaml").stdout).get("template", 0)
+
+    assert todo() == 0
+    os.utime(tmp_path / "template.ply")  # touched, same content: nothing to redo
+    os.utime(tmp_path / "scans" / "1.ply")
+    assert todo() == 0
+    # another template restored with an older time stamp (cp -p, rsync -a)
+    _sphere(tmp_path / "other.ply", 3)
+    os.utime(tmp_path / "other.ply", (1_000_000, 1_000_000))
+    os.replace(tmp_path / "other.ply", tmp_path / "template.ply")
+    assert todo() == 1

@@ -3,13 +3,16 @@
 One function sets up logging (stderr and an optional ``--log`` file, the way
 the ``transplant`` console script does) and maps the package's error types
 to exit codes: a ``ValueError`` (bad input) exits with 2, a
-``RuntimeError`` (the computation failed) with 3.
+``RuntimeError`` (the computation failed) with 3, an ``OSError`` (a file
+that cannot be read or written: a full disk, permissions) with 4.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -30,6 +33,8 @@ def configure_logging(log_path: str | None, verbose: bool) -> None:
     handlers: list[logging.Handler] = [logging.StreamHandler(sys.stderr)]
     if log_path:
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
+        if os.path.islink(log_path):  # a link planted where the log goes is replaced, not written through
+            os.unlink(log_path)
         handlers.append(logging.FileHandler(log_path, mode="w"))
     for h in list(log.handlers):
         log.removeHandler(h)
@@ -41,7 +46,15 @@ def configure_logging(log_path: str | None, verbose: bool) -> None:
 
 
 def call(name: str, func: Callable[[argparse.Namespace], None], args: argparse.Namespace) -> int:
-    """Call ``func(args)`` and map its errors to exit codes (2: ``ValueError``, 3: ``RuntimeError``)."""
+    """Call ``func(args)`` and map its errors to exit codes.
+
+    2: a ``ValueError`` (bad input); 3: a ``RuntimeError`` (the computation
+    failed); 4: an ``OSError`` (an input could not be read or an output not
+    written: disk full, permissions), printed as one line that names the
+    file and the fix.
+    """
+    from .io import OutputError, output_error
+
     t = time.perf_counter()
     try:
         func(args)
@@ -51,6 +64,16 @@ def call(name: str, func: Callable[[argparse.Namespace], None], args: argparse.N
     except RuntimeError as exc:
         log.error("transplant %s: failed: %s", name, exc)
         return 3
+    except OutputError as exc:
+        log.error("transplant %s: %s", name, exc.strerror)
+        return 4
+    except OSError as exc:
+        if exc.errno in (errno.ENOSPC, getattr(errno, "EDQUOT", errno.ENOSPC)):
+            log.error("transplant %s: %s", name, output_error(exc.filename or "an output", exc).strerror)
+        else:
+            log.error("transplant %s: %s: %s; check that it exists and is readable (or writable), then rerun",
+                      name, exc.filename or "a file", exc.strerror or exc)
+        return 4
     log.info("%s done in %.2f s", name, time.perf_counter() - t)
     return 0
 

@@ -545,6 +545,22 @@ def cmd_report_figures(args) -> None:
     log.info("report pictures: %d images, gallery %s", len(images), args.gallery)
 
 
+def cmd_check_config(args) -> None:
+    """Read config files as the workflow does and check them with their inputs; print what they resolve to."""
+    from . import config as tconfig
+    from . import configfile
+
+    root = Path(__file__).resolve().parents[2]
+    user = configfile.user_config(args.configfile)
+    merged = tconfig.with_defaults(configfile.load_file(root / "config" / "config.yaml"), user)
+    _, datasets = tconfig.load(merged, root / "workflow" / "schemas" / "config.schema.yaml", check_files=not args.no_files)
+    for name, d in datasets.items():
+        print(f"dataset {name}: {d.kind}, {len(d.frames)} frames ({d.frames[0]} .. {d.frames[-1]}), reference {d.reference}, "
+              f"targets {', '.join(d.targets)}")
+        for warning in d.warnings:
+            print(f"warning: {warning}")
+
+
 def _set_threads(n: int) -> None:
     """Threads of the compiled kernels; a command that never loads numba (e.g. ``retarget``) does not import it."""
     from ._threads import request
@@ -665,6 +681,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gallery", required=True, help="the captioned picture page (HTML)")
     p.add_argument("--viewer-page", help="also write the viewer as one self-contained HTML file (for Snakemake's report)")
     p.add_argument("--gallery-page", help="also write the picture page as one self-contained HTML file")
+
+    p = add("check-config", cmd_check_config, "check config files as the workflow reads them (with YAML line numbers)")
+    p.add_argument("configfile", nargs="+", help="the files given to snakemake's --configfile, in order")
+    p.add_argument("--no-files", action="store_true", help="check the config only, not the input files it names")
 
     # listed for --help only: main() hands `transplant export ...` to transplant.export's own parser
     sub.add_parser("export", add_help=False, help="write a mesh animation as OBJ + PC2/MDD, USD and glTF (see transplant export --help)")

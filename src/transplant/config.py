@@ -36,16 +36,19 @@ _SHORT.maxlist = _SHORT.maxtuple = _SHORT.maxdict = 6
 _SHORT.maxlevel = 3
 
 
-def short(value) -> str:
-    """``repr(value)`` bounded to :data:`MAX_SHOWN` characters, whatever the value's size.
+def short(value, limit: int = MAX_SHOWN) -> str:
+    """``repr(value)`` bounded to ``limit`` characters, whatever the value's size.
+
+    Strings are cut at the end only (a file name keeps its folder); lists
+    and mappings show their first items.
 
     Examples
     --------
     >>> short(list(range(1000)))
     '[0, 1, 2, 3, 4, 5, ...]'
     """
-    text = _SHORT.repr(value)
-    return text if len(text) <= MAX_SHOWN else text[: MAX_SHOWN - 3] + "..."
+    text = repr(value) if isinstance(value, str) and len(value) <= limit else _SHORT.repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _path(err) -> str:
@@ -143,6 +146,7 @@ def validate(config: dict, schema: dict) -> dict:
         raise ValueError("invalid configuration:\n  " + "\n  ".join(lines))
     _fill_defaults(schema, cfg)
     for name, ds in cfg["datasets"].items():
+        _check_capture_keys(name, ds)
         sources = [k for k in ("scans", "animation", "demo") if k in ds]
         if len(sources) != 1:
             raise ValueError(
@@ -334,7 +338,7 @@ def check_frame_name(frame: str, pattern: str = "{frame}") -> None:
         why = "it starts or ends with a space"
     if why:
         raise ValueError(
-            f"file {short(pattern.replace('{frame}', frame))} (pattern {short(pattern)}) has the frame name {short(frame)}, "
+            f"file {short(pattern.replace('{frame}', frame), 400)} (pattern {short(pattern, 400)}) has the frame name {short(frame)}, "
             f"which cannot name a frame: {why}; rename the file (frame names are the part '{{frame}}' matches: letters, "
             f"digits, '_', '-', '.', '+', '=', '@', ',', '~', spaces, not starting with '.' or '-', at most {MAX_FRAME_BYTES} bytes)"
         )
@@ -486,11 +490,11 @@ class Target:
     truth_dir: str | None = None
     #: vertex count, from the file header; filled by :func:`check_inputs`
     vertices: int | None = None
+    #: landmark pairs [source, target] of the registration (vertex indices or points), or None
+    landmarks: list | None = None
 
 
 @dataclass
-    #: landmark pairs [source, target] of the registration (vertex indices or points), or None
-    landmarks: list | None = None
 class Dataset:
     """A resolved dataset: where its inputs are and which frames it has."""
 
@@ -566,7 +570,7 @@ def resolve_dataset(name: str, ds: dict, results: str = "results") -> Dataset:
     """
     if "demo" in ds:
         demo_dir = f"{results}/{name}/data"
-        frames = demo_frame_names(int(ds["demo"]["n_frames"]))
+        frames = in_range = demo_frame_names(int(ds["demo"]["n_frames"]))
         kind, pattern, template = "demo", f"{demo_dir}/scans/{{frame}}.ply", None
     else:
         demo_dir = None
@@ -576,6 +580,7 @@ def resolve_dataset(name: str, ds: dict, results: str = "results") -> Dataset:
             frames = discover_frames(pattern)
         except ValueError as exc:
             raise ValueError(f"dataset {name!r}, key {kind!r}: {exc}") from None
+        in_range, frames = select_frames(frames, ds.get("frames"), ds.get("stride", 1), name)
         template = ds.get("template")
     targets = _targets(name, ds, demo_dir)
     if kind != "demo":
@@ -597,8 +602,59 @@ def resolve_dataset(name: str, ds: dict, results: str = "results") -> Dataset:
             f"({len(frames)} in all); use one of them or 'first'"
         )
     out = Dataset(name, kind, frames, pattern, targets, template, ref, ds.get("demo"), demo_dir)
-    out.warnings = [f"dataset {name!r}: {w}" for w in frame_gaps(frames)]
+    out.warnings = [f"dataset {name!r}: {w}" for w in frame_gaps(in_range)]
     return out
+
+
+def _check_capture_keys(name: str, ds: dict) -> None:
+    """Refuse the capture keys a dataset of its kind cannot use (see :class:`transplant.settings.CaptureSettings`)."""
+    if "demo" in ds and (ds.get("frames") is not None or ds.get("stride", 1) != 1):
+        raise ValueError(f"dataset {name!r}: a demo dataset generates its frames; set demo.n_frames instead of frames/stride")
+    given = [k for k in ("crop", "unit", "up_axis") if ds.get(k) is not None] + (["depth"] if "depth" in ds else [])
+    if given:
+        raise ValueError(
+            f"dataset {name!r}: {', '.join(given)} is read by transplant.capture (convert, read_depth_frame) but the workflow "
+            "does not apply it to scans yet; convert the frames first (e.g. transplant.capture.convert and "
+            "transplant.io.write_points into PLY files) and give those as 'scans:'"
+        )
+
+
+def select_frames(frames: list[str], first_last: list | None = None, stride: int = 1, name: str = "dataset") -> tuple[list[str], list[str]]:
+    """The frames a dataset uses: those of its ``frames: [first, last]`` range, then every ``stride``-th.
+
+    A bound is a frame name; with numbered frames it may also be a number,
+    which need not be a frame itself (``[10, 200]`` keeps frames 10 to 200).
+
+    Returns
+    -------
+    in_range : list of str
+        The frames from first to last, both included.
+    used : list of str
+        Every ``stride``-th of them, from the first.
+
+    Raises
+    ------
+    ValueError
+        A bound that is not a frame (named frames), or a range with no frame.
+
+    Examples
+    --------
+    >>> select_frames(["8", "9", "10", "11", "12"], [9, 12], 2)
+    (['9', '10', '11', '12'], ['9', '11'])
+    """
+    in_range = list(frames)
+    if first_last is not None:
+        lo, hi = (str(b) for b in first_last)
+        if all(f.isdigit() for f in frames) and lo.isdigit() and hi.isdigit():
+            in_range = [f for f in frames if int(lo) <= int(f) <= int(hi)]
+        else:
+            for b in (lo, hi):
+                if b not in frames:
+                    raise ValueError(f"dataset {name!r}: frames bound {short(b)} is not a frame; frames are {frames[0]!r} .. {frames[-1]!r}")
+            in_range = frames[frames.index(lo): frames.index(hi) + 1]
+        if not in_range:
+            raise ValueError(f"dataset {name!r}: frames {short(first_last)} holds none of the frames {frames[0]!r} .. {frames[-1]!r}; fix the range")
+    return in_range, in_range[:: int(stride)]
 
 
 def check_inputs(ds: Dataset) -> Dataset:
@@ -659,6 +715,24 @@ def check_inputs(ds: Dataset) -> Dataset:
     except ValueError as exc:
         raise ValueError(f"dataset {ds.name!r}: {exc}") from None
     return ds
+
+
+def with_defaults(base: dict, user: dict) -> dict:
+    """The default config ``base`` (``config/config.yaml``) with the user's ``user`` on top.
+
+    A user config with ``datasets:`` replaces the default datasets (the
+    demo); every other section overrides the defaults key by key.
+    """
+    base = copy.deepcopy(base)
+    if "datasets" in user:
+        base["datasets"] = user["datasets"]
+    for key, value in user.items():
+        if key != "datasets":
+            if isinstance(value, dict) and isinstance(base.get(key), dict):
+                base[key] = {**base[key], **value}
+            else:
+                base[key] = value
+    return base
 
 
 def load(

@@ -14,6 +14,7 @@ imported only then.
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
 import os
 import re
@@ -75,9 +76,36 @@ def _umask() -> int:
     return mask
 
 
+class OutputError(OSError):
+    """An output could not be written (disk full, quota, permission): the message names the output and the fix."""
+
+
+#: errno values of a full disk or an exhausted quota
+_NO_SPACE = {errno.ENOSPC, getattr(errno, "EDQUOT", errno.ENOSPC)}
+
+
+def output_error(path: str | os.PathLike, exc: OSError) -> OutputError:
+    """The :class:`OutputError` for writing ``path`` failing with ``exc``."""
+    if exc.errno in _NO_SPACE:
+        fix = "free space on that disk (df -h shows it) or run in a directory on another disk, then rerun"
+        what = "no space left on the device" if exc.errno == errno.ENOSPC else "the disk quota is exhausted"
+    elif isinstance(exc, PermissionError) or exc.errno == errno.EROFS:
+        fix = "make its folder writable for the user running the workflow"
+        what = "permission denied" if exc.errno != errno.EROFS else "the file system is read-only"
+    else:
+        fix = "check the disk and rerun"
+        what = exc.strerror or str(exc)
+    return OutputError(exc.errno, f"cannot write {path}: {what}; {fix}")
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str | None = None):
     """Yield a temporary path beside ``path``; rename it onto ``path`` on success.
+
+    The temporary file is new (created exclusively), and the rename replaces
+    whatever ``path`` is, a symbolic link included, without following it: a
+    link planted where an output goes is replaced by the output, and the
+    file it points to is left alone.
 
     Parameters
     ----------
@@ -86,18 +114,31 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None):
     suffix : str, optional
         Suffix of the temporary file (defaults to that of ``path``, so that
         writers which dispatch on the extension keep working).
+
+    Raises
+    ------
+    OutputError
+        When the disk is full, the quota exhausted or the folder not
+        writable, naming ``path`` and the fix (no partial file is left).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=suffix or path.suffix, dir=path.parent)
-    os.close(fd)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=suffix or path.suffix, dir=path.parent)
+        os.close(fd)
+    except OSError as exc:
+        raise output_error(path, exc) from None
     try:
         yield tmp
         # mkstemp creates the file 0600; a result gets the mode of any new file
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
+    except OSError as exc:
+        if isinstance(exc, OutputError) or exc.errno not in _NO_SPACE | {errno.EROFS}:
+            raise  # (e.g. an input the writer reads: its own message)
+        raise output_error(path, exc) from None
     finally:
-        if os.path.exists(tmp):
+        if os.path.lexists(tmp):
             os.unlink(tmp)
 
 
@@ -144,10 +185,10 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
     if own is not None:
         V, F = own.V, own.F
     else:
-        import trimesh
-
         try:
-            tm = trimesh.load(str(path), process=False, maintain_order=True, force="mesh")
+            tm = _load_mesh_file(path)
+        except OSError:
+            raise
         except Exception as exc:  # the loaders raise many exception types
             raise ValueError(f"mesh file {path} could not be read ({exc}); check that it is a valid {path.suffix} file") from exc
         V = np.asarray(getattr(tm, "vertices", np.zeros((0, 3))), dtype=np.float64)
@@ -168,8 +209,19 @@ def load_trimesh(path: str | os.PathLike):
     """
     path = Path(path)
     read_mesh(path)  # validation with clear messages
+    return _load_mesh_file(path)
+
+
+def _load_mesh_file(path: Path):
+    """trimesh's mesh of ``path``, vertex order kept; an OBJ whose fields are separated by tabs is read too."""
+    import io
+
     import trimesh
 
+    if path.suffix.lower() == ".obj":
+        data = path.read_bytes()
+        if b"\t" in data:  # trimesh's OBJ reader splits at spaces only
+            return trimesh.load(io.BytesIO(data.replace(b"\t", b" ")), file_type="obj", process=False, maintain_order=True, force="mesh")
     return trimesh.load(str(path), process=False, maintain_order=True, force="mesh")
 
 

@@ -24,16 +24,7 @@ from transplant import configfile, manifest
 
 def _merged_config(user):
     """Defaults from config/config.yaml; a user config with `datasets:` replaces the demo."""
-    base = configfile.load_file(Path(workflow.basedir) / "config" / "config.yaml")
-    if "datasets" in user:
-        base["datasets"] = user["datasets"]
-    for key, value in user.items():
-        if key != "datasets":
-            if isinstance(value, dict) and isinstance(base.get(key), dict):
-                base[key] = {**base[key], **value}
-            else:
-                base[key] = value
-    return base
+    return tconfig.with_defaults(configfile.load_file(Path(workflow.basedir) / "config" / "config.yaml"), user)
 
 
 def _user_config():
@@ -66,6 +57,25 @@ except ValueError as exc:
 for _ds in DATASETS.values():
     for _warning in _ds.warnings:
         print(f"warning: {_warning}", file=sys.stderr)
+
+
+def _benchmark_writer(write):
+    """Snakemake's benchmark writer `write`, writing into a new file renamed onto the benchmark's path
+    (transplant.io.atomic_path): a link planted where a benchmark TSV goes is replaced, not written through."""
+    from transplant.io import atomic_path
+
+    def write_benchmark_records(records, path, extended_fmt):
+        with atomic_path(path) as tmp:
+            write(records, tmp, extended_fmt)
+
+    write_benchmark_records.replaces_links = True
+    return write_benchmark_records
+
+
+import snakemake.benchmark
+
+if not getattr(snakemake.benchmark.write_benchmark_records, "replaces_links", False):
+    snakemake.benchmark.write_benchmark_records = _benchmark_writer(snakemake.benchmark.write_benchmark_records)
 
 
 def opt(name, values):
