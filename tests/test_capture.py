@@ -267,3 +267,41 @@ def test_up_rotation_is_a_rotation_onto_the_axis(up, to):
     R = capture.up_rotation(up, to)
     assert np.allclose(R @ R.T, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
     assert np.allclose(R @ capture.AXES[up], capture.AXES[to])
+
+
+# --- dataset keys ----------------------------------------------------------------------
+
+
+def _dataset(tmp_path, names, **keys):
+    from pathlib import Path
+
+    from transplant import config as tconfig
+
+    (tmp_path / "scans").mkdir(exist_ok=True)
+    for n in names:
+        (tmp_path / "scans" / f"s_{n}.ply").write_text("x")
+    (tmp_path / "target.ply").write_text("x")
+    schema = tconfig.load_schema(Path(__file__).resolve().parents[1] / "workflow" / "schemas" / "config.schema.yaml")
+    entry = {"scans": str(tmp_path / "scans" / "s_{frame}.ply"), "target": str(tmp_path / "target.ply"), **keys}
+    cfg = tconfig.validate({"datasets": {"d": entry}}, schema)
+    return tconfig.resolve_dataset("d", cfg["datasets"]["d"])
+
+
+def test_frame_range_and_stride_select_the_frames(tmp_path):
+    names = [f"{i:03d}" for i in range(1, 21)]
+    ds = _dataset(tmp_path, names, frames=[5, 14], stride=3)
+    assert ds.frames == ["005", "008", "011", "014"]
+    assert ds.reference == "005"
+    assert not ds.warnings  # the stride is no gap in the numbering
+
+
+def test_a_named_frame_range_needs_frame_names(tmp_path):
+    ds = _dataset(tmp_path, ["a", "b", "c", "d"], frames=["b", "c"])
+    assert ds.frames == ["b", "c"]
+    with pytest.raises(ValueError, match="frames bound 'x' is not a frame"):
+        _dataset(tmp_path, ["a", "b"], frames=["a", "x"])
+
+
+def test_capture_keys_the_workflow_does_not_apply_yet_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="unit is read by transplant.capture .* does not apply it"):
+        _dataset(tmp_path, ["1", "2"], unit="mm")

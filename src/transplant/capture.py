@@ -54,11 +54,12 @@ SUFFIXES = MESH_SCAN_SUFFIXES | CLOUD_SUFFIXES
 #: metres per unit of each ``unit`` setting
 UNIT_METRES = {"mm": 1e-3, "cm": 1e-2, "m": 1.0, "in": 0.0254}
 
-#: half width (pixels) of the window in which a depth image's normals are fitted: 5 x 5 pixels
-NORMAL_WINDOW = 2
+#: half width (pixels) of the window in which a depth image's normals are fitted: 3 x 3 pixels (on
+#: the demo's depth images, 5 x 5 and 7 x 7 windows smooth its small-scale detail away and track worse)
+NORMAL_WINDOW = 1
 #: a neighbour whose depth differs from the pixel's by more than this many pixel footprints
 #: (depth / focal length) lies across a depth edge and is left out of the pixel's normal fit
-EDGE_FOOTPRINTS = 8.0
+EDGE_FOOTPRINTS = 4.0
 
 
 def _fail(path, what: str, exc: Exception | None, fix: str) -> ValueError:
@@ -580,7 +581,7 @@ def back_project(D: np.ndarray, cam: DepthCamera) -> tuple[np.ndarray, np.ndarra
     return P, D > 0
 
 
-def image_normals(P: np.ndarray, valid: np.ndarray, focal: float, *, window: int = NORMAL_WINDOW) -> tuple[np.ndarray, np.ndarray]:
+def image_normals(P: np.ndarray, valid: np.ndarray, focal: float, *, window: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Normals of a depth image's points from their pixel neighbourhoods, facing the camera.
 
     Each pixel's normal is the direction of least spread (a plane fit) of
@@ -596,8 +597,8 @@ def image_normals(P: np.ndarray, valid: np.ndarray, focal: float, *, window: int
     valid : (h, w) bool
     focal : float
         Focal length in pixels (the footprint of a pixel at depth z is z / focal).
-    window : int
-        Half width of the neighbourhood in pixels.
+    window : int, optional
+        Half width of the neighbourhood in pixels (default :data:`NORMAL_WINDOW`).
 
     Returns
     -------
@@ -610,7 +611,7 @@ def image_normals(P: np.ndarray, valid: np.ndarray, focal: float, *, window: int
     h, w = valid.shape
     z = P[..., 2]
     tol = EDGE_FOOTPRINTS * z / focal
-    r = int(window)
+    r = int(NORMAL_WINDOW if window is None else window)
     pad = ((r, r), (r, r))
     Pp = np.pad(P, pad + ((0, 0),))
     Vp = np.pad(valid, pad)
