@@ -317,11 +317,9 @@ def all_outputs():
 
 
 # --- resources from the data size ---------------------------------------------------------
-# Per-frame costs measured on this machine by bench/ (see the README's "On a
-# cluster"), with a safety factor: a job gets `runtime` minutes and `mem_mb`
-# megabytes for its chunk's frames. A retried job (--retries) gets more.
-SAFETY = 3.0
-STARTUP_S = 10.0  # interpreter, imports, reading the inputs
+# The formulas are transplant.resources's (one place for every rule); the
+# sizes come from the chunk table and the inputs' headers.
+from transplant import resources
 
 
 def _points(ds, frames):
@@ -353,47 +351,30 @@ def _target_vertices(ds, target=None):
     return max(int(t.vertices or 0) for t in d.targets.values())
 
 
-#: stage -> (seconds, MB) of a job as functions of (points, source vertices,
-#: target vertices, frames). Seconds per frame from the demo and the
-#: 1000-frame bench on 2 loaded cores (reading and writing included): HRBF
-#: 1.25 s at 16K points, tracking 0.55 s at 2856 vertices, retargeting 16 ms
-#: at 3000 vertices, transfer 60 ms at 9000 target vertices; memory from the
-#: jobs' max_rss (230-330 MB on the demo).
-COST = {
-    "hrbf": (lambda p, vs, vt, n: n * 5e-5 * p, lambda p, vs, vt, n: 300 + 2e-3 * p),
-    "template": (lambda p, vs, vt, n: 2e-4 * p + 2e-3 * vs, lambda p, vs, vt, n: 400 + 5e-3 * p),
-    "track": (lambda p, vs, vt, n: n * (5e-5 * vs + 1e-5 * p), lambda p, vs, vt, n: 400 + 2e-2 * vs + 1e-3 * n * p),
-    "hrbf_target": (lambda p, vs, vt, n: 2e-5 * vt, lambda p, vs, vt, n: 300 + 5e-3 * vt),
-    "register": (lambda p, vs, vt, n: 3e-4 * (vs + vt), lambda p, vs, vt, n: 500 + 2e-2 * (vs + vt)),
-    "retarget": (lambda p, vs, vt, n: n * (0.01 + 1e-6 * vs), lambda p, vs, vt, n: 300 + 1e-2 * vs),
-    "bind": (lambda p, vs, vt, n: 2e-6 * vt, lambda p, vs, vt, n: 300 + 5e-3 * vt),
-    "transplant": (lambda p, vs, vt, n: n * (0.02 + 1e-6 * vt), lambda p, vs, vt, n: 300 + 1e-2 * vt),
-}
-
-
 def _frames_of_job(w, stage):
     if stage in ("hrbf", "track", "retarget", "transplant"):
         return frames_of(w, stage)
+    if stage in ("export", "evaluate", "demo", "report"):
+        return DATASETS[w.dataset].frames
     return DATASETS[w.dataset].frames[:1]
+
+
+def job_size(w, stage):
+    """The `transplant.resources.Size` of the job of `stage` with wildcards `w`."""
+    frames = _frames_of_job(w, stage)
+    target = getattr(w, "target", None)
+    if stage == "export" and target == "source":
+        vt = 0
+    else:
+        vt = _target_vertices(w.dataset, target if target != "source" else None)
+    return resources.Size(_points(w.dataset, frames), _source_vertices(w.dataset), vt, len(frames), len(DATASETS[w.dataset].targets))
 
 
 def runtime(stage):
     """`runtime` (minutes) of a job of `stage`, from its data size."""
-
-    def f(wildcards, attempt):
-        frames = _frames_of_job(wildcards, stage)
-        args = (_points(wildcards.dataset, frames), _source_vertices(wildcards.dataset), _target_vertices(wildcards.dataset, getattr(wildcards, "target", None)), len(frames))
-        return max(1, int(-(-(STARTUP_S + SAFETY * COST[stage][0](*args)) * attempt // 60)))
-
-    return f
+    return lambda wildcards, attempt: resources.runtime(stage, job_size(wildcards, stage), attempt)
 
 
 def mem_mb(stage):
     """`mem_mb` of a job of `stage`, from its data size."""
-
-    def f(wildcards, attempt):
-        frames = _frames_of_job(wildcards, stage)
-        args = (_points(wildcards.dataset, frames), _source_vertices(wildcards.dataset), _target_vertices(wildcards.dataset, getattr(wildcards, "target", None)), len(frames))
-        return int(COST[stage][1](*args) * attempt)
-
-    return f
+    return lambda wildcards, attempt: resources.mem_mb(stage, job_size(wildcards, stage), attempt)

@@ -25,7 +25,7 @@ rule demo_data:
         bench("demo", "data")
     threads: 1
     resources:
-        mem_mb=lambda w: 500 + int(DATASETS[w.dataset].demo.get("source_vertices", 3000)) // 2,
-        runtime=lambda w: 1 + int(DATASETS[w.dataset].demo.get("n_frames", 40)) // 20,
+        mem_mb=mem_mb("demo"),
+        runtime=runtime("demo"),
     shell:
         "{TRANSPLANT} demo-data --out={params.out:q} --params={params.settings:q} --threads={threads} 2> {log:q}"

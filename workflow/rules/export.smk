@@ -21,10 +21,6 @@ def export_deps(w):
     return [*target_input(w), *chunk_dirs(w.dataset, "transplant", d.frames, w.target)]
 
 
-def export_vertices(w):
-    return _source_vertices(w.dataset) if w.target == "source" else _target_vertices(w.dataset, w.target)
-
-
 def export_args():
     """The export settings as the module CLI's options."""
     e = CFG["export"]
@@ -59,9 +55,8 @@ rule export:
         "benchmarks/{dataset}/export/{target}.tsv"
     threads: 1
     resources:
-        # reading the frames dominates: about 0.1 s and 4 arrays of 12 bytes per vertex per frame
-        mem_mb=lambda w, attempt: int((400 + 5e-5 * len(DATASETS[w.dataset].frames) * export_vertices(w)) * attempt),
-        runtime=lambda w, attempt: max(1, int(-(-(STARTUP_S + SAFETY * 2e-5 * len(DATASETS[w.dataset].frames) * export_vertices(w)) * attempt // 60))),
+        mem_mb=mem_mb("export"),
+        runtime=runtime("export"),
     shell:
         "{PYTHON} -m transplant.export {params.rest} {params.frames} --out-dir={output:q}"
         " {params.settings} 2> {log:q}"

@@ -26,8 +26,8 @@ rule evaluate:
         bench("evaluate", "accuracy")
     threads: 1
     resources:
-        mem_mb=lambda w: 500 + _target_vertices(w.dataset, w.target) // 10,
-        runtime=lambda w: 1 + len(DATASETS[w.dataset].frames) // 100,
+        mem_mb=mem_mb("evaluate"),
+        runtime=runtime("evaluate"),
     shell:
         "{TRANSPLANT} evaluate --truth={params.truth:q} --target-truth={params.target_truth:q}"
         " {params.frames} --reference={params.reference:q}"
@@ -98,8 +98,8 @@ rule report:
         bench("report", "table1")
     threads: 1
     resources:
-        mem_mb=500,
-        runtime=lambda w: 1 + len(DATASETS[w.dataset].frames) // 1000,
+        mem_mb=mem_mb("report"),
+        runtime=runtime("report"),
     shell:
         "{TRANSPLANT} report --dataset={wildcards.dataset:q} --kind={params.kind:q}"
         " --source-mesh={params.source:q} --n-frames={params.n_frames} --columns={params.columns:q}"
@@ -187,8 +187,8 @@ rule report_figures:
         bench("report_figures", "figures")
     threads: 1
     resources:
-        mem_mb=lambda w: 800 + _target_vertices(w.dataset) // 20,
-        runtime=lambda w: 2 + len(DATASETS[w.dataset].targets),
+        mem_mb=mem_mb("report_figures"),
+        runtime=runtime("report_figures"),
     shell:
         "{TRANSPLANT} report-figures --spec={params.spec:q} --figures={output.figures:q} --viewer={output.viewer:q}"
         " --gallery={output.gallery:q} --viewer-page={output.viewer_page:q} --gallery-page={output.gallery_page:q}"
