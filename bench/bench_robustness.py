@@ -67,7 +67,7 @@ from transplant.hrbf import HRBF
 from transplant.mesh import bbox_diagonal, vertex_normals
 from transplant.register import register
 from transplant.scanner import default_cameras, scan
-from transplant.track import track_sequence
+from transplant.tracking import track_sequence
 from transplant.transfer import transfer_animation
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"

@@ -3,7 +3,7 @@
 Builds the demo at two resolutions (n/4 and n vertices), scans every frame
 with two cameras (scanner resolution chosen so that the two views give about
 40K points per frame at the default settings), fits an HRBF per frame (not
-timed: its own stage), then times :meth:`transplant.track.Tracker.step`
+timed: its own stage), then times :meth:`transplant.tracking.Tracker.step`
 (HRBF evaluations included; their share is reported separately) and, on the
 same mesh in the same run, libigl's ARAP (``arap_precomputation`` +
 ``arap_solve`` with 10 iterations and a few fixed handles).
@@ -70,7 +70,7 @@ def _setup(n_vertices: int, n_frames: int, resolution: tuple[int, int]):
 
 def _time_tracker(X, F, sdfs, runs: int, **opts):
     from transplant.mesh import bbox_diagonal
-    from transplant.track import Tracker
+    from transplant.tracking import Tracker
 
     per_run, sdf_run, iters, cg, coarse, err = [], [], [], [], [], []
     diag = bbox_diagonal(X[0])

@@ -167,7 +167,7 @@ def sequence(name: str, cache: Path, seed: int = 7):
 def run(X, F, sdfs, **options):
     """Track ``sdfs`` from ``X[0]``; per-frame errors (fraction of the diagonal), seconds and coarse flags."""
     from transplant.mesh import bbox_diagonal
-    from transplant.track import track_sequence
+    from transplant.tracking import track_sequence
 
     results = track_sequence(X[0], F, sdfs, **options)
     diag = bbox_diagonal(X[0])

@@ -76,7 +76,7 @@ def _track_errors(clouds, frames, d):
     from transplant.hrbf import HRBF
     from transplant.settings import HrbfSettings, TemplateSettings, TrackSettings
     from transplant.template import build_template
-    from transplant.track import Tracker
+    from transplant.tracking import Tracker
 
     template = build_template(*clouds[0], settings=TemplateSettings())
     tracker = Tracker(template.V, template.F, settings=TrackSettings())

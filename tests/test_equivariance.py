@@ -199,7 +199,7 @@ def test_scans_in_other_units_give_the_same_tracking(scanned):
     # test of the inner conjugate-gradient solves sees a larger right-hand
     # side, which changes the result slightly
     from transplant.hrbf import HRBF
-    from transplant.track import Tracker
+    from transplant.tracking import Tracker
 
     d, clouds = scanned
     size = bbox_diagonal(d.source_frames[0])

@@ -40,7 +40,7 @@ def _algorithms():
     from transplant.hrbf import HRBF
     from transplant.register import register
     from transplant.template import build_template
-    from transplant.track import Tracker
+    from transplant.tracking import Tracker
     from transplant.transfer import TargetTransfer
 
     return {
@@ -165,7 +165,7 @@ def test_hrbf_settings_object_equals_keywords():
 
 
 def test_track_settings_object_equals_keywords():
-    from transplant.track import Tracker
+    from transplant.tracking import Tracker
 
     V, F = _sphere(3)
 

@@ -1,4 +1,4 @@
-"""Tests of transplant.track: the template tracker of Süßmuth et al. 2010, Sec. 2.
+"""Tests of transplant.tracking: the template tracker of Süßmuth et al. 2010, Sec. 2.
 
 Ground truth comes from the procedural demo (true vertex positions of every
 frame) and, when /work/shared exists, from the cactus poses (same vertex
@@ -22,7 +22,8 @@ from transplant.arap import ARAPEnergy
 from transplant.demo import make_demo
 from transplant.mesh import bbox_diagonal
 from transplant.scanner import default_cameras, scan
-from transplant.track import Tracker, TrackResult, polar_rotations, track_sequence
+from transplant.arap import fit_rotations
+from transplant.tracking import Tracker, TrackResult, track_sequence
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 
@@ -82,27 +83,27 @@ def test_kernels_match_reference_arap(demo):
     X, F = demo.source_frames, demo.source_faces
     tr, ref = Tracker(X[0], F), ARAPEnergy(X[0], F)
     V = X[-1]
-    R = tr.rotations(V)
+    R = tr.solver.rotations(V)
     assert np.abs(R - ref.rotations(V)).max() < 1e-10
-    assert np.abs(tr.arap_rhs(R) - ref.rhs(R)).max() < 1e-12 * np.abs(ref.rhs(R)).max() + 1e-14
-    assert tr.arap_energy(V) == pytest.approx(ref.energy(V), rel=1e-10)
+    assert np.abs(tr.solver.arap_rhs(R) - ref.rhs(R)).max() < 1e-12 * np.abs(ref.rhs(R)).max() + 1e-14
+    assert tr.solver.arap_energy(V) == pytest.approx(ref.energy(V), rel=1e-10)
     # the trace form used inside the step equals the per-edge sum
-    assert tr._arap_energy_fast(V, R, tr.covariances(V)) == pytest.approx(ref.energy(V), rel=1e-8)
+    assert tr.solver._arap_energy_fast(V, R, tr.solver.covariances(V)) == pytest.approx(ref.energy(V), rel=1e-8)
     # Newton rotations equal the SVD reference
-    assert np.abs(R - polar_rotations(tr.covariances(V))).max() < 1e-8
+    assert np.abs(R - fit_rotations(tr.solver.covariances(V))).max() < 1e-8
 
 
-def test_polar_rotations_are_proper_and_closest():
+def test_fit_rotations_are_proper_and_closest():
     rng = np.random.default_rng(7)
     S = rng.normal(size=(500, 3, 3))
-    R = polar_rotations(S)
+    R = fit_rotations(S)
     assert np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max() < 1e-12
     assert np.allclose(np.linalg.det(R), 1.0)
     # trace(R S) is maximal over rotations (Procrustes): no random rotation beats it
-    Q = polar_rotations(rng.normal(size=(500, 3, 3)))
+    Q = fit_rotations(rng.normal(size=(500, 3, 3)))
     assert (np.einsum("nij,nji->n", R, S) >= np.einsum("nij,nji->n", Q, S) - 1e-12).all()
     # a reflection-only covariance gives a proper rotation, not the reflection
-    assert np.linalg.det(polar_rotations(np.diag([1.0, 1.0, -1.0])[None]))[0] == pytest.approx(1.0)
+    assert np.linalg.det(fit_rotations(np.diag([1.0, 1.0, -1.0])[None]))[0] == pytest.approx(1.0)
 
 
 def test_arap_energy_of_rigid_motion_is_zero(demo):
@@ -110,9 +111,9 @@ def test_arap_energy_of_rigid_motion_is_zero(demo):
     tr = Tracker(X[0], F)
     V = X[0] @ _rotation([1, 2, 3], 0.7).T + [0.3, -1.0, 2.0]
     # round-off level relative to sum w |e|^2 (~ the energy of a unit strain)
-    scale = float(np.sum(tr._w * np.sum(tr._e**2, axis=1)))
-    assert tr.arap_energy(V) < 1e-20 * scale + 1e-24
-    assert tr.arap_energy(X[10]) > 1e-6 * scale  # a real deformation is not rigid
+    scale = float(np.sum(tr.solver._w * np.sum(tr.solver._e**2, axis=1)))
+    assert tr.solver.arap_energy(V) < 1e-20 * scale + 1e-24
+    assert tr.solver.arap_energy(X[10]) > 1e-6 * scale  # a real deformation is not rigid
 
 
 def test_pcg_matches_exact_cholesky(demo, demo_scans):
@@ -298,14 +299,14 @@ def test_prediction_carries_a_rigid_motion_on():
     assert r2.distance_initial < 0.5 * r1.distance_initial
     assert np.linalg.norm(r2.V - frames[2], axis=1).mean() / diag < 5e-4
     # the prediction itself, with an explicit history; a wrong-shaped one is an error
-    P, X = tr.predicted_start(r1.V, r0.V)
-    assert X.shape == (tr.coarse_solver().m, 3, 4)
+    P, X = tr.start.predicted_start(r1.V, r0.V)
+    assert X.shape == (tr.start.coarse_solver().m, 3, 4)
     stay = np.linalg.norm(r1.V - frames[2], axis=1).mean()
     assert np.linalg.norm(P - frames[2], axis=1).mean() < 0.25 * stay
     with pytest.raises(ValueError, match="V_before must be a finite"):
         tr.step(sdfs[3], r2.V, V_before=r2.V[:-1])
     # without the history (another start than the last result) nothing is predicted
-    assert tr.predicted_start(r2.V + 1e-3, None) is None
+    assert tr.start.predicted_start(r2.V + 1e-3, None, tr._history) is None
 
 
 def _stretched_capsule(factor):
@@ -355,12 +356,12 @@ def test_coverage_energy_and_system_are_consistent(demo, demo_scans):
     X, F = demo.source_frames, demo.source_faces
     sdf = MeshSDF(X[3], F, demo_scans[3].points)
     tr = Tracker(X[0], F, coverage=1.0, coverage_samples=2000)
-    P, G = tr.coverage_samples_of(sdf)
+    P, G = tr.solver.coverage_samples_of(sdf)
     assert len(P) == 2000
-    cov = tr.coverage_pairs(X[2], P, G)
-    M = tr.vertex_normals(X[2])
+    cov = tr.solver.coverage_pairs(X[2], P, G)
+    M = tr.solver.vertex_normals(X[2])
     _, i = cKDTree(X[2]).query(P)
-    keep = ~tr._boundary[i] & (np.einsum("ij,ij->i", M[i], G) >= 0.0)
+    keep = ~tr.solver._boundary[i] & (np.einsum("ij,ij->i", M[i], G) >= 0.0)
     Y = X[2] + 0.01 * np.random.default_rng(0).normal(size=X[2].shape)
     ref = tr.n / len(P) * np.sum(np.einsum("ij,ij->i", Y[i[keep]] - P[keep], M[i[keep]]) ** 2)
     assert cov.pairs == int(keep.sum())
@@ -455,7 +456,7 @@ def test_cactus_sequence_default_settings():
     Poses 1-3 are not as-rigid-as-possible deformations of pose 0: the lower
     body is stretched by 14% along its axis with the base fixed. Without the
     coverage term the tracker slides the unstretched body up its own axis
-    (transplant.track, module notes).
+    (transplant.tracking.solver, module notes).
 
     The bounds are the issue's: mean <= 0.5% of the diagonal, no frame above
     1.5%, last 5 frames at most 1.5x the first 5 (measured: README.md,

@@ -140,7 +140,7 @@ def cmd_template(args) -> None:
 def cmd_track(args) -> None:
     from .hrbf import HRBF
     from .io import read_mesh, write_mesh
-    from .track import Tracker
+    from .tracking import Tracker
 
     _same_length(args, "hrbf", "out")
     template = read_mesh(args.template)

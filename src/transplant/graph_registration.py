@@ -14,7 +14,7 @@ optionally with a target-to-source term and user landmark pairs (soft
 point-to-point constraints), by Gauss-Newton with the ``w_dist``
 schedule of Li et al. 2008. Used by the registration
 (:func:`transplant.register.register`) and by the tracker's coarse stage
-(:class:`transplant.track.Tracker`).
+(:class:`transplant.tracking.Tracker`).
 
 **Data term.** The residual per data vertex is ``f / |grad f|`` with the unit
 normal ``grad f / |grad f|`` as its Jacobian direction (first-order distance

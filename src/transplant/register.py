@@ -26,7 +26,7 @@ Süßmuth, Zollhöfer & Greiner (2010), Sec. 3, in three phases:
    pseudo-correspondence farther than ``prune_distance`` target point
    spacings from the nearest target point, or the angle between the deformed
    mesh's vertex normal and the HRBF gradient above ``prune_angle``.
-3. **Final warp** (:class:`transplant.track.Tracker`, Sec. 2): ARAP +
+3. **Final warp** (:class:`transplant.tracking.Tracker`, Sec. 2): ARAP +
    point-to-plane against the same ``f_P`` registers the small-scale detail.
    Its rest shape is the coarse result: the remaining motion from there is
    small and local, and ARAP then preserves the coarse result's (already
@@ -117,7 +117,7 @@ from .pointcloud import mean_spacing
 from .rigid import PrealignResult, prealign
 from .sdf import NormalisedSDF, SmoothedSDF, project_to_zero_set
 from .settings import RegisterSettings, takes_settings
-from .track import Tracker
+from .tracking import Tracker
 
 # GraphRegistration, CoarseResult, data_subset, NormalisedSDF, SmoothedSDF and
 # project_to_zero_set live in transplant.graph_registration and transplant.sdf;
