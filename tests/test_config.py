@@ -201,9 +201,9 @@ def test_input_files_are_checked_when_the_workflow_starts(tmp_path, schema):
         with pytest.raises(ValueError, match=message) as err:
             tconfig.inspect_points(path)
         assert name in str(err.value)
-    (tmp_path / "target.stl").write_text("solid\n")
-    with pytest.raises(ValueError, match=r"target .*target.stl: unsupported mesh format '.stl'"):
-        tconfig.inspect_mesh(tmp_path / "target.stl", "target")
+    (tmp_path / "target.fbx").write_text("Kaydara\n")
+    with pytest.raises(ValueError, match=r"target .*target.fbx: unsupported mesh format '.fbx'"):
+        tconfig.inspect_mesh(tmp_path / "target.fbx", "target")
 
 
 # --- several targets --------------------------------------------------------------------
@@ -295,7 +295,7 @@ def test_export_settings_have_defaults_and_are_checked(schema):
             tconfig.validate({"datasets": {"d": {"demo": {}}}, "export": section}, schema)
 
 
-def test_a_seam_split_target_is_a_warning_when_the_workflow_starts(tmp_path, schema):
+def test_a_seam_split_target_is_welded_when_the_workflow_starts(tmp_path, schema):
     import trimesh
 
     from transplant.io import write_mesh
@@ -311,7 +311,8 @@ def test_a_seam_split_target_is_a_warning_when_the_workflow_starts(tmp_path, sch
         _ply(tmp_path / "scans" / f"scan_{f}.ply", 5)
     cfg = tconfig.validate({"datasets": {"d": {"scans": pattern, "target": str(tmp_path / "seam.ply")}}}, schema)
     ds = tconfig.check_inputs(tconfig.resolve_dataset("d", cfg["datasets"]["d"]))
-    assert any("split along seams" in w and "seam.ply" in w for w in ds.warnings)
+    # the jobs compute on the welded mesh (transplant.asset), so the seam is no warning
+    assert not any("split along seams" in w for w in ds.warnings), ds.warnings
 
 
 # --- hostile and careless input (issue: frame names, YAML, messages, transforms, targets) ----------------

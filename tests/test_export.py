@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 
 from transplant import export
-from transplant.io import load_trimesh, read_mesh, write_mesh
+from transplant.asset import read_obj
+from transplant.io import read_mesh, write_mesh
 
 ROOT = Path(__file__).resolve().parents[1]
 NODE_MODULES = ROOT / ".tools" / "node_modules"
@@ -159,9 +160,13 @@ def test_usd_time_samples_and_metadata(anim, tmp_path):
         lo, hi = np.asarray(mesh.GetExtentAttr().Get(k))
         np.testing.assert_allclose(lo, truth.min(0), atol=1e-6)
         np.testing.assert_allclose(hi, truth.max(0), atol=1e-6)
+    # UVs and normals are face-varying and indexed: one value per corner once flattened
     st = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
-    assert st.GetInterpolation() == UsdGeom.Tokens.vertex
-    np.testing.assert_allclose(np.asarray(st.Get()), anim["uv"], atol=1e-6)
+    assert st.GetInterpolation() == UsdGeom.Tokens.faceVarying and st.IsIndexed()
+    np.testing.assert_allclose(np.asarray(st.ComputeFlattened()).reshape(-1, 3, 2), anim["uv"][anim["F"]], atol=1e-6)
+    nrm = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("normals")
+    assert nrm.GetInterpolation() == UsdGeom.Tokens.faceVarying and nrm.GetAttr().GetTimeSamples() == pts.GetTimeSamples()
+    np.testing.assert_allclose(np.asarray(nrm.ComputeFlattened(0)).reshape(-1, 3, 3), read_obj(anim["rest"]).normals, atol=1e-6)
     # Z up and centimetres go into the stage metadata, the points stay as they are
     export.write_usd(tmp_path / "z.usda", anim["frames"][:2], anim["F"], up_axis="Z", meters_per_unit=0.01, fps=30, start_frame=1)
     z = Usd.Stage.Open(str(tmp_path / "z.usda"))
@@ -239,19 +244,21 @@ def test_glb_pca_basis_error_is_the_svd_tail(anim):
     assert abs(np.sqrt(np.mean(err**2)) - b.rms_error) < 1e-5
 
 
+def read_obj_corners(path):
+    """An OBJ of triangles from its description: v lines, and per corner the v, vt and vn it names (0-based)."""
+    lines = Path(path).read_text().splitlines()
+    rows = {k: np.array([list(map(float, ln.split()[1:])) for ln in lines if ln.startswith(k + " ")]) for k in ("v", "vt", "vn")}
+    corners = np.array([[[int(i) - 1 for i in c.split("/")] for c in ln.split()[1:]] for ln in lines if ln.startswith("f ")])
+    F = corners[..., 0]
+    return rows["v"], F, rows["vt"][corners[..., 1]], rows["vn"][corners[..., 2]]
+
+
 def test_rest_obj_keeps_order_uvs_and_normals(anim):
-    text = (anim["dir"] / "rest.obj").read_text().splitlines()
-    v = np.array([list(map(float, ln.split()[1:4])) for ln in text if ln.startswith("v ")])
-    vt = np.array([list(map(float, ln.split()[1:3])) for ln in text if ln.startswith("vt ")])
-    vn = np.array([list(map(float, ln.split()[1:4])) for ln in text if ln.startswith("vn ")])
+    v, F, vt, vn = read_obj_corners(anim["dir"] / "rest.obj")
     np.testing.assert_allclose(v, anim["V"], atol=1e-7)
-    np.testing.assert_allclose(vt, anim["uv"], atol=1e-7)
-    src = load_trimesh(anim["rest"])
-    np.testing.assert_allclose(vn, src.vertex_normals, atol=1e-6)  # the input file's normals
-    faces = [ln.split()[1:] for ln in text if ln.startswith("f ")]
-    assert all(len({c.split("/")[0] for c in f} | set()) == 3 for f in faces)
-    F = np.array([[int(c.split("/")[0]) - 1 for c in f] for f in faces])
     np.testing.assert_array_equal(F, anim["F"])
+    np.testing.assert_allclose(vt, anim["uv"][anim["F"]], atol=1e-7)
+    np.testing.assert_allclose(vn, read_obj(anim["rest"]).normals, atol=1e-6)  # the input file's normals
 
 
 def test_export_json_records_sizes(anim):

@@ -82,8 +82,11 @@ def test_unreadable_and_missing_files(tmp_path):
         io.read_mesh(bad)
     with pytest.raises(ValueError, match="does not exist"):
         io.read_points(tmp_path / "missing.ply")
-    (tmp_path / "x.stl").write_text("solid")
+    (tmp_path / "x.fbx").write_text("Kaydara")
     with pytest.raises(ValueError, match="unsupported format"):
+        io.read_mesh(tmp_path / "x.fbx")
+    (tmp_path / "x.stl").write_text("solid")  # STL is read, and an empty one says so
+    with pytest.raises(ValueError, match=r"x\.stl has no triangles"):
         io.read_mesh(tmp_path / "x.stl")
     (tmp_path / "cols.xyz").write_text("1 2\n3 4\n")
     with pytest.raises(ValueError, match=r"expected \(n, 3\)"):

@@ -85,3 +85,29 @@ def test_report_pictures_and_viewer_in_headless_chromium(tmp_path):
     drawn = np.abs(canvas_rows - 244).max(axis=2) > 40  # background #f4f4f4
     left, right = drawn[:, 20:480], drawn[:, 520:980]
     assert left.mean() > 0.02 and right.mean() > 0.02, (left.mean(), right.mean())
+
+
+@pytest.mark.slow
+def test_viewer_shows_the_textured_target_in_headless_chromium(tmp_path):
+    """The glb of a textured OBJ target (its material and texture embedded) is drawn with the texture's colours."""
+    from test_asset import COLOURS, textured_sphere, write_textured_obj
+
+    exe = _chromium()
+    V, F, uv, _ = textured_sphere(3)
+    obj = write_textured_obj(tmp_path / "target", V, F, uv)
+    paths = []
+    for t in range(3):
+        paths.append(tmp_path / "frames" / f"{t:03d}.ply")
+        write_mesh(paths[-1], V * (1 + 0.05 * t), F)
+    res = export.export_animation(obj, paths, tmp_path / "export", formats=("glb",))
+    page = viewer.write_viewer([viewer.Model("target", res.files["glb"], "textured")], tmp_path / "viewer")
+    shot = tmp_path / "shot.png"
+    run = _headless(exe, f"--screenshot={shot}", page.as_uri() + "?t=0")
+    assert shot.is_file(), run.stderr[-2000:]
+    # the texture's colours under the page's lights: saturated pixels of each colour's hue
+    hsv = np.asarray(Image.open(shot).convert("HSV"))[90:450].reshape(-1, 3).astype(int)
+    vivid = (hsv[:, 1] > 128) & (hsv[:, 2] > 40)
+    for c in COLOURS:
+        hue = int(np.asarray(Image.fromarray(c.reshape(1, 1, 3)).convert("HSV"))[0, 0, 0])
+        near = np.abs((hsv[:, 0] - hue + 128) % 256 - 128) < 12
+        assert (vivid & near).mean() > 0.005, (c, (vivid & near).mean())

@@ -673,8 +673,8 @@ def check_inputs(ds: Dataset) -> Dataset:
         return ds
     import statistics
 
+    from .asset import read_asset
     from .inputs import file_faces, target_geometry_problem, unreadable
-    from .io import read_mesh
     from .mesh import check_target_mesh
     from .pointcloud import sparse_frames
 
@@ -684,7 +684,7 @@ def check_inputs(ds: Dataset) -> Dataset:
             # seams, triangle soups, unused vertices and debris components
             # surface only in late jobs otherwise, under other names
             try:
-                V, F = read_mesh(t.mesh)
+                V, F = read_asset(t.mesh, attributes=False).mesh()  # welded along seams, as the jobs compute on it
             except OSError as exc:
                 raise unreadable(t.mesh, exc, t.key) from None
             problem = target_geometry_problem(V, F, t.mesh)

@@ -1,20 +1,26 @@
 """Animation files for other programs: OBJ rest pose, PC2, MDD, USD and glTF.
 
-A mesh animation here is a rest mesh (its faces, vertex order, UVs and
-normals) plus ``T`` frames of vertex positions in that vertex order: the
-transplanted target (``results/{dataset}/transplant/{frame}.ply`` over the
-target mesh) or the reconstructed source (``track/{frame}.ply`` over the
-template). :func:`export_animation` writes it as
+A mesh animation here is a rest mesh in its file's own layout (vertex
+order, faces, per-corner UVs and normals, material and texture: a
+:class:`transplant.asset.Asset`) plus ``T`` frames of vertex positions in
+that vertex order: the transplanted target
+(``results/{dataset}/transplant/{frame}.ply`` over the target mesh) or the
+reconstructed source (``track/{frame}.ply`` over the template). The point
+caches therefore drive the user's original file as well as ``rest.obj``.
+:func:`export_animation` writes it as
 
 - ``obj``, ``rest.obj``: the rest mesh, read by every DCC; the base the two
-  point caches drive;
+  point caches drive (with ``rest.mtl`` and the texture,
+  ``texture.png`` or ``.jpg``, when the rest mesh has them);
 - ``pc2``, ``animation.pc2``: Blender / 3ds Max point cache (Blender's Mesh
   Cache modifier);
 - ``mdd``, ``animation.mdd``: LightWave / Blender MDD (Mesh Cache modifier);
 - ``usd``, ``animation.usdc``: USD, a ``UsdGeom.Mesh`` with time-sampled
-  points;
-- ``glb``, ``animation.glb``: glTF 2.0 binary, one morph target per frame and
-  an animation of the weights;
+  points and normals, face-varying UVs and a ``UsdPreviewSurface`` material
+  reading the texture beside it;
+- ``glb``, ``animation.glb``: glTF 2.0 binary, one morph target (positions
+  and normals) per frame and an animation of the weights, with the
+  material and its texture embedded;
 - ``glb-pca``, ``animation-pca.glb``: glTF 2.0 binary with K morph targets of
   a truncated SVD basis.
 
@@ -40,6 +46,7 @@ import argparse
 import json
 import logging
 import os
+import re
 import struct
 import time
 from pathlib import Path
@@ -47,7 +54,8 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from .io import atomic_path, load_trimesh, read_mesh
+from .asset import Asset, Material, asset_of_arrays, read_asset
+from .io import TEXT_DIGITS, atomic_path, read_mesh
 from .progress import Progress
 from .settings import ExportSettings, takes_settings
 
@@ -81,6 +89,8 @@ FILENAMES = {
     "glb-pca": "animation-pca.glb",
 }
 FORMATS = tuple(FILENAMES)
+#: stem of the base-colour texture written beside rest.obj and animation.usdc
+TEXTURE_STEM = "texture"
 DEFAULT_FORMATS = ("obj", "pc2", "mdd", "usd", "glb")
 UP_AXES = ("Y", "Z")
 
@@ -90,9 +100,9 @@ class Animation(NamedTuple):
 
     Attributes
     ----------
-    rest : trimesh.Trimesh
-        The rest mesh as loaded by :func:`transplant.io.load_trimesh`
-        (vertex order, UVs and normals of its file).
+    rest : transplant.asset.Asset
+        The rest mesh as :func:`transplant.asset.read_asset` reads it
+        (vertex order, faces, per-corner UVs and normals, material).
     frames : (T, n, 3) float64
         Vertex positions per frame, in the rest mesh's vertex order.
     names : list of str
@@ -159,7 +169,7 @@ def load_animation(rest_mesh_path: str | os.PathLike, frame_paths: Sequence[str 
     Parameters
     ----------
     rest_mesh_path : path-like
-        The rest mesh (PLY, OBJ, OFF); its attributes are kept.
+        The rest mesh (OBJ, PLY, OFF, STL, glTF, glb); its attributes are kept.
     frame_paths : sequence of path-like
         One mesh per frame with the rest mesh's vertex count and faces.
 
@@ -175,9 +185,8 @@ def load_animation(rest_mesh_path: str | os.PathLike, frame_paths: Sequence[str 
     """
     if len(frame_paths) == 0:
         raise ValueError(f"no frame files given for rest mesh {rest_mesh_path}; pass at least one frame mesh")
-    rest = load_trimesh(rest_mesh_path)
-    F = np.asarray(rest.faces)
-    n = len(rest.vertices)
+    rest = read_asset(rest_mesh_path)
+    F, n = rest.F, len(rest.V)
     frames = np.empty((len(frame_paths), n, 3))
     progress = Progress(len(frame_paths), "export: read frame")
     for i, p in enumerate(frame_paths):
@@ -194,15 +203,6 @@ def load_animation(rest_mesh_path: str | os.PathLike, frame_paths: Sequence[str 
     return Animation(rest, frames, [Path(p).stem for p in frame_paths])
 
 
-def _uv(rest) -> np.ndarray | None:
-    """Per-vertex UVs of a trimesh, or None."""
-    uv = getattr(rest.visual, "uv", None)
-    if uv is None:
-        return None
-    uv = np.asarray(uv, dtype=np.float64)
-    return uv if uv.shape == (len(rest.vertices), 2) else None
-
-
 def _check_frames(frames: np.ndarray) -> np.ndarray:
     frames = np.asarray(frames, dtype=np.float64)
     if frames.ndim != 3 or frames.shape[2] != 3 or len(frames) == 0:
@@ -215,29 +215,70 @@ def _check_frames(frames: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- writers
 
 
-def write_rest_obj(path: str | os.PathLike, rest) -> None:
-    """Write the rest mesh as OBJ with its vertex order, UVs and vertex normals.
+def _write_texture(folder: Path, material: Material | None) -> str | None:
+    """Write the material's texture as ``texture.png`` (or ``.jpg``) into ``folder``; its file name, or None."""
+    if material is None or material.texture is None:
+        return None
+    name = TEXTURE_STEM + material.texture_suffix
+    with atomic_path(folder / name) as tmp:
+        Path(tmp).write_bytes(material.texture)
+    return name
+
+
+def _lines(prefix: str, A: np.ndarray, fmt: str) -> str:
+    row = " ".join([fmt] * A.shape[1])
+    return "".join(f"{prefix} {row % tuple(r)}\n" for r in A.tolist())
+
+
+def write_rest_obj(path: str | os.PathLike, rest: Asset) -> None:
+    """Write the rest mesh as OBJ in its file's vertex order, with per-corner UVs and normals and its material.
 
     Parameters
     ----------
     path : path-like
-        Destination ``.obj``; a material with a texture goes beside it.
-    rest : trimesh.Trimesh
-        As loaded by :func:`transplant.io.load_trimesh`. Normals read from
-        its file are written as they are; otherwise area-weighted vertex
-        normals are computed.
+        Destination ``.obj``. With a material, ``<stem>.mtl`` goes beside
+        it (``Kd``, ``d``, ``map_Kd``), and the texture as ``texture.png``
+        (or ``.jpg``).
+    rest : transplant.asset.Asset
+        The ``v`` lines are its vertices in order, the ``f`` lines its
+        triangles; each corner has its own ``vt`` and ``vn`` (the file's
+        normals, or smooth normals of the welded mesh when it has none).
     """
-    import trimesh
-
     path = Path(path)
-    text, extra = trimesh.exchange.obj.export_obj(
-        rest, include_normals=True, include_texture=_uv(rest) is not None, return_texture=True, mtl_name=f"{path.stem}.mtl"
-    )
-    for name, data in extra.items():
-        with atomic_path(path.parent / name) as tmp:
-            Path(tmp).write_bytes(data)
+    N = rest.frame_normals(rest.V).reshape(-1, 3)
+    vn, ni = np.unique(np.round(N, 9), axis=0, return_inverse=True)
+    parts = ["# rest mesh, vertex order of " + Path(rest.path).name + "\n"]
+    mat = rest.material
+    if mat is not None:
+        parts.append(f"mtllib {path.stem}.mtl\n")
+    parts.append(_lines("v", rest.V, f"%.{TEXT_DIGITS}g"))
+    corner = [(rest.F.ravel() + 1).astype(str)]
+    if rest.uv is not None:
+        vt, ti = np.unique(rest.uv.reshape(-1, 2), axis=0, return_inverse=True)
+        parts.append(_lines("vt", vt, "%.9g"))
+        corner.append((ti.ravel() + 1).astype(str))
+    else:
+        corner.append(np.full(len(corner[0]), ""))
+    parts.append(_lines("vn", vn, "%.9g"))
+    corner.append((ni.ravel() + 1).astype(str))
+    if mat is not None:
+        parts.append(f"usemtl {_mtl_name(mat)}\n")
+    c = np.char.add(np.char.add(np.char.add(np.char.add(corner[0], "/"), corner[1]), "/"), corner[2]).reshape(-1, 3)
+    parts.append("".join(f"f {a} {b} {d}\n" for a, b, d in c.tolist()))
+    if mat is not None:
+        texture = _write_texture(path.parent, mat)
+        r, g, b, alpha = mat.base_color
+        mtl = f"newmtl {_mtl_name(mat)}\nKd {r:.6g} {g:.6g} {b:.6g}\nd {alpha:.6g}\n"
+        if texture:
+            mtl += f"map_Kd {texture}\n"
+        with atomic_path(path.parent / f"{path.stem}.mtl") as tmp:
+            Path(tmp).write_text(mtl)
     with atomic_path(path) as tmp:
-        Path(tmp).write_text(text)
+        Path(tmp).write_text("".join(parts))
+
+
+def _mtl_name(material: Material) -> str:
+    return "_".join(material.name.split()) or "material"
 
 
 def write_pc2(path: str | os.PathLike, frames: np.ndarray, start_frame: float = 0.0, sample_rate: float = 1.0) -> None:
@@ -290,7 +331,7 @@ def write_mdd(path: str | os.PathLike, frames: np.ndarray, fps: float = 25.0) ->
 def write_usd(
     path: str | os.PathLike,
     frames: np.ndarray,
-    faces: np.ndarray,
+    faces: np.ndarray | None = None,
     uv: np.ndarray | None = None,
     fps: float = 25.0,
     start_frame: float = 0.0,
@@ -298,24 +339,31 @@ def write_usd(
     meters_per_unit: float = 1.0,
     name: str = "mesh",
     rest: np.ndarray | None = None,
+    asset: Asset | None = None,
 ) -> None:
-    """Write a USD crate file with one ``UsdGeom.Mesh`` whose points are time-sampled.
+    """Write a USD crate file with one ``UsdGeom.Mesh`` whose points and normals are time-sampled.
 
     The stage has ``/Animation`` (an Xform, the default prim) holding the
     mesh ``/Animation/<name>``: triangle topology, ``subdivisionScheme =
-    none``, ``points`` and ``extent`` sampled at time codes
-    ``start_frame + k``, UVs as the ``primvars:st`` primvar (vertex
-    interpolation). The stage's ``timeCodesPerSecond`` and
-    ``framesPerSecond`` are ``fps``, its start and end time codes span the
-    frames, and ``upAxis`` and ``metersPerUnit`` are set.
+    none``, ``points``, ``extent`` and ``primvars:normals`` sampled at time
+    codes ``start_frame + k``, UVs as the ``primvars:st`` primvar. UVs and
+    normals are face-varying and indexed (one value per distinct corner), so
+    UV seams and hard edges are kept. With a material, ``/Animation/Looks``
+    holds a ``UsdPreviewSurface`` bound to the mesh, its ``diffuseColor``
+    read from the texture (written beside the file as ``texture.png`` or
+    ``.jpg``) or set to the base colour. The stage's ``timeCodesPerSecond``
+    and ``framesPerSecond`` are ``fps``, its start and end time codes span
+    the frames, and ``upAxis`` and ``metersPerUnit`` are set.
 
     Parameters
     ----------
     path : path-like
         Destination, ``.usdc`` (crate) or ``.usda`` (text).
     frames : (T, n, 3) float
-    faces : (m, 3) int
-    uv : (n, 2) float, optional
+    faces : (m, 3) int, optional
+        Needed without ``asset``.
+    uv : (n, 2) or (m, 3, 2) float, optional
+        Per-vertex or per-corner UVs, without ``asset``.
     fps : float
     start_frame : float
         Time code of the first frame.
@@ -325,13 +373,28 @@ def write_usd(
         Name of the mesh prim (a valid USD identifier).
     rest : (n, 3) float, optional
         Default (untimed) value of ``points``; the first frame if omitted.
+    asset : transplant.asset.Asset, optional
+        The rest mesh with its corners, normals and material; gives the
+        faces and UVs (``faces`` and ``uv`` are then ignored).
     """
     from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
     frames = _check_frames(frames)
     up_axis = _check_up_axis(up_axis)
-    faces = np.asarray(faces, dtype=np.int32)
+    base = frames[0] if rest is None else np.asarray(rest, dtype=np.float64)
+    if asset is None:
+        asset = asset_of_arrays(base, faces, uv)
+    faces = asset.F.astype(np.int32)
+    corners = asset.corners()
+    normals_of = asset.normals_of_frames()
     path = Path(path)
+
+    def extent(V):
+        return Vt.Vec3fArray([Gf.Vec3f(*map(float, V.min(0))), Gf.Vec3f(*map(float, V.max(0)))])
+
+    def normals(V):  # one value per split vertex (corner)
+        return Vt.Vec3fArray.FromNumpy(normals_of(V).reshape(-1, 3)[corners.corner].astype(np.float32))
+
     with atomic_path(path) as tmp:
         os.unlink(tmp)  # Sdf refuses to create a layer over an existing file
         stage = Usd.Stage.CreateNew(tmp)
@@ -348,19 +411,58 @@ def write_usd(
         mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.ravel()))
         mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
         mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
-        points, extent = mesh.CreatePointsAttr(), mesh.CreateExtentAttr()
-        base = frames[0] if rest is None else np.asarray(rest, dtype=np.float64)
+        points, ext = mesh.CreatePointsAttr(), mesh.CreateExtentAttr()
+        primvars = UsdGeom.PrimvarsAPI(mesh)
+        nrm = primvars.CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray, UsdGeom.Tokens.faceVarying)
+        nrm.SetIndices(Vt.IntArray.FromNumpy(corners.F.ravel().astype(np.int32)))
         points.Set(Vt.Vec3fArray.FromNumpy(base.astype(np.float32)))
-        extent.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, base.min(0))), Gf.Vec3f(*map(float, base.max(0)))]))
+        ext.Set(extent(base))
+        nrm.Set(normals(base))
         for k, V in enumerate(frames):
             t = Usd.TimeCode(float(start_frame + k))
             points.Set(Vt.Vec3fArray.FromNumpy(V.astype(np.float32)), t)
-            extent.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, V.min(0))), Gf.Vec3f(*map(float, V.max(0)))]), t)
-        if uv is not None:
-            st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex)
-            st.Set(Vt.Vec2fArray.FromNumpy(np.asarray(uv, dtype=np.float32)))
+            ext.Set(extent(V), t)
+            nrm.Set(normals(V), t)
+        if asset.uv is not None:
+            st = primvars.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+            st.Set(Vt.Vec2fArray.FromNumpy(asset.uv.reshape(-1, 2)[corners.corner].astype(np.float32)))
+            st.SetIndices(Vt.IntArray.FromNumpy(corners.F.ravel().astype(np.int32)))
+        if asset.material is not None:
+            _usd_material(stage, mesh, asset.material, _write_texture(path.parent, asset.material) if asset.uv is not None else None)
         stage.GetRootLayer().Save()
         del stage
+
+
+def _usd_material(stage, mesh, material: Material, texture: str | None) -> None:
+    """A ``UsdPreviewSurface`` material at ``/Animation/Looks/<name>`` bound to ``mesh``; diffuse from ``texture`` (a file beside the stage) or the base colour."""
+    from pxr import Gf, Sdf, UsdShade
+
+    ident = re.sub(r"\W", "_", material.name) or "material"
+    if ident[0].isdigit():
+        ident = "m_" + ident
+    mat = UsdShade.Material.Define(stage, f"/Animation/Looks/{ident}")
+    surface = UsdShade.Shader.Define(stage, mat.GetPath().AppendChild("surface"))
+    surface.CreateIdAttr("UsdPreviewSurface")
+    r, g, b, alpha = (float(c) for c in material.base_color)
+    surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.7)
+    surface.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
+    surface.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(alpha)
+    diffuse = surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
+    if texture:
+        reader = UsdShade.Shader.Define(stage, mat.GetPath().AppendChild("st"))
+        reader.CreateIdAttr("UsdPrimvarReader_float2")
+        reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+        tex = UsdShade.Shader.Define(stage, mat.GetPath().AppendChild("texture"))
+        tex.CreateIdAttr("UsdUVTexture")
+        tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(f"./{texture}"))
+        tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
+        tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(r, g, b, 1.0))
+        tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+        diffuse.ConnectToSource(tex.ConnectableAPI(), "rgb")
+    else:
+        diffuse.Set(Gf.Vec3f(r, g, b))
+    mat.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
 
 
 def _check_up_axis(up_axis: str) -> str:
@@ -463,7 +565,7 @@ def morph_basis(rest: np.ndarray, frames: np.ndarray, components: int, rms_toler
 def write_glb(
     path: str | os.PathLike,
     rest: np.ndarray,
-    faces: np.ndarray,
+    faces: np.ndarray | None = None,
     frames: np.ndarray | None = None,
     uv: np.ndarray | None = None,
     fps: float = 25.0,
@@ -471,14 +573,24 @@ def write_glb(
     meters_per_unit: float = 1.0,
     names: Sequence[str] | None = None,
     basis: MorphBasis | None = None,
+    asset: Asset | None = None,
 ) -> None:
     """Write a glTF 2.0 binary whose morph-target weights play the animation.
 
-    Without ``basis`` there is one morph target per frame (its POSITION is
-    the frame minus the rest pose) and the weights animation holds weight 1
-    on frame ``k``'s target at time ``k / fps`` and 0 on the others, with
+    glTF keeps one position, normal and UV per vertex, so the vertices are
+    the rest mesh's distinct corners (:meth:`transplant.asset.Asset.corners`:
+    a file vertex on a UV seam or a hard edge becomes one vertex per side;
+    a file with one UV and normal per vertex keeps its vertices and their
+    order). Without ``basis`` there is one morph target per frame (its
+    POSITION is the frame minus the rest pose, its NORMAL the frame's
+    normals minus the rest normals) and the weights animation holds weight
+    1 on frame ``k``'s target at time ``k / fps`` and 0 on the others, with
     linear interpolation between frames. With ``basis`` the targets are the
-    basis displacements and the animation holds ``basis.weights``.
+    basis displacements and the animation holds ``basis.weights`` (their
+    normal offsets are the frames' normal offsets projected on the weights,
+    when ``frames`` is given too). The material is the asset's (base colour
+    factor, and its texture embedded as the base-colour texture), or a
+    plain grey one.
 
     Parameters
     ----------
@@ -486,11 +598,13 @@ def write_glb(
         Destination ``.glb``.
     rest : (n, 3) float
         Base positions (in the units and up axis given).
-    faces : (m, 3) int
+    faces : (m, 3) int, optional
+        Needed without ``asset``.
     frames : (T, n, 3) float, optional
         Needed without ``basis``.
-    uv : (n, 2) float, optional
-        Written as TEXCOORD_0 (flipped to glTF's top-left origin).
+    uv : (n, 2) or (m, 3, 2) float, optional
+        Per-vertex or per-corner UVs, without ``asset``; written as
+        TEXCOORD_0 (flipped to glTF's top-left origin).
     fps : float
     up_axis : {'Y', 'Z'}
     meters_per_unit : float
@@ -499,6 +613,9 @@ def write_glb(
         and three.js name the shape keys after them). With ``basis`` the
         targets are named ``basis_0``, ``basis_1``, ...
     basis : MorphBasis, optional
+    asset : transplant.asset.Asset, optional
+        The rest mesh with its corners, normals and material; gives the
+        faces and UVs (``faces`` and ``uv`` are then ignored).
 
     Raises
     ------
@@ -507,55 +624,91 @@ def write_glb(
 
     References
     ----------
-    Khronos glTF 2.0 specification, sections 3.7.2.2 (morph targets) and
-    3.11 (animations).
+    Khronos glTF 2.0 specification, sections 3.7.2.2 (morph targets), 3.9
+    (materials) and 3.11 (animations).
     """
     import pygltflib as g
 
     rest = np.asarray(rest, dtype=np.float64)
-    if basis is None:
-        if frames is None:
-            raise ValueError("write_glb needs frames or a morph basis")
+    if basis is None and frames is None:
+        raise ValueError("write_glb needs frames or a morph basis")
+    if frames is not None:
         frames = _check_frames(frames)
-        targets = frames - rest[None]
+    if asset is None:
+        asset = asset_of_arrays(rest, faces, uv)
+    corners = asset.corners()
+    vmap, cmap = corners.vertex, corners.corner
+    normals_of = asset.normals_of_frames()
+    rest_normals = normals_of(rest).reshape(-1, 3)[cmap]
+    normal_deltas = None
+    if frames is not None:
+        normal_deltas = np.stack([normals_of(V).reshape(-1, 3)[cmap] - rest_normals for V in frames])
+    if basis is None:
+        targets = (frames - rest[None])[:, vmap]
         T = len(frames)
         weights = np.eye(T)
     else:
-        targets, weights = basis.targets, basis.weights
+        targets, weights = basis.targets[:, vmap], basis.weights
         T = len(weights)
         names = [f"basis_{k}" for k in range(len(targets))]
-    base = to_gltf_space(rest, up_axis, meters_per_unit).astype(np.float32)
+        if normal_deltas is not None:  # least squares on the (orthonormal) weights
+            normal_deltas = np.einsum("tk,tni->kni", weights, normal_deltas)
+    base = to_gltf_space(rest[vmap], up_axis, meters_per_unit).astype(np.float32)
     targets = to_gltf_space(targets, up_axis, meters_per_unit).astype(np.float32)
-    faces = np.asarray(faces)
-    index_type = np.uint16 if len(rest) < 65535 else np.uint32
+    index_type = np.uint16 if len(vmap) < 65535 else np.uint32
 
     blob = bytearray()
     views: list = []
     accessors: list = []
 
-    def add(data: np.ndarray, kind: str, target: int | None = None, with_bounds: bool = False) -> int:
+    def view(raw: bytes, target: int | None = None) -> int:
         while len(blob) % 4:
             blob.append(0)
-        raw = np.ascontiguousarray(data).tobytes()
         views.append(g.BufferView(buffer=0, byteOffset=len(blob), byteLength=len(raw), target=target))
         blob.extend(raw)
+        return len(views) - 1
+
+    def add(data: np.ndarray, kind: str, target: int | None = None, with_bounds: bool = False) -> int:
+        v = view(np.ascontiguousarray(data).tobytes(), target)
         ctype = {np.dtype(np.float32): g.FLOAT, np.dtype(np.uint16): g.UNSIGNED_SHORT, np.dtype(np.uint32): g.UNSIGNED_INT}[data.dtype]
-        acc = g.Accessor(bufferView=len(views) - 1, componentType=ctype, count=len(data), type=kind)
+        acc = g.Accessor(bufferView=v, componentType=ctype, count=len(data), type=kind)
         if with_bounds:
             lo, hi = (data.min(axis=0), data.max(axis=0)) if data.ndim > 1 else (data.min(keepdims=True), data.max(keepdims=True))
             acc.min, acc.max = [float(x) for x in np.atleast_1d(lo)], [float(x) for x in np.atleast_1d(hi)]
         accessors.append(acc)
         return len(accessors) - 1
 
+    def turn(N: np.ndarray) -> np.ndarray:  # directions: the up-axis turn only
+        return to_gltf_space(N, up_axis, 1.0).astype(np.float32)
+
     attrs = g.Attributes(POSITION=add(base, g.VEC3, g.ARRAY_BUFFER, True))
-    if uv is not None:
-        uvf = np.asarray(uv, dtype=np.float64).copy()
+    attrs.NORMAL = add(turn(rest_normals), g.VEC3, g.ARRAY_BUFFER)
+    if asset.uv is not None:
+        uvf = asset.uv.reshape(-1, 2)[cmap].copy()
         uvf[:, 1] = 1.0 - uvf[:, 1]
         attrs.TEXCOORD_0 = add(uvf.astype(np.float32), g.VEC2, g.ARRAY_BUFFER)
-    indices = add(faces.astype(index_type).ravel(), g.SCALAR, g.ELEMENT_ARRAY_BUFFER)
-    morphs = [g.Attributes(POSITION=add(t, g.VEC3, g.ARRAY_BUFFER, True)) for t in targets]
+    indices = add(corners.F.astype(index_type).ravel(), g.SCALAR, g.ELEMENT_ARRAY_BUFFER)
+    morphs = []
+    for k, t in enumerate(targets):
+        m = g.Attributes(POSITION=add(t, g.VEC3, g.ARRAY_BUFFER, True))
+        if normal_deltas is not None:
+            m.NORMAL = add(turn(normal_deltas[k]), g.VEC3, g.ARRAY_BUFFER)
+        morphs.append(m)
     times = add((np.arange(T) / float(fps)).astype(np.float32), g.SCALAR, None, True)
     values = add(np.asarray(weights, dtype=np.float32).ravel(), g.SCALAR)
+
+    material = g.Material(name="default", doubleSided=True, pbrMetallicRoughness=g.PbrMetallicRoughness(
+        baseColorFactor=[0.78, 0.74, 0.66, 1.0], metallicFactor=0.0, roughnessFactor=0.7))
+    images, textures, samplers = [], [], []
+    mat = asset.material
+    if mat is not None:
+        pbr = g.PbrMetallicRoughness(baseColorFactor=[float(c) for c in mat.base_color], metallicFactor=0.0, roughnessFactor=0.7)
+        if mat.texture is not None and asset.uv is not None:
+            images.append(g.Image(bufferView=view(mat.texture), mimeType=mat.mime))
+            samplers.append(g.Sampler(magFilter=g.LINEAR, minFilter=g.LINEAR_MIPMAP_LINEAR, wrapS=g.REPEAT, wrapT=g.REPEAT))
+            textures.append(g.Texture(sampler=0, source=0))
+            pbr.baseColorTexture = g.TextureInfo(index=0)
+        material = g.Material(name=mat.name, doubleSided=True, alphaMode="BLEND" if mat.base_color[3] < 1 else "OPAQUE", pbrMetallicRoughness=pbr)
 
     K = len(targets)
     extras = {"targetNames": [str(s) for s in names]} if names is not None else {}
@@ -572,7 +725,10 @@ def write_glb(
                 extras=extras,
             )
         ],
-        materials=[g.Material(name="default", doubleSided=True, pbrMetallicRoughness=g.PbrMetallicRoughness(baseColorFactor=[0.78, 0.74, 0.66, 1.0], metallicFactor=0.0, roughnessFactor=0.7))],
+        materials=[material],
+        images=images,
+        textures=textures,
+        samplers=samplers,
         animations=[
             g.Animation(
                 name="play",
@@ -667,7 +823,7 @@ def export_animation(
     anim = load_animation(rest_mesh_path, frame_paths)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    rest_V, F, uv = np.asarray(anim.rest.vertices, dtype=np.float64), np.asarray(anim.rest.faces), _uv(anim.rest)
+    rest_V, F = anim.rest.V, anim.rest.F
     files, sizes, seconds, basis = {}, {}, {}, None
     for fmt in formats:
         t = time.perf_counter()
@@ -679,13 +835,16 @@ def export_animation(
         elif fmt == "mdd":
             write_mdd(p, anim.frames, fps=fps)
         elif fmt == "usd":
-            write_usd(p, anim.frames, F, uv, fps, start_frame, up_axis, meters_per_unit, rest=rest_V)
+            write_usd(p, anim.frames, fps=fps, start_frame=start_frame, up_axis=up_axis, meters_per_unit=meters_per_unit,
+                      rest=rest_V, asset=anim.rest)
         elif fmt == "glb":
-            write_glb(p, rest_V, F, anim.frames, uv, fps, up_axis, meters_per_unit, names=anim.names)
+            write_glb(p, rest_V, frames=anim.frames, fps=fps, up_axis=up_axis, meters_per_unit=meters_per_unit, names=anim.names,
+                      asset=anim.rest)
         else:
             tol = None if pca_rms_tolerance is None else pca_rms_tolerance * float(np.linalg.norm(np.ptp(rest_V, axis=0)))
             basis = morph_basis(rest_V, anim.frames, pca_components, tol)
-            write_glb(p, rest_V, F, None, uv, fps, up_axis, meters_per_unit, basis=basis)
+            write_glb(p, rest_V, frames=anim.frames, fps=fps, up_axis=up_axis, meters_per_unit=meters_per_unit, basis=basis,
+                      asset=anim.rest)
         files[fmt], sizes[fmt], seconds[fmt] = str(p), p.stat().st_size, time.perf_counter() - t
         log.info("wrote %s (%.2f MB) in %.2f s", p, sizes[fmt] / 1e6, seconds[fmt])
     summary = {

@@ -180,6 +180,13 @@ def inspect_mesh(path: str | os.PathLike, key: str) -> int:
     suffix = path.suffix.lower()
     if suffix == ".ply":
         return ply_element_count(path, "vertex", key)
+    if suffix in (".stl", ".glb", ".gltf"):  # no vertex count in a header: read the mesh
+        from .io import read_mesh
+
+        try:
+            return len(read_mesh(path).V)
+        except OSError as exc:
+            raise unreadable(path, exc, key) from None
     try:
         with open(path, "rb") as fh:
             if suffix == ".off":

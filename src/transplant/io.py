@@ -1,14 +1,18 @@
 """Reading and writing meshes and point clouds; natural frame ordering.
 
-Meshes: PLY (ascii or binary), OBJ, OFF. Point clouds: PLY (with or without
-per-vertex normals ``nx, ny, nz``), XYZ text (3 or 6 columns), NPY ((n, 3) or
-(n, 6)). Every writer is atomic: it writes a temporary file beside the target
-and renames it, so an interrupted job never leaves a truncated artifact.
+Meshes: PLY (ascii or binary), OBJ, OFF, STL, glTF and glb. Point clouds: PLY
+(with or without per-vertex normals ``nx, ny, nz``), XYZ text (3 or 6
+columns), NPY ((n, 3) or (n, 6)). Every writer is atomic: it writes a
+temporary file beside the target and renames it, so an interrupted job never
+leaves a truncated artifact.
 
 The package's own meshes (binary PLY with double-precision coordinates and
 triangles, :func:`ply_bytes`) are read by a numpy reader
-(:func:`read_ply_mesh`); every other mesh file goes through trimesh, which is
-imported only then.
+(:func:`read_ply_mesh`), OBJ files by :func:`transplant.asset.read_obj` (its
+``v`` lines in order, polygons split into fans); every other mesh file goes
+through trimesh, which is imported only then. An STL file, a triangle soup,
+gives one vertex per distinct position in the order of first use (as STL
+importers build it).
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-MESH_SUFFIXES = {".ply", ".obj", ".off"}
+MESH_SUFFIXES = {".ply", ".obj", ".off", ".stl", ".glb", ".gltf"}
 POINT_SUFFIXES = {".ply", ".xyz", ".txt", ".npy"}
 
 
@@ -157,13 +161,14 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
     Parameters
     ----------
     path : path-like
-        A ``.ply``, ``.obj`` or ``.off`` file.
+        A ``.ply``, ``.obj``, ``.off``, ``.stl``, ``.glb`` or ``.gltf`` file.
 
     Returns
     -------
     Mesh
         ``V`` (n, 3) float64 and ``F`` (m, 3) int64. Quads and polygons are
-        triangulated by the loader.
+        split into triangles (fans ``0, j, j + 1`` for OBJ). A glTF scene's
+        meshes are concatenated, placed by the scene's transforms.
 
     Raises
     ------
@@ -184,6 +189,11 @@ def read_mesh(path: str | os.PathLike) -> Mesh:
     own = read_ply_mesh(path) if path.suffix.lower() == ".ply" else None
     if own is not None:
         V, F = own.V, own.F
+    elif path.suffix.lower() == ".obj":
+        from .asset import read_obj
+
+        obj = read_obj(path)
+        V, F = obj.V, obj.F
     else:
         try:
             tm = _load_mesh_file(path)
@@ -213,16 +223,38 @@ def load_trimesh(path: str | os.PathLike):
 
 
 def _load_mesh_file(path: Path):
-    """trimesh's mesh of ``path``, vertex order kept; an OBJ whose fields are separated by tabs is read too."""
-    import io
+    """trimesh's mesh of ``path`` with the vertices and triangles :func:`read_mesh` gives.
 
+    An OBJ is built from :func:`transplant.asset.read_obj` (per-vertex UVs
+    where every vertex has one UV, vertex colours); an STL's equal
+    positions are one vertex, in the order of first use.
+    """
     import trimesh
 
-    if path.suffix.lower() == ".obj":
-        data = path.read_bytes()
-        if b"\t" in data:  # trimesh's OBJ reader splits at spaces only
-            return trimesh.load(io.BytesIO(data.replace(b"\t", b" ")), file_type="obj", process=False, maintain_order=True, force="mesh")
-    return trimesh.load(str(path), process=False, maintain_order=True, force="mesh")
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        from .asset import read_obj
+
+        obj = read_obj(path)
+        visual = None
+        if obj.uv is not None:
+            uv = np.zeros((len(obj.V), 2))
+            uv[obj.F.ravel()] = obj.uv.reshape(-1, 2)
+            if np.array_equal(uv[obj.F], obj.uv):  # no UV seam: one UV per vertex
+                visual = trimesh.visual.TextureVisuals(uv=uv)
+        tm = trimesh.Trimesh(obj.V, obj.F, visual=visual, process=False, validate=False)
+        if obj.colors is not None:
+            tm.visual.vertex_colors = np.clip(np.round(obj.colors * 255), 0, 255).astype(np.uint8)
+        return tm
+    tm = trimesh.load(str(path), process=False, maintain_order=True, force="mesh")
+    if suffix == ".stl" and len(getattr(tm, "vertices", ())):
+        V = np.asarray(tm.vertices)
+        _, first, inverse = np.unique(V, axis=0, return_index=True, return_inverse=True)
+        order = np.argsort(first)  # distinct positions in the order of first use
+        rank = np.empty_like(order)
+        rank[order] = np.arange(len(order))
+        tm = trimesh.Trimesh(V[first[order]], rank[inverse.ravel()][np.asarray(tm.faces)], process=False, validate=False)
+    return tm
 
 
 #: significant digits of coordinates in text formats (OBJ, OFF): enough for float64
