@@ -8,7 +8,7 @@ of the per-target rules under ``/usr/bin/time -v``: ``hrbf --mesh`` (the
 ``--frames`` frames. Each line of the output is one job: stage, target
 vertices, frames, wall seconds and peak memory (maximum resident set, MB).
 
-Usage: ``python bench/bench_resources.py [--levels 3 4] [--frames 2] [--out bench/out/resources.tsv]``
+Usage: ``python bench/bench_resources.py [--levels 3 4] [--frames 2] [--stages register ...] [--out bench/out/resources.tsv]``
 (levels 3 and 4 give 580K and 2.3M vertices from the demo's 9K-vertex target).
 """
 
@@ -41,6 +41,8 @@ def main(argv=None) -> int:
     ap.add_argument("--levels", type=int, nargs="+", default=[3, 4], help="subdivision levels of the demo target")
     ap.add_argument("--frames", type=int, default=2, help="frames transplanted per job")
     ap.add_argument("--out", default=None, help="also write the table here (TSV)")
+    ap.add_argument("--stages", nargs="+", default=["hrbf_target", "register", "retarget", "bind", "transplant"],
+                    help="the stages to run (each needs the ones before it in this order, except retarget and bind)")
     args = ap.parse_args(argv)
     import trimesh
 
@@ -76,6 +78,8 @@ def main(argv=None) -> int:
                                "--threads=1"],
             }
             for stage, cmd in jobs.items():
+                if stage not in args.stages:
+                    continue
                 seconds, rss = timed(cmd)
                 rows.append(f"{stage}\t{n}\t{len(truth) if stage in ('retarget', 'transplant') else 1}\t{seconds:.1f}\t{rss:.0f}")
                 print(rows[-1], flush=True)

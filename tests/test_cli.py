@@ -541,3 +541,12 @@ def test_a_mirrored_target_keeps_outward_normals(tmp_path):
         return np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6
 
     assert np.allclose(m.V, V * [-1, 1, 1]) and volume(m.V, m.F) > 0 and np.isclose(volume(m.V, m.F), volume(V, F))
+
+
+def test_check_config_names_the_line_of_a_yaml_error(tmp_path, caplog):
+    (tmp_path / "my.yaml").write_text("datasets:\n  d:\n    scans: 'x/{frame}.ply'\n   target: t.ply\n")
+    code, text = _run(["check-config", str(tmp_path / "my.yaml")], caplog)
+    assert code == 2 and "my.yaml is not valid YAML at line 4, column 4" in text
+    (tmp_path / "ok.yaml").write_text("datasets:\n  d:\n    demo: {n_frames: 12}\n    reference_frame: 010\n")
+    code, text = _run(["check-config", str(tmp_path / "ok.yaml")], caplog)
+    assert code == 0

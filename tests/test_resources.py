@@ -22,6 +22,9 @@ def test_a_large_target_gets_what_its_jobs_were_measured_to_use():
     assert 900 <= mem_mb("register", big) <= 8000
     assert runtime("register", big) >= 2
     # measured at 576K target vertices (bench/bench_resources.py): register 19.1 s, 608 MB; hrbf_target 9.9 s, 381 MB
+    # measured at 2.3M: hrbf_target 84.3 s, 1228 MB; register 110.3 s, 1624 MB
+    assert mem_mb("hrbf_target", big) >= 1228 and runtime("hrbf_target", big) * 60 >= 2 * 84.3
+    assert mem_mb("register", big) >= 1624 and runtime("register", big) * 60 >= 2 * 110.3
     mid = Size(source_vertices=3000, target_vertices=575_874)
     assert mem_mb("register", mid) >= 608 and runtime("register", mid) * 60 >= 19.1
     assert mem_mb("hrbf_target", mid) >= 381 and runtime("hrbf_target", mid) * 60 >= 9.9

@@ -56,8 +56,8 @@ def _per_frame(a: float, b: float):
 #:
 #: Measured (``/usr/bin/time -v``, 2 loaded cores; ``bench/out/resources.tsv``):
 #: ``hrbf_target`` 8.6 s / 334 MB at 144K target vertices, 9.9 s / 381 MB at
-#: 576K (the fit averages the mesh's vertices in voxels first);
-#: ``register`` 8.9 s / 354 MB and 19.1 s / 608 MB; ``transplant`` (2
+#: 576K, 84.3 s / 1228 MB at 2.3M; ``register`` 8.9 s / 354 MB, 19.1 s /
+#: 608 MB and 110.3 s / 1624 MB (3000 source vertices); ``transplant`` (2
 #: frames) 11.1 s / 433 MB at 144K, and 259 s / 3.8 GB for a 2.3M-vertex
 #: target's job. The per-frame stages: HRBF 1.25 s a frame at 16K points,
 #: tracking 0.55 s at 2856 vertices, retargeting 16 ms at 3000 vertices
@@ -68,8 +68,8 @@ COST = {
     "template": (lambda s: 2e-4 * s.points + 2e-3 * s.source_vertices, lambda s: 400 + 5e-3 * s.points),
     "track": (lambda s: s.frames * (5e-5 * s.source_vertices + 1e-5 * s.points),
               lambda s: 400 + 2e-2 * s.source_vertices + 1e-3 * s.frames * s.points),
-    "hrbf_target": (lambda s: 5 + 1e-5 * s.target_vertices, lambda s: 300 + 2e-4 * s.target_vertices),
-    "register": (lambda s: 5 + 3e-4 * s.source_vertices + 2.5e-5 * s.target_vertices,
+    "hrbf_target": (lambda s: 5 + 3.5e-5 * s.target_vertices, lambda s: 300 + 4.5e-4 * s.target_vertices),
+    "register": (lambda s: 5 + 3e-4 * s.source_vertices + 4.8e-5 * s.target_vertices,
                  lambda s: 250 + 2e-2 * s.source_vertices + 6e-4 * s.target_vertices),
     "retarget": (lambda s: s.frames * (0.01 + 1e-6 * s.source_vertices), lambda s: 300 + 1e-2 * s.source_vertices),
     "bind": (lambda s: 2 + 2e-5 * s.target_vertices, lambda s: 300 + 1e-3 * s.target_vertices),
@@ -103,5 +103,7 @@ def mem_mb(stage: str, size: Size, attempt: int = 1) -> int:
     --------
     >>> mem_mb("register", Size(source_vertices=3000, target_vertices=2_303_490))
     2539
+    >>> runtime("register", Size(source_vertices=3000, target_vertices=2_303_490))
+    6
     """
     return int(math.ceil(MEMORY_SAFETY * COST[stage][1](size) * attempt))
