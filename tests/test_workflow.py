@@ -540,3 +540,27 @@ def test_inputs_count_by_content_and_a_planted_benchmark_link_is_replaced(tmp_pa
     os.utime(tmp_path / "other.ply", (1_000_000, 1_000_000))
     os.replace(tmp_path / "other.ply", tmp_path / "template.ply")
     assert todo() == 1
+
+
+@pytest.mark.slow
+def test_a_mirrored_target_is_animated_as_the_mirror_of_its_original(tmp_path):
+    """A target given as the mirror image of another, with the reflecting target_transform: its frames are the mirror of the other's."""
+    from transplant import io
+    from transplant.demo import make_demo
+
+    d = make_demo(seed=1, n_frames=2, source_vertices=400, target_factor=1.5)
+    for i, V in enumerate(d.source_frames):
+        io.write_mesh(tmp_path / "pose" / f"{i}.ply", V, d.source_faces)
+    io.write_mesh(tmp_path / "target.ply", d.target_rest, d.target_faces)
+    io.write_mesh(tmp_path / "mirror.ply", d.target_rest * [-1, 1, 1], d.target_faces[:, ::-1])
+    mirror = np.diag([-1.0, 1, 1, 1]).tolist()
+    cfg = {"datasets": {"tiny": {"animation": "pose/{frame}.ply", "targets": {
+        "plain": {"mesh": "target.ply", "target_transform": np.eye(4).tolist()},
+        "mirrored": {"mesh": "mirror.ply", "target_transform": mirror}}}}}
+    (tmp_path / "my.yaml").write_text(yaml.safe_dump(cfg))
+    _snakemake(tmp_path, "--configfile", "my.yaml", "--until", "transplant")
+    for i in range(2):
+        plain = io.read_mesh(tmp_path / "results" / "tiny" / "plain" / "transplant" / "0-1" / f"{i}.ply")
+        mirrored = io.read_mesh(tmp_path / "results" / "tiny" / "mirrored" / "transplant" / "0-1" / f"{i}.ply")
+        assert np.array_equal(mirrored.F, d.target_faces[:, ::-1])
+        assert np.allclose(mirrored.V, plain.V * [-1, 1, 1], atol=1e-9 * np.abs(plain.V).max())
