@@ -10,6 +10,12 @@
 # per target, one level down: results/{dataset}/{target}/{stage}/{chunk}/ and
 # results/{dataset}/{target}/metrics/{stage}/{chunk}.csv; logs and benchmarks
 # mirror that.
+#
+# The user's input files count by content: each has a stamp
+# results/{dataset}/.inputs/{kind}/{name}.sha256 (transplant.manifest),
+# refreshed here when the workflow starts; the rules depend on the stamps and
+# on the files themselves only as `ancient`. Every value on a job's command
+# line is passed as `--name=value` (`opt`), so none is read as an option.
 import json
 import re
 import shlex
