@@ -324,18 +324,22 @@ def test_chunked_tracking_starts_each_chunk_from_the_prediction(tmp_path):
     def track(frames, out, *extra):
         outs = [str(tmp_path / out / f"{k}.ply") for k in frames]
         metrics = tmp_path / f"{out}.csv"
-        argv = ["track", "--template", str(tpl), "--hrbf", *[hrbf[k] for k in frames], "--out", *outs, "--metrics", str(metrics), *extra]
+        argv = ["track", "--template", str(tpl), "--hrbf", *[hrbf[k] for k in frames], "--out", *outs, "--metrics", str(metrics),
+                "--state", str(tmp_path / out / "state.json"), *extra]
         assert cli.main(argv) == 0
         return np.array([io.read_mesh(o).V for o in outs]), pd.read_csv(metrics)
 
     whole, m_whole = track(range(6), "whole")
     first, _ = track(range(3), "a")
     a = str(tmp_path / "a")
-    second, m_second = track(range(3, 6), "b", "--init", f"{a}/2.ply", "--before", f"{a}/1.ply", "--resume", str(tmp_path / "a.csv"))
+    second, m_second = track(range(3, 6), "b", "--init", f"{a}/2.ply", "--before", f"{a}/1.ply", "--resume", f"{a}/state.json")
     assert bool(m_whole["predicted"].iloc[3]) and bool(m_second["predicted"].iloc[0])
     diag = np.linalg.norm(X[0].max(axis=0) - X[0].min(axis=0))
     assert np.abs(np.concatenate([first, second]) - whole).max() < 1e-9 * diag
     np.testing.assert_allclose(m_second["energy"], m_whole["energy"].iloc[3:], rtol=1e-9)
+    # the check's baseline went on too: the same ratios as in the single call
+    np.testing.assert_allclose(m_second["energy_ratio"], m_whole["energy_ratio"].iloc[3:], rtol=1e-9)
+    assert m_whole["check_ok"].all()
     _, m_plain = track(range(3, 6), "c", "--init", f"{a}/2.ply")
     assert not bool(m_plain["predicted"].iloc[0])
 
@@ -354,17 +358,20 @@ def _sphere_track_inputs(tmp_path):
     return ["track", "--template", str(tpl), "--hrbf", str(fit), "--out", str(tmp_path / "t.ply")], tpl
 
 
-def test_resume_errors_name_the_metrics_file(tmp_path, caplog):
+def test_resume_errors_name_the_state_file(tmp_path, caplog):
     base, tpl = _sphere_track_inputs(tmp_path)
-    old = tmp_path / "old.csv"
-    old.write_text("frame,iterations\n000,5\n")
-    bad = tmp_path / "bad.csv"
-    bad.write_text("frame,energy,holes\n000,x,0.1\n")
+    old = tmp_path / "old.json"
+    old.write_text('{"energy": 1.0}')
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"energy": "x", "holes": 0.1, "baseline": []}')
+    garbage = tmp_path / "garbage.json"
+    garbage.write_text("frame,energy\n")
     for extra, words in (
         (["--resume", str(old)], ["--resume", "--init"]),
-        (["--init", str(tpl), "--resume", str(tmp_path / "missing.csv")], ["missing.csv", "cannot be read", "rerun"]),
-        (["--init", str(tpl), "--resume", str(old)], ["old.csv", "'energy'", "rerun"]),
-        (["--init", str(tpl), "--resume", str(bad)], ["bad.csv", "not a number"]),
+        (["--init", str(tpl), "--resume", str(tmp_path / "missing.json")], ["missing.json", "cannot be read", "rerun"]),
+        (["--init", str(tpl), "--resume", str(old)], ["old.json", "'holes'", "rerun"]),
+        (["--init", str(tpl), "--resume", str(bad)], ["bad.json", "rerun"]),
+        (["--init", str(tpl), "--resume", str(garbage)], ["garbage.json", "not the state", "rerun"]),
     ):
         code, text = _run(base + extra, caplog)
         assert code == 2 and all(w in text for w in words), text

@@ -73,3 +73,19 @@ def test_errors(metrics, tmp_path):
     pd.DataFrame({"seconds": [1]}).to_csv(metrics / "hrbf" / "bad.csv", index=False)
     with pytest.raises(ValueError, match=r"bad\.csv has no 'frame' column"):
         plots.read_stage_metrics(metrics, "hrbf")
+
+
+def test_check_plot_marks_the_failed_frames(metrics, tmp_path):
+    assert plots.plot_check(metrics, tmp_path / "none.png") is None  # metrics without the check's columns
+    for f in (metrics / "track").glob("*.csv"):
+        df = pd.read_csv(f, dtype={"frame": str})
+        df["energy_ratio"] = [1.0 if fr != "7" else 4.0 for fr in df["frame"]]
+        df["holes"] = 0.02
+        df["uncovered"] = 0.0
+        df["check_ok"] = df["frame"] != "7"
+        df.to_csv(f, index=False)
+    caps = plots.write_plots(metrics, tmp_path / "plots", check={"check_energy": 3.0})
+    assert "check.png" in caps and "1 frame(s) failed: 7" in caps["check.png"]
+    img = np.asarray(Image.open(tmp_path / "plots" / "check.png").convert("RGB")).astype(int)
+    red = (img[..., 0] > 180) & (img[..., 1] < 90) & (img[..., 2] < 90)  # the threshold line and the failed frame's marker
+    assert red.sum() > 50

@@ -48,6 +48,7 @@ def test_full_table_sums_stages(tmp_path):
     stages = {"demo": 1, "hrbf": 4, "template": 2, "track": 8, "hrbf_target": 1, "register": 5, "retarget": 0.5, "bind": 0.25, "transplant": 3}
     for i, (st, s) in enumerate(stages.items()):
         _bench(bench, st, "job", s, 2000.0 + 10 * i)
+    _metrics(results, "track", "job", [{"frame": "000", "check_ok": True}])
     values, secs = report.dataset_column(results, bench, kind="demo", n_vert_source=3000, n_vert_target=15000)
     assert secs["t_anirec"] == pytest.approx(14)
     assert secs["t_reg"] == pytest.approx(6)
@@ -109,3 +110,20 @@ def test_columns_per_target_share_the_reconstruction(tmp_path):
     md = report.to_markdown(display, shared_note=True)
     assert "| data set | d/a | d/b |" in md and "One column per target" in md
     assert "One column per target" not in report.to_markdown(display)
+
+
+def test_frames_failing_the_tracking_check_are_listed(tmp_path):
+    results, bench = tmp_path / "results", tmp_path / "bench"
+    _bench(bench, "track", "000-011", 2.0, 1000.0)
+    _metrics(results, "track", "000-011", [{"frame": f"{i:03d}", "check_ok": i not in (3, 4) and i < 9, "seconds": 0.1} for i in range(12)])
+    values, _ = report.dataset_column(results, bench, kind="scans", n_vert_source=None, n_vert_target=None, n_frames=12)
+    assert values["frames failing the check"] == "5: 003, 004, 009, 010, 011"
+    _metrics(results, "track", "000-011", [{"frame": "000", "check_ok": True}])
+    values, _ = report.dataset_column(results, bench, kind="scans", n_vert_source=None, n_vert_target=None, n_frames=1)
+    assert values["frames failing the check"] == "0"
+    values, _ = report.dataset_column(tmp_path / "empty", bench, kind="scans", n_vert_source=None, n_vert_target=None)
+    assert values["frames failing the check"] == report.NOT_BUILT
+    values, _ = report.dataset_column(tmp_path / "empty", bench, kind="animation", n_vert_source=None, n_vert_target=None)
+    assert values["frames failing the check"] == "n/a"
+    display, _ = report.table1({"horse": report.dataset_column(results, bench, kind="scans", n_vert_source=None, n_vert_target=None)})
+    assert "| frames failing the check | 0 |" in report.to_markdown(display)

@@ -89,12 +89,12 @@ def test_thousand_frame_chain_builds_without_recursion_error(tmp_path):
         # (the other config errors are tested in test_config.py, without Snakemake)
         ({"datasets": {"d": {"scans": "nowhere/{frame}.ply", "target": "t.ply"}}}, "matched no files"),
         # checked when the workflow starts, not at the job that reads them
-        ({"datasets": {"d": {"scans": "scans/{frame}.ply", "target": "target.stl"}}}, "unsupported mesh format '.stl'"),
+        ({"datasets": {"d": {"scans": "scans/{frame}.ply", "target": "target.fbx"}}}, "unsupported mesh format '.fbx'"),
         ({"datasets": {"d": {"scans": "scans/{frame}.ply", "target": "target.ply",
                              "target_transform": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1]]}}}, "is singular"),
         # every target is checked, with its key
-        ({"datasets": {"d": {"scans": "scans/{frame}.ply", "targets": {"a": {"mesh": "target.ply"}, "b": {"mesh": "target.stl"}}}}},
-         "datasets.d.targets.b.mesh target.stl: unsupported mesh format '.stl'"),
+        ({"datasets": {"d": {"scans": "scans/{frame}.ply", "targets": {"a": {"mesh": "target.ply"}, "b": {"mesh": "target.fbx"}}}}},
+         "datasets.d.targets.b.mesh target.fbx: unsupported mesh format '.fbx'"),
         ({"datasets": {"d": {"scans": "scans/{frame}.ply", "targets": {"export": {"mesh": "target.ply"}}}}},
          "target name 'export' is taken by the dataset's own results folders"),
     ],
@@ -103,7 +103,7 @@ def test_bad_config_is_reported_by_snakemake(tmp_path, cfg, message):
     (tmp_path / "scans").mkdir()
     _ply_header(tmp_path / "scans" / "001.ply")
     _target_ply(tmp_path / "target.ply")
-    (tmp_path / "target.stl").write_text("solid x\nendsolid x\n")
+    (tmp_path / "target.fbx").write_text("Kaydara FBX Binary\n")
     (tmp_path / "bad.yaml").write_text(yaml.safe_dump(cfg))
     proc = _snakemake(tmp_path, "--configfile", "bad.yaml", "-n", check=False)
     assert proc.returncode != 0

@@ -39,10 +39,13 @@ def _same_length(args, a: str, b: str) -> None:
 
 
 def _target(path: str, mirror: bool):
-    """The target mesh at ``path``; with ``mirror`` mirrored across its ``x = 0`` plane, faces reversed (outward normals kept)."""
-    from .io import Mesh, read_mesh
+    """The target mesh at ``path`` as the workflow computes on it: welded along its seams
+    (:meth:`transplant.asset.Asset.mesh`); with ``mirror`` mirrored across its ``x = 0`` plane,
+    faces reversed (outward normals kept)."""
+    from .asset import read_asset
+    from .io import Mesh
 
-    m = read_mesh(path)
+    m = read_asset(path, attributes=False).mesh()
     return Mesh(m.V * _MIRROR, m.F[:, ::-1].copy()) if mirror else m
 
 
@@ -161,8 +164,8 @@ def cmd_track(args) -> None:
     tracker = Tracker(template.V, template.F, settings=_settings(args, "track"))
     if args.resume:
         if not args.init:
-            raise ValueError("--resume (the tracking metrics of the frames before --init) needs --init")
-        tracker.resume(*_last_track_state(args.resume))
+            raise ValueError("--resume (the tracking state of the frames up to --init) needs --init")
+        tracker.resume_from(args.resume)
     frames = args.frames or [Path(h).stem for h in args.hrbf]
     sdfs = [HRBF.load(path) for path in args.hrbf]  # fail early on a corrupt fit
     rows, progress = [], Progress(len(frames), "track")
@@ -176,29 +179,20 @@ def cmd_track(args) -> None:
             "frame": frame, "iterations": r.iterations, "rms": r.rms, "pruned_distance": r.pruned_distance,
             "pruned_angle": r.pruned_angle, "predicted": r.predicted, "coarse_steps": r.coarse_steps,
             "coarse_retried": r.coarse_retried, "energy": r.energies[-1], "holes": r.pruned_distance / tracker.n,
-            "seconds": dt,
+            "energy_ratio": r.energy_ratio, "uncovered": r.uncovered, "repaired": r.repaired, "check_ok": r.check_ok,
+            "check_reason": r.check_reason, "seconds": dt,
         })
-        log.info("frame %s: %d iterations, rms %.3g, pruned %d (distance) %d (angle), %.3f s",
-                 frame, r.iterations, r.rms, r.pruned_distance, r.pruned_angle, dt)
+        log.info("frame %s: %d iterations, rms %.3g, pruned %d (distance) %d (angle), %.3f s%s",
+                 frame, r.iterations, r.rms, r.pruned_distance, r.pruned_angle, dt,
+                 "" if r.check_ok else f"; FAILED its check ({r.check_reason})")
         progress.step(frame)
     _write_metrics(args.metrics, rows)
-
-
-def _last_track_state(path: str) -> tuple[float, float]:
-    """Final energy and hole fraction of the last frame in a tracking job's metrics CSV."""
-    import csv
-
-    try:
-        with open(path, newline="") as fh:
-            rows = list(csv.DictReader(fh))
-    except OSError as e:
-        raise ValueError(f"tracking metrics {path} cannot be read ({e.strerror}); rerun the tracking job that writes it") from e
-    if not rows or not {"energy", "holes"} <= set(rows[-1]):
-        raise ValueError(f"tracking metrics {path} has no 'energy' and 'holes' of its last frame; rerun the tracking job that writes it")
-    try:
-        return float(rows[-1]["energy"]), float(rows[-1]["holes"])
-    except ValueError as e:
-        raise ValueError(f"tracking metrics {path}: the last frame's energy or holes is not a number; rerun the tracking job that writes it") from e
+    if args.state:
+        tracker.save_state(args.state)
+    failed = [row["frame"] for row in rows if not row["check_ok"]]
+    if failed:
+        log.warning("%d of %d frames failed the tracking check (%s): listed in Table 1; see the README's "
+                    "troubleshooting for a lost frame", len(failed), len(rows), ", ".join(failed[:10]) + (" ..." if len(failed) > 10 else ""))
 
 
 def cmd_import_animation(args) -> None:
@@ -326,7 +320,10 @@ def cmd_transplant(args) -> None:
     from .io import load_trimesh, read_mesh, read_ply_mesh
     from .transfer import TargetTransfer, write_like
 
+    from .asset import read_asset
+
     _same_length(args, "input", "out")
+    asset = read_asset(args.target, attributes=False)  # the file's layout and its weld
     tgt = _target(args.target, args.mirror)
     # the package's own PLY layout keeps every vertex property without trimesh; other files need it
     own = read_ply_mesh(args.target) if all(Path(f).suffix.lower() == ".ply" for f in [args.target, *args.out]) else None
@@ -343,7 +340,8 @@ def cmd_transplant(args) -> None:
         m = read_mesh(src)
         r = solver.frame(m.V, V_init=V)
         V = r.V
-        write_like(out, template, V * _MIRROR if args.mirror else V)
+        # back in the file's own layout: both sides of a seam get the welded vertex's position
+        write_like(out, template, asset.unweld(V * _MIRROR if args.mirror else V))
         rows.append({"frame": frame, "iterations": r.iterations, "seconds": time.perf_counter() - t})
         progress.step(frame)
     _write_metrics(args.metrics, rows)
@@ -510,7 +508,7 @@ def cmd_report_figures(args) -> None:
     n_template = len(read_mesh(spec["template"]).V) if spec.get("template") else None
     groups = ([("reconstruction", spec["metrics"])] if spec.get("metrics") else []) + [(n, t["metrics"]) for n, t in spec["targets"].items()]
     for name, metrics in groups:
-        caps = write_plots(metrics, figures / "plots" / name, n_template)
+        caps = write_plots(metrics, figures / "plots" / name, n_template, spec.get("check"))
         images += [figures / "plots" / name / f for f in caps]
     # the viewer: the source and every target side by side, playing the exported glbs
     viewer = Path(args.viewer)
@@ -614,7 +612,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hrbf", nargs="+", action="extend", required=True)
     p.add_argument("--init", help="the tracked previous frame (default: the template)")
     p.add_argument("--before", help="the frame tracked before --init: the first frame is then predicted from the two")
-    p.add_argument("--resume", help="the tracking metrics CSV of the frames up to --init: the run continues with its last energy and hole fraction")
+    p.add_argument("--resume", help="the tracking state (JSON, --state of the job before) of the frames up to --init: the run continues from it")
+    p.add_argument("--state", help="write the tracking state after the last frame here (JSON), for the next job to --resume")
     p.add_argument("--out", nargs="+", action="extend", required=True)
     p.add_argument("--frames", nargs="+", action="extend")
     p.add_argument("--metrics")

@@ -7,6 +7,8 @@ frame order. The plots:
 - :func:`plot_seconds`: seconds per frame of every per-frame stage (hrbf,
   track, retarget, transplant), as the stages measured them with
   ``time.perf_counter`` (the first frame of a job includes its set-up);
+- :func:`plot_check`: the tracking check per frame against its thresholds,
+  failed frames marked;
 - :func:`plot_tracking`: the tracker's flip-flop iterations, the RMS of the
   implicit function f at the tracked vertices, and the fractions of
   correspondences pruned by distance and by angle (Sec. 2 of the paper);
@@ -31,7 +33,7 @@ import pandas as pd
 
 from .io import atomic_path, natural_key
 
-__all__ = ["STAGES", "read_stage_metrics", "plot_seconds", "plot_tracking", "plot_accuracy", "write_plots", "main"]
+__all__ = ["STAGES", "read_stage_metrics", "plot_seconds", "plot_tracking", "plot_check", "plot_accuracy", "write_plots", "main"]
 
 STAGES = ("hrbf", "track", "retarget", "transplant")
 
@@ -167,6 +169,61 @@ def plot_tracking(metrics_dir: str | os.PathLike, out_png: str | os.PathLike, n_
     )
 
 
+def plot_check(metrics_dir: str | os.PathLike, out_png: str | os.PathLike, check: dict | None = None) -> str | None:
+    """The tracking check per frame (:mod:`transplant.tracking.check`) with its thresholds; failed frames marked.
+
+    Parameters
+    ----------
+    metrics_dir : path-like
+    out_png : path-like
+    check : dict, optional
+        The run's ``check_energy``, ``check_holes`` and ``check_uncovered``
+        (default: the shipped defaults of :class:`transplant.settings.TrackSettings`).
+
+    Returns
+    -------
+    str or None
+        Caption; None when the metrics have no check columns.
+    """
+    from .settings import TrackSettings
+
+    df = read_stage_metrics(metrics_dir, "track")
+    if df is None or "check_ok" not in df:
+        return None
+    c = {k: getattr(TrackSettings(), k) for k in ("check_energy", "check_holes", "check_uncovered")}
+    c.update(check or {})
+    frames = list(df["frame"])
+    x = np.arange(len(frames))
+    ok = df["check_ok"].astype(str).str.lower().isin(["true", "1"]).to_numpy()
+    plt, fig, axes = _figure(3)
+    panels = (
+        ("energy_ratio", "energy /\nbaseline", c["check_energy"], False),
+        ("holes", "vertices without\nscan support (%)", c["check_holes"], True),
+        ("uncovered", "scan points off\nthe mesh (%)", c["check_uncovered"], True),
+    )
+    for ax, (col, label, limit, relative) in zip(axes, panels):
+        y = df[col].to_numpy(dtype=float) * (100.0 if relative else 1.0)
+        ax.plot(x, y, marker=".", ms=3, lw=1)
+        ax.plot(x[~ok], y[~ok], "o", ms=5, mfc="none", color="tab:red", label="failed its check")
+        if relative:
+            ax.set_title(f"threshold: the last good frames' median + {100 * limit:g}%", fontsize=7)
+        elif limit:
+            ax.axhline(limit, color="tab:red", lw=0.8, ls="--", label=f"threshold {limit:g}x")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        if (~ok).any() or (not relative and limit):
+            ax.legend(fontsize=7)
+    _xticks(axes[-1], frames)
+    _save(plt, fig, out_png)
+    failed = [f for f, good in zip(frames, ok) if not good]
+    verdict = f"{len(failed)} frame(s) failed: {', '.join(map(str, failed[:10]))}" if failed else "every frame passed"
+    return (
+        "The tracking check per frame, from the data alone: final energy over the median of the last good frames', the share of "
+        "template vertices without scan support and the share of scan points farther than the hole test's distance from the "
+        f"tracked mesh, each against its threshold; {verdict}."
+    )
+
+
 def plot_accuracy(accuracy_csv: str | os.PathLike, out_png: str | os.PathLike) -> str:
     """Mean and largest vertex error per frame against the ground truth.
 
@@ -205,8 +262,12 @@ def plot_accuracy(accuracy_csv: str | os.PathLike, out_png: str | os.PathLike) -
     )
 
 
-def write_plots(metrics_dir: str | os.PathLike, out_dir: str | os.PathLike, n_vertices: int | None = None) -> dict:
-    """Write every plot the metrics allow, record their captions (``captions.json``) and return {file name: caption}."""
+def write_plots(metrics_dir: str | os.PathLike, out_dir: str | os.PathLike, n_vertices: int | None = None,
+                check: dict | None = None) -> dict:
+    """Write every plot the metrics allow, record their captions (``captions.json``) and return {file name: caption}.
+
+    ``check``: the run's tracking-check thresholds (:func:`plot_check`).
+    """
     from .gallery import record_caption
 
     out = Path(out_dir)
@@ -214,6 +275,9 @@ def write_plots(metrics_dir: str | os.PathLike, out_dir: str | os.PathLike, n_ve
     captions = {"seconds.png": plot_seconds(metrics_dir, out / "seconds.png")}
     if read_stage_metrics(metrics_dir, "track") is not None:
         captions["tracking.png"] = plot_tracking(metrics_dir, out / "tracking.png", n_vertices)
+        caption = plot_check(metrics_dir, out / "check.png", check)
+        if caption:
+            captions["check.png"] = caption
     acc = Path(metrics_dir) / "accuracy.csv"
     if acc.is_file():
         captions["accuracy.png"] = plot_accuracy(acc, out / "accuracy.png")

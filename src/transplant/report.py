@@ -35,7 +35,10 @@ TIME_ROWS = {
     "t_demo_data": ("demo",),
 }
 PAPER_ROWS = ["# frames", "input pts", "t_anirec", "# vert_source", "# vert_target", "t_reg", "t_retarget", "t_transplant"]
-EXTRA_ROWS = ["t_hrbf", "t_template", "t_track", "t_hrbf_target", "t_bind", "t_demo_data", "total job time", "workflow wall time"]
+EXTRA_ROWS = ["t_hrbf", "t_template", "t_track", "t_hrbf_target", "t_bind", "t_demo_data", "total job time", "workflow wall time",
+              "frames failing the check"]
+#: Failed frames named in the "frames failing the check" row; more are counted.
+_FAILED_LISTED = 10
 
 
 def read_benchmarks(bench_dir: str | Path | list) -> pd.DataFrame:
@@ -93,6 +96,20 @@ def _read_metrics(metrics, stage: str) -> pd.DataFrame:
     return pd.concat([pd.read_csv(f, dtype={"frame": str}) for f in files], ignore_index=True)
 
 
+def _failed_frames(track: pd.DataFrame, kind: str) -> str:
+    """The Table 1 entry of the tracking check: ``0``, or the count and the first failed frames' names."""
+    if kind == "animation":
+        return "n/a"
+    if "check_ok" not in track:
+        return NOT_BUILT
+    ok = track["check_ok"].astype(str).str.lower().isin(["true", "1"])
+    failed = list(track.loc[~ok, "frame"].astype(str))
+    if not failed:
+        return "0"
+    names = ", ".join(failed[:_FAILED_LISTED]) + (", ..." if len(failed) > _FAILED_LISTED else "")
+    return f"{len(failed)}: {names}"
+
+
 def dataset_column(
     results_dir: str | Path,
     bench_dir: str | Path,
@@ -147,6 +164,7 @@ def dataset_column(
         values["input pts"] = _fmt_count(hrbf_metrics["n_points"].sum())
     else:
         values["input pts"] = NOT_BUILT
+    values["frames failing the check"] = _failed_frames(_read_metrics(metrics, "track"), kind)
     values["# vert_source"] = _fmt_count(n_vert_source) if n_vert_source else NOT_BUILT
     values["# vert_target"] = _fmt_count(n_vert_target) if n_vert_target else NOT_BUILT
     for row, stages in TIME_ROWS.items():

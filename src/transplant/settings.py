@@ -393,6 +393,31 @@ class TrackSettings(_Settings):
         {"type": "boolean"},
         "Start a frame that the previous result does not fit (coarse_fraction) from a constant-velocity prediction (the last motion as rigid motions of the coarse stage's graph nodes, applied once more) instead of the previous frame (the paper). A deviation from the paper for fast motion.",
     )
+    check_energy: float = setting(
+        2.5,
+        {"anyOf": [{"const": 0}, {"type": "number", "minimum": 1}]},
+        "A frame fails its check when its final energy exceeds this many times the median of the last good frames' (0: no energy test).",
+    )
+    check_holes: float = setting(
+        0.05,
+        {"type": "number", "exclusiveMinimum": 0, "maximum": 1},
+        "A frame fails its check when its share of template vertices without scan support (the hole test) exceeds the last good frames' median by more than this (1: no holes test).",
+    )
+    check_uncovered: float = setting(
+        0.02,
+        {"type": "number", "exclusiveMinimum": 0, "maximum": 1},
+        "A frame fails its check when its share of scan points farther than prune_distance spacings from the tracked surface exceeds the last good frames' median by more than this (1: no coverage test).",
+    )
+    check_window: int = setting(
+        10,
+        {"type": "integer", "minimum": 1},
+        "Number of last good frames whose medians are the check's baseline.",
+    )
+    repair: bool = setting(
+        True,
+        {"type": "boolean"},
+        "Register a frame that fails its check again (from the previous pose and from the template, the full coarse schedule, as the recovery does) before the chain moves on; a frame that still fails is listed in Table 1.",
+    )
 
 
 @dataclass(frozen=True)

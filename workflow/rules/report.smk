@@ -142,6 +142,7 @@ def figures_spec(w):
         "source_glb": f"{res(w.dataset, 'export', 'source')}/animation.glb" if "glb" in CFG["export"]["formats"] else None,
         "fps": CFG["export"]["fps"],
         "up_axis": CFG["export"]["up_axis"],
+        "check": {k: CFG["track"][k] for k in ("check_energy", "check_holes", "check_uncovered") if k in CFG["track"]},
         "targets": targets,
     })
 

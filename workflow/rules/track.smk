@@ -1,6 +1,7 @@
 # Stage 2: tracking (paper Sec. 2), a chain of jobs of consecutive frames: a
-# chunk continues from the last two tracked frames and the last metrics row of
-# the chunk before it. An
+# chunk continues from the last two tracked frames and the tracking state
+# (state.json: last energy, holes, the check's baseline) of the chunk before
+# it, both in that chunk's output folder. An
 # `animation:` dataset has no tracking: its frames are read where they are.
 
 
@@ -17,20 +18,14 @@ def previous_chunk(w):
     return [res(w.dataset, "track", prev)] if prev else []
 
 
-def previous_metrics(w):
-    """The tracking metrics of the chunk before `w.chunk` ([] for the first): its last energy and holes."""
-    prev = _previous(w)
-    return [res(w.dataset, "metrics", "track", f"{prev}.csv")] if prev else []
-
-
 def init_args(w):
-    """``--init`` the previous chunk's last frame, ``--resume`` its metrics and, when it has two
+    """``--init`` the previous chunk's last frame, ``--resume`` its tracking state and, when it has two
     frames, ``--before`` the one before it: the chunk then continues as one long job would."""
     prev = _previous(w)
     if not prev:
         return ""
     frames = CHUNKS[w.dataset, "track"][prev]
-    args = [opt("--init", frame_file(w.dataset, "track", frames[-1])), opt("--resume", previous_metrics(w))]
+    args = [opt("--init", frame_file(w.dataset, "track", frames[-1])), opt("--resume", res(w.dataset, "track", prev, "state.json"))]
     if len(frames) >= 2:
         args.append(opt("--before", frame_file(w.dataset, "track", frames[-2])))
     return " ".join(args)
@@ -41,7 +36,6 @@ rule track:
         template="results/{dataset}/template.ply",
         hrbf=lambda w: chunk_dirs(w.dataset, "hrbf", frames_of(w, "track")),
         previous=previous_chunk,
-        previous_metrics=previous_metrics,
         scans=lambda w: raw_inputs(w.dataset, frames_of(w, "track")),
     output:
         meshes=directory("results/{dataset}/track/{chunk}"),
@@ -62,5 +56,5 @@ rule track:
         runtime=runtime("track"),
     shell:
         "{TRANSPLANT} track --template={input.template:q} {params.hrbf} {params.init}"
-        " {params.meshes} {params.frames} --metrics={output.metrics:q}"
+        " {params.meshes} {params.frames} --metrics={output.metrics:q} --state={output.meshes:q}/state.json"
         " --params={params.settings:q} --threads={threads} 2> {log:q}"

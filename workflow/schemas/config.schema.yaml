@@ -159,6 +159,11 @@ properties:
       coverage_samples: {type: [integer, "null"], minimum: 1, default: null, description: Scan points used by the coverage term per frame (an evenly spread subset; null uses the template's vertex count).}
       recover: {anyOf: [{const: 0}, {type: number, minimum: 1}], default: 2.0, description: "When a frame's final energy exceeds this many times the previous frame's, the frame is registered again with the full schedule from the previous pose and from the template, and the result with the lowest truncated energy is kept (0 never does)."}
       predict: {type: boolean, default: true, description: "Start a frame that the previous result does not fit (coarse_fraction) from a constant-velocity prediction (the last motion as rigid motions of the coarse stage's graph nodes, applied once more) instead of the previous frame (the paper). A deviation from the paper for fast motion."}
+      check_energy: {anyOf: [{const: 0}, {type: number, minimum: 1}], default: 2.5, description: "A frame fails its check when its final energy exceeds this many times the median of the last good frames' (0: no energy test)."}
+      check_holes: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.05, description: "A frame fails its check when its share of template vertices without scan support (the hole test) exceeds the last good frames' median by more than this (1: no holes test)."}
+      check_uncovered: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.02, description: "A frame fails its check when its share of scan points farther than prune_distance spacings from the tracked surface exceeds the last good frames' median by more than this (1: no coverage test)."}
+      check_window: {type: integer, minimum: 1, default: 10, description: "Number of last good frames whose medians are the check's baseline."}
+      repair: {type: boolean, default: true, description: "Register a frame that fails its check again (from the previous pose and from the template, the full coarse schedule, as the recovery does) before the chain moves on; a frame that still fails is listed in Table 1."}
   register:
     description: Robust deformable registration of the reference frame onto the target (paper Sec. 3).
     type: object

@@ -1,4 +1,22 @@
-"""The tracker's check of a frame and its repair (a deviation from the paper).
+"""The tracker's check of a frame and its repair (deviations from the paper).
+
+**Check.** Every tracked frame is measured from the data alone
+(:class:`FrameCheck`), against a running baseline (the medians of the last
+``check_window`` frames that passed):
+
+* the final energy, as a multiple of the baseline's (``check_energy``);
+* the share of template vertices whose correspondence lies in a hole of
+  the scan (no scan support), above the baseline by ``check_holes``;
+* the share of scan points farther than ``prune_distance`` spacings from
+  the tracked surface (a part of the scan the mesh has left, as a limb
+  lost to a wrong local minimum), above the baseline by
+  ``check_uncovered``.
+
+A frame that fails is registered again (``repair``) as the recovery below
+does, and the better result by the check is kept; a frame that still fails
+is reported (``TrackResult.check_ok``), listed in Table 1 and named in the
+run's log. The baseline only takes frames that pass, so one bad frame does
+not lower the bar for the next.
 
 **Recovery** (``recover=2``, a deviation from the paper). A frame lost in a wrong local minimum
 shows as a jump of the final energy (the ARAP energy against the
@@ -20,12 +38,16 @@ Secs. 2 and 3.
 from __future__ import annotations
 
 import time
+from collections import deque
+from typing import NamedTuple
+
+import numpy as np
 
 from ..sdf import SignedDistance
 from .solver import FlipFlop, FrameSolver
 from .start import Start, StartChooser
 
-__all__ = ["energy_jumped", "recover"]
+__all__ = ["energy_jumped", "recover", "FrameCheck", "Quality"]
 
 
 def energy_jumped(solver: FrameSolver, ff: FlipFlop, E_last: float | None, recover: float, spacing: float) -> bool:
@@ -40,13 +62,15 @@ def energy_jumped(solver: FrameSolver, ff: FlipFlop, E_last: float | None, recov
     return ff.energies[-1] > recover * max(E_last, floor)
 
 
-def recover(solver: FrameSolver, chooser: StartChooser, sdf: SignedDistance, start: Start, ff: FlipFlop, samples):
-    """Register the frame again and keep the result of lowest truncated energy.
+def recover(solver: FrameSolver, chooser: StartChooser, sdf: SignedDistance, start: Start, ff: FlipFlop, samples,
+            better=None):
+    """Register the frame again and keep the best result: by default the one of lowest truncated energy.
 
     The candidates: a quick coarse run from a rejected prediction (reused
     when the coarse stage already made it), and the full ``w_dist``
     schedule from the previous pose and from the template, each followed
-    by the flip-flop. Compared by :meth:`FrameSolver.score`.
+    by the flip-flop. Compared by :meth:`FrameSolver.score`, or by
+    ``better(candidate, kept) -> bool`` when given (both FlipFlop).
 
     Returns
     -------
@@ -79,8 +103,88 @@ def recover(solver: FrameSolver, chooser: StartChooser, sdf: SignedDistance, sta
         evaluations += alt.evaluations + 1
         cg += alt.cg_iterations
         score2 = solver.score(alt.state, spacing)
-        if score2 < score:
+        if (score2 < score) if better is None else better(alt, ff):
             # the kept result's CG count is the sum over the step; the caller adds ``cg``
             ff, score, recovered = alt._replace(cg_iterations=ff.cg_iterations), score2, True
             coarse_steps, retried = len(cres2.steps), full
     return ff, recovered, coarse_steps, retried, (evaluations, cg, seconds)
+
+
+#: Scan points (an evenly spread subset) measured by the coverage test of the check.
+_CHECK_SAMPLES = 4000
+
+
+class Quality(NamedTuple):
+    """The check of one tracked frame (:meth:`FrameCheck.measure`)."""
+
+    energy: float  #: final energy
+    holes: float  #: share of template vertices without scan support
+    uncovered: float  #: share of scan points farther than prune_distance spacings from the mesh
+    energy_ratio: float  #: ``energy`` over the baseline's (NaN without a baseline)
+    ok: bool  #: passed every test
+    reason: str  #: the failed tests, e.g. ``'energy 3.1x, uncovered +6.2%'`` ('' when ok)
+
+
+class FrameCheck:
+    """Per-frame quality from the data alone against a running baseline of good frames (module notes).
+
+    Parameters
+    ----------
+    F : (m, 3) int64
+        Template faces.
+    prune_distance : float
+        The hole test's distance in scan spacings; scan points farther from
+        the mesh count as uncovered.
+    energy : float
+        ``check_energy`` (0: no energy test).
+    holes, uncovered : float
+        ``check_holes``, ``check_uncovered`` (1: no such test).
+    window : int
+        ``check_window``.
+    """
+
+    def __init__(self, F: np.ndarray, prune_distance: float, *, energy: float, holes: float, uncovered: float, window: int):
+        self.F = np.ascontiguousarray(F, dtype=np.int64)
+        self.prune_distance = float(prune_distance)
+        self.energy, self.holes, self.uncovered = float(energy), float(holes), float(uncovered)
+        self.baseline: deque = deque(maxlen=int(window))  # (energy, holes, uncovered) of good frames
+
+    def uncovered_share(self, sdf: SignedDistance, V: np.ndarray) -> float:
+        """Share of the scan's points (an evenly spread subset) farther than ``prune_distance`` spacings from the mesh at ``V``."""
+        import igl
+
+        P = getattr(sdf, "points", None)
+        if P is None or len(P) == 0:
+            return 0.0
+        P = np.asarray(P, dtype=np.float64)
+        P = np.ascontiguousarray(P[np.unique(np.linspace(0, len(P) - 1, min(_CHECK_SAMPLES, len(P))).astype(np.int64))])
+        d2, _, _ = igl.point_mesh_squared_distance(P, np.ascontiguousarray(V, dtype=np.float64), self.F)
+        return float(np.mean(d2 > (self.prune_distance * float(sdf.spacing)) ** 2))
+
+    def measure(self, sdf: SignedDistance, V: np.ndarray, energy: float, holes: float) -> Quality:
+        """Check one tracked frame (positions ``V``, final ``energy``, hole share ``holes``) against the baseline."""
+        uncovered = self.uncovered_share(sdf, V)
+        if not self.baseline:
+            return Quality(energy, holes, uncovered, float("nan"), True, "")
+        E0, H0, U0 = (float(np.median(c)) for c in zip(*self.baseline))
+        ratio = energy / E0 if E0 > 0 else float("nan")
+        reasons = []
+        if self.energy and E0 > 0 and ratio > self.energy:
+            reasons.append(f"energy {ratio:.1f}x")
+        if holes > H0 + self.holes:
+            reasons.append(f"holes +{100 * (holes - H0):.1f}%")
+        if uncovered > U0 + self.uncovered:
+            reasons.append(f"uncovered +{100 * (uncovered - U0):.1f}%")
+        return Quality(energy, holes, uncovered, ratio, not reasons, ", ".join(reasons))
+
+    def accept(self, q: Quality) -> None:
+        """Add a frame that passed to the baseline."""
+        if q.ok:
+            self.baseline.append((q.energy, q.holes, q.uncovered))
+
+    @staticmethod
+    def worse(a: Quality, b: Quality) -> bool:
+        """Whether ``a`` is worse than ``b``: failed where ``b`` passed, or more uncovered scan, then more energy."""
+        if a.ok != b.ok:
+            return b.ok
+        return (a.uncovered, a.energy) > (b.uncovered, b.energy)

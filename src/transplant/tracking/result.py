@@ -84,6 +84,20 @@ class TrackResult:
         previous frame's, and registering it again with the full schedule
         (from the previous pose or from the template) gave a lower truncated
         energy; that result was kept.
+    check_ok : bool
+        The frame passed its check (:mod:`transplant.tracking.check`), after
+        the repair when one ran.
+    check_reason : str
+        The tests it failed ('' when it passed).
+    energy_ratio : float
+        Final energy over the median of the last good frames' (NaN on the
+        first frame).
+    uncovered : float
+        Share of the scan's points farther than ``prune_distance`` spacings
+        from the tracked surface.
+    repaired : bool
+        The frame failed its check and was registered again; the result the
+        check prefers was kept.
     """
 
     V: np.ndarray
@@ -108,3 +122,8 @@ class TrackResult:
     predicted: bool = False
     coarse_retried: bool = False
     recovered: bool = False
+    check_ok: bool = True
+    check_reason: str = ""
+    energy_ratio: float = float("nan")
+    uncovered: float = float("nan")
+    repaired: bool = False

@@ -27,7 +27,7 @@ from .._blas import single_threaded_blas
 from ..mesh import validate_mesh
 from ..sdf import SignedDistance
 from ..settings import TrackSettings, takes_settings
-from .check import energy_jumped, recover
+from .check import FrameCheck, energy_jumped, recover
 from .result import TrackResult
 from .solver import FrameSolver
 from .start import StartChooser
@@ -161,6 +161,22 @@ class Tracker:
         result of lowest truncated energy (:meth:`FrameSolver.score <transplant.tracking.solver.FrameSolver.score>`) is kept: a
         deviation from the paper that recovers from a frame lost in a wrong
         local minimum instead of carrying it on. 0 never does; else ``>= 1``.
+    check_energy : float
+        The check (:mod:`transplant.tracking.check`) fails a frame whose
+        final energy exceeds this many times the median of the last good
+        frames'; 0 (no energy test) or ``>= 1``.
+    check_holes : float
+        ... whose share of vertices without scan support exceeds the good
+        frames' median by more than this, in ``(0, 1]`` (1: no test).
+    check_uncovered : float
+        ... whose share of scan points farther than ``prune_distance``
+        spacings from the tracked surface exceeds the good frames' median
+        by more than this, in ``(0, 1]`` (1: no test).
+    check_window : int
+        Good frames in the check's baseline, ``>= 1``.
+    repair : bool
+        Register a frame that fails its check again (the recovery's starts)
+        and keep the result the check prefers.
     settings : transplant.settings.TrackSettings, optional
         The stage's settings object: it gives every option above that is not
         passed as a keyword (:func:`transplant.settings.takes_settings`).
@@ -215,6 +231,11 @@ class Tracker:
         predict: bool = True,
         coarse_retry: float = 0.04,
         recover: float = 2.0,
+        check_energy: float = 2.5,
+        check_holes: float = 0.05,
+        check_uncovered: float = 0.02,
+        check_window: int = 10,
+        repair: bool = True,
     ):
         V_rest = np.ascontiguousarray(V_rest, dtype=np.float64)
         F = np.ascontiguousarray(F, dtype=np.int64)
@@ -266,6 +287,13 @@ class Tracker:
             raise ValueError(f"recover must be 0 (off) or a factor >= 1, got {recover}")
         if coverage_samples is not None and int(coverage_samples) < 1:
             raise ValueError(f"coverage_samples must be >= 1 (or None for the vertex count), got {coverage_samples}")
+        if not (np.isfinite(check_energy) and (check_energy == 0 or check_energy >= 1)):
+            raise ValueError(f"check_energy must be 0 (no energy test) or a factor >= 1, got {check_energy}")
+        for key, value in (("check_holes", check_holes), ("check_uncovered", check_uncovered)):
+            if not (np.isfinite(value) and 0 < value <= 1):
+                raise ValueError(f"{key} must be a fraction in (0, 1] (1: no such test), got {value}")
+        if int(check_window) < 1:
+            raise ValueError(f"check_window must be >= 1 (frames), got {check_window}")
 
         self.V_rest, self.F, self.n = V_rest, F, n
         self.settings = TrackSettings(**{k: v for k, v in locals().items() if k in TrackSettings.__dataclass_fields__})
@@ -274,31 +302,75 @@ class Tracker:
         self.alpha = self.solver.alpha
         self.diagonal = self.solver.diagonal
         self.recover = float(recover)
+        self.repair = bool(repair)
+        self.check = FrameCheck(F, self.solver.prune_distance, energy=check_energy, holes=check_holes,
+                                uncovered=check_uncovered, window=check_window)
         self._E_last: float | None = None  # energy of the last step's result
         self._far_last: float | None = None  # fraction of vertices in the hole test at the end of the last step
         self._history: tuple[np.ndarray, np.ndarray] | None = None  # (start, result) of the last step
 
-    def resume(self, energy: float, holes: float) -> None:
+    def resume(self, energy: float, holes: float, baseline=()) -> None:
         """Continue a run whose last frame ended with final energy ``energy`` and hole fraction ``holes``.
 
         What :meth:`step` carries from one frame to the next besides the
-        positions: the recovery's reference energy (``TrackResult.energies[-1]``)
-        and the retry test's hole fraction (``TrackResult.pruned_distance /
-        n``). With these and ``V_before`` (the frame before the last), a run
-        split into several trackers gives the same frames as one tracker.
+        positions: the recovery's reference energy (``TrackResult.energies[-1]``),
+        the retry test's hole fraction (``TrackResult.pruned_distance /
+        n``) and the check's baseline (``baseline``: the (energy, holes,
+        uncovered) rows of the last good frames, oldest first). With these
+        and ``V_before`` (the frame before the last), a run split into
+        several trackers gives the same frames as one tracker
+        (:meth:`state` gives all three).
 
         Raises
         ------
         ValueError
-            ``energy`` negative or not finite, ``holes`` outside ``[0, 1]``.
+            ``energy`` negative or not finite, ``holes`` outside ``[0, 1]``,
+            a baseline row that is not three finite numbers.
         """
         energy, holes = float(energy), float(holes)
         if not (np.isfinite(energy) and energy >= 0):
             raise ValueError(f"energy must be a finite number >= 0 (the last frame's final energy), got {energy}")
         if not 0 <= holes <= 1:
             raise ValueError(f"holes must be a fraction in [0, 1] (the last frame's pruned_distance / n), got {holes}")
+        rows = [tuple(float(x) for x in row) for row in baseline]
+        if any(len(r) != 3 or not np.isfinite(r).all() for r in rows):
+            raise ValueError("baseline rows must be (energy, holes, uncovered), three finite numbers each")
         self._E_last, self._far_last = energy, holes
+        self.check.baseline.clear()
+        self.check.baseline.extend(rows)
 
+    def state(self) -> dict:
+        """What a later tracker needs to continue this run (:meth:`resume`); None values before the first step."""
+        return {"energy": self._E_last, "holes": self._far_last, "baseline": [list(r) for r in self.check.baseline]}
+
+    def save_state(self, path) -> None:
+        """Write :meth:`state` as JSON to ``path`` (atomically): what the next chunk job of a chain resumes from."""
+        import json
+
+        from ..io import atomic_path
+
+        with atomic_path(path) as tmp, open(tmp, "w") as fh:
+            json.dump(self.state(), fh)
+
+    def resume_from(self, path) -> None:
+        """:meth:`resume` from a file written by :meth:`save_state`.
+
+        Raises
+        ------
+        ValueError
+            Naming the file, when it cannot be read or holds no state of a
+            tracked frame.
+        """
+        import json
+
+        try:
+            with open(path) as fh:
+                st = json.load(fh)
+            self.resume(st["energy"], st["holes"], st["baseline"])
+        except OSError as e:
+            raise ValueError(f"tracking state {path} cannot be read ({e.strerror}); rerun the tracking job that writes it") from e
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"tracking state {path} is not the state of a tracked frame ({e}); rerun the tracking job that writes it") from e
 
     def _check(self, V_init: np.ndarray, sdf) -> np.ndarray:
         V = np.asarray(V_init, dtype=np.float64)
@@ -363,6 +435,23 @@ class Tracker:
         if energy_jumped(solver, ff, self._E_last, self.recover, spacing):
             ff, recovered, coarse_steps, retried, (ev, cg, sec) = recover(solver, self.start, sdf, start, ff, samples)
             evaluations, cg_total, coarse_seconds = evaluations + ev, cg_total + cg, coarse_seconds + sec
+        q = self.check.measure(sdf, ff.state.V, ff.energies[-1], float(ff.state.far.mean()))
+        repaired = False
+        if not q.ok and self.repair and not recovered:
+            checked = {}
+
+            def better(alt, kept):  # by the check: passed first, then less uncovered scan, then less energy
+                for x in (alt, kept):
+                    if id(x) not in checked:
+                        checked[id(x)] = self.check.measure(sdf, x.state.V, x.energies[-1], float(x.state.far.mean()))
+                return FrameCheck.worse(checked[id(kept)], checked[id(alt)])
+
+            checked[id(ff)] = q
+            ff2, repaired, cs2, rt2, (ev, cg, sec) = recover(solver, self.start, sdf, start, ff, samples, better)
+            evaluations, cg_total, coarse_seconds = evaluations + ev, cg_total + cg, coarse_seconds + sec
+            if repaired:
+                ff, q, coarse_steps, retried = ff2, checked[id(ff2)], cs2, rt2
+        self.check.accept(q)
         st = ff.state
         f, active = st.f, st.active
         self._history = (start.V_start, st.V)
@@ -391,6 +480,11 @@ class Tracker:
             predicted=start.predicted,
             coarse_retried=retried,
             recovered=recovered,
+            check_ok=q.ok,
+            check_reason=q.reason,
+            energy_ratio=q.energy_ratio,
+            uncovered=q.uncovered,
+            repaired=repaired,
         )
 
 
