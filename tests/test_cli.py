@@ -338,7 +338,7 @@ def test_chunked_tracking_starts_each_chunk_from_the_prediction(tmp_path):
     assert np.abs(np.concatenate([first, second]) - whole).max() < 1e-9 * diag
     np.testing.assert_allclose(m_second["energy"], m_whole["energy"].iloc[3:], rtol=1e-9)
     # the check's baseline went on too: the same ratios as in the single call
-    np.testing.assert_allclose(m_second["energy_ratio"], m_whole["energy_ratio"].iloc[3:], rtol=1e-9)
+    np.testing.assert_allclose(m_second["residual_ratio"], m_whole["residual_ratio"].iloc[3:], rtol=1e-9)
     assert m_whole["check_ok"].all()
     _, m_plain = track(range(3, 6), "c", "--init", f"{a}/2.ply")
     assert not bool(m_plain["predicted"].iloc[0])

@@ -79,13 +79,47 @@ def test_check_plot_marks_the_failed_frames(metrics, tmp_path):
     assert plots.plot_check(metrics, tmp_path / "none.png") is None  # metrics without the check's columns
     for f in (metrics / "track").glob("*.csv"):
         df = pd.read_csv(f, dtype={"frame": str})
-        df["energy_ratio"] = [1.0 if fr != "7" else 4.0 for fr in df["frame"]]
+        df["residual_ratio"] = [1.0 if fr != "7" else 4.0 for fr in df["frame"]]
         df["holes"] = 0.02
         df["uncovered"] = 0.0
         df["check_ok"] = df["frame"] != "7"
         df.to_csv(f, index=False)
-    caps = plots.write_plots(metrics, tmp_path / "plots", check={"check_energy": 3.0})
+    caps = plots.write_plots(metrics, tmp_path / "plots", check={"check_residual": 3.0})
     assert "check.png" in caps and "1 frame(s) failed: 7" in caps["check.png"]
     img = np.asarray(Image.open(tmp_path / "plots" / "check.png").convert("RGB")).astype(int)
     red = (img[..., 0] > 180) & (img[..., 1] < 90) & (img[..., 2] < 90)  # the threshold line and the failed frame's marker
     assert red.sum() > 50
+
+
+def test_worst_checked_frame_prefers_failed_frames(metrics):
+    assert plots.worst_checked_frame(metrics) is None  # no check columns
+    for f in (metrics / "track").glob("*.csv"):
+        df = pd.read_csv(f, dtype={"frame": str})
+        df["residual_ratio"] = [float(fr) for fr in df["frame"]]  # frame 11 has the highest ratio
+        df["uncovered"] = [0.05 if fr in ("3", "5") else 0.0 for fr in df["frame"]]
+        df["check_ok"] = ~df["frame"].isin(["3", "5"])
+        df["check_reason"] = ["uncovered +5.0%" if fr in ("3", "5") else "" for fr in df["frame"]]
+        df.to_csv(f, index=False)
+    frame, why = plots.worst_checked_frame(metrics)
+    assert frame == "5" and why == "failed its check (uncovered +5.0%)"  # equal uncovered: the higher ratio
+
+
+def test_scan_distance_heat_map_shows_where_the_scan_is_missing(tmp_path):
+    import trimesh
+
+    from transplant import io
+    from transplant.hrbf import HRBF
+    from transplant.render import render_scan_distance
+
+    s = trimesh.creation.icosphere(3)
+    V, F = np.asarray(s.vertices), np.asarray(s.faces)
+    seen = V[:, 2] > -0.5  # the scan misses the bottom cap
+    HRBF.fit(V[seen], V[seen]).save(tmp_path / "f.npz")
+    io.write_mesh(tmp_path / "m.ply", V, F)
+    cap = render_scan_distance(tmp_path / "m.ply", tmp_path / "f.npz", tmp_path / "heat.png", title="frame 7")
+    far = float(cap.split("% of the vertices")[0].split()[-1])
+    assert 5.0 < far < 100 * np.mean(~seen)  # the cap's inner part is farther than 3 spacings from every scan point
+    img = np.asarray(Image.open(tmp_path / "heat.png").convert("RGB")).astype(int)
+    yellow = (img[..., 0] > 180) & (img[..., 1] > 180) & (img[..., 2] < 100)  # viridis' top: no scan under the mesh
+    assert yellow.sum() > 100
+    assert json.loads((tmp_path / "captions.json").read_text())["heat.png"] == cap

@@ -27,7 +27,7 @@ def test_uncovered_share_counts_the_scan_the_mesh_has_left(sphere):
     on = rng.normal(size=(900, 3))
     on /= np.linalg.norm(on, axis=1, keepdims=True)
     limb = np.c_[np.linspace(1.2, 2.0, 100), np.zeros(100), np.zeros(100)]  # a "leg" the mesh does not reach
-    check = FrameCheck(F, 3.0, energy=2.5, holes=0.05, uncovered=0.02, window=10)
+    check = FrameCheck(F, 3.0, residual=2.5, holes=0.05, uncovered=0.02, window=10)
     assert check.uncovered_share(_Scan(on, 0.02), V) == 0.0
     assert check.uncovered_share(_Scan(np.r_[on, limb], 0.02), V) == pytest.approx(0.1, abs=0.005)
 
@@ -35,28 +35,28 @@ def test_uncovered_share_counts_the_scan_the_mesh_has_left(sphere):
 def test_the_check_fails_frames_against_the_baseline_of_good_ones(sphere):
     V, F = sphere
     scan = _Scan(V, 0.05)
-    check = FrameCheck(F, 3.0, energy=2.5, holes=0.05, uncovered=0.02, window=3)
+    check = FrameCheck(F, 3.0, residual=2.5, holes=0.05, uncovered=0.02, window=3)
     first = check.measure(scan, V, 1.0, 0.02)
-    assert first.ok and np.isnan(first.energy_ratio)  # no baseline yet: nothing to compare with
+    assert first.ok and np.isnan(first.residual_ratio)  # no baseline yet: nothing to compare with
     check.accept(first)
-    for energy in (1.1, 0.9):
-        q = check.measure(scan, V, energy, 0.02)
+    for res in (1.1, 0.9):
+        q = check.measure(scan, V, res, 0.02)
         assert q.ok
         check.accept(q)
     jump = check.measure(scan, V, 3.0, 0.02)
-    assert not jump.ok and jump.reason == "energy 3.0x" and jump.energy_ratio == pytest.approx(3.0)
+    assert not jump.ok and jump.reason == "residual 3.0x" and jump.residual_ratio == pytest.approx(3.0)
     holes = check.measure(scan, V, 1.0, 0.2)
     assert not holes.ok and holes.reason == "holes +18.0%"
     # failed frames do not enter the baseline; the window keeps the last good ones
     check.accept(jump)
-    assert len(check.baseline) == 3 and max(e for e, _, _ in check.baseline) == 1.1
+    assert len(check.baseline) == 3 and max(r for r, _, _ in check.baseline) == 1.1
     check.accept(check.measure(scan, V, 1.2, 0.02))
     assert [e for e, _, _ in check.baseline] == [1.1, 0.9, 1.2]
-    # the order of results the repair keeps: passed first, then less uncovered scan, then less energy
+    # the order of results the repair keeps: passed first, then less uncovered scan, then a smaller residual
     assert FrameCheck.worse(jump, holes._replace(ok=True))
-    assert FrameCheck.worse(first._replace(energy=2.0), first)
-    # 0 turns the energy test off
-    off = FrameCheck(F, 3.0, energy=0, holes=0.05, uncovered=0.02, window=3)
+    assert FrameCheck.worse(first._replace(residual=2.0), first)
+    # 0 turns the residual test off
+    off = FrameCheck(F, 3.0, residual=0, holes=0.05, uncovered=0.02, window=3)
     off.accept(off.measure(scan, V, 1.0, 0.02))
     assert off.measure(scan, V, 100.0, 0.02).ok
 
@@ -64,7 +64,7 @@ def test_the_check_fails_frames_against_the_baseline_of_good_ones(sphere):
 def test_bad_check_settings_are_refused(sphere):
     V, F = sphere
     for kwargs, match in (
-        (dict(check_energy=0.5), "check_energy must be 0"),
+        (dict(check_residual=0.5), "check_residual must be 0"),
         (dict(check_holes=0.0), r"check_holes must be a fraction in \(0, 1\]"),
         (dict(check_uncovered=1.5), r"check_uncovered must be a fraction"),
         (dict(check_window=0), "check_window must be >= 1"),

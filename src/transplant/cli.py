@@ -179,7 +179,7 @@ def cmd_track(args) -> None:
             "frame": frame, "iterations": r.iterations, "rms": r.rms, "pruned_distance": r.pruned_distance,
             "pruned_angle": r.pruned_angle, "predicted": r.predicted, "coarse_steps": r.coarse_steps,
             "coarse_retried": r.coarse_retried, "energy": r.energies[-1], "holes": r.pruned_distance / tracker.n,
-            "energy_ratio": r.energy_ratio, "uncovered": r.uncovered, "repaired": r.repaired, "check_ok": r.check_ok,
+            "residual": r.residual, "residual_ratio": r.residual_ratio, "uncovered": r.uncovered, "repaired": r.repaired, "check_ok": r.check_ok,
             "check_reason": r.check_reason, "seconds": dt,
         })
         log.info("frame %s: %d iterations, rms %.3g, pruned %d (distance) %d (angle), %.3f s%s",
@@ -481,8 +481,8 @@ def cmd_report_figures(args) -> None:
     """The report's pictures: strips, per-frame plots, the side-by-side viewer and the captioned page."""
     from .gallery import write_gallery
     from .io import atomic_path, read_mesh
-    from .plots import write_plots
-    from .render import Row, render_strip
+    from .plots import worst_checked_frame, write_plots
+    from .render import Row, render_scan_distance, render_strip
     from .viewer import Model, find_three, write_viewer
 
     spec = _load_spec(args.spec)
@@ -510,6 +510,12 @@ def cmd_report_figures(args) -> None:
     for name, metrics in groups:
         caps = write_plots(metrics, figures / "plots" / name, n_template, spec.get("check"))
         images += [figures / "plots" / name / f for f in caps]
+    worst = worst_checked_frame(spec["metrics"]) if spec.get("metrics") and spec.get("check_frames") else None
+    if worst:
+        frame, why = worst
+        images.append(figures / "plots" / "reconstruction" / "check-frame.png")
+        render_scan_distance(spec["check_frames"][frame]["mesh"], spec["check_frames"][frame]["hrbf"], images[-1],
+                             title=f"frame {frame}, the tracking check's worst: {why}", up_axis=up)
     # the viewer: the source and every target side by side, playing the exported glbs
     viewer = Path(args.viewer)
     glbs = [("source", spec.get("source_glb"), "the reconstructed source animation")] + [

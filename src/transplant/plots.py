@@ -33,7 +33,7 @@ import pandas as pd
 
 from .io import atomic_path, natural_key
 
-__all__ = ["STAGES", "read_stage_metrics", "plot_seconds", "plot_tracking", "plot_check", "plot_accuracy", "write_plots", "main"]
+__all__ = ["STAGES", "read_stage_metrics", "plot_seconds", "plot_tracking", "plot_check", "worst_checked_frame", "plot_accuracy", "write_plots", "main"]
 
 STAGES = ("hrbf", "track", "retarget", "transplant")
 
@@ -177,7 +177,7 @@ def plot_check(metrics_dir: str | os.PathLike, out_png: str | os.PathLike, check
     metrics_dir : path-like
     out_png : path-like
     check : dict, optional
-        The run's ``check_energy``, ``check_holes`` and ``check_uncovered``
+        The run's ``check_residual``, ``check_holes`` and ``check_uncovered``
         (default: the shipped defaults of :class:`transplant.settings.TrackSettings`).
 
     Returns
@@ -190,14 +190,14 @@ def plot_check(metrics_dir: str | os.PathLike, out_png: str | os.PathLike, check
     df = read_stage_metrics(metrics_dir, "track")
     if df is None or "check_ok" not in df:
         return None
-    c = {k: getattr(TrackSettings(), k) for k in ("check_energy", "check_holes", "check_uncovered")}
+    c = {k: getattr(TrackSettings(), k) for k in ("check_residual", "check_holes", "check_uncovered")}
     c.update(check or {})
     frames = list(df["frame"])
     x = np.arange(len(frames))
     ok = df["check_ok"].astype(str).str.lower().isin(["true", "1"]).to_numpy()
     plt, fig, axes = _figure(3)
     panels = (
-        ("energy_ratio", "energy /\nbaseline", c["check_energy"], False),
+        ("residual_ratio", "residual /\nbaseline", c["check_residual"], False),
         ("holes", "vertices without\nscan support (%)", c["check_holes"], True),
         ("uncovered", "scan points off\nthe mesh (%)", c["check_uncovered"], True),
     )
@@ -218,10 +218,23 @@ def plot_check(metrics_dir: str | os.PathLike, out_png: str | os.PathLike, check
     failed = [f for f, good in zip(frames, ok) if not good]
     verdict = f"{len(failed)} frame(s) failed: {', '.join(map(str, failed[:10]))}" if failed else "every frame passed"
     return (
-        "The tracking check per frame, from the data alone: final energy over the median of the last good frames', the share of "
+        "The tracking check per frame, from the data alone: the residual (RMS distance of the supported vertices to the scan) over the median of the last good frames', the share of "
         "template vertices without scan support and the share of scan points farther than the hole test's distance from the "
         f"tracked mesh, each against its threshold; {verdict}."
     )
+
+
+def worst_checked_frame(metrics_dir: str | os.PathLike) -> tuple[str, str] | None:
+    """The frame the tracking check rates worst and why: a failed frame first (most uncovered scan, then residual ratio),
+    else the frame of highest residual ratio; None without check columns."""
+    df = read_stage_metrics(metrics_dir, "track")
+    if df is None or "check_ok" not in df or not len(df):
+        return None
+    ok = df["check_ok"].astype(str).str.lower().isin(["true", "1"])
+    key = pd.DataFrame({"failed": ~ok, "uncovered": df["uncovered"].fillna(0.0), "ratio": df["residual_ratio"].fillna(0.0)})
+    i = key.sort_values(["failed", "uncovered", "ratio"], ascending=False, kind="stable").index[0]
+    why = f"failed its check ({df.loc[i, 'check_reason']})" if not ok[i] else f"passed; highest residual ratio {key.loc[i, 'ratio']:.2f}"
+    return str(df.loc[i, "frame"]), why
 
 
 def plot_accuracy(accuracy_csv: str | os.PathLike, out_png: str | os.PathLike) -> str:

@@ -29,7 +29,7 @@ import numpy as np
 
 from .io import atomic_path, read_mesh, read_points
 
-__all__ = ["Camera", "Row", "camera_for", "shade", "draw_mesh", "draw_points", "render_strip", "main"]
+__all__ = ["Camera", "Row", "camera_for", "shade", "draw_mesh", "draw_points", "render_strip", "render_scan_distance", "main"]
 
 ROW_KINDS = ("points", "mesh", "error")
 LIGHT = np.array([0.35, 0.45, 0.82])
@@ -318,6 +318,62 @@ def render_strip(
 
     record_caption(out_png, caption)
     return {"error_max": emax, "errors": errs, "caption": caption}
+
+
+def render_scan_distance(
+    mesh_path: str | os.PathLike,
+    hrbf_path: str | os.PathLike,
+    out_png: str | os.PathLike,
+    *,
+    title: str,
+    up_axis: str = "Y",
+    vmax_spacings: float = 3.0,
+    dpi: int = 110,
+) -> str:
+    """Heat map of one tracked frame: each vertex's distance to the frame's scan points, front and back.
+
+    The distance is in mean scan spacings (``HRBF.nearest_point_distance``
+    over ``spacing``), shown on ``viridis`` up to ``vmax_spacings`` (the
+    hole test's default distance): bright regions are where the mesh has
+    no scan under it, as a limb that left the scan or a part the scan never
+    saw. Used for the frame that fails the tracking check worst.
+
+    Returns
+    -------
+    str
+        Caption (also recorded beside the PNG).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .gallery import record_caption
+    from .hrbf import HRBF
+
+    m = read_mesh(mesh_path)
+    sdf = HRBF.load(hrbf_path)
+    d = np.asarray(sdf.nearest_point_distance(m.V), dtype=np.float64) / float(sdf.spacing)
+    colours = error_colours(d, vmax_spacings)
+    fig, axes = plt.subplots(1, 2, figsize=(5.2, 2.9), squeeze=False)
+    for ax, azim in zip(axes[0], (-30.0, 150.0)):
+        cam = camera_for([m.V], azim=azim, up_axis=up_axis)
+        draw_mesh(ax, m.V, m.F, cam, colours)
+        ax.set_xlim(-1, 1)
+        ax.set_ylim(-1, 1)
+        ax.set_aspect("equal")
+        ax.axis("off")
+    fig.suptitle(title, fontsize=8)
+    sm = plt.cm.ScalarMappable(cmap="viridis", norm=plt.Normalize(0, vmax_spacings))
+    fig.colorbar(sm, ax=axes[0].tolist(), shrink=0.7, label="distance to the scan (spacings)")
+    with atomic_path(out_png) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png", metadata={"Software": None})
+    plt.close(fig)
+    far = float(np.mean(d > vmax_spacings))
+    caption = (f"{title}: each tracked vertex's distance to the frame's scan points in mean scan spacings (front and back); "
+               f"{100 * far:.1f}% of the vertices are farther than {vmax_spacings:g} spacings (no scan under them).")
+    record_caption(out_png, caption)
+    return caption
 
 
 def build_parser() -> argparse.ArgumentParser:

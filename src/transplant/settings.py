@@ -393,10 +393,10 @@ class TrackSettings(_Settings):
         {"type": "boolean"},
         "Start a frame that the previous result does not fit (coarse_fraction) from a constant-velocity prediction (the last motion as rigid motions of the coarse stage's graph nodes, applied once more) instead of the previous frame (the paper). A deviation from the paper for fast motion.",
     )
-    check_energy: float = setting(
+    check_residual: float = setting(
         2.5,
         {"anyOf": [{"const": 0}, {"type": "number", "minimum": 1}]},
-        "A frame fails its check when its final energy exceeds this many times the median of the last good frames' (0: no energy test).",
+        "A frame fails its check when its residual (RMS distance of the vertices with scan support to the scan, in scan spacings) exceeds this many times the median of the last good frames' (0: no residual test).",
     )
     check_holes: float = setting(
         0.05,

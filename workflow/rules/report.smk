@@ -142,7 +142,9 @@ def figures_spec(w):
         "source_glb": f"{res(w.dataset, 'export', 'source')}/animation.glb" if "glb" in CFG["export"]["formats"] else None,
         "fps": CFG["export"]["fps"],
         "up_axis": CFG["export"]["up_axis"],
-        "check": {k: CFG["track"][k] for k in ("check_energy", "check_holes", "check_uncovered") if k in CFG["track"]},
+        "check": {k: CFG["track"][k] for k in ("check_residual", "check_holes", "check_uncovered") if k in CFG["track"]},
+        "check_frames": {f: {"mesh": tracked(w.dataset, f), "hrbf": frame_file(w.dataset, "hrbf", f)} for f in d.frames}
+        if d.kind != "animation" else None,
         "targets": targets,
     })
 
@@ -156,6 +158,7 @@ rule report_figures:
         metrics=lambda w: stage_files(w.dataset, "metrics") + _all_targets(w, lambda t: stage_files(w.dataset, "metrics", t)),
         accuracy=report_accuracy,
         frames=lambda w: _all_targets(w, lambda t: chunk_dirs(w.dataset, "transplant", DATASETS[w.dataset].frames, t)),
+        fits=lambda w: chunk_dirs(w.dataset, "hrbf", DATASETS[w.dataset].frames) if DATASETS[w.dataset].kind != "animation" else [],
     output:
         figures=report(
             directory("results/{dataset}/report/figures"),

@@ -4,7 +4,9 @@
 (:class:`FrameCheck`), against a running baseline (the medians of the last
 ``check_window`` frames that passed):
 
-* the final energy, as a multiple of the baseline's (``check_energy``);
+* the residual: the RMS of ``f_P`` over the vertices with scan support,
+  in scan spacings, as a multiple of the baseline's (``check_residual``;
+  the energy itself grows with the pose, the residual does not);
 * the share of template vertices whose correspondence lies in a hole of
   the scan (no scan support), above the baseline by ``check_holes``;
 * the share of scan points farther than ``prune_distance`` spacings from
@@ -47,7 +49,7 @@ from ..sdf import SignedDistance
 from .solver import FlipFlop, FrameSolver
 from .start import Start, StartChooser
 
-__all__ = ["energy_jumped", "recover", "FrameCheck", "Quality"]
+__all__ = ["energy_jumped", "recover", "residual", "FrameCheck", "Quality"]
 
 
 def energy_jumped(solver: FrameSolver, ff: FlipFlop, E_last: float | None, recover: float, spacing: float) -> bool:
@@ -117,12 +119,18 @@ _CHECK_SAMPLES = 4000
 class Quality(NamedTuple):
     """The check of one tracked frame (:meth:`FrameCheck.measure`)."""
 
-    energy: float  #: final energy
+    residual: float  #: RMS of f_P over the vertices with scan support, in scan spacings
     holes: float  #: share of template vertices without scan support
     uncovered: float  #: share of scan points farther than prune_distance spacings from the mesh
-    energy_ratio: float  #: ``energy`` over the baseline's (NaN without a baseline)
+    residual_ratio: float  #: ``residual`` over the baseline's (NaN without a baseline)
     ok: bool  #: passed every test
-    reason: str  #: the failed tests, e.g. ``'energy 3.1x, uncovered +6.2%'`` ('' when ok)
+    reason: str  #: the failed tests, e.g. ``'residual 3.1x, uncovered +6.2%'`` ('' when ok)
+
+
+def residual(state, spacing: float) -> float:
+    """RMS of ``f_P`` over the vertices with scan support (not in the hole test), in scan spacings (0 when none has)."""
+    f = state.f[~state.far]
+    return float(np.sqrt(np.mean(f * f))) / spacing if f.size else 0.0
 
 
 class FrameCheck:
@@ -135,19 +143,19 @@ class FrameCheck:
     prune_distance : float
         The hole test's distance in scan spacings; scan points farther from
         the mesh count as uncovered.
-    energy : float
-        ``check_energy`` (0: no energy test).
+    residual : float
+        ``check_residual`` (0: no residual test).
     holes, uncovered : float
         ``check_holes``, ``check_uncovered`` (1: no such test).
     window : int
         ``check_window``.
     """
 
-    def __init__(self, F: np.ndarray, prune_distance: float, *, energy: float, holes: float, uncovered: float, window: int):
+    def __init__(self, F: np.ndarray, prune_distance: float, *, residual: float, holes: float, uncovered: float, window: int):
         self.F = np.ascontiguousarray(F, dtype=np.int64)
         self.prune_distance = float(prune_distance)
-        self.energy, self.holes, self.uncovered = float(energy), float(holes), float(uncovered)
-        self.baseline: deque = deque(maxlen=int(window))  # (energy, holes, uncovered) of good frames
+        self.residual, self.holes, self.uncovered = float(residual), float(holes), float(uncovered)
+        self.baseline: deque = deque(maxlen=int(window))  # (residual, holes, uncovered) of good frames
 
     def uncovered_share(self, sdf: SignedDistance, V: np.ndarray) -> float:
         """Share of the scan's points (an evenly spread subset) farther than ``prune_distance`` spacings from the mesh at ``V``."""
@@ -161,30 +169,30 @@ class FrameCheck:
         d2, _, _ = igl.point_mesh_squared_distance(P, np.ascontiguousarray(V, dtype=np.float64), self.F)
         return float(np.mean(d2 > (self.prune_distance * float(sdf.spacing)) ** 2))
 
-    def measure(self, sdf: SignedDistance, V: np.ndarray, energy: float, holes: float) -> Quality:
-        """Check one tracked frame (positions ``V``, final ``energy``, hole share ``holes``) against the baseline."""
+    def measure(self, sdf: SignedDistance, V: np.ndarray, residual: float, holes: float) -> Quality:
+        """Check one tracked frame (positions ``V``, ``residual`` in spacings, hole share ``holes``) against the baseline."""
         uncovered = self.uncovered_share(sdf, V)
         if not self.baseline:
-            return Quality(energy, holes, uncovered, float("nan"), True, "")
+            return Quality(residual, holes, uncovered, float("nan"), True, "")
         E0, H0, U0 = (float(np.median(c)) for c in zip(*self.baseline))
-        ratio = energy / E0 if E0 > 0 else float("nan")
+        ratio = residual / E0 if E0 > 0 else float("nan")
         reasons = []
-        if self.energy and E0 > 0 and ratio > self.energy:
-            reasons.append(f"energy {ratio:.1f}x")
+        if self.residual and E0 > 0 and ratio > self.residual:
+            reasons.append(f"residual {ratio:.1f}x")
         if holes > H0 + self.holes:
             reasons.append(f"holes +{100 * (holes - H0):.1f}%")
         if uncovered > U0 + self.uncovered:
             reasons.append(f"uncovered +{100 * (uncovered - U0):.1f}%")
-        return Quality(energy, holes, uncovered, ratio, not reasons, ", ".join(reasons))
+        return Quality(residual, holes, uncovered, ratio, not reasons, ", ".join(reasons))
 
     def accept(self, q: Quality) -> None:
         """Add a frame that passed to the baseline."""
         if q.ok:
-            self.baseline.append((q.energy, q.holes, q.uncovered))
+            self.baseline.append((q.residual, q.holes, q.uncovered))
 
     @staticmethod
     def worse(a: Quality, b: Quality) -> bool:
-        """Whether ``a`` is worse than ``b``: failed where ``b`` passed, or more uncovered scan, then more energy."""
+        """Whether ``a`` is worse than ``b``: failed where ``b`` passed, or more uncovered scan, then a larger residual."""
         if a.ok != b.ok:
             return b.ok
-        return (a.uncovered, a.energy) > (b.uncovered, b.energy)
+        return (a.uncovered, a.residual) > (b.uncovered, b.residual)

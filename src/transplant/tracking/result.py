@@ -89,8 +89,10 @@ class TrackResult:
         the repair when one ran.
     check_reason : str
         The tests it failed ('' when it passed).
-    energy_ratio : float
-        Final energy over the median of the last good frames' (NaN on the
+    residual : float
+        RMS of ``f_P`` over the vertices with scan support, in scan spacings.
+    residual_ratio : float
+        ``residual`` over the median of the last good frames' (NaN on the
         first frame).
     uncovered : float
         Share of the scan's points farther than ``prune_distance`` spacings
@@ -124,6 +126,7 @@ class TrackResult:
     recovered: bool = False
     check_ok: bool = True
     check_reason: str = ""
-    energy_ratio: float = float("nan")
+    residual: float = float("nan")
+    residual_ratio: float = float("nan")
     uncovered: float = float("nan")
     repaired: bool = False

@@ -27,7 +27,7 @@ from .._blas import single_threaded_blas
 from ..mesh import validate_mesh
 from ..sdf import SignedDistance
 from ..settings import TrackSettings, takes_settings
-from .check import FrameCheck, energy_jumped, recover
+from .check import FrameCheck, energy_jumped, recover, residual
 from .result import TrackResult
 from .solver import FrameSolver
 from .start import StartChooser
@@ -161,10 +161,11 @@ class Tracker:
         result of lowest truncated energy (:meth:`FrameSolver.score <transplant.tracking.solver.FrameSolver.score>`) is kept: a
         deviation from the paper that recovers from a frame lost in a wrong
         local minimum instead of carrying it on. 0 never does; else ``>= 1``.
-    check_energy : float
+    check_residual : float
         The check (:mod:`transplant.tracking.check`) fails a frame whose
-        final energy exceeds this many times the median of the last good
-        frames'; 0 (no energy test) or ``>= 1``.
+        residual (RMS of ``f_P`` over the vertices with scan support, in
+        spacings) exceeds this many times the median of the last good
+        frames'; 0 (no residual test) or ``>= 1``.
     check_holes : float
         ... whose share of vertices without scan support exceeds the good
         frames' median by more than this, in ``(0, 1]`` (1: no test).
@@ -231,7 +232,7 @@ class Tracker:
         predict: bool = True,
         coarse_retry: float = 0.04,
         recover: float = 2.0,
-        check_energy: float = 2.5,
+        check_residual: float = 2.5,
         check_holes: float = 0.05,
         check_uncovered: float = 0.02,
         check_window: int = 10,
@@ -287,8 +288,8 @@ class Tracker:
             raise ValueError(f"recover must be 0 (off) or a factor >= 1, got {recover}")
         if coverage_samples is not None and int(coverage_samples) < 1:
             raise ValueError(f"coverage_samples must be >= 1 (or None for the vertex count), got {coverage_samples}")
-        if not (np.isfinite(check_energy) and (check_energy == 0 or check_energy >= 1)):
-            raise ValueError(f"check_energy must be 0 (no energy test) or a factor >= 1, got {check_energy}")
+        if not (np.isfinite(check_residual) and (check_residual == 0 or check_residual >= 1)):
+            raise ValueError(f"check_residual must be 0 (no residual test) or a factor >= 1, got {check_residual}")
         for key, value in (("check_holes", check_holes), ("check_uncovered", check_uncovered)):
             if not (np.isfinite(value) and 0 < value <= 1):
                 raise ValueError(f"{key} must be a fraction in (0, 1] (1: no such test), got {value}")
@@ -303,7 +304,7 @@ class Tracker:
         self.diagonal = self.solver.diagonal
         self.recover = float(recover)
         self.repair = bool(repair)
-        self.check = FrameCheck(F, self.solver.prune_distance, energy=check_energy, holes=check_holes,
+        self.check = FrameCheck(F, self.solver.prune_distance, residual=check_residual, holes=check_holes,
                                 uncovered=check_uncovered, window=check_window)
         self._E_last: float | None = None  # energy of the last step's result
         self._far_last: float | None = None  # fraction of vertices in the hole test at the end of the last step
@@ -315,7 +316,7 @@ class Tracker:
         What :meth:`step` carries from one frame to the next besides the
         positions: the recovery's reference energy (``TrackResult.energies[-1]``),
         the retry test's hole fraction (``TrackResult.pruned_distance /
-        n``) and the check's baseline (``baseline``: the (energy, holes,
+        n``) and the check's baseline (``baseline``: the (residual, holes,
         uncovered) rows of the last good frames, oldest first). With these
         and ``V_before`` (the frame before the last), a run split into
         several trackers gives the same frames as one tracker
@@ -334,7 +335,7 @@ class Tracker:
             raise ValueError(f"holes must be a fraction in [0, 1] (the last frame's pruned_distance / n), got {holes}")
         rows = [tuple(float(x) for x in row) for row in baseline]
         if any(len(r) != 3 or not np.isfinite(r).all() for r in rows):
-            raise ValueError("baseline rows must be (energy, holes, uncovered), three finite numbers each")
+            raise ValueError("baseline rows must be (residual, holes, uncovered), three finite numbers each")
         self._E_last, self._far_last = energy, holes
         self.check.baseline.clear()
         self.check.baseline.extend(rows)
@@ -435,15 +436,15 @@ class Tracker:
         if energy_jumped(solver, ff, self._E_last, self.recover, spacing):
             ff, recovered, coarse_steps, retried, (ev, cg, sec) = recover(solver, self.start, sdf, start, ff, samples)
             evaluations, cg_total, coarse_seconds = evaluations + ev, cg_total + cg, coarse_seconds + sec
-        q = self.check.measure(sdf, ff.state.V, ff.energies[-1], float(ff.state.far.mean()))
+        q = self.check.measure(sdf, ff.state.V, residual(ff.state, spacing), float(ff.state.far.mean()))
         repaired = False
         if not q.ok and self.repair and not recovered:
             checked = {}
 
-            def better(alt, kept):  # by the check: passed first, then less uncovered scan, then less energy
+            def better(alt, kept):  # by the check: passed first, then less uncovered scan, then a smaller residual
                 for x in (alt, kept):
                     if id(x) not in checked:
-                        checked[id(x)] = self.check.measure(sdf, x.state.V, x.energies[-1], float(x.state.far.mean()))
+                        checked[id(x)] = self.check.measure(sdf, x.state.V, residual(x.state, spacing), float(x.state.far.mean()))
                 return FrameCheck.worse(checked[id(kept)], checked[id(alt)])
 
             checked[id(ff)] = q
@@ -482,7 +483,8 @@ class Tracker:
             recovered=recovered,
             check_ok=q.ok,
             check_reason=q.reason,
-            energy_ratio=q.energy_ratio,
+            residual=q.residual,
+            residual_ratio=q.residual_ratio,
             uncovered=q.uncovered,
             repaired=repaired,
         )
