@@ -7,6 +7,7 @@ min_version("8.0")
 
 include: "workflow/rules/common.smk"
 include: "workflow/rules/demo.smk"
+include: "workflow/rules/capture.smk"
 include: "workflow/rules/hrbf.smk"
 include: "workflow/rules/template.smk"
 include: "workflow/rules/track.smk"

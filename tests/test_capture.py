@@ -302,6 +302,115 @@ def test_a_named_frame_range_needs_frame_names(tmp_path):
         _dataset(tmp_path, ["a", "b"], frames=["a", "x"])
 
 
-def test_capture_keys_the_workflow_does_not_apply_yet_are_refused(tmp_path):
-    with pytest.raises(ValueError, match="unit is read by transplant.capture .* does not apply it"):
-        _dataset(tmp_path, ["1", "2"], unit="mm")
+def test_crop_unit_and_up_axis_make_the_scans_pass_the_capture_stage(tmp_path):
+    ds = _dataset(tmp_path, ["1", "2"], unit="mm", up_axis="Z", crop=[[-1, -1, -1], [1, 1, 1]])
+    assert ds.capture == {"unit": "mm", "up_axis": "Z", "crop": [[-1, -1, -1], [1, 1, 1]]} and ds.converted
+    plain = _dataset(tmp_path, ["1", "2"])
+    assert plain.capture == {} and not plain.converted
+
+
+def test_capture_keys_an_animation_or_a_bad_box_cannot_use_are_refused(tmp_path):
+    from pathlib import Path
+
+    from transplant import config as tconfig
+
+    schema = tconfig.load_schema(Path(__file__).resolve().parents[1] / "workflow" / "schemas" / "config.schema.yaml")
+    with pytest.raises(ValueError, match=r"dataset 'a': unit apply to scans .*not to an animation dataset.*remove it"):
+        tconfig.validate({"datasets": {"a": {"animation": "f{frame}.obj", "target": "t.ply", "unit": "mm"}}}, schema)
+    with pytest.raises(ValueError, match=r"datasets\.d\.crop = .* is not a box: give \[\[x0, y0, z0\], \[x1, y1, z1\]\]"):
+        _dataset(tmp_path, ["1", "2"], crop=[[0, 0, 0], [1, -1, 1]])
+
+
+def _depth_capture(tmp_path, frames=("000", "001"), cameras=2):
+    """A depth capture written by the demo's scanner: ``depth/cam{k}/{frame}.png`` and ``depth/cameras.json``."""
+    from transplant.demo import make_demo
+    from transplant.scanner import default_cameras, scan, write_depth_capture
+
+    d = make_demo(seed=0, n_frames=8, source_vertices=600)
+    cams = default_cameras(d.source_frames.reshape(-1, 3), n=cameras)
+    rng = np.random.default_rng(0)
+    scans = [(f, scan(d.source_frames[i], d.source_faces, cams, noise=0.0, rng=rng)) for i, f in enumerate(frames)]
+    return write_depth_capture(tmp_path / "depth", scans, cams, (64, 48)), d
+
+
+def _depth_dataset(tmp_path, images, check=True):
+    from pathlib import Path
+
+    from transplant import config as tconfig
+
+    (tmp_path / "target.ply").write_text("x")
+    schema = tconfig.load_schema(Path(__file__).resolve().parents[1] / "workflow" / "schemas" / "config.schema.yaml")
+    entry = {"depth": {"images": images, "cameras": str(tmp_path / "depth" / "cameras.json")}, "target": str(tmp_path / "target.ply")}
+    cfg = tconfig.validate({"datasets": {"d": entry}}, schema)
+    return tconfig.resolve_dataset("d", cfg["datasets"]["d"])
+
+
+def test_a_depth_dataset_finds_its_frames_in_the_first_cameras_images_and_checks_every_image(tmp_path):
+    from transplant.capture import load_cameras
+
+    pattern, _ = _depth_capture(tmp_path)
+    ds = _depth_dataset(tmp_path, pattern)
+    assert ds.kind == "scans" and ds.frames == ["000", "001"] and ds.converted
+    assert ds.inputs("001") == [str(tmp_path / "depth" / c / "001.png") for c in ("cam0", "cam1")]
+    cams = load_cameras(tmp_path / "depth" / "cameras.json")
+    from transplant.inputs import inspect_depth_image
+
+    assert inspect_depth_image(ds.inputs("000")[1], cams[1]) == 64 * 48
+    (tmp_path / "depth" / "cam1" / "001.png").unlink()
+    with pytest.raises(ValueError, match=r"depth image .*cam1.001\.png of camera 'cam1' does not exist"):
+        inspect_depth_image(ds.inputs("001")[1], cams[1])
+    from PIL import Image
+
+    Image.fromarray(np.zeros((10, 10), np.uint16)).save(tmp_path / "depth" / "cam1" / "001.png")
+    with pytest.raises(ValueError, match=r"cam1.001\.png is 10 x 10 pixels but camera 'cam1' is 64 x 48; fix the cameras file"):
+        inspect_depth_image(ds.inputs("001")[1], cams[1])
+
+
+def test_a_depth_dataset_with_several_cameras_needs_the_camera_placeholder(tmp_path):
+    _depth_capture(tmp_path)
+    with pytest.raises(ValueError, match=r"key 'depth\.images' = .* has no \{camera\} placeholder but .*cameras\.json holds 2 cameras"):
+        _depth_dataset(tmp_path, str(tmp_path / "depth" / "cam0" / "{frame}.png"))
+    (tmp_path / "depth" / "cameras.json").write_text("{}")
+    with pytest.raises(ValueError, match=r"dataset 'd', key 'depth\.cameras': depth cameras file .* has no 'cameras' map"):
+        _depth_dataset(tmp_path, str(tmp_path / "depth" / "{camera}" / "{frame}.png"))
+
+
+def _pcd(path, P):
+    from pypcd4 import PointCloud
+
+    PointCloud.from_xyz_points(P.astype(np.float32)).save(path)
+
+
+def test_the_start_up_check_counts_every_capture_format_from_its_header(tmp_path):
+    import laspy
+    import pye57
+
+    from transplant.inputs import inspect_points
+    from transplant.io import write_mesh
+
+    P = np.random.default_rng(0).normal(size=(50, 3))
+    _pcd(tmp_path / "s.pcd", P)
+    las = laspy.LasData(laspy.LasHeader(point_format=3, version="1.2"))
+    las.x, las.y, las.z = P.T
+    las.write(tmp_path / "s.las")
+    e57 = pye57.E57(str(tmp_path / "s.e57"), mode="w")
+    e57.write_scan_raw({"cartesianX": P[:, 0], "cartesianY": P[:, 1], "cartesianZ": P[:, 2]})
+    e57.close()
+    (tmp_path / "s.csv").write_text("//X,Y,Z\n" + "".join(f"{x},{y},{z}\n" for x, y, z in P))
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    import trimesh
+
+    for suffix in (".obj", ".off"):
+        write_mesh(tmp_path / f"m{suffix}", V, F)
+    for suffix in (".glb", ".stl"):
+        trimesh.Trimesh(V, F).export(tmp_path / f"m{suffix}")
+    assert [inspect_points(tmp_path / f"s{x}") for x in (".pcd", ".las", ".e57", ".csv")] == [50] * 4
+    assert inspect_points(tmp_path / "m.obj") == inspect_points(tmp_path / "m.off") == inspect_points(tmp_path / "m.glb") == 4
+    assert inspect_points(tmp_path / "m.stl") in (4, 12)
+    (tmp_path / "bad.csv").write_text("a;b;c\n1;2;3\n")
+    with pytest.raises(ValueError, match=r"bad\.csv: has no X, Y and Z columns in its header"):
+        inspect_points(tmp_path / "bad.csv")
+    (tmp_path / "bad.e57").write_bytes(b"not e57")
+    with pytest.raises(ValueError, match=r"bad\.e57: is not a readable E57 file"):
+        inspect_points(tmp_path / "bad.e57")

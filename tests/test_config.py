@@ -188,7 +188,8 @@ def test_input_files_are_checked_when_the_workflow_starts(tmp_path, schema):
         "zero.ply": (None, "has 0 points"),
         "garbage.ply": (b"\x00\x01garbage", "not a PLY file"),
         "shape.npy": (None, "shape"),
-        "scan.pcd": (b"x", "unsupported format"),
+        "scan.pcd": (b"x", "has no .POINTS n. line in its header"),
+        "scan.abc": (b"x", "unsupported format"),
     }
     for name, (content, message) in bad.items():
         path = tmp_path / name
@@ -476,9 +477,10 @@ def test_ply_headers_a_comment_and_a_long_header(tmp_path):
 
 @pytest.mark.parametrize(
     "rows, message",
-    [("0,0,0\n1,1,1\n", r"line 1: the columns are separated by ',' or ';'"),
+    # a header line or commas make it a CloudCompare ASCII export (transplant.capture.read_ascii), checked as the job reads it
+    [("0,0,0\n1,1,1\n", r"s\.xyz: has no header line; export it with CloudCompare's 'columns title' header"),
      ("0 0 0 1\n1 1 1 1\n", r"line 1 has 4 columns; an XYZ scan has 3 \(x y z\) or 6"),
-     ("x y z\n0 0 0\n", r"line 1: 'x y z' is not a row of numbers")],
+     ("a b c\n0 0 0\n", r"s\.xyz: has no X, Y and Z columns in its header 'a b c'")],
 )
 def test_xyz_columns_are_checked_at_start(tmp_path, rows, message):
     (tmp_path / "s.xyz").write_text(rows)

@@ -371,23 +371,23 @@ def _first_line(path: Path) -> str:
     return ""
 
 
-def read_ascii(path: str | os.PathLike) -> PointSet:
-    """CloudCompare's ASCII export: one header line, then one point per line.
+def ascii_columns(path: str | os.PathLike) -> tuple[str | None, list[int], list[int | None]]:
+    """The separator and the X/Y/Z and normal columns of a CloudCompare ASCII file, from its header line.
 
-    The separator (comma, semicolon, tab or spaces) is taken from the header
-    line, which may start with ``//``. Columns are picked by name, case
-    insensitively: ``X, Y, Z`` (also ``Coord_X``, ...) and, when all three
-    are there, ``Nx, Ny, Nz`` (also ``Normal_X``, ...); other columns
-    (colours, scalar fields) are ignored.
+    Returns
+    -------
+    sep : str or None
+        ``,``, ``;``, tab, or None for spaces.
+    xyz : list of 3 int
+        Column indices of X, Y, Z.
+    nrm : list of 3 (int or None)
+        Column indices of Nx, Ny, Nz (None where absent).
 
     Raises
     ------
     ValueError
-        No header line, no X/Y/Z columns, or rows that are not numbers;
-        the message names the file.
+        No header line, or no X/Y/Z columns in it; the message names the file.
     """
-    import pandas as pd
-
     path = Path(path)
     header = _first_line(path)
     sep = next((s for s in (",", ";", "\t") if s in header), None)
@@ -408,6 +408,28 @@ def read_ascii(path: str | os.PathLike) -> PointSet:
     nrm = [column(*axis) for axis in NORMAL_NAMES]
     if None in xyz:
         raise _fail(path, f"has no X, Y and Z columns in its header {header!r}", None, "export the point coordinates with their column titles")
+    return sep, xyz, nrm
+
+
+def read_ascii(path: str | os.PathLike) -> PointSet:
+    """CloudCompare's ASCII export: one header line, then one point per line.
+
+    The separator (comma, semicolon, tab or spaces) is taken from the header
+    line, which may start with ``//``. Columns are picked by name, case
+    insensitively: ``X, Y, Z`` (also ``Coord_X``, ...) and, when all three
+    are there, ``Nx, Ny, Nz`` (also ``Normal_X``, ...); other columns
+    (colours, scalar fields) are ignored.
+
+    Raises
+    ------
+    ValueError
+        No header line, no X/Y/Z columns, or rows that are not numbers;
+        the message names the file.
+    """
+    import pandas as pd
+
+    path = Path(path)
+    sep, xyz, nrm = ascii_columns(path)
     used = xyz + (nrm if None not in nrm else [])
     try:
         table = pd.read_csv(path, sep=sep if sep else r"\s+", header=None, skiprows=1, usecols=used, dtype=np.float64,
@@ -532,6 +554,40 @@ def camera_images(pattern: str, frame: str, cameras: list[DepthCamera]) -> list[
     return [pattern.replace("{frame}", frame).replace("{camera}", c.name) for c in cameras]
 
 
+#: Pillow modes of single-channel images of 16 bits or more
+DEPTH_MODES = ("I;16", "I;16B", "I;16L", "I;16N", "I")
+
+
+def check_depth_image(path: str | os.PathLike, cam: DepthCamera) -> tuple[int, int]:
+    """The (width, height) of a depth image after checking its header: it exists, is 16-bit single-channel, of ``cam``'s size.
+
+    Raises
+    ------
+    ValueError
+        Naming the image (and its camera) when it is missing, unreadable,
+        of another mode, or of another size than the camera's.
+    """
+    from PIL import Image
+
+    path = Path(path)
+    try:
+        with Image.open(path) as im:  # reads the header only
+            mode, size = im.mode, im.size
+    except FileNotFoundError:
+        raise ValueError(f"depth image {path} of camera {cam.name!r} does not exist; every camera needs an image for every frame") from None
+    except PermissionError as exc:
+        from .inputs import unreadable
+
+        raise unreadable(path, exc, "depth image") from None
+    except Exception as exc:  # noqa: BLE001 - Pillow raises several types on a bad file
+        raise ValueError(f"depth image {path} could not be read ({exc}); write it as a 16-bit PNG") from None
+    if mode not in DEPTH_MODES:
+        raise ValueError(f"depth image {path} is a {mode} image; depth images must be 16-bit single-channel (PNG mode I;16)")
+    if size != (cam.width, cam.height):
+        raise ValueError(f"depth image {path} is {size[0]} x {size[1]} pixels but camera {cam.name!r} is {cam.width} x {cam.height}; fix the cameras file")
+    return size
+
+
 def read_depth_image(path: str | os.PathLike, cam: DepthCamera) -> np.ndarray:
     """The raw depth values (height, width) uint16 of a 16-bit PNG (or other 16-bit image Pillow reads).
 
@@ -544,18 +600,15 @@ def read_depth_image(path: str | os.PathLike, cam: DepthCamera) -> np.ndarray:
     from PIL import Image
 
     path = Path(path)
+    check_depth_image(path, cam)
     try:
         with Image.open(path) as im:
-            mode, size = im.mode, im.size
+            mode = im.mode
             D = np.asarray(im)
-    except FileNotFoundError:
-        raise ValueError(f"depth image {path} of camera {cam.name!r} does not exist; every camera needs an image for every frame") from None
     except Exception as exc:  # noqa: BLE001 - Pillow raises several types on a bad file
         raise ValueError(f"depth image {path} could not be read ({exc}); write it as a 16-bit PNG") from None
     if D.ndim != 2 or D.dtype.kind not in "ui" or D.dtype.itemsize < 2:
         raise ValueError(f"depth image {path} is a {mode} image; depth images must be 16-bit single-channel (PNG mode I;16)")
-    if size != (cam.width, cam.height):
-        raise ValueError(f"depth image {path} is {size[0]} x {size[1]} pixels but camera {cam.name!r} is {cam.width} x {cam.height}; fix the cameras file")
     return D.astype(np.uint16, copy=False)
 
 

@@ -89,6 +89,41 @@ def _points_with_normals(path: str, k: int):
     return ps.points, scan_normals(ps.points, ps.normals, k=k, name=path)
 
 
+def cmd_capture(args) -> None:
+    """Bring one chunk of a capture's frames into the pipeline's frame: depth images fused, crop, unit and up axis applied."""
+    from .capture import convert, load_cameras, read_depth_frame
+    from .io import read_points, write_points
+
+    p = json.loads(args.params) if args.params else {}
+    frame_to = {"to_up_axis": p.pop("to_up_axis", "Y"), "meters_per_unit": p.pop("meters_per_unit", 1.0)}
+    s = _settings(argparse.Namespace(params=json.dumps(p)), "capture")
+    if args.depth_images:
+        if not args.cameras or not args.frames:
+            raise ValueError("--depth-images needs --cameras (the cameras JSON) and --frames (the frames to read)")
+        cameras = load_cameras(args.cameras)
+        sources = [f"{args.depth_images} (frame {f})" for f in args.frames]
+        read = [lambda f=f: read_depth_frame(args.depth_images, f, cameras) for f in args.frames]
+    else:
+        if not args.scans:
+            raise ValueError("give the frames' --scans, or --depth-images with --cameras")
+        sources = list(args.scans)
+        read = [lambda path=path: read_points(path) for path in args.scans]
+    frames = args.frames or [Path(x).stem for x in args.scans]
+    if not len(frames) == len(sources) == len(args.out):
+        raise ValueError(f"{len(sources)} frames to read, {len(frames)} --frames and {len(args.out)} --out; give one of each per frame")
+    rows, progress = [], Progress(len(frames), "capture")
+    for frame, load, source, out in zip(frames, read, sources, args.out):
+        t = time.perf_counter()
+        ps = load()
+        converted = convert(ps, settings=s, source=source, **frame_to)
+        write_points(out, converted.points, converted.normals)
+        dt = time.perf_counter() - t
+        rows.append({"frame": frame, "n_read": len(ps.points), "n_points": len(converted.points), "seconds": dt})
+        log.info("frame %s: %d points read from %s, %d kept, %.2f s", frame, len(ps.points), source, len(converted.points), dt)
+        progress.step(frame)
+    _write_metrics(args.metrics, rows)
+
+
 def cmd_hrbf(args) -> None:
     from .hrbf import HRBF
 
@@ -597,6 +632,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("demo-data", cmd_demo_data, "generate the synthetic demo data with ground truth")
     p.add_argument("--out", required=True)
+
+    p = add("capture", cmd_capture, "bring a capture's frames into the pipeline's frame (depth images fused; crop, unit, up axis)")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--scans", nargs="+", action="extend", help="scan files, one per frame")
+    g.add_argument("--depth-images", help="depth images' path pattern with {camera} and {frame}")
+    p.add_argument("--cameras", help="the depth capture's cameras JSON (with --depth-images)")
+    p.add_argument("--frames", nargs="+", action="extend")
+    p.add_argument("--out", nargs="+", action="extend", required=True)
+    p.add_argument("--metrics")
 
     p = add("hrbf", cmd_hrbf, "fit the HRBF signed distance to scans (or to a mesh)")
     g = p.add_mutually_exclusive_group(required=True)

@@ -146,11 +146,10 @@ def validate(config: dict, schema: dict) -> dict:
         raise ValueError("invalid configuration:\n  " + "\n  ".join(lines))
     _fill_defaults(schema, cfg)
     for name, ds in cfg["datasets"].items():
-        _check_capture_keys(name, ds)
-        sources = [k for k in ("scans", "animation", "demo") if k in ds]
+        sources = [k for k in ("scans", "animation", "depth", "demo") if k in ds]
         if len(sources) != 1:
             raise ValueError(
-                f"dataset {name!r} must give exactly one of 'scans', 'animation' or 'demo' (it gives "
+                f"dataset {name!r} must give exactly one of 'scans', 'animation', 'depth' or 'demo' (it gives "
                 f"{', '.join(sources) or 'none'}); e.g. scans: 'path/to/scan_{{frame}}.ply'"
             )
         if "targets" in ds and ("target" in ds or "target_transform" in ds):
@@ -165,6 +164,7 @@ def validate(config: dict, schema: dict) -> dict:
             )
         if "demo" not in ds and "target" not in ds and "targets" not in ds:
             raise ValueError(f"dataset {name!r} has no 'target:' or 'targets:'; give the mesh that receives the animation")
+        _check_capture_keys(name, ds)
         if "animation" in ds and "template" in ds:
             raise ValueError(f"dataset {name!r}: 'template' is only used with 'scans' (an animation is its own template); remove it")
         check_dataset_name(name)
@@ -512,9 +512,26 @@ class Dataset:
     sizes: dict = field(default_factory=dict)
     #: problems that do not stop the run (frame-numbering gaps, ...), shown in the log and the report
     warnings: list = field(default_factory=list)
+    #: the given ``crop``, ``unit`` and ``up_axis`` (:data:`CONVERT_KEYS`) that are not null
+    capture: dict = field(default_factory=dict)
+    #: a depth capture: ``images`` (pattern with ``{camera}`` and ``{frame}``), ``cameras`` (the JSON file) and
+    #: ``names`` (the cameras' names; None for the demo's, written by its job); None for scan files
+    depth: dict | None = None
 
     def input(self, frame: str) -> str:
+        """The input file of ``frame`` (of a depth capture: the first camera's image)."""
         return self.pattern.replace("{frame}", frame)
+
+    def inputs(self, frame: str) -> list[str]:
+        """Every input file of ``frame``: one scan or mesh, or a depth capture's image of each camera."""
+        if self.depth is None or self.depth["names"] is None:
+            return [self.input(frame)]
+        return [self.depth["images"].replace("{frame}", frame).replace("{camera}", c) for c in self.depth["names"]]
+
+    @property
+    def converted(self) -> bool:
+        """Whether the scans pass the workflow's ``capture`` stage (depth images fused, ``crop``/``unit``/``up_axis`` applied)."""
+        return self.depth is not None or bool(self.capture)
 
     @property
     def first_target(self) -> Target:
@@ -568,18 +585,27 @@ def resolve_dataset(name: str, ds: dict, results: str = "results") -> Dataset:
         No frames, missing target/template file, or a reference frame that is
         not among the frames.
     """
+    depth = None
     if "demo" in ds:
         demo_dir = f"{results}/{name}/data"
         frames = in_range = demo_frame_names(int(ds["demo"]["n_frames"]))
         kind, pattern, template = "demo", f"{demo_dir}/scans/{{frame}}.ply", None
+        if ds["demo"].get("capture") == "depth":  # the demo job writes depth images (transplant.scanner.write_depth_capture)
+            depth = {"images": f"{demo_dir}/depth/{{camera}}/{{frame}}.png", "cameras": f"{demo_dir}/depth/cameras.json", "names": None}
     else:
         demo_dir = None
-        kind = "scans" if "scans" in ds else "animation"
-        pattern = ds[kind]
+        key = next(k for k in ("scans", "animation", "depth") if k in ds)
+        kind = "animation" if key == "animation" else "scans"
+        if key == "depth":
+            depth = _depth_capture(name, ds["depth"])
+            pattern = depth["images"].replace("{camera}", depth["names"][0])
+            key = "depth.images"
+        else:
+            pattern = ds[key]
         try:
             frames = discover_frames(pattern)
         except ValueError as exc:
-            raise ValueError(f"dataset {name!r}, key {kind!r}: {exc}") from None
+            raise ValueError(f"dataset {name!r}, key {key!r}: {exc}") from None
         in_range, frames = select_frames(frames, ds.get("frames"), ds.get("stride", 1), name)
         template = ds.get("template")
     targets = _targets(name, ds, demo_dir)
@@ -601,21 +627,32 @@ def resolve_dataset(name: str, ds: dict, results: str = "results") -> Dataset:
             f"dataset {name!r}: reference_frame {short(ref)} is not a frame{hint}; frames are {frames[0]!r} .. {frames[-1]!r} "
             f"({len(frames)} in all); use one of them or 'first'"
         )
-    out = Dataset(name, kind, frames, pattern, targets, template, ref, ds.get("demo"), demo_dir)
+    out = Dataset(name, kind, frames, pattern, targets, template, ref, ds.get("demo"), demo_dir,
+                  capture={k: ds[k] for k in CONVERT_KEYS if ds.get(k) is not None}, depth=depth)
     out.warnings = [f"dataset {name!r}: {w}" for w in frame_gaps(in_range)]
     return out
+
+
+#: the dataset keys that bring a capture's scans into the pipeline's frame (:func:`transplant.capture.convert`)
+CONVERT_KEYS = ("crop", "unit", "up_axis")
 
 
 def _check_capture_keys(name: str, ds: dict) -> None:
     """Refuse the capture keys a dataset of its kind cannot use (see :class:`transplant.settings.CaptureSettings`)."""
     if "demo" in ds and (ds.get("frames") is not None or ds.get("stride", 1) != 1):
         raise ValueError(f"dataset {name!r}: a demo dataset generates its frames; set demo.n_frames instead of frames/stride")
-    given = [k for k in ("crop", "unit", "up_axis") if ds.get(k) is not None] + (["depth"] if "depth" in ds else [])
-    if given:
+    given = [k for k in CONVERT_KEYS if ds.get(k) is not None]
+    if given and ("animation" in ds or "demo" in ds):
+        kind = "animation" if "animation" in ds else "demo"
         raise ValueError(
-            f"dataset {name!r}: {', '.join(given)} is read by transplant.capture (convert, read_depth_frame) but the workflow "
-            "does not apply it to scans yet; convert the frames first (e.g. transplant.capture.convert and "
-            "transplant.io.write_points into PLY files) and give those as 'scans:'"
+            f"dataset {name!r}: {', '.join(given)} apply to scans ('scans:' or 'depth:'), not to a{'n' if kind == 'animation' else ''} "
+            f"{kind} dataset (its frames are used as they are); remove {'it' if len(given) == 1 else 'them'}"
+        )
+    crop = ds.get("crop")
+    if crop is not None and not all(a < b for a, b in zip(*crop)):
+        raise ValueError(
+            f"config key datasets.{name}.crop = {short(crop)} is not a box: give [[x0, y0, z0], [x1, y1, z1]] with each "
+            "lower bound below its upper bound"
         )
 
 
@@ -655,6 +692,29 @@ def select_frames(frames: list[str], first_last: list | None = None, stride: int
         if not in_range:
             raise ValueError(f"dataset {name!r}: frames {short(first_last)} holds none of the frames {frames[0]!r} .. {frames[-1]!r}; fix the range")
     return in_range, in_range[:: int(stride)]
+
+
+def _depth_capture(name: str, spec: dict) -> dict:
+    """The ``depth:`` entry of dataset ``name`` with its cameras' names, after checking the cameras file and the pattern."""
+    from .capture import load_cameras
+
+    try:
+        cameras = load_cameras(spec["cameras"])
+    except ValueError as exc:
+        raise ValueError(f"dataset {name!r}, key 'depth.cameras': {exc}") from None
+    names = [c.name for c in cameras]
+    for cam in names:
+        if not re.fullmatch(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,99}", cam):
+            raise ValueError(
+                f"dataset {name!r}: camera name {short(cam)} of {spec['cameras']} is not a safe file name; rename it in the "
+                "cameras file (letters, digits, '_', '-', '.', not starting with '.')"
+            )
+    if len(names) > 1 and "{camera}" not in spec["images"]:
+        raise ValueError(
+            f"dataset {name!r}: key 'depth.images' = {short(spec['images'])} has no {{camera}} placeholder but {spec['cameras']} "
+            f"holds {len(names)} cameras ({', '.join(names)}); write e.g. 'depth/{{camera}}/{{frame}}.png'"
+        )
+    return {"images": spec["images"], "cameras": spec["cameras"], "names": names}
 
 
 def check_inputs(ds: Dataset) -> Dataset:
@@ -701,8 +761,15 @@ def check_inputs(ds: Dataset) -> Dataset:
             ds.warnings += [f"dataset {ds.name!r}: {note}" for note in notes]
         if ds.template:
             inspect_mesh(ds.template, "template")
-        if ds.kind == "scans":
+        if ds.kind == "scans" and ds.depth is not None:
+            from .capture import load_cameras
+            from .inputs import inspect_depth_image
+
+            cameras = load_cameras(ds.depth["cameras"])
+            ds.sizes = {f: sum(inspect_depth_image(path, cam) for path, cam in zip(ds.inputs(f), cameras)) for f in ds.frames}
+        elif ds.kind == "scans":
             ds.sizes = {f: inspect_points(ds.input(f)) for f in ds.frames}
+        if ds.kind == "scans":
             counts = [ds.sizes[f] for f in ds.frames]
             for k in sparse_frames(counts, [ds.input(f) for f in ds.frames]):
                 ds.warnings.append(

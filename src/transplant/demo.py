@@ -804,6 +804,7 @@ def write_demo(
     seed: int = 0,
     normals: bool = True,
     resolution: tuple[int, int] | None = None,
+    capture: str = "points",
 ) -> dict:
     """Write the demo's scans, ground truth and metadata.
 
@@ -832,6 +833,11 @@ def write_demo(
         Write scan normals.
     resolution : (int, int), optional
         Image size ``(W, H)`` of every camera; scanner default if omitted.
+    capture : {'points', 'depth'}
+        With ``'depth'`` the scans are also written as 16-bit depth images
+        per camera and frame with their cameras file, into ``depth/``
+        (:func:`transplant.scanner.write_depth_capture`: ``depth/cam{k}/{frame}.png``,
+        ``depth/cameras.json``).
 
     Returns
     -------
@@ -846,12 +852,20 @@ def write_demo(
     cams = default_cameras(d.source_frames.reshape(-1, 3), n=cameras)
     resolution = DEFAULT_RESOLUTION if resolution is None else tuple(int(x) for x in resolution)
     rng = np.random.default_rng(seed)
-    counts = []
+    counts, scans = [], []
     for name, V in zip(names, d.source_frames):
         res = scan(V, d.source_faces, cams, noise=noise, rng=rng, normals=normals, resolution=resolution)
         write_points(out / "scans" / f"{name}.ply", res.points, res.normals)
         counts.append(int(len(res.points)))
         write_mesh(out / "truth" / f"{name}.ply", V, d.source_faces)
+        if capture == "depth":
+            scans.append((name, res))
+    if capture == "depth":
+        from transplant.scanner import write_depth_capture
+
+        write_depth_capture(out / "depth", scans, cams, resolution)
+    elif capture != "points":
+        raise ValueError(f"demo capture {capture!r} is not 'points' or 'depth'")
     for name, V in zip(names, d.target_frames):
         write_mesh(out / "target_truth" / f"{name}.ply", V, d.target_faces)
     write_mesh(out / "template_true.ply", d.source_frames[0], d.source_faces)
@@ -894,6 +908,7 @@ def write_demo_dataset(
     noise: float = 0.001,
     extra_targets: Mapping[str, float] = MappingProxyType({}),
     reference_frame: int = 0,
+    capture: str = "points",
 ) -> dict:
     """Generate and write the whole demo data set: what the workflow's ``demo_data`` job writes.
 
@@ -910,6 +925,8 @@ def write_demo_dataset(
         More targets: name -> vertex count as a multiple of the source's.
     reference_frame : int
         The target's pose (see :func:`make_demo`).
+    capture : {'points', 'depth'}
+        Also write the scans as depth images (see :func:`write_demo`).
     settings : transplant.settings.DemoSettings, optional
         The stage's settings object: it gives every option above that is not
         passed as a keyword (:func:`transplant.settings.takes_settings`).
@@ -921,7 +938,7 @@ def write_demo_dataset(
     """
     d = make_demo(seed=seed, n_frames=n_frames, source_vertices=source_vertices, target_factor=target_factor,
                   reference_frame=reference_frame)
-    meta = write_demo(out_dir, d, cameras=cameras, noise=noise, seed=seed)
+    meta = write_demo(out_dir, d, cameras=cameras, noise=noise, seed=seed, capture=capture)
     (Path(out_dir) / "targets").mkdir(parents=True, exist_ok=True)
     for name, factor in extra_targets.items():
         write_demo_target(Path(out_dir) / "targets" / name, factor, seed=seed, n_frames=n_frames,

@@ -118,9 +118,13 @@ def _check_xyz_row(path: Path, number: int, text: bytes, what: str) -> None:
 def inspect_points(path: str | os.PathLike) -> int:
     """Number of points in a scan file, from its header where it has one.
 
-    PLY: the ``element vertex`` count; NPY: the array's first dimension;
-    XYZ/TXT: the number of data rows (the file is read; its first rows must
-    hold 3 or 6 whitespace-separated numbers).
+    PLY (point cloud or mesh): the ``element vertex`` count; NPY: the
+    array's first dimension; XYZ/TXT: the number of data rows (the file is
+    read; its first rows must hold 3 or 6 whitespace-separated numbers);
+    OBJ and OFF meshes: their vertices (:func:`inspect_mesh`); PCD, E57,
+    LAS/LAZ: their headers' point counts, CloudCompare ASCII its data lines
+    after checking its header names X, Y, Z (:func:`transplant.capture.count_points`);
+    STL and glTF/glb are read.
 
     Raises
     ------
@@ -129,16 +133,26 @@ def inspect_points(path: str | os.PathLike) -> int:
         unreadable header, columns other than 3 or 6, or no points, or has an
         unsupported extension.
     """
+    from .capture import CLOUD_SUFFIXES, MESH_SCAN_SUFFIXES, TEXT_SUFFIXES, ascii_columns, count_points, has_header
+
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix not in POINT_SUFFIXES:
-        raise ValueError(f"scan {path}: unsupported format {path.suffix!r}; use one of {sorted(POINT_SUFFIXES)}")
+    known = POINT_SUFFIXES | MESH_SCAN_SUFFIXES | CLOUD_SUFFIXES
+    if suffix not in known:
+        raise ValueError(f"scan {path}: unsupported format {path.suffix!r}; use one of {sorted(known)}")
     if not path.is_file():
         raise ValueError(f"scan {path} does not exist or is not a file; check the 'scans:' pattern")
     if path.stat().st_size == 0:
         raise ValueError(f"scan {path} is empty (0 bytes); re-export it or remove the frame")
+    try:
+        with open(path, "rb"):
+            pass
+    except OSError as exc:
+        raise unreadable(path, exc, "scan") from None
     if suffix == ".ply":
         n = ply_element_count(path, "vertex", "scan")
+    elif suffix in MESH_SCAN_SUFFIXES:
+        n = inspect_mesh(path, "scan")
     elif suffix == ".npy":
         try:
             arr = np.load(path, mmap_mode="r")
@@ -151,11 +165,33 @@ def inspect_points(path: str | os.PathLike) -> int:
         if arr.ndim != 2 or arr.shape[1] not in (3, 6):
             raise ValueError(f"scan {path} holds an array of shape {arr.shape}; expected (n, 3) or (n, 6)")
         n = int(arr.shape[0])
+    elif suffix in CLOUD_SUFFIXES or (suffix in TEXT_SUFFIXES and has_header(path)):
+        if suffix in TEXT_SUFFIXES:
+            ascii_columns(path)  # the header names X, Y, Z
+        n = count_points(path)
     else:
         n = _xyz_rows(path, "scan")
     if n == 0:
         raise ValueError(f"scan {path} has 0 points; re-export it or remove the frame")
     return n
+
+
+def inspect_depth_image(path: str | os.PathLike, cam) -> int:
+    """Pixels of one depth image of camera ``cam`` (a :class:`transplant.capture.DepthCamera`), from its header.
+
+    The most points the image can give (its valid pixels are counted only
+    when a job reads it); :func:`transplant.capture.check_depth_image` checks it.
+
+    Raises
+    ------
+    ValueError
+        Naming the image and its camera when it is missing, unreadable, not
+        a 16-bit single-channel image, or not of the camera's size.
+    """
+    from .capture import check_depth_image
+
+    width, height = check_depth_image(path, cam)
+    return int(width * height)
 
 
 def inspect_mesh(path: str | os.PathLike, key: str) -> int:

@@ -64,6 +64,8 @@ def _per_frame(a: float, b: float):
 #: (3.5 s / 76 MB for 2 frames of 3000 vertices with the set-up); memory from
 #: the jobs' ``max_rss`` (230-330 MB on the demo).
 COST = {
+    # reading, converting and writing a frame; a depth capture's pixels each get a 3 x 3 normal fit
+    "capture": (lambda s: s.frames * (0.05 + 2e-6 * s.points), lambda s: 300 + 3e-4 * s.points),
     "hrbf": (lambda s: s.frames * 5e-5 * s.points, lambda s: 300 + 2e-3 * s.points),
     "template": (lambda s: 2e-4 * s.points + 2e-3 * s.source_vertices, lambda s: 400 + 5e-3 * s.points),
     "track": (lambda s: s.frames * (5e-5 * s.source_vertices + 1e-5 * s.points),

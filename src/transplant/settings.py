@@ -204,6 +204,11 @@ class DemoSettings(_Settings):
         {"type": "object", "additionalProperties": {"type": "number", "exclusiveMinimum": 0}},
         "More targets to generate besides the first (named target): name -> vertex count as a multiple of the source's. Each is the target creature triangulated anew, with its own ground truth, transplanted from the same reconstruction.",
     )
+    capture: str = setting(
+        "points",
+        {"enum": ["points", "depth"]},
+        "What the virtual scanner gives the workflow: `points` (one PLY point cloud with normals per frame) or `depth` (16-bit PNG depth images per camera and frame with a cameras JSON, fused by the capture stage as a real depth capture is).",
+    )
 
 
 @dataclass(frozen=True)

@@ -41,12 +41,23 @@ def _user_config():
     return configfile.user_config(settings.configfiles, settings.config)
 
 
+def frame_stamps(d, frame):
+    """(file, its content stamp) of every input file of `frame` of dataset `d`: its scan or mesh, or a depth
+    capture's image of each camera (stamps `frames/{frame}` and `depth/{camera}/{frame}`)."""
+    if d.depth is None:
+        return [(d.input(frame), manifest.stamp_path("results", d.name, "frames", frame))]
+    return [(path, manifest.stamp_path("results", d.name, "depth", f"{cam}/{frame}")) for cam, path in zip(d.depth["names"], d.inputs(frame))]
+
+
 def _refresh_stamps(d):
     """Bring the content stamps of dataset `d`'s input files up to date (transplant.manifest)."""
     if d.kind == "demo":
         return
     for f in d.frames:
-        manifest.refresh(d.input(f), manifest.stamp_path("results", d.name, "frames", f))
+        for path, stamp in frame_stamps(d, f):
+            manifest.refresh(path, stamp)
+    if d.depth is not None:
+        manifest.refresh(d.depth["cameras"], manifest.stamp_path("results", d.name, "depth", "cameras"))
     for t in d.targets.values():
         manifest.refresh(t.mesh, manifest.stamp_path("results", d.name, "targets", t.name))
     if d.template:
@@ -126,6 +137,8 @@ CHUNKS = {}
 for _name, _ds in DATASETS.items():
     if _ds.kind != "animation":
         CHUNKS[_name, "hrbf"] = _table(_ds.frames, "hrbf")
+        if _ds.converted:  # the capture stage reads the frames the hrbf job of the same chunk fits
+            CHUNKS[_name, "capture"] = CHUNKS[_name, "hrbf"]
         CHUNKS[_name, "track"] = _table(_ds.frames, "track", chained=True)
     CHUNKS[_name, "retarget"] = _table(_ds.frames, "retarget")
     CHUNKS[_name, "transplant"] = _table(_ds.frames, "transplant")
@@ -209,7 +222,7 @@ def tres(ds, target, *parts):
     return res(ds, target, *parts)
 
 
-EXT = {"hrbf": "npz", "track": "ply", "retarget": "ply", "transplant": "ply"}
+EXT = {"capture": "ply", "hrbf": "npz", "track": "ply", "retarget": "ply", "transplant": "ply"}
 
 
 def _stage_dir(ds, stage, target):
@@ -240,8 +253,22 @@ def raw_inputs(ds, frames):
     not count)."""
     d = DATASETS[ds]
     if d.kind == "demo":
-        return [f"{d.demo_dir}/scans"]
-    return [ancient(d.input(f)) for f in frames] + [manifest.stamp_path("results", ds, "frames", f) for f in frames]
+        return [f"{d.demo_dir}/depth" if d.depth else f"{d.demo_dir}/scans"]
+    pairs = [pair for f in frames for pair in frame_stamps(d, f)]
+    cameras = [ancient(d.depth["cameras"]), manifest.stamp_path("results", ds, "depth", "cameras")] if d.depth else []
+    return [ancient(path) for path, _ in pairs] + [stamp for _, stamp in pairs] + cameras
+
+
+def scan_file(ds, frame):
+    """The scan the jobs read for `frame`: the capture stage's (converted or fused) scan, or the input file itself."""
+    d = DATASETS[ds]
+    return frame_file(ds, "capture", frame) if d.converted else d.input(frame)
+
+
+def scan_deps(ds, frames):
+    """What `scan_file` of `frames` depends on, as input files."""
+    d = DATASETS[ds]
+    return chunk_dirs(ds, "capture", frames) if d.converted else raw_inputs(ds, frames)
 
 
 def template_inputs(ds):
@@ -297,7 +324,7 @@ def stage_files(ds, kind, target=None):
     """
     d = DATASETS[ds]
     if target is None:
-        per_chunk = [] if d.kind == "animation" else ["hrbf", "track"]
+        per_chunk = [] if d.kind == "animation" else ["capture", "hrbf", "track"] if d.converted else ["hrbf", "track"]
         once = {} if d.kind == "animation" else {"template": "template"}
         if d.kind == "demo":
             once["demo"] = "data"
@@ -358,7 +385,7 @@ def _target_vertices(ds, target=None):
 
 
 def _frames_of_job(w, stage):
-    if stage in ("hrbf", "track", "retarget", "transplant"):
+    if stage in ("capture", "hrbf", "track", "retarget", "transplant"):
         return frames_of(w, stage)
     if stage in ("export", "evaluate", "demo", "report"):
         return DATASETS[w.dataset].frames

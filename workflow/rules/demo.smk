@@ -12,6 +12,8 @@ rule demo_data:
         correspondence="results/{dataset}/data/correspondence.ply",
         # extra targets (demo.extra_targets): targets/{name}/ with target.ply, target_truth/, correspondence.ply
         extra=directory("results/{dataset}/data/targets"),
+        # demo.capture: depth: cam{k}/{frame}.png and cameras.json (empty otherwise)
+        depth=directory("results/{dataset}/data/depth"),
     wildcard_constraints:
         dataset=_alternatives(names_of({"demo"})),
     params:
@@ -29,3 +31,4 @@ rule demo_data:
         runtime=runtime("demo"),
     shell:
         "{TRANSPLANT} demo-data --out={params.out:q} --params={params.settings:q} --threads={threads} 2> {log:q}"
+        " && mkdir -p {output.depth:q}"

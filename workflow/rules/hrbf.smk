@@ -4,12 +4,12 @@
 
 rule hrbf:
     input:
-        scans=lambda w: raw_inputs(w.dataset, frames_of(w, "hrbf")),
+        scans=lambda w: scan_deps(w.dataset, frames_of(w, "hrbf")),
     output:
         fits=directory("results/{dataset}/hrbf/{chunk}"),
         metrics="results/{dataset}/metrics/hrbf/{chunk}.csv",
     params:
-        scans=lambda w: opt("--scans", [DATASETS[w.dataset].input(f) for f in frames_of(w, "hrbf")]),
+        scans=lambda w: opt("--scans", [scan_file(w.dataset, f) for f in frames_of(w, "hrbf")]),
         fits=lambda w: opt("--out", [frame_file(w.dataset, "hrbf", f) for f in frames_of(w, "hrbf")]),
         frames=lambda w: opt("--frames", frames_of(w, "hrbf")),
         settings=params_json("hrbf"),

@@ -134,7 +134,7 @@ def figures_spec(w):
     return json.dumps({
         "dataset": w.dataset,
         "frames": shown,
-        "scans": {f: d.input(f) for f in shown} if d.kind != "animation" else None,
+        "scans": {f: scan_file(w.dataset, f) for f in shown} if d.kind != "animation" else None,
         "source": {f: tracked(w.dataset, f) for f in shown},
         "source_label": "animation" if d.kind == "animation" else "reconstruction",
         "template": source_mesh(w.dataset),
@@ -154,7 +154,7 @@ rule report_figures:
         exports=lambda w: export_dirs(w.dataset),
         source=lambda w: tracked_deps(w.dataset, DATASETS[w.dataset].frames),
         template=lambda w: source_deps(w.dataset),
-        scans=lambda w: raw_inputs(w.dataset, strip_frames(w.dataset)) if DATASETS[w.dataset].kind != "animation" else [],
+        scans=lambda w: scan_deps(w.dataset, strip_frames(w.dataset)) if DATASETS[w.dataset].kind != "animation" else [],
         metrics=lambda w: stage_files(w.dataset, "metrics") + _all_targets(w, lambda t: stage_files(w.dataset, "metrics", t)),
         accuracy=report_accuracy,
         frames=lambda w: _all_targets(w, lambda t: chunk_dirs(w.dataset, "transplant", DATASETS[w.dataset].frames, t)),

@@ -3,14 +3,14 @@
 
 rule template:
     input:
-        scan=lambda w: raw_inputs(w.dataset, DATASETS[w.dataset].frames[:1]),
+        scan=lambda w: scan_deps(w.dataset, DATASETS[w.dataset].frames[:1]),
         given=lambda w: template_inputs(w.dataset),
     output:
         "results/{dataset}/template.ply",
     wildcard_constraints:
         dataset=_alternatives(names_of({"scans", "demo"})),
     params:
-        scan=lambda w: opt("--scan", DATASETS[w.dataset].input(DATASETS[w.dataset].frames[0])),
+        scan=lambda w: opt("--scan", scan_file(w.dataset, DATASETS[w.dataset].frames[0])),
         given=lambda w: opt("--given", DATASETS[w.dataset].template) if DATASETS[w.dataset].template else "",
         settings=params_json("template"),
         normals_k=CFG["hrbf"]["normals_k"],

@@ -47,6 +47,7 @@ properties:
             cameras: {type: integer, minimum: 1, maximum: 3, default: 2, description: Number of virtual pinhole cameras of the range scanner.}
             noise: {type: number, minimum: 0, default: 0.001, description: Depth noise of the scanner as a fraction of the bounding-box diagonal.}
             extra_targets: {type: object, additionalProperties: {type: number, exclusiveMinimum: 0}, default: {}, description: "More targets to generate besides the first (named target): name -> vertex count as a multiple of the source's. Each is the target creature triangulated anew, with its own ground truth, transplanted from the same reconstruction."}
+            capture: {"enum": ["points", "depth"], "default": "points", "description": "What the virtual scanner gives the workflow: `points` (one PLY point cloud with normals per frame) or `depth` (16-bit PNG depth images per camera and frame with a cameras JSON, fused by the capture stage as a real depth capture is)."}
         template:
           description: Optional template mesh (PLY, OBJ, OFF). Without it, one is reconstructed from the first scan.
           type: string
