@@ -13,7 +13,7 @@ from transplant.demo import make_demo
 from transplant.io import load_trimesh, read_mesh
 from transplant.mesh import bbox_diagonal, edges
 from transplant.solve import SPDSolver
-from transplant.transfer import TargetTransfer, transfer_animation, write_like
+from transplant.transfer import TargetTransfer, TransferSetUp, transfer_animation, write_like
 
 
 def _remesh(V, F, factor=3.0):
@@ -144,6 +144,113 @@ def test_real_animation_onto_remeshed_cactus(shared_data):
         out = tt.frame(dt.transfer(Vk)).V
         # same acceptance bound as the synthetic identity test
         assert _surface_distance(out, Vk, F).mean() / bbox_diagonal(Vk) <= 0.005
+
+
+# --------------------------------------------------------------------------- set-up once per target
+
+
+def _previous_transfer(V, F, b, MR, frames, max_iterations=6, tolerance=1e-4, rotation_steps=2):
+    """The transfer as it was before the compiled kernels and the stored set-up: covariances and right-hand
+    sides by sparse products (ARAPKernel), CHOLMOD's own solve, the rotations of a given V_init fitted from R = I."""
+    from transplant.arap import ARAPKernel, _newton_soa
+    from transplant.mesh import cotangent_weights, laplacian, principal_diagonal
+
+    W = cotangent_weights(V, F)
+    kernel, L = ARAPKernel(V, W), laplacian(W).tocsr()
+    c = b.vertices
+    free = np.setdiff1d(np.arange(len(V)), c)
+    L_fc, solver = L[free][:, c], SPDSolver(L[free][:, free], mode="simplicial", ordering="metis")
+    limit, rest, out, X_prev = tolerance * principal_diagonal(V), b.positions(MR), [], None
+
+    def solve(R, xc):
+        X = np.empty_like(V)
+        X[c], X[free] = xc, solver.solve(0.5 * kernel.rhs(R)[free] - L_fc @ xc)
+        return X
+
+    for frame in frames:
+        xc = V[c] + b.positions(frame) - rest
+        if X_prev is None:
+            R = np.zeros((3, 3, len(V)))
+            R[0, 0] = R[1, 1] = R[2, 2] = 1.0
+        else:
+            R = _newton_soa(kernel.covariances(X_prev), None, 12, 1e-10)
+        X = solve(R, xc)
+        for _ in range(max_iterations - 1):
+            R = _newton_soa(kernel.covariances(X), R, rotation_steps, 1e-10, fallback=False)
+            X_new = solve(R, xc)
+            step = np.sqrt(np.mean(np.sum((X_new - X) ** 2, axis=1)))
+            X = X_new
+            if step < limit:
+                break
+        out.append(X)
+        X_prev = X
+    return np.stack(out)
+
+
+def test_same_frames_as_the_previous_transfer():
+    """The compiled kernels, the exported factor and the warm-started fit of V_init change rounding only:
+    the demo's frames (9000 target vertices, the workflow's V_init chaining) agree within 1e-9 of the diagonal."""
+    d = make_demo(seed=0, n_frames=8, source_vertices=3000)
+    V0, F = d.source_frames[d.reference_frame], d.source_faces
+    MR = d.true_correspondence()
+    dt = DeformationTransfer(V0, F, MR)
+    b = bind(MR, F, d.target_rest, d.target_faces)
+    frames = [dt.transfer(f) for f in d.source_frames]
+    tt, got, V = TargetTransfer(d.target_rest, d.target_faces, b, MR), [], None
+    for f in frames:
+        V = tt.frame(f, V_init=V).V
+        got.append(V)
+    ref = _previous_transfer(d.target_rest, d.target_faces, b, MR, frames)
+    # measured: 3e-15 of the diagonal
+    assert np.abs(np.stack(got) - ref).max() <= 1e-9 * bbox_diagonal(d.target_rest)
+
+
+def test_stored_setup_gives_the_same_frames(small, tmp_path):
+    d, MR, b = small
+    V, F = d.target_rest, d.target_faces
+    setup = TransferSetUp.compute(V, F, b)
+    setup.save(tmp_path / "transfer.npz")
+    loaded = TransferSetUp.load(tmp_path / "transfer.npz")
+    assert loaded.key == setup.key and loaded.matches(V, F, b)
+    frames = d.source_frames - d.source_frames[0] + MR
+    a, c = TargetTransfer(V, F, b, MR), TargetTransfer(V, F, b, MR, setup=loaded)
+    for f in frames:
+        assert np.array_equal(a.frame(f).V, c.frame(f).V)
+
+
+def test_setup_solves_the_free_block():
+    """The stored L D L^T factor solves L_ff x = b as a sparse direct solve does (three columns)."""
+    import scipy.sparse.linalg as spla
+
+    from transplant.mesh import laplacian
+
+    d = make_demo(seed=1, n_frames=1, source_vertices=300)
+    V, F = d.target_rest, d.target_faces
+    b = bind(d.true_correspondence(), d.source_faces, V)
+    setup = TransferSetUp.compute(V, F, b)
+    L = laplacian(setup.W).tocsr()
+    A = L[setup.free][:, setup.free].tocsc()
+    rhs = np.random.default_rng(0).standard_normal((A.shape[0], 3))
+    np.testing.assert_allclose(setup.factor.solve(rhs), spla.spsolve(A, rhs), rtol=1e-9, atol=1e-12)
+
+
+def test_setup_of_another_target_is_refused(small, tmp_path):
+    d, MR, b = small
+    V, F = d.target_rest, d.target_faces
+    setup = TransferSetUp.compute(V, F, b)
+    moved = V.copy()
+    moved[0] += 1e-3
+    assert not setup.matches(moved, F, b)
+    with pytest.raises(ValueError, match="another target or driving set"):
+        TargetTransfer(moved, F, b, MR, setup=setup)
+    fewer = type(b)(b.vertices[1:], b.triangles[1:], b.barycentric[1:], b.corners[1:], b.n_reference, b.n_target)
+    with pytest.raises(ValueError, match="another target or driving set"):
+        TargetTransfer(V, F, fewer, MR, setup=setup)
+    with pytest.raises(ValueError, match="does not exist"):
+        TransferSetUp.load(tmp_path / "missing.npz")
+    np.savez(tmp_path / "other.npz", vertices=b.vertices)
+    with pytest.raises(ValueError, match="not written by TransferSetUp.save"):
+        TransferSetUp.load(tmp_path / "other.npz")
 
 
 def test_errors(small):

@@ -69,3 +69,18 @@ class SPDSolver:
     def solve(self, b: np.ndarray) -> np.ndarray:
         """Solve ``A x = b`` for ``b`` of shape (n,) or (n, k)."""
         return self._factor(np.asarray(b, dtype=np.float64))
+
+    def ldl(self) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
+        """The factor as arrays: ``A[perm][:, perm] = L D Lᵀ``.
+
+        Returns
+        -------
+        L : (n, n) csr_matrix
+            Unit lower triangular.
+        d : (n,) float64
+            Diagonal of ``D``.
+        perm : (n,) int64
+            The fill-reducing permutation.
+        """
+        L, D = self._factor.L_D()
+        return sp.csr_matrix(L), np.asarray(D.diagonal(), dtype=np.float64), np.asarray(self._factor.P(), dtype=np.int64)
