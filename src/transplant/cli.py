@@ -737,6 +737,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     # listed for --help only: main() hands `transplant export ...` to transplant.export's own parser
     sub.add_parser("export", add_help=False, help="write a mesh animation as OBJ + PC2/MDD, USD and glTF (see transplant export --help)")
+    sub.add_parser("run", add_help=False, help="the whole pipeline on SCANS and TARGET into a folder, with a progress bar (see transplant run --help)")
 
     p = add("report", cmd_report, "write Table 1 from benchmarks and metrics")
     p.add_argument("--accuracy", help="accuracy summary JSON to append (demo data; single target)")
@@ -769,6 +770,10 @@ def main(argv: list[str] | None = None) -> int:
         from .export import main as export_main
 
         return export_main(argv[1:], prog="transplant export")
+    if argv[:1] == ["run"]:  # the whole pipeline in one command (transplant run --help)
+        from .run import main as run_main
+
+        return run_main(argv[1:])
     args = build_parser().parse_args(argv)
     configure_logging(args.log, args.verbose)
 

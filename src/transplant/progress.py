@@ -26,6 +26,7 @@ still counts every frame done.
 from __future__ import annotations
 
 import logging
+import re
 import time
 from typing import Callable, Iterable, Iterator, NamedTuple, TypeVar
 
@@ -172,3 +173,34 @@ def progress_iter(items: Iterable[T], label: str, total: int | None = None, logg
     for item in items:
         yield item
         p.step(item)
+
+
+_LINE = re.compile(
+    r"(?:^|: )(?P<label>[\w-]+) (?P<frame>\S+) \((?P<index>\d+)/(?P<total>\d+)\): (?P<seconds>[\d.]+) s, "
+    r"elapsed (?P<elapsed>.+?), ETA (?P<eta>.+?)\s*$"
+)
+_UNITS = {"h": 3600.0, "min": 60.0, "s": 1.0}
+
+
+def _seconds(text: str) -> float:
+    """Seconds of a :func:`_duration` text (``'4.2 s'``, ``'3 min 05 s'``, ``'1 h 02 min'``)."""
+    words = text.split()
+    return sum(float(n) * _UNITS[u] for n, u in zip(words[::2], words[1::2]))
+
+
+def parse_line(text: str) -> tuple[str, Step] | None:
+    """The label and :class:`Step` of a progress line (:meth:`Step.line`, also inside a log line), or None.
+
+    Examples
+    --------
+    >>> parse_line("2026-01-02 10:00:00,000 INFO transplant: track 012 (13/40): 0.08 s, elapsed 1.1 s, ETA 3 min 05 s")
+    ('track', Step(frame='012', index=13, total=40, seconds=0.08, elapsed=1.1, eta=185.0))
+    """
+    m = _LINE.search(text)
+    if m is None:
+        return None
+    try:
+        elapsed, eta = _seconds(m.group("elapsed")), _seconds(m.group("eta"))
+    except (KeyError, ValueError):
+        return None
+    return m.group("label"), Step(m.group("frame"), int(m.group("index")), int(m.group("total")), float(m.group("seconds")), elapsed, eta)
