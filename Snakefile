@@ -16,6 +16,7 @@ include: "workflow/rules/retarget.smk"
 include: "workflow/rules/transplant.smk"
 include: "workflow/rules/export.smk"
 include: "workflow/rules/report.smk"
+include: "workflow/rules/targets.smk"
 
 
 report: "workflow/report/workflow.rst"

@@ -102,8 +102,10 @@ def test_animation_frames_must_share_connectivity(tmp_path, caplog):
     b = trimesh.creation.icosphere(subdivisions=2)
     io.write_mesh(tmp_path / "f0.ply", a.vertices, a.faces)
     io.write_mesh(tmp_path / "f1.ply", b.vertices, b.faces)
-    code, text = _run(["import-animation", "--frames", str(tmp_path / "f0.ply"), str(tmp_path / "f1.ply"),
-                       "--reference", str(tmp_path / "f0.ply"), "--out", str(tmp_path / "o0.ply"), str(tmp_path / "o1.ply")], caplog)
+    # the retarget job reads the animation's frames: one of other connectivity stops it
+    code, text = _run(["retarget", "--reference", str(tmp_path / "f0.ply"), "--registered", str(tmp_path / "f0.ply"),
+                       "--input", str(tmp_path / "f0.ply"), str(tmp_path / "f1.ply"),
+                       "--out", str(tmp_path / "o0.ply"), str(tmp_path / "o1.ply")], caplog)
     assert code == 2 and "f1.ply" in text and "same connectivity" in text
 
 
@@ -519,12 +521,12 @@ def test_a_full_disk_ends_the_stage_with_one_line(tmp_path):
     io.write_mesh(tmp_path / "a.ply", V, F)
     full = tmp_path / "full"
     full.mkdir()
-    cmd = [sys.executable, "-m", "transplant.cli", "import-animation", f"--frames={tmp_path / 'a.ply'}",
-           f"--reference={tmp_path / 'a.ply'}", f"--out={full / 'a.ply'}"]
+    cmd = [sys.executable, "-m", "transplant.cli", "template", f"--scan={tmp_path / 'a.ply'}",
+           f"--given={tmp_path / 'a.ply'}", f"--out={full / 'a.ply'}"]
     script = f"mount -t tmpfs -o size=16k tmpfs {full} && {shlex.join(cmd)}"
     proc = subprocess.run(["unshare", "-rm", "sh", "-c", script], capture_output=True, text=True)
     assert proc.returncode == 4, proc.stderr
-    assert f"transplant import-animation: cannot write {full / 'a.ply'}: no space left on the device; free space" in proc.stderr
+    assert f"transplant template: cannot write {full / 'a.ply'}: no space left on the device; free space" in proc.stderr
     assert "Traceback" not in proc.stderr
 
 

@@ -230,23 +230,6 @@ def cmd_track(args) -> None:
                     "troubleshooting for a lost frame", len(failed), len(rows), ", ".join(failed[:10]) + (" ..." if len(failed) > 10 else ""))
 
 
-def cmd_import_animation(args) -> None:
-    from .io import read_mesh, write_mesh
-    from .mesh import validate_mesh
-
-    _same_length(args, "frames", "out")
-    ref = read_mesh(args.reference)
-    validate_mesh(ref.V, ref.F, args.reference)
-    for src, out in zip(args.frames, args.out):
-        m = read_mesh(src)
-        if m.V.shape != ref.V.shape or not np.array_equal(m.F, ref.F):
-            raise ValueError(
-                f"animation frame {src} has {len(m.V)} vertices / {len(m.F)} faces or other connectivity than the first frame "
-                f"{args.reference} ({len(ref.V)} / {len(ref.F)}); an animation needs the same connectivity in every frame"
-            )
-        write_mesh(out, m.V, m.F)
-
-
 def cmd_register(args) -> None:
     from .hrbf import HRBF
     from .io import atomic_path, read_mesh, write_mesh
@@ -667,11 +650,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", nargs="+", action="extend", required=True)
     p.add_argument("--frames", nargs="+", action="extend")
     p.add_argument("--metrics")
-
-    p = add("import-animation", cmd_import_animation, "check and copy a given animation's frames")
-    p.add_argument("--frames", nargs="+", action="extend", required=True)
-    p.add_argument("--reference", required=True)
-    p.add_argument("--out", nargs="+", action="extend", required=True)
 
     p = add("register", cmd_register, "register the reference frame onto the target (paper Sec. 3)")
     p.add_argument("--source", required=True)

@@ -17,6 +17,7 @@
 # on the files themselves only as `ancient`. Every value on a job's command
 # line is passed as `--name=value` (`opt`), so none is read as an option.
 import json
+import posixpath
 import re
 import shlex
 import sys
@@ -214,7 +215,8 @@ def frames_of(w, stage):
 
 
 def res(ds, *parts):
-    return "/".join(["results", ds, *parts])
+    """A path of the dataset's results: results/{ds}/... (the parts are names, never absolute: joined with '/')."""
+    return posixpath.join("results", ds, *parts)
 
 
 def tres(ds, target, *parts):
@@ -235,13 +237,13 @@ def _stage_dir(ds, stage, target):
 
 def frame_file(ds, stage, frame, target=None):
     """Where `stage` writes `frame`: inside its chunk's directory (below the target's for per-target stages)."""
-    return "/".join(["results", *_stage_dir(ds, stage, target), CHUNK_OF[ds, stage][frame], f"{frame}.{EXT[stage]}"])
+    return posixpath.join("results", *_stage_dir(ds, stage, target), CHUNK_OF[ds, stage][frame], f"{frame}.{EXT[stage]}")
 
 
 def chunk_dirs(ds, stage, frames, target=None):
     """The chunk directories of `stage` that hold `frames` (each once, in order)."""
     seen = dict.fromkeys(CHUNK_OF[ds, stage][f] for f in frames)
-    return ["/".join(["results", *_stage_dir(ds, stage, target), c]) for c in seen]
+    return [posixpath.join("results", *_stage_dir(ds, stage, target), c) for c in seen]
 
 
 def raw_inputs(ds, frames):
@@ -334,19 +336,47 @@ def stage_files(ds, kind, target=None):
         once = {"hrbf_target": "target", "register": "reference", "bind": "binding"}
         top = ["results", ds, target, "metrics"], ["benchmarks", ds, target]
     if kind == "metrics":
-        return ["/".join([*top[0], st, f"{c}.csv"]) for st in per_chunk for c in CHUNKS[ds, st]]
-    out = ["/".join([*top[1], st, f"{c}.tsv"]) for st in per_chunk for c in CHUNKS[ds, st]]
-    return out + ["/".join([*top[1], st, f"{name}.tsv"]) for st, name in once.items()]
+        return [posixpath.join(*top[0], st, f"{c}.csv") for st in per_chunk for c in CHUNKS[ds, st]]
+    out = [posixpath.join(*top[1], st, f"{c}.tsv") for st in per_chunk for c in CHUNKS[ds, st]]
+    return out + [posixpath.join(*top[1], st, f"{name}.tsv") for st, name in once.items()]
+
+
+#: the stages that have a target (`snakemake stage_track`, ..., in workflow/rules/targets.smk), in run order
+STAGE_TARGETS = ("hrbf", "template", "track", "register", "retarget", "transplant", "export", "report")
+
+
+def stage_outputs(stage):
+    """Every dataset's outputs of `stage` (one of STAGE_TARGETS): what its target rule asks for.
+
+    A stage a dataset does not run (the reconstruction of an `animation:`
+    dataset) adds nothing for it. `hrbf` holds the targets' fits too.
+    """
+    out = []
+    for name, d in DATASETS.items():
+        reconstructed = d.kind != "animation"
+        if stage == "hrbf":
+            out += chunk_dirs(name, "hrbf", d.frames) if reconstructed else []
+            out += [tres(name, t, "hrbf", "target.npz") for t in d.targets]
+        elif stage == "template":
+            out += [res(name, "template.ply")] if reconstructed else []
+        elif stage == "track":
+            out += chunk_dirs(name, "track", d.frames) if reconstructed else []
+        elif stage == "register":
+            out += [tres(name, t, "register", "reference.ply") for t in d.targets]
+        elif stage in ("retarget", "transplant"):
+            out += [x for t in d.targets for x in chunk_dirs(name, stage, d.frames, t)]
+        elif stage == "export":
+            out += export_dirs(name)  # workflow/rules/export.smk
+        elif stage == "report":
+            out += [res(name, "report", f) for f in ("table1.md", "table1.csv", "index.html", "viewer.html")]
+        else:
+            raise WorkflowError(f"{stage!r} is not a stage with a target rule; those are {', '.join(STAGE_TARGETS)}")
+    return out
 
 
 def all_outputs():
-    out = []
-    for name, d in DATASETS.items():
-        for target in d.targets:
-            out += chunk_dirs(name, "transplant", d.frames, target)
-        out += export_dirs(name)  # workflow/rules/export.smk
-        out += [res(name, "report", "table1.md"), res(name, "report", "table1.csv"), res(name, "report", "index.html"), res(name, "report", "viewer.html")]
-    return out
+    """What the default target `all` asks for: the transplanted frames, the animation files and the report."""
+    return [f for stage in ("transplant", "export", "report") for f in stage_outputs(stage)]
 
 
 # --- resources from the data size ---------------------------------------------------------
