@@ -80,7 +80,10 @@ def test_state_round_trip_and_bad_baseline(sphere, tmp_path):
     tr.save_state(tmp_path / "state.json")
     other = Tracker(V, F)
     other.resume_from(tmp_path / "state.json")
-    assert other.state() == tr.state() == {"energy": 2.0, "holes": 0.1, "baseline": [[1.0, 0.1, 0.0], [1.5, 0.1, 0.01]]}
+    assert other.state() == tr.state() == {"energy": 2.0, "holes": 0.1, "baseline": [[1.0, 0.1, 0.0], [1.5, 0.1, 0.01]],
+                                           "failed_last": False}
+    tr.resume(2.0, 0.1, [], failed_last=True)
+    assert tr.state()["failed_last"] is True
     with pytest.raises(ValueError, match="baseline rows must be"):
         tr.resume(1.0, 0.1, [(1.0, 0.1)])
     with pytest.raises(ValueError, match=r"nope\.json.*cannot be read"):
@@ -93,9 +96,9 @@ def test_lost_frames_are_flagged_and_repaired(shared_data):
 
     Its legs move 10-23% of the diagonal between frames, so the paper's
     tracker loses them; the check flags those frames (holes in the scan
-    support) and the repair registers them again. Measured: 8 of 13 frames
-    failed, mean error 2.1% without the repair, 1.4% with it; the shipped
-    defaults pass every frame at 0.7%.
+    support) and the repair registers them again. Measured: 6 of 13 frames
+    failed, mean error 1.85% without the repair, 1.23% with it (none
+    failing); the shipped defaults pass every frame at 0.68%.
     """
     from transplant.hrbf import HRBF
     from transplant.pointcloud import scan_normals

@@ -15,7 +15,9 @@
   ``check_uncovered``.
 
 A frame that fails is registered again (``repair``) as the recovery below
-does, and the better result by the check is kept; a frame that still fails
+does, and the better result by the check is kept (after a frame that still
+fails, the next are repaired only once one passes: the same starts do not
+mend a streak, and each costs two full registrations); a frame that still fails
 is reported (``TrackResult.check_ok``), listed in Table 1 and named in the
 run's log. The baseline only takes frames that pass, so one bad frame does
 not lower the bar for the next.

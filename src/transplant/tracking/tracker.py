@@ -309,15 +309,17 @@ class Tracker:
         self._E_last: float | None = None  # energy of the last step's result
         self._far_last: float | None = None  # fraction of vertices in the hole test at the end of the last step
         self._history: tuple[np.ndarray, np.ndarray] | None = None  # (start, result) of the last step
+        self._failed_last = False  # the last frame failed its check, its repair included
 
-    def resume(self, energy: float, holes: float, baseline=()) -> None:
+    def resume(self, energy: float, holes: float, baseline=(), failed_last: bool = False) -> None:
         """Continue a run whose last frame ended with final energy ``energy`` and hole fraction ``holes``.
 
         What :meth:`step` carries from one frame to the next besides the
         positions: the recovery's reference energy (``TrackResult.energies[-1]``),
         the retry test's hole fraction (``TrackResult.pruned_distance /
         n``) and the check's baseline (``baseline``: the (residual, holes,
-        uncovered) rows of the last good frames, oldest first). With these
+        uncovered) rows of the last good frames, oldest first; ``failed_last``:
+        the last frame failed its check). With these
         and ``V_before`` (the frame before the last), a run split into
         several trackers gives the same frames as one tracker
         (:meth:`state` gives all three).
@@ -336,13 +338,14 @@ class Tracker:
         rows = [tuple(float(x) for x in row) for row in baseline]
         if any(len(r) != 3 or not np.isfinite(r).all() for r in rows):
             raise ValueError("baseline rows must be (residual, holes, uncovered), three finite numbers each")
-        self._E_last, self._far_last = energy, holes
+        self._E_last, self._far_last, self._failed_last = energy, holes, bool(failed_last)
         self.check.baseline.clear()
         self.check.baseline.extend(rows)
 
     def state(self) -> dict:
         """What a later tracker needs to continue this run (:meth:`resume`); None values before the first step."""
-        return {"energy": self._E_last, "holes": self._far_last, "baseline": [list(r) for r in self.check.baseline]}
+        return {"energy": self._E_last, "holes": self._far_last, "baseline": [list(r) for r in self.check.baseline],
+                "failed_last": self._failed_last}
 
     def save_state(self, path) -> None:
         """Write :meth:`state` as JSON to ``path`` (atomically): what the next chunk job of a chain resumes from."""
@@ -367,7 +370,7 @@ class Tracker:
         try:
             with open(path) as fh:
                 st = json.load(fh)
-            self.resume(st["energy"], st["holes"], st["baseline"])
+            self.resume(st["energy"], st["holes"], st["baseline"], st.get("failed_last", False))
         except OSError as e:
             raise ValueError(f"tracking state {path} cannot be read ({e.strerror}); rerun the tracking job that writes it") from e
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
@@ -438,7 +441,9 @@ class Tracker:
             evaluations, cg_total, coarse_seconds = evaluations + ev, cg_total + cg, coarse_seconds + sec
         q = self.check.measure(sdf, ff.state.V, residual(ff.state, spacing), float(ff.state.far.mean()))
         repaired = False
-        if not q.ok and self.repair and not recovered:
+        # a frame that failed after its repair starts a streak the same starts cannot mend: the next
+        # frames are repaired again only after one passes
+        if not q.ok and self.repair and not recovered and not self._failed_last:
             checked = {}
 
             def better(alt, kept):  # by the check: passed first, then less uncovered scan, then a smaller residual
@@ -453,6 +458,7 @@ class Tracker:
             if repaired:
                 ff, q, coarse_steps, retried = ff2, checked[id(ff2)], cs2, rt2
         self.check.accept(q)
+        self._failed_last = not q.ok
         st = ff.state
         f, active = st.f, st.active
         self._history = (start.V_start, st.V)
