@@ -177,7 +177,8 @@ class Tracker:
         Good frames in the check's baseline, ``>= 1``.
     repair : bool
         Register a frame that fails its check again (the recovery's starts)
-        and keep the result the check prefers.
+        and keep the result the check prefers; after a frame that still
+        fails, the next frames are repaired again only once one passes.
     settings : transplant.settings.TrackSettings, optional
         The stage's settings object: it gives every option above that is not
         passed as a keyword (:func:`transplant.settings.takes_settings`).
