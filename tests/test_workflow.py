@@ -60,10 +60,10 @@ def test_default_config_dag_builds_one_rule_per_stage(tmp_path):
     counts = _job_counts(proc.stdout)
     # the reconstruction once, registration to evaluation once per target (target and dense)
     assert counts == {"demo_data": 1, "hrbf": 4, "hrbf_target": 2, "template": 1, "track": 4, "register": 2,
-                      "bind": 2, "retarget": 2, "transplant": 4, "evaluate": 2, "export": 3, "report": 1, "report_figures": 1,
-                      "all": 1, "total": 30}
+                      "bind": 2, "transfer_setup": 2, "retarget": 2, "transplant": 4, "evaluate": 2, "export": 3, "report": 1,
+                      "report_figures": 1, "all": 1, "total": 32}
     rules = _snakemake(tmp_path, "--list-rules").stdout.split()
-    for stage in ("demo_data", "hrbf", "hrbf_target", "template", "track", "register", "retarget", "bind", "transplant", "evaluate", "export", "report", "report_figures"):
+    for stage in ("demo_data", "hrbf", "hrbf_target", "template", "track", "register", "retarget", "bind", "transfer_setup", "transplant", "evaluate", "export", "report", "report_figures"):
         assert stage in rules
     assert not any(r.startswith(("hrbf_demo", "track_demo")) for r in rules)
 
@@ -326,7 +326,8 @@ def test_cluster_run_gives_the_local_run_results(tiny_run, tmp_path):
     props = [json.loads(p.read_text().split("# properties = ", 1)[1].splitlines()[0]) for p in jobscripts.glob("*.sh")]
     rules = sorted(p["rule"] for p in props)
     # every job but the local rules was submitted, and its script carries the declared resources
-    assert rules == ["export", "export", "hrbf", "hrbf", "hrbf_target", "register", "retarget", "template", "track", "track", "transplant"]
+    assert rules == ["export", "export", "hrbf", "hrbf", "hrbf_target", "register", "retarget", "template", "track", "track",
+                     "transfer_setup", "transplant"]
     for p in props:
         assert p["resources"]["mem_mb"] >= 300 and p["resources"]["runtime"] >= 1
 
@@ -486,12 +487,13 @@ def test_job_command_lines_carry_values_that_look_like_options_as_values(tmp_pat
     (tmp_path / "my.yaml").write_text(yaml.safe_dump(cfg))
     proc = _snakemake(tmp_path, "--configfile", "my.yaml", "-n", "-p")
     commands = _shell_commands(proc.stdout)
-    assert {c[1][0] for c in commands if c[0] == "transplant.cli"} >= {"hrbf", "template", "track", "register", "bind", "transplant"}
+    assert {c[1][0] for c in commands if c[0] == "transplant.cli"} >= {"hrbf", "template", "track", "register", "bind", "transfer-setup",
+                                                                        "transplant"}
     for module, argv in commands:
         args = (cli.build_parser() if module == "transplant.cli" else export_parser()).parse_args(argv)
         if getattr(args, "command", None) == "hrbf" and args.scans:
             assert args.scans == ["-scans/a.ply", "-scans/b.ply"] and args.frames == ["a", "b"]
-        if getattr(args, "command", None) in ("register", "bind", "transplant"):
+        if getattr(args, "command", None) in ("register", "bind", "transfer-setup", "transplant"):
             assert args.target == "-t.ply"
 
 

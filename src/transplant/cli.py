@@ -333,10 +333,23 @@ def cmd_bind(args) -> None:
     log.info("bound %d of %d target vertices to %s", len(b.vertices), len(tgt.V), args.registered)
 
 
+def cmd_transfer_setup(args) -> None:
+    from .binding import Binding
+    from .transfer import TransferSetUp
+
+    tgt = _target(args.target, args.mirror)
+    binding = Binding.load(args.binding)
+    t = time.perf_counter()
+    setup = TransferSetUp.compute(tgt.V, tgt.F, binding)
+    setup.save(args.out)
+    log.info("transfer set up for %d target vertices (%d driving) in %.3f s", len(tgt.V), len(binding.vertices),
+             time.perf_counter() - t)
+
+
 def cmd_transplant(args) -> None:
     from .binding import Binding
     from .io import load_trimesh, read_mesh, read_ply_mesh
-    from .transfer import TargetTransfer, write_like
+    from .transfer import TargetTransfer, TransferSetUp, write_like
 
     from .asset import read_asset
 
@@ -349,8 +362,10 @@ def cmd_transplant(args) -> None:
     reg = read_mesh(args.registered)
     binding = Binding.load(args.binding)
     t = time.perf_counter()
-    solver = TargetTransfer(tgt.V, tgt.F, binding, reg.V, settings=_settings(args, "transplant"))
-    log.info("transfer set up in %.3f s", time.perf_counter() - t)
+    # the target's set-up (the factorised system) is made once per target by `transplant transfer-setup`
+    setup = TransferSetUp.load(args.setup) if args.setup else None
+    solver = TargetTransfer(tgt.V, tgt.F, binding, reg.V, setup=setup, settings=_settings(args, "transplant"))
+    log.info("transfer set up in %.3f s (%s)", time.perf_counter() - t, f"read from {args.setup}" if args.setup else "computed")
     frames = args.frames or [Path(f).stem for f in args.input]
     rows, V, progress = [], None, Progress(len(frames), "transplant")
     for frame, src, out in zip(frames, args.input, args.out):
@@ -678,10 +693,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mirror", action="store_true", help=MIRROR_HELP)
     p.add_argument("--out", required=True)
 
+    p = add("transfer-setup", cmd_transfer_setup,
+            "precompute the transfer's system for a target and its binding, once for every transplant job (paper Sec. 4.2)")
+    p.add_argument("--target", required=True)
+    p.add_argument("--mirror", action="store_true", help=MIRROR_HELP)
+    p.add_argument("--binding", required=True)
+    p.add_argument("--out", required=True, help="the set-up file (.npz) to write")
+
     p = add("transplant", cmd_transplant, "transfer retargeted frames onto the target mesh (paper Sec. 4.2)")
     p.add_argument("--target", required=True)
     p.add_argument("--mirror", action="store_true", help=MIRROR_HELP + "; the transplanted frames are mirrored back")
     p.add_argument("--binding", required=True)
+    p.add_argument("--setup", help="the target's set-up file from transfer-setup (default: computed by this job)")
     p.add_argument("--registered", required=True)
     p.add_argument("--input", nargs="+", action="extend", required=True)
     p.add_argument("--out", nargs="+", action="extend", required=True)

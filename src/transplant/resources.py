@@ -75,6 +75,8 @@ COST = {
                  lambda s: 250 + 2e-2 * s.source_vertices + 6e-4 * s.target_vertices),
     "retarget": (lambda s: s.frames * (0.01 + 1e-6 * s.source_vertices), lambda s: 300 + 1e-2 * s.source_vertices),
     "bind": (lambda s: 2 + 2e-5 * s.target_vertices, lambda s: 300 + 1e-3 * s.target_vertices),
+    # measured (bench/bench_scale.py): 144 s / 2.3 GB at 672K target vertices under a load of 13 on 2 cores
+    "transfer_setup": (lambda s: 5 + 1.5e-4 * s.target_vertices, lambda s: 300 + 3e-3 * s.target_vertices),
     "transplant": (lambda s: 5 + s.frames * (0.02 + 5e-5 * s.target_vertices), lambda s: 300 + 1.7e-3 * s.target_vertices),
     # reading the frames dominates: about 20 us and 4 arrays of 12 bytes per vertex per frame
     "export": (lambda s: 2e-5 * s.frames * max(s.source_vertices, s.target_vertices),

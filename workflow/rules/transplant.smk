@@ -1,4 +1,5 @@
-# Stage 4.2: bind each target to its registered reference once, then transfer every frame, one chunk a job.
+# Stage 4.2: bind each target to its registered reference once, set up the transfer's system once, then
+# transfer every frame, one chunk a job (each job reads the set-up instead of factorising the system again).
 
 
 rule bind:
@@ -23,10 +24,33 @@ rule bind:
         " --out={output:q} --threads={threads} 2> {log:q}"
 
 
+rule transfer_setup:
+    input:
+        target=target_input,
+        binding="results/{dataset}/{target}/bind/binding.npz",
+    output:
+        "results/{dataset}/{target}/bind/transfer.npz",
+    params:
+        target_mesh=lambda w: target_of(w).mesh,
+        mirror=mirror_arg,
+    log:
+        log("bind", "transfer"),
+    benchmark:
+        bench("bind", "transfer")
+    threads: 1
+    resources:
+        mem_mb=mem_mb("transfer_setup"),
+        runtime=runtime("transfer_setup"),
+    shell:
+        "{TRANSPLANT} transfer-setup --target={params.target_mesh:q} {params.mirror} --binding={input.binding:q}"
+        " --out={output:q} --threads={threads} 2> {log:q}"
+
+
 rule transplant:
     input:
         target=target_input,
         binding="results/{dataset}/{target}/bind/binding.npz",
+        setup="results/{dataset}/{target}/bind/transfer.npz",
         registered="results/{dataset}/{target}/register/reference.ply",
         frames=lambda w: chunk_dirs(w.dataset, "retarget", frames_of(w, "transplant"), w.target),
         raw=lambda w: raw_inputs(w.dataset, frames_of(w, "transplant")),
@@ -50,6 +74,6 @@ rule transplant:
         runtime=runtime("transplant"),
     shell:
         "{TRANSPLANT} transplant --target={params.target_mesh:q} {params.mirror} --binding={input.binding:q}"
-        " --registered={input.registered:q} {params.frames_in} {params.meshes}"
+        " --setup={input.setup:q} --registered={input.registered:q} {params.frames_in} {params.meshes}"
         " {params.frames} --metrics={output.metrics:q} --params={params.settings:q}"
         " --threads={threads} 2> {log:q}"
