@@ -476,9 +476,9 @@ def test_landmarks_stop_the_arms_sliding(shared_data):
 
     Vs, Fs, Vt, Ft = _faust_pair(shared_data, 0, 20)
     diag = bbox_diagonal(Vt)
-    plain = register(Vs, Fs, Vt, Ft)
+    plain = register(Vs, Fs, Vt, Ft, two_way=None)
     e0 = np.linalg.norm(plain.V - Vt[:6890], axis=1) / diag
-    assert e0.mean() > 0.02  # measured 3.16% / 22% (p95)
+    assert e0.mean() > 0.02  # without the two-way test: measured 3.16% / 22% (p95)
     lms = [[2401, 2401], [2719, 2719], [2274, Vt[2274].tolist()]]  # a target vertex index or a point
     r = register(Vs, Fs, Vt, Ft, landmarks=lms)
     e = np.linalg.norm(r.V - Vt[:6890], axis=1) / diag
@@ -489,6 +489,20 @@ def test_landmarks_stop_the_arms_sliding(shared_data):
         # (metrics divide by the diagonal of the target box in the source frame)
         assert x["residual"] == pytest.approx(np.linalg.norm(r.V[i] - Vt[i]) / diag, rel=0.01)
         assert x["residual"] < 0.01 and x["residual_coarse"] < 0.01
+
+
+@pytest.mark.slow
+def test_two_way_test_keeps_the_hand_off_the_hip(shared_data):
+    # faust-dev body 0 (arms down) onto body 20 (arms raised): without the two-way test the hand,
+    # which starts beside the hip, is pulled onto the hip and the arm folds (3.16% / 22%, see
+    # test_landmarks_stop_the_arms_sliding); with the default test: measured 0.78% / 2.72%
+    from transplant.register import register
+
+    Vs, Fs, Vt, Ft = _faust_pair(shared_data, 0, 20)
+    r = register(Vs, Fs, Vt, Ft)
+    e = np.linalg.norm(r.V - Vt[:6890], axis=1) / bbox_diagonal(Vt)
+    assert e.mean() <= 0.01 and np.percentile(e, 95) <= 0.035
+    assert max(st["pruned_two_way"] for st in r.metrics["steps"]) > 0
 
 
 def test_landmarks_pull_and_are_reported():

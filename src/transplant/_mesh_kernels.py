@@ -26,3 +26,23 @@ def vertex_normals_kernel(V, F, N):  # pragma: no cover - compiled
         N[v, 0] *= inv
         N[v, 1] *= inv
         N[v, 2] *= inv
+
+
+@njit(cache=True, nogil=True)
+def farthest_point_kernel(P, start, count, idx, d):  # pragma: no cover - compiled
+    """Greedy farthest-point order of the rows of ``P`` from ``start``: ``idx`` (count,) the picks,
+    ``d`` (n,) the squared distance of every row to its nearest pick (updated in place)."""
+    n = P.shape[0]
+    j = start
+    for m in range(count):
+        idx[m] = j
+        x, y, z = P[j, 0], P[j, 1], P[j, 2]
+        best, arg = -1.0, 0
+        for i in range(n):
+            dx, dy, dz = P[i, 0] - x, P[i, 1] - y, P[i, 2] - z
+            e = dx * dx + dy * dy + dz * dz
+            if e < d[i]:
+                d[i] = e
+            if d[i] > best:
+                best, arg = d[i], i
+        j = arg

@@ -23,7 +23,10 @@ evenly spread subset of the vertices (:func:`data_subset`), each weighted by
 the number of vertices it stands for, so a step costs the same for any mesh
 size. Correspondences are pruned with the tests of Sec. 2
 (:func:`transplant.sdf.prune_masks`), the hole test on pseudo-correspondences
-projected onto the zero set (``projection_steps``).
+projected onto the zero set (``projection_steps``), and optionally by a
+two-way test (``two_way``; not in the paper): a vertex whose
+pseudo-correspondence lies much nearer to another part of the deformed
+source is not pulled there.
 
 **Built once, re-based per use.** The block sparsity of ``J^T J`` (12x12
 blocks for node pairs that share a vertex or an edge; unknowns node-major) and
@@ -63,7 +66,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from ._blas import single_threaded_blas
-from .deformation_graph import DeformationGraph, farthest_point_sampling
+from .deformation_graph import DeformationGraph
 from .mesh import boundary_vertices, vertex_normals
 from .sdf import project_to_zero_set, prune_masks
 from .solve import SPDSolver
@@ -91,7 +94,8 @@ class CoarseResult:
         Per accepted Gauss-Newton step: ``w_dist``, ``E_dist``, ``E_rot``,
         ``E_con``, ``E`` (weighted total at the step's weight), ``rms``
         (RMS data residual of active vertices), ``pruned_distance``,
-        ``pruned_angle``, ``damping``.
+        ``pruned_angle`` (the two-way test's prunes included),
+        ``pruned_two_way``, ``damping``.
     converged : bool
     """
 
@@ -111,6 +115,7 @@ class _Linearisation(NamedTuple):
     bad: np.ndarray  # (s,) bool
     r_raw: np.ndarray  # (s,) residuals before pruning
     rev: "_Reverse | None" = None  # target-to-source term, None when unused
+    cross: "np.ndarray | None" = None  # (s,) bool, fails the two-way test (None: test off)
 
 
 class _Reverse(NamedTuple):
@@ -215,6 +220,13 @@ class GraphRegistration:
         Their target points ``q_l``, in the graph's coordinates.
     w_landmark : float
         Weight of the landmark term.
+    two_way : float, optional
+        Ratio of the two-way correspondence test (not in the paper; off when
+        ``None``): a data vertex ``y_i`` with pseudo-correspondence ``c_i`` is
+        pruned when another deformed vertex is much nearer to ``c_i``,
+        ``|c_i - y_i| > two_way d_Y(c_i) + sdf.spacing`` (``d_Y``: distance to
+        the nearest deformed vertex), i.e. when ``c_i`` belongs to another
+        part of the source (a hand beside the hip pulled onto the hip).
 
     References
     ----------
@@ -240,7 +252,11 @@ class GraphRegistration:
         landmark_vertices=None,
         landmark_points=None,
         w_landmark: float = 0.0,
+        two_way: float | None = None,
     ):
+        if two_way is not None and not (np.isfinite(two_way) and two_way >= 1.0):
+            raise ValueError(f"two_way must be None or a finite ratio >= 1, got {two_way}")
+        self.two_way = None if two_way is None else float(two_way)
         self.projection_steps = int(projection_steps)
         if self.projection_steps < 1:
             raise ValueError(f"projection_steps must be >= 1, got {projection_steps}")
@@ -401,9 +417,9 @@ class GraphRegistration:
         self.boundary = boundary_vertices(self.F, n)
         self._rev_ops = _BlendOperators(self.graph, np.arange(n), ukeys, aa, bb)
 
-    def _reverse(self, Y: np.ndarray, VN: np.ndarray, cos_max: float) -> _Reverse:
-        """Nearest deformed vertex of every target sample, residuals and active set."""
-        _, i = cKDTree(Y).query(self.rev_points, workers=-1)
+    def _reverse(self, tree: cKDTree, Y: np.ndarray, VN: np.ndarray, cos_max: float) -> _Reverse:
+        """Nearest deformed vertex of every target sample (``tree``: over ``Y``), residuals and active set."""
+        _, i = tree.query(self.rev_points, workers=-1)
         i = np.asarray(i, dtype=np.int64)
         r = np.einsum("ij,ij->i", self.rev_normals, Y[i] - self.rev_points)
         active = ~self.boundary[i] & (np.einsum("ij,ij->i", self.rev_normals, VN[i]) >= cos_max)
@@ -484,11 +500,17 @@ class GraphRegistration:
         far, bad_angle = prune_masks(sdf, pc, VN[idx], N, prune_distance, cos_max)
         bad_angle &= ~flat
         far |= flat
+        tree = cKDTree(Y) if (self.has_reverse or self.two_way is not None) else None
+        cross = None
+        if self.two_way is not None:
+            d_other, _ = tree.query(pc, workers=-1)
+            cross = ~(far | bad_angle) & (np.linalg.norm(pc - Yd, axis=1) > self.two_way * d_other + float(sdf.spacing))
+            bad_angle = bad_angle | cross
         active = ~(far | bad_angle)
         r = np.where(active, r_raw, 0.0)
         N = N * active[:, None]
-        rev = self._reverse(Y, VN, cos_max) if self.has_reverse else None
-        return _Linearisation(Y, r, N, far, bad_angle, r_raw, rev)
+        rev = self._reverse(tree, Y, VN, cos_max) if self.has_reverse else None
+        return _Linearisation(Y, r, N, far, bad_angle, r_raw, rev, cross)
 
     def data_terms(self, sdf, X: np.ndarray, *, prune_distance: float, prune_angle: float):
         """Deformed vertices, data residuals, unit normals and pruning masks.
@@ -777,6 +799,7 @@ class GraphRegistration:
                     rms=float(np.sqrt(np.mean(L.r[act] ** 2))) if act.any() else float("nan"),
                     pruned_distance=float(L.far.mean()),
                     pruned_angle=float(L.bad.mean()),
+                    pruned_two_way=float(L.cross.mean()) if L.cross is not None else 0.0,
                     move=move,
                     damping=lam,
                     trials=trials,
@@ -795,7 +818,8 @@ class GraphRegistration:
 def data_subset(V: np.ndarray, count: int | None):
     """Evenly spread data vertices and the number of vertices each stands for.
 
-    Farthest-point sampling picks ``count`` vertices; every vertex is
+    Farthest-point sampling (compiled, one pass over the vertices per
+    pick, from the vertex nearest the centroid) picks ``count`` vertices; every vertex is
     assigned to its nearest pick, and a pick's weight is the size of its
     cell, so ``sum_i w_i r_i^2`` over the picks estimates the sum over all
     vertices (the weights sum to ``n``).
@@ -825,6 +849,12 @@ def data_subset(V: np.ndarray, count: int | None):
         return None, None
     if count < 1:
         raise ValueError(f"data_samples must be >= 1 (or None for all vertices), got {count}")
-    idx = np.sort(farthest_point_sampling(V, int(count)))
+    from ._mesh_kernels import farthest_point_kernel
+
+    P = np.ascontiguousarray(V, dtype=np.float64)
+    start = int(np.argmin(np.einsum("ij,ij->i", P - P.mean(0), P - P.mean(0))))
+    idx = np.empty(int(count), dtype=np.int64)
+    farthest_point_kernel(P, start, int(count), idx, np.full(n, np.inf))
+    idx = np.sort(idx)
     _, owner = cKDTree(V[idx]).query(V, workers=-1)
     return idx, np.bincount(owner, minlength=len(idx)).astype(np.float64)

@@ -81,6 +81,14 @@ diagonal):
   deformed source vertex (recomputed every step; pruned at source boundary
   vertices and by the angle test), with the weights ``w_q`` summing to the
   source vertex count so that both directions weigh alike.
+* *Two-way correspondence test* (``two_way = 1.5``): a data vertex ``y_i``
+  is pruned when another deformed vertex lies much nearer to its
+  pseudo-correspondence ``c_i`` (``|c_i - y_i| > 1.5 d_Y(c_i) + spacing``):
+  ``c_i`` then belongs to another part of the source. On real bodies whose
+  arms hang beside the hips in the source and are raised in the target
+  (faust-dev body 0 onto body 20), the hand was pulled onto the hip and the
+  arm folded: 3.16% mean / 22% p95 correspondence error, 0.78% / 2.66%
+  with the test. It changes nothing on the demo pair (0.98% / 1.84%).
 * ``w_con = 30`` instead of 10 (see :func:`register`).
 * *Faster schedule* (``w_dist_factor = 4``): ``w_dist`` grows by 4 per step
   instead of doubling, so the top weight is reached in 7 steps instead of
@@ -320,6 +328,7 @@ def register(
     projection_steps: int = 3,
     landmarks=None,
     w_landmark: float = 1000.0,
+    two_way: float | None = 1.5,
 ) -> RegistrationResult:
     """Register a source frame onto a target mesh (paper Sec. 3).
 
@@ -448,6 +457,11 @@ def register(
         weight grows from ``w_dist_start`` to ``w_dist_max`` per vertex, so
         the landmarks steer the early, nearly rigid steps and the data
         decides at the end.
+    two_way : float or None
+        Ratio of the coarse stage's two-way correspondence test (module
+        docstring, *Deviations*; :class:`GraphRegistration`); ``None``
+        disables it. Its pruned share per step is ``pruned_two_way`` in
+        ``metrics['steps']`` (also counted in ``pruned_angle``).
     settings : transplant.settings.RegisterSettings, optional
         The stage's settings object: it gives every option above that is
         not passed as a keyword (:func:`transplant.settings.takes_settings`).
@@ -543,7 +557,8 @@ def register(
     if len(lm_src):
         lm = dict(landmark_vertices=lm_src, landmark_points=(((lm_tgt - sim.translation) @ sim.rotation) / sim.scale - centre) / D,
                   w_landmark=w_landmark)
-    solver = GraphRegistration(graph, Fs, w_rot=w_rot, w_con=w_con, data_vertices=data_vertices, data_weights=data_weights, damping=damping, projection_steps=projection_steps, **rev, **lm)
+    solver = GraphRegistration(graph, Fs, w_rot=w_rot, w_con=w_con, data_vertices=data_vertices, data_weights=data_weights, damping=damping, projection_steps=projection_steps,
+                               two_way=two_way, **rev, **lm)
     seconds["graph"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

@@ -551,6 +551,11 @@ class RegisterSettings(_Settings):
         {"type": "number", "minimum": 0},
         "Weight of a target's landmarks (its landmarks: pairs, soft point-to-point constraints of the coarse stage, not in the paper) at every coarse step, in the diagonal-normalised unit; the distance term's weight per vertex grows from w_dist_start to w_dist_max, so the landmarks steer the early steps and the data decides at the end.",
     )
+    two_way: float | None = setting(
+        1.5,
+        {"type": ["number", "null"], "minimum": 1},
+        "Two-way correspondence test of the coarse stage (not in the paper): a source vertex is not pulled to its closest target point when another part of the deformed source lies more than this many times nearer to that point (plus one target spacing), e.g. a hand beside the hip pulled onto the hip. null: off. On faust-dev body 0 onto body 20 (arms down onto arms raised): 3.16% mean / 22% p95 correspondence error without the test.",
+    )
 
 
 @dataclass(frozen=True)
