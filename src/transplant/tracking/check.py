@@ -116,6 +116,9 @@ def recover(solver: FrameSolver, chooser: StartChooser, sdf: SignedDistance, sta
 
 #: Scan points (an evenly spread subset) measured by the coverage test of the check.
 _CHECK_SAMPLES = 4000
+#: Residuals are compared with the baseline's, but never with less than this many spacings: on exact
+#: data the baseline is near zero and any change would be a jump.
+_RESIDUAL_FLOOR = 0.1
 
 
 class Quality(NamedTuple):
@@ -124,7 +127,7 @@ class Quality(NamedTuple):
     residual: float  #: RMS of f_P over the vertices with scan support, in scan spacings
     holes: float  #: share of template vertices without scan support
     uncovered: float  #: share of scan points farther than prune_distance spacings from the mesh
-    residual_ratio: float  #: ``residual`` over the baseline's (NaN without a baseline)
+    residual_ratio: float  #: ``residual`` over the baseline's, at least 0.1 spacings (NaN without a baseline)
     ok: bool  #: passed every test
     reason: str  #: the failed tests, e.g. ``'residual 3.1x, uncovered +6.2%'`` ('' when ok)
 
@@ -177,9 +180,9 @@ class FrameCheck:
         if not self.baseline:
             return Quality(residual, holes, uncovered, float("nan"), True, "")
         E0, H0, U0 = (float(np.median(c)) for c in zip(*self.baseline))
-        ratio = residual / E0 if E0 > 0 else float("nan")
+        ratio = residual / max(E0, _RESIDUAL_FLOOR)
         reasons = []
-        if self.residual and E0 > 0 and ratio > self.residual:
+        if self.residual and ratio > self.residual:
             reasons.append(f"residual {ratio:.1f}x")
         if holes > H0 + self.holes:
             reasons.append(f"holes +{100 * (holes - H0):.1f}%")

@@ -92,8 +92,8 @@ class TrackResult:
     residual : float
         RMS of ``f_P`` over the vertices with scan support, in scan spacings.
     residual_ratio : float
-        ``residual`` over the median of the last good frames' (NaN on the
-        first frame).
+        ``residual`` over the median of the last good frames' (taken as at
+        least 0.1 spacings; NaN on the first frame).
     uncovered : float
         Share of the scan's points farther than ``prune_distance`` spacings
         from the tracked surface.
