@@ -8,8 +8,11 @@ of the per-target rules under ``/usr/bin/time -v``: ``hrbf --mesh`` (the
 ``--frames`` frames. Each line of the output is one job: stage, target
 vertices, frames, wall seconds and peak memory (maximum resident set, MB).
 
-Usage: ``python bench/bench_resources.py [--levels 3 4] [--frames 2] [--stages register ...] [--out bench/out/resources.tsv]``
-(levels 3 and 4 give 580K and 2.3M vertices from the demo's 9K-vertex target).
+Usage: ``python bench/bench_resources.py [--levels 3 4] [--frames 2] [--stages register ...] [--out bench/out/resources.tsv]
+[--record bind] [--merge]`` (levels 2, 3 and 4 give 144K, 576K and 2.3M vertices from the demo's 9K-vertex target).
+``--record`` keeps only the rows of the stages named (the others run as inputs of
+the later ones); ``--merge`` updates the ``--out`` table in place: a recorded row
+replaces the row (and note) of the same stage and vertex count, the other rows stay.
 """
 
 from __future__ import annotations
@@ -43,7 +46,10 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="also write the table here (TSV)")
     ap.add_argument("--stages", nargs="+", default=["hrbf_target", "register", "retarget", "bind", "transplant"],
                     help="the stages to run (each needs the ones before it in this order, except retarget and bind)")
+    ap.add_argument("--record", nargs="+", default=None, help="the stages whose rows are kept (default: every stage run)")
+    ap.add_argument("--merge", action="store_true", help="update the --out table: replace its rows of the recorded stages and sizes")
     args = ap.parse_args(argv)
+    record = set(args.record or args.stages)
     import trimesh
 
     from transplant.io import read_mesh, write_mesh
@@ -81,11 +87,37 @@ def main(argv=None) -> int:
                 if stage not in args.stages:
                     continue
                 seconds, rss = timed(cmd)
+                if stage not in record:
+                    continue
                 rows.append(f"{stage}\t{n}\t{len(truth) if stage in ('retarget', 'transplant') else 1}\t{seconds:.1f}\t{rss:.0f}")
                 print(rows[-1], flush=True)
     if args.out:
-        Path(args.out).write_text("\n".join(rows) + "\n")
+        out = Path(args.out)
+        if args.merge and out.exists():
+            rows = merged(out.read_text().splitlines(), rows)
+        out.write_text("\n".join(rows) + "\n")
     return 0
+
+
+def merged(old: list[str], new: list[str]) -> list[str]:
+    """The table ``old`` (header, rows, ``#`` notes) with the rows of ``new`` in place of those of the same stage and size.
+
+    A note (``# <stage> at <vertices> ...``) about a stage and size measured
+    anew goes; new rows of other stages and sizes are added after the old rows.
+    """
+    fresh = {tuple(r.split("\t")[:2]): r for r in new[1:]}
+    rows, notes, done = [old[0] if old else new[0]], [], set()
+    for line in old[1:]:
+        if line.startswith("#"):
+            words = line[1:].split()
+            if not (len(words) >= 3 and words[1] == "at" and (words[0], words[2]) in fresh):
+                notes.append(line)
+            continue
+        key = tuple(line.split("\t")[:2])
+        rows.append(fresh.get(key, line))
+        done.add(key)
+    rows += [r for k, r in fresh.items() if k not in done]
+    return rows + notes
 
 
 if __name__ == "__main__":

@@ -183,3 +183,161 @@ def test_each_test_of_the_rule():
         bind(V, F[:, ::-1], V, F)
     with pytest.raises(ValueError, match="F_T"):
         bind(V, F, V, F + len(V))
+
+
+# ---------------------------------------------------------------- the compiled rule against the vectorised one
+
+
+def _reference_medial_radius(V, N, exclude=0.0, max_iterations=50):
+    """The shrinking-ball loop of binding.medial_radius written with a scipy k-d tree, all vertices per step."""
+    from scipy.spatial import cKDTree
+
+    diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    r = np.full(len(V), diag)
+    tree = cKDTree(V)
+    excl = np.broadcast_to(np.asarray(exclude, dtype=np.float64), (len(V),))
+    active = np.flatnonzero(np.linalg.norm(N, axis=1) > 0)
+    k = min(8, len(V))
+    for _ in range(max_iterations):
+        if not len(active):
+            break
+        d, J = tree.query(V[active] - r[active, None] * N[active], k=k)
+        d, J = d.reshape(len(active), k), J.reshape(len(active), k)
+        far = np.linalg.norm(V[J] - V[active, None, :], axis=2) >= np.maximum(excl[active, None], 1e-300)
+        first = np.argmax(far, axis=1)
+        rows = np.arange(len(active))
+        d, j = np.where(far.any(axis=1), d[rows, first], np.inf), J[rows, first]
+        inside = d < r[active] * (1.0 - 1e-9)
+        a, u = active[inside], V[j[inside]]
+        depth = 2.0 * np.einsum("ij,ij->i", V[a] - u, N[a])
+        r_new = np.einsum("ij,ij->i", u - V[a], u - V[a]) / np.maximum(depth, 1e-300)
+        r[a] = np.minimum(r[a], r_new)
+        active = a
+    return r
+
+
+def _reference_tests(V_R, F_R, V_T, F_T, max_distance=0.5, max_angle=60.0, max_jump=3.0, min_consistent=0.5, rings=3):
+    """binding.correspondence_tests with numpy and scipy.sparse only (edge arrays, k-ring matrix indexed by pairs)."""
+    import scipy.sparse as sp
+
+    from transplant.binding import _closest
+    from transplant.mesh import edges, vertex_normals
+
+    nt = len(V_T)
+    dist, tri, bary, _ = _closest(V_R, F_R, V_T)
+    NT, NR = vertex_normals(V_T, F_T), vertex_normals(V_R, F_R)
+    corners = F_R[tri]
+    nR = np.einsum("ck,cka->ca", bary, NR[corners])
+    nR /= np.maximum(np.linalg.norm(nR, axis=1, keepdims=True), 1e-300)
+    E = edges(F_T)
+    elen = np.linalg.norm(V_T[E[:, 0]] - V_T[E[:, 1]], axis=1)
+    deg = np.bincount(E.ravel(), minlength=nt).astype(np.float64)
+    h_T = np.bincount(E.ravel(), weights=np.repeat(elen, 2), minlength=nt) / np.maximum(deg, 1.0)
+    lfs = np.maximum(_reference_medial_radius(V_T, NT, 2.0 * h_T), h_T)
+    near = dist <= max_distance * lfs
+    normal = np.einsum("ij,ij->i", NT, nR) >= np.cos(np.radians(max_angle))
+    a, b = np.concatenate([E[:, 0], E[:, 1]]), np.concatenate([E[:, 1], E[:, 0]])
+    gap = np.concatenate([elen, elen])
+    tri_e = V_R[F_R]
+    h_R = np.mean(np.linalg.norm(tri_e - np.roll(tri_e, 1, axis=1), axis=2), axis=1)[tri]
+    P = np.einsum("ck,cka->ca", bary, V_R[corners])
+    jump = np.linalg.norm(P[a] - P[b], axis=1) <= max_jump * (gap + h_R[a])
+    ER = edges(F_R)
+    n = len(V_R)
+    A = sp.coo_matrix((np.ones(2 * len(ER), dtype=bool), (np.r_[ER[:, 0], ER[:, 1]], np.r_[ER[:, 1], ER[:, 0]])), shape=(n, n))
+    A = (A + sp.identity(n, dtype=bool, format="csr")).tocsr()
+    R = A
+    for _ in range(rings - 1):
+        R = (R @ A).astype(bool)
+    R = R.tocsr()
+    close = np.zeros(len(a), dtype=bool)
+    for i in range(3):
+        for j in range(3):
+            close |= np.asarray(R[corners[a, i], corners[b, j]]).ravel()
+    close |= gap > (rings - 1) * h_R[a]
+    agree = near[b] & normal[b] & jump & close
+    frac = np.bincount(a, weights=agree.astype(np.float64), minlength=nt) / np.maximum(deg, 1.0)
+    return dist, tri, bary, lfs, near, normal, frac >= min_consistent
+
+
+def _same_rule(V_R, F_R, V_T, F_T, ties=False):
+    """The tests of both implementations agree; ``ties``: a regular mesh, whose points equidistant from a
+    ball's centre may be taken in another order (the radii then differ by rounding)."""
+    from transplant.binding import correspondence_tests
+
+    new = correspondence_tests(V_R, F_R, V_T, F_T)
+    ref = _reference_tests(V_R, F_R, V_T, F_T)
+    for name, want in zip(("distance", "triangles", "barycentric", "feature_size", "near", "normal", "consistent"), ref):
+        if ties and name == "feature_size":
+            np.testing.assert_allclose(new.feature_size, want, rtol=1e-12)
+        else:
+            np.testing.assert_array_equal(getattr(new, name), want, err_msg=name)
+    return new
+
+
+def _demo_target():
+    d = make_demo(seed=0, n_frames=2, source_vertices=3000, target_factor=3.0)
+    return d.true_correspondence(), d.source_faces, d.target_rest, d.target_faces
+
+
+def test_compiled_rule_equals_vectorised_rule(setup, glued_leg):
+    from scipy.spatial import cKDTree
+
+    # the same feature sizes (bit for bit), tests and therefore driving set on every pair of the tests and the
+    # workflow's demo target (9000 vertices, the size the resource bench splits to 576K and 2.3M)
+    d, MR, _ = setup
+    s = trimesh.creation.icosphere(4, radius=2.0)
+    V, F = np.asarray(s.vertices), np.asarray(s.faces)
+    pairs = [
+        (MR, d.source_faces, d.target_rest, d.target_faces, False),
+        (glued_leg.source_frames[0], glued_leg.source_faces, glued_leg.target_rest, glued_leg.target_faces, False),
+        (V + [0.4, 0.0, 0.0], F, V, F, True),
+        (V, F[:, ::-1], V, F, True),
+        (*_demo_target(), False),
+    ]
+    for V_R, F_R, V_T, F_T, ties in pairs:
+        t = _same_rule(V_R, F_R, V_T, F_T, ties)
+        if t.passed.any():
+            b = bind(V_R, F_R, V_T, F_T)
+            _, nearest = cKDTree(V_T).query(V_R)
+            want = np.unique(nearest)
+            want = want[t.passed[want]]
+            np.testing.assert_array_equal(b.vertices, want)
+            np.testing.assert_array_equal(b.triangles, t.triangles[want])
+            np.testing.assert_array_equal(b.barycentric, t.barycentric[want])
+
+
+def test_medial_radius_equals_the_scipy_loop():
+    # thin and thick parts, no exclusion and a per-vertex one, a few steps only; the regular shapes jittered, so
+    # that no two points are equidistant from a centre (which the two searches may take in either order)
+    from transplant.binding import medial_radius
+    from transplant.mesh import vertex_normals
+
+    rng = np.random.default_rng(3)
+    c = trimesh.creation.cylinder(radius=0.1, height=4.0, sections=48).subdivide()
+    Vc, Fc = np.asarray(c.vertices) + rng.normal(scale=1e-3, size=c.vertices.shape), np.asarray(c.faces)
+    s = trimesh.creation.icosphere(3, radius=2.0)
+    Vs, Fs = np.asarray(s.vertices) + rng.normal(scale=1e-2, size=s.vertices.shape), np.asarray(s.faces)
+    Nc = vertex_normals(Vc, Fc)
+    for V, N, excl, steps in ((Vc, Nc, 0.02, 50), (Vc, Nc, 0.0, 50), (Vs, vertex_normals(Vs, Fs), 0.3, 50),
+                              (Vc, Nc, np.linspace(0.0, 0.1, len(Vc)), 3)):
+        np.testing.assert_array_equal(medial_radius(V, N, excl, max_iterations=steps),
+                                      _reference_medial_radius(V, N, excl, steps))
+    # a vertex without a normal keeps the diagonal; a single point
+    N0 = Nc.copy()
+    N0[5] = 0.0
+    r = medial_radius(Vc, N0, 0.02)
+    assert r[5] == pytest.approx(np.linalg.norm(Vc.max(axis=0) - Vc.min(axis=0)))
+    np.testing.assert_array_equal(r, _reference_medial_radius(Vc, N0, 0.02))
+    assert medial_radius(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]])).tolist() == [0.0]
+
+
+def test_edges_and_rings():
+    from transplant.binding import _edges, _hops
+    from transplant.mesh import edges
+
+    d = make_demo(seed=1, n_frames=2, source_vertices=400)
+    F = d.target_faces
+    np.testing.assert_array_equal(_edges(F, len(d.target_rest)), edges(F))
+    R = _hops(d.source_faces, len(d.source_frames[0]), 3)
+    assert R.has_sorted_indices and (np.diff(R.indptr) > 0).all() and R.diagonal().all()
