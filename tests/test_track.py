@@ -591,21 +591,24 @@ def test_an_energy_jump_is_recovered_from_the_template():
     """A wrong previous result (the shape turned by 90 degrees about its centre) makes the frame's
     energy jump; the tracker registers the frame again from the previous pose and from the
     template and keeps the result of lowest truncated energy: the template's, on the truth.
-    With ``recover=0`` the wrong start stays wrong."""
+    With ``recover=0`` the frame fails its check and the repair mends it; with the repair off
+    too, the wrong start stays wrong."""
     V0, F = _asymmetric_blob()
     sdfs = _blob_sdfs([V0, V0], F)
     diag = bbox_diagonal(V0)
     c = V0.mean(axis=0)
     wrong = (V0 - c) @ _rotation([0.2, 0.3, 1.0], np.radians(90.0)).T + c
     err = {}
-    for recover in (2.0, 0.0):
-        tr = Tracker(V0, F, recover=recover, coverage=0.0)
+    for recover, repair in ((2.0, True), (0.0, True), (0.0, False)):
+        tr = Tracker(V0, F, recover=recover, coverage=0.0, repair=repair)
         r0 = tr.step(sdfs[0], V0)
         assert not r0.recovered  # no previous frame: nothing to compare with
         r1 = tr.step(sdfs[1], wrong)
-        err[recover] = np.linalg.norm(r1.V - V0, axis=1).mean() / diag
+        err[recover, repair] = np.linalg.norm(r1.V - V0, axis=1).mean() / diag
         assert r1.recovered == (recover > 0)
-    assert err[2.0] < 1e-3 < 0.1 < err[0.0]
+        assert r1.repaired == (recover == 0 and repair)
+        assert r1.check_ok == (recover > 0 or repair)
+    assert max(err[2.0, True], err[0.0, True]) < 1e-3 < 0.1 < err[0.0, False]
 
 
 def test_resume_rejects_bad_state(demo):

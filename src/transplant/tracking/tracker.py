@@ -445,19 +445,19 @@ class Tracker:
         # a frame that failed after its repair starts a streak the same starts cannot mend: the next
         # frames are repaired again only after one passes
         if not q.ok and self.repair and not recovered and not self._failed_last:
-            checked = {}
+            kept = [q]  # the check of the result kept so far
 
-            def better(alt, kept):  # by the check: passed first, then less uncovered scan, then a smaller residual
-                for x in (alt, kept):
-                    if id(x) not in checked:
-                        checked[id(x)] = self.check.measure(sdf, x.state.V, residual(x.state, spacing), float(x.state.far.mean()))
-                return FrameCheck.worse(checked[id(kept)], checked[id(alt)])
+            def better(alt, _):  # by the check: passed first, then less uncovered scan, then a smaller residual
+                qa = self.check.measure(sdf, alt.state.V, residual(alt.state, spacing), float(alt.state.far.mean()))
+                if FrameCheck.worse(kept[0], qa):
+                    kept[0] = qa
+                    return True
+                return False
 
-            checked[id(ff)] = q
             ff2, repaired, cs2, rt2, (ev, cg, sec) = recover(solver, self.start, sdf, start, ff, samples, better)
             evaluations, cg_total, coarse_seconds = evaluations + ev, cg_total + cg, coarse_seconds + sec
             if repaired:
-                ff, q, coarse_steps, retried = ff2, checked[id(ff2)], cs2, rt2
+                ff, q, coarse_steps, retried = ff2, kept[0], cs2, rt2
         self.check.accept(q)
         self._failed_last = not q.ok
         st = ff.state
