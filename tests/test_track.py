@@ -459,7 +459,7 @@ def test_cactus_sequence_default_settings():
     (transplant.tracking.solver, module notes).
 
     The bounds are the issue's: mean <= 0.5% of the diagonal, no frame above
-    1.5%, last 5 frames at most 1.5x the first 5 (measured: README.md,
+    1.5%, last 5 frames at most 1.5x the first 5 (measured: docs/measurements.md,
     ``python bench/bench_track_real.py --data cactus``).
     """
     from transplant.hrbf import HRBF
@@ -488,7 +488,7 @@ def test_horse_gallop_default_settings():
     normals turned towards their camera), an HRBF per scan, the true first
     frame as template. Bounds from the issue: mean vertex error <= 1% of the
     diagonal, no frame above 2%, mean of the last 10 frames at most 1.5x the
-    first 10 (measured: README.md, ``python bench/bench_track_real.py
+    first 10 (measured: docs/measurements.md, ``python bench/bench_track_real.py
     --data horse``).
     """
     from transplant.hrbf import HRBF

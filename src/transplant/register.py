@@ -92,7 +92,7 @@ diagonal):
 * ``w_con = 30`` instead of 10 (see :func:`register`).
 * *Faster schedule* (``w_dist_factor = 4``): ``w_dist`` grows by 4 per step
   instead of doubling, so the top weight is reached in 7 steps instead of
-  13 (README, registration speed).
+  13 (docs/measurements.md, registration speed).
 
 **Solver.** :class:`transplant.graph_registration.GraphRegistration`
 (patterns and CHOLMOD analysis built once, Levenberg-damped Gauss-Newton).

@@ -74,7 +74,7 @@ becomes ``alpha (n_i n_i^T + coverage c_i m_i m_i^T)`` with ``c_i`` the
 pair count (scaled by ``n / s``), the right-hand side gains ``alpha
 coverage (n / s) sum_k <p_k, m_i> m_i``. Scan points lie on flat faces
 between the vertices' tangent planes, which biases a static frame by
-``O(h^2 kappa)``; the README quotes the term's measured effect and cost.
+``O(h^2 kappa)``; docs/measurements.md quotes the term's measured effect and cost.
 The default is 1; 0 is the paper's energy.
 
 Solver design
@@ -95,7 +95,7 @@ loosely and late ones more tightly. The floor ``cg_forcing_min`` (0.05)
 keeps the late iterations of a slowly converging frame (fast motion: 1-2%
 energy decrease per iteration) from solving tighter than that progress
 needs; without it horse-gallop at 10K vertices takes 10% longer per frame
-(README, Stage 2).
+(docs/measurements.md, Stage 2).
 The coverage term's blocks enter the matrix-vector products only, not the
 preconditioner.
 Warm-started CG lowers the quadratic model monotonically, so an inexact

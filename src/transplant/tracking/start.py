@@ -17,7 +17,7 @@ the recovery of :mod:`transplant.tracking.check`:
    fits, the frame starts from that result as in the paper: extrapolating
    the tracked motion there also extrapolates its tangential error (the
    demo: 0.35% mean vertex error with the prediction on every frame, 0.32%
-   without it on gentle frames; README, Stage 2).
+   without it on gentle frames; docs/measurements.md, Stage 2).
 2. **Coarse stage** (``coarse='auto'``: on the frames that need it). The
    paper (Sec. 3) notes that the per-vertex model is too unstable for
    significantly different shapes and registers them with a reduced

@@ -51,7 +51,7 @@ class Tracker:
     max_iterations : int
         Cap on flip-flop iterations per frame, ``>= 1``. Default 8 (the
         paper: "usually 3-5"): on fast motion every frame uses all of them,
-        and 5 leaves horse-gallop less converged (README, Stage 2).
+        and 5 leaves horse-gallop less converged (docs/measurements.md, Stage 2).
     tolerance : float
         Stop when the largest vertex move of an iteration is below
         ``tolerance`` times the template's bounding-box diagonal, ``> 0``.
