@@ -32,6 +32,7 @@ import numpy as np
 import pandas as pd
 
 from .io import atomic_path, natural_key
+from .report import passed_check
 
 __all__ = ["STAGES", "read_stage_metrics", "plot_seconds", "plot_tracking", "plot_check", "worst_checked_frame", "plot_accuracy", "write_plots", "main"]
 
@@ -194,7 +195,7 @@ def plot_check(metrics_dir: str | os.PathLike, out_png: str | os.PathLike, check
     c.update(check or {})
     frames = list(df["frame"])
     x = np.arange(len(frames))
-    ok = df["check_ok"].astype(str).str.lower().isin(["true", "1"]).to_numpy()
+    ok = passed_check(df).to_numpy()
     plt, fig, axes = _figure(3)
     panels = (
         ("residual_ratio", "residual /\nbaseline", c["check_residual"], False),
@@ -230,7 +231,7 @@ def worst_checked_frame(metrics_dir: str | os.PathLike) -> tuple[str, str] | Non
     df = read_stage_metrics(metrics_dir, "track")
     if df is None or "check_ok" not in df or not len(df):
         return None
-    ok = df["check_ok"].astype(str).str.lower().isin(["true", "1"])
+    ok = passed_check(df)
     key = pd.DataFrame({"failed": ~ok, "uncovered": df["uncovered"].fillna(0.0), "ratio": df["residual_ratio"].fillna(0.0)})
     i = key.sort_values(["failed", "uncovered", "ratio"], ascending=False, kind="stable").index[0]
     why = f"failed its check ({df.loc[i, 'check_reason']})" if not ok[i] else f"passed; highest residual ratio {key.loc[i, 'ratio']:.2f}"

@@ -96,13 +96,18 @@ def _read_metrics(metrics, stage: str) -> pd.DataFrame:
     return pd.concat([pd.read_csv(f, dtype={"frame": str}) for f in files], ignore_index=True)
 
 
+def passed_check(track: pd.DataFrame) -> pd.Series:
+    """The tracking metrics' ``check_ok`` column as booleans (written as True/False, read back as either)."""
+    return track["check_ok"].astype(str).str.lower().isin(["true", "1"])
+
+
 def _failed_frames(track: pd.DataFrame, kind: str) -> str:
     """The Table 1 entry of the tracking check: ``0``, or the count and the first failed frames' names."""
     if kind == "animation":
         return "n/a"
     if "check_ok" not in track:
         return NOT_BUILT
-    ok = track["check_ok"].astype(str).str.lower().isin(["true", "1"])
+    ok = passed_check(track)
     failed = list(track.loc[~ok, "frame"].astype(str))
     if not failed:
         return "0"

@@ -190,6 +190,10 @@ class FrameCheck:
             reasons.append(f"uncovered +{100 * (uncovered - U0):.1f}%")
         return Quality(residual, holes, uncovered, ratio, not reasons, ", ".join(reasons))
 
+    def measure_state(self, sdf: SignedDistance, state) -> Quality:
+        """:meth:`measure` of a solver state (its positions, :func:`residual` and hole share)."""
+        return self.measure(sdf, state.V, residual(state, float(sdf.spacing)), float(state.far.mean()))
+
     def accept(self, q: Quality) -> None:
         """Add a frame that passed to the baseline."""
         if q.ok:

@@ -27,7 +27,7 @@ from .._blas import single_threaded_blas
 from ..mesh import validate_mesh
 from ..sdf import SignedDistance
 from ..settings import TrackSettings, takes_settings
-from .check import FrameCheck, energy_jumped, recover, residual
+from .check import FrameCheck, energy_jumped, recover
 from .result import TrackResult
 from .solver import FrameSolver
 from .start import StartChooser
@@ -301,8 +301,6 @@ class Tracker:
         self.settings = TrackSettings(**{k: v for k, v in locals().items() if k in TrackSettings.__dataclass_fields__})
         self.solver = FrameSolver(V_rest, F, self.settings)
         self.start = StartChooser(self.solver, self.settings, coarse_options)
-        self.alpha = self.solver.alpha
-        self.diagonal = self.solver.diagonal
         self.recover = float(recover)
         self.repair = bool(repair)
         self.check = FrameCheck(F, self.solver.prune_distance, residual=check_residual, holes=check_holes,
@@ -440,7 +438,7 @@ class Tracker:
         if energy_jumped(solver, ff, self._E_last, self.recover, spacing):
             ff, recovered, coarse_steps, retried, (ev, cg, sec) = recover(solver, self.start, sdf, start, ff, samples)
             evaluations, cg_total, coarse_seconds = evaluations + ev, cg_total + cg, coarse_seconds + sec
-        q = self.check.measure(sdf, ff.state.V, residual(ff.state, spacing), float(ff.state.far.mean()))
+        q = self.check.measure_state(sdf, ff.state)
         repaired = False
         # a frame that failed after its repair starts a streak the same starts cannot mend: the next
         # frames are repaired again only after one passes
@@ -448,7 +446,7 @@ class Tracker:
             kept = [q]  # the check of the result kept so far
 
             def better(alt, _):  # by the check: passed first, then less uncovered scan, then a smaller residual
-                qa = self.check.measure(sdf, alt.state.V, residual(alt.state, spacing), float(alt.state.far.mean()))
+                qa = self.check.measure_state(sdf, alt.state)
                 if FrameCheck.worse(kept[0], qa):
                     kept[0] = qa
                     return True
