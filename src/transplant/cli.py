@@ -38,14 +38,14 @@ def _same_length(args, a: str, b: str) -> None:
         raise ValueError(f"--{a} has {len(getattr(args, a))} entries but --{b} has {len(getattr(args, b))}; give one per frame")
 
 
-def _target(path: str, mirror: bool):
+def _target(path: str, mirror: bool, asset=None):
     """The target mesh at ``path`` as the workflow computes on it: welded along its seams
-    (:meth:`transplant.asset.Asset.mesh`); with ``mirror`` mirrored across its ``x = 0`` plane,
-    faces reversed (outward normals kept)."""
+    (:meth:`transplant.asset.Asset.mesh`; ``asset``: the file already read); with ``mirror``
+    mirrored across its ``x = 0`` plane, faces reversed (outward normals kept)."""
     from .asset import read_asset
     from .io import Mesh
 
-    m = read_asset(path, attributes=False).mesh()
+    m = (asset if asset is not None else read_asset(path, attributes=False)).mesh()
     return Mesh(m.V * _MIRROR, m.F[:, ::-1].copy()) if mirror else m
 
 
@@ -355,7 +355,7 @@ def cmd_transplant(args) -> None:
 
     _same_length(args, "input", "out")
     asset = read_asset(args.target, attributes=False)  # the file's layout and its weld
-    tgt = _target(args.target, args.mirror)
+    tgt = _target(args.target, args.mirror, asset)
     # the package's own PLY layout keeps every vertex property without trimesh; other files need it
     own = read_ply_mesh(args.target) if all(Path(f).suffix.lower() == ".ply" for f in [args.target, *args.out]) else None
     template = own if own is not None else load_trimesh(args.target)
