@@ -496,17 +496,25 @@ def test_an_unmatched_pattern_names_the_folder_it_searched(tmp_path):
         tconfig.discover_frames(str(tmp_path / "scans" / "{frame}.ply"))
 
 
-def _as_nobody(code: str, cwd) -> subprocess.CompletedProcess:
-    """Run python ``code`` as the user nobody (who cannot bypass file permissions), or skip."""
+def _without_override(code: str, cwd) -> subprocess.CompletedProcess:
+    """Run python ``code`` as a user who cannot bypass file permissions, or skip.
+
+    As root, the process keeps its user (so it still reads the checkout and its
+    virtualenv, which may lie in a folder only root can enter) but loses the
+    capabilities that override permission bits (``CAP_DAC_OVERRIDE``,
+    ``CAP_DAC_READ_SEARCH``): a file or folder with mode 000 is then closed to
+    it as to any other user.
+    """
     import os
     import shutil
     import sys
 
-    if os.geteuid() != 0 or not shutil.which("setpriv"):
-        if os.geteuid() != 0:
-            return subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True)
-        pytest.skip("needs setpriv to drop to an unprivileged user")
-    return subprocess.run(["setpriv", "--reuid=nobody", "--regid=nogroup", "--clear-groups", sys.executable, "-c", code],
+    if os.geteuid() != 0:
+        return subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True)
+    if not shutil.which("setpriv"):
+        pytest.skip("needs setpriv (util-linux) to drop the capabilities that bypass file permissions")
+    caps = "-dac_override,-dac_read_search"
+    return subprocess.run(["setpriv", f"--bounding-set={caps}", f"--inh-caps={caps}", sys.executable, "-c", code],
                           cwd=cwd, capture_output=True, text=True)
 
 
@@ -532,13 +540,13 @@ def test_unreadable_inputs_are_named_for_a_user_without_access(tmp_path_factory)
         "try:\n    c.load(cfg, {schema!r})\nexcept ValueError as e:\n    print(e)\n"
     )
     schema = str(SCHEMA)
-    out = _as_nobody(code.format(scans="scans/{frame}.ply", schema=schema), base)
+    out = _without_override(code.format(scans="scans/{frame}.ply", schema=schema), base)
     assert "scan scans/2.ply cannot be read (Permission denied); make it readable" in out.stdout, out.stdout + out.stderr
-    out = _as_nobody(code.format(scans="hidden/{frame}.ply", schema=schema), base)
+    out = _without_override(code.format(scans="hidden/{frame}.ply", schema=schema), base)
     assert f"scans folder {base / 'hidden'} cannot be read (permission denied)" in out.stdout, out.stdout + out.stderr
     os.chmod(base / "scans" / "2.ply", 0o644)
     os.chmod(base / "target.ply", 0o000)
-    out = _as_nobody(code.format(scans="scans/{frame}.ply", schema=schema), base)
+    out = _without_override(code.format(scans="scans/{frame}.ply", schema=schema), base)
     assert "target target.ply cannot be read (Permission denied)" in out.stdout, out.stdout + out.stderr
     os.chmod(base / "hidden", 0o755)
     import shutil
