@@ -292,9 +292,9 @@ def test_bad_inputs_name_the_file_and_the_fix(anim, tmp_path):
         export.export_animation(rest, paths, tmp_path / "x", formats=("glb", "fbx"))
     with pytest.raises(ValueError, match="up_axis 'X'"):
         export.export_animation(rest, paths, tmp_path / "x", up_axis="X")
-    with pytest.raises(ValueError, match="fps must be a positive"):
+    with pytest.raises(ValueError, match=r"setting export.fps has bad value 0; allowed: a number > 0"):
         export.export_animation(rest, paths, tmp_path / "x", fps=0)
-    with pytest.raises(ValueError, match="meters_per_unit must be a positive"):
+    with pytest.raises(ValueError, match=r"setting export.meters_per_unit has bad value -1; allowed: a number > 0"):
         export.export_animation(rest, paths, tmp_path / "x", meters_per_unit=-1)
     with pytest.raises(ValueError, match="needs frames or a morph basis"):
         export.write_glb(tmp_path / "x.glb", anim["V"], anim["F"])

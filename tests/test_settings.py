@@ -2,7 +2,9 @@
 schema and the algorithms' keyword defaults must agree with them."""
 
 import dataclasses
+import importlib.util
 import inspect
+import json
 from pathlib import Path
 
 import numpy as np
@@ -11,25 +13,46 @@ import yaml
 
 from transplant import settings
 
-SCHEMA = yaml.safe_load((Path(__file__).resolve().parents[1] / "workflow" / "schemas" / "config.schema.yaml").read_text())
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def _schema_section(stage):
-    dataset = SCHEMA["properties"]["datasets"]["additionalProperties"]["properties"]
-    if stage == "demo":
-        return dataset["demo"]
-    if stage == "capture":  # keys of each dataset itself
-        return {"properties": {k: dataset[k] for k in settings.schema_section(settings.CaptureSettings) if k in dataset},
-                "description": inspect.getdoc(settings.CaptureSettings)}
-    return SCHEMA["properties"][stage]
+def test_committed_schema_is_generated_from_the_settings():
+    """workflow/schemas/config.schema.yaml is scripts/gen_schema.py's output: the settings classes merged into config.base.yaml."""
+    spec = importlib.util.spec_from_file_location("gen_schema", ROOT / "scripts" / "gen_schema.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    committed = (ROOT / "workflow" / "schemas" / "config.schema.yaml").read_text(encoding="utf-8")
+    assert committed == gen.schema_text(), "the config schema is out of date: run  .venv/bin/python scripts/gen_schema.py"
+    assert gen.main(["--check"]) == 0
 
 
-@pytest.mark.parametrize("stage", sorted(settings.STAGES))
-def test_schema_section_is_the_settings_class(stage):
-    cls = settings.STAGES[stage]
-    section = _schema_section(stage)
-    assert section["properties"] == settings.schema_section(cls)
-    assert section["description"].strip() == inspect.getdoc(cls)
+def test_config_schema_puts_each_stage_where_its_marker_is():
+    schema = yaml.safe_load((ROOT / "workflow" / "schemas" / "config.schema.yaml").read_text())
+    dataset = schema["properties"]["datasets"]["additionalProperties"]["properties"]
+    for stage, cls in settings.STAGES.items():
+        if stage == "capture":  # the keys of each dataset entry itself, between its inputs and reference_frame
+            section = {"properties": {k: dataset[k] for k in settings.schema_section(cls)}}
+            keys = list(dataset)
+            assert keys[keys.index("targets") + 1: keys.index("reference_frame")] == list(settings.schema_section(cls))
+        else:
+            section = dataset["demo"] if stage == "demo" else schema["properties"][stage]
+            assert section["description"] == inspect.getdoc(cls) and section["additionalProperties"] is False
+            assert ("default" in section) is (stage != "demo")  # a dataset names its demo; every stage section may be left out
+        assert section["properties"] == settings.schema_section(cls)
+    assert settings.SETTINGS_MARK not in json.dumps(schema)
+    base = {"a": {"$settings": "retarget", "default": {}}, "b": {"x": 1, "$settings": "transplant", "y": 2}}
+    out = settings.config_schema(base)
+    assert out["a"]["default"] == {} and list(out["a"]["properties"]) == ["frames_per_job"]
+    assert list(out["b"]) == ["x", "frames_per_job", "max_iterations", "tolerance", "rotation_steps", "y"]
+    assert base["a"] == {"$settings": "retarget", "default": {}}  # the base is not changed
+    with pytest.raises(KeyError):
+        settings.config_schema({"a": {"$settings": "nope"}})
+
+
+def test_descriptions_say_what_a_setting_does_not_what_it_measured():
+    for cls in settings.STAGES.values():
+        for f in dataclasses.fields(cls):
+            assert "%" not in f.metadata["description"], f"{cls.stage}.{f.name}: move measurements to docs/measurements.md"
 
 
 def _algorithms():
@@ -86,13 +109,39 @@ def test_settings_are_frozen_and_validated():
     assert s.alpha == 2.0 and s.max_iterations == settings.TrackSettings().max_iterations
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.alpha = 3.0
-    with pytest.raises(ValueError, match=r"unknown setting\(s\) 'alhpa' for stage 'track'; known settings: .*alpha"):
+    with pytest.raises(ValueError, match=r"unknown setting\(s\) 'alhpa' for stage 'track'; known settings: frames_per_job, alpha, .*repair$"):
         settings.for_stage("track", {"alhpa": 1})
-    with pytest.raises(ValueError, match=r"setting track.alpha has bad value -1"):
+    with pytest.raises(ValueError, match=r"setting track.alpha has bad value -1; allowed: a number > 0$"):
         settings.for_stage("track", {"alpha": -1})
-    with pytest.raises(ValueError, match=r"setting register.coarse_levels_skip has bad value 'sometimes'"):
+    with pytest.raises(ValueError, match=r"setting register.coarse_levels_skip has bad value 'sometimes'; "
+                                         r"allowed: a whole number >= 0, or 'auto'"):
         settings.for_stage("register", {"coarse_levels_skip": "sometimes"})
     assert settings.for_stage("hrbf", {"frames_per_job": "auto"}).kwargs() == {"normals_k": 12, "voxel": 0.004}
+
+
+@pytest.mark.parametrize(
+    "cls, kwargs, match",
+    [
+        (settings.TrackSettings, {"solver": "lu"}, r"track.solver has bad value 'lu'; allowed: one of 'pcg', 'cholesky'"),
+        (settings.TrackSettings, {"alpha": float("inf")}, r"track.alpha has bad value inf \(not finite\); allowed: a number > 0"),
+        (settings.TrackSettings, {"cg_forcing_min": float("nan")}, r"track.cg_forcing_min has bad value nan \(not finite\)"),
+        (settings.TrackSettings, {"max_iterations": np.int64(0)}, r"track.max_iterations has bad value .*0\)?; allowed: a whole number >= 1"),
+        (settings.TrackSettings, {"max_iterations": 2.5}, r"track.max_iterations has bad value 2.5"),
+        (settings.TrackSettings, {"repair": 1}, r"track.repair has bad value 1; allowed: true or false"),
+        (settings.ExportSettings, {"formats": ("pc2", "fbx")}, r"export.formats has bad value \('pc2', 'fbx'\)"),
+        (settings.CaptureSettings, {"crop": [[0, 0, float("nan")], [1, 1, 1]]}, r"capture.crop has bad value .* \(not finite\)"),
+        (settings.DemoSettings, {"cameras": 4}, r"demo.cameras has bad value 4; allowed: a whole number >= 1 and <= 3"),
+    ],
+)
+def test_settings_objects_check_their_values_when_built(cls, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        cls(**kwargs)
+
+
+def test_settings_objects_take_numpy_scalars_and_tuples():
+    s = settings.TrackSettings(max_iterations=np.int64(3), alpha=np.float64(0.5))
+    assert s.max_iterations == 3 and s.alpha == 0.5
+    assert settings.ExportSettings(formats=("pc2",)).formats == ("pc2",)
 
 
 @pytest.mark.parametrize("stage", sorted(set(settings.STAGES) - NO_SETTINGS_PARAMETER))

@@ -539,36 +539,42 @@ def test_step_rejects_bad_input(demo, demo_scans):
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(alpha=0.0), "alpha must be a positive"),
-        (dict(max_iterations=0), "max_iterations must be >= 1"),
-        (dict(tolerance=-1.0), "tolerance must be positive"),
-        (dict(prune_distance=0.0), "prune_distance must be positive"),
-        (dict(prune_angle=0.0), r"prune_angle must be in \(0, 180\]"),
-        (dict(solver="lu"), "solver must be 'pcg' or 'cholesky'"),
-        (dict(cg_tolerance=0.0), "cg_tolerance must be positive"),
-        (dict(cg_max_iterations=0), "cg_max_iterations must be >= 1"),
-        (dict(rigid_iterations=-1), "rigid_iterations must be >= 0"),
-        (dict(rigid_samples=3), "rigid_samples must be >= 6"),
-        (dict(energy_tolerance=-1e-3), "energy_tolerance must be >= 0"),
-        (dict(cg_forcing=1.0), r"cg_forcing must be in \[0, 1\)"),
-        (dict(cg_forcing_min=-0.1), r"cg_forcing_min must be >= 0"),
-        (dict(cg_forcing_min=float("nan")), r"cg_forcing_min must be >= 0"),
-        (dict(coarse="always"), "coarse must be 'auto', 'graph' or 'none'"),
-        (dict(coarse_threshold=0.0), "coarse_threshold must be positive"),
-        (dict(coarse_nodes=2), r"coarse_nodes must be in \[5, "),
-        (dict(coarse_samples=0), "coarse_samples must be >= 1"),
-        (dict(coverage=-1.0), "coverage must be >= 0"),
-        (dict(coverage_angle=0.0), r"coverage_angle must be in \(0, 180\]"),
-        (dict(coverage_samples=0), "coverage_samples must be >= 1"),
-        (dict(coarse_retry=1.5), r"coarse_retry must be a fraction in \[0, 1\]"),
-        (dict(coarse_fraction=1.0), r"coarse_fraction must be a fraction in \[0, 1\)"),
-        (dict(coarse_fraction=-0.1), r"coarse_fraction must be a fraction in \[0, 1\)"),
-        (dict(recover=0.5), r"recover must be 0 \(off\) or a factor >= 1"),
+        (dict(alpha=0.0), r"track.alpha has bad value 0.0; allowed: a number > 0"),
+        (dict(max_iterations=0), r"track.max_iterations has bad value 0; allowed: a whole number >= 1"),
+        (dict(tolerance=-1.0), r"track.tolerance has bad value -1.0; allowed: a number > 0"),
+        (dict(prune_distance=0.0), r"track.prune_distance has bad value 0.0; allowed: a number > 0"),
+        (dict(prune_angle=0.0), r"track.prune_angle has bad value 0.0; allowed: a number > 0 and <= 180"),
+        (dict(solver="lu"), r"track.solver has bad value 'lu'; allowed: one of 'pcg', 'cholesky'"),
+        (dict(cg_tolerance=0.0), r"track.cg_tolerance has bad value 0.0; allowed: a number > 0"),
+        (dict(cg_max_iterations=0), r"track.cg_max_iterations has bad value 0; allowed: a whole number >= 1"),
+        (dict(rigid_iterations=-1), r"track.rigid_iterations has bad value -1; allowed: a whole number >= 0"),
+        (dict(rigid_samples=3), r"track.rigid_samples has bad value 3; allowed: a whole number >= 6"),
+        (dict(energy_tolerance=-1e-3), r"track.energy_tolerance has bad value -0.001; allowed: a number >= 0"),
+        (dict(cg_forcing=1.0), r"track.cg_forcing has bad value 1.0; allowed: a number >= 0 and < 1"),
+        (dict(cg_forcing_min=-0.1), r"track.cg_forcing_min has bad value -0.1; allowed: a number >= 0"),
+        (dict(cg_forcing_min=float("nan")), r"track.cg_forcing_min has bad value nan \(not finite\); allowed: a number >= 0"),
+        (dict(coarse="always"), r"track.coarse has bad value 'always'; allowed: one of 'auto', 'graph', 'none'"),
+        (dict(coarse_threshold=0.0), r"track.coarse_threshold has bad value 0.0; allowed: a number > 0"),
+        (dict(coarse_nodes=2), r"track.coarse_nodes has bad value 2; allowed: a whole number >= 5, or null"),
+        (dict(coarse_samples=0), r"track.coarse_samples has bad value 0; allowed: a whole number >= 1, or null"),
+        (dict(coverage=-1.0), r"track.coverage has bad value -1.0; allowed: a number >= 0"),
+        (dict(coverage_angle=0.0), r"track.coverage_angle has bad value 0.0; allowed: a number > 0 and <= 180"),
+        (dict(coverage_samples=0), r"track.coverage_samples has bad value 0; allowed: a whole number >= 1, or null"),
+        (dict(coarse_retry=1.5), r"track.coarse_retry has bad value 1.5; allowed: a number >= 0 and <= 1"),
+        (dict(coarse_fraction=1.0), r"track.coarse_fraction has bad value 1.0; allowed: a number >= 0 and < 1"),
+        (dict(coarse_fraction=-0.1), r"track.coarse_fraction has bad value -0.1; allowed: a number >= 0 and < 1"),
+        (dict(recover=0.5), r"track.recover has bad value 0.5; allowed: 0, or a number >= 1"),
     ],
 )
 def test_tracker_rejects_bad_options(demo, kwargs, match):
     with pytest.raises(ValueError, match=match):
         Tracker(demo.source_frames[0], demo.source_faces, **kwargs)
+
+
+def test_tracker_rejects_more_coarse_nodes_than_template_vertices(demo):
+    n = len(demo.source_frames[0])
+    with pytest.raises(ValueError, match=rf"track.coarse_nodes must be at most the template's {n} vertices, got {n + 1}"):
+        Tracker(demo.source_frames[0], demo.source_faces, coarse_nodes=n + 1)
 
 
 def test_tracker_rejects_bad_template(demo):

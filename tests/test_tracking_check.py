@@ -64,10 +64,10 @@ def test_the_check_fails_frames_against_the_baseline_of_good_ones(sphere):
 def test_bad_check_settings_are_refused(sphere):
     V, F = sphere
     for kwargs, match in (
-        (dict(check_residual=0.5), "check_residual must be 0"),
-        (dict(check_holes=0.0), r"check_holes must be a fraction in \(0, 1\]"),
-        (dict(check_uncovered=1.5), r"check_uncovered must be a fraction"),
-        (dict(check_window=0), "check_window must be >= 1"),
+        (dict(check_residual=0.5), r"track.check_residual has bad value 0.5; allowed: 0, or a number >= 1"),
+        (dict(check_holes=0.0), r"track.check_holes has bad value 0.0; allowed: a number > 0 and <= 1"),
+        (dict(check_uncovered=1.5), r"track.check_uncovered has bad value 1.5; allowed: a number > 0 and <= 1"),
+        (dict(check_window=0), r"track.check_window has bad value 0; allowed: a whole number >= 1"),
     ):
         with pytest.raises(ValueError, match=match):
             Tracker(V, F, **kwargs)

@@ -266,11 +266,11 @@ def test_errors(small):
         TargetTransfer(V[:-1], F[(F < len(V) - 1).all(axis=1)], b, MR)
     with pytest.raises(ValueError, match="M_R"):
         TargetTransfer(V, F, b, MR[:-1])
-    with pytest.raises(ValueError, match="max_iterations"):
+    with pytest.raises(ValueError, match=r"setting transplant.max_iterations has bad value 0(\.0)?; allowed: "):
         TargetTransfer(V, F, b, MR, max_iterations=0)
-    with pytest.raises(ValueError, match="tolerance"):
+    with pytest.raises(ValueError, match=r"setting transplant.tolerance has bad value 0(\.0)?; allowed: "):
         TargetTransfer(V, F, b, MR, tolerance=0.0)
-    with pytest.raises(ValueError, match="rotation_steps"):
+    with pytest.raises(ValueError, match=r"setting transplant.rotation_steps has bad value 0(\.0)?; allowed: "):
         TargetTransfer(V, F, b, MR, rotation_steps=0)
     # a second, far-away copy of the target has no driving vertex
     far = V + 10.0 * bbox_diagonal(V)

@@ -816,10 +816,7 @@ def export_animation(
     """
     formats = _check_formats(formats)
     up_axis = _check_up_axis(up_axis)
-    if not (np.isfinite(fps) and fps > 0):
-        raise ValueError(f"fps must be a positive number, got {fps!r}")
-    if not (np.isfinite(meters_per_unit) and meters_per_unit > 0):
-        raise ValueError(f"meters_per_unit must be a positive number, got {meters_per_unit!r}")
+    ExportSettings(fps=fps, meters_per_unit=meters_per_unit)  # the settings check the values (transplant.settings)
     anim = load_animation(rest_mesh_path, frame_paths)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

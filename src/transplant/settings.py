@@ -1,13 +1,18 @@
 """Settings of every stage: one frozen dataclass per stage, the one source of truth.
 
 Each field holds its default, its allowed values (a JSON-Schema fragment) and
-its description. The command-line stages build their settings object from
-the ``--params`` JSON with :meth:`_Settings.from_params`, which rejects
-unknown keys and bad values with the key named; the workflow's config schema
-(``workflow/schemas/config.schema.yaml``) holds the same defaults and
-descriptions, and ``tests/test_settings.py`` checks that it does
-(:func:`schema_section` gives the section a class implies), as well as the
-keyword defaults of the functions the settings are passed to.
+its description. An object checks its values when it is built
+(:meth:`_Settings.__post_init__`): a value outside its fragment, or a number
+that is not finite, is refused with the key and the allowed values named, so
+the algorithms that take the object need no range checks of their own. The
+command-line stages build their settings object from the ``--params`` JSON
+with :meth:`_Settings.from_params`, which also rejects unknown keys. The
+workflow's config schema (``workflow/schemas/config.schema.yaml``) is
+generated from these classes by ``scripts/gen_schema.py``
+(:func:`config_schema`: the stage sections, merged into the hand-written
+``workflow/schemas/config.base.yaml``); ``tests/test_settings.py`` checks
+that the committed schema is the generated one, and that the keyword
+defaults of the functions the settings are passed to agree with them.
 
 The algorithms take the object: each stage's entry point (``HRBF.fit``,
 ``build_template``, ``register``, ``DeformationTransfer``,
@@ -29,6 +34,7 @@ import copy
 import dataclasses
 import functools
 import inspect
+import math
 from dataclasses import dataclass
 from typing import Any, Callable, ClassVar
 
@@ -52,11 +58,66 @@ def default_of(f: dataclasses.Field) -> Any:
     return f.default_factory() if f.default is dataclasses.MISSING else f.default
 
 
+def _is_default(f: dataclasses.Field, value: Any) -> bool:
+    """Whether ``value`` is field ``f``'s default, of the default's own type."""
+    default = default_of(f)
+    return type(value) is type(default) and value == default
+
+
+def _plain(value: Any) -> Any:
+    """``value`` with NumPy scalars and arrays as Python numbers and lists (what the schema fragments describe)."""
+    if type(value).__module__ == "numpy" and hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+def _finite(value: Any) -> bool:
+    """Whether every number in ``value`` (a plain value, list or mapping) is finite."""
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, list):
+        return all(map(_finite, value))
+    if isinstance(value, dict):
+        return all(map(_finite, value.values()))
+    return True
+
+
 @dataclass(frozen=True)
 class _Settings:
-    """Base of the per-stage settings: construction from JSON with validation."""
+    """Base of the per-stage settings: every value checked when built, construction from JSON."""
 
     stage: ClassVar[str] = ""
+
+    def __post_init__(self):
+        """Check every value that is not its field's default against the field's schema fragment.
+
+        Raises
+        ------
+        ValueError
+            Naming the key (``stage.key``), the value and the allowed values,
+            when a value is outside its fragment or is a number that is not
+            finite (NaN or infinite: the fragments bound numbers, and NaN and
+            infinity pass such bounds or compare false).
+        """
+        # defaults need no check (and a job given only defaults does not import jsonschema)
+        changed = [(f, getattr(self, f.name)) for f in dataclasses.fields(self) if not _is_default(f, getattr(self, f.name))]
+        if not changed:
+            return
+        import jsonschema
+
+        for f, value in changed:
+            plain = _plain(value)
+            if not (_finite(plain) and jsonschema.Draft202012Validator(f.metadata["schema"]).is_valid(plain)):
+                from .config import allowed, short
+
+                raise ValueError(
+                    f"setting {self.stage}.{f.name} has bad value {short(value)}{'' if _finite(plain) else ' (not finite)'}; "
+                    f"allowed: {allowed(f.metadata['schema'])}"
+                )
 
     @classmethod
     def from_params(cls, params: dict | None):
@@ -66,25 +127,17 @@ class _Settings:
         ------
         ValueError
             An unknown key (naming it and the known ones) or a value outside
-            its allowed values (naming the key, the value and what is allowed).
+            its allowed values (naming the key, the value and what is allowed;
+            see :meth:`__post_init__`).
         """
         params = dict(params or {})
-        fields = {f.name: f for f in dataclasses.fields(cls)}
+        fields = [f.name for f in dataclasses.fields(cls)]
         unknown = sorted(set(params) - set(fields))
         if unknown:
             raise ValueError(
                 f"unknown setting(s) {', '.join(map(repr, unknown))} for stage {cls.stage!r}; "
                 f"known settings: {', '.join(fields)}"
             )
-        # defaults need no check (and a job given only defaults does not import jsonschema)
-        changed = {k: v for k, v in params.items() if not (type(v) is type(fields[k].default) and v == fields[k].default)}
-        if changed:
-            import jsonschema
-        for key, value in changed.items():
-            try:
-                jsonschema.validate(value, fields[key].metadata["schema"])
-            except jsonschema.ValidationError as exc:
-                raise ValueError(f"setting {cls.stage}.{key} has bad value {value!r}: {exc.message}") from None
         return cls(**params)
 
     def kwargs(self, drop: tuple[str, ...] = WORKFLOW_KEYS) -> dict:
@@ -161,6 +214,54 @@ def schema_section(cls: type[_Settings]) -> dict:
         f.name: {**f.metadata["schema"], "default": default_of(f), "description": f.metadata["description"]}
         for f in dataclasses.fields(cls)
     }
+
+
+#: The marker of ``workflow/schemas/config.base.yaml`` that :func:`config_schema` replaces by a stage's settings.
+SETTINGS_MARK = "$settings"
+
+
+def config_schema(base: dict) -> dict:
+    """The workflow's config schema: ``base`` with every stage's settings merged in.
+
+    In ``base`` (the hand-written part, ``workflow/schemas/config.base.yaml``),
+    a mapping ``{"$settings": stage, ...}`` becomes the stage's section: an
+    object of the class's description whose properties are
+    :func:`schema_section`'s, no other key allowed, the mapping's other keys
+    (e.g. ``default: {}``) kept. A key ``"$settings"`` among the keys of a
+    mapping is replaced, in its place, by the stage's properties (the
+    capture keys of a dataset entry).
+
+    Parameters
+    ----------
+    base : dict
+        The schema without the stages' settings.
+
+    Returns
+    -------
+    dict
+        A new schema; ``base`` is not changed.
+
+    Raises
+    ------
+    KeyError
+        A ``$settings`` marker naming no stage of :data:`STAGES`.
+    """
+    if isinstance(base, list):
+        return [config_schema(v) for v in base]
+    if not isinstance(base, dict):
+        return copy.deepcopy(base)
+    if isinstance(base.get(SETTINGS_MARK), str) and set(base) - {SETTINGS_MARK} <= {"default"}:
+        cls = STAGES[base[SETTINGS_MARK]]
+        extra = {k: copy.deepcopy(v) for k, v in base.items() if k != SETTINGS_MARK}
+        return {"description": inspect.getdoc(cls), "type": "object", "additionalProperties": False, **extra,
+                "properties": schema_section(cls)}
+    out = {}
+    for key, value in base.items():
+        if key == SETTINGS_MARK:
+            out.update(schema_section(STAGES[value]))
+        else:
+            out[key] = config_schema(value)
+    return out
 
 
 @dataclass(frozen=True)
@@ -295,8 +396,8 @@ class TrackSettings(_Settings):
     )
     energy_tolerance: float = setting(
         0.001,
-        {"type": "number", "exclusiveMinimum": 0},
-        "Also stop when the relative decrease of E between iterations falls below this.",
+        {"type": "number", "minimum": 0},
+        "Also stop when the relative decrease of E between iterations falls below this (0: no energy test).",
     )
     prune_distance: float = setting(
         3.0,
@@ -325,8 +426,8 @@ class TrackSettings(_Settings):
     )
     cg_forcing: float = setting(
         0.1,
-        {"type": "number", "exclusiveMinimum": 0},
-        "Loosest relative residual of the inner solves early in a frame (inexact Newton forcing term).",
+        {"type": "number", "minimum": 0, "exclusiveMaximum": 1},
+        "Loosest relative residual of the inner solves early in a frame (inexact Newton forcing term; 0 solves every system to cg_tolerance).",
     )
     cg_forcing_min: float = setting(
         0.05,
@@ -340,8 +441,8 @@ class TrackSettings(_Settings):
     )
     rigid_samples: int = setting(
         4000,
-        {"type": "integer", "minimum": 1},
-        "Vertices sampled by the rigid pre-alignment.",
+        {"type": "integer", "minimum": 6},
+        "Vertices sampled by the rigid pre-alignment (at least the 6 unknowns of a rigid motion).",
     )
     coarse: str = setting(
         "auto",
@@ -360,8 +461,8 @@ class TrackSettings(_Settings):
     )
     coarse_nodes: int | None = setting(
         None,
-        {"type": ["integer", "null"], "minimum": 4},
-        "Deformation-graph nodes of the coarse stage (null is 100).",
+        {"type": ["integer", "null"], "minimum": 5},
+        "Deformation-graph nodes of the coarse stage, at most the template's vertex count (null is 100).",
     )
     coarse_samples: int | None = setting(
         2000,
@@ -376,7 +477,7 @@ class TrackSettings(_Settings):
     coverage: float = setting(
         1.0,
         {"type": "number", "minimum": 0},
-        "Weight of a scan-to-mesh point-to-plane term (each scan point against the tangent plane of its nearest vertex) relative to the paper's distance term; 0 is the paper's one-sided energy, 1 the default. A deviation from the paper: the one-sided distance cannot see a mesh that leaves part of the scan uncovered, so where a body is stretched the template slides along its own axis instead (cactus poses 1-3 at 4% error; with 1.0 at 1.3%, the sequence mean 0.81% -> 0.42%). About a third more time per frame; needs the HRBF's scan points.",
+        "Weight of a scan-to-mesh point-to-plane term (each scan point against the tangent plane of its nearest vertex) relative to the paper's distance term; 0 is the paper's one-sided energy, 1 the default. A deviation from the paper: the one-sided distance cannot see a mesh that leaves part of the scan uncovered, so where a body is stretched the template slides along its own axis instead. It costs about a third more time per frame and needs the HRBF's scan points.",
     )
     coverage_angle: float = setting(
         90.0,
@@ -449,12 +550,12 @@ class RegisterSettings(_Settings):
     w_rot: float = setting(
         10.0,
         {"type": "number", "minimum": 0},
-        "Weight of the rigidity term Rot. The paper uses 1 in its own (unstated) units; coordinates here are scaled by the target's bounding-box diagonal, where 1 lets the graph slide along the surface (2% correspondence error on the demo) and 10 does not.",
+        "Weight of the rigidity term Rot. The paper uses 1 in its own (unstated) units; coordinates here are scaled by the target's bounding-box diagonal, where 1 lets the graph slide along the surface and 10 does not.",
     )
     w_con: float = setting(
         30.0,
         {"type": "number", "minimum": 0},
-        "Weight of the consistency term Con (the paper's 10, in its own unit). In the diagonal-normalised unit 30 keeps the coarse stage to the large-scale deformation: mean correspondence error 0.96% against 1.05% on the 3K -> 9K demo pair, 0.90% against 1.01% on 11K -> 53K.",
+        "Weight of the consistency term Con (the paper's 10, in its own unit). In the diagonal-normalised unit 30 keeps the coarse stage to the large-scale deformation.",
     )
     w_dist_start: float = setting(
         0.0078125,
@@ -464,7 +565,7 @@ class RegisterSettings(_Settings):
     w_dist_factor: float = setting(
         4.0,
         {"type": "number", "minimum": 1},
-        "Growth of the distance weight per Gauss-Newton step (the paper, after Li et al. 2008, doubles it; 4 reaches the top weight in 7 steps instead of 13: on a 6890 -> 10000-vertex demo pair the coarse stage took 3.0 s instead of 5.5 s at 1.18% instead of 1.22% mean correspondence error).",
+        "Growth of the distance weight per Gauss-Newton step (the paper, after Li et al. 2008, doubles it; 4 reaches the top weight in 7 steps instead of 13).",
     )
     w_dist_max: float = setting(
         32.0,
@@ -529,12 +630,12 @@ class RegisterSettings(_Settings):
     coarse_levels_skip: int | str = setting(
         "auto",
         {"anyOf": [{"type": "integer", "minimum": 0}, {"const": "auto"}]},
-        "The coarse stage fits the target's HRBF without its finest levels (a smoothed target), so the source's small-scale detail does not lock onto the target's different detail; the final warp uses the full HRBF. auto leaves out as many levels as keep the truncated zero set within the hole test at the target's own points (a fixed count failed on coarse targets: 41% error on the 600 -> 1200 demo pair with one level left out, 1.4% with auto).",
+        "The coarse stage fits the target's HRBF without its finest levels (a smoothed target), so the source's small-scale detail does not lock onto the target's different detail; the final warp uses the full HRBF. auto leaves out as many levels as keep the truncated zero set within the hole test at the target's own points (a fixed count suits some targets only: a coarse target has few levels to spare).",
     )
     w_reverse: float = setting(
         1.0,
         {"type": "number", "minimum": 0},
-        "Weight of the target-to-source term (evenly spread target samples pulled onto their nearest deformed source vertex, point-to-plane; not in the paper). It makes a smaller source cover the whole target: 0.96% against 1.26% mean correspondence error on the 3K -> 9K demo pair. 0: the paper's energy.",
+        "Weight of the target-to-source term (evenly spread target samples pulled onto their nearest deformed source vertex, point-to-plane; not in the paper). It makes a smaller source cover the whole target. 0: the paper's energy.",
     )
     reverse_samples: int | None = setting(
         None,
@@ -544,7 +645,7 @@ class RegisterSettings(_Settings):
     projection_steps: int = setting(
         3,
         {"type": "integer", "minimum": 1},
-        "Newton steps onto the zero set for the pseudo-correspondences of the coarse stage's hole test (1: the paper's first-order estimate, which misses the surface when the source is far and prunes valid correspondences on dense targets: 5.9% against 0.98% error on the 11K -> 53K demo pair).",
+        "Newton steps onto the zero set for the pseudo-correspondences of the coarse stage's hole test (1: the paper's first-order estimate, which misses the surface when the source is far and prunes valid correspondences on dense targets).",
     )
     w_landmark: float = setting(
         1000.0,
@@ -554,7 +655,7 @@ class RegisterSettings(_Settings):
     two_way: float | None = setting(
         1.5,
         {"type": ["number", "null"], "minimum": 1},
-        "Two-way correspondence test of the coarse stage (not in the paper): a source vertex is not pulled to its closest target point when another part of the deformed source lies more than this many times nearer to that point (plus one target spacing), e.g. a hand beside the hip pulled onto the hip. null: off. On faust-dev body 0 onto body 20 (arms down onto arms raised): 3.16% mean / 22% p95 correspondence error without the test.",
+        "Two-way correspondence test of the coarse stage (not in the paper): a source vertex is not pulled to its closest target point when another part of the deformed source lies more than this many times nearer to that point (plus one target spacing), e.g. a hand beside the hip pulled onto the hip. null: off.",
     )
 
 

@@ -492,12 +492,8 @@ class TargetTransfer:
             raise ValueError(
                 f"V_R has shape {V_R.shape} but the binding was made on M_R with ({binding.n_reference}, 3) vertices"
             )
-        if max_iterations < 1:
-            raise ValueError(f"max_iterations={max_iterations}; it must be at least 1")
-        if not tolerance > 0:
-            raise ValueError(f"tolerance={tolerance}; it must be positive")
-        if rotation_steps < 1:
-            raise ValueError(f"rotation_steps={rotation_steps}; it must be at least 1")
+        # the settings check the values (transplant.settings)
+        TransplantSettings(max_iterations=max_iterations, tolerance=tolerance, rotation_steps=rotation_steps)
         if setup is None:
             setup = TransferSetUp.compute(V_T, F_T, binding)
         elif not isinstance(setup, TransferSetUp) or not setup.matches(V_T, F_T, binding):

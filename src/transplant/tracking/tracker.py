@@ -242,63 +242,14 @@ class Tracker:
         V_rest = np.ascontiguousarray(V_rest, dtype=np.float64)
         F = np.ascontiguousarray(F, dtype=np.int64)
         validate_mesh(V_rest, F, "template")
-        if not (np.isfinite(alpha) and alpha > 0):
-            raise ValueError(f"alpha must be a positive number, got {alpha}")
-        if int(max_iterations) < 1:
-            raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
-        if not (np.isfinite(tolerance) and tolerance > 0):
-            raise ValueError(f"tolerance must be positive, got {tolerance}")
-        if not (np.isfinite(energy_tolerance) and energy_tolerance >= 0):
-            raise ValueError(f"energy_tolerance must be >= 0 (0 disables the energy test), got {energy_tolerance}")
-        if not (np.isfinite(prune_distance) and prune_distance > 0):
-            raise ValueError(f"prune_distance must be positive (in mean scan spacings), got {prune_distance}")
-        if not (0 < prune_angle <= 180):
-            raise ValueError(f"prune_angle must be in (0, 180] degrees, got {prune_angle}")
-        if solver not in {"pcg", "cholesky"}:
-            raise ValueError(f"solver must be 'pcg' or 'cholesky', got {solver!r}")
-        if not (np.isfinite(cg_tolerance) and cg_tolerance > 0):
-            raise ValueError(f"cg_tolerance must be positive, got {cg_tolerance}")
-        if int(cg_max_iterations) < 1:
-            raise ValueError(f"cg_max_iterations must be >= 1, got {cg_max_iterations}")
-        if not (0 <= cg_forcing < 1):
-            raise ValueError(f"cg_forcing must be in [0, 1) (0 solves every system to cg_tolerance), got {cg_forcing}")
-        if not (np.isfinite(cg_forcing_min) and cg_forcing_min >= 0):
-            raise ValueError(f"cg_forcing_min must be >= 0 (0: no floor on the forcing term), got {cg_forcing_min}")
-        if int(rigid_iterations) < 0:
-            raise ValueError(f"rigid_iterations must be >= 0 (0 disables the rigid pre-alignment), got {rigid_iterations}")
-        if int(rigid_samples) < 6:
-            raise ValueError(f"rigid_samples must be >= 6, got {rigid_samples}")
-        if coarse not in {"auto", "graph", "none"}:
-            raise ValueError(f"coarse must be 'auto', 'graph' or 'none', got {coarse!r}")
-        if not (np.isfinite(coarse_threshold) and coarse_threshold > 0):
-            raise ValueError(f"coarse_threshold must be positive (in mean scan spacings), got {coarse_threshold}")
-        if not (np.isfinite(coarse_fraction) and 0 <= coarse_fraction < 1):
-            raise ValueError(f"coarse_fraction must be a fraction in [0, 1) (0: the coarse stage runs wherever a starting vertex is off the frame), got {coarse_fraction}")
+        # the settings check every value against its allowed values (transplant.settings); what depends on the mesh is checked here
+        settings = TrackSettings(**{k: v for k, v in locals().items() if k in TrackSettings.__dataclass_fields__})
         n = len(V_rest)
-        if coarse_nodes is not None and not 5 <= int(coarse_nodes) <= n:
-            raise ValueError(f"coarse_nodes must be in [5, {n}] (the template has {n} vertices), got {coarse_nodes}")
-        if coarse_samples is not None and int(coarse_samples) < 1:
-            raise ValueError(f"coarse_samples must be >= 1 (or None for all vertices), got {coarse_samples}")
-        if not (np.isfinite(coverage) and coverage >= 0):
-            raise ValueError(f"coverage must be >= 0 (0 disables the scan-to-mesh term), got {coverage}")
-        if not (0 < coverage_angle <= 180):
-            raise ValueError(f"coverage_angle must be in (0, 180] degrees, got {coverage_angle}")
-        if not (np.isfinite(coarse_retry) and 0 <= coarse_retry <= 1):
-            raise ValueError(f"coarse_retry must be a fraction in [0, 1] (1 never retries), got {coarse_retry}")
-        if not (np.isfinite(recover) and (recover == 0 or recover >= 1)):
-            raise ValueError(f"recover must be 0 (off) or a factor >= 1, got {recover}")
-        if coverage_samples is not None and int(coverage_samples) < 1:
-            raise ValueError(f"coverage_samples must be >= 1 (or None for the vertex count), got {coverage_samples}")
-        if not (np.isfinite(check_residual) and (check_residual == 0 or check_residual >= 1)):
-            raise ValueError(f"check_residual must be 0 (no residual test) or a factor >= 1, got {check_residual}")
-        for key, value in (("check_holes", check_holes), ("check_uncovered", check_uncovered)):
-            if not (np.isfinite(value) and 0 < value <= 1):
-                raise ValueError(f"{key} must be a fraction in (0, 1] (1: no such test), got {value}")
-        if int(check_window) < 1:
-            raise ValueError(f"check_window must be >= 1 (frames), got {check_window}")
+        if coarse_nodes is not None and int(coarse_nodes) > n:
+            raise ValueError(f"track.coarse_nodes must be at most the template's {n} vertices, got {coarse_nodes}")
 
         self.V_rest, self.F, self.n = V_rest, F, n
-        self.settings = TrackSettings(**{k: v for k, v in locals().items() if k in TrackSettings.__dataclass_fields__})
+        self.settings = settings
         self.solver = FrameSolver(V_rest, F, self.settings)
         self.start = StartChooser(self.solver, self.settings, coarse_options)
         self.recover = float(recover)
