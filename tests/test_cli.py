@@ -163,6 +163,22 @@ def test_register_takes_the_landmarks_of_its_params(tmp_path):
     assert all(x["residual"] < 0.05 for x in m["landmarks"])
 
 
+def test_register_writes_the_frame_the_retargeting_reads(tmp_path, caplog):
+    """register --frame writes the pre-alignment (the state retarget --frame takes over); a file without it stops the retargeting."""
+    _register_inputs(tmp_path, np.zeros(3))
+    args = ["register", "--source", str(tmp_path / "src.ply"), "--target", str(tmp_path / "tgt.ply"),
+            "--target-hrbf", str(tmp_path / "tgt.npz"), "--out", str(tmp_path / "reg.ply"), "--metrics", str(tmp_path / "reg.json"),
+            "--frame", str(tmp_path / "frame.json"), "--params", json.dumps({"final_warp": False, "max_steps": 2})]
+    assert cli.main(args) == 0
+    frame = json.loads((tmp_path / "frame.json").read_text())
+    assert frame == {"transform": json.loads((tmp_path / "reg.json").read_text())["prealign"]["transform"]}
+    assert np.array_equal(cli._registration_frame(str(tmp_path / "frame.json")), np.asarray(frame["transform"]))
+    (tmp_path / "bad.json").write_text(json.dumps({"prealign": frame}))
+    code, text = _run(["retarget", "--reference", str(tmp_path / "src.ply"), "--registered", str(tmp_path / "reg.ply"),
+                       "--frame", str(tmp_path / "bad.json"), "--input", str(tmp_path / "src.ply"), "--out", str(tmp_path / "o.ply")], caplog)
+    assert code == 2 and "registration frame" in text and "bad.json" in text and "rerun the registration" in text
+
+
 def test_register_rejects_a_singular_target_transform(tmp_path, caplog):
     _register_inputs(tmp_path, np.zeros(3))
     T = np.zeros((4, 4)).tolist()

@@ -1,6 +1,7 @@
 """The Snakemake workflow: DAG construction and end-to-end runs in a
 temporary working directory (as a user runs it on their own data)."""
 
+import json
 import os
 import re
 import shlex
@@ -371,6 +372,7 @@ def test_tiny_animation_runs_end_to_end_onto_two_targets(tmp_path):
         for m, V in zip(out, truth.target_frames):
             assert np.linalg.norm(m.V - V, axis=1).mean() < 0.02 * diag, name
         assert (tmp_path / "results" / "tiny" / name / "metrics" / "register.json").is_file()
+        assert "transform" in json.loads((tmp_path / "results" / "tiny" / name / "register" / "frame.json").read_text())
         assert (tmp_path / "benchmarks" / "tiny" / name / "register" / "reference.tsv").is_file()
         assert (tmp_path / "logs" / "tiny" / name / "transplant" / "0-2.log").is_file()
         # the export round-trips: the point cache holds every transplanted frame

@@ -260,6 +260,9 @@ def cmd_register(args) -> None:
     if args.metrics:
         with atomic_path(args.metrics) as tmp, open(tmp, "w") as fh:
             json.dump(_jsonable(r.metrics), fh, indent=2)
+    if args.frame:  # the state the retargeting takes over: the frame the animation is placed in
+        with atomic_path(args.frame) as tmp, open(tmp, "w") as fh:
+            json.dump({"transform": _jsonable(r.metrics["prealign"]["transform"])}, fh, indent=2)
     log.info("registered %s onto %s: %s", args.source, args.target, json.dumps(_jsonable(r.metrics))[:2000])
 
 
@@ -276,17 +279,15 @@ def _jsonable(obj):
 
 
 def _registration_frame(path: str) -> np.ndarray:
-    """The source -> target similarity of a registration (its metrics JSON, key ``prealign``)."""
+    """The source -> target similarity of a registration (its frame JSON, written by ``register --frame``)."""
     try:
         with open(path) as fh:
-            T = json.load(fh)["prealign"]["transform"]
+            T = json.load(fh)["transform"]
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(
-            f"registration metrics {path} hold no pre-alignment ('prealign': {{'transform': 4x4}}): {exc}; rerun the registration"
-        ) from None
+        raise ValueError(f"registration frame {path} holds no pre-alignment ('transform': 4x4): {exc}; rerun the registration") from None
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4) or not np.isfinite(T).all():
-        raise ValueError(f"registration metrics {path}: prealign.transform is not a finite 4x4 matrix; rerun the registration")
+        raise ValueError(f"registration frame {path}: transform is not a finite 4x4 matrix; rerun the registration")
     return T
 
 
@@ -673,13 +674,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mirror", action="store_true", help=MIRROR_HELP)
     p.add_argument("--out", required=True)
     p.add_argument("--metrics")
+    p.add_argument("--frame", help="write the registration's frame (its source -> target pre-alignment, JSON) here, for retarget --frame")
 
     p = add("retarget", cmd_retarget, "deformation transfer onto the registered reference (paper Sec. 4.1)")
     p.add_argument("--reference", required=True)
     p.add_argument("--registered", required=True)
     p.add_argument(
         "--frame",
-        help="the registration's metrics JSON: its source -> target pre-alignment places the animation "
+        help="the registration's frame JSON (register --frame): its source -> target pre-alignment places the animation "
         "in the target's frame (default: a similarity fitted to the registered mesh)",
     )
     p.add_argument("--input", nargs="+", action="extend", required=True)

@@ -8,6 +8,8 @@ rule register:
         target_hrbf="results/{dataset}/{target}/hrbf/target.npz",
     output:
         mesh="results/{dataset}/{target}/register/reference.ply",
+        # the state the retargeting takes over (metrics files are for the report only)
+        frame="results/{dataset}/{target}/register/frame.json",
         metrics="results/{dataset}/{target}/metrics/register.json",
     params:
         target_mesh=lambda w: target_of(w).mesh,
@@ -25,4 +27,5 @@ rule register:
     shell:
         "{TRANSPLANT} register --source={params.source:q} --target={params.target_mesh:q} {params.mirror}"
         " --target-hrbf={input.target_hrbf:q} --out={output.mesh:q} --metrics={output.metrics:q}"
+        " --frame={output.frame:q}"
         " --params={params.settings:q} --threads={threads} 2> {log:q}"

@@ -6,7 +6,7 @@ rule retarget:
         reference=lambda w: tracked_deps(w.dataset, [DATASETS[w.dataset].reference]),
         registered="results/{dataset}/{target}/register/reference.ply",
         # the registration's pre-alignment: the frame the animation is placed in (Sec. 4.1)
-        frame="results/{dataset}/{target}/metrics/register.json",
+        frame="results/{dataset}/{target}/register/frame.json",
         frames=lambda w: tracked_deps(w.dataset, frames_of(w, "retarget")),
         raw=lambda w: [] if DATASETS[w.dataset].kind == "animation" else raw_inputs(w.dataset, frames_of(w, "retarget")),
     output:
