@@ -47,7 +47,7 @@ def test_register_stays_the_function_after_its_module_is_imported():
     # importing a submodule binds it on the package; `register` must stay the entry point
     got = _run(
         "import json, transplant.register, transplant.transfer\n"
-        "from transplant.register import GraphRegistration\n"
+        "from transplant.register import surface_distance\n"
         "import transplant\n"
         "print(json.dumps([type(transplant.register).__name__, transplant.register.__module__,\n"
         "                  type(transplant.transfer).__name__, transplant.transfer_animation.__module__]))"

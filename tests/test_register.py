@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,16 @@ from scipy.spatial.transform import Rotation
 from transplant.deformation_graph import DeformationGraph
 from transplant.demo import make_demo
 from transplant.mesh import bbox_diagonal, vertex_normals
-from transplant.register import GraphRegistration, data_subset, register
+from transplant.graph_registration import GraphRegistration, data_subset
+from transplant.register import register
+from transplant.settings import RegisterSettings
+
+
+def _graph_settings(**changes) -> RegisterSettings:
+    """Solver settings of the Gauss-Newton tests: Sumner's weights (w_rot 1, w_con 10), the paper's first-order
+    projection, no two-way test, the doubling schedule over 30 steps to a tolerance of 1e-4; ``changes`` on top."""
+    base = RegisterSettings(w_rot=1.0, w_con=10.0, projection_steps=1, two_way=None, w_dist_factor=2.0, max_steps=30, tolerance=1e-4)
+    return dataclasses.replace(base, **changes)
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 CACTUS = SHARED / "data" / "cactus"
@@ -69,7 +79,7 @@ def small_problem():
     s = trimesh.creation.icosphere(2)
     V = s.vertices * [1.2, 0.9, 0.8]
     g = DeformationGraph.from_mesh(V, s.faces, n_nodes=20)
-    solver = GraphRegistration(g, s.faces, w_rot=1.0, w_con=10.0)
+    solver = GraphRegistration(g, s.faces, _graph_settings(w_rot=1.0, w_con=10.0))
     rng = np.random.default_rng(7)
     X = g.identity() + 0.05 * rng.normal(size=(g.n_nodes, 3, 4))
     return solver, X
@@ -80,7 +90,7 @@ def subset_problem(small_problem):
     solver, X = small_problem
     g = solver.graph
     idx, w = data_subset(g.V, 60)
-    return GraphRegistration(g, solver.F, w_rot=1.0, w_con=10.0, data_vertices=idx, data_weights=w), X
+    return GraphRegistration(g, solver.F, _graph_settings(w_rot=1.0, w_con=10.0), data_vertices=idx, data_weights=w), X
 
 
 @pytest.mark.parametrize("problem", ["small_problem", "subset_problem"])
@@ -137,11 +147,11 @@ def test_data_subset_weights_and_errors():
     s = trimesh.creation.icosphere(2)
     g = DeformationGraph.from_mesh(s.vertices, s.faces, n_nodes=20)
     with pytest.raises(ValueError, match="data_vertices"):
-        GraphRegistration(g, s.faces, data_vertices=[0, 0, 1])
+        GraphRegistration(g, s.faces, _graph_settings(), data_vertices=[0, 0, 1])
     with pytest.raises(ValueError, match="data_vertices"):
-        GraphRegistration(g, s.faces, data_vertices=[len(s.vertices)])
+        GraphRegistration(g, s.faces, _graph_settings(), data_vertices=[len(s.vertices)])
     with pytest.raises(ValueError, match="data_weights"):
-        GraphRegistration(g, s.faces, data_vertices=[0, 1, 2], data_weights=[1.0, -1.0, 1.0])
+        GraphRegistration(g, s.faces, _graph_settings(), data_vertices=[0, 1, 2], data_weights=[1.0, -1.0, 1.0])
 
 
 @pytest.mark.slow
@@ -155,9 +165,10 @@ def test_subsampled_data_term_matches_full():
     t = trimesh.creation.icosphere(4)
     Vt = t.vertices * [1.3, 1.0, 0.8]
     sdf = MeshSDF(Vt, t.faces)
-    kw = dict(target_sdf=sdf, transform=np.eye(4), final_warp=False, n_nodes=60)
-    full = register(s.vertices, s.faces, Vt, t.faces, data_samples=len(s.vertices), **kw)
-    part = register(s.vertices, s.faces, Vt, t.faces, data_samples=160, **kw)
+    kw = dict(target_sdf=sdf, transform=np.eye(4))
+    base = RegisterSettings(final_warp=False, n_nodes=60)
+    full = register(s.vertices, s.faces, Vt, t.faces, **kw, settings=dataclasses.replace(base, data_samples=len(s.vertices)))
+    part = register(s.vertices, s.faces, Vt, t.faces, **kw, settings=dataclasses.replace(base, data_samples=160))
     assert part.metrics["residual_mean"] < 1.1 * full.metrics["residual_mean"]
     assert part.V.shape == full.V.shape
 
@@ -168,7 +179,7 @@ def test_coarse_registration_sphere_to_mesh():
     t = trimesh.creation.icosphere(4)
     Vt = t.vertices * [1.3, 1.0, 0.8]
     sdf = MeshSDF(Vt, t.faces)
-    res = register(s.vertices, s.faces, Vt, t.faces, target_sdf=sdf, transform=np.eye(4), final_warp=False, n_nodes=60)
+    res = register(s.vertices, s.faces, Vt, t.faces, target_sdf=sdf, transform=np.eye(4), settings=RegisterSettings(final_warp=False, n_nodes=60))
     # the regularised coarse stage (Rot resists the 30% stretch, so it bends
     # rather than scales) must remove most of the initial distance (measured:
     # 84%; bound 75%)
@@ -194,7 +205,7 @@ def test_unit_invariance():
     for scale in (1.0, 100.0):
         sdf = MeshSDF(scale * Vt, t.faces)
         T = np.diag([scale, scale, scale, 1.0])
-        res = register(Vs, s.faces, scale * Vt, t.faces, target_sdf=sdf, transform=T, final_warp=False, n_nodes=40, max_steps=14)
+        res = register(Vs, s.faces, scale * Vt, t.faces, target_sdf=sdf, transform=T, settings=RegisterSettings(final_warp=False, n_nodes=40, max_steps=14))
         out.append(res.V / scale)
     # normalised coordinates: the same problem in another unit gives the same answer
     assert np.allclose(out[0], out[1], atol=1e-6)
@@ -204,18 +215,18 @@ def test_register_errors():
     s = trimesh.creation.icosphere(2)
     V, F = s.vertices, np.asarray(s.faces)
     with pytest.raises(ValueError, match="node_spacing"):
-        register(V, F, V, F, node_spacing=-1.0, transform=np.eye(4), final_warp=False)
+        register(V, F, V, F, transform=np.eye(4), settings=RegisterSettings(node_spacing=-1.0, final_warp=False))
     with pytest.raises(ValueError, match="target_sdf lacks"):
-        register(V, F, V, F, target_sdf=object(), transform=np.eye(4), final_warp=False)
+        register(V, F, V, F, target_sdf=object(), transform=np.eye(4), settings=RegisterSettings(final_warp=False))
     with pytest.raises(ValueError, match="source"):
         register(V[:, :2], F, V, F)
     with pytest.raises(ValueError, match="w_rot"):
-        register(V, F, V, F, target_sdf=MeshSDF(V, F), transform=np.eye(4), w_rot=-1.0)
+        register(V, F, V, F, target_sdf=MeshSDF(V, F), transform=np.eye(4), settings=RegisterSettings(w_rot=-1.0))
     with pytest.raises(ValueError, match="w_dist_start"):
-        register(V, F, V, F, target_sdf=MeshSDF(V, F), transform=np.eye(4), w_dist_start=64.0)
+        register(V, F, V, F, target_sdf=MeshSDF(V, F), transform=np.eye(4), settings=RegisterSettings(w_dist_start=64.0))
     # inward-facing source normals: every correspondence fails the angle test
     with pytest.raises(RuntimeError, match="every correspondence is pruned"):
-        register(V, F[:, ::-1], V, F, target_sdf=MeshSDF(V, F), transform=np.eye(4), final_warp=False)
+        register(V, F[:, ::-1], V, F, target_sdf=MeshSDF(V, F), transform=np.eye(4), settings=RegisterSettings(final_warp=False))
 
 
 def _correspondence_error(V, gt, diag):
@@ -245,9 +256,9 @@ def test_coarse_levels_skip_validation():
     m = trimesh.creation.icosphere(subdivisions=3)
     V, F = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
     with pytest.raises(ValueError, match="coarse_levels_skip"):
-        register(V, F, V, F, transform=np.eye(4), coarse_levels_skip=-1)
+        register(V, F, V, F, transform=np.eye(4), settings=RegisterSettings(coarse_levels_skip=-1))
     with pytest.raises(ValueError, match="coarse_levels_skip"):
-        register(V, F, V, F, transform=np.eye(4), coarse_levels_skip=50)
+        register(V, F, V, F, transform=np.eye(4), settings=RegisterSettings(coarse_levels_skip=50))
 
 
 def _remeshed(V, F, target_edge):
@@ -288,7 +299,7 @@ def test_cactus_remeshed_scaled_rotated():
 def test_coarse_prune_spacing_validation():
     d = make_demo(seed=0, n_frames=1, source_vertices=300)
     with pytest.raises(ValueError, match="coarse_prune_spacing"):
-        register(d.source_frames[0], d.source_faces, d.target_rest, d.target_faces, transform=np.eye(4), coarse_prune_spacing="source")
+        register(d.source_frames[0], d.source_faces, d.target_rest, d.target_faces, transform=np.eye(4), settings=RegisterSettings(coarse_prune_spacing="source"))
 
 
 @pytest.mark.slow
@@ -348,7 +359,7 @@ def _reverse_problem():
     Q = t.vertices * [1.3, 1.0, 0.85]
     NQ = vertex_normals(Q, t.faces)
     wq = np.random.default_rng(7).uniform(0.5, 2.0, len(Q))
-    solver = GraphRegistration(g, s.faces, w_rot=1.0, w_con=10.0, reverse_points=Q, reverse_normals=NQ, reverse_weights=wq)
+    solver = GraphRegistration(g, s.faces, _graph_settings(w_rot=1.0, w_con=10.0), reverse_points=Q, reverse_normals=NQ, reverse_weights=wq)
     X = g.identity() + 0.03 * np.random.default_rng(7).normal(size=(g.n_nodes, 3, 4))
     return solver, X
 
@@ -387,41 +398,39 @@ def test_reverse_term_prunes_boundary_vertices():
     V, F = np.asarray(o.vertices), np.asarray(o.faces)
     g = DeformationGraph.from_mesh(V, F, n_nodes=20)
     Q = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
-    solver = GraphRegistration(g, F, reverse_points=Q, reverse_normals=Q)
+    solver = GraphRegistration(g, F, _graph_settings(), reverse_points=Q, reverse_normals=Q)
     L = solver._linearise(SphereSDF(), g.identity(), 1e9, 180.0)
     assert solver.boundary[L.rev.nearest[0]] and not L.rev.active[0]
     assert L.rev.active[1]
     with pytest.raises(ValueError, match="reverse_points"):
-        GraphRegistration(g, F, reverse_points=Q[:, :2], reverse_normals=Q[:, :2])
+        GraphRegistration(g, F, _graph_settings(), reverse_points=Q[:, :2], reverse_normals=Q[:, :2])
     with pytest.raises(ValueError, match="projection_steps"):
-        GraphRegistration(g, F, projection_steps=0)
+        GraphRegistration(g, F, _graph_settings(projection_steps=0))
 
 
 def test_rebase_equals_a_solver_built_on_the_new_rest_shape():
     """Re-basing keeps patterns and analysis and gives the operators of a fresh build on the new shape."""
-    import dataclasses
-
     s = trimesh.creation.icosphere(2)
     V = np.asarray(s.vertices) * [1.2, 0.9, 0.8]
     g = DeformationGraph.from_mesh(V, s.faces, n_nodes=20)
     idx, w = data_subset(V, 60)
     Q = V[::3] * 1.05
     rev = dict(reverse_points=Q, reverse_normals=Q, reverse_weights=np.ones(len(Q)))
-    reg = GraphRegistration(g, s.faces, data_vertices=idx, data_weights=w, **rev)
+    reg = GraphRegistration(g, s.faces, _graph_settings(), data_vertices=idx, data_weights=w, **rev)
     Rm = Rotation.from_rotvec([0.2, -0.4, 0.3]).as_matrix()
     rng = np.random.default_rng(7)
     V1 = V @ Rm.T + [0.1, 0.0, -0.2] + 0.01 * rng.normal(size=V.shape)
-    reg.run(SphereSDF(), max_steps=2)  # analyse the pattern on the first shape
+    reg.run(SphereSDF(), settings=_graph_settings(max_steps=2))  # analyse the pattern on the first shape
     solver = reg._solver
     reg.rebase(V1)
-    fresh = GraphRegistration(dataclasses.replace(g, V=V1, nodes=V1[g.node_index]), s.faces, data_vertices=idx, data_weights=w, **rev)
+    fresh = GraphRegistration(dataclasses.replace(g, V=V1, nodes=V1[g.node_index]), s.faces, _graph_settings(), data_vertices=idx, data_weights=w, **rev)
     assert reg._solver is solver  # the symbolic analysis is kept
     for a, b in ((reg._data_ops, fresh._data_ops), (reg._rev_ops, fresh._rev_ops)):
         assert abs(a.hess - b.hess).max() < 1e-12 and abs(a.grad - b.grad).max() < 1e-12
     assert np.abs(reg._H_con - fresh._H_con).max() < 1e-12
     assert np.allclose(reg.graph.deform(reg.graph.identity()), V1)
-    ra = reg.run(SphereSDF(), max_steps=4)
-    rb = fresh.run(SphereSDF(), max_steps=4)
+    ra = reg.run(SphereSDF(), settings=_graph_settings(max_steps=4))
+    rb = fresh.run(SphereSDF(), settings=_graph_settings(max_steps=4))
     assert np.abs(ra.V - rb.V).max() < 1e-8
     with pytest.raises(ValueError, match="rebase needs finite positions"):
         reg.rebase(V1[:-1])
@@ -431,20 +440,20 @@ def test_preconditioned_steps_reach_the_exact_steps_result(small_problem):
     """refactor='run' (one factorisation, CG steps) and 'schedule' (exact steps while w_dist rises, one
     factorisation at the top weight) converge to the same registration as exact steps."""
     solver, _ = small_problem
-    exact = solver.run(SphereSDF(), w_dist_start=1.0, max_steps=30, tolerance=1e-8)
-    inexact = solver.run(SphereSDF(), w_dist_start=1.0, max_steps=30, tolerance=1e-8, refactor="run", cg_iterations=20)
+    exact = solver.run(SphereSDF(), settings=_graph_settings(w_dist_start=1.0, max_steps=30, tolerance=1e-8))
+    inexact = solver.run(SphereSDF(), refactor="run", cg_iterations=20, settings=_graph_settings(w_dist_start=1.0, max_steps=30, tolerance=1e-8))
     diag = bbox_diagonal(solver.graph.V)
     assert np.abs(exact.V - inexact.V).max() < 1e-3 * diag
-    full = solver.run(SphereSDF(), max_steps=30, tolerance=1e-8)
-    scheduled = solver.run(SphereSDF(), max_steps=30, tolerance=1e-8, refactor="schedule", cg_iterations=20)
+    full = solver.run(SphereSDF(), settings=_graph_settings(max_steps=30, tolerance=1e-8))
+    scheduled = solver.run(SphereSDF(), refactor="schedule", cg_iterations=20, settings=_graph_settings(max_steps=30, tolerance=1e-8))
     assert np.abs(full.V - scheduled.V).max() < 1e-3 * diag
     # the rising part of the schedule is exact: identical steps until the top weight
     rising = [k for k, s in enumerate(full.steps) if s["w_dist"] < 32.0]
     assert rising and all(scheduled.steps[k]["E"] == full.steps[k]["E"] for k in rising)
     with pytest.raises(ValueError, match="refactor must be 'step', 'run' or 'schedule'"):
-        solver.run(SphereSDF(), refactor="never")
+        solver.run(SphereSDF(), refactor="never", settings=_graph_settings())
     with pytest.raises(ValueError, match="cg_iterations must be >= 1"):
-        solver.run(SphereSDF(), refactor="run", cg_iterations=0)
+        solver.run(SphereSDF(), refactor="run", cg_iterations=0, settings=_graph_settings())
 
 
 def test_pruned_everything_is_diagnosed():
@@ -453,7 +462,7 @@ def test_pruned_everything_is_diagnosed():
     s = trimesh.creation.icosphere(2)
     V, F = s.vertices * [1.0, 0.8, 0.6], np.asarray(s.faces)
     with pytest.raises(RuntimeError, match="Diagnosis: inverted normals"):
-        register(V, F[:, ::-1], V, F, target_sdf=MeshSDF(V, F), transform=np.eye(4), final_warp=False)
+        register(V, F[:, ::-1], V, F, target_sdf=MeshSDF(V, F), transform=np.eye(4), settings=RegisterSettings(final_warp=False))
 
 
 # ---------------------------------------------------------------- landmarks
@@ -476,7 +485,7 @@ def test_landmarks_stop_the_arms_sliding(shared_data):
 
     Vs, Fs, Vt, Ft = _faust_pair(shared_data, 0, 20)
     diag = bbox_diagonal(Vt)
-    plain = register(Vs, Fs, Vt, Ft, two_way=None)
+    plain = register(Vs, Fs, Vt, Ft, settings=RegisterSettings(two_way=None))
     e0 = np.linalg.norm(plain.V - Vt[:6890], axis=1) / diag
     assert e0.mean() > 0.02  # without the two-way test: measured 3.16% / 22% (p95)
     lms = [[2401, 2401], [2719, 2719], [2274, Vt[2274].tolist()]]  # a target vertex index or a point
@@ -515,9 +524,10 @@ def test_landmarks_pull_and_are_reported():
     # a pair that disagrees with the truth by 5% of the diagonal: a heavy landmark wins in the coarse stage
     i = 17
     q = truth[i] + 0.05 * diag * np.array([0.0, 0.0, 1.0])
-    kw = dict(final_warp=False, max_steps=8)
-    free = register(V0, d.source_faces, d.target_rest, d.target_faces, **kw)
-    pulled = register(V0, d.source_faces, d.target_rest, d.target_faces, landmarks=[[V0[i].tolist(), q.tolist()]], w_landmark=1e5, **kw)
+    base = RegisterSettings(final_warp=False, max_steps=8)
+    free = register(V0, d.source_faces, d.target_rest, d.target_faces, settings=base)
+    pulled = register(V0, d.source_faces, d.target_rest, d.target_faces, landmarks=[[V0[i].tolist(), q.tolist()]],
+                      settings=dataclasses.replace(base, w_landmark=1e5))
     (lm,) = pulled.metrics["landmarks"]
     assert lm["source_vertex"] == i and lm["target"] == pytest.approx(q.tolist())
     assert lm["residual"] < 0.5 * np.linalg.norm(free.V[i] - q) / diag
@@ -541,8 +551,8 @@ def test_landmark_errors():
     s = trimesh.creation.icosphere(2)
     g = DeformationGraph.from_mesh(np.asarray(s.vertices), np.asarray(s.faces), n_nodes=20)
     with pytest.raises(ValueError, match="landmark source vertices"):
-        GraphRegistration(g, s.faces, landmark_vertices=[len(s.vertices)], landmark_points=[[0.0, 0.0, 0.0]], w_landmark=1.0)
+        GraphRegistration(g, s.faces, _graph_settings(w_landmark=1.0), landmark_vertices=[len(s.vertices)], landmark_points=[[0.0, 0.0, 0.0]])
     with pytest.raises(ValueError, match="landmark points"):
-        GraphRegistration(g, s.faces, landmark_vertices=[0], landmark_points=[[0.0, 0.0]], w_landmark=1.0)
-    with pytest.raises(ValueError, match="landmark weight"):
-        GraphRegistration(g, s.faces, landmark_vertices=[0], landmark_points=[[0.0, 0.0, 0.0]], w_landmark=-1.0)
+        GraphRegistration(g, s.faces, _graph_settings(w_landmark=1.0), landmark_vertices=[0], landmark_points=[[0.0, 0.0]])
+    with pytest.raises(ValueError, match="landmark weight|w_landmark"):  # the solver or the settings object
+        GraphRegistration(g, s.faces, _graph_settings(w_landmark=-1.0), landmark_vertices=[0], landmark_points=[[0.0, 0.0, 0.0]])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -9,7 +10,7 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from transplant.rigid import Similarity, apply_transform, fit_similarity, prealign
+from transplant.rigid import PrealignSettings, Similarity, apply_transform, fit_similarity, prealign
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 CACTUS = SHARED / "data" / "cactus"
@@ -151,7 +152,7 @@ def test_prealign_given_transform():
     # a perturbed transform is improved by refine=True
     P = Similarity(Rotation.from_rotvec([0.05, 0.0, 0.0]).as_matrix() @ S.rotation, 2.04, S.translation + 0.05)
     rough = prealign(V, Vt, F_src=F, F_tgt=F, transform=P.matrix)
-    fine = prealign(V, Vt, F_src=F, F_tgt=F, transform=P.matrix, refine=True)
+    fine = prealign(V, Vt, F_src=F, F_tgt=F, transform=P.matrix, settings=PrealignSettings(refine=True))
     # the residual has a sampling floor (~0.004 of the diagonal here), so
     # compare the recovered pose, which is exact up to sampling
     assert fine.residual < rough.residual
@@ -175,9 +176,9 @@ def test_prealign_errors():
     with pytest.raises(ValueError, match="NaN"):
         prealign(V, np.full_like(V, np.nan))
     with pytest.raises(ValueError, match="trim"):
-        prealign(V, V, trim=0.2)
+        prealign(V, V, settings=PrealignSettings(trim=0.2))
     with pytest.raises(ValueError, match="orientation"):
-        prealign(V, V, orientation="random")
+        prealign(V, V, settings=PrealignSettings(orientation="random"))
     with pytest.raises(ValueError, match="coincide"):
         prealign(V, np.ones_like(V))
     with pytest.raises(ValueError, match="faces"):
@@ -195,7 +196,7 @@ def test_prealign_identity_is_a_hypothesis_and_wins_near_ties():
     res = prealign(Vs, d.target_rest, F_src=d.source_faces, F_tgt=d.target_faces)
     assert "identity" in res.residuals
     assert _angle_deg(res.similarity.rotation, np.eye(3)) < 2.0
-    strict = prealign(Vs, d.target_rest, F_src=d.source_faces, F_tgt=d.target_faces, tie_tolerance=0.0)
+    strict = prealign(Vs, d.target_rest, F_src=d.source_faces, F_tgt=d.target_faces, settings=PrealignSettings(tie_tolerance=0.0))
     assert strict.residual <= min(strict.residuals.values()) + 1e-12  # no tolerance: the best residual wins
     # an exact tie: an ellipsoid matches itself equally well flipped end to end
     # (rotation by 180 degrees about any principal axis); the input placement wins
@@ -207,7 +208,7 @@ def test_prealign_identity_is_a_hypothesis_and_wins_near_ties():
     assert _angle_deg(tie.similarity.rotation, np.eye(3)) < 2.0
     assert tie.similarity.scale == pytest.approx(1.2, rel=1e-3)
     # orientation='keep' tries the input orientation only
-    keep = prealign(Vs, d.target_rest, F_src=d.source_faces, F_tgt=d.target_faces, orientation="keep")
+    keep = prealign(Vs, d.target_rest, F_src=d.source_faces, F_tgt=d.target_faces, settings=PrealignSettings(orientation="keep"))
     assert list(keep.residuals) == ["identity"]
 
 
@@ -220,15 +221,16 @@ def test_prealign_accepts_other_proportions_and_a_refusal_says_what_to_add():
 
     d = make_parts_demo(n_frames=1, source_vertices=1000, target_vertices=1500, resolution=50)
     args = (d.source_frames[0], d.target_rest)
-    kw = dict(F_src=d.source_faces, F_tgt=d.target_faces, n_samples=1000, max_iterations=30)
-    res = prealign(*args, **kw)
+    kw = dict(F_src=d.source_faces, F_tgt=d.target_faces)
+    base = PrealignSettings(n_samples=1000, max_iterations=30)
+    res = prealign(*args, **kw, settings=base)
     assert res.residual > 0.02 and res.accepted_by == "max_relative_residual"
     assert res.relative_residual == pytest.approx(res.residual / max(res.residuals.values()))
     assert res.relative_residual < 0.7
     assert _angle_deg(res.similarity.rotation, np.eye(3)) < 5.0
     # without the relative test it refuses, listing every hypothesis and the config line of the best
     with pytest.raises(RuntimeError, match="pre-alignment failed") as exc:
-        prealign(*args, max_relative_residual=0.0, **kw)
+        prealign(*args, **kw, settings=dataclasses.replace(base, max_relative_residual=0.0))
     msg = str(exc.value)
     for label in res.residuals:
         assert f"{label}: " in msg
@@ -241,7 +243,7 @@ def test_prealign_accepts_other_proportions_and_a_refusal_says_what_to_add():
 
     check_transform(T.tolist(), "target_transform")
     with pytest.raises(ValueError, match="max_relative_residual"):
-        prealign(*args, max_relative_residual=1.0, **kw)
+        prealign(*args, **kw, settings=dataclasses.replace(base, max_relative_residual=1.0))
 
 
 def test_target_transform_line_and_rotation_text():

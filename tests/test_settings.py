@@ -90,6 +90,8 @@ def test_algorithm_keyword_defaults_agree(stage):
     seen = set()
     for func in funcs:
         params = inspect.signature(func).parameters
+        if "settings" in params and not any(f.name in params for f in dataclasses.fields(cls)):
+            seen |= {f.name for f in dataclasses.fields(cls)}  # every option from the settings object: no second default
         for f in dataclasses.fields(cls):
             if f.name in params and (stage, f.name) not in DIFFERENT_ON_PURPOSE:
                 seen.add(f.name)
@@ -248,17 +250,19 @@ def test_template_settings_object_equals_keywords():
     np.testing.assert_array_equal(a.F, b.F)
 
 
-def test_register_settings_object_equals_keywords():
+def test_register_takes_every_option_from_its_settings_object():
     from transplant.register import register
 
     Vs, Fs = _sphere(2)
     Vt, Ft = _sphere(3)
     Vt = Vt * [1.2, 1.0, 0.9]
-    kw = {"final_warp": False, "n_nodes": 30, "max_steps": 4, "w_rot": 5.0}
-    a = register(Vs, Fs, Vt, Ft, transform=np.eye(4), settings=settings.RegisterSettings(**kw))
-    b = register(Vs, Fs, Vt, Ft, transform=np.eye(4), **kw)
-    np.testing.assert_array_equal(a.V, b.V)
-    assert len(a.metrics["steps"]) == len(b.metrics["steps"]) <= 4
+    s = settings.RegisterSettings(final_warp=False, n_nodes=30, max_steps=4, w_rot=5.0)
+    a = register(Vs, Fs, Vt, Ft, transform=np.eye(4), settings=s)
+    b = register(Vs, Fs, Vt, Ft, transform=np.eye(4), settings=dataclasses.replace(s, w_rot=10.0))
+    assert len(a.metrics["steps"]) <= 4 and a.metrics["n_nodes"] == 30 and "warp_iterations" not in a.metrics
+    assert not np.array_equal(a.V, b.V)  # the settings matter here
+    with pytest.raises(TypeError, match="max_steps"):
+        register(Vs, Fs, Vt, Ft, transform=np.eye(4), max_steps=4)  # no second way in
 
 
 def test_retarget_and_transplant_settings_objects_equal_keywords():

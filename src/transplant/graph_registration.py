@@ -69,9 +69,10 @@ from ._blas import single_threaded_blas
 from .deformation_graph import DeformationGraph
 from .mesh import boundary_vertices, vertex_normals
 from .sdf import project_to_zero_set, prune_masks
+from .settings import RegisterSettings
 from .solve import SPDSolver
 
-__all__ = ["GraphRegistration", "CoarseResult", "NoCorrespondences", "data_subset"]
+__all__ = ["GraphRegistration", "CoarseResult", "NoCorrespondences", "WeightStep", "weight_schedule", "data_subset"]
 
 log = logging.getLogger(__name__)
 
@@ -185,10 +186,22 @@ class GraphRegistration:
     graph : DeformationGraph
     F : (f, 3) int64
         Faces of the source mesh (for the deformed normals of the angle test).
-    w_rot, w_con : float
-        Weights of ``Rot`` and ``Con`` (paper: 1 and 10).
-    damping : float
-        Minimal Levenberg damping, relative to the mean diagonal of ``J^T J``.
+    settings : transplant.settings.RegisterSettings, optional
+        The solver's options (default ``RegisterSettings()``): ``w_rot``,
+        ``w_con`` (weights of ``Rot`` and ``Con``; the paper's 1 and 10 in
+        its own unit), ``damping`` (minimal Levenberg damping, relative to
+        the mean diagonal of ``J^T J``), ``projection_steps`` (Newton steps
+        ``x <- x - f g / |g|^2`` that place the hole test's
+        pseudo-correspondence on the zero set, ``>= 1``; 1: the paper's
+        first-order ``x - f n``), ``w_landmark`` (weight of the landmark
+        term) and ``two_way`` (ratio of the two-way correspondence test, not
+        in the paper, off when ``None``: a data vertex ``y_i`` with
+        pseudo-correspondence ``c_i`` is pruned when another deformed vertex
+        is much nearer to ``c_i``, ``|c_i - y_i| > two_way d_Y(c_i) +
+        sdf.spacing``, ``d_Y`` the distance to the nearest deformed vertex,
+        i.e. when ``c_i`` belongs to another part of the source, a hand
+        beside the hip pulled onto the hip). :meth:`run` takes the schedule
+        and pruning from its own ``settings``.
     data_vertices : (s,) int array_like, optional
         Vertices of the data term (distinct indices); default all.
     data_weights : (s,) float array_like, optional
@@ -207,10 +220,6 @@ class GraphRegistration:
         ``mode='supernodal', ordering='metis'``: the factor of the
         ``12 m x 12 m`` system is dense in 12-column node blocks, which the
         supernodal (BLAS-3) factorisation exploits.
-    projection_steps : int
-        Newton steps ``x <- x - f g / |g|^2`` that place the hole test's
-        pseudo-correspondence on the zero set, ``>= 1`` (1: the paper's
-        first-order ``x - f n``).
     landmark_vertices : (l,) int array_like, optional
         Source vertices of user landmark pairs (soft constraints, not in the
         paper): ``w_landmark sum_l |Trans(v_l) - q_l|^2`` at a constant weight
@@ -218,15 +227,6 @@ class GraphRegistration:
         steps most.
     landmark_points : (l, 3) array_like, optional
         Their target points ``q_l``, in the graph's coordinates.
-    w_landmark : float
-        Weight of the landmark term.
-    two_way : float, optional
-        Ratio of the two-way correspondence test (not in the paper; off when
-        ``None``): a data vertex ``y_i`` with pseudo-correspondence ``c_i`` is
-        pruned when another deformed vertex is much nearer to ``c_i``,
-        ``|c_i - y_i| > two_way d_Y(c_i) + sdf.spacing`` (``d_Y``: distance to
-        the nearest deformed vertex), i.e. when ``c_i`` belongs to another
-        part of the source (a hand beside the hip pulled onto the hip).
 
     References
     ----------
@@ -238,41 +238,53 @@ class GraphRegistration:
         self,
         graph: DeformationGraph,
         F: np.ndarray,
+        settings: RegisterSettings | None = None,
         *,
-        w_rot: float = 1.0,
-        w_con: float = 10.0,
-        damping: float = 1e-4,
         data_vertices=None,
         data_weights=None,
         reverse_points=None,
         reverse_normals=None,
         reverse_weights=None,
-        solver_options: dict | None = None,
-        projection_steps: int = 1,
         landmark_vertices=None,
         landmark_points=None,
-        w_landmark: float = 0.0,
-        two_way: float | None = None,
+        solver_options: dict | None = None,
     ):
+        s = RegisterSettings() if settings is None else settings
+        self._set_options(s)
+        self.graph = graph
+        self.F = np.ascontiguousarray(F, dtype=np.int64)
+        self.solver_options = dict(mode="supernodal", ordering="metis") if solver_options is None else dict(solver_options)
+        self.n, self.k, self.m = len(graph.V), graph.k, graph.n_nodes
+        self._init_data(data_vertices, data_weights)
+        ukeys, aa, bb = self._init_pattern()
+        self._data_ops = _BlendOperators(graph, self.data_index, ukeys, aa, bb)
+        self._init_con(ukeys)
+        self._init_deform()
+        self._init_reverse(reverse_points, reverse_normals, reverse_weights, ukeys, aa, bb)
+        self._init_landmarks(landmark_vertices, landmark_points, s.w_landmark, ukeys, aa, bb)
+        self._set_positions()
+        self._solver: SPDSolver | None = None
+
+    def _set_options(self, s: RegisterSettings) -> None:
+        """Check and store the solver's options from the settings (``w_rot``, ``w_con``, ``damping``, ``projection_steps``, ``two_way``)."""
+        two_way, w_rot, w_con = s.two_way, s.w_rot, s.w_con
         if two_way is not None and not (np.isfinite(two_way) and two_way >= 1.0):
             raise ValueError(f"two_way must be None or a finite ratio >= 1, got {two_way}")
         self.two_way = None if two_way is None else float(two_way)
-        self.projection_steps = int(projection_steps)
+        self.projection_steps = int(s.projection_steps)
         if self.projection_steps < 1:
-            raise ValueError(f"projection_steps must be >= 1, got {projection_steps}")
+            raise ValueError(f"projection_steps must be >= 1, got {s.projection_steps}")
         if not (w_rot >= 0 and w_con >= 0 and np.isfinite(w_rot) and np.isfinite(w_con)):
             raise ValueError(f"w_rot and w_con must be finite and >= 0, got {w_rot}, {w_con}")
-        if not damping > 0:
-            raise ValueError(f"damping must be > 0, got {damping}")
-        self.graph = graph
-        self.F = np.ascontiguousarray(F, dtype=np.int64)
+        if not s.damping > 0:
+            raise ValueError(f"damping must be > 0, got {s.damping}")
         self.w_rot = float(w_rot)
         self.w_con = float(w_con)
-        self.damping = float(damping)
-        self.solver_options = dict(mode="supernodal", ordering="metis") if solver_options is None else dict(solver_options)
-        g = graph
-        n, k, m = len(g.V), g.k, g.n_nodes
-        self.n, self.k, self.m = n, k, m
+        self.damping = float(s.damping)
+
+    def _init_data(self, data_vertices, data_weights) -> None:
+        """Check and store the data vertices (s,) and their weights (s,) (default all vertices, ``n / s`` each)."""
+        n = self.n
         if data_vertices is None:
             idx = np.arange(n, dtype=np.int64)
         else:
@@ -289,7 +301,19 @@ class GraphRegistration:
         self.data_index = idx
         self.data_weights = wd
         self.s = s
-        # block pattern: diagonal, graph edges (both ways), node pairs of every vertex
+
+    def _init_pattern(self):
+        """The block pattern of ``J^T J`` and its block -> CSC permutation.
+
+        Returns
+        -------
+        ukeys : (nb,) int64
+            Block keys ``i m + j`` (sorted): the diagonal, graph edges both
+            ways and the node pairs of every vertex.
+        aa, bb : (k k,) int64
+            Node slot pairs of a vertex's blending.
+        """
+        g, k, m = self.graph, self.k, self.m
         aa, bb = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
         aa, bb = aa.ravel(), bb.ravel()
         vall = g.vertex_nodes
@@ -317,7 +341,11 @@ class GraphRegistration:
         sym[iu, ju] = np.arange(6)
         sym[ju, iu] = np.arange(6)
         self._g_sym = sym
-        self._data_ops = _BlendOperators(g, idx, ukeys, aa, bb)
+        return ukeys, aa, bb
+
+    def _init_con(self, ukeys: np.ndarray) -> None:
+        """``Con``'s edge lists, block ids, Hessian scatter and constant ``(j, j)`` blocks, gradient scatters."""
+        e, m = self.graph.edges, self.m
         # Con: residual data and Hessian blocks of both edge directions
         src = np.concatenate([e[:, 0], e[:, 1]])
         dst = np.concatenate([e[:, 1], e[:, 0]])
@@ -331,19 +359,18 @@ class GraphRegistration:
         self._con_scatter_H = sp.csr_matrix((np.ones(3 * ne), (rows, np.arange(3 * ne))), shape=(self.nb, 3 * ne))
         et = np.array([0.0, 0.0, 0.0, 1.0])
         self._con_H_jj = np.bincount(bid_jj, minlength=self.nb)[:, None] * np.kron(np.eye(3), np.outer(et, et)).reshape(1, 144)
-        # deformation of all vertices as one sparse product: Y = D X^T + offset
-        vn = g.vertex_nodes
+        # Con gradient scatter: rows of (m, 12) from the 2e edge terms
+        self._con_scatter_i = sp.csr_matrix((np.ones(ne), (src, np.arange(ne))), shape=(m, ne))
+        self._con_scatter_j = sp.csr_matrix((np.ones(ne), (dst, np.arange(ne))), shape=(m, ne))
+
+    def _init_deform(self) -> None:
+        """The pattern of the deformation of all vertices as one sparse product: ``Y = D X^T + offset``."""
+        n, m = self.n, self.m
+        vn = self.graph.vertex_nodes
         cols = (vn[:, :, None] * 4 + np.arange(4)).reshape(n, -1)
         self._deform_op = sp.csr_matrix(
             (np.zeros(cols.size), cols.ravel(), np.arange(0, cols.size + 1, cols.shape[1])), shape=(n, 4 * m)
         )
-        # Con gradient scatter: rows of (m, 12) from the 2e edge terms
-        self._con_scatter_i = sp.csr_matrix((np.ones(ne), (src, np.arange(ne))), shape=(m, ne))
-        self._con_scatter_j = sp.csr_matrix((np.ones(ne), (dst, np.arange(ne))), shape=(m, ne))
-        self._init_reverse(reverse_points, reverse_normals, reverse_weights, ukeys, aa, bb)
-        self._init_landmarks(landmark_vertices, landmark_points, w_landmark, ukeys, aa, bb)
-        self._set_positions()
-        self._solver: SPDSolver | None = None
 
     def rebase(self, V: np.ndarray) -> None:
         """Move the graph's rest positions to ``V`` (n, 3): vertices and nodes (``V[node_index]``).
@@ -610,18 +637,12 @@ class GraphRegistration:
         sdf,
         X0: np.ndarray | None = None,
         *,
-        w_dist_start: float = 1.0 / 128.0,
-        w_dist_max: float = 32.0,
-        w_dist_factor: float = 2.0,
-        max_steps: int = 30,
-        tolerance: float = 1e-4,
-        prune_distance: float = 3.0,
-        prune_angle: float = 45.0,
-        max_retries: int = 6,
+        settings: RegisterSettings | None = None,
         refactor: str = "step",
         cg_iterations: int = 8,
+        max_retries: int = 6,
     ) -> CoarseResult:
-        """Minimise ``E_reg2`` by Gauss-Newton with the ``w_dist`` schedule.
+        """Minimise ``E_reg2`` by Gauss-Newton along the ``w_dist`` schedule.
 
         Every step solves the Levenberg-damped normal equations once per
         trial; the damping follows the gain ratio of the step (actual over
@@ -638,26 +659,14 @@ class GraphRegistration:
             (``evaluate``, ``spacing``, ``nearest_point_distance``).
         X0 : (m, 3, 4) float64, optional
             Initial node maps (default identity).
-        w_dist_start, w_dist_max, w_dist_factor : float
-            ``w_dist`` starts at ``w_dist_start`` and is multiplied by
-            ``w_dist_factor`` after every accepted step up to ``w_dist_max``.
-        max_steps : int
-            Total accepted Gauss-Newton steps (schedule plus steps at the top
-            weight).
-        tolerance : float
-            At the top weight: stop when the energy decreases by less than
-            this fraction in a step, or no vertex moves more than ``tolerance``
-            (in graph coordinates; normalised: a fraction of the target
-            diagonal).
-        prune_distance : float
-            Prune when the pseudo-correspondence is farther than this many
-            target point spacings from the target points (paper: 3).
-        prune_angle : float
-            Prune when the deformed normal and the gradient differ by more
-            than this (degrees; paper: 45).
-        max_retries : int
-            Rejected trials per step (damping raised each time) before the
-            solver stops.
+        settings : transplant.settings.RegisterSettings, optional
+            The schedule (:func:`weight_schedule`: ``w_dist_start``,
+            ``w_dist_factor``, ``w_dist_max``, ``max_steps``), ``tolerance``
+            (at the top weight: stop when the energy decreases by less than
+            this fraction in a step, or no vertex moves more than it, in
+            graph coordinates) and the pruning (``prune_distance`` target
+            point spacings, ``prune_angle`` degrees). Default
+            ``RegisterSettings()``.
         refactor : {'step', 'run', 'schedule'}
             ``'step'``: every trial factorises its normal equations (exact
             Gauss-Newton steps). ``'run'``: the first trial's factor is kept
@@ -670,8 +679,10 @@ class GraphRegistration:
             weight, where only the linearisation changes, the first trial's
             factor is kept as with ``'run'``.
         cg_iterations : int
-            Cap on the preconditioned CG iterations per trial with
-            ``refactor='run'``, ``>= 1``.
+            Cap on the preconditioned CG iterations per inexact trial, ``>= 1``.
+        max_retries : int
+            Rejected trials per step (damping raised each time) before the
+            solver stops.
 
         Returns
         -------
@@ -679,140 +690,246 @@ class GraphRegistration:
 
         Raises
         ------
-        RuntimeError
+        NoCorrespondences
             When every correspondence is pruned (no overlap with the target,
             or inward-facing normals).
+        ValueError
+            A bad schedule, ``refactor``, ``cg_iterations`` or ``X0``.
 
         References
         ----------
         H. B. Nielsen, "Damping parameter in Marquardt's method", IMM-REP
         1999-05, DTU (gain-ratio damping update).
         """
-        if not (w_dist_start > 0 and w_dist_max >= w_dist_start and w_dist_factor >= 1.0):
-            raise ValueError(
-                f"need 0 < w_dist_start <= w_dist_max and w_dist_factor >= 1, got "
-                f"{w_dist_start}, {w_dist_max}, {w_dist_factor}"
-            )
-        if max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+        s = RegisterSettings() if settings is None else settings
+        schedule = weight_schedule(s)
         if refactor not in ("step", "run", "schedule"):
             raise ValueError(f"refactor must be 'step', 'run' or 'schedule', got {refactor!r}")
         if int(cg_iterations) < 1:
             raise ValueError(f"cg_iterations must be >= 1, got {cg_iterations}")
-        factored = top_factored = False
         X = self.graph.identity() if X0 is None else np.array(X0, dtype=np.float64)
         if X.shape != (self.m, 3, 4):
             raise ValueError(f"X0 must have shape ({self.m}, 3, 4), got {X.shape}")
-        L = self._linearise(sdf, X, prune_distance, prune_angle)
-        rot = self._rot(X)
-        con = self._con(X)
-        w = float(w_dist_start)
-        lam, nu = self.damping, 2.0
+        st = _RunState(X, self._linearise(sdf, X, s.prune_distance, s.prune_angle), self._rot(X), self._con(X), self.damping)
+        trial = _Trials(refactor, int(cg_iterations), int(max_retries))
         steps: list[dict] = []
         converged = False
-        eye = np.eye(12).reshape(144)
-        H_con = self._H_con.reshape(self.nb, 144)
-        trials = 0
-        while len(steps) < max_steps:
-            active = ~(L.far | L.bad)
-            if not active.any():
-                raise NoCorrespondences(
-                    "deformable registration failed: every correspondence is pruned (no source vertex "
-                    "projects onto the target within the distance / normal-angle tests); check the "
-                    "pre-alignment and that both meshes' normals face outwards"
-                )
-            Hr, gr_, Er = rot
-            gc, Ec = con
-            E = w * (self.data_energy(L.r) + self.reverse_energy(L.rev.r if L.rev else None)) + self.w_rot * Er + self.w_con * Ec
-            E += self.landmark_energy(L.Y)
-            H = w * self._data_hessian(L.N)
-            gd = self._data_gradient(L.r, L.N)
-            if L.rev is not None:
-                H += w * self._reverse_hessian(L.rev)
-                gd += self._reverse_gradient(L.rev)
-            H += self.w_con * H_con
-            H[self.diag_bid] += self.w_rot * Hr.reshape(self.m, 144)
-            grad = (w * gd + self.w_rot * gr_ + self.w_con * gc).reshape(-1)
-            if self.has_landmarks:
-                H += self._lm_H
-                grad += self.w_landmark * self._node_gradient(self._lm_ops, self.landmark_residuals(L.Y)).reshape(-1)
-            scale = float(np.mean(H[self.diag_bid][:, ::13].sum(axis=1))) / 12.0
-            diag_blocks = H[self.diag_bid]
-            accepted = False
-            for _ in range(max_retries + 1):
-                mu = lam * scale
-                H[self.diag_bid] = diag_blocks + mu * eye
-                A = self._matrix(H)
-                if self._solver is None:
-                    self._solver = SPDSolver(A, **self.solver_options)
-                    factored = True
-                elif refactor == "step" or not factored or (refactor == "schedule" and not top_factored):
-                    self._solver.refactor(A)
-                    factored = True
-                exact = refactor == "step" or (refactor == "schedule" and not top_factored)
-                top_factored = top_factored or (refactor == "schedule" and w >= w_dist_max)
-                if exact:
-                    delta = -self._solver.solve(grad)
-                else:
-                    delta = -self._pcg(A, grad, cg_iterations)
-                Xn = X + delta.reshape(self.m, 3, 4)
-                Ln = self._linearise(sdf, Xn, prune_distance, prune_angle)
-                rot_n = self._rot(Xn)
-                con_n = self._con(Xn)
-                trials += 1
-                # energy at the new state with the old active set
-                r_old = np.where(active, Ln.r_raw, 0.0)
-                Ed_n = self.data_energy(r_old)
-                if L.rev is not None:
-                    Ed_n += self.reverse_energy(self.reverse_residuals(Ln.Y, L.rev))
-                En = w * Ed_n + self.w_rot * rot_n[2] + self.w_con * con_n[1] + self.landmark_energy(Ln.Y)
-                # decrease predicted by the damped Gauss-Newton model
-                pred = float(mu * (delta @ delta) - grad @ delta)
-                if En <= E * (1.0 + 1e-10):
-                    accepted = True
-                    rho = (E - En) / pred if pred > 0 else 1.0
-                    lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * min(rho, 1.0) - 1.0) ** 3), self.damping)
-                    nu = 2.0
-                    break
-                if w >= w_dist_max and En - E <= tolerance * E:
-                    break  # at the top weight and within tolerance: converged
-                lam *= nu
-                nu *= 2.0
-                log.debug("coarse step %d: trial rejected (E %.6g -> %.6g, predicted %.3g), damping %.3g", len(steps) + 1, E, En, pred, lam)
-            if not accepted:
-                log.info("coarse registration: no further decrease (damping %.3g); stopping", lam)
+        for step in schedule:
+            _require_correspondences(st.L)
+            done = self._damped_step(sdf, st, step, s, trial)
+            if done is None:
+                log.info("coarse registration: no further decrease (damping %.3g); stopping", st.lam)
                 converged = True
                 break
-            move = float(np.max(np.linalg.norm(Ln.Y - L.Y, axis=1)))
-            X, L, rot, con = Xn, Ln, rot_n, con_n
-            act = ~(L.far | L.bad)
-            steps.append(
-                dict(
-                    w_dist=w,
-                    E=En,
-                    E_dist=self.data_energy(L.r),
-                    E_reverse=self.reverse_energy(L.rev.r) if L.rev is not None else 0.0,
-                    reverse_active=float(L.rev.active.mean()) if L.rev is not None else float("nan"),
-                    E_rot=rot[2],
-                    E_con=con[1],
-                    E_landmark=self.landmark_energy(L.Y),
-                    rms=float(np.sqrt(np.mean(L.r[act] ** 2))) if act.any() else float("nan"),
-                    pruned_distance=float(L.far.mean()),
-                    pruned_angle=float(L.bad.mean()),
-                    pruned_two_way=float(L.cross.mean()) if L.cross is not None else 0.0,
-                    move=move,
-                    damping=lam,
-                    trials=trials,
-                )
-            )
-            trials = 0
+            E, En, move = done
+            steps.append(self._step_record(st, step.w_dist, En, move))
+            st.trials = 0
             log.debug("coarse step %d: %s", len(steps), steps[-1])
-            if w >= w_dist_max:
-                if (E - En) <= tolerance * E or move <= tolerance:
-                    converged = True
-                    break
-            w = min(w * w_dist_factor, w_dist_max)
-        return CoarseResult(X, L.Y, steps, converged)
+            if step.top and ((E - En) <= s.tolerance * E or move <= s.tolerance):
+                converged = True
+                break
+        return CoarseResult(st.X, st.L.Y, steps, converged)
+
+    def _normal_equations(self, L: _Linearisation, rot, con, w: float):
+        """Energy, Hessian blocks (nb, 144) and gradient (12 m,) of ``E_reg2`` at weight ``w`` about ``L``."""
+        Hr, gr_, Er = rot
+        gc, Ec = con
+        E = w * (self.data_energy(L.r) + self.reverse_energy(L.rev.r if L.rev else None)) + self.w_rot * Er + self.w_con * Ec
+        E += self.landmark_energy(L.Y)
+        H = w * self._data_hessian(L.N)
+        gd = self._data_gradient(L.r, L.N)
+        if L.rev is not None:
+            H += w * self._reverse_hessian(L.rev)
+            gd += self._reverse_gradient(L.rev)
+        H += self.w_con * self._H_con.reshape(self.nb, 144)
+        H[self.diag_bid] += self.w_rot * Hr.reshape(self.m, 144)
+        grad = (w * gd + self.w_rot * gr_ + self.w_con * gc).reshape(-1)
+        if self.has_landmarks:
+            H += self._lm_H
+            grad += self.w_landmark * self._node_gradient(self._lm_ops, self.landmark_residuals(L.Y)).reshape(-1)
+        return E, H, grad
+
+    def _trial_energy(self, Ln: _Linearisation, L: _Linearisation, w: float, rot_n, con_n) -> float:
+        """Energy at the trial state ``Ln`` with the active set and reverse correspondences of ``L``."""
+        r_old = np.where(~(L.far | L.bad), Ln.r_raw, 0.0)
+        Ed_n = self.data_energy(r_old)
+        if L.rev is not None:
+            Ed_n += self.reverse_energy(self.reverse_residuals(Ln.Y, L.rev))
+        return w * Ed_n + self.w_rot * rot_n[2] + self.w_con * con_n[1] + self.landmark_energy(Ln.Y)
+
+    def _solve_trial(self, A: sp.csc_matrix, grad: np.ndarray, st: "_RunState", step: WeightStep, trial: "_Trials") -> np.ndarray:
+        """Solution of ``A x = grad``: factorised (refactorised as ``trial.refactor`` says) or by preconditioned CG."""
+        refactor = trial.refactor
+        if self._solver is None:
+            self._solver = SPDSolver(A, **self.solver_options)
+            st.factored = True
+        elif refactor == "step" or not st.factored or (refactor == "schedule" and not st.top_factored):
+            self._solver.refactor(A)
+            st.factored = True
+        exact = refactor == "step" or (refactor == "schedule" and not st.top_factored)
+        st.top_factored = st.top_factored or (refactor == "schedule" and step.top)
+        if exact:
+            return self._solver.solve(grad)
+        return self._pcg(A, grad, trial.cg_iterations)
+
+    def _damped_step(self, sdf, st: "_RunState", step: WeightStep, s: RegisterSettings, trial: "_Trials"):
+        """One accepted Levenberg-damped Gauss-Newton step from ``st`` (updated in place), or None.
+
+        Returns
+        -------
+        (E, En, move) or None
+            Energies before and after and the largest vertex move; None when
+            no trial lowered the energy within ``trial.max_retries`` retries
+            (or, at the top weight, the rise is within ``tolerance``).
+        """
+        w = step.w_dist
+        L = st.L
+        E, H, grad = self._normal_equations(L, st.rot, st.con, w)
+        scale = float(np.mean(H[self.diag_bid][:, ::13].sum(axis=1))) / 12.0
+        diag_blocks = H[self.diag_bid]
+        for _ in range(trial.max_retries + 1):
+            mu = st.lam * scale
+            H[self.diag_bid] = diag_blocks + mu * _EYE12
+            A = self._matrix(H)
+            delta = -self._solve_trial(A, grad, st, step, trial)
+            Xn = st.X + delta.reshape(self.m, 3, 4)
+            Ln = self._linearise(sdf, Xn, s.prune_distance, s.prune_angle)
+            rot_n = self._rot(Xn)
+            con_n = self._con(Xn)
+            st.trials += 1
+            En = self._trial_energy(Ln, L, w, rot_n, con_n)
+            # decrease predicted by the damped Gauss-Newton model
+            pred = float(mu * (delta @ delta) - grad @ delta)
+            if En <= E * (1.0 + 1e-10):
+                rho = (E - En) / pred if pred > 0 else 1.0
+                st.lam = max(st.lam * max(1.0 / 3.0, 1.0 - (2.0 * min(rho, 1.0) - 1.0) ** 3), self.damping)
+                st.nu = 2.0
+                move = float(np.max(np.linalg.norm(Ln.Y - L.Y, axis=1)))
+                st.X, st.L, st.rot, st.con = Xn, Ln, rot_n, con_n
+                return E, En, move
+            if step.top and En - E <= s.tolerance * E:
+                break  # at the top weight and within tolerance: converged
+            st.lam *= st.nu
+            st.nu *= 2.0
+            log.debug("coarse step at w_dist %.3g: trial rejected (E %.6g -> %.6g, predicted %.3g), damping %.3g", w, E, En, pred, st.lam)
+        return None
+
+    def _step_record(self, st: "_RunState", w: float, En: float, move: float) -> dict:
+        """The record of an accepted step (:attr:`CoarseResult.steps`) at the new state ``st``."""
+        L, rot, con = st.L, st.rot, st.con
+        act = ~(L.far | L.bad)
+        return dict(
+            w_dist=w,
+            E=En,
+            E_dist=self.data_energy(L.r),
+            E_reverse=self.reverse_energy(L.rev.r) if L.rev is not None else 0.0,
+            reverse_active=float(L.rev.active.mean()) if L.rev is not None else float("nan"),
+            E_rot=rot[2],
+            E_con=con[1],
+            E_landmark=self.landmark_energy(L.Y),
+            rms=float(np.sqrt(np.mean(L.r[act] ** 2))) if act.any() else float("nan"),
+            pruned_distance=float(L.far.mean()),
+            pruned_angle=float(L.bad.mean()),
+            pruned_two_way=float(L.cross.mean()) if L.cross is not None else 0.0,
+            move=move,
+            damping=st.lam,
+            trials=st.trials,
+        )
+
+
+_EYE12 = np.eye(12).reshape(144)
+
+
+@dataclass
+class _RunState:
+    """The state of :meth:`GraphRegistration.run` between steps (internal)."""
+
+    X: np.ndarray  # (m, 3, 4) node maps
+    L: _Linearisation  # the data term at X
+    rot: tuple  # Rot Hessian, gradient, energy at X
+    con: tuple  # Con gradient, energy at X
+    lam: float  # Levenberg damping, relative
+    nu: float = 2.0  # its growth on the next rejection
+    factored: bool = False  # the factor was computed in this run
+    top_factored: bool = False  # 'schedule': the factor of the top weight is kept
+    trials: int = 0  # trials since the last accepted step
+
+
+class _Trials(NamedTuple):
+    """How :meth:`GraphRegistration.run` solves a step's trials (internal)."""
+
+    refactor: str
+    cg_iterations: int
+    max_retries: int
+
+
+def _require_correspondences(L: _Linearisation) -> None:
+    """Raise :class:`NoCorrespondences` when every data vertex of ``L`` is pruned."""
+    if not (~(L.far | L.bad)).any():
+        raise NoCorrespondences(
+            "deformable registration failed: every correspondence is pruned (no source vertex "
+            "projects onto the target within the distance / normal-angle tests); check the "
+            "pre-alignment and that both meshes' normals face outwards"
+        )
+
+
+class WeightStep(NamedTuple):
+    """One Gauss-Newton step of the ``w_dist`` schedule (:func:`weight_schedule`).
+
+    Attributes
+    ----------
+    w_dist : float
+        Weight of the fitting terms (``E_dist2`` and the target-to-source
+        term) at this step.
+    top : bool
+        The step is at the top weight ``w_dist_max``: the convergence tests
+        apply, and ``refactor='schedule'`` keeps its factor from here on.
+    """
+
+    w_dist: float
+    top: bool
+
+
+def weight_schedule(settings: RegisterSettings) -> list[WeightStep]:
+    """The ``w_dist`` schedule of :meth:`GraphRegistration.run` as one record per step.
+
+    ``max_steps`` steps: ``w_dist`` starts at ``w_dist_start`` and is
+    multiplied by ``w_dist_factor`` after every step up to ``w_dist_max``
+    (Li et al. 2008 double it); the steps at the top weight repeat until the
+    run converges.
+
+    Parameters
+    ----------
+    settings : transplant.settings.RegisterSettings
+
+    Returns
+    -------
+    list of WeightStep
+        ``max_steps`` entries.
+
+    Raises
+    ------
+    ValueError
+        Unless ``0 < w_dist_start <= w_dist_max``, ``w_dist_factor >= 1``
+        and ``max_steps >= 1``.
+
+    Examples
+    --------
+    >>> from transplant.settings import RegisterSettings
+    >>> [(s.w_dist, s.top) for s in weight_schedule(RegisterSettings(w_dist_start=8.0, max_steps=4))]
+    [(8.0, False), (32.0, True), (32.0, True), (32.0, True)]
+    """
+    start, factor, top = settings.w_dist_start, settings.w_dist_factor, settings.w_dist_max
+    if not (start > 0 and top >= start and factor >= 1.0):
+        raise ValueError(f"need 0 < w_dist_start <= w_dist_max and w_dist_factor >= 1, got {start}, {top}, {factor}")
+    if settings.max_steps < 1:
+        raise ValueError(f"max_steps must be >= 1, got {settings.max_steps}")
+    w = float(start)
+    steps = []
+    for _ in range(int(settings.max_steps)):
+        steps.append(WeightStep(w, w >= top))
+        w = min(w * factor, top)
+    return steps
 
 
 def data_subset(V: np.ndarray, count: int | None):

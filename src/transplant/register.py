@@ -17,7 +17,7 @@ Süßmuth, Zollhöfer & Greiner (2010), Sec. 3, in three phases:
    with ``f_P`` the target's Hermite-RBF signed distance (target vertices and
    vertex normals), plus a target-to-source term (see *Deviations*),
    ``w_con = 30`` (paper: 10) and ``w_rot = 10`` (paper: 1; both in another
-   unit, see :func:`register`) and ``w_dist`` growing by ``w_dist_factor = 4``
+   unit, see *Settings*) and ``w_dist`` growing by ``w_dist_factor = 4``
    each step from 1/128 to 32 (Li et al. 2008 double it), then further steps at the top
    weight until converged. The data term runs on an evenly spread subset of
    the vertices (about ten per node, each weighted by the number of vertices
@@ -89,10 +89,118 @@ diagonal):
   (faust-dev body 0 onto body 20), the hand was pulled onto the hip and the
   arm folded: 3.16% mean / 22% p95 correspondence error, 0.78% / 2.66%
   with the test. It changes nothing on the demo pair (0.98% / 1.84%).
-* ``w_con = 30`` instead of 10 (see :func:`register`).
+* ``w_con = 30`` instead of 10 (see *Settings*).
 * *Faster schedule* (``w_dist_factor = 4``): ``w_dist`` grows by 4 per step
   instead of doubling, so the top weight is reached in 7 steps instead of
   13 (docs/measurements.md, registration speed).
+
+**Settings.** :func:`register` takes every option from one
+:class:`transplant.settings.RegisterSettings` (its defaults are the only
+ones); the coarse stage's ``w_dist`` schedule is the list of step records
+:func:`transplant.graph_registration.weight_schedule` builds from it. The
+fields, with the measurements behind their defaults:
+
+n_nodes : int, optional
+    Deformation-graph nodes; default ``clip(n / 30, 100, 600)`` (at most
+    ``n``). On the demo pair (3K vertices) 100 nodes give a lower
+    correspondence error than 250 (0.63% against 0.79% of the target
+    diagonal): the coarse stage only has to capture the large-scale
+    deformation, the final warp adds the detail.
+node_spacing : float, optional
+    Node spacing in units of the target's bounding-box diagonal, instead
+    of ``n_nodes``.
+k : int
+    Nodes blended per vertex.
+w_rot, w_con : float
+    Weights of the rigidity and consistency terms. The paper uses 1 and
+    10 in its own (unstated) unit; ``Rot`` is unitless while ``Con`` and
+    ``E_dist2`` scale with length squared, so the balance depends on the
+    unit. In the diagonal-normalised unit used here ``w_rot = 10``
+    keeps the graph from sliding tangentially once ``w_dist`` is high
+    (``w_rot = 1``: 2% error on the demo pair with the paper's pruning),
+    and ``w_con = 30`` keeps the coarse stage to the large-scale
+    deformation, the final warp adding the detail (mean correspondence
+    error, ``w_con`` 10 / 30: 1.05% / 0.96% on the 3K -> 9K demo pair,
+    1.09 / 0.98, 0.99 / 0.86, 0.99 / 0.89 on seeds 1-3; 1.01% / 0.90% on
+    11K -> 53K; 1.53% / 1.43% on 600 -> 1200; 50 gives 0.94% / 0.89%
+    on the first two).
+w_dist_start, w_dist_max, w_dist_factor : float
+    The fitting-weight schedule: ``w_dist`` starts at ``w_dist_start`` and
+    is multiplied by ``w_dist_factor`` per step up to ``w_dist_max``
+    (paper: 1/128 doubling up to 32).
+max_steps : int
+    Gauss-Newton steps in total.
+tolerance : float
+    Convergence test at the top weight (see :meth:`transplant.graph_registration.GraphRegistration.run`).
+prune_distance, prune_angle : float
+    Correspondence pruning (paper Sec. 2: 3 spacings, 45 degrees). The
+    hole test of the coarse stage applies to projected
+    pseudo-correspondences (``projection_steps``).
+final_warp : bool
+    Run the Sec. 2 tracker from the coarse result (small-scale detail).
+warp_alpha, warp_iterations, warp_tolerance : float, int, float
+    Tracker stiffness ``alpha``, iteration cap and convergence threshold
+    (largest vertex move as a fraction of the diagonal). The cap follows
+    the paper ("the iteration usually terminates after 3-5 steps", Sec.
+    2); from the coarse result further iterations change the
+    correspondence by less than 0.01% of the diagonal on the demo pair
+    (they reduce the distance to the surface from 0.079% to 0.072%).
+data_samples : int, optional
+    Vertices in the coarse stage's data term (farthest-point sampled,
+    each weighted by the number of vertices nearest to it, see
+    :func:`transplant.graph_registration.data_subset`); default ``10 * n_nodes``, at most ``n``. The
+    final warp always uses every vertex. Pass ``n`` for all vertices.
+damping : float
+    Minimal Levenberg damping of the coarse stage, relative to the mean
+    diagonal of the normal equations. Weakly constrained directions
+    (nodes with few vertices, the quartic ``Rot``) make undamped
+    Gauss-Newton steps overshoot; ``1e-4`` removes the rejected trials
+    on the demo and cactus pairs without changing the result measurably.
+coarse_levels_skip : int or 'auto'
+    The coarse stage fits the target HRBF without its ``skip`` finest
+    levels (``HRBF.evaluate(..., max_level=-1 - skip)``), a smoothed
+    target whose small-scale detail (carried by the finest levels) cannot
+    capture the source's own detail; the final warp always uses the full
+    HRBF. ``'auto'`` (default): as many levels as :func:`coarse_skip`
+    admits, i.e. while at most 1% of the target's own points fail the
+    hole test on the truncated distance (one level on the 3K -> 9K and
+    11K -> 53K demo targets, none on a 1200- or 3000-vertex target, where
+    one level less gives 41% and 2.8% error against 1.5% and 1.2%).
+    An integer fixes the count; 0: the full HRBF in both stages. Ignored
+    for a non-hierarchical ``target_sdf`` (one without ``levels``); an
+    HRBF needs more than ``coarse_levels_skip`` levels.
+coarse_prune_spacing : {'target', 'coarser'}
+    Unit of the coarse stage's hole test: the target's mean point
+    spacing (the paper's rule), or the larger of the target's and the
+    source's.
+w_reverse : float
+    Weight of the target-to-source term relative to ``E_dist2`` (*Deviations*); 0 disables it (the paper's energy). Mean
+    correspondence error on the demo pairs with 1 / 0: 3K -> 9K 0.96% /
+    1.26%; 600 -> 1200 1.43% / 1.34%; 1000 -> 3000 1.17% / 1.11%. The
+    term also guards the coarse stage against a too smooth target: with
+    one HRBF level left out on 600 -> 1200 the error is 1.64% with it
+    and 41% without.
+reverse_samples : int, optional
+    Target samples of the target-to-source term (farthest-point
+    sampled, weighted by their cells, :func:`transplant.graph_registration.data_subset`); default
+    ``data_samples``. The same samples drive ``coarse_levels_skip='auto'``.
+projection_steps : int
+    Newton steps onto the zero set of the coarse distance for the
+    pseudo-correspondences of the hole test, ``>= 1`` (1: the paper's
+    first-order ``x - f n``). Default 3: on the 11K -> 53K demo pair the
+    first step prunes 0% instead of 11% of the correspondences (error
+    0.98% against 5.9%, with ``w_con = 10`` and no target-to-source term).
+w_landmark : float
+    Weight of the landmark term ``w_landmark sum_l |Trans(v_l) - q_l|^2``
+    (normalised coordinates) at every coarse step; the fitting term's
+    weight grows from ``w_dist_start`` to ``w_dist_max`` per vertex, so
+    the landmarks steer the early, nearly rigid steps and the data
+    decides at the end.
+two_way : float or None
+    Ratio of the coarse stage's two-way correspondence test (*Deviations*;
+    :class:`transplant.graph_registration.GraphRegistration`); ``None``
+    disables it. Its pruned share per step is ``pruned_two_way`` in
+    ``metrics['steps']`` (also counted in ``pruned_angle``).
 
 **Solver.** :class:`transplant.graph_registration.GraphRegistration`
 (patterns and CHOLMOD analysis built once, Levenberg-damped Gauss-Newton).
@@ -111,7 +219,9 @@ from __future__ import annotations
 
 import logging
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import igl
 import numpy as np
@@ -122,35 +232,28 @@ from .graph_registration import CoarseResult, GraphRegistration, NoCorrespondenc
 from .hrbf import HRBF
 from .mesh import bbox_diagonal, validate_mesh, vertex_normals
 from .pointcloud import mean_spacing
-from .rigid import PrealignResult, prealign
+from .rigid import PrealignResult, PrealignSettings, Similarity, prealign
 from .sdf import NormalisedSDF, SmoothedSDF, project_to_zero_set
-from .settings import RegisterSettings, takes_settings
+from .settings import HrbfSettings, RegisterSettings
 from .tracking import Tracker
 
-# GraphRegistration, CoarseResult, data_subset, NormalisedSDF, SmoothedSDF and
-# project_to_zero_set live in transplant.graph_registration and transplant.sdf;
-# they are re-exported here for existing callers.
 __all__ = [
     "RegistrationResult",
     "register",
     "surface_distance",
     "coarse_skip",
     "landmark_pairs",
-    "GraphRegistration",
-    "CoarseResult",
-    "data_subset",
-    "NormalisedSDF",
-    "SmoothedSDF",
-    "project_to_zero_set",
+    "PREALIGN_SETTINGS",
+    "timed",
 ]
 
 log = logging.getLogger(__name__)
 
 #: Settings of :func:`transplant.rigid.prealign` used by :func:`register` unless
-#: ``prealign_options`` overrides them: half the samples and ICP iterations of
+#: ``prealign_settings`` is given: half the samples and ICP iterations of
 #: its own defaults. The pre-alignment only has to bring the source within the
 #: coarse stage's reach; the graph stage does the rest.
-PREALIGN_DEFAULTS = dict(n_samples=1000, max_iterations=30)
+PREALIGN_SETTINGS = PrealignSettings(n_samples=1000, max_iterations=30)
 
 
 @dataclass
@@ -292,7 +395,253 @@ def surface_distance(X: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum(d2, 0.0))
 
 
-@takes_settings(RegisterSettings)
+@contextmanager
+def timed(seconds: dict, stage: str):
+    """Context manager: add the wall seconds of its block to ``seconds[stage]``.
+
+    Examples
+    --------
+    >>> seconds = {}
+    >>> with timed(seconds, "work"):
+    ...     pass
+    >>> list(seconds)
+    ['work']
+    """
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        seconds[stage] = seconds.get(stage, 0.0) + (time.perf_counter() - t0)
+
+
+class Frame(NamedTuple):
+    """The normalised source frame of a registration (module docstring, *Frame of the target and units*).
+
+    Target coordinates ``x`` map to ``(P^{-1}(x) - centre) / D``.
+
+    Attributes
+    ----------
+    sim : transplant.rigid.Similarity
+        The pre-alignment ``P`` (source -> target).
+    centre : (3,) float64
+        Bounding-box centre of the mapped target ``P^{-1}(V_T)``.
+    D : float
+        Its bounding-box diagonal.
+    """
+
+    sim: Similarity
+    centre: np.ndarray
+    D: float
+
+    @classmethod
+    def of(cls, sim: Similarity, Vt: np.ndarray) -> "Frame":
+        """The frame of the target vertices ``Vt`` (nt, 3) seen through the pre-alignment ``sim``."""
+        Vt_src = ((Vt - sim.translation) @ sim.rotation) / sim.scale
+        lo, hi = Vt_src.min(axis=0), Vt_src.max(axis=0)
+        return cls(sim, 0.5 * (lo + hi), bbox_diagonal(Vt_src))
+
+    def from_source(self, V: np.ndarray) -> np.ndarray:
+        """Source coordinates (n, 3) -> normalised coordinates (n, 3)."""
+        return (V - self.centre) / self.D
+
+    def from_target(self, X: np.ndarray) -> np.ndarray:
+        """Target coordinates (m, 3) -> normalised coordinates (m, 3)."""
+        sim = self.sim
+        return (((X - sim.translation) @ sim.rotation) / sim.scale - self.centre) / self.D
+
+    def to_target(self, Y: np.ndarray) -> np.ndarray:
+        """Normalised coordinates (n, 3) -> target coordinates (n, 3)."""
+        return self.sim.apply(Y * self.D + self.centre)
+
+    @property
+    def diagonal(self) -> float:
+        """The normalising diagonal in target units, ``scale * D``."""
+        return self.sim.scale * self.D
+
+
+def check_settings(s: RegisterSettings) -> None:
+    """Raise ``ValueError`` on a ``node_spacing``, ``coarse_prune_spacing`` or ``coarse_levels_skip`` outside its range."""
+    if s.node_spacing is not None and not s.node_spacing > 0:
+        raise ValueError(f"node_spacing must be positive (a fraction of the target diagonal), got {s.node_spacing}")
+    if s.coarse_prune_spacing not in ("target", "coarser"):
+        raise ValueError(f"coarse_prune_spacing must be 'target' or 'coarser', got {s.coarse_prune_spacing!r}")
+    skip = s.coarse_levels_skip
+    if not (skip == "auto" or (isinstance(skip, (int, np.integer)) and skip >= 0)):
+        raise ValueError(f"coarse_levels_skip must be 'auto' or an integer >= 0, got {skip!r}")
+
+
+def target_distance(target_sdf, Yt: np.ndarray, Ft: np.ndarray, frame: Frame, hrbf_settings: HrbfSettings | None):
+    """The target's distance in normalised coordinates: ``target_sdf`` seen through ``frame``, or an HRBF fitted to ``Yt`` (nt, 3).
+
+    Raises
+    ------
+    ValueError
+        ``target_sdf`` lacks part of the HRBF interface.
+    """
+    if target_sdf is None:
+        return HRBF.fit(Yt, vertex_normals(Yt, Ft), settings=hrbf_settings)
+    for attr in ("evaluate", "spacing", "points", "nearest_point_distance"):
+        if not hasattr(target_sdf, attr):
+            raise ValueError(f"target_sdf lacks .{attr}; pass an HRBF (transplant.hrbf.HRBF) fitted to the target")
+    return NormalisedSDF(target_sdf, frame.centre, frame.D, frame=frame.sim)
+
+
+def build_graph(Ys: np.ndarray, Fs: np.ndarray, s: RegisterSettings) -> DeformationGraph:
+    """The deformation graph on the pre-aligned source ``Ys`` (n, 3): ``n_nodes`` (default ``clip(n / 30, 100, 600)``) or ``node_spacing``."""
+    n_nodes = s.n_nodes
+    if n_nodes is None and s.node_spacing is None:
+        n_nodes = min(int(np.clip(len(Ys) // 30, 100, 600)), len(Ys))
+    return DeformationGraph.from_mesh(Ys, Fs, n_nodes=n_nodes, spacing=s.node_spacing, k=s.k)
+
+
+def target_samples(Yt: np.ndarray, count: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Evenly spread target samples (:func:`data_subset`): indices (t,) and weights (t,), all points with weight 1 for ``None``."""
+    index, weights = data_subset(Yt, count)
+    if index is None:
+        return np.arange(len(Yt)), np.ones(len(Yt))
+    return index, weights
+
+
+def reverse_term(Yt: np.ndarray, Ft: np.ndarray, index: np.ndarray, weights: np.ndarray, n: int, w_reverse: float) -> dict:
+    """Keyword arguments of :class:`GraphRegistration` for the target-to-source term (empty when ``w_reverse`` is 0).
+
+    The samples' weights ``w_reverse * weights * n / nt`` sum to ``w_reverse n``
+    (``n`` source vertices), so both directions weigh alike.
+    """
+    if not w_reverse > 0:
+        return {}
+    return dict(
+        reverse_points=Yt[index],
+        reverse_normals=vertex_normals(Yt, Ft)[index],
+        reverse_weights=w_reverse * weights * (n / len(Yt)),
+    )
+
+
+def coarse_distance(sdf, Ys: np.ndarray, Q: np.ndarray, s: RegisterSettings):
+    """The coarse stage's target distance: ``sdf`` without its ``skip`` finest levels, with the hole test's unit.
+
+    Parameters
+    ----------
+    sdf : object
+        The target distance (normalised coordinates).
+    Ys : (n, 3) float64
+        The pre-aligned source (for ``coarse_prune_spacing='coarser'``).
+    Q : (q, 3) float64
+        Target samples for ``coarse_levels_skip='auto'`` (:func:`coarse_skip`).
+    s : RegisterSettings
+
+    Returns
+    -------
+    coarse_sdf : SmoothedSDF
+    skip : int
+        Finest levels left out.
+
+    Raises
+    ------
+    ValueError
+        A fixed ``coarse_levels_skip`` that leaves no level of the HRBF.
+    """
+    unit = sdf.spacing
+    if s.coarse_prune_spacing == "coarser":
+        unit = max(unit, mean_spacing(Ys))
+    hr = sdf.sdf if isinstance(sdf, NormalisedSDF) else sdf
+    n_levels = len(getattr(hr, "levels", ()))
+    if s.coarse_levels_skip == "auto":
+        skip = coarse_skip(sdf, Q, n_levels, s.prune_distance, s.projection_steps) if n_levels else 0
+    else:
+        skip = int(s.coarse_levels_skip)
+        if skip and n_levels and n_levels <= skip:
+            raise ValueError(
+                f"coarse_levels_skip={skip} leaves no level of a target HRBF with {n_levels} levels; skip fewer levels"
+            )
+        if skip and not n_levels:
+            log.debug("target_sdf is not hierarchical: coarse_levels_skip=%d ignored", skip)
+            skip = 0
+    return SmoothedSDF(sdf, -1 - skip if skip else None, spacing=unit), skip
+
+
+def run_coarse(solver: GraphRegistration, coarse_sdf, sdf, Ys: np.ndarray, Fs: np.ndarray, s: RegisterSettings) -> CoarseResult:
+    """The coarse stage from the identity maps; a run that prunes every correspondence raises with a diagnosis.
+
+    Raises
+    ------
+    RuntimeError
+        Every correspondence pruned; the message says why (a scale
+        mismatch, no overlap or inverted normals,
+        :func:`transplant.diagnose.diagnose_pruning`).
+    """
+    try:
+        return solver.run(coarse_sdf, settings=s)
+    except NoCorrespondences as exc:
+        why = diagnose_pruning(Ys, vertex_normals(Ys, Fs), sdf)
+        raise RuntimeError(f"{exc}. Diagnosis: {why.message}") from None
+
+
+def final_warp(Y: np.ndarray, Fs: np.ndarray, sdf, s: RegisterSettings) -> tuple[np.ndarray, dict]:
+    """The Sec. 2 tracker from the coarse result ``Y`` (n, 3) against the full distance ``sdf``.
+
+    Returns
+    -------
+    V : (n, 3) float64
+        ``Y`` itself when ``final_warp`` is off.
+    metrics : dict
+        ``warp_iterations``, ``warp_energies``, ``warp_pruned_fraction`` (empty when off).
+    """
+    if not s.final_warp:
+        return Y, {}
+    tracker = Tracker(
+        Y,
+        Fs,
+        alpha=s.warp_alpha,
+        max_iterations=s.warp_iterations,
+        tolerance=s.warp_tolerance,
+        prune_distance=s.prune_distance,
+        prune_angle=s.prune_angle,
+        coarse="none",  # the graph stage is the coarse stage
+        predict=False,
+        coverage=0.0,
+    )
+    tr = tracker.step(sdf, Y)
+    return np.asarray(tr.V, dtype=np.float64), {
+        "warp_iterations": int(tr.iterations),
+        "warp_energies": [float(x) for x in tr.energies],
+        "warp_pruned_fraction": float(tr.pruned_distance + tr.pruned_angle) / len(Y),
+    }
+
+
+def coarse_metrics(pre: PrealignResult, graph: DeformationGraph, solver: GraphRegistration, skip: int, coarse: CoarseResult) -> dict:
+    """The pre-alignment's and the coarse stage's entries of :attr:`RegistrationResult.metrics`."""
+    metrics: dict = {
+        # the source -> target similarity: retargeting places the animation with it
+        "prealign": {"transform": pre.transform.tolist(), "hypothesis": pre.hypothesis, "residual": float(pre.residual),
+                     "relative_residual": float(pre.relative_residual), "accepted_by": pre.accepted_by},
+        "n_nodes": graph.n_nodes, "data_samples": solver.s, "coarse_levels_skip": skip, "steps": coarse.steps, "converged": coarse.converged}
+    last = coarse.steps[-1] if coarse.steps else {"pruned_distance": float("nan"), "pruned_angle": float("nan")}
+    metrics["pruned_fraction"] = last["pruned_distance"] + last["pruned_angle"]
+    return metrics
+
+
+def residual_metrics(V_out: np.ndarray, V_coarse: np.ndarray, Vt: np.ndarray, Ft: np.ndarray, diagonal: float) -> dict:
+    """Distances of the result and of the coarse result to the target surface, mean and p95 over ``diagonal``."""
+    d = surface_distance(V_out, Vt, Ft) / diagonal
+    dc = surface_distance(V_coarse, Vt, Ft) / diagonal
+    return {
+        "residual_mean": float(d.mean()),
+        "residual_p95": float(np.percentile(d, 95)),
+        "coarse_residual_mean": float(dc.mean()),
+        "coarse_residual_p95": float(np.percentile(dc, 95)),
+    }
+
+
+def landmark_metrics(vertices: np.ndarray, points: np.ndarray, V_coarse: np.ndarray, V_out: np.ndarray, diagonal: float) -> list:
+    """Per landmark pair: source vertex, target point, and the residuals of the coarse and final results over ``diagonal``."""
+    return [
+        {"source_vertex": int(i), "target": q.tolist(), "residual_coarse": float(np.linalg.norm(V_coarse[i] - q) / diagonal),
+         "residual": float(np.linalg.norm(V_out[i] - q) / diagonal)}
+        for i, q in zip(vertices, points)
+    ]
+
+
 def register(
     V_src,
     F_src,
@@ -301,41 +650,17 @@ def register(
     *,
     target_sdf=None,
     transform=None,
-    n_nodes: int | None = None,
-    node_spacing: float | None = None,
-    k: int = 4,
-    w_rot: float = 10.0,
-    w_con: float = 30.0,
-    w_dist_start: float = 1.0 / 128.0,
-    w_dist_max: float = 32.0,
-    w_dist_factor: float = 4.0,
-    max_steps: int = 20,
-    tolerance: float = 1e-3,
-    prune_distance: float = 3.0,
-    prune_angle: float = 45.0,
-    final_warp: bool = True,
-    warp_alpha: float = 1.0,
-    warp_iterations: int = 5,
-    warp_tolerance: float = 1e-4,
-    data_samples: int | None = None,
-    damping: float = 1e-4,
-    prealign_options: dict | None = None,
-    hrbf_options: dict | None = None,
-    coarse_levels_skip: int | str = "auto",
-    coarse_prune_spacing: str = "target",
-    w_reverse: float = 1.0,
-    reverse_samples: int | None = None,
-    projection_steps: int = 3,
     landmarks=None,
-    w_landmark: float = 1000.0,
-    two_way: float | None = 1.5,
+    settings: RegisterSettings | None = None,
+    prealign_settings: PrealignSettings | None = None,
+    hrbf_settings: HrbfSettings | None = None,
 ) -> RegistrationResult:
     """Register a source frame onto a target mesh (paper Sec. 3).
 
     Parameters
     ----------
     V_src : (n, 3) array_like
-        Source frame vertices (e.g. the animation's reference frame).
+        Source vertices (the reference frame).
     F_src : (f, 3) int array_like
         Source faces, outward oriented.
     V_tgt : (nt, 3) array_like
@@ -349,122 +674,21 @@ def register(
     transform : (4, 4) array_like, optional
         Known source -> target similarity; found automatically when omitted
         (:func:`transplant.rigid.prealign`).
-    n_nodes : int, optional
-        Deformation-graph nodes; default ``clip(n / 30, 100, 600)`` (at most
-        ``n``). On the demo pair (3K vertices) 100 nodes give a lower
-        correspondence error than 250 (0.63% against 0.79% of the target
-        diagonal): the coarse stage only has to capture the large-scale
-        deformation, the final warp adds the detail.
-    node_spacing : float, optional
-        Node spacing in units of the target's bounding-box diagonal, instead
-        of ``n_nodes``.
-    k : int
-        Nodes blended per vertex.
-    w_rot, w_con : float
-        Weights of the rigidity and consistency terms. The paper uses 1 and
-        10 in its own (unstated) unit; ``Rot`` is unitless while ``Con`` and
-        ``E_dist2`` scale with length squared, so the balance depends on the
-        unit. In the diagonal-normalised unit used here ``w_rot = 10``
-        keeps the graph from sliding tangentially once ``w_dist`` is high
-        (``w_rot = 1``: 2% error on the demo pair with the paper's pruning),
-        and ``w_con = 30`` keeps the coarse stage to the large-scale
-        deformation, the final warp adding the detail (mean correspondence
-        error, ``w_con`` 10 / 30: 1.05% / 0.96% on the 3K -> 9K demo pair,
-        1.09 / 0.98, 0.99 / 0.86, 0.99 / 0.89 on seeds 1-3; 1.01% / 0.90% on
-        11K -> 53K; 1.53% / 1.43% on 600 -> 1200; 50 gives 0.94% / 0.89%
-        on the first two).
-    w_dist_start, w_dist_max, w_dist_factor : float
-        The fitting-weight schedule: ``w_dist`` starts at ``w_dist_start`` and
-        is multiplied by ``w_dist_factor`` per step up to ``w_dist_max``
-        (paper: 1/128 doubling up to 32).
-    max_steps : int
-        Gauss-Newton steps in total.
-    tolerance : float
-        Convergence test at the top weight (see :meth:`GraphRegistration.run`).
-    prune_distance, prune_angle : float
-        Correspondence pruning (paper Sec. 2: 3 spacings, 45 degrees). The
-        hole test of the coarse stage applies to projected
-        pseudo-correspondences (``projection_steps``).
-    final_warp : bool
-        Run the Sec. 2 tracker from the coarse result (small-scale detail).
-    warp_alpha, warp_iterations, warp_tolerance : float, int, float
-        Tracker stiffness ``alpha``, iteration cap and convergence threshold
-        (largest vertex move as a fraction of the diagonal). The cap follows
-        the paper ("the iteration usually terminates after 3-5 steps", Sec.
-        2); from the coarse result further iterations change the
-        correspondence by less than 0.01% of the diagonal on the demo pair
-        (they reduce the distance to the surface from 0.079% to 0.072%).
-    data_samples : int, optional
-        Vertices in the coarse stage's data term (farthest-point sampled,
-        each weighted by the number of vertices nearest to it, see
-        :func:`data_subset`); default ``10 * n_nodes``, at most ``n``. The
-        final warp always uses every vertex. Pass ``n`` for all vertices.
-    damping : float
-        Minimal Levenberg damping of the coarse stage, relative to the mean
-        diagonal of the normal equations. Weakly constrained directions
-        (nodes with few vertices, the quartic ``Rot``) make undamped
-        Gauss-Newton steps overshoot; ``1e-4`` removes the rejected trials
-        on the demo and cactus pairs without changing the result measurably.
-    prealign_options : dict, optional
-        Keyword arguments of :func:`transplant.rigid.prealign`, over
-        :data:`PREALIGN_DEFAULTS` (``n_samples=1000, max_iterations=30``).
-    hrbf_options : dict, optional
-        Extra keyword arguments of ``HRBF.fit`` when the target is fitted here.
-    coarse_levels_skip : int or 'auto'
-        The coarse stage fits the target HRBF without its ``skip`` finest
-        levels (``HRBF.evaluate(..., max_level=-1 - skip)``), a smoothed
-        target whose small-scale detail (carried by the finest levels) cannot
-        capture the source's own detail; the final warp always uses the full
-        HRBF. ``'auto'`` (default): as many levels as :func:`coarse_skip`
-        admits, i.e. while at most 1% of the target's own points fail the
-        hole test on the truncated distance (one level on the 3K -> 9K and
-        11K -> 53K demo targets, none on a 1200- or 3000-vertex target, where
-        one level less gives 41% and 2.8% error against 1.5% and 1.2%).
-        An integer fixes the count; 0: the full HRBF in both stages. Ignored
-        for a non-hierarchical ``target_sdf`` (one without ``levels``); an
-        HRBF needs more than ``coarse_levels_skip`` levels.
-    coarse_prune_spacing : {'target', 'coarser'}
-        Unit of the coarse stage's hole test: the target's mean point
-        spacing (the paper's rule), or the larger of the target's and the
-        source's.
-    w_reverse : float
-        Weight of the target-to-source term relative to ``E_dist2`` (module
-        docstring, *Deviations*); 0 disables it (the paper's energy). Mean
-        correspondence error on the demo pairs with 1 / 0: 3K -> 9K 0.96% /
-        1.26%; 600 -> 1200 1.43% / 1.34%; 1000 -> 3000 1.17% / 1.11%. The
-        term also guards the coarse stage against a too smooth target: with
-        one HRBF level left out on 600 -> 1200 the error is 1.64% with it
-        and 41% without.
-    reverse_samples : int, optional
-        Target samples of the target-to-source term (farthest-point
-        sampled, weighted by their cells, :func:`data_subset`); default
-        ``data_samples``. The same samples drive ``coarse_levels_skip='auto'``.
-    projection_steps : int
-        Newton steps onto the zero set of the coarse distance for the
-        pseudo-correspondences of the hole test, ``>= 1`` (1: the paper's
-        first-order ``x - f n``). Default 3: on the 11K -> 53K demo pair the
-        first step prunes 0% instead of 11% of the correspondences (error
-        0.98% against 5.9%, with ``w_con = 10`` and no target-to-source term).
     landmarks : sequence of (source, target) pairs, optional
         A few user correspondences, soft constraints of the coarse stage
         (not in the paper): ``source`` a source vertex index or a point
         (source coordinates; its nearest source vertex is used), ``target``
-        a target vertex index or a point (target coordinates). Reported with
-        their residuals in ``metrics['landmarks']``.
-    w_landmark : float
-        Weight of the landmark term ``w_landmark sum_l |Trans(v_l) - q_l|^2``
-        (normalised coordinates) at every coarse step; the fitting term's
-        weight grows from ``w_dist_start`` to ``w_dist_max`` per vertex, so
-        the landmarks steer the early, nearly rigid steps and the data
-        decides at the end.
-    two_way : float or None
-        Ratio of the coarse stage's two-way correspondence test (module
-        docstring, *Deviations*; :class:`GraphRegistration`); ``None``
-        disables it. Its pruned share per step is ``pruned_two_way`` in
-        ``metrics['steps']`` (also counted in ``pruned_angle``).
+        a target vertex index or a point (target coordinates). Weighted by
+        ``w_landmark``; reported with their residuals in
+        ``metrics['landmarks']``.
     settings : transplant.settings.RegisterSettings, optional
-        The stage's settings object: it gives every option above that is
-        not passed as a keyword (:func:`transplant.settings.takes_settings`).
+        Every option of the registration (module docstring, *Settings*);
+        default ``RegisterSettings()``.
+    prealign_settings : transplant.rigid.PrealignSettings, optional
+        Options of the automatic pre-alignment; default
+        :data:`PREALIGN_SETTINGS`.
+    hrbf_settings : transplant.settings.HrbfSettings, optional
+        Options of ``HRBF.fit`` when the target is fitted here.
 
     Returns
     -------
@@ -473,166 +697,55 @@ def register(
     Raises
     ------
     ValueError
-        On malformed meshes or parameters.
+        On malformed meshes or settings.
     RuntimeError
         When the pre-alignment finds no acceptable alignment or every
         correspondence is pruned.
     """
-    t_all = time.perf_counter()
-    Vs = np.ascontiguousarray(V_src, dtype=np.float64)
-    Fs = np.ascontiguousarray(F_src, dtype=np.int64)
-    Vt = np.ascontiguousarray(V_tgt, dtype=np.float64)
-    Ft = np.ascontiguousarray(F_tgt, dtype=np.int64)
-    validate_mesh(Vs, Fs, "source")
-    validate_mesh(Vt, Ft, "target")
-    if node_spacing is not None and not node_spacing > 0:
-        raise ValueError(f"node_spacing must be positive (a fraction of the target diagonal), got {node_spacing}")
+    s = RegisterSettings() if settings is None else settings
     seconds: dict[str, float] = {}
-
-    t0 = time.perf_counter()
-    pre = prealign(Vs, Vt, F_src=Fs, F_tgt=Ft, transform=transform, **{**PREALIGN_DEFAULTS, **(prealign_options or {})})
-    seconds["prealign"] = time.perf_counter() - t0
-
-    # the source's frame, normalised by the mapped target's box (module
-    # docstring, "Frame of the target and units")
-    sim = pre.similarity
-    Vt_src = ((Vt - sim.translation) @ sim.rotation) / sim.scale
-    lo, hi = Vt_src.min(axis=0), Vt_src.max(axis=0)
-    centre = 0.5 * (lo + hi)
-    D = bbox_diagonal(Vt_src)
-    Ys = (Vs - centre) / D
-    Yt = (Vt_src - centre) / D
-
-    t0 = time.perf_counter()
-    if target_sdf is None:
-        sdf = HRBF.fit(Yt, vertex_normals(Yt, Ft), **(hrbf_options or {}))
-    else:
-        for attr in ("evaluate", "spacing", "points", "nearest_point_distance"):
-            if not hasattr(target_sdf, attr):
-                raise ValueError(f"target_sdf lacks .{attr}; pass an HRBF (transplant.hrbf.HRBF) fitted to the target")
-        sdf = NormalisedSDF(target_sdf, centre, D, frame=sim)
-    seconds["hrbf_fit"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    n = len(Vs)
-    if n_nodes is None and node_spacing is None:
-        n_nodes = int(np.clip(n // 30, 100, 600))
-        n_nodes = min(n_nodes, n)
-    graph = DeformationGraph.from_mesh(Ys, Fs, n_nodes=n_nodes, spacing=node_spacing, k=k)
-    if data_samples is None:
-        data_samples = 10 * graph.n_nodes
-    data_vertices, data_weights = data_subset(Ys, data_samples)
-    target_index, target_weights = data_subset(Yt, data_samples if reverse_samples is None else reverse_samples)
-    if target_index is None:
-        target_index, target_weights = np.arange(len(Yt)), np.ones(len(Yt))
-    rev = {}
-    if w_reverse > 0:
-        rev = dict(
-            reverse_points=Yt[target_index],
-            reverse_normals=vertex_normals(Yt, Ft)[target_index],
-            reverse_weights=w_reverse * target_weights * (n / len(Yt)),
-        )
-    if coarse_prune_spacing not in ("target", "coarser"):
-        raise ValueError(f"coarse_prune_spacing must be 'target' or 'coarser', got {coarse_prune_spacing!r}")
-    if not (coarse_levels_skip == "auto" or (isinstance(coarse_levels_skip, (int, np.integer)) and coarse_levels_skip >= 0)):
-        raise ValueError(f"coarse_levels_skip must be 'auto' or an integer >= 0, got {coarse_levels_skip!r}")
-    unit = sdf.spacing
-    if coarse_prune_spacing == "coarser":
-        unit = max(unit, mean_spacing(Ys))
-    hr = sdf.sdf if isinstance(sdf, NormalisedSDF) else sdf
-    n_levels = len(getattr(hr, "levels", ()))
-    if coarse_levels_skip == "auto":
-        skip = coarse_skip(sdf, Yt[target_index], n_levels, prune_distance, projection_steps) if n_levels else 0
-    else:
-        skip = int(coarse_levels_skip)
-        if skip and n_levels and n_levels <= skip:
-            raise ValueError(
-                f"coarse_levels_skip={skip} leaves no level of a target HRBF with {n_levels} levels; skip fewer levels"
-            )
-        if skip and not n_levels:
-            log.debug("target_sdf is not hierarchical: coarse_levels_skip=%d ignored", skip)
-            skip = 0
-    coarse_sdf = SmoothedSDF(sdf, -1 - skip if skip else None, spacing=unit)
-    lm_src, lm_tgt = landmark_pairs(landmarks, Vs, Vt)
-    lm = {}
-    if len(lm_src):
-        lm = dict(landmark_vertices=lm_src, landmark_points=(((lm_tgt - sim.translation) @ sim.rotation) / sim.scale - centre) / D,
-                  w_landmark=w_landmark)
-    solver = GraphRegistration(graph, Fs, w_rot=w_rot, w_con=w_con, data_vertices=data_vertices, data_weights=data_weights, damping=damping, projection_steps=projection_steps,
-                               two_way=two_way, **rev, **lm)
-    seconds["graph"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    try:
-        coarse = solver.run(
-            coarse_sdf,
-            w_dist_start=w_dist_start,
-            w_dist_max=w_dist_max,
-            w_dist_factor=w_dist_factor,
-            max_steps=max_steps,
-            tolerance=tolerance,
-            prune_distance=prune_distance,
-            prune_angle=prune_angle,
-        )
-    except NoCorrespondences as exc:
-        # say which it is: a scale mismatch, no overlap or inverted normals
-        why = diagnose_pruning(Ys, vertex_normals(Ys, Fs), sdf)
-        raise RuntimeError(f"{exc}. Diagnosis: {why.message}") from None
-    seconds["coarse"] = time.perf_counter() - t0
-    Y = coarse.V
-    metrics: dict = {
-        # the source -> target similarity: retargeting places the animation with it
-        "prealign": {"transform": pre.transform.tolist(), "hypothesis": pre.hypothesis, "residual": float(pre.residual),
-                     "relative_residual": float(pre.relative_residual), "accepted_by": pre.accepted_by},
-        "n_nodes": graph.n_nodes, "data_samples": solver.s, "coarse_levels_skip": skip, "steps": coarse.steps, "converged": coarse.converged}
-    last = coarse.steps[-1] if coarse.steps else {"pruned_distance": float("nan"), "pruned_angle": float("nan")}
-    metrics["pruned_fraction"] = last["pruned_distance"] + last["pruned_angle"]
-
-    t0 = time.perf_counter()
-    if final_warp:
-        tracker = Tracker(
-            Y,
-            Fs,
-            alpha=warp_alpha,
-            max_iterations=warp_iterations,
-            tolerance=warp_tolerance,
-            prune_distance=prune_distance,
-            prune_angle=prune_angle,
-            coarse="none",  # the graph stage above is the coarse stage
-            predict=False,
-            coverage=0.0,
-        )
-        tr = tracker.step(sdf, Y)
-        Yw = np.asarray(tr.V, dtype=np.float64)
-        metrics["warp_iterations"] = int(tr.iterations)
-        metrics["warp_energies"] = [float(x) for x in tr.energies]
-        metrics["warp_pruned_fraction"] = float(tr.pruned_distance + tr.pruned_angle) / n
-    else:
-        Yw = Y
-    seconds["final_warp"] = time.perf_counter() - t0
-
-    V_out = sim.apply(Yw * D + centre)
-    V_coarse = sim.apply(Y * D + centre)
-    d = surface_distance(V_out, Vt, Ft) / (sim.scale * D)
-    dc = surface_distance(V_coarse, Vt, Ft) / (sim.scale * D)
-    metrics["residual_mean"] = float(d.mean())
-    metrics["residual_p95"] = float(np.percentile(d, 95))
-    metrics["coarse_residual_mean"] = float(dc.mean())
-    metrics["coarse_residual_p95"] = float(np.percentile(dc, 95))
-    if len(lm_src):
-        diag = sim.scale * D
-        metrics["landmarks"] = [
-            {"source_vertex": int(i), "target": q.tolist(), "residual_coarse": float(np.linalg.norm(V_coarse[i] - q) / diag),
-             "residual": float(np.linalg.norm(V_out[i] - q) / diag)}
-            for i, q in zip(lm_src, lm_tgt)
-        ]
-    seconds["total"] = time.perf_counter() - t_all
+    with timed(seconds, "total"):
+        Vs = np.ascontiguousarray(V_src, dtype=np.float64)
+        Fs = np.ascontiguousarray(F_src, dtype=np.int64)
+        Vt = np.ascontiguousarray(V_tgt, dtype=np.float64)
+        Ft = np.ascontiguousarray(F_tgt, dtype=np.int64)
+        validate_mesh(Vs, Fs, "source")
+        validate_mesh(Vt, Ft, "target")
+        check_settings(s)
+        with timed(seconds, "prealign"):
+            pre = prealign(Vs, Vt, F_src=Fs, F_tgt=Ft, transform=transform,
+                           settings=PREALIGN_SETTINGS if prealign_settings is None else prealign_settings)
+        frame = Frame.of(pre.similarity, Vt)
+        Ys, Yt = frame.from_source(Vs), frame.from_target(Vt)
+        with timed(seconds, "hrbf_fit"):
+            sdf = target_distance(target_sdf, Yt, Ft, frame, hrbf_settings)
+        with timed(seconds, "graph"):
+            graph = build_graph(Ys, Fs, s)
+            data_samples = 10 * graph.n_nodes if s.data_samples is None else s.data_samples
+            data_vertices, data_weights = data_subset(Ys, data_samples)
+            t_index, t_weights = target_samples(Yt, data_samples if s.reverse_samples is None else s.reverse_samples)
+            coarse_sdf, skip = coarse_distance(sdf, Ys, Yt[t_index], s)
+            lm_src, lm_tgt = landmark_pairs(landmarks, Vs, Vt)
+            lm = dict(landmark_vertices=lm_src, landmark_points=frame.from_target(lm_tgt)) if len(lm_src) else {}
+            solver = GraphRegistration(graph, Fs, s, data_vertices=data_vertices, data_weights=data_weights,
+                                       **reverse_term(Yt, Ft, t_index, t_weights, len(Vs), s.w_reverse), **lm)
+        with timed(seconds, "coarse"):
+            coarse = run_coarse(solver, coarse_sdf, sdf, Ys, Fs, s)
+        metrics = coarse_metrics(pre, graph, solver, skip, coarse)
+        with timed(seconds, "final_warp"):
+            Yw, warp = final_warp(coarse.V, Fs, sdf, s)
+        metrics.update(warp)
+        V_out, V_coarse = frame.to_target(Yw), frame.to_target(coarse.V)
+        metrics.update(residual_metrics(V_out, V_coarse, Vt, Ft, frame.diagonal))
+        if len(lm_src):
+            metrics["landmarks"] = landmark_metrics(lm_src, lm_tgt, V_coarse, V_out, frame.diagonal)
     metrics["seconds"] = seconds
     log.info(
         "register: %d nodes, %d coarse steps, residual mean %.3g / p95 %.3g of the target diagonal, %.2f s",
-        graph.n_nodes,
-        len(coarse.steps),
-        metrics["residual_mean"],
-        metrics["residual_p95"],
-        seconds["total"],
+        graph.n_nodes, len(coarse.steps), metrics["residual_mean"], metrics["residual_p95"], seconds["total"],
     )
     return RegistrationResult(V_out, pre, V_coarse, graph, metrics)
+
+
+#: ``register.settings_class``: the settings class the entry point takes (as :func:`transplant.settings.takes_settings` marks its entry points)
+register.settings_class = RegisterSettings

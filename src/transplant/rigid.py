@@ -58,6 +58,7 @@ from .mesh import bbox_diagonal
 __all__ = [
     "Similarity",
     "PrealignResult",
+    "PrealignSettings",
     "fit_similarity",
     "apply_transform",
     "prealign",
@@ -416,89 +417,12 @@ def _rotation_text(R: np.ndarray) -> str:
     return f"{np.degrees(angle):.1f} deg about ({w[0]:.2f}, {w[1]:.2f}, {w[2]:.2f})"
 
 
-def _icp(
-    S: np.ndarray,
-    T: np.ndarray,
-    tree_S: cKDTree,
-    tree_T: cKDTree,
-    init: Similarity,
-    *,
-    scale: bool,
-    trim: float,
-    max_iterations: int,
-    tolerance: float,
-    q_S: np.ndarray,
-    q_T: np.ndarray,
-):
-    """Symmetric trimmed similarity ICP from ``init``.
+@dataclass(frozen=True)
+class PrealignSettings:
+    """Options of :func:`prealign` (its only defaults).
 
-    Pairs are (source query -> nearest target sample) and (nearest source
-    sample <- target query); the reverse queries are made in source
-    coordinates through the inverse similarity, so both trees stay fixed.
-    The fraction ``trim`` of the closest pairs of each direction is kept.
-    """
-    sim = init
-    prev = np.inf
-    it = 0
-    for it in range(1, max_iterations + 1):
-        A1 = S[q_S]
-        Y1 = sim.apply(A1)
-        d1, j1 = tree_T.query(Y1, workers=_workers(len(Y1)))
-        B1 = T[j1]
-        Tq = T[q_T]
-        Tinv = ((Tq - sim.translation) @ sim.rotation) / sim.scale
-        d2, j2 = tree_S.query(Tinv, workers=_workers(len(Tinv)))
-        d2 = d2 * sim.scale
-        A2 = S[j2]
-        keep1 = d1 <= np.quantile(d1, trim)
-        keep2 = d2 <= np.quantile(d2, trim)
-        A = np.concatenate([A1[keep1], A2[keep2]])
-        B = np.concatenate([B1[keep1], Tq[keep2]])
-        err = 0.5 * (d1[keep1].mean() + d2[keep2].mean())
-        try:
-            sim = fit_similarity(A, B, scale=scale)
-        except ValueError:
-            break
-        if np.isfinite(prev) and prev - err <= tolerance * prev:
-            break
-        prev = err
-    return sim, it
-
-
-def prealign(
-    V_src,
-    V_tgt,
-    *,
-    F_src=None,
-    F_tgt=None,
-    transform=None,
-    refine: bool = False,
-    orientation: str = "pca",
-    scale: bool = True,
-    n_samples: int = 2000,
-    trim: float = 0.9,
-    axis_tolerance: float = 0.25,
-    max_iterations: int = 60,
-    tolerance: float = 1e-5,
-    max_residual: float = 0.02,
-    max_relative_residual: float = 0.7,
-    tie_tolerance: float = 0.10,
-    seed: int = 0,
-) -> PrealignResult:
-    """Coarse similarity alignment of a source shape onto a target shape.
-
-    Parameters
+    Attributes
     ----------
-    V_src : (n, 3) array_like
-        Source vertices (or points).
-    V_tgt : (m, 3) array_like
-        Target vertices (or points).
-    F_src, F_tgt : (f, 3) int array_like, optional
-        Faces; when given, shapes are represented by area-uniform surface
-        samples (robust to uneven vertex density), otherwise by their points.
-    transform : (4, 4) array_like, optional
-        A known similarity source -> target. It is validated and returned
-        (``hypothesis='given'``), ICP-refined first when ``refine=True``.
     refine : bool
         Refine a given ``transform`` by ICP.
     orientation : {'pca', 'keep'}
@@ -546,6 +470,188 @@ def prealign(
         0.0122 of the diagonal and the input placement 0.0129 (6% more).
     seed : int
         Seed of the surface sampling.
+    """
+
+    refine: bool = False
+    orientation: str = "pca"
+    scale: bool = True
+    n_samples: int = 2000
+    trim: float = 0.9
+    axis_tolerance: float = 0.25
+    max_iterations: int = 60
+    tolerance: float = 1e-5
+    max_residual: float = 0.02
+    max_relative_residual: float = 0.7
+    tie_tolerance: float = 0.10
+    seed: int = 0
+
+    def check(self) -> None:
+        """Raise ``ValueError`` on an option outside its range."""
+        if not 0.5 < self.trim <= 1.0:
+            raise ValueError(f"trim must be in (0.5, 1], got {self.trim}")
+        if self.n_samples < 10:
+            raise ValueError(f"n_samples must be >= 10, got {self.n_samples}")
+        if not self.max_residual > 0:
+            raise ValueError(f"max_residual must be positive, got {self.max_residual}")
+        if not 0.0 <= self.max_relative_residual < 1.0:
+            raise ValueError(f"max_relative_residual must be in [0, 1), got {self.max_relative_residual}")
+        if self.orientation not in ("pca", "keep"):
+            raise ValueError(f"orientation must be 'pca' or 'keep', got {self.orientation!r}")
+
+
+class _Samples(NamedTuple):
+    """Surface samples of both shapes, their trees and query subsets (internal to :func:`prealign`)."""
+
+    S: np.ndarray  # (4 n_samples, 3) source samples
+    T: np.ndarray  # (4 n_samples, 3) target samples
+    tree_S: "cKDTree"
+    tree_T: "cKDTree"
+    q_S: np.ndarray  # (n_samples,) query samples of S
+    q_T: np.ndarray  # (n_samples,) query samples of T
+    diag: float  # the target's bounding-box diagonal
+
+    @classmethod
+    def draw(cls, Vs: np.ndarray, Vt: np.ndarray, F_src, F_tgt, s: PrealignSettings) -> "_Samples":
+        """Area-uniform samples (points without faces), seeded by ``s.seed``."""
+        from scipy.spatial import cKDTree  # imported here: a job that only fits similarities (retargeting) does not load it
+
+        rng = np.random.default_rng(s.seed)
+        S = _surface_samples(Vs, F_src, 4 * s.n_samples, rng)
+        T = _surface_samples(Vt, F_tgt, 4 * s.n_samples, rng)
+        tree_S = cKDTree(S)
+        tree_T = cKDTree(T)
+        q_S = rng.choice(len(S), size=min(s.n_samples, len(S)), replace=False)
+        q_T = rng.choice(len(T), size=min(s.n_samples, len(T)), replace=False)
+        return cls(S, T, tree_S, tree_T, q_S, q_T, bbox_diagonal(Vt))
+
+    def residual(self, sim: Similarity, trim: float) -> float:
+        """Symmetric trimmed closest-sample distance of ``sim`` over the target diagonal."""
+        X = sim.apply(self.S[self.q_S])
+        Tinv = ((self.T[self.q_T] - sim.translation) @ sim.rotation) / sim.scale
+        d1, _ = self.tree_T.query(X, workers=_workers(len(X)))
+        d2, _ = self.tree_S.query(Tinv, workers=_workers(len(Tinv)))
+        return 0.5 * (_trimmed_mean(d1, trim) + _trimmed_mean(d2 * sim.scale, trim)) / self.diag
+
+
+def _icp(smp: _Samples, init: Similarity, s: PrealignSettings):
+    """Symmetric trimmed similarity ICP from ``init``.
+
+    Pairs are (source query -> nearest target sample) and (nearest source
+    sample <- target query); the reverse queries are made in source
+    coordinates through the inverse similarity, so both trees stay fixed.
+    The fraction ``s.trim`` of the closest pairs of each direction is kept.
+
+    Returns
+    -------
+    sim : Similarity
+    iterations : int
+    """
+    S, T, trim = smp.S, smp.T, s.trim
+    sim = init
+    prev = np.inf
+    it = 0
+    for it in range(1, s.max_iterations + 1):
+        A1 = S[smp.q_S]
+        Y1 = sim.apply(A1)
+        d1, j1 = smp.tree_T.query(Y1, workers=_workers(len(Y1)))
+        B1 = T[j1]
+        Tq = T[smp.q_T]
+        Tinv = ((Tq - sim.translation) @ sim.rotation) / sim.scale
+        d2, j2 = smp.tree_S.query(Tinv, workers=_workers(len(Tinv)))
+        d2 = d2 * sim.scale
+        A2 = S[j2]
+        keep1 = d1 <= np.quantile(d1, trim)
+        keep2 = d2 <= np.quantile(d2, trim)
+        A = np.concatenate([A1[keep1], A2[keep2]])
+        B = np.concatenate([B1[keep1], Tq[keep2]])
+        err = 0.5 * (d1[keep1].mean() + d2[keep2].mean())
+        try:
+            sim = fit_similarity(A, B, scale=s.scale)
+        except ValueError:
+            break
+        if np.isfinite(prev) and prev - err <= s.tolerance * prev:
+            break
+        prev = err
+    return sim, it
+
+
+def _initial_hypotheses(smp: _Samples, s: PrealignSettings) -> list[tuple[str, Similarity]]:
+    """Labelled initial similarities: the input orientation ('identity', centred and scaled), and with ``'pca'`` the principal-axis frames."""
+    cs, rs, Es, sds = _principal_frame(smp.S)
+    ct, rt, Et, sdt = _principal_frame(smp.T)
+    s0 = rt / rs if s.scale else 1.0
+    maps = [("identity", np.eye(3))]
+    if s.orientation == "pca":
+        for perm, signs, Q in _axis_maps(sds, sdt, s.axis_tolerance):
+            label = "perm=%s signs=%s" % ("".join(map(str, perm)), "".join("+" if x > 0 else "-" for x in signs))
+            maps.append((label, Et @ Q @ Es.T))
+    return [(label, Similarity(R0, s0, ct - s0 * (R0 @ cs))) for label, R0 in maps]
+
+
+def _best_hypothesis(refined: list, tie_tolerance: float):
+    """The ``(residual, label, sim, iterations)`` kept among ``refined``: among those within ``tie_tolerance`` of the lowest residual, the smallest rotation.
+
+    Symmetric shapes give several equally good hypotheses; the one closest
+    to the input's own orientation wins.
+    """
+    best = None
+    for h in refined:
+        if best is None or h[0] < best[0]:
+            best = h
+    ties = [h for h in refined if h[0] <= best[0] * (1.0 + tie_tolerance)]
+    return min(ties, key=lambda h: (_rotation_angle(h[2].rotation), h[0]))
+
+
+def _acceptance(refined: list, best, s: PrealignSettings) -> tuple[float, str]:
+    """Relative residual of the winner (over the worst hypothesis's) and the test that accepts it.
+
+    Raises
+    ------
+    RuntimeError
+        Neither ``max_residual`` nor ``max_relative_residual`` accepts it;
+        the message lists every hypothesis and the best one's
+        ``target_transform:`` line.
+    """
+    r, label, sim, _ = best
+    worst = max(h[0] for h in refined)
+    relative = r / worst if len(refined) > 1 and worst > 0 else float("nan")
+    if r <= s.max_residual:
+        return relative, "max_residual"
+    if relative <= s.max_relative_residual:
+        log.info("prealign: residual %.3g above max_residual, accepted at %.2f of the worst hypothesis's", r, relative)
+        return relative, "max_relative_residual"
+    listing = "; ".join(
+        f"{h[1]}: {_rotation_text(h[2].rotation)}, scale {h[2].scale:.4g}, residual {h[0]:.3g}"
+        for h in sorted(refined, key=lambda h: h[0])
+    )
+    raise RuntimeError(
+        f"rigid pre-alignment failed: the best of {len(refined)} hypotheses ({label}) leaves a "
+        f"residual of {r:.3g} of the target diagonal (> max_residual={s.max_residual}), "
+        f"{relative:.2f} of the worst one's (> max_relative_residual={s.max_relative_residual}); the "
+        f"shapes do not overlap in any tried alignment, or overlap alike in all. Hypotheses: {listing}. "
+        f"If the best one is right, add to the target's config entry: {target_transform_line(sim)} "
+        "(or pass transform=, the 4x4 source->target similarity)"
+    )
+
+
+def prealign(V_src, V_tgt, *, F_src=None, F_tgt=None, transform=None, settings: PrealignSettings | None = None) -> PrealignResult:
+    """Coarse similarity alignment of a source shape onto a target shape.
+
+    Parameters
+    ----------
+    V_src : (n, 3) array_like
+        Source vertices (or points).
+    V_tgt : (m, 3) array_like
+        Target vertices (or points).
+    F_src, F_tgt : (f, 3) int array_like, optional
+        Faces; when given, shapes are represented by area-uniform surface
+        samples (robust to uneven vertex density), otherwise by their points.
+    transform : (4, 4) array_like, optional
+        A known similarity source -> target. It is validated and returned
+        (``hypothesis='given'``), ICP-refined first with ``settings.refine``.
+    settings : PrealignSettings, optional
+        The options (hypotheses, ICP, acceptance); default
+        ``PrealignSettings()``.
 
     Returns
     -------
@@ -554,7 +660,7 @@ def prealign(
     Raises
     ------
     ValueError
-        On malformed input or an invalid ``transform``.
+        On malformed input, settings out of range or an invalid ``transform``.
     RuntimeError
         When the winner passes neither ``max_residual`` nor
         ``max_relative_residual``: the shapes do not overlap after any tried
@@ -573,106 +679,36 @@ def prealign(
     >>> bool(np.allclose(res.similarity.scale, 0.01, rtol=1e-3))
     True
     """
+    s = PrealignSettings() if settings is None else settings
     Vs = _as_points(V_src, "V_src", 4)
     Vt = _as_points(V_tgt, "V_tgt", 4)
-    if not 0.5 < trim <= 1.0:
-        raise ValueError(f"trim must be in (0.5, 1], got {trim}")
-    if n_samples < 10:
-        raise ValueError(f"n_samples must be >= 10, got {n_samples}")
-    if not max_residual > 0:
-        raise ValueError(f"max_residual must be positive, got {max_residual}")
-    if not 0.0 <= max_relative_residual < 1.0:
-        raise ValueError(f"max_relative_residual must be in [0, 1), got {max_relative_residual}")
-    diag = bbox_diagonal(Vt)
-    if not diag > 0:
+    s.check()
+    if not bbox_diagonal(Vt) > 0:
         raise ValueError("V_tgt: all target points coincide; the target has no extent")
     if not bbox_diagonal(Vs) > 0:
         raise ValueError("V_src: all source points coincide; the source has no extent")
-
-    from scipy.spatial import cKDTree  # imported here: a job that only fits similarities (retargeting) does not load it
-
-    rng = np.random.default_rng(seed)
-    S = _surface_samples(Vs, F_src, 4 * n_samples, rng)
-    T = _surface_samples(Vt, F_tgt, 4 * n_samples, rng)
-    tree_S = cKDTree(S)
-    tree_T = cKDTree(T)
-    q_S = rng.choice(len(S), size=min(n_samples, len(S)), replace=False)
-    q_T = rng.choice(len(T), size=min(n_samples, len(T)), replace=False)
-
-    def residual_of(sim: Similarity) -> float:
-        X = sim.apply(S[q_S])
-        Tinv = ((T[q_T] - sim.translation) @ sim.rotation) / sim.scale
-        d1, _ = tree_T.query(X, workers=_workers(len(X)))
-        d2, _ = tree_S.query(Tinv, workers=_workers(len(Tinv)))
-        return 0.5 * (_trimmed_mean(d1, trim) + _trimmed_mean(d2 * sim.scale, trim)) / diag
-
-    icp_kw = dict(scale=scale, trim=trim, max_iterations=max_iterations, tolerance=tolerance, q_S=q_S, q_T=q_T)
-
+    smp = _Samples.draw(Vs, Vt, F_src, F_tgt, s)
     if transform is not None:
         sim = similarity_from_matrix(transform)
         it = 0
-        if refine:
-            sim, it = _icp(S, T, tree_S, tree_T, sim, **icp_kw)
-        r = residual_of(sim)
+        if s.refine:
+            sim, it = _icp(smp, sim, s)
+        r = smp.residual(sim, s.trim)
         log.info("prealign: given transform, residual %.4g of the target diagonal", r)
         return PrealignResult(sim.matrix, sim, "given", r, {"given": r}, it)
-
-    cs, rs, Es, sds = _principal_frame(S)
-    ct, rt, Et, sdt = _principal_frame(T)
-    s0 = rt / rs if scale else 1.0
-    residuals: dict[str, float] = {}
     refined = []
-    best = None
-    # the input orientation itself ('identity': centred and scaled, not
-    # rotated) is always a hypothesis; 'pca' adds the principal-axis frames
-    maps = [("identity", np.eye(3))]
-    if orientation == "pca":
-        for perm, signs, Q in _axis_maps(sds, sdt, axis_tolerance):
-            label = "perm=%s signs=%s" % ("".join(map(str, perm)), "".join("+" if x > 0 else "-" for x in signs))
-            maps.append((label, Et @ Q @ Es.T))
-    elif orientation != "keep":
-        raise ValueError(f"orientation must be 'pca' or 'keep', got {orientation!r}")
-    for label, R0 in maps:
-        init = Similarity(R0, s0, ct - s0 * (R0 @ cs))
-        sim, it = _icp(S, T, tree_S, tree_T, init, **icp_kw)
-        r = residual_of(sim)
-        residuals[label] = r
+    for label, init in _initial_hypotheses(smp, s):
+        sim, it = _icp(smp, init, s)
+        r = smp.residual(sim, s.trim)
         log.debug("prealign: hypothesis %s -> residual %.4g (%d ICP iterations)", label, r, it)
         refined.append((r, label, sim, it))
-        if best is None or r < best[0]:
-            best = (r, label, sim, it)
+    residuals = {label: r for r, label, _, _ in refined}
+    best = _best_hypothesis(refined, s.tie_tolerance)
     r, label, sim, it = best
-    # symmetric shapes give several equally good hypotheses: among those
-    # within tie_tolerance of the best, keep the one closest to the input's
-    # own orientation (smallest rotation angle)
-    ties = [h for h in refined if h[0] <= r * (1.0 + tie_tolerance)]
-    r, label, sim, it = min(ties, key=lambda h: (_rotation_angle(h[2].rotation), h[0]))
     log.info(
         "prealign: %d hypotheses, best %s residual %.4g of the target diagonal (scale %.4g); all: %s",
-        len(residuals),
-        label,
-        r,
-        sim.scale,
+        len(residuals), label, r, sim.scale,
         ", ".join(f"{k}: {v:.3g}" for k, v in sorted(residuals.items(), key=lambda kv: kv[1])),
     )
-    worst = max(residuals.values())
-    relative = r / worst if len(residuals) > 1 and worst > 0 else float("nan")
-    if r <= max_residual:
-        accepted_by = "max_residual"
-    elif relative <= max_relative_residual:
-        accepted_by = "max_relative_residual"
-        log.info("prealign: residual %.3g above max_residual, accepted at %.2f of the worst hypothesis's", r, relative)
-    else:
-        listing = "; ".join(
-            f"{h[1]}: {_rotation_text(h[2].rotation)}, scale {h[2].scale:.4g}, residual {h[0]:.3g}"
-            for h in sorted(refined, key=lambda h: h[0])
-        )
-        raise RuntimeError(
-            f"rigid pre-alignment failed: the best of {len(residuals)} hypotheses ({label}) leaves a "
-            f"residual of {r:.3g} of the target diagonal (> max_residual={max_residual}), "
-            f"{relative:.2f} of the worst one's (> max_relative_residual={max_relative_residual}); the "
-            f"shapes do not overlap in any tried alignment, or overlap alike in all. Hypotheses: {listing}. "
-            f"If the best one is right, add to the target's config entry: {target_transform_line(sim)} "
-            "(or pass transform=, the 4x4 source->target similarity)"
-        )
+    relative, accepted_by = _acceptance(refined, best, s)
     return PrealignResult(sim.matrix, sim, label, r, residuals, it, relative, accepted_by)

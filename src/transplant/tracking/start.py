@@ -69,6 +69,7 @@ import numpy as np
 from ..deformation_graph import DeformationGraph
 from ..graph_registration import GraphRegistration, data_subset
 from ..sdf import NormalisedSDF, SignedDistance, hole_mask
+from ..settings import RegisterSettings
 from .solver import FrameSolver, _State
 
 __all__ = ["StartChooser", "Start"]
@@ -131,20 +132,14 @@ class StartChooser:
         V_rest = solver.V_rest
         self._centre = 0.5 * (V_rest.min(axis=0) + V_rest.max(axis=0))
         opts = dict(self.coarse_options)
-        init_keys = ("w_rot", "w_con", "damping", "solver_options", "projection_steps")
-        self._coarse_init = dict(w_rot=1.0, w_con=10.0)
-        self._coarse_init.update({k: opts.pop(k) for k in init_keys if k in opts})
-        self._coarse_run = dict(
-            w_dist_start=1.0,
-            w_dist_max=32.0,
-            max_steps=8,
-            tolerance=1e-3,
-            refactor="run",
-            prune_distance=solver.prune_distance,
-            prune_angle=solver.prune_angle,
+        self._coarse_solver_options = opts.pop("solver_options", None)
+        self._coarse_solve = dict(refactor="run", **{k: opts.pop(k) for k in ("refactor", "cg_iterations", "max_retries") if k in opts})
+        self._coarse_settings = dataclasses.replace(
+            RegisterSettings(w_rot=1.0, w_con=10.0, projection_steps=1, two_way=None, w_dist_start=1.0, w_dist_max=32.0, w_dist_factor=2.0,
+                             max_steps=8, tolerance=1e-3, prune_distance=solver.prune_distance, prune_angle=solver.prune_angle),
+            **opts,
         )
-        self._coarse_run.update(opts)
-        self._coarse_full = dict(w_dist_start=1.0 / 128.0, max_steps=40, refactor="schedule")
+        self._coarse_full = dataclasses.replace(self._coarse_settings, w_dist_start=1.0 / 128.0, max_steps=40)
 
     def rigid_align(self, sdf: SignedDistance, V: np.ndarray) -> tuple[np.ndarray, int]:
         """Rigidly move ``V`` onto the frame: point-to-plane Gauss-Newton over 6 DOF.
@@ -219,11 +214,11 @@ class StartChooser:
         Süßmuth, Zollhöfer & Greiner 2010, Sec. 3 (``E_reg2``); Sumner et
         al. 2007; Li et al. 2008 (``w_dist`` schedule).
         """
-        run = dict(self._coarse_run, **self._coarse_full) if full else dict(self._coarse_run)
+        solve = dict(self._coarse_solve, refactor="schedule") if full else self._coarse_solve
         D = self.diagonal
         reg = self.coarse_solver()
         reg.rebase((V - self._centre) / D)
-        res = reg.run(NormalisedSDF(sdf, self._centre, D), X0, **run)
+        res = reg.run(NormalisedSDF(sdf, self._centre, D), X0, settings=self._coarse_full if full else self._coarse_settings, **solve)
         return res.V * D + self._centre, res
 
     def coarse_solver(self) -> GraphRegistration:
@@ -238,7 +233,8 @@ class StartChooser:
             Y0 = (self.solver.V_rest - self._centre) / self.diagonal
             g = DeformationGraph.from_mesh(Y0, self.solver.F, n_nodes=self.coarse_nodes)
             idx, w = data_subset(Y0, self.coarse_samples)
-            self._coarse_solver = GraphRegistration(g, self.solver.F, data_vertices=idx, data_weights=w, **self._coarse_init)
+            self._coarse_solver = GraphRegistration(g, self.solver.F, self._coarse_settings, data_vertices=idx, data_weights=w,
+                                                    solver_options=self._coarse_solver_options)
         return self._coarse_solver
 
     def predicted_start(self, V_init: np.ndarray, V_before: np.ndarray | None, history=None):
