@@ -85,6 +85,7 @@ FILENAMES = {
     "pc2": "animation.pc2",
     "mdd": "animation.mdd",
     "usd": "animation.usdc",
+    "abc": "animation.abc",
     "glb": "animation.glb",
     "glb-pca": "animation-pca.glb",
 }
@@ -790,7 +791,8 @@ def export_animation(
         The data's up axis.
     meters_per_unit : float
         Size of one unit in metres (> 0).
-    formats : sequence of {'obj', 'pc2', 'mdd', 'usd', 'glb', 'glb-pca'}
+    formats : sequence of {'obj', 'pc2', 'mdd', 'usd', 'glb', 'glb-pca', 'abc'}
+        ``abc`` runs Blender (:func:`transplant.alembic.write_abc`).
     start_frame : float
         Frame number of the first frame in PC2 and USD. With 0, frame k of
         every format plays at Blender's scene frame k (Mesh Cache frame
@@ -837,6 +839,10 @@ def export_animation(
         elif fmt == "glb":
             write_glb(p, rest_V, frames=anim.frames, fps=fps, up_axis=up_axis, meters_per_unit=meters_per_unit, names=anim.names,
                       asset=anim.rest)
+        elif fmt == "abc":
+            from .alembic import write_abc
+
+            write_abc(p, anim.rest, anim.frames, fps=fps, start_frame=round(start_frame), up_axis=up_axis)
         else:
             tol = None if pca_rms_tolerance is None else pca_rms_tolerance * float(np.linalg.norm(np.ptp(rest_V, axis=0)))
             basis = morph_basis(rest_V, anim.frames, pca_components, tol)

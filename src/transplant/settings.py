@@ -723,8 +723,8 @@ class ExportSettings(_Settings):
     )
     formats: list = setting(
         ["obj", "pc2", "mdd", "usd", "glb"],
-        {"type": "array", "minItems": 1, "uniqueItems": True, "items": {"enum": ["obj", "pc2", "mdd", "usd", "glb", "glb-pca"]}},
-        "Files to write: obj (rest.obj), pc2 (animation.pc2), mdd (animation.mdd), usd (animation.usdc), glb (animation.glb, one morph target per frame), glb-pca (animation-pca.glb, a truncated basis of morph targets).",
+        {"type": "array", "minItems": 1, "uniqueItems": True, "items": {"enum": ["obj", "pc2", "mdd", "usd", "glb", "glb-pca", "abc"]}},
+        "Files to write: obj (rest.obj), pc2 (animation.pc2), mdd (animation.mdd), usd (animation.usdc), glb (animation.glb, one morph target per frame), glb-pca (animation-pca.glb, a truncated basis of morph targets), abc (animation.abc, Alembic written by Blender: needs the bpy module or a blender executable with Alembic).",
     )
     start_frame: float = setting(
         0.0,

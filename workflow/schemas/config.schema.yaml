@@ -763,6 +763,7 @@ properties:
           - usd
           - glb
           - glb-pca
+          - abc
         default:
         - obj
         - pc2
@@ -770,7 +771,8 @@ properties:
         - usd
         - glb
         description: 'Files to write: obj (rest.obj), pc2 (animation.pc2), mdd (animation.mdd), usd (animation.usdc), glb
-          (animation.glb, one morph target per frame), glb-pca (animation-pca.glb, a truncated basis of morph targets).'
+          (animation.glb, one morph target per frame), glb-pca (animation-pca.glb, a truncated basis of morph targets), abc
+          (animation.abc, Alembic written by Blender: needs the bpy module or a blender executable with Alembic).'
       start_frame:
         type: number
         default: 0.0
