@@ -69,14 +69,15 @@ def fit_one(src: str, out: str, voxel: str) -> None:
     from transplant.hrbf import HRBF
     from transplant.io import read_points
     from transplant.pointcloud import estimate_normals
+    from transplant.settings import HrbfSettings
 
     t0 = time.perf_counter()
     ps = read_points(src)
     t1 = time.perf_counter()
     N = estimate_normals(ps.points) if ps.normals is None else ps.normals
     tn = time.perf_counter()
-    kw = {} if voxel == "default" else {"voxel": None if voxel == "none" else float(voxel)}
-    f = HRBF.fit(ps.points, N, source=src, **kw)
+    s = HrbfSettings() if voxel == "default" else HrbfSettings(voxel=None if voxel == "none" else float(voxel))
+    f = HRBF.fit(ps.points, N, source=src, settings=s)
     t2 = time.perf_counter()
     f.save(out)
     normals = "" if ps.normals is not None else f"normals estimated {tn - t1:.2f} s, "

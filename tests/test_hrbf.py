@@ -5,6 +5,7 @@ import pytest
 
 from transplant.hrbf import HRBF, wendland_c4
 from transplant.pointcloud import mean_spacing
+from transplant.settings import HrbfSettings
 
 R_TORUS, r_TORUS = 1.0, 0.4
 
@@ -132,7 +133,7 @@ def test_signed_distance_in_band(fitted_dense):
 def test_far_field_is_defined_and_signed():
     rng = np.random.default_rng(7)
     P, N = sphere(1000, rng)
-    f = HRBF.fit(P, N, voxel=None)  # unaveraged: the points stay exactly on the sphere
+    f = HRBF.fit(P, N, settings=HrbfSettings(voxel=None))  # unaveraged: the points stay exactly on the sphere
     X = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.5], [3.0, 0.0, 0.0], [100.0, 0, 0]])
     v, g = f.evaluate(X)
     assert np.all(np.isfinite(v)) and np.all(np.isfinite(g))
@@ -149,7 +150,7 @@ def test_noisy_positions_degrade_gracefully():
     Pn = P + rng.normal(scale=0.002 * diag, size=P.shape)
     # setting for noisy scans: stop at 4 spacings and regularise; every
     # sample is fitted (voxel averaging has its own test below)
-    f = HRBF.fit(Pn, N, regularization=1.0, finest_spacing=4 * mean_spacing(Pn), voxel=None)
+    f = HRBF.fit(Pn, N, regularization=1.0, finest_spacing=4 * mean_spacing(Pn), settings=HrbfSettings(voxel=None))
     v, g = f.evaluate(Q)
     # noise sigma is 0.2% of the diagonal; the fit averages it: measured max
     # |f| = 0.47% of the diagonal (2.3 sigma, the worst of 1000 samples) and
@@ -213,7 +214,7 @@ def test_fit_errors_name_the_source_and_the_fix():
         HRBF.fit(np.ones((50, 3)), N[:50], source="scans/003.ply")
     # a triangle soup: every vertex written once per face, so each has an exact twin
     with pytest.raises(ValueError, match=r"target.obj: every point has an exact duplicate.*triangle soup"):
-        HRBF.fit(np.vstack([P, P]), np.vstack([N, N]), voxel=None, source="target.obj")
+        HRBF.fit(np.vstack([P, P]), np.vstack([N, N]), settings=HrbfSettings(voxel=None), source="target.obj")
     Nz = N.copy()
     Nz[5] = 0
     with pytest.raises(ValueError, match=r"normals of target.obj hold 1 zero-length.*check_target_mesh"):
@@ -221,7 +222,7 @@ def test_fit_errors_name_the_source_and_the_fix():
     with pytest.raises(ValueError, match=r"s.ply has 1 point"):
         HRBF.fit(P[:1], N[:1], source="s.ply")
     with pytest.raises(ValueError, match="voxel"):
-        HRBF.fit(P, N, voxel=2.0)
+        HRBF.fit(P, N, settings=HrbfSettings(voxel=2.0))
     # with the default averaging the duplicates merge and the fit works
     f = HRBF.fit(np.vstack([P, P]), np.vstack([N, N]))
     assert len(f.points) == len(P)
@@ -238,7 +239,7 @@ def _sparse_and_dense_errors(n_dense: int, noise: float):
         P, N = sphere(n, rng)
         diag = diagonal(P)
         Pn = P + rng.normal(scale=noise * diag, size=(n, 1)) * N
-        v, g = HRBF.fit(Pn, N, voxel=vox).evaluate(Q)
+        v, g = HRBF.fit(Pn, N, settings=HrbfSettings(voxel=vox)).evaluate(Q)
         errs.append((np.median(np.abs(v)) / diag, np.median(angle_deg(g, QN))))
     return errs
 
@@ -273,8 +274,8 @@ def test_dense_scan_fits_at_least_as_well_as_a_sparse_one():
 )
 def test_fit_rejects_bad_parameters(kwargs, match):
     P, N = sphere(100, np.random.default_rng(7))
-    with pytest.raises(ValueError, match=match):
-        HRBF.fit(P, N, **kwargs)
+    with pytest.raises(ValueError, match=match):  # voxel: the settings object refuses it, or the fit
+        HRBF.fit(P, N, **{k: v for k, v in kwargs.items() if k != "voxel"}, settings=HrbfSettings(**{k: v for k, v in kwargs.items() if k == "voxel"}))
 
 
 def test_cg_and_cholesky_agree():

@@ -68,7 +68,7 @@ from scipy.spatial import cKDTree
 from transplant.hrbf_kernel import Grid, PointGrid, build_grid, evaluate_grids
 from transplant.io import atomic_path
 from transplant.pointcloud import as_points, mean_spacing, occupied_voxels, poisson_disk_subsample, voxel_average
-from transplant.settings import HrbfSettings, takes_settings
+from transplant.settings import HrbfSettings
 
 try:  # CHOLMOD supernodal Cholesky; scipy's SuperLU is the fallback
     from sksparse.cholmod import cholesky as _cholmod
@@ -83,7 +83,6 @@ _FORMAT_VERSION = 1
 _FEW_POINTS = 200  # fits to fewer points are logged as a warning
 _CG_MIN = 2000  # levels with more centres are solved by CG with solver='auto'
 _CG_RTOL = 1e-6  # relative residual of the CG solves
-_VOXEL = 0.004  # default averaging voxel, fraction of the bounding-box diagonal
 _AVERAGE_MIN = 2.0  # average only when occupied voxels hold this many points on average
 _NOISE_VOXELS = 3.0  # the averaging voxel is at least this many times the depth noise ...
 _VOXEL_MAX = 0.02  # ... up to this fraction of the bounding-box diagonal
@@ -270,12 +269,12 @@ class HRBF:
 
     # ------------------------------------------------------------------ fit
     @classmethod
-    @takes_settings(HrbfSettings, ignore=("normals_k",))
     def fit(
         cls,
         points,
         normals,
         *,
+        settings: HrbfSettings | None = None,
         levels: int | None = None,
         base_spacing: float | None = None,
         finest_spacing: float | None = None,
@@ -283,7 +282,6 @@ class HRBF:
         regularization: float = 1e-6,
         ratio: float = 2.0,
         solver: str = "auto",
-        voxel: float | None = _VOXEL,
         source: str | None = None,
     ) -> "HRBF":
         """Fit the hierarchy to points with normals.
@@ -294,6 +292,23 @@ class HRBF:
             Sample positions, n >= 2.
         normals : (n, 3) array_like
             Normals pointing to the outside (normalised here).
+        settings : transplant.settings.HrbfSettings, optional
+            The stage's settings (default ``HrbfSettings()``); the fit reads
+            ``voxel``, the edge of the averaging grid as a fraction of the
+            bounding-box diagonal. When the occupied voxels hold at least 2
+            points on average, the points and normals in each voxel (split by
+            normal side) are replaced by their mean
+            (:func:`transplant.pointcloud.voxel_average`), so a dense scan
+            costs what this resolution needs and its depth noise averages
+            out; a scan about as sparse as the grid or sparser is fitted
+            point by point, as with ``None`` or 0. Voxels narrower than 3
+            times the depth noise leave biased means, so the edge then grows
+            to that, up to 1/50 of the diagonal; the noise is estimated from
+            the offsets of the input points along the normals of the nearest
+            means of voxels twice the default width. The default (1/250 of
+            the diagonal) lies well below the edge of a template of a few
+            thousand vertices (about 1/50 of the diagonal). :attr:`points`
+            holds the points fitted.
         levels : int, optional
             Number of levels. Default: as many as needed so that the
             coarsest spacing is at least ``base_spacing``.
@@ -328,27 +343,8 @@ class HRBF:
             relative residual of 1e-6, or ``'auto'`` (CG for levels with
             more than 2000 centres, whose factorisation fill grows
             superlinearly; Cholesky below).
-        voxel : float or None
-            Edge of the averaging grid as a fraction of the bounding-box
-            diagonal. When the occupied voxels hold at least 2 points on
-            average, the points and normals in each voxel (split by normal
-            side) are replaced by their mean
-            (:func:`transplant.pointcloud.voxel_average`), so a dense scan
-            costs what this resolution needs and its depth noise averages
-            out; a scan about as sparse as the grid or sparser is fitted
-            point by point, as with ``None`` or 0. Voxels narrower than 3
-            times the depth noise leave biased means, so the edge then grows
-            to that, up to 1/50 of the diagonal; the noise is estimated from
-            the offsets of the input points along the normals of the nearest
-            means of voxels twice the default width. The default (1/250 of the diagonal) lies well below
-            the edge of a template of a few thousand vertices (about 1/50
-            of the diagonal).
-            :attr:`points` holds the points fitted.
         source : str, optional
             Name of the input (a file path) used in error messages.
-        settings : transplant.settings.HrbfSettings, optional
-            The stage's settings object: it gives every option above that is
-            not passed as a keyword (:func:`transplant.settings.takes_settings`).
 
         Returns
         -------
@@ -366,51 +362,12 @@ class HRBF:
         RuntimeError
             If conjugate gradients do not converge on a level.
         """
+        voxel = (HrbfSettings() if settings is None else settings).voxel
         where = "the points" if source is None else str(source)
-        P = as_points(points, f"points of {where}")
-        N = _normalise(normals, where)
-        if N.shape != P.shape:
-            raise ValueError(
-                f"{where}: points {P.shape} and normals {N.shape} must have the same shape"
-            )
-        if P.shape[0] < 2:
-            raise ValueError(f"{where} has {P.shape[0]} point(s); HRBF.fit needs at least 2")
-        if not support > 1.0:
-            raise ValueError(f"support must be > 1 (in level spacings), got {support}")
-        if not ratio > 1.0:
-            raise ValueError(f"ratio must be > 1, got {ratio}")
-        if not regularization >= 0.0:
-            raise ValueError(f"regularization must be >= 0, got {regularization}")
-        if solver not in {"auto", "cholmod", "cg"}:
-            raise ValueError(f"solver must be 'auto', 'cholmod' or 'cg', got {solver!r}")
-        if voxel is not None and not (np.isfinite(voxel) and 0.0 <= voxel < 1.0):
-            raise ValueError(
-                f"voxel must be a fraction of the bounding-box diagonal in [0, 1) or None, got {voxel}"
-            )
-        diag = float(np.linalg.norm(P.max(axis=0) - P.min(axis=0)))
-        if not diag > 1e-12 * max(float(np.abs(P).max()), 1e-300):
-            raise ValueError(
-                f"all {P.shape[0]} points of {where} coincide (at {P[0].tolist()}); the scan holds "
-                "no surface: remove the frame or fix the scanner export"
-            )
+        _check_fit_options(support, ratio, regularization, solver, voxel)
+        P, N, diag = _fit_input(points, normals, where)
         if voxel and P.shape[0] >= _AVERAGE_MIN * occupied_voxels(P, voxel * diag):
-            h = voxel * diag
-            # voxels narrower than a few noise sigmas leave biased means: the
-            # noise is measured against the means of voxels twice as wide
-            coarse = voxel_average(P, N, 2.0 * h)
-            sigma = _depth_noise(P, coarse.points, coarse.normals)
-            del coarse
-            if _NOISE_VOXELS * sigma > 1.2 * h:
-                h_noise = min(_NOISE_VOXELS * sigma, _VOXEL_MAX * diag)
-                log.info("%s: depth noise %.3g; averaging in voxels of %.3g instead of %.3g", where, sigma, h_noise, h)
-                h = h_noise
-            avg = voxel_average(P, N, h)
-            P, N = avg.points, avg.normals
-            if P.shape[0] < 2:
-                raise ValueError(
-                    f"{where}: the averaging grid (voxel={voxel} of the diagonal) leaves "
-                    f"{P.shape[0]} point; lower voxel"
-                )
+            P, N = _averaged(P, N, voxel, diag, where)
         if P.shape[0] < _FEW_POINTS:
             log.warning(
                 "%s: only %d points to fit; a frame this sparse leaves most template vertices "
@@ -418,58 +375,11 @@ class HRBF:
                 where, P.shape[0],
             )
         spacing = mean_spacing(P)
-        h0 = 0.5 * diag if base_spacing is None else float(base_spacing)
-        if not (np.isfinite(h0) and h0 > 0):
-            raise ValueError(f"base_spacing must be positive, got {h0}")
-        if finest_spacing is None and not spacing > 0:
-            raise ValueError(
-                f"{where}: every point has an exact duplicate (mean nearest-neighbour "
-                "distance 0), as in a triangle soup or a scan written twice; merge "
-                "duplicate points (trimesh merge_vertices for a mesh) or keep the "
-                "default voxel averaging"
-            )
-        hmin = spacing * 4.0 if finest_spacing is None else float(finest_spacing)
-        if not (np.isfinite(hmin) and hmin > 0):
-            raise ValueError(f"finest_spacing must be positive, got {hmin}")
-        if levels is None:
-            levels = 1 + max(0, int(np.ceil(np.log(h0 / hmin) / np.log(ratio) - 1e-9)))
-        if levels < 1:
-            raise ValueError(f"levels must be >= 1, got {levels}")
-        # anchored at the finest level; the coarsest spacing is >= base_spacing
-        spacings = hmin * ratio ** np.arange(levels - 1, -1, -1.0)
-        if levels == 1:
-            spacings = np.array([h0])
-
-        # nested Poisson-disk centres, fine to coarse: level l is a sample of
-        # level l+1's centres, so every level's centres are finest centres
-        sel = [np.empty(0, dtype=np.int64)] * levels
-        cand = np.arange(P.shape[0])
-        for lev in range(levels - 1, -1, -1):
-            cand = cand[poisson_disk_subsample(P[cand], spacings[lev])]
-            sel[lev] = cand
-        fine = sel[-1]
-        Xf = P[fine]
-        rv = np.zeros(fine.size)  # residual of the value constraint
-        rg = N[fine].copy()  # residual of the gradient constraint
-        out: list[_Level] = []
-        for lev, h in enumerate(spacings):
-            s = support * h
-            pos = np.searchsorted(fine, sel[lev])
-            C = Xf[pos]
-            M, dinv = _assemble(C, s, regularization)
-            rhs = np.empty((C.shape[0], 4))
-            rhs[:, 0] = rv[pos]
-            rhs[:, 1:] = s * rg[pos]
-            sol = _solve_spd(M, rhs.ravel(), dinv, solver).reshape(-1, 4)
-            coef = sol.copy()
-            coef[:, 1:] *= -1.0  # b = -g (beta = s b)
-            level = _Level(C, coef, s)
-            out.append(level)
-            if lev + 1 < levels:
-                df, dg = _evaluate_levels([level], Xf)
-                rv -= df
-                rg -= dg
+        spacings = _level_spacings(diag, spacing, levels, base_spacing, finest_spacing, ratio, where)
+        out = _fit_levels(P, N, _nested_centres(P, spacings), spacings, support, regularization, solver)
         return _outward(cls(P, spacing, out), where)
+
+    fit.__func__.settings_class = HrbfSettings  # the stage's settings class, as settings.takes_settings marks entry points
 
     def flipped(self) -> "HRBF":
         """The same surface with inside and outside exchanged: ``-f``.
@@ -597,6 +507,164 @@ class HRBF:
                     f"shapes {lv.centres.shape} and {lv.coef.shape}"
                 )
         return cls(points, spacing, levels)
+
+
+def _check_fit_options(support: float, ratio: float, regularization: float, solver: str, voxel: float | None) -> None:
+    """Raise ``ValueError`` on an option of :meth:`HRBF.fit` outside its range."""
+    if not support > 1.0:
+        raise ValueError(f"support must be > 1 (in level spacings), got {support}")
+    if not ratio > 1.0:
+        raise ValueError(f"ratio must be > 1, got {ratio}")
+    if not regularization >= 0.0:
+        raise ValueError(f"regularization must be >= 0, got {regularization}")
+    if solver not in {"auto", "cholmod", "cg"}:
+        raise ValueError(f"solver must be 'auto', 'cholmod' or 'cg', got {solver!r}")
+    if voxel is not None and not (np.isfinite(voxel) and 0.0 <= voxel < 1.0):
+        raise ValueError(
+            f"voxel must be a fraction of the bounding-box diagonal in [0, 1) or None, got {voxel}"
+        )
+
+
+def _fit_input(points, normals, where: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """Checked points (n, 3), unit normals (n, 3) and the points' bounding-box diagonal.
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, fewer than 2 points, zero normals, or points that all coincide.
+    """
+    P = as_points(points, f"points of {where}")
+    N = _normalise(normals, where)
+    if N.shape != P.shape:
+        raise ValueError(
+            f"{where}: points {P.shape} and normals {N.shape} must have the same shape"
+        )
+    if P.shape[0] < 2:
+        raise ValueError(f"{where} has {P.shape[0]} point(s); HRBF.fit needs at least 2")
+    diag = float(np.linalg.norm(P.max(axis=0) - P.min(axis=0)))
+    if not diag > 1e-12 * max(float(np.abs(P).max()), 1e-300):
+        raise ValueError(
+            f"all {P.shape[0]} points of {where} coincide (at {P[0].tolist()}); the scan holds "
+            "no surface: remove the frame or fix the scanner export"
+        )
+    return P, N, diag
+
+
+def _averaged(P: np.ndarray, N: np.ndarray, voxel: float, diag: float, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """Points (k, 3) and normals (k, 3) averaged in voxels of ``voxel * diag``, widened to 3 depth-noise sigmas.
+
+    Voxels narrower than a few noise sigmas leave biased means: the noise is
+    measured against the means of voxels twice as wide, and the edge grows to
+    ``_NOISE_VOXELS`` sigmas (at most ``_VOXEL_MAX`` of the diagonal).
+    """
+    h = voxel * diag
+    coarse = voxel_average(P, N, 2.0 * h)
+    sigma = _depth_noise(P, coarse.points, coarse.normals)
+    del coarse
+    if _NOISE_VOXELS * sigma > 1.2 * h:
+        h_noise = min(_NOISE_VOXELS * sigma, _VOXEL_MAX * diag)
+        log.info("%s: depth noise %.3g; averaging in voxels of %.3g instead of %.3g", where, sigma, h_noise, h)
+        h = h_noise
+    avg = voxel_average(P, N, h)
+    if avg.points.shape[0] < 2:
+        raise ValueError(
+            f"{where}: the averaging grid (voxel={voxel} of the diagonal) leaves "
+            f"{avg.points.shape[0]} point; lower voxel"
+        )
+    return avg.points, avg.normals
+
+
+def _level_spacings(diag: float, spacing: float, levels, base_spacing, finest_spacing, ratio: float, where: str) -> np.ndarray:
+    """Centre spacings of the levels, coarse to fine, (levels,): anchored at the finest, the coarsest at least ``base_spacing``.
+
+    Parameters
+    ----------
+    diag : float
+        Bounding-box diagonal of the points (``base_spacing`` defaults to half of it).
+    spacing : float
+        Their mean nearest-neighbour spacing (``finest_spacing`` defaults to 4 of it).
+    levels, base_spacing, finest_spacing, ratio, where
+        As in :meth:`HRBF.fit`.
+
+    Raises
+    ------
+    ValueError
+        A non-positive spacing, fewer than 1 level, or only duplicated points
+        (spacing 0) without ``finest_spacing``.
+    """
+    h0 = 0.5 * diag if base_spacing is None else float(base_spacing)
+    if not (np.isfinite(h0) and h0 > 0):
+        raise ValueError(f"base_spacing must be positive, got {h0}")
+    if finest_spacing is None and not spacing > 0:
+        raise ValueError(
+            f"{where}: every point has an exact duplicate (mean nearest-neighbour "
+            "distance 0), as in a triangle soup or a scan written twice; merge "
+            "duplicate points (trimesh merge_vertices for a mesh) or keep the "
+            "default voxel averaging"
+        )
+    hmin = spacing * 4.0 if finest_spacing is None else float(finest_spacing)
+    if not (np.isfinite(hmin) and hmin > 0):
+        raise ValueError(f"finest_spacing must be positive, got {hmin}")
+    if levels is None:
+        levels = 1 + max(0, int(np.ceil(np.log(h0 / hmin) / np.log(ratio) - 1e-9)))
+    if levels < 1:
+        raise ValueError(f"levels must be >= 1, got {levels}")
+    if levels == 1:
+        return np.array([h0])
+    return hmin * ratio ** np.arange(levels - 1, -1, -1.0)
+
+
+def _nested_centres(P: np.ndarray, spacings: np.ndarray) -> list[np.ndarray]:
+    """Indices into ``P`` of every level's centres, nested Poisson-disk samples picked fine to coarse.
+
+    Level ``l`` is a sample of level ``l + 1``'s centres, so every level's
+    centres are finest centres.
+    """
+    levels = len(spacings)
+    sel = [np.empty(0, dtype=np.int64)] * levels
+    cand = np.arange(P.shape[0])
+    for lev in range(levels - 1, -1, -1):
+        cand = cand[poisson_disk_subsample(P[cand], spacings[lev])]
+        sel[lev] = cand
+    return sel
+
+
+def _fit_levels(P, N, sel: list, spacings: np.ndarray, support: float, regularization: float, solver: str) -> list[_Level]:
+    """The levels, coarse to fine, each fitted to what the coarser ones leave of the Hermite data at the finest centres.
+
+    Parameters
+    ----------
+    P, N : (n, 3) float64
+        Points and unit normals.
+    sel : list of (m_l,) int64
+        Centre indices per level (:func:`_nested_centres`).
+    spacings : (levels,) float64
+    support, regularization, solver
+        As in :meth:`HRBF.fit`.
+    """
+    fine = sel[-1]
+    Xf = P[fine]
+    rv = np.zeros(fine.size)  # residual of the value constraint
+    rg = N[fine].copy()  # residual of the gradient constraint
+    out: list[_Level] = []
+    for lev, h in enumerate(spacings):
+        s = support * h
+        pos = np.searchsorted(fine, sel[lev])
+        C = Xf[pos]
+        M, dinv = _assemble(C, s, regularization)
+        rhs = np.empty((C.shape[0], 4))
+        rhs[:, 0] = rv[pos]
+        rhs[:, 1:] = s * rg[pos]
+        sol = _solve_spd(M, rhs.ravel(), dinv, solver).reshape(-1, 4)
+        coef = sol.copy()
+        coef[:, 1:] *= -1.0  # b = -g (beta = s b)
+        level = _Level(C, coef, s)
+        out.append(level)
+        if lev + 1 < len(spacings):
+            df, dg = _evaluate_levels([level], Xf)
+            rv -= df
+            rg -= dg
+    return out
 
 
 def _outward(model: HRBF, where: str) -> HRBF:
