@@ -74,7 +74,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ._numba import njit, prange
-from .arap import ARAPKernel, _newton_soa, fit_rotations, rotations_newton  # noqa: F401 (re-exported)
+from .arap import _newton_soa
 from .binding import Binding
 from .settings import TransplantSettings, takes_settings
 from .io import TEXT_DIGITS, PlyMesh, atomic_path, ply_bytes
@@ -443,7 +443,7 @@ class TargetTransfer:
         size, independent of its orientation).
     rotation_steps : int
         Newton steps per local step, warm-started from the previous
-        rotations (:func:`rotations_newton`). The local step then increases
+        rotations (:func:`transplant.arap.rotations_newton`). The local step then increases
         rather than maximises the rotation fit, which leaves the fixed points
         of the flip-flop iteration (exact ARAP solutions) unchanged.
     setup : TransferSetUp, optional
