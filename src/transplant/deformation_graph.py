@@ -125,6 +125,131 @@ def farthest_point_sampling(V: np.ndarray, n: int | None = None, spacing: float 
     return idx[:m]
 
 
+def _edge_length_graph(V: np.ndarray, E: np.ndarray) -> sp.csr_matrix:
+    """The mesh graph (n, n), symmetric, weighted by the Euclidean lengths of the edges ``E`` (e, 2)."""
+    n = len(V)
+    length = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1) + 1e-300
+    G = sp.coo_matrix((length, (E[:, 0], E[:, 1])), shape=(n, n)).tocsr()
+    return G + G.T
+
+
+def _cover_components(G: sp.csr_matrix, node_index: np.ndarray) -> np.ndarray:
+    """``node_index`` (m,) with the first vertex of every connected component of ``G`` that has no node appended."""
+    n = G.shape[0]
+    ncomp, comp = connected_components(G, directed=False)
+    has = np.zeros(ncomp, dtype=bool)
+    has[comp[node_index]] = True
+    if has.all():
+        return node_index
+    first = np.full(ncomp, -1)
+    first[comp[::-1]] = np.arange(n)[::-1]
+    return np.concatenate([node_index, first[~has]])
+
+
+def _candidate_nodes(G: sp.csr_matrix, E: np.ndarray, node_index: np.ndarray) -> np.ndarray:
+    """Candidate nodes per vertex, (n, C) int64 padded with ``m``: the 2-ring of its geodesic Voronoi region.
+
+    The regions are found by a multi-source Dijkstra from the nodes over the
+    mesh graph ``G``; two regions are adjacent when a mesh edge of ``E``
+    crosses between them.
+    """
+    n, m = G.shape[0], len(node_index)
+    _, _, source = dijkstra(G, directed=False, indices=node_index, min_only=True, return_predecessors=True)
+    region = np.empty(n, dtype=np.int64)
+    lookup = np.full(n, -1, dtype=np.int64)
+    lookup[node_index] = np.arange(m)
+    region[:] = lookup[source]
+    # region adjacency (mesh edges across regions) and its 2-ring
+    ri, rj = region[E[:, 0]], region[E[:, 1]]
+    cross = ri != rj
+    A = sp.coo_matrix(
+        (np.ones(2 * cross.sum() + m), (np.concatenate([ri[cross], rj[cross], np.arange(m)]), np.concatenate([rj[cross], ri[cross], np.arange(m)]))),
+        shape=(m, m),
+    ).tocsr()
+    A.data[:] = 1.0
+    A2 = (A @ A).tocsr()
+    A2.sort_indices()
+    deg = np.diff(A2.indptr)
+    C = int(deg.max())
+    table = np.full((m, C), m, dtype=np.int64)  # m = padding
+    col = np.arange(A2.nnz) - np.repeat(A2.indptr[:-1], deg)
+    table[np.repeat(np.arange(m), deg), col] = A2.indices
+    return table[region]
+
+
+def _blend_weights(V: np.ndarray, P: np.ndarray, cand: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k`` nearest candidate nodes of every vertex and their weights ``(1 - d / d_max)^2`` (Sumner et al. 2007, Eq. 3).
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    P : (m, 3) float64
+        Node positions.
+    cand : (n, C) int64
+        Candidate nodes per vertex (:func:`_candidate_nodes`), ``m`` for padding.
+    k : int
+
+    Returns
+    -------
+    vertex_nodes : (n, k) int64
+    weights : (n, k) float64
+        Rows sum to 1; ``d_max`` is the distance of the ``(k + 1)``-th
+        candidate. Vertices with too few candidates are padded (zero weight)
+        and their ``d_max`` widened; equidistant candidates get uniform weights.
+    """
+    n, C = cand.shape
+    m = len(P)
+    Ppad = np.vstack([P, np.full((1, 3), np.inf)])
+    d = np.linalg.norm(V[:, None, :] - Ppad[cand], axis=2)
+    d[cand == m] = np.inf
+    kk = min(k + 1, C)
+    part = np.argpartition(d, kk - 1, axis=1)[:, :kk] if kk < C else np.argsort(d, axis=1)[:, :kk]
+    dsel = np.take_along_axis(d, part, axis=1)
+    order = np.argsort(dsel, axis=1)
+    part = np.take_along_axis(part, order, axis=1)
+    dsel = np.take_along_axis(dsel, order, axis=1)
+    nodes_sel = np.take_along_axis(cand, part, axis=1)
+    kn = min(k, kk)
+    vn = nodes_sel[:, :kn]
+    dn = dsel[:, :kn]
+    if kk > kn:
+        dmax = dsel[:, kn]
+    else:
+        dmax = np.full(n, np.inf)
+    # vertices with too few geodesic candidates: pad and widen d_max
+    valid = np.isfinite(dn)
+    fallback = ~np.isfinite(dmax)
+    if fallback.any():
+        dmax[fallback] = 1.5 * np.where(valid[fallback], dn[fallback], 0.0).max(axis=1) + 1e-12
+    dn = np.where(valid, dn, dmax[:, None])
+    vn = np.where(valid, vn, vn[:, :1])
+    w = (1.0 - dn / dmax[:, None]) ** 2
+    w = np.where(valid, w, 0.0)
+    s = w.sum(axis=1)
+    flat = s <= 1e-300  # all candidates equidistant: uniform weights
+    if flat.any():
+        w[flat] = valid[flat] / valid[flat].sum(axis=1, keepdims=True)
+        s = w.sum(axis=1)
+    w /= s[:, None]
+    if kn < k:  # tiny graphs: pad to k columns with zero weight
+        pad = k - kn
+        vn = np.hstack([vn, np.repeat(vn[:, :1], pad, axis=1)])
+        w = np.hstack([w, np.zeros((n, pad))])
+    return vn, w
+
+
+def _shared_vertex_edges(vn: np.ndarray, w: np.ndarray, k: int) -> np.ndarray:
+    """Graph edges (e, 2) int64, sorted pairs ``i < j``: the node pairs that influence a common vertex."""
+    inf = (w > 0)
+    a, b = np.triu_indices(k, 1)
+    ea = vn[:, a][inf[:, a] & inf[:, b]]
+    eb = vn[:, b][inf[:, a] & inf[:, b]]
+    e = np.stack([np.minimum(ea, eb), np.maximum(ea, eb)], axis=1)
+    e = e[e[:, 0] != e[:, 1]]
+    e = np.unique(e, axis=0) if len(e) else np.zeros((0, 2), dtype=np.int64)
+    return e.astype(np.int64)
+
+
 @dataclass
 class DeformationGraph:
     """An embedded deformation graph on a triangle mesh.
@@ -214,97 +339,19 @@ class DeformationGraph:
             n_nodes = int(min(n, 1000, max(k + 1, n // 20)))
         if n_nodes is not None and not k + 1 <= n_nodes <= n:
             raise ValueError(f"n_nodes must be in [k + 1, n] = [{k + 1}, {n}], got {n_nodes}")
-        node_index = farthest_point_sampling(V, n_nodes, spacing)
-
-        # mesh graph with Euclidean edge lengths
         E = mesh_edges(F)
-        length = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1) + 1e-300
-        G = sp.coo_matrix((length, (E[:, 0], E[:, 1])), shape=(n, n)).tocsr()
-        G = G + G.T
-        # every connected component needs a node
-        ncomp, comp = connected_components(G, directed=False)
-        has = np.zeros(ncomp, dtype=bool)
-        has[comp[node_index]] = True
-        if not has.all():
-            first = np.full(ncomp, -1)
-            first[comp[::-1]] = np.arange(n)[::-1]
-            node_index = np.concatenate([node_index, first[~has]])
+        G = _edge_length_graph(V, E)
+        node_index = _cover_components(G, farthest_point_sampling(V, n_nodes, spacing))
         m = len(node_index)
         if m < k + 1:
             raise ValueError(
                 f"the graph has {m} nodes but k + 1 = {k + 1} are needed; lower k or the spacing, or raise n_nodes"
             )
         P = V[node_index]
-
-        # geodesic Voronoi regions (multi-source Dijkstra)
-        _, _, source = dijkstra(G, directed=False, indices=node_index, min_only=True, return_predecessors=True)
-        region = np.empty(n, dtype=np.int64)
-        lookup = np.full(n, -1, dtype=np.int64)
-        lookup[node_index] = np.arange(m)
-        region[:] = lookup[source]
-        # region adjacency (mesh edges across regions) and its 2-ring
-        ri, rj = region[E[:, 0]], region[E[:, 1]]
-        cross = ri != rj
-        A = sp.coo_matrix(
-            (np.ones(2 * cross.sum() + m), (np.concatenate([ri[cross], rj[cross], np.arange(m)]), np.concatenate([rj[cross], ri[cross], np.arange(m)]))),
-            shape=(m, m),
-        ).tocsr()
-        A.data[:] = 1.0
-        A2 = (A @ A).tocsr()
-        A2.sort_indices()
-        deg = np.diff(A2.indptr)
-        C = int(deg.max())
-        table = np.full((m, C), m, dtype=np.int64)  # m = padding
-        col = np.arange(A2.nnz) - np.repeat(A2.indptr[:-1], deg)
-        table[np.repeat(np.arange(m), deg), col] = A2.indices
-        cand = table[region]  # (n, C)
-        Ppad = np.vstack([P, np.full((1, 3), np.inf)])
-        d = np.linalg.norm(V[:, None, :] - Ppad[cand], axis=2)
-        d[cand == m] = np.inf
-        kk = min(k + 1, C)
-        part = np.argpartition(d, kk - 1, axis=1)[:, :kk] if kk < C else np.argsort(d, axis=1)[:, :kk]
-        dsel = np.take_along_axis(d, part, axis=1)
-        order = np.argsort(dsel, axis=1)
-        part = np.take_along_axis(part, order, axis=1)
-        dsel = np.take_along_axis(dsel, order, axis=1)
-        nodes_sel = np.take_along_axis(cand, part, axis=1)
-        kn = min(k, kk)
-        vn = nodes_sel[:, :kn]
-        dn = dsel[:, :kn]
-        if kk > kn:
-            dmax = dsel[:, kn]
-        else:
-            dmax = np.full(n, np.inf)
-        # vertices with too few geodesic candidates: pad and widen d_max
-        valid = np.isfinite(dn)
-        fallback = ~np.isfinite(dmax)
-        if fallback.any():
-            dmax[fallback] = 1.5 * np.where(valid[fallback], dn[fallback], 0.0).max(axis=1) + 1e-12
-        dn = np.where(valid, dn, dmax[:, None])
-        vn = np.where(valid, vn, vn[:, :1])
-        w = (1.0 - dn / dmax[:, None]) ** 2
-        w = np.where(valid, w, 0.0)
-        s = w.sum(axis=1)
-        flat = s <= 1e-300  # all candidates equidistant: uniform weights
-        if flat.any():
-            w[flat] = valid[flat] / valid[flat].sum(axis=1, keepdims=True)
-            s = w.sum(axis=1)
-        w /= s[:, None]
-        if kn < k:  # tiny graphs: pad to k columns with zero weight
-            pad = k - kn
-            vn = np.hstack([vn, np.repeat(vn[:, :1], pad, axis=1)])
-            w = np.hstack([w, np.zeros((n, pad))])
-        rows = np.repeat(np.arange(n), k)
-        Wm = sp.coo_matrix((w.ravel(), (rows, vn.ravel())), shape=(n, m)).tocsr()
-        # edges: pairs of nodes influencing a common vertex
-        inf = (w > 0)
-        a, b = np.triu_indices(k, 1)
-        ea = vn[:, a][inf[:, a] & inf[:, b]]
-        eb = vn[:, b][inf[:, a] & inf[:, b]]
-        e = np.stack([np.minimum(ea, eb), np.maximum(ea, eb)], axis=1)
-        e = e[e[:, 0] != e[:, 1]]
-        e = np.unique(e, axis=0) if len(e) else np.zeros((0, 2), dtype=np.int64)
-        return cls(V, node_index.astype(np.int64), P, vn.astype(np.int64), w, Wm, e.astype(np.int64))
+        cand = _candidate_nodes(G, E, node_index)
+        vn, w = _blend_weights(V, P, cand, k)
+        Wm = sp.coo_matrix((w.ravel(), (np.repeat(np.arange(n), k), vn.ravel())), shape=(n, m)).tocsr()
+        return cls(V, node_index.astype(np.int64), P, vn.astype(np.int64), w, Wm, _shared_vertex_edges(vn, w, k))
 
     def identity(self) -> np.ndarray:
         """The identity deformation ``X`` (m, 3, 4): ``M_j = I``, ``t_j = 0``."""
