@@ -281,7 +281,7 @@ def _dataset(tmp_path, names, **keys):
     for n in names:
         (tmp_path / "scans" / f"s_{n}.ply").write_text("x")
     (tmp_path / "target.ply").write_text("x")
-    schema = tconfig.load_schema(Path(__file__).resolve().parents[1] / "workflow" / "schemas" / "config.schema.yaml")
+    schema = Path(__file__).resolve().parents[1] / "workflow" / "schemas" / "config.schema.yaml"
     entry = {"scans": str(tmp_path / "scans" / "s_{frame}.ply"), "target": str(tmp_path / "target.ply"), **keys}
     cfg = tconfig.validate({"datasets": {"d": entry}}, schema)
     return tconfig.resolve_dataset("d", cfg["datasets"]["d"])
@@ -314,7 +314,7 @@ def test_capture_keys_an_animation_or_a_bad_box_cannot_use_are_refused(tmp_path)
 
     from transplant import config as tconfig
 
-    schema = tconfig.load_schema(Path(__file__).resolve().parents[1] / "workflow" / "schemas" / "config.schema.yaml")
+    schema = Path(__file__).resolve().parents[1] / "workflow" / "schemas" / "config.schema.yaml"
     with pytest.raises(ValueError, match=r"dataset 'a': unit apply to scans .*not to an animation dataset.*remove it"):
         tconfig.validate({"datasets": {"a": {"animation": "f{frame}.obj", "target": "t.ply", "unit": "mm"}}}, schema)
     with pytest.raises(ValueError, match=r"datasets\.d\.crop = .* is not a box: give \[\[x0, y0, z0\], \[x1, y1, z1\]\]"):
@@ -339,7 +339,7 @@ def _depth_dataset(tmp_path, images, check=True):
     from transplant import config as tconfig
 
     (tmp_path / "target.ply").write_text("x")
-    schema = tconfig.load_schema(Path(__file__).resolve().parents[1] / "workflow" / "schemas" / "config.schema.yaml")
+    schema = Path(__file__).resolve().parents[1] / "workflow" / "schemas" / "config.schema.yaml"
     entry = {"depth": {"images": images, "cameras": str(tmp_path / "depth" / "cameras.json")}, "target": str(tmp_path / "target.ply")}
     cfg = tconfig.validate({"datasets": {"d": entry}}, schema)
     return tconfig.resolve_dataset("d", cfg["datasets"]["d"])

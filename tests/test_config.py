@@ -13,7 +13,7 @@ SCHEMA = Path(__file__).resolve().parents[1] / "workflow" / "schemas" / "config.
 
 @pytest.fixture
 def schema():
-    return tconfig.load_schema(SCHEMA)
+    return SCHEMA
 
 
 def _scans(tmp_path, names=("1", "2", "10")):
@@ -41,7 +41,7 @@ def test_default_config_is_valid_and_every_key_is_described(schema, repo):
         if isinstance(extra, dict):
             walk(extra, f"{path}.*")
 
-    walk(schema, "")
+    walk(tconfig.load_schema(schema), "")
 
 
 def test_unknown_key_is_named(schema):

@@ -84,6 +84,21 @@ def test_thousand_frame_chain_builds_without_recursion_error(tmp_path):
     assert "demo" not in proc.stdout  # the config file replaced the default datasets
 
 
+def test_user_config_goes_over_the_defaults_with_yaml_1_2_scalars(tmp_path):
+    """Snakemake's `configfile:` gives the defaults; the user's file is read as YAML 1.2 (010 stays the frame name, not
+    the octal 8 of YAML 1.1), its stage sections go over the defaults key by key and its datasets replace the demo."""
+    (tmp_path / "scans").mkdir()
+    for name in ("009", "010", "011"):
+        _ply_header(tmp_path / "scans" / f"{name}.ply")
+    _target_ply(tmp_path / "target.ply")
+    (tmp_path / "my.yaml").write_text(
+        "datasets:\n  d: {scans: 'scans/{frame}.ply', target: target.ply, reference_frame: 010}\ntrack: {frames_per_job: 1}\n"
+    )
+    proc = _snakemake(tmp_path, "stage_register", "--configfile", "my.yaml", "-n", "-p")
+    assert "--source=results/d/track/010/010.ply" in proc.stdout  # the reference frame, tracked in a chunk of one frame
+    assert "demo" not in proc.stdout and '"alpha": 1.0' in proc.stdout.replace("\\", "")  # the track section's other defaults
+
+
 @pytest.mark.parametrize(
     "cfg, message",
     [

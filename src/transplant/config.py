@@ -102,49 +102,51 @@ def _describe(err) -> str:
     return f"config key {where} has bad value {short(err.instance)}{hint}: {short(err.message)}"
 
 
-def _fill_defaults(schema: dict, data):
-    """Insert schema defaults for missing keys, recursively (in place)."""
-    if not isinstance(data, dict):
-        return data
-    props = schema.get("properties", {})
-    for key, sub in props.items():
-        if key not in data and "default" in sub:
-            data[key] = copy.deepcopy(sub["default"])
-        if key in data:
-            _fill_defaults(sub, data[key])
-    extra = schema.get("additionalProperties")
-    if isinstance(extra, dict):
-        for key, value in data.items():
-            if key not in props:
-                _fill_defaults(extra, value)
-    return data
-
-
 def load_schema(path: str | os.PathLike) -> dict:
     with open(path) as fh:
         return yaml.load(fh, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
 
 
-def validate(config: dict, schema: dict) -> dict:
-    """Validate ``config`` against ``schema`` and return a copy with defaults filled.
+def check(config: dict, schema: dict) -> None:
+    """Raise ``ValueError`` listing every place where ``config`` does not fit ``schema``.
 
-    Raises
-    ------
-    ValueError
-        Listing every problem, each naming the key path (e.g.
-        ``datasets.face.reference_frame``), the bad value and the fix.
+    Snakemake's ``validate`` stops at the first problem and reports
+    jsonschema's own message; this lists them all (up to
+    :data:`MAX_PROBLEMS`), each naming the key path (e.g.
+    ``datasets.face.reference_frame``), the bad value and the allowed values
+    or the fix.
     """
     import jsonschema
 
-    cfg = copy.deepcopy(dict(config or {}))
     validator = jsonschema.Draft202012Validator(schema)
-    errors = sorted(validator.iter_errors(cfg), key=lambda e: list(map(str, e.absolute_path)))
+    errors = sorted(validator.iter_errors(config), key=lambda e: list(map(str, e.absolute_path)))
     if errors:
         lines = [_describe(e) for e in errors[:MAX_PROBLEMS]]
         if len(errors) > MAX_PROBLEMS:
             lines.append(f"... and {len(errors) - MAX_PROBLEMS} more problems")
         raise ValueError("invalid configuration:\n  " + "\n  ".join(lines))
-    _fill_defaults(schema, cfg)
+
+
+def validate(config: dict, schema_path: str | os.PathLike) -> dict:
+    """Validate ``config`` against the schema file ``schema_path`` and return a copy with defaults filled.
+
+    The problems are listed by :func:`check`; the defaults are filled by
+    Snakemake's ``snakemake.utils.validate(..., set_default=True)`` (every
+    key the schema gives a default, at every level); then the datasets'
+    rules the schema cannot express are checked (one source of frames, the
+    target keys, names, transforms).
+
+    Raises
+    ------
+    ValueError
+        Listing every problem, each naming the key path, the bad value and
+        the fix.
+    """
+    from snakemake.utils import validate as fill_defaults
+
+    cfg = copy.deepcopy(dict(config or {}))
+    check(cfg, load_schema(schema_path))
+    fill_defaults(cfg, str(schema_path), set_default=True)
     for name, ds in cfg["datasets"].items():
         sources = [k for k in ("scans", "animation", "depth", "demo") if k in ds]
         if len(sources) != 1:
@@ -809,7 +811,7 @@ def load(
 
     With ``check_files`` every input file is checked by :func:`check_inputs`.
     """
-    cfg = validate(config, load_schema(schema_path))
+    cfg = validate(config, schema_path)
     datasets = {name: resolve_dataset(name, ds, results) for name, ds in cfg["datasets"].items()}
     if check_files:
         for ds in datasets.values():

@@ -29,9 +29,9 @@ from transplant import config as tconfig
 from transplant import configfile, manifest
 
 
-def _merged_config(user):
-    """Defaults from config/config.yaml; a user config with `datasets:` replaces the demo."""
-    return tconfig.with_defaults(configfile.load_file(Path(workflow.basedir) / "config" / "config.yaml"), user)
+# The default config. Snakemake merges the files given to --configfile and the --config pairs over it,
+# key by key at every level, as it read them; `_run_config` makes good what that merge cannot do.
+configfile: Path(workflow.basedir) / "config" / "config.yaml"
 
 
 def _user_config():
@@ -40,6 +40,15 @@ def _user_config():
     if not settings.configfiles:
         return dict(config)
     return configfile.user_config(settings.configfiles, settings.config)
+
+
+def _run_config():
+    """`config` with the user's values as transplant.configfile reads them, and a user's `datasets:` in place of the
+    default ones (the demo) instead of merged with them (workflow/README.md, "The config")."""
+    user = _user_config()
+    if "datasets" in user:
+        config["datasets"] = user["datasets"]
+    return configfile.merge(config, user)
 
 
 def frame_stamps(d, frame):
@@ -66,7 +75,8 @@ def _refresh_stamps(d):
 
 
 try:
-    CFG, DATASETS = tconfig.load(_merged_config(_user_config()), Path(workflow.basedir) / "workflow" / "schemas" / "config.schema.yaml")
+    # the problems listed by transplant.config.check, the defaults filled by snakemake.utils.validate(set_default=True)
+    CFG, DATASETS = tconfig.load(_run_config(), Path(workflow.basedir) / "workflow" / "schemas" / "config.schema.yaml")
     for _ds in DATASETS.values():
         _refresh_stamps(_ds)
 except ValueError as exc:
