@@ -556,3 +556,48 @@ def test_landmark_errors():
         GraphRegistration(g, s.faces, _graph_settings(w_landmark=1.0), landmark_vertices=[0], landmark_points=[[0.0, 0.0]])
     with pytest.raises(ValueError, match="landmark weight|w_landmark"):  # the solver or the settings object
         GraphRegistration(g, s.faces, _graph_settings(w_landmark=-1.0), landmark_vertices=[0], landmark_points=[[0.0, 0.0, 0.0]])
+
+
+def test_weight_schedule_is_the_runs_w_dist_sequence(small_problem):
+    from transplant.graph_registration import weight_schedule
+
+    s = _graph_settings(w_dist_start=0.5, w_dist_factor=4.0, max_steps=6)
+    assert [(x.w_dist, x.top) for x in weight_schedule(s)] == [
+        (0.5, False), (2.0, False), (8.0, False), (32.0, True), (32.0, True), (32.0, True)
+    ]
+    solver, _ = small_problem
+    res = solver.run(SphereSDF(), settings=s)
+    assert [st["w_dist"] for st in res.steps] == [x.w_dist for x in weight_schedule(s)][: len(res.steps)]
+    with pytest.raises(ValueError, match="w_dist_start"):
+        weight_schedule(_graph_settings(w_dist_start=64.0))
+
+
+def test_timed_adds_the_seconds_of_each_block():
+    import time
+
+    from transplant.register import timed
+
+    seconds = {}
+    with timed(seconds, "a"):
+        time.sleep(0.02)
+    first = seconds["a"]
+    with timed(seconds, "a"):
+        pass
+    with pytest.raises(KeyError), timed(seconds, "b"):
+        raise KeyError("the block's error passes through")
+    assert first >= 0.02 and seconds["a"] >= first and seconds["b"] >= 0.0
+
+
+def test_frame_maps_the_target_to_the_unit_box_and_back():
+    from transplant.register import Frame
+    from transplant.rigid import Similarity
+
+    rng = np.random.default_rng(3)
+    sim = Similarity(Rotation.random(random_state=3).as_matrix(), 2.5, np.array([1.0, -2.0, 3.0]))
+    Vt = rng.normal(size=(200, 3)) * [3.0, 1.0, 2.0]
+    f = Frame.of(sim, Vt)
+    Y = f.from_target(Vt)
+    assert np.allclose(Y.max(axis=0) + Y.min(axis=0), 0.0) and np.isclose(bbox_diagonal(Y), 1.0)
+    assert np.allclose(f.to_target(Y), Vt)
+    assert np.isclose(f.diagonal, 2.5 * bbox_diagonal(((Vt - sim.translation) @ sim.rotation) / 2.5))
+    assert np.allclose(f.from_source(((Vt - sim.translation) @ sim.rotation) / 2.5), Y)

@@ -160,6 +160,22 @@ def test_prealign_given_transform():
     assert _angle_deg(fine.similarity.rotation, S.rotation) < 0.3
 
 
+def test_prealign_takes_its_options_from_the_settings_object():
+    rng = np.random.default_rng(7)
+    V, F = _bumpy_blob(rng)
+    Vt = V + [0.1, -0.05, 0.02]
+    # a rigid refinement keeps the scale at exactly 1; the similarity one estimates it
+    rigid = prealign(V, Vt, F_src=F, F_tgt=F, transform=np.eye(4), settings=PrealignSettings(refine=True, scale=False))
+    assert rigid.similarity.scale == 1.0 and rigid.iterations > 0
+    assert np.allclose(rigid.similarity.translation, [0.1, -0.05, 0.02], atol=0.01)
+    # the seed draws other samples: another residual of the same placement
+    a = prealign(V, Vt, F_src=F, F_tgt=F, transform=np.eye(4), settings=PrealignSettings(seed=1))
+    b = prealign(V, Vt, F_src=F, F_tgt=F, transform=np.eye(4))
+    assert a.residual != b.residual
+    with pytest.raises(TypeError, match="n_samples"):
+        prealign(V, Vt, n_samples=100)  # options only through the settings object
+
+
 def test_prealign_errors():
     rng = np.random.default_rng(7)
     V, F = _bumpy_blob(rng, 2)
