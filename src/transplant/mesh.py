@@ -1,4 +1,4 @@
-"""Mesh operators: cotangent weights and Laplacian, vertex normals, validation.
+"""Mesh operators: cotangent weights and Laplacian, vertex normals, validation, same connectivity.
 
 Thin layers over libigl's operators (``igl.cotmatrix_entries``) so the
 kernels that need only weights can take them precomputed.
@@ -33,6 +33,24 @@ def principal_diagonal(V: np.ndarray) -> float:
     _, vecs = np.linalg.eigh(X.T @ X)
     P = X @ vecs
     return float(np.linalg.norm(P.max(axis=0) - P.min(axis=0)))
+
+
+def same_connectivity(V: np.ndarray, F: np.ndarray, V_ref: np.ndarray, F_ref: np.ndarray) -> bool:
+    """Whether the mesh ``(V, F)`` is a pose of ``(V_ref, F_ref)``: as many vertices, the same faces.
+
+    Parameters
+    ----------
+    V, V_ref : (n, 3) float arrays
+        Vertex positions (only their counts are compared).
+    F, F_ref : (m, 3) int arrays
+        Faces, compared entry by entry (same order, same corners).
+
+    Returns
+    -------
+    bool
+        True when a frame of the one can be read as a frame of the other.
+    """
+    return V.shape == V_ref.shape and F.shape == F_ref.shape and bool(np.array_equal(F, F_ref))
 
 
 def edges(F: np.ndarray) -> np.ndarray:
