@@ -7,7 +7,7 @@ import re
 import numpy as np
 import pytest
 
-from transplant import cli, io
+from transplant import cli, io, report
 
 
 def _sphere_points(n=800, seed=7):
@@ -270,13 +270,13 @@ def test_self_contained_page_inlines_scripts_and_images(tmp_path):
     png = b"\x89PNG fake"
     (tmp_path / "v" / "p.png").write_bytes(png)
     (tmp_path / "v" / "index.html").write_text("<script src=\"a.js\"></script><img src='p.png' alt='p'><a href='x.html'>x</a>")
-    out = cli.self_contained(tmp_path / "v" / "index.html", tmp_path / "one.html").read_text()
+    out = report.self_contained(tmp_path / "v" / "index.html", tmp_path / "one.html").read_text()
     assert "<script>var s = '<\\/script>';</script>" in out
     assert "<img src='data:image/png;base64," + base64.b64encode(png).decode() + "'" in out
     assert "<a href='x.html'>" in out
     (tmp_path / "v" / "a.js").unlink()
     with pytest.raises(ValueError, match=r"loads a.js, which is not beside it"):
-        cli.self_contained(tmp_path / "v" / "index.html", tmp_path / "one.html")
+        report.self_contained(tmp_path / "v" / "index.html", tmp_path / "one.html")
 
 
 def test_report_rejects_bad_columns(tmp_path, caplog):

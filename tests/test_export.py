@@ -309,13 +309,15 @@ def test_bad_inputs_name_the_file_and_the_fix(anim, tmp_path):
     assert not (tmp_path / "x").exists() or not any((tmp_path / "x").iterdir())
 
 
-def test_module_cli(anim, tmp_path, capsys):
+def test_export_command(anim, tmp_path, capsys):
+    from transplant import cli
+
     out = tmp_path / "cli"
-    rc = export.main(["--rest", str(anim["rest"]), "--frames", *map(str, anim["paths"]), "--out-dir", str(out), "--formats", "pc2", "glb", "--log", str(tmp_path / "e.log")])
+    rc = cli.main(["export", "--rest", str(anim["rest"]), "--frames", *map(str, anim["paths"]), "--out-dir", str(out), "--formats", "pc2", "glb", "--log", str(tmp_path / "e.log")])
     assert rc == 0
     assert sorted(p.name for p in out.iterdir()) == ["animation.glb", "animation.pc2", "export.json"]
     assert "wrote" in (tmp_path / "e.log").read_text()
-    rc = export.main(["--rest", str(tmp_path / "missing.obj"), "--frames", str(anim["paths"][0]), "--out-dir", str(out)])
+    rc = cli.main(["export", "--rest", str(tmp_path / "missing.obj"), "--frames", str(anim["paths"][0]), "--out-dir", str(out)])
     assert rc == 2
     assert "missing.obj does not exist" in capsys.readouterr().err
 
@@ -440,8 +442,8 @@ def test_export_with_a_basis_tolerance(anim, tmp_path):
         assert export.morph_basis(anim["V"], anim["frames"], K - 1).rms_error > 1e-3 * diag
 
 
-def test_transplant_export_console_command_equals_the_module_cli(anim, tmp_path):
-    """`transplant export` (the console script) and `python -m transplant.export` write the same files."""
+def test_transplant_export_console_command_equals_the_interpreter_run(anim, tmp_path):
+    """`transplant export` (the console script) and `python -m transplant.cli export` (as the rules run it) write the same files."""
     import sys
 
     exe = Path(sys.executable).with_name("transplant")
@@ -450,7 +452,7 @@ def test_transplant_export_console_command_equals_the_module_cli(anim, tmp_path)
     args = ["--rest", str(anim["rest"]), "--frames", *map(str, anim["paths"]), "--formats", "obj", "pc2"]
     console = subprocess.run([str(exe), "export", *args, "--out-dir", str(tmp_path / "a")], capture_output=True, text=True, timeout=120)
     assert console.returncode == 0, console.stderr
-    module = subprocess.run([sys.executable, "-m", "transplant.export", *args, "--out-dir", str(tmp_path / "b")],
+    module = subprocess.run([sys.executable, "-m", "transplant.cli", "export", *args, "--out-dir", str(tmp_path / "b")],
                             capture_output=True, text=True, timeout=120)
     assert module.returncode == 0, module.stderr
     for name in ("rest.obj", "animation.pc2"):

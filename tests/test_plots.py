@@ -52,11 +52,12 @@ def test_every_plot_is_written_with_its_caption(metrics, tmp_path):
     assert "transplant: mean over frames 0.500%, worst frame 1.000%" in caps["accuracy.png"]
 
 
-def test_module_cli(metrics, tmp_path):
+def test_plots_command(metrics, tmp_path):
+    from transplant import cli
     from transplant.io import write_mesh
 
     write_mesh(tmp_path / "t.ply", np.eye(3), np.array([[0, 1, 2]]))
-    assert plots.main(["--metrics", str(metrics), "--out-dir", str(tmp_path / "o"), "--template", str(tmp_path / "t.ply")]) == 0
+    assert cli.main(["plots", "--metrics", str(metrics), "--out-dir", str(tmp_path / "o"), "--template", str(tmp_path / "t.ply")]) == 0
     assert "% of vertices" in json.loads((tmp_path / "o" / "captions.json").read_text())["tracking.png"]
 
 

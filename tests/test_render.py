@@ -83,20 +83,22 @@ def test_camera_frames_everything():
     assert up[1] > 0.99 * np.abs(up).max()
 
 
-def test_module_cli_and_errors(files, capsys):
+def test_render_command_and_errors(files, capsys):
+    from transplant import cli
+
     out = files / "cli.png"
-    rc = render.main(["--frames", "a", "--out", str(out), "--row", "mesh", "mesh", str(files / "mesh_{frame}.ply")])
+    rc = cli.main(["render", "--frames", "a", "--out", str(out), "--row", "mesh", "mesh", str(files / "mesh_{frame}.ply")])
     assert rc == 0 and out.stat().st_size > 0
-    assert render.main(["--frames", "zz", "--out", str(out), "--row", "mesh", "mesh", str(files / "mesh_{frame}.ply")]) == 2
+    assert cli.main(["render", "--frames", "zz", "--out", str(out), "--row", "mesh", "mesh", str(files / "mesh_{frame}.ply")]) == 2
     assert "mesh_zz.ply does not exist" in capsys.readouterr().err
+    assert cli.main(["render", "--frames", "a", "--out", str(out), "--row", "only", "two"]) == 2
+    assert "--row only two: expected LABEL KIND PATTERN [TRUTH]" in capsys.readouterr().err
     with pytest.raises(ValueError, match="kind 'surface'"):
         render.render_strip([render.Row("x", "surface", "p")], ["a"], out)
     with pytest.raises(ValueError, match="no truth pattern"):
         render.render_strip([render.Row("e", "error", str(files / "mesh_{frame}.ply"))], ["a"], out)
     with pytest.raises(ValueError, match="at least one row"):
         render.render_strip([], ["a"], out)
-    with pytest.raises(ValueError, match="LABEL KIND PATTERN"):
-        render._parse_rows([["only", "two"]])
     write_mesh(files / "small_a.ply", np.eye(3), np.array([[0, 1, 2]]))
     with pytest.raises(ValueError, match="same vertex order"):
         render.render_strip([render.Row("e", "error", str(files / "mesh_{frame}.ply"), str(files / "small_{frame}.ply"))], ["a"], out)

@@ -285,8 +285,8 @@ def test_retarget_and_transplant_settings_objects_equal_keywords():
         TargetTransfer(VT, FT, b, V, settings=settings.RetargetSettings())
 
 
-def test_export_settings_object_equals_keywords_and_the_module_cli(tmp_path):
-    from transplant import export
+def test_export_settings_object_equals_keywords_and_the_command(tmp_path):
+    from transplant import cli, export
     from transplant.io import write_mesh
 
     V, F = _sphere(1)
@@ -298,21 +298,25 @@ def test_export_settings_object_equals_keywords_and_the_module_cli(tmp_path):
     kw = {"fps": 30.0, "formats": ["pc2", "mdd"], "start_frame": 2.0}
     export.export_animation(tmp_path / "rest.ply", paths, tmp_path / "a", settings=settings.ExportSettings(**kw))
     export.export_animation(tmp_path / "rest.ply", paths, tmp_path / "b", **kw)
-    assert export.main(["--rest", str(tmp_path / "rest.ply"), "--frames", *map(str, paths), "--out-dir", str(tmp_path / "c"),
-                        "--fps", "30", "--formats", "pc2", "mdd", "--start-frame", "2"]) == 0
+    assert cli.main(["export", "--rest", str(tmp_path / "rest.ply"), "--frames", *map(str, paths), "--out-dir", str(tmp_path / "c"),
+                     "--fps", "30", "--formats", "pc2", "mdd", "--start-frame", "2"]) == 0
     for name in ("animation.pc2", "animation.mdd"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes() == (tmp_path / "c" / name).read_bytes()
-    # the module CLI's options are validated as the settings: a bad value names the key
-    assert export.main(["--rest", str(tmp_path / "rest.ply"), "--frames", *map(str, paths), "--out-dir", str(tmp_path / "d"),
-                        "--fps", "0"]) == 2
+    # the command's options are validated as the settings: a bad value names the key
+    assert cli.main(["export", "--rest", str(tmp_path / "rest.ply"), "--frames", *map(str, paths), "--out-dir", str(tmp_path / "d"),
+                     "--fps", "0"]) == 2
     assert not (tmp_path / "d").exists()
 
 
-def test_export_module_cli_defaults_are_the_settings():
-    from transplant import export
+def test_export_command_options_are_the_settings():
+    from transplant import cli
 
-    args = export.build_parser().parse_args(["--rest", "r.ply", "--frames", "f.ply", "--out-dir", "o"])
-    assert export.settings_of(args) == settings.ExportSettings()
+    args = cli.build_parser().parse_args(["export", "--rest", "r.ply", "--frames", "f.ply", "--out-dir", "o"])
+    fields = dataclasses.fields(settings.ExportSettings)
+    assert settings.ExportSettings(**{f.name: getattr(args, f.name) for f in fields}) == settings.ExportSettings()
+    usage = cli.build_parser().parse_args(["export", "--rest", "r", "--frames", "f", "--out-dir", "o", "--up-axis", "Z",
+                                           "--formats", "glb", "glb-pca", "--pca-rms-tolerance", "0.01", "--pca-components", "8"])
+    assert (usage.up_axis, usage.formats, usage.pca_rms_tolerance, usage.pca_components) == ("Z", ["glb", "glb-pca"], 0.01, 8)
 
 
 def test_demo_settings_object_equals_keywords(tmp_path):

@@ -52,7 +52,9 @@ def test_errors(tmp_path):
         viewer.write_viewer([viewer.Model("x", str(tmp_path / "nope.glb"))], tmp_path)
     with pytest.raises(ValueError, match="three.js not found in .*make setup"):
         viewer.find_three(tmp_path)
-    assert viewer.main(["--model", "only-a-name", "--out-dir", str(tmp_path)]) == 2
+    from transplant import cli
+
+    assert cli.main(["viewer", "--model", "only-a-name", "--out-dir", str(tmp_path)]) == 2
 
 
 @pytest.mark.slow

@@ -493,7 +493,6 @@ def _shell_commands(stdout):
 
 def test_job_command_lines_carry_values_that_look_like_options_as_values(tmp_path):
     from transplant import cli
-    from transplant.export import build_parser as export_parser
 
     scans = tmp_path / "-scans"
     scans.mkdir()
@@ -506,8 +505,9 @@ def test_job_command_lines_carry_values_that_look_like_options_as_values(tmp_pat
     commands = _shell_commands(proc.stdout)
     assert {c[1][0] for c in commands if c[0] == "transplant.cli"} >= {"hrbf", "template", "track", "register", "bind", "transfer-setup",
                                                                         "transplant"}
+    assert {c[0] for c in commands} == {"transplant.cli"}  # every job runs a subcommand of the one command
     for module, argv in commands:
-        args = (cli.build_parser() if module == "transplant.cli" else export_parser()).parse_args(argv)
+        args = cli.build_parser().parse_args(argv)
         if getattr(args, "command", None) == "hrbf" and args.scans:
             assert args.scans == ["-scans/a.ply", "-scans/b.ply"] and args.frames == ["a", "b"]
         if getattr(args, "command", None) in ("register", "bind", "transfer-setup", "transplant"):

@@ -1,21 +1,31 @@
-"""Command-line interface: ``transplant <command> ...``, one command per workflow stage.
+"""Command-line interface: ``transplant <command> ...``, every command a user or a rule runs.
 
-The Snakemake rules call these commands; each reads its inputs, runs one
-stage of the package on a batch of frames (so the interpreter start-up is
-paid once per job) and writes its outputs atomically. Settings arrive as a
-JSON object (``--params``) holding the stage's section of the validated
-config. Errors in the input end the command with exit status 2 and one
-line that names the file or key and the fix.
+The Snakemake rules call one command per workflow stage; each reads its
+inputs, runs one stage of the package on a batch of frames (so the
+interpreter start-up is paid once per job) and writes its outputs
+atomically. Settings arrive as a JSON object (``--params``) holding the
+stage's section of the validated config. The other commands run the whole
+pipeline (``run``), check a config (``check-config``) and write single
+pieces by hand (``export``, ``render``, ``plots``, ``viewer``,
+``gallery``). Each command is a few lines over the module that does the
+work; :func:`_commands` is the table the parser is built from. Errors in
+the input end the command with exit status 2 and one line that names the
+file or key and the fix (3: a failed computation, 4: a file that cannot be
+read or written).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import errno
 import json
 import logging
+import os
 import sys
 import time
 from pathlib import Path
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -175,6 +185,17 @@ def cmd_template(args) -> None:
     write_mesh(args.out, m.V, m.F)
 
 
+def _tracked_frame(path: str, template) -> np.ndarray:
+    """The vertices (n, 3) of the tracked frame at ``path``, checked to be a pose of ``template``."""
+    from .io import read_mesh
+    from .mesh import same_connectivity
+
+    m = read_mesh(path)
+    if not same_connectivity(m.V, m.F, template.V, template.F):
+        raise ValueError(f"tracked frame {path} does not have the template's connectivity; delete it and rerun the tracking")
+    return m.V
+
+
 def cmd_track(args) -> None:
     from .hrbf import HRBF
     from .io import read_mesh, write_mesh
@@ -184,18 +205,12 @@ def cmd_track(args) -> None:
     template = read_mesh(args.template)
     V = template.V
     if args.init:
-        init = read_mesh(args.init)
-        if init.V.shape != V.shape or not np.array_equal(init.F, template.F):
-            raise ValueError(f"tracked frame {args.init} does not have the template's connectivity; delete it and rerun the tracking")
-        V = init.V
+        V = _tracked_frame(args.init, template)
     V_before = None
     if args.before:
         if not args.init:
             raise ValueError("--before (the frame tracked before --init) needs --init")
-        before = read_mesh(args.before)
-        if before.V.shape != V.shape or not np.array_equal(before.F, template.F):
-            raise ValueError(f"tracked frame {args.before} does not have the template's connectivity; delete it and rerun the tracking")
-        V_before = before.V
+        V_before = _tracked_frame(args.before, template)
     tracker = Tracker(template.V, template.F, settings=_settings(args, "track"))
     if args.resume:
         if not args.init:
@@ -294,6 +309,7 @@ def _registration_frame(path: str) -> np.ndarray:
 def cmd_retarget(args) -> None:
     from .deformation_transfer import DeformationTransfer
     from .io import read_mesh, write_mesh
+    from .mesh import same_connectivity
 
     _same_length(args, "input", "out")
     s = _settings(args, "retarget")
@@ -310,7 +326,7 @@ def cmd_retarget(args) -> None:
     for frame, src, out in zip(frames, args.input, args.out):
         t = time.perf_counter()
         m = read_mesh(src)
-        if m.V.shape != ref.V.shape or not np.array_equal(m.F, ref.F):
+        if not same_connectivity(m.V, m.F, ref.V, ref.F):
             raise ValueError(
                 f"frame {src} has {len(m.V)} vertices / {len(m.F)} faces or other connectivity than the reference "
                 f"frame {args.reference} ({len(ref.V)} / {len(ref.F)}); an animation needs the same connectivity in every frame"
@@ -411,173 +427,20 @@ def _report_columns(args) -> dict:
 
 
 def cmd_report(args) -> None:
-    from .io import atomic_path, read_mesh
-    from .report import accuracy_markdown, dataset_column, frame_timings, read_benchmarks, table1, to_markdown
+    from .report import write_table1
 
-    results = Path(args.results or f"results/{args.dataset}")
-    # the workflow passes exactly its current jobs' files; without them the folders are read
-    bench = args.benchmarks or [str(Path(f"benchmarks/{args.dataset}"))]
-    bench = bench if len(bench) > 1 or Path(bench[0]).suffix == ".tsv" else bench[0]
-    n_src = len(read_mesh(args.source_mesh).V) if args.source_mesh and Path(args.source_mesh).exists() else None
-    cols = _report_columns(args)
-    several = len(cols) > 1
-    columns, accuracy, metrics_of = {}, {}, {}
-    if None not in cols:
-        shared = list(bench) if isinstance(bench, list) else []
-        every = shared + [f for c in cols.values() for f in c.get("benchmarks", [])]
-    for target, c in cols.items():
-        name = args.dataset if not several else f"{args.dataset}/{target}"
-        mesh = c["mesh"]
-        n_tgt = len(read_mesh(mesh).V) if mesh and Path(mesh).exists() else None
-        if target is None:
-            b, m, totals = bench, args.metrics, None
-        else:
-            b = shared + list(c.get("benchmarks", []))
-            m = list(args.metrics or []) + list(c.get("metrics", []))
-            totals = every
-        columns[name] = dataset_column(results, b, kind=args.kind, n_vert_source=n_src, n_vert_target=n_tgt,
-                                       metrics_files=m, n_frames=args.n_frames, totals_from=totals)
-        metrics_of[target] = m
-        if c.get("accuracy") and Path(c["accuracy"]).exists():
-            accuracy[name] = json.loads(Path(c["accuracy"]).read_text())
-    display, numeric = table1(columns)
-    out = Path(args.out_dir or results / "report")
-    text = to_markdown(display, f"Table 1: {args.dataset}", shared_note=several)
-    for name, summary in accuracy.items():
-        text += accuracy_markdown(summary, name if several else None)
-    if args.warning:
-        text += "\n## Warnings\n\n" + "".join(f"- {w}\n" for w in args.warning)
-    with atomic_path(args.out_md or out / "table1.md") as tmp:
-        Path(tmp).write_text(text)
-    table = display.copy()
-    for name in columns:
-        table[f"{name} [s]"] = numeric[name]
-    with atomic_path(args.out_csv or out / "table1.csv") as tmp:
-        table.to_csv(tmp)
-    with atomic_path(args.out_frames or out / "frame_timings.csv") as tmp:
-        timings = None
-        for target, m in metrics_of.items():
-            df = frame_timings(results, metrics_files=m)
-            if several and target is not None:
-                # the reconstruction's columns once, each target's under its name
-                df = df.rename(columns={c: f"{c}[{target}]" for c in ("t_retarget", "t_transplant") if c in df})
-            timings = df if timings is None else timings.merge(df.drop(columns=[c for c in ("t_hrbf", "t_track") if c in df]), on="frame", how="outer")
-        timings.to_csv(tmp, index=False)
-    print(text)
-
-
-def _load_spec(text: str) -> dict:
-    try:
-        spec = json.loads(text)
-    except ValueError as exc:
-        raise ValueError(f"--spec is not JSON ({exc}); the workflow's report_figures rule writes it") from None
-    missing = [k for k in ("frames", "source", "targets") if k not in spec]
-    if missing:
-        raise ValueError(f"--spec has no {', '.join(map(repr, missing))}; give frames, source ({{frame: mesh}}) and targets")
-    return spec
-
-
-def self_contained(page: str | Path, out: str | Path) -> Path:
-    """Write ``page`` as one file: its local scripts inlined and its images as data URIs.
-
-    Snakemake's HTML report embeds single files only; the viewer directory
-    (page, ``models.js``, ``vendor/``) and the picture page (page and PNGs)
-    become one HTML file each this way. Links stay as they are.
-    """
-    import base64
-    import re
-
-    from .io import atomic_path
-
-    page = Path(page)
-    text = page.read_text()
-
-    def script(m):
-        src = page.parent / m.group(2)
-        if not src.is_file():
-            raise ValueError(f"{page} loads {m.group(2)}, which is not beside it; write the page's files first")
-        return "<script>" + src.read_text().replace("</script", "<\\/script") + "</script>"
-
-    def image(m):
-        src = page.parent / m.group(2)
-        if not src.is_file():
-            raise ValueError(f"{page} shows {m.group(2)}, which is not beside it; write the image first")
-        return f"<img src={m.group(1)}data:image/png;base64," + base64.b64encode(src.read_bytes()).decode("ascii") + m.group(1)
-
-    text = re.sub(r"<script src=([\"'])([^\"']+)\1></script>", script, text)
-    text = re.sub(r"<img src=([\"'])([^\"':]+\.png)\1", image, text)
-    with atomic_path(out) as tmp:
-        Path(tmp).write_text(text)
-    return Path(out)
+    print(write_table1(args.dataset, _report_columns(args), results=args.results, benchmarks=args.benchmarks, metrics=args.metrics,
+                       kind=args.kind, source_mesh=args.source_mesh, n_frames=args.n_frames, warnings=args.warning,
+                       out_dir=args.out_dir, out_md=args.out_md, out_csv=args.out_csv, out_frames=args.out_frames))
 
 
 def cmd_report_figures(args) -> None:
     """The report's pictures: strips, per-frame plots, the side-by-side viewer and the captioned page."""
-    from .gallery import write_gallery
-    from .io import atomic_path, read_mesh
-    from .plots import worst_checked_frame, write_plots
-    from .render import Row, render_scan_distance, render_strip
-    from .viewer import Model, find_three, write_viewer
+    from .report import figure_spec, self_contained, write_figures
 
-    spec = _load_spec(args.spec)
-    frames = spec["frames"]
-    figures = Path(args.figures)
-    figures.mkdir(parents=True, exist_ok=True)
-    up = spec.get("up_axis", "Y")
-    images = []
-    t = time.perf_counter()
-    # the source: scans (where there are) and the reconstructed (or given) animation, in its own frame
-    rows = ([Row("scans", "points", spec["scans"])] if spec.get("scans") else []) + [Row(spec.get("source_label", "source"), "mesh", spec["source"])]
-    images.append(figures / "strip-source.png")
-    render_strip(rows, frames, images[-1], up_axis=up, title="source")
-    # every target in its own frame: its transplanted frames and, with ground truth, their error
-    for name, tgt in spec["targets"].items():
-        rows = [Row(name, "mesh", tgt["frames"])]
-        if tgt.get("truth"):
-            rows.append(Row(f"{name} error", "error", tgt["frames"], tgt["truth"]))
-        images.append(figures / f"strip-{name}.png")
-        render_strip(rows, frames, images[-1], up_axis=up, title=f"target {name}")
-    log.info("strips rendered in %.2f s", time.perf_counter() - t)
-    # per-frame plots: the reconstruction's (hrbf, track) once, each target's (retarget, transplant, accuracy)
-    n_template = len(read_mesh(spec["template"]).V) if spec.get("template") else None
-    groups = ([("reconstruction", spec["metrics"])] if spec.get("metrics") else []) + [(n, t["metrics"]) for n, t in spec["targets"].items()]
-    for name, metrics in groups:
-        caps = write_plots(metrics, figures / "plots" / name, n_template, spec.get("check"))
-        images += [figures / "plots" / name / f for f in caps]
-    worst = worst_checked_frame(spec["metrics"]) if spec.get("metrics") and spec.get("check_frames") else None
-    if worst:
-        frame, why = worst
-        images.append(figures / "plots" / "reconstruction" / "check-frame.png")
-        render_scan_distance(spec["check_frames"][frame]["mesh"], spec["check_frames"][frame]["hrbf"], images[-1],
-                             title=f"frame {frame}, the tracking check's worst: {why}", up_axis=up)
-    # the viewer: the source and every target side by side, playing the exported glbs
-    viewer = Path(args.viewer)
-    glbs = [("source", spec.get("source_glb"), "the reconstructed source animation")] + [
-        (n, t.get("glb"), f"the animation transplanted onto target {n}") for n, t in spec["targets"].items()
-    ]
-    links, missing = [], None
-    if not all(g for _, g, _ in glbs):
-        missing = "the export formats do not include glb (config export.formats)"
-    else:
-        try:
-            find_three()
-        except ValueError as exc:  # three.js is installed by set-up (make setup); the rest of the report does not need it
-            missing = str(exc)
-    if missing is None:
-        page = write_viewer([Model(n, g, c) for n, g, c in glbs], viewer, fps=spec.get("fps", 25.0),
-                            title=f"transplant: {spec.get('dataset', '')} source and targets")
-        links.append(("viewer", str(page), "the source and every target playing side by side (the exported animation.glb files, "
-                      "three.js; drag to orbit); it works offline, opened from disk"))
-    else:
-        import html
-
-        viewer.mkdir(parents=True, exist_ok=True)
-        with atomic_path(viewer / "index.html") as tmp:
-            Path(tmp).write_text(f"<!doctype html><p>No viewer: {html.escape(missing)}.</p>\n")
-        log.warning("no viewer page: %s", missing)
-    write_gallery(args.gallery, images, links, title=f"transplant report: {spec.get('dataset', '')}")
+    images = write_figures(figure_spec(args.spec), args.figures, args.viewer, args.gallery)
     if args.viewer_page:
-        self_contained(viewer / "index.html", args.viewer_page)
+        self_contained(Path(args.viewer) / "index.html", args.viewer_page)
     if args.gallery_page:
         self_contained(args.gallery, args.gallery_page)
     log.info("report pictures: %d images, gallery %s", len(images), args.gallery)
@@ -599,6 +462,64 @@ def cmd_check_config(args) -> None:
             print(f"warning: {warning}")
 
 
+def cmd_export(args) -> None:
+    from .export import export_animation
+    from .settings import ExportSettings, for_stage
+
+    export_animation(args.rest, args.frames, args.out_dir,
+                     settings=for_stage("export", {f.name: getattr(args, f.name) for f in dataclasses.fields(ExportSettings)}))
+
+
+def cmd_run(args) -> None:
+    from .run import run
+
+    result = run(args.scans, args.target, args.out, cores=args.cores, animation=args.animation, cameras=args.cameras,
+                 name=args.name, config=args.config, template=args.template, target_transform=args.target_transform,
+                 landmarks=args.landmarks, unit=args.unit, up_axis=args.up_axis)
+    for line in result.lines():
+        print(line)
+
+
+def _fields(specs: list[list[str]], option: str, names: str, counts: tuple[int, ...]) -> list[list[str]]:
+    """The values of every ``option`` given (a list of values each), checked to be ``counts`` long."""
+    for spec in specs:
+        if len(spec) not in counts:
+            raise ValueError(f"{option} {' '.join(spec)}: expected {names}")
+    return specs
+
+
+def cmd_render(args) -> None:
+    from .render import Row, render_strip
+
+    rows = [Row(*s) for s in _fields(args.row, "--row", "LABEL KIND PATTERN [TRUTH]", (3, 4))]
+    res = render_strip(rows, args.frames, args.out, elev=args.elev, azim=args.azim, up_axis=args.up_axis,
+                       error_max=args.error_max, title=args.title)
+    log.info("wrote %s (%d rows x %d frames)%s", args.out, len(rows), len(args.frames), f"; errors {res['errors']}" if res["errors"] else "")
+
+
+def cmd_plots(args) -> None:
+    from .io import read_mesh
+    from .plots import write_plots
+
+    caps = write_plots(args.metrics, args.out_dir, len(read_mesh(args.template).V) if args.template else None)
+    log.info("wrote %s into %s", ", ".join(caps), args.out_dir)
+
+
+def cmd_viewer(args) -> None:
+    from .viewer import Model, write_viewer
+
+    models = [Model(*s) for s in _fields(args.model, "--model", "NAME GLB [CAPTION]", (2, 3))]
+    page = write_viewer(models, args.out_dir, fps=args.fps, title=args.title, three_dir=args.three_dir)
+    log.info("wrote %s (%d models)", page, len(models))
+
+
+def cmd_gallery(args) -> None:
+    from .gallery import write_gallery
+
+    page = write_gallery(args.out, args.images, [tuple(x) for x in args.link], title=args.title)
+    log.info("wrote %s (%d images, %d links)", page, len(args.images), len(args.link))
+
+
 def _set_threads(n: int) -> None:
     """Threads of the compiled kernels; a command that never loads numba (e.g. ``retarget``) does not import it."""
     from ._threads import request
@@ -608,184 +529,317 @@ def _set_threads(n: int) -> None:
 
 # --- parser ---------------------------------------------------------------------------
 
+
+def _opt(*flags: str, **kw) -> tuple:
+    """One ``add_argument`` call of the table: its flags and keywords."""
+    return flags, kw
+
+
+def _one_of(*options: tuple) -> tuple:
+    """A required choice between ``options`` (a mutually exclusive group)."""
+    return (), {"one_of": options}
+
+
+def _settings_options(cls) -> list[tuple]:
+    """An option per field of the settings class ``cls``: ``--fps`` for ``fps``, default, allowed values and help from the field."""
+    from .settings import default_of
+
+    options = []
+    for f in dataclasses.fields(cls):
+        schema, default = f.metadata["schema"], default_of(f)
+        kind = schema["type"] if isinstance(schema["type"], str) else schema["type"][0]
+        shown = " ".join(map(str, default)) if isinstance(default, list) else default
+        text = f.metadata["description"] + ("" if default is None else f" (default: {shown})")
+        kw = {"default": default, "help": text.replace("%", "%%")}
+        if kind == "array":
+            kw["nargs"] = "+"
+        else:
+            kw["type"] = {"number": float, "integer": int, "string": str}[kind]
+        if "enum" in schema:
+            kw["choices"] = schema["enum"]
+        options.append(_opt("--" + f.name.replace("_", "-"), **kw))
+    return options
+
+
 MIRROR_HELP = ("the target is mirrored: use it mirrored across its x = 0 plane (faces reversed), as the workflow does "
                "for a target_transform with a negative determinant")
 
+MANY = {"nargs": "+", "action": "extend"}
+MIRROR = _opt("--mirror", action="store_true", help=MIRROR_HELP)
+#: a batch job's outputs: one file per frame, the frames' names and the per-frame metrics CSV
+BATCH = (_opt("--out", **MANY, required=True), _opt("--frames", **MANY), _opt("--metrics"))
+
+
+class Command(NamedTuple):
+    """A subcommand: the function it runs, its one-line help and its options (:func:`_opt`, :func:`_one_of`)."""
+
+    func: Callable
+    help: str
+    options: tuple = ()
+    #: a workflow stage: takes --params (its settings) and --threads
+    stage: bool = True
+    description: str | None = None
+
+
+def _commands() -> dict[str, Command]:
+    """Every subcommand of ``transplant``, in the order ``--help`` lists them."""
+    from .settings import ExportSettings
+
+    return {
+        "demo-data": Command(cmd_demo_data, "generate the synthetic demo data with ground truth", (_opt("--out", required=True),)),
+        "capture": Command(cmd_capture, "bring a capture's frames into the pipeline's frame (depth images fused; crop, unit, up axis)", (
+            _one_of(_opt("--scans", **MANY, help="scan files, one per frame"),
+                    _opt("--depth-images", help="depth images' path pattern with {camera} and {frame}")),
+            _opt("--cameras", help="the depth capture's cameras JSON (with --depth-images)"),
+            *BATCH,
+        )),
+        "hrbf": Command(cmd_hrbf, "fit the HRBF signed distance to scans (or to a mesh)", (
+            _one_of(_opt("--scans", **MANY), _opt("--mesh")), MIRROR, *BATCH,
+        )),
+        "template": Command(cmd_template, "reconstruct (or validate) the template mesh", (
+            _opt("--scan", required=True),
+            _opt("--given"),
+            _opt("--normals-k", type=int, help="neighbours for the normals of a scan without them (default: hrbf.normals_k's)"),
+            _opt("--out", required=True),
+        )),
+        "track": Command(cmd_track, "track the template through frames (paper Sec. 2)", (
+            _opt("--template", required=True),
+            _opt("--hrbf", **MANY, required=True),
+            _opt("--init", help="the tracked previous frame (default: the template)"),
+            _opt("--before", help="the frame tracked before --init: the first frame is then predicted from the two"),
+            _opt("--resume", help="the tracking state (JSON, --state of the job before) of the frames up to --init: the run continues from it"),
+            _opt("--state", help="write the tracking state after the last frame here (JSON), for the next job to --resume"),
+            *BATCH,
+        )),
+        "register": Command(cmd_register, "register the reference frame onto the target (paper Sec. 3)", (
+            _opt("--source", required=True), _opt("--target", required=True), _opt("--target-hrbf", required=True), MIRROR,
+            _opt("--out", required=True), _opt("--metrics"),
+            _opt("--frame", help="write the registration's frame (its source -> target pre-alignment, JSON) here, for retarget --frame"),
+        )),
+        "retarget": Command(cmd_retarget, "deformation transfer onto the registered reference (paper Sec. 4.1)", (
+            _opt("--reference", required=True),
+            _opt("--registered", required=True),
+            _opt("--frame", help="the registration's frame JSON (register --frame): its source -> target pre-alignment places the animation "
+                 "in the target's frame (default: a similarity fitted to the registered mesh)"),
+            _opt("--input", **MANY, required=True),
+            *BATCH,
+        )),
+        "bind": Command(cmd_bind, "bind the target mesh to the registered reference (paper Sec. 4.2)", (
+            _opt("--registered", required=True), _opt("--target", required=True), MIRROR, _opt("--out", required=True),
+        )),
+        "transfer-setup": Command(cmd_transfer_setup, "precompute the transfer's system for a target and its binding, once for every "
+                                  "transplant job (paper Sec. 4.2)", (
+            _opt("--target", required=True), MIRROR, _opt("--binding", required=True),
+            _opt("--out", required=True, help="the set-up file (.npz) to write"),
+        )),
+        "transplant": Command(cmd_transplant, "transfer retargeted frames onto the target mesh (paper Sec. 4.2)", (
+            _opt("--target", required=True),
+            _opt("--mirror", action="store_true", help=MIRROR_HELP + "; the transplanted frames are mirrored back"),
+            _opt("--binding", required=True),
+            _opt("--setup", help="the target's set-up file from transfer-setup (default: computed by this job)"),
+            _opt("--registered", required=True),
+            _opt("--input", **MANY, required=True),
+            *BATCH,
+        )),
+        "evaluate": Command(cmd_evaluate, "accuracy of a run against ground truth (demo data)", (
+            _opt("--results", default=".", help="results/{dataset} (where files not given below are looked for)"),
+            _opt("--track-files", **MANY, help="tracked frames, one per --frames entry"),
+            _opt("--transplant-files", **MANY, help="transplanted frames, one per --frames entry"),
+            _opt("--registered", help="the registered reference mesh"),
+            _opt("--truth", required=True, help="the demo data directory"),
+            _opt("--target-truth", help="the target's ground truth directory (target.ply, target_truth/, correspondence.ply; default: --truth)"),
+            _opt("--frames", **MANY, required=True),
+            _opt("--reference", required=True),
+            _opt("--out-csv", required=True),
+            _opt("--out-json", required=True),
+        )),
+        "report-figures": Command(cmd_report_figures, "the report's strips, plots, viewer page and captioned picture page", (
+            _opt("--spec", required=True, help="JSON: dataset, frames (shown), scans/source ({frame: file}), source_label, "
+                 "template, metrics (dir), source_glb, fps, up_axis, targets ({name: {frames, truth, metrics, glb}})"),
+            _opt("--figures", required=True, help="directory of the strips and plots"),
+            _opt("--viewer", required=True, help="directory of the viewer page"),
+            _opt("--gallery", required=True, help="the captioned picture page (HTML)"),
+            _opt("--viewer-page", help="also write the viewer as one self-contained HTML file (for Snakemake's report)"),
+            _opt("--gallery-page", help="also write the picture page as one self-contained HTML file"),
+        )),
+        "report": Command(cmd_report, "write Table 1 from benchmarks and metrics", (
+            _opt("--accuracy", help="accuracy summary JSON to append (demo data; single target)"),
+            _opt("--dataset", required=True),
+            _opt("--columns", help="one Table 1 column per target, as JSON {target: {mesh, benchmarks: [TSV...], metrics: [CSV...], "
+                 "accuracy: JSON}}: that target's files; --benchmarks and --metrics then give the reconstruction's, shared by every column"),
+            _opt("--kind", default="scans", choices=["scans", "animation", "demo"]),
+            _opt("--target", help="the target mesh (single target, without --columns)"),
+            _opt("--source-mesh"),
+            _opt("--results"),
+            _opt("--benchmarks", **MANY, help="benchmark TSVs (default: every one below benchmarks/{dataset})"),
+            _opt("--metrics", **MANY, help="per-frame metrics CSVs (default: every one below results/{dataset}/metrics)"),
+            _opt("--n-frames", type=int, help="number of frames (default: the tracked frames found)"),
+            _opt("--warning", action="append", default=[], help="a warning to list in the report (repeatable)"),
+            _opt("--out-dir", help="write table1.md, table1.csv and frame_timings.csv here (default: results/{dataset}/report)"),
+            _opt("--out-md"),
+            _opt("--out-csv"),
+            _opt("--out-frames"),
+        )),
+        "check-config": Command(cmd_check_config, "check config files as the workflow reads them (with YAML line numbers)", (
+            _opt("configfile", nargs="+", help="the files given to snakemake's --configfile, in order"),
+            _opt("--no-files", action="store_true", help="check the config only, not the input files it names"),
+        ), stage=False),
+        "run": Command(cmd_run, "the whole pipeline on SCANS and TARGET into a folder, with a progress bar", (
+            _opt("scans", help="the frames: a path pattern with {frame} (e.g. 'scans/scan_{frame}.ply') or a folder of them"),
+            _opt("target", help="the mesh that receives the animation (OBJ, PLY, glb/glTF, OFF, STL)"),
+            _opt("-o", "--out", default="transplant-out", help="output folder (default: transplant-out)"),
+            _opt("--animation", action="store_true", help="SCANS is a mesh animation (same connectivity each frame), not scans"),
+            _opt("--cameras", help="SCANS is a depth capture's images ({camera} and {frame}); this is its cameras JSON"),
+            _opt("--template", help="a template mesh (default: reconstructed from the first scan)"),
+            _opt("--target-transform", help="YAML/JSON file of the 4x4 matrix mapping the target into the scans' frame"),
+            _opt("--landmarks", help="YAML/JSON file of landmark pairs [source, target]"),
+            _opt("--unit", choices=["mm", "cm", "m", "in"], help="unit of the scan files"),
+            _opt("--up-axis", choices=["X", "Y", "Z", "-X", "-Y", "-Z"], help="up direction of the scan files"),
+            _opt("--name", default="capture", help="dataset name: results go to DIR/results/NAME (default: capture)"),
+            _opt("--config", help="YAML file of more settings, merged (track:, export:, ...; datasets.NAME adds dataset keys)"),
+            _opt("--cores", type=int, default=2, help="cores (default: 2)"),
+        ), stage=False, description="Run the whole pipeline on a capture (or a mesh animation) and a target: writes DIR/config.yaml, "
+           "runs the workflow in DIR and prints where the exports, the report and Table 1 are."),
+        "export": Command(cmd_export, "write a mesh animation as OBJ + PC2/MDD, USD and glTF", (
+            _opt("--rest", required=True, help="rest mesh (the target, or the template for the source)"),
+            _opt("--frames", **MANY, required=True, help="frame meshes in playing order (or --frames=FILE once a frame)"),
+            _opt("--out-dir", required=True, help="directory of the exported files"),
+            *_settings_options(ExportSettings),
+        ), stage=False),
+        "render": Command(cmd_render, "render a strip of scans and meshes at chosen frames (PNG, headless)", (
+            _opt("--row", nargs="+", action="append", required=True, metavar="ARG",
+                 help="LABEL KIND PATTERN [TRUTH]: KIND one of points, mesh, error; PATTERN (and TRUTH) contain {frame}"),
+            _opt("--frames", nargs="+", required=True, help="frame names"),
+            _opt("--out", required=True, help="output PNG"),
+            _opt("--elev", type=float, default=15.0),
+            _opt("--azim", type=float, default=-30.0),
+            _opt("--up-axis", default="Y", choices=("Y", "Z")),
+            _opt("--error-max", type=float, help="top of the heat-map scale, fraction of the diagonal"),
+            _opt("--title"),
+        ), stage=False),
+        "plots": Command(cmd_plots, "per-frame plots from a run's metrics CSVs", (
+            _opt("--metrics", required=True, help="results/{dataset}/metrics"),
+            _opt("--out-dir", required=True),
+            _opt("--template", help="template mesh, to show pruned correspondences as fractions of its vertices"),
+        ), stage=False),
+        "viewer": Command(cmd_viewer, "write an offline HTML page playing glb animations side by side", (
+            _opt("--model", nargs="+", action="append", required=True, metavar="ARG", help="NAME GLB [CAPTION]"),
+            _opt("--out-dir", required=True),
+            _opt("--fps", type=float, default=25.0),
+            _opt("--title", default="transplant: animations"),
+            _opt("--three-dir", help="three.js package directory (default .tools/node_modules/three)"),
+        ), stage=False),
+        "gallery": Command(cmd_gallery, "write the report's picture page", (
+            _opt("--out", required=True, help="output HTML"),
+            _opt("--images", nargs="*", default=[], help="PNG files (captions from captions.json beside them)"),
+            _opt("--link", nargs=3, action="append", default=[], metavar=("TITLE", "PAGE", "CAPTION"), help="a further page"),
+            _opt("--title", default="transplant report"),
+        ), stage=False),
+    }
+
+
+def _add(parser, flags: tuple, kw: dict) -> None:
+    if "one_of" in kw:
+        group = parser.add_mutually_exclusive_group(required=True)
+        for f, k in kw["one_of"]:
+            group.add_argument(*f, **k)
+    else:
+        parser.add_argument(*flags, **kw)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``transplant`` command line: one subparser per :func:`_commands` entry."""
     ap = argparse.ArgumentParser(prog="transplant", description=__doc__.split("\n")[0])
     ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = ap.add_subparsers(dest="command", required=True)
-
-    def add(name, func, help):
-        p = sub.add_parser(name, help=help)
-        p.set_defaults(func=func)
-        p.add_argument("--params", default=None, help="stage settings as a JSON object")
+    for name, c in _commands().items():
+        p = sub.add_parser(name, help=c.help, description=c.description or c.help[0].upper() + c.help[1:] + ".")
+        p.set_defaults(func=c.func, threads=None)
+        if c.stage:
+            p.add_argument("--params", default=None, help="stage settings as a JSON object")
+            p.add_argument("--threads", type=int, default=None, help="threads of the compiled HRBF kernel (default: every core)")
         p.add_argument("--log", default=None, help="also write the log to this file")
-        p.add_argument(
-            "--threads", type=int, default=None,
-            help="threads of the compiled HRBF kernel (default: every core)",
-        )
-        return p
-
-    p = add("demo-data", cmd_demo_data, "generate the synthetic demo data with ground truth")
-    p.add_argument("--out", required=True)
-
-    p = add("capture", cmd_capture, "bring a capture's frames into the pipeline's frame (depth images fused; crop, unit, up axis)")
-    g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--scans", nargs="+", action="extend", help="scan files, one per frame")
-    g.add_argument("--depth-images", help="depth images' path pattern with {camera} and {frame}")
-    p.add_argument("--cameras", help="the depth capture's cameras JSON (with --depth-images)")
-    p.add_argument("--frames", nargs="+", action="extend")
-    p.add_argument("--out", nargs="+", action="extend", required=True)
-    p.add_argument("--metrics")
-
-    p = add("hrbf", cmd_hrbf, "fit the HRBF signed distance to scans (or to a mesh)")
-    g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--scans", nargs="+", action="extend")
-    g.add_argument("--mesh")
-    p.add_argument("--mirror", action="store_true", help=MIRROR_HELP)
-    p.add_argument("--out", nargs="+", action="extend", required=True)
-    p.add_argument("--frames", nargs="+", action="extend")
-    p.add_argument("--metrics")
-
-    p = add("template", cmd_template, "reconstruct (or validate) the template mesh")
-    p.add_argument("--scan", required=True)
-    p.add_argument("--given")
-    p.add_argument("--normals-k", type=int, help="neighbours for the normals of a scan without them (default: hrbf.normals_k's)")
-    p.add_argument("--out", required=True)
-
-    p = add("track", cmd_track, "track the template through frames (paper Sec. 2)")
-    p.add_argument("--template", required=True)
-    p.add_argument("--hrbf", nargs="+", action="extend", required=True)
-    p.add_argument("--init", help="the tracked previous frame (default: the template)")
-    p.add_argument("--before", help="the frame tracked before --init: the first frame is then predicted from the two")
-    p.add_argument("--resume", help="the tracking state (JSON, --state of the job before) of the frames up to --init: the run continues from it")
-    p.add_argument("--state", help="write the tracking state after the last frame here (JSON), for the next job to --resume")
-    p.add_argument("--out", nargs="+", action="extend", required=True)
-    p.add_argument("--frames", nargs="+", action="extend")
-    p.add_argument("--metrics")
-
-    p = add("register", cmd_register, "register the reference frame onto the target (paper Sec. 3)")
-    p.add_argument("--source", required=True)
-    p.add_argument("--target", required=True)
-    p.add_argument("--target-hrbf", required=True)
-    p.add_argument("--mirror", action="store_true", help=MIRROR_HELP)
-    p.add_argument("--out", required=True)
-    p.add_argument("--metrics")
-    p.add_argument("--frame", help="write the registration's frame (its source -> target pre-alignment, JSON) here, for retarget --frame")
-
-    p = add("retarget", cmd_retarget, "deformation transfer onto the registered reference (paper Sec. 4.1)")
-    p.add_argument("--reference", required=True)
-    p.add_argument("--registered", required=True)
-    p.add_argument(
-        "--frame",
-        help="the registration's frame JSON (register --frame): its source -> target pre-alignment places the animation "
-        "in the target's frame (default: a similarity fitted to the registered mesh)",
-    )
-    p.add_argument("--input", nargs="+", action="extend", required=True)
-    p.add_argument("--out", nargs="+", action="extend", required=True)
-    p.add_argument("--frames", nargs="+", action="extend")
-    p.add_argument("--metrics")
-
-    p = add("bind", cmd_bind, "bind the target mesh to the registered reference (paper Sec. 4.2)")
-    p.add_argument("--registered", required=True)
-    p.add_argument("--target", required=True)
-    p.add_argument("--mirror", action="store_true", help=MIRROR_HELP)
-    p.add_argument("--out", required=True)
-
-    p = add("transfer-setup", cmd_transfer_setup,
-            "precompute the transfer's system for a target and its binding, once for every transplant job (paper Sec. 4.2)")
-    p.add_argument("--target", required=True)
-    p.add_argument("--mirror", action="store_true", help=MIRROR_HELP)
-    p.add_argument("--binding", required=True)
-    p.add_argument("--out", required=True, help="the set-up file (.npz) to write")
-
-    p = add("transplant", cmd_transplant, "transfer retargeted frames onto the target mesh (paper Sec. 4.2)")
-    p.add_argument("--target", required=True)
-    p.add_argument("--mirror", action="store_true", help=MIRROR_HELP + "; the transplanted frames are mirrored back")
-    p.add_argument("--binding", required=True)
-    p.add_argument("--setup", help="the target's set-up file from transfer-setup (default: computed by this job)")
-    p.add_argument("--registered", required=True)
-    p.add_argument("--input", nargs="+", action="extend", required=True)
-    p.add_argument("--out", nargs="+", action="extend", required=True)
-    p.add_argument("--frames", nargs="+", action="extend")
-    p.add_argument("--metrics")
-
-    p = add("evaluate", cmd_evaluate, "accuracy of a run against ground truth (demo data)")
-    p.add_argument("--results", default=".", help="results/{dataset} (where files not given below are looked for)")
-    p.add_argument("--track-files", nargs="+", action="extend", help="tracked frames, one per --frames entry")
-    p.add_argument("--transplant-files", nargs="+", action="extend", help="transplanted frames, one per --frames entry")
-    p.add_argument("--registered", help="the registered reference mesh")
-    p.add_argument("--truth", required=True, help="the demo data directory")
-    p.add_argument("--target-truth", help="the target's ground truth directory (target.ply, target_truth/, correspondence.ply; default: --truth)")
-    p.add_argument("--frames", nargs="+", action="extend", required=True)
-    p.add_argument("--reference", required=True)
-    p.add_argument("--out-csv", required=True)
-    p.add_argument("--out-json", required=True)
-
-    p = add("report-figures", cmd_report_figures, "the report's strips, plots, viewer page and captioned picture page")
-    p.add_argument("--spec", required=True, help="JSON: dataset, frames (shown), scans/source ({frame: file}), source_label, "
-                   "template, metrics (dir), source_glb, fps, up_axis, targets ({name: {frames, truth, metrics, glb}})")
-    p.add_argument("--figures", required=True, help="directory of the strips and plots")
-    p.add_argument("--viewer", required=True, help="directory of the viewer page")
-    p.add_argument("--gallery", required=True, help="the captioned picture page (HTML)")
-    p.add_argument("--viewer-page", help="also write the viewer as one self-contained HTML file (for Snakemake's report)")
-    p.add_argument("--gallery-page", help="also write the picture page as one self-contained HTML file")
-
-    p = add("check-config", cmd_check_config, "check config files as the workflow reads them (with YAML line numbers)")
-    p.add_argument("configfile", nargs="+", help="the files given to snakemake's --configfile, in order")
-    p.add_argument("--no-files", action="store_true", help="check the config only, not the input files it names")
-
-    # listed for --help only: main() hands `transplant export ...` to transplant.export's own parser
-    sub.add_parser("export", add_help=False, help="write a mesh animation as OBJ + PC2/MDD, USD and glTF (see transplant export --help)")
-    sub.add_parser("run", add_help=False, help="the whole pipeline on SCANS and TARGET into a folder, with a progress bar (see transplant run --help)")
-
-    p = add("report", cmd_report, "write Table 1 from benchmarks and metrics")
-    p.add_argument("--accuracy", help="accuracy summary JSON to append (demo data; single target)")
-    p.add_argument("--dataset", required=True)
-    p.add_argument(
-        "--columns",
-        help="one Table 1 column per target, as JSON {target: {mesh, benchmarks: [TSV...], metrics: [CSV...], accuracy: JSON}}: "
-        "that target's files; --benchmarks and --metrics then give the reconstruction's, shared by every column",
-    )
-    p.add_argument("--kind", default="scans", choices=["scans", "animation", "demo"])
-    p.add_argument("--target", help="the target mesh (single target, without --columns)")
-    p.add_argument("--source-mesh")
-    p.add_argument("--results")
-    p.add_argument("--benchmarks", nargs="+", action="extend", help="benchmark TSVs (default: every one below benchmarks/{dataset})")
-    p.add_argument("--metrics", nargs="+", action="extend", help="per-frame metrics CSVs (default: every one below results/{dataset}/metrics)")
-    p.add_argument("--n-frames", type=int, help="number of frames (default: the tracked frames found)")
-    p.add_argument("--warning", action="append", default=[], help="a warning to list in the report (repeatable)")
-    p.add_argument("--out-dir", help="write table1.md, table1.csv and frame_timings.csv here (default: results/{dataset}/report)")
-    p.add_argument("--out-md")
-    p.add_argument("--out-csv")
-    p.add_argument("--out-frames")
+        # also after the command (transplant export -v), without resetting a -v given before it
+        p.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS, help="debug logging")
+        for flags, kw in c.options:
+            _add(p, flags, kw)
     return ap
 
 
+# --- running a command ------------------------------------------------------------------
+
+
+def configure_logging(log_path: str | None, verbose: bool) -> None:
+    """Log to stderr and, when ``log_path`` is given, to that file (replacing earlier handlers)."""
+    fmt = logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
+    handlers: list[logging.Handler] = [logging.StreamHandler(sys.stderr)]
+    if log_path:
+        Path(log_path).parent.mkdir(parents=True, exist_ok=True)
+        if os.path.islink(log_path):  # a link planted where the log goes is replaced, not written through
+            os.unlink(log_path)
+        handlers.append(logging.FileHandler(log_path, mode="w"))
+    for h in list(log.handlers):
+        log.removeHandler(h)
+        h.close()
+    for h in handlers:
+        h.setFormatter(fmt)
+        log.addHandler(h)
+    log.setLevel(logging.DEBUG if verbose else logging.INFO)
+
+
+def call(name: str, func: Callable[[argparse.Namespace], None], args: argparse.Namespace) -> int:
+    """Call ``func(args)`` and map its errors to exit codes.
+
+    2: a ``ValueError`` (bad input); 3: a ``RuntimeError`` (the computation
+    failed); 4: an ``OSError`` (an input could not be read or an output not
+    written: disk full, permissions), printed as one line that names the
+    file and the fix.
+    """
+    from .io import OutputError, output_error
+
+    t = time.perf_counter()
+    try:
+        func(args)
+    except ValueError as exc:
+        log.error("transplant %s: error: %s", name, exc)
+        return 2
+    except RuntimeError as exc:
+        log.error("transplant %s: failed: %s", name, exc)
+        return 3
+    except OutputError as exc:
+        log.error("transplant %s: %s", name, exc.strerror)
+        return 4
+    except OSError as exc:
+        if exc.errno in (errno.ENOSPC, getattr(errno, "EDQUOT", errno.ENOSPC)):
+            log.error("transplant %s: %s", name, output_error(exc.filename or "an output", exc).strerror)
+        else:
+            log.error("transplant %s: %s: %s; check that it exists and is readable (or writable), then rerun",
+                      name, exc.filename or "a file", exc.strerror or exc)
+        return 4
+    log.info("%s done in %.2f s", name, time.perf_counter() - t)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    from ._modcli import call, configure_logging
+    """``transplant <command> ...``: parse ``argv`` (default ``sys.argv[1:]``), log, run the command.
 
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["export"]:  # the export module's own command line (transplant export --help)
-        from .export import main as export_main
-
-        return export_main(argv[1:], prog="transplant export")
-    if argv[:1] == ["run"]:  # the whole pipeline in one command (transplant run --help)
-        from .run import main as run_main
-
-        return run_main(argv[1:])
-    args = build_parser().parse_args(argv)
+    Returns
+    -------
+    int
+        0 on success, 2 on bad input (``ValueError``), 3 on a failed
+        computation (``RuntimeError``), 4 on a file that cannot be read or
+        written (``OSError``).
+    """
+    args = build_parser().parse_args(sys.argv[1:] if argv is None else list(argv))
     configure_logging(args.log, args.verbose)
 
-    def stage(a) -> None:
+    def command(a) -> None:
         if a.threads is not None:
             _set_threads(a.threads)
         a.func(a)
 
-    return call(args.command, stage, args)
+    return call(args.command, command, args)
+
 
 if __name__ == "__main__":
     sys.exit(main())

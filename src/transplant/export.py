@@ -35,14 +35,13 @@ The glTF with one morph target per frame grows as ``T * n * 12`` bytes; the
 norm) and ``T * K`` animated weights, and reports its reconstruction error
 (:class:`MorphBasis`).
 
-Run as a module::
+From the command line (options: the :class:`~transplant.settings.ExportSettings`)::
 
-    python -m transplant.export --rest target.ply --frames t/000.ply t/001.ply ... --out-dir export/target
+    transplant export --rest target.ply --frames t/000.ply t/001.ply ... --out-dir export/target
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import os
@@ -77,7 +76,6 @@ __all__ = [
     "morph_basis",
     "to_gltf_space",
     "export_animation",
-    "main",
 ]
 
 FILENAMES = {
@@ -184,6 +182,8 @@ def load_animation(rest_mesh_path: str | os.PathLike, frame_paths: Sequence[str 
         No frames, or a frame whose vertex count or faces differ from the
         rest mesh's; the message names the file.
     """
+    from .mesh import same_connectivity
+
     if len(frame_paths) == 0:
         raise ValueError(f"no frame files given for rest mesh {rest_mesh_path}; pass at least one frame mesh")
     rest = read_asset(rest_mesh_path)
@@ -197,7 +197,7 @@ def load_animation(rest_mesh_path: str | os.PathLike, frame_paths: Sequence[str 
                 f"frame {p} has {len(m.V)} vertices but the rest mesh {rest_mesh_path} has {n}; "
                 "export frames together with the mesh they were computed for (the target for transplant/, the template for track/)"
             )
-        if m.F.shape != F.shape or not np.array_equal(m.F, F):
+        if not same_connectivity(m.V, m.F, rest.V, F):
             raise ValueError(f"frame {p} has other faces than the rest mesh {rest_mesh_path}; the frames must share its connectivity")
         frames[i] = m.V
         progress.step(Path(p).stem)
@@ -873,51 +873,3 @@ def export_animation(
     with atomic_path(out / "export.json") as tmp:
         Path(tmp).write_text(json.dumps(summary, indent=2))
     return ExportResult(files, sizes, seconds, basis)
-
-
-def build_parser(prog: str = "python -m transplant.export") -> argparse.ArgumentParser:
-    """The module CLI's parser (named ``prog``); the options' defaults are :class:`transplant.settings.ExportSettings`'s."""
-    from ._modcli import add_common_arguments
-
-    d = ExportSettings()
-    ap = argparse.ArgumentParser(prog=prog, description="Write a mesh animation as OBJ + PC2/MDD, USD and glTF.")
-    ap.add_argument("--rest", required=True, help="rest mesh (the target, or the template for the source)")
-    ap.add_argument("--frames", nargs="+", action="extend", required=True, help="frame meshes in playing order (or --frames=FILE once a frame)")
-    ap.add_argument("--out-dir", required=True, help="directory of the exported files")
-    ap.add_argument("--fps", type=float, default=d.fps, help=f"frames per second (default {d.fps:g})")
-    ap.add_argument("--up-axis", default=d.up_axis, choices=UP_AXES, help=f"the data's up axis (default {d.up_axis})")
-    ap.add_argument("--meters-per-unit", type=float, default=d.meters_per_unit, help=f"metres per unit (default {d.meters_per_unit:g})")
-    ap.add_argument("--start-frame", type=float, default=d.start_frame, help=f"frame number of the first frame in PC2/USD (default {d.start_frame:g})")
-    ap.add_argument("--formats", nargs="+", default=list(d.formats), help=f"any of {', '.join(FORMATS)} (default: {' '.join(d.formats)})")
-    ap.add_argument("--pca-components", type=int, default=d.pca_components,
-                    help=f"basis size of glb-pca (default {d.pca_components}; the largest with --pca-rms-tolerance)")
-    ap.add_argument("--pca-rms-tolerance", type=float, default=d.pca_rms_tolerance,
-                    help="glb-pca: smallest basis whose RMS error is at most this fraction of the diagonal")
-    add_common_arguments(ap)
-    return ap
-
-
-def settings_of(args: argparse.Namespace) -> ExportSettings:
-    """The :class:`~transplant.settings.ExportSettings` the module CLI's options give (validated there)."""
-    from .settings import for_stage
-
-    return for_stage("export", {
-        "fps": args.fps, "up_axis": args.up_axis, "meters_per_unit": args.meters_per_unit, "formats": list(args.formats),
-        "start_frame": args.start_frame, "pca_components": args.pca_components, "pca_rms_tolerance": args.pca_rms_tolerance,
-    })
-
-
-def _run(args) -> None:
-    export_animation(args.rest, args.frames, args.out_dir, settings=settings_of(args))
-
-
-def main(argv: list[str] | None = None, prog: str = "python -m transplant.export") -> int:
-    """Module CLI: ``python -m transplant.export --rest R --frames F1 F2 ... --out-dir D``
-    (also the console command ``transplant export``, with ``prog`` its name)."""
-    from ._modcli import run
-
-    return run("export", build_parser(prog), _run, argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

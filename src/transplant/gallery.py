@@ -7,16 +7,11 @@ images and those captions into one HTML page with relative links, so the
 page works wherever the report directory is copied, and refuses a missing
 or empty image.
 
-Run as a module::
-
-    python -m transplant.gallery --out results/demo/report/index.html \\
-        --images results/demo/report/strip.png results/demo/report/plots/*.png \\
-        --link viewer results/demo/report/viewer/index.html "source and target playing side by side"
+``transplant gallery`` writes one from the command line (see ``--help``).
 """
 
 from __future__ import annotations
 
-import argparse
 import html
 import json
 import os
@@ -25,7 +20,7 @@ from typing import Sequence
 
 from .io import atomic_path
 
-__all__ = ["record_caption", "read_caption", "write_gallery", "gallery_images", "main"]
+__all__ = ["record_caption", "read_caption", "write_gallery", "gallery_images"]
 
 
 def record_caption(image: str | os.PathLike, caption: str) -> None:
@@ -103,33 +98,3 @@ def gallery_images(page: str | os.PathLike) -> list[Path]:
 
     _P().feed(Path(page).read_text())
     return [Path(page).parent / s for s in srcs]
-
-
-def build_parser() -> argparse.ArgumentParser:
-    from ._modcli import add_common_arguments
-
-    ap = argparse.ArgumentParser(prog="python -m transplant.gallery", description="Write the report's picture page.")
-    ap.add_argument("--out", required=True, help="output HTML")
-    ap.add_argument("--images", nargs="*", default=[], help="PNG files (captions from captions.json beside them)")
-    ap.add_argument("--link", nargs=3, action="append", default=[], metavar=("TITLE", "PAGE", "CAPTION"), help="a further page")
-    ap.add_argument("--title", default="transplant report")
-    add_common_arguments(ap)
-    return ap
-
-
-def _run(args) -> None:
-    import logging
-
-    page = write_gallery(args.out, args.images, [tuple(x) for x in args.link], title=args.title)
-    logging.getLogger("transplant").info("wrote %s (%d images, %d links)", page, len(args.images), len(args.link))
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Module CLI: ``python -m transplant.gallery --out PAGE --images ... [--link TITLE PAGE CAPTION]``."""
-    from ._modcli import run
-
-    return run("gallery", build_parser(), _run, argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

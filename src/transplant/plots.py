@@ -17,14 +17,12 @@ frame order. The plots:
   the transplant, as a percentage of the bounding-box diagonal.
 
 Each function returns a caption that says what the plot shows and how it
-was measured. Run as a module::
-
-    python -m transplant.plots --metrics results/demo/metrics --template results/demo/template.ply --out-dir results/demo/report/plots
+was measured. ``transplant plots`` writes them from the command line (see
+``--help``).
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 from pathlib import Path
 
@@ -34,7 +32,7 @@ import pandas as pd
 from .io import atomic_path, natural_key
 from .report import passed_check
 
-__all__ = ["STAGES", "read_stage_metrics", "plot_seconds", "plot_tracking", "plot_check", "worst_checked_frame", "plot_accuracy", "write_plots", "main"]
+__all__ = ["STAGES", "read_stage_metrics", "plot_seconds", "plot_tracking", "plot_check", "worst_checked_frame", "plot_accuracy", "write_plots"]
 
 STAGES = ("hrbf", "track", "retarget", "transplant")
 
@@ -298,35 +296,3 @@ def write_plots(metrics_dir: str | os.PathLike, out_dir: str | os.PathLike, n_ve
     for name, text in captions.items():
         record_caption(out / name, text)
     return captions
-
-
-def build_parser() -> argparse.ArgumentParser:
-    from ._modcli import add_common_arguments
-
-    ap = argparse.ArgumentParser(prog="python -m transplant.plots", description="Per-frame plots from a run's metrics CSVs.")
-    ap.add_argument("--metrics", required=True, help="results/{dataset}/metrics")
-    ap.add_argument("--out-dir", required=True)
-    ap.add_argument("--template", help="template mesh, to show pruned correspondences as fractions of its vertices")
-    add_common_arguments(ap)
-    return ap
-
-
-def _run(args) -> None:
-    import logging
-
-    from .io import read_mesh
-
-    n = len(read_mesh(args.template).V) if args.template else None
-    caps = write_plots(args.metrics, args.out_dir, n)
-    logging.getLogger("transplant").info("wrote %s into %s", ", ".join(caps), args.out_dir)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Module CLI: ``python -m transplant.plots --metrics M --out-dir D [--template T]``."""
-    from ._modcli import run
-
-    return run("plots", build_parser(), _run, argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

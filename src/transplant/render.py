@@ -9,18 +9,11 @@ orthographically, back faces are culled, the rest are painted far to near
 fixed light, and scans are drawn as points shaded by their normals. The same
 files give the same PNG bytes.
 
-Run as a module::
-
-    python -m transplant.render --frames 000 020 039 --out strip.png \\
-        --row scans points 'results/demo/data/scans/{frame}.ply' \\
-        --row reconstruction mesh 'results/demo/track/{frame}.ply' \\
-        --row target mesh 'results/demo/transplant/{frame}.ply' \\
-        --row 'target error' error 'results/demo/transplant/{frame}.ply' 'results/demo/data/target_truth/{frame}.ply'
+``transplant render`` draws one from the command line (see ``--help``).
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 from pathlib import Path
 from typing import NamedTuple, Sequence
@@ -29,7 +22,7 @@ import numpy as np
 
 from .io import atomic_path, read_mesh, read_points
 
-__all__ = ["Camera", "Row", "camera_for", "shade", "draw_mesh", "draw_points", "render_strip", "render_scan_distance", "main"]
+__all__ = ["Camera", "Row", "camera_for", "shade", "draw_mesh", "draw_points", "render_strip", "render_scan_distance"]
 
 ROW_KINDS = ("points", "mesh", "error")
 LIGHT = np.array([0.35, 0.45, 0.82])
@@ -374,47 +367,3 @@ def render_scan_distance(
                f"{100 * far:.1f}% of the vertices are farther than {vmax_spacings:g} spacings (no scan under them).")
     record_caption(out_png, caption)
     return caption
-
-
-def build_parser() -> argparse.ArgumentParser:
-    from ._modcli import add_common_arguments
-
-    ap = argparse.ArgumentParser(prog="python -m transplant.render", description="Render a strip of scans and meshes at chosen frames (PNG, headless).")
-    ap.add_argument("--row", nargs="+", action="append", required=True, metavar="ARG",
-                    help="LABEL KIND PATTERN [TRUTH]: KIND one of points, mesh, error; PATTERN (and TRUTH) contain {frame}")
-    ap.add_argument("--frames", nargs="+", required=True, help="frame names")
-    ap.add_argument("--out", required=True, help="output PNG")
-    ap.add_argument("--elev", type=float, default=15.0)
-    ap.add_argument("--azim", type=float, default=-30.0)
-    ap.add_argument("--up-axis", default="Y", choices=("Y", "Z"))
-    ap.add_argument("--error-max", type=float, help="top of the heat-map scale, fraction of the diagonal")
-    ap.add_argument("--title")
-    add_common_arguments(ap)
-    return ap
-
-
-def _parse_rows(specs) -> list[Row]:
-    rows = []
-    for s in specs:
-        if len(s) not in (3, 4):
-            raise ValueError(f"--row {' '.join(s)}: expected LABEL KIND PATTERN [TRUTH]")
-        rows.append(Row(*s))
-    return rows
-
-
-def _run(args) -> None:
-    import logging
-
-    res = render_strip(_parse_rows(args.row), args.frames, args.out, elev=args.elev, azim=args.azim, up_axis=args.up_axis, error_max=args.error_max, title=args.title)
-    logging.getLogger("transplant").info("wrote %s (%d rows x %d frames)%s", args.out, len(args.row), len(args.frames), f"; errors {res['errors']}" if res["errors"] else "")
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Module CLI: ``python -m transplant.render --row LABEL KIND PATTERN ... --frames ... --out strip.png``."""
-    from ._modcli import run
-
-    return run("render", build_parser(), _run, argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

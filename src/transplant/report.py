@@ -1,4 +1,4 @@
-"""Table 1 of the paper from the workflow's benchmark TSVs and metrics.
+"""The workflow's report: Table 1 of the paper from the benchmark TSVs and metrics, and the pictures.
 
 Every job writes a Snakemake ``benchmark:`` TSV under
 ``benchmarks/{dataset}/{stage}/``; per-frame stages also write metrics CSVs
@@ -7,11 +7,16 @@ rows of Süßmuth et al. 2010, Table 1 (times in seconds, with minutes in
 brackets as the paper quotes them), plus rows for the parts of t_anirec and
 the workflow's wall time. A stage without benchmark files reads
 ``not built``; ``t_anirec`` of an ``animation:`` dataset reads
-``n/a (animation given)``.
+``n/a (animation given)``. :func:`write_table1` writes the table (markdown
+and CSV) and the per-frame timings; :func:`write_figures` the strips, plots,
+viewer and captioned picture page (:mod:`transplant.render`, :mod:`transplant.plots`,
+:mod:`transplant.viewer`, :mod:`transplant.gallery`), and :func:`self_contained`
+any of those pages as one HTML file for Snakemake's report.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -273,3 +278,275 @@ def accuracy_markdown(summary: dict, column: str | None = None) -> str:
             v = summary[key]
             lines.append(f"| {label} | {v:.3f} |" if key.endswith("drift") else f"| {label} | {100 * v:.3f} % |")
     return "\n".join(lines) + "\n"
+
+
+def write_table1(
+    dataset: str,
+    columns: dict,
+    *,
+    results: str | Path | None = None,
+    benchmarks: list | None = None,
+    metrics: list | None = None,
+    kind: str = "scans",
+    source_mesh: str | None = None,
+    n_frames: int | None = None,
+    warnings: list | tuple = (),
+    out_dir: str | Path | None = None,
+    out_md: str | Path | None = None,
+    out_csv: str | Path | None = None,
+    out_frames: str | Path | None = None,
+) -> str:
+    """Write Table 1 of ``dataset`` (markdown, CSV) and its per-frame timings; return the markdown.
+
+    Parameters
+    ----------
+    dataset : str
+        Dataset name (the table's title; ``results/{dataset}`` and
+        ``benchmarks/{dataset}`` are the defaults of ``results`` and ``benchmarks``).
+    columns : dict
+        ``{target: {mesh, benchmarks, metrics, accuracy}}``, one column per
+        target, each with that target's files; ``{None: {mesh, accuracy}}``
+        for a single column from ``benchmarks`` and ``metrics`` alone.
+    results : path, optional
+        ``results/{dataset}``.
+    benchmarks : list of path, optional
+        Benchmark TSVs of the reconstruction, shared by every column (a
+        single folder is read whole); default every one below
+        ``benchmarks/{dataset}``.
+    metrics : list of path, optional
+        Per-frame metrics CSVs of the reconstruction (default: every one below
+        ``results/{dataset}/metrics``).
+    kind : {'scans', 'animation', 'demo'}
+        The dataset's kind.
+    source_mesh : path, optional
+        The template, for ``# vert_source``.
+    n_frames : int, optional
+        Number of frames (default: the tracked frames found).
+    warnings : list of str
+        Listed under the table.
+    out_dir : path, optional
+        Folder of ``table1.md``, ``table1.csv`` and ``frame_timings.csv``
+        (default ``results/report``); ``out_md``, ``out_csv`` and
+        ``out_frames`` name the files one by one.
+
+    Returns
+    -------
+    str
+        The markdown written.
+    """
+    from .io import atomic_path, read_mesh
+
+    results = Path(results or f"results/{dataset}")
+    # the workflow passes exactly its current jobs' files; without them the folders are read
+    bench = benchmarks or [str(Path(f"benchmarks/{dataset}"))]
+    bench = bench if len(bench) > 1 or Path(bench[0]).suffix == ".tsv" else bench[0]
+    n_src = len(read_mesh(source_mesh).V) if source_mesh and Path(source_mesh).exists() else None
+    several = len(columns) > 1
+    table, accuracy, metrics_of = {}, {}, {}
+    if None not in columns:
+        shared = list(bench) if isinstance(bench, list) else []
+        every = shared + [f for c in columns.values() for f in c.get("benchmarks", [])]
+    for target, c in columns.items():
+        name = dataset if not several else f"{dataset}/{target}"
+        mesh = c["mesh"]
+        n_tgt = len(read_mesh(mesh).V) if mesh and Path(mesh).exists() else None
+        if target is None:
+            b, m, totals = bench, metrics, None
+        else:
+            b = shared + list(c.get("benchmarks", []))
+            m = list(metrics or []) + list(c.get("metrics", []))
+            totals = every
+        table[name] = dataset_column(results, b, kind=kind, n_vert_source=n_src, n_vert_target=n_tgt,
+                                     metrics_files=m, n_frames=n_frames, totals_from=totals)
+        metrics_of[target] = m
+        if c.get("accuracy") and Path(c["accuracy"]).exists():
+            accuracy[name] = json.loads(Path(c["accuracy"]).read_text())
+    display, numeric = table1(table)
+    out = Path(out_dir or results / "report")
+    text = to_markdown(display, f"Table 1: {dataset}", shared_note=several)
+    for name, summary in accuracy.items():
+        text += accuracy_markdown(summary, name if several else None)
+    if warnings:
+        text += "\n## Warnings\n\n" + "".join(f"- {w}\n" for w in warnings)
+    with atomic_path(out_md or out / "table1.md") as tmp:
+        Path(tmp).write_text(text)
+    csv = display.copy()
+    for name in table:
+        csv[f"{name} [s]"] = numeric[name]
+    with atomic_path(out_csv or out / "table1.csv") as tmp:
+        csv.to_csv(tmp)
+    with atomic_path(out_frames or out / "frame_timings.csv") as tmp:
+        timings = None
+        for target, m in metrics_of.items():
+            df = frame_timings(results, metrics_files=m)
+            if several and target is not None:
+                # the reconstruction's columns once, each target's under its name
+                df = df.rename(columns={c: f"{c}[{target}]" for c in ("t_retarget", "t_transplant") if c in df})
+            timings = df if timings is None else timings.merge(df.drop(columns=[c for c in ("t_hrbf", "t_track") if c in df]), on="frame", how="outer")
+        timings.to_csv(tmp, index=False)
+    return text
+
+
+# --- the report's pictures --------------------------------------------------------------
+
+
+def figure_spec(text: str) -> dict:
+    """The report pictures' description (JSON ``text``, written by the workflow's ``report_figures`` rule).
+
+    Raises
+    ------
+    ValueError
+        ``text`` is not JSON, or lacks ``frames``, ``source`` or ``targets``.
+    """
+    try:
+        spec = json.loads(text)
+    except ValueError as exc:
+        raise ValueError(f"--spec is not JSON ({exc}); the workflow's report_figures rule writes it") from None
+    missing = [k for k in ("frames", "source", "targets") if k not in spec]
+    if missing:
+        raise ValueError(f"--spec has no {', '.join(map(repr, missing))}; give frames, source ({{frame: mesh}}) and targets")
+    return spec
+
+
+def write_figures(spec: dict, figures: str | Path, viewer: str | Path, gallery: str | Path) -> list[Path]:
+    """The report's pictures: strips, per-frame plots, the side-by-side viewer and the captioned page.
+
+    Parameters
+    ----------
+    spec : dict
+        From :func:`figure_spec`: ``dataset``, ``frames`` (those shown),
+        ``scans`` and ``source`` (``{frame: file}``), ``source_label``,
+        ``template``, ``metrics`` (folder), ``check``, ``check_frames``,
+        ``source_glb``, ``fps``, ``up_axis`` and ``targets``
+        (``{name: {frames, truth, metrics, glb}}``).
+    figures : path
+        Folder of the strips and plots.
+    viewer : path
+        Folder of the viewer page (``index.html``; a page saying why there is
+        no viewer when the exports have no glb or three.js is missing).
+    gallery : path
+        The captioned picture page (HTML).
+
+    Returns
+    -------
+    list of Path
+        The images on the picture page.
+    """
+    import html
+    import logging
+    import time
+
+    from .gallery import write_gallery
+    from .io import atomic_path, read_mesh
+    from .plots import worst_checked_frame, write_plots
+    from .render import Row, render_scan_distance, render_strip
+    from .viewer import Model, find_three, write_viewer
+
+    log = logging.getLogger("transplant")
+    frames = spec["frames"]
+    figures = Path(figures)
+    figures.mkdir(parents=True, exist_ok=True)
+    up = spec.get("up_axis", "Y")
+    images = []
+    t = time.perf_counter()
+    # the source: scans (where there are) and the reconstructed (or given) animation, in its own frame
+    rows = ([Row("scans", "points", spec["scans"])] if spec.get("scans") else []) + [Row(spec.get("source_label", "source"), "mesh", spec["source"])]
+    images.append(figures / "strip-source.png")
+    render_strip(rows, frames, images[-1], up_axis=up, title="source")
+    # every target in its own frame: its transplanted frames and, with ground truth, their error
+    for name, tgt in spec["targets"].items():
+        rows = [Row(name, "mesh", tgt["frames"])]
+        if tgt.get("truth"):
+            rows.append(Row(f"{name} error", "error", tgt["frames"], tgt["truth"]))
+        images.append(figures / f"strip-{name}.png")
+        render_strip(rows, frames, images[-1], up_axis=up, title=f"target {name}")
+    log.info("strips rendered in %.2f s", time.perf_counter() - t)
+    # per-frame plots: the reconstruction's (hrbf, track) once, each target's (retarget, transplant, accuracy)
+    n_template = len(read_mesh(spec["template"]).V) if spec.get("template") else None
+    groups = ([("reconstruction", spec["metrics"])] if spec.get("metrics") else []) + [(n, t["metrics"]) for n, t in spec["targets"].items()]
+    for name, metrics in groups:
+        caps = write_plots(metrics, figures / "plots" / name, n_template, spec.get("check"))
+        images += [figures / "plots" / name / f for f in caps]
+    worst = worst_checked_frame(spec["metrics"]) if spec.get("metrics") and spec.get("check_frames") else None
+    if worst:
+        frame, why = worst
+        images.append(figures / "plots" / "reconstruction" / "check-frame.png")
+        render_scan_distance(spec["check_frames"][frame]["mesh"], spec["check_frames"][frame]["hrbf"], images[-1],
+                             title=f"frame {frame}, the tracking check's worst: {why}", up_axis=up)
+    # the viewer: the source and every target side by side, playing the exported glbs
+    viewer = Path(viewer)
+    glbs = [("source", spec.get("source_glb"), "the reconstructed source animation")] + [
+        (n, t.get("glb"), f"the animation transplanted onto target {n}") for n, t in spec["targets"].items()
+    ]
+    links, missing = [], None
+    if not all(g for _, g, _ in glbs):
+        missing = "the export formats do not include glb (config export.formats)"
+    else:
+        try:
+            find_three()
+        except ValueError as exc:  # three.js is installed by set-up (make setup); the rest of the report does not need it
+            missing = str(exc)
+    if missing is None:
+        page = write_viewer([Model(n, g, c) for n, g, c in glbs], viewer, fps=spec.get("fps", 25.0),
+                            title=f"transplant: {spec.get('dataset', '')} source and targets")
+        links.append(("viewer", str(page), "the source and every target playing side by side (the exported animation.glb files, "
+                      "three.js; drag to orbit); it works offline, opened from disk"))
+    else:
+        viewer.mkdir(parents=True, exist_ok=True)
+        with atomic_path(viewer / "index.html") as tmp:
+            Path(tmp).write_text(f"<!doctype html><p>No viewer: {html.escape(missing)}.</p>\n")
+        log.warning("no viewer page: %s", missing)
+    write_gallery(gallery, images, links, title=f"transplant report: {spec.get('dataset', '')}")
+    return images
+
+
+def self_contained(page: str | Path, out: str | Path) -> Path:
+    """Write ``page`` as one file: its local scripts inlined and its images as data URIs.
+
+    Snakemake's HTML report embeds single files only; the viewer directory
+    (page, ``models.js``, ``vendor/``) and the picture page (page and PNGs)
+    become one HTML file each this way. Links stay as they are.
+
+    Parameters
+    ----------
+    page : path
+        An HTML page whose ``<script src>`` and ``<img src>`` (PNG) name files
+        beside it.
+    out : path
+        The single file to write.
+
+    Returns
+    -------
+    Path
+        ``out``.
+
+    Raises
+    ------
+    ValueError
+        A script or image the page names is not beside it.
+    """
+    import base64
+    import re
+
+    from .io import atomic_path
+
+    page = Path(page)
+    text = page.read_text()
+
+    def script(m):
+        src = page.parent / m.group(2)
+        if not src.is_file():
+            raise ValueError(f"{page} loads {m.group(2)}, which is not beside it; write the page's files first")
+        return "<script>" + src.read_text().replace("</script", "<\\/script") + "</script>"
+
+    def image(m):
+        src = page.parent / m.group(2)
+        if not src.is_file():
+            raise ValueError(f"{page} shows {m.group(2)}, which is not beside it; write the image first")
+        return f"<img src={m.group(1)}data:image/png;base64," + base64.b64encode(src.read_bytes()).decode("ascii") + m.group(1)
+
+    text = re.sub(r"<script src=([\"'])([^\"']+)\1></script>", script, text)
+    text = re.sub(r"<img src=([\"'])([^\"':]+\.png)\1", image, text)
+    with atomic_path(out) as tmp:
+        Path(tmp).write_text(text)
+    return Path(out)

@@ -16,15 +16,11 @@ The page sets ``data-status`` on ``<body>`` to ``ready`` once every model is
 drawn (``error: ...`` if one fails), which the tests read in headless
 Chromium.
 
-Run as a module::
-
-    python -m transplant.viewer --model source results/demo/export/source/animation.glb \\
-        --model target results/demo/export/target/animation.glb --out-dir results/demo/report/viewer
+``transplant viewer`` writes one from the command line (see ``--help``).
 """
 
 from __future__ import annotations
 
-import argparse
 import base64
 import html
 import json
@@ -35,7 +31,7 @@ from typing import NamedTuple, Sequence
 
 from .io import atomic_path
 
-__all__ = ["Model", "THREE_FILES", "find_three", "write_viewer", "main"]
+__all__ = ["Model", "THREE_FILES", "find_three", "write_viewer"]
 
 THREE_FILES = ("build/three.min.js", "examples/js/loaders/GLTFLoader.js", "examples/js/controls/OrbitControls.js", "LICENSE")
 
@@ -204,39 +200,3 @@ def write_viewer(models: Sequence[Model], out_dir: str | os.PathLike, fps: float
     with atomic_path(out / "index.html") as tmp:
         Path(tmp).write_text(page)
     return out / "index.html"
-
-
-def build_parser() -> argparse.ArgumentParser:
-    from ._modcli import add_common_arguments
-
-    ap = argparse.ArgumentParser(prog="python -m transplant.viewer", description="Write an offline HTML page playing glb animations side by side.")
-    ap.add_argument("--model", nargs="+", action="append", required=True, metavar="ARG", help="NAME GLB [CAPTION]")
-    ap.add_argument("--out-dir", required=True)
-    ap.add_argument("--fps", type=float, default=25.0)
-    ap.add_argument("--title", default="transplant: animations")
-    ap.add_argument("--three-dir", help="three.js package directory (default .tools/node_modules/three)")
-    add_common_arguments(ap)
-    return ap
-
-
-def _run(args) -> None:
-    import logging
-
-    models = []
-    for spec in args.model:
-        if len(spec) not in (2, 3):
-            raise ValueError(f"--model {' '.join(spec)}: expected NAME GLB [CAPTION]")
-        models.append(Model(*spec))
-    page = write_viewer(models, args.out_dir, fps=args.fps, title=args.title, three_dir=args.three_dir)
-    logging.getLogger("transplant").info("wrote %s (%d models)", page, len(models))
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Module CLI: ``python -m transplant.viewer --model NAME GLB [CAPTION] ... --out-dir D``."""
-    from ._modcli import run
-
-    return run("viewer", build_parser(), _run, argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

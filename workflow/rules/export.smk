@@ -58,5 +58,5 @@ rule export:
         mem_mb=mem_mb("export"),
         runtime=runtime("export"),
     shell:
-        "{PYTHON} -m transplant.export {params.rest} {params.frames} --out-dir={output:q}"
+        "{TRANSPLANT} export {params.rest} {params.frames} --out-dir={output:q}"
         " {params.settings} 2> {log:q}"
