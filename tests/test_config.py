@@ -564,3 +564,20 @@ def test_landmarks_reach_the_target_and_bad_ones_are_rejected(tmp_path, schema):
     for bad in ([[1, 2, 3]], [[1, [0.0, 1.0]]], [[-1, 2]]):
         with pytest.raises(ValueError, match="landmarks"):
             tconfig.validate({"datasets": {"d": {"scans": pattern, "target": target, "landmarks": bad}}}, schema)
+
+
+def test_parallel_jobs_splits_the_fan_out_stages_but_not_the_tracking_chain():
+    frames = [f"{i:05d}" for i in range(10000)]
+
+    def jobs(stage, n):
+        return len(tconfig.chunks(frames, tconfig.frames_per_job("auto", len(frames), stage, jobs=n), chained=stage == "track"))
+
+    assert [jobs(s, 4) for s in ("hrbf", "retarget", "transplant", "track")] == [4, 4, 4, 4]
+    assert [jobs(s, 100) for s in ("hrbf", "retarget", "transplant", "track")] == [100, 10, 100, 4]
+    assert jobs("transplant", 10000) == 500  # never below 20 frames a job
+    assert tconfig.frames_per_job(7, len(frames), "hrbf", jobs=100) == 7  # a number is used as it is
+
+
+def test_parallel_jobs_is_checked(schema):
+    with pytest.raises(ValueError, match=r"parallel_jobs has bad value 0; allowed: a whole number >= 1"):
+        tconfig.validate({"datasets": {"d": {"demo": {}}}, "parallel_jobs": 0}, schema)

@@ -6,6 +6,9 @@
 # report_figures) run on the submitting node.
 executor: slurm
 jobs: 100
+# aim `frames_per_job: auto` at as many jobs per stage as the cluster runs at once
+# (the chunking follows from it: keep it from run to run)
+# config: ["parallel_jobs=100"]
 latency-wait: 60
 rerun-incomplete: true
 show-failed-logs: true

@@ -444,33 +444,48 @@ def chunks(frames: list[str], per_job: int, *, chained: bool = False) -> list[li
 #: faster by one job than by several that each pay the start-up.
 MIN_FRAMES_PER_JOB = {"hrbf": 10, "track": 10, "retarget": 1000, "transplant": 20}
 
-#: Jobs per stage that ``frames_per_job: auto`` aims at on long runs (a
-#: laptop's or workstation's cores). It does not depend on ``--cores``, so
-#: that a rerun with other cores finds every chunk it computed before.
+#: Jobs per stage that ``frames_per_job: auto`` aims at by default (the
+#: config key ``parallel_jobs``: a laptop's or workstation's cores; a
+#: cluster's nodes). It does not depend on ``--cores``, so that a rerun with
+#: other cores finds every chunk it computed before.
 AUTO_JOBS = 4
 
+#: Stages whose jobs run one after the other (each resumes from the previous
+#: one's state): more jobs would not run at once, so ``parallel_jobs`` does not
+#: split them further than :data:`AUTO_JOBS`.
+CHAINED_STAGES = ("track",)
 
-def frames_per_job(setting, n_frames: int, stage: str) -> int:
+
+def frames_per_job(setting, n_frames: int, stage: str, jobs: int = AUTO_JOBS) -> int:
     """Frames per job of ``stage`` for a ``frames_per_job`` setting.
 
     Parameters
     ----------
     setting : int or 'auto'
         A number is used as it is. ``'auto'`` splits the frames into about
-        :data:`AUTO_JOBS` jobs, with at least :data:`MIN_FRAMES_PER_JOB`
-        frames a job.
+        ``jobs`` jobs (:data:`AUTO_JOBS` for a chained stage), with at least
+        :data:`MIN_FRAMES_PER_JOB` frames a job.
     n_frames : int
     stage : str
         A key of :data:`MIN_FRAMES_PER_JOB`.
+    jobs : int
+        The jobs that run at once where the workflow runs (config key
+        ``parallel_jobs``).
 
     Examples
     --------
     >>> frames_per_job("auto", 40, "transplant"), frames_per_job("auto", 1000, "transplant"), frames_per_job(7, 1000, "hrbf")
     (20, 250, 7)
+    >>> frames_per_job("auto", 10000, "transplant", jobs=100), frames_per_job("auto", 10000, "retarget", jobs=100)
+    (100, 1000)
+    >>> frames_per_job("auto", 2000, "track", jobs=100)  # a chain: as with the default
+    500
     """
     if setting != "auto":
         return max(1, int(setting))
-    return max(MIN_FRAMES_PER_JOB[stage], math.ceil(n_frames / AUTO_JOBS))
+    if stage in CHAINED_STAGES:
+        jobs = AUTO_JOBS
+    return max(MIN_FRAMES_PER_JOB[stage], math.ceil(n_frames / max(1, int(jobs))))
 
 
 def demo_frame_names(n_frames: int) -> list[str]:

@@ -133,7 +133,7 @@ def chunk_name(frames):
 
 
 def _table(frames, stage, chained=False):
-    per_job = tconfig.frames_per_job(CFG[stage]["frames_per_job"], len(frames), stage)
+    per_job = tconfig.frames_per_job(CFG[stage]["frames_per_job"], len(frames), stage, jobs=CFG["parallel_jobs"])
     table = {}
     for part in tconfig.chunks(frames, per_job, chained=chained):
         name = chunk_name(part)

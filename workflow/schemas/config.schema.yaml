@@ -8,6 +8,17 @@ description: 'Configuration of the transplant workflow. Every key has a default;
 type: object
 additionalProperties: false
 properties:
+  parallel_jobs:
+    description: 'Jobs of each per-frame stage (hrbf, retarget, transplant) that `frames_per_job: auto` aims at: about the
+      jobs that run at once where the workflow runs (4 for a workstation; a cluster''s node count, or its profile''s `jobs`).
+      The chunks follow from this value and the frame count only, so a rerun with the same value finds every chunk computed
+      before. Every job still gets its stage''s least frames (10 hrbf, 1000 retarget, 20 transplant); the tracking chain''s
+      jobs run one after the other and keep about 4.
+
+      '
+    type: integer
+    minimum: 1
+    default: 4
   datasets:
     description: 'Map from dataset name to its inputs. A dataset gives either `scans:` (range scans, reconstructed in Sec.
       2) or `animation:` (a mesh sequence with fixed connectivity that skips reconstruction), `depth:` (depth images of calibrated
