@@ -22,8 +22,10 @@ metrics. Written to ``bench/out/track_workflow.{md,csv}`` (the CSV keeps
 every cell run so far: reruns of a cell replace its row).
 
 Sequences: ``horse`` (horse-gallop, 48 frames), ``dance`` (201 frames,
-``--frames`` takes the first N), ``cactus`` (19 poses), ``demo`` (the
-40-frame demo animation). Cells: ``--cells`` lists
+``--frames`` takes the first N), ``dance-cycle`` (the dance played
+forwards and backwards in turn to ``--frames`` frames, 2000 unless given: a
+long capture), ``cactus`` (19 poses), ``demo`` (the 40-frame demo
+animation). Cells: ``--cells`` lists
 ``cameras:noise%:points:normals:draw`` items, e.g. ``2:0.3:5000:no:0``;
 ``--matrix`` runs every combination of 2, 3, 4 cameras, 0.05, 0.1, 0.3%
 noise, 5K, 15K, 40K points, with and without normals, two draws.
@@ -63,9 +65,13 @@ def load_sequence(name: str, frames: int | None):
     if name == "horse":
         z = np.load(SHARED / "horse-gallop" / "horse-gallop.npz")
         X, F, up = z["vertices"], z["faces"], (0.0, 1.0, 0.0)
-    elif name == "dance":
+    elif name in ("dance", "dance-cycle"):
         z = np.load(SHARED / "dance" / "dance.npz")
         X, F, up = z["vertices"], z["faces"], (0.0, 1.0, 0.0)
+        if name == "dance-cycle":  # played forwards and backwards in turn (no jump), to --frames frames (2000 unless given)
+            n = len(X)
+            t = np.arange(frames or 2000) % (2 * n - 2)
+            X = X[np.where(t < n, t, 2 * n - 2 - t)]
     elif name == "cactus":
         import trimesh
 
@@ -80,7 +86,7 @@ def load_sequence(name: str, frames: int | None):
         _, vecs = np.linalg.eigh(np.cov((X.reshape(-1, 3) - X.reshape(-1, 3).mean(axis=0)).T))
         up = tuple(vecs[:, 2])
     else:
-        raise SystemExit(f"unknown sequence {name!r}; use horse, dance, cactus or demo")
+        raise SystemExit(f"unknown sequence {name!r}; use horse, dance, dance-cycle, cactus or demo")
     X = np.asarray(X, dtype=np.float64)
     if frames:
         X = X[:frames]
@@ -112,9 +118,14 @@ def write_scans(X, F, up, cell: dict, folder: Path, seq: str) -> int:
     for t in range(X.shape[0]):
         s = scan(X[t], F, cams, noise=cell["noise"], rng=np.random.default_rng([*seed, t]),
                  normals=cell["normals"], resolution=(w, w * 3 // 4))
-        write_points(folder / f"f_{t:03d}.ply", s.points, s.normals if cell["normals"] else None)
+        write_points(folder / f"f_{frame_name(t, X.shape[0])}.ply", s.points, s.normals if cell["normals"] else None)
         counts.append(len(s.points))
     return int(np.median(counts))
+
+
+def frame_name(t: int, n_frames: int) -> str:
+    """Frame ``t``'s name: zero-padded to at least 3 digits, to the digits of the last frame on longer sequences."""
+    return f"{t:0{max(3, len(str(n_frames - 1)))}d}"
 
 
 def track_chunks(n_frames: int) -> list[str]:
@@ -123,7 +134,7 @@ def track_chunks(n_frames: int) -> list[str]:
 
     from transplant import config as tconfig
 
-    frames = [f"{t:03d}" for t in range(n_frames)]
+    frames = [frame_name(t, n_frames) for t in range(n_frames)]
     per_job = yaml.safe_load((REPO / "config" / "config.yaml").read_text())["track"]["frames_per_job"]
     size = tconfig.frames_per_job(per_job, n_frames, "track")
     parts = tconfig.chunks(frames, size, chained=True)
