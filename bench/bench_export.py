@@ -27,6 +27,7 @@ import numpy as np
 from transplant import export
 from transplant.io import write_mesh
 from transplant.mesh import bbox_diagonal
+from transplant.settings import ExportSettings
 
 HORSE = Path(os.environ.get("TRANSPLANT_DATA", "/work/shared/data")) / "horse-gallop" / "horse-gallop.npz"
 
@@ -61,7 +62,7 @@ def main() -> int:
             secs, size = [], 0
             for _ in range(3):
                 t = time.perf_counter()
-                res = export.export_animation(tmp / "rest.ply", paths, tmp / "out", formats=(fmt,), pca_components=16)
+                res = export.export_animation(tmp / "rest.ply", paths, tmp / "out", settings=ExportSettings(formats=(fmt,), pca_components=16))
                 secs.append(time.perf_counter() - t)
                 size = res.bytes[fmt]
             write_s = res.seconds[fmt]

@@ -67,6 +67,7 @@ from transplant.hrbf import HRBF
 from transplant.mesh import bbox_diagonal, vertex_normals
 from transplant.register import register
 from transplant.scanner import default_cameras, scan
+from transplant.settings import TrackSettings
 from transplant.tracking import track_sequence
 from transplant.transfer import transfer_animation
 
@@ -128,7 +129,7 @@ def run_case(d: dict, kind: str, level: float, seed: int = 7) -> dict:
     try:
         cams = [default_cameras(X[k], n=d["cameras"]) for k in range(len(X))]  # framing each frame
         sdfs = [HRBF.fit(*scan(X[k], F, cams[k], rng=rng, **opts)[:2]) for k in range(len(X))]
-        tracked = [r.V for r in track_sequence(X[0], F, sdfs, **d["track"])]
+        tracked = [r.V for r in track_sequence(X[0], F, sdfs, settings=TrackSettings(**d["track"]))]
         diag_s = bbox_diagonal(X[0])
         row["track"] = 100 * np.mean([np.linalg.norm(tracked[k] - X[k], axis=1).mean() for k in range(1, len(X))]) / diag_s
         diag_t = bbox_diagonal(VT)

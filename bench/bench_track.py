@@ -70,12 +70,13 @@ def _setup(n_vertices: int, n_frames: int, resolution: tuple[int, int]):
 
 def _time_tracker(X, F, sdfs, runs: int, **opts):
     from transplant.mesh import bbox_diagonal
+    from transplant.settings import TrackSettings
     from transplant.tracking import Tracker
 
     per_run, sdf_run, iters, cg, coarse, err = [], [], [], [], [], []
     diag = bbox_diagonal(X[0])
     for _ in range(runs):
-        tr = Tracker(X[0], F, **opts)
+        tr = Tracker(X[0], F, settings=TrackSettings(**opts))
         V = X[0]
         secs, sdf_secs = [], []
         for k, sdf in enumerate(sdfs[1:], start=1):

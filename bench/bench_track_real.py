@@ -167,9 +167,10 @@ def sequence(name: str, cache: Path, seed: int = 7):
 def run(X, F, sdfs, **options):
     """Track ``sdfs`` from ``X[0]``; per-frame errors (fraction of the diagonal), seconds and coarse flags."""
     from transplant.mesh import bbox_diagonal
+    from transplant.settings import TrackSettings
     from transplant.tracking import track_sequence
 
-    results = track_sequence(X[0], F, sdfs, **options)
+    results = track_sequence(X[0], F, sdfs, settings=TrackSettings(**options))
     diag = bbox_diagonal(X[0])
     err = np.array([np.linalg.norm(r.V - X[k], axis=1).mean() / diag for k, r in enumerate(results)])
     secs = np.array([r.seconds for r in results])

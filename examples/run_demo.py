@@ -13,11 +13,13 @@ from pathlib import Path
 
 from transplant.demo import write_demo_dataset
 from transplant.run import RunResult, run  # also transplant.run and transplant.RunResult
+from transplant.settings import DemoSettings
 
 
 def main(out_dir: str = "run-demo", depth: bool = False) -> RunResult:
     out = Path(out_dir)
-    write_demo_dataset(out / "data", n_frames=3, source_vertices=800, target_factor=1.0, capture="depth" if depth else "points")
+    write_demo_dataset(out / "data", settings=DemoSettings(n_frames=3, source_vertices=800, target_factor=1.0,
+                                                           capture="depth" if depth else "points"))
     scans = out / "data" / ("depth/{camera}/{frame}.png" if depth else "scans")
     result = run(
         scans, out / "data" / "target.ply", out,

@@ -8,6 +8,7 @@ import pytest
 from transplant import alembic, export
 from transplant.asset import read_asset
 from transplant.io import write_mesh
+from transplant.settings import ExportSettings
 
 from test_asset import textured_sphere, write_textured_obj
 
@@ -61,7 +62,7 @@ def test_export_animation_writes_abc_beside_the_other_formats(textured, tmp_path
     for t, W in enumerate(textured["frames"]):
         paths.append(tmp_path / "frames" / f"{t:03d}.ply")
         write_mesh(paths[-1], W, textured["F"])
-    res = export.export_animation(textured["obj"], paths, tmp_path / "out", fps=25, formats=["obj", "abc"])
+    res = export.export_animation(textured["obj"], paths, tmp_path / "out", settings=ExportSettings(fps=25, formats=["obj", "abc"]))
     abc = tmp_path / "out" / "animation.abc"
     assert abc.is_file() and res.bytes["abc"] == abc.stat().st_size > 0 and res.files["abc"] == str(abc)
     assert abc.read_bytes()[:5] == b"Ogawa"  # Alembic's Ogawa container

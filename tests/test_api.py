@@ -76,8 +76,9 @@ def test_readme_example_uses_only_the_public_api():
 @pytest.mark.slow
 def test_readme_example_runs_on_demo_data(tmp_path):
     from transplant.demo import write_demo_dataset
+    from transplant.settings import DemoSettings
 
-    write_demo_dataset(tmp_path, seed=3, n_frames=3, source_vertices=800, target_factor=2.0)
+    write_demo_dataset(tmp_path, settings=DemoSettings(seed=3, n_frames=3, source_vertices=800, target_factor=2.0))
     subprocess.run([sys.executable, "-c", _readme_example()], cwd=tmp_path, check=True, capture_output=True, text=True)
     assert (tmp_path / "export" / "animation.glb").exists()
     assert len(list((tmp_path / "out").glob("*.ply"))) == 3

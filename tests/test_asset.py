@@ -23,6 +23,7 @@ from PIL import Image
 from transplant import export
 from transplant.asset import read_asset, read_obj, weld_vertices
 from transplant.io import read_mesh, write_mesh
+from transplant.settings import ExportSettings
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the texture's quadrant colours (u < .5, v < .5), (u >= .5, v < .5), (u < .5, v >= .5), (u >= .5, v >= .5)
@@ -216,7 +217,7 @@ def exported(assets, tmp_path_factory):
     for key in ("obj", "ply", "glb"):
         d = tmp_path_factory.mktemp(f"run-{key}")
         paths, welded = transplant_onto(assets[key], d)
-        export.export_animation(assets[key], paths, d / "export", fps=25, formats=export.FORMATS, pca_components=2)
+        export.export_animation(assets[key], paths, d / "export", settings=ExportSettings(fps=25, formats=export.FORMATS, pca_components=2))
         out[key] = {"paths": paths, "welded": welded, "dir": d / "export", "asset": read_asset(assets[key])}
     return out
 

@@ -7,6 +7,7 @@ import pytest
 
 from transplant import capture
 from transplant.io import read_points
+from transplant.settings import CaptureSettings
 
 
 def _cloud(n=200, seed=0):
@@ -254,11 +255,11 @@ def test_convert_crops_in_file_coordinates_then_scales_and_turns():
 
     P = np.array([[0.0, 0.0, 1000.0], [10.0, 20.0, 30.0], [5000.0, 0.0, 0.0]])
     N = np.array([[0.0, 0.0, 1.0]] * 3)
-    out = capture.convert(PointSet(P, N), crop=[[-1, -1, -1], [100, 100, 1500]], unit="mm", up_axis="Z", to_up_axis="Y")
+    out = capture.convert(PointSet(P, N), to_up_axis="Y", settings=CaptureSettings(crop=[[-1, -1, -1], [100, 100, 1500]], unit="mm", up_axis="Z"))
     assert np.allclose(out.points, [[0.0, 1.0, 0.0], [0.01, 0.03, -0.02]])
     assert np.allclose(out.normals, [[0, 1, 0]] * 2)
     with pytest.raises(ValueError, match="no point is inside the crop box"):
-        capture.convert(PointSet(P, N), crop=[[-9, -9, -9], [-8, -8, -8]], source="s.ply")
+        capture.convert(PointSet(P, N), source="s.ply", settings=CaptureSettings(crop=[[-9, -9, -9], [-8, -8, -8]]))
 
 
 @pytest.mark.parametrize("up", list(capture.AXES))

@@ -11,6 +11,7 @@ from test_workflow import _job_counts, _shell_commands, _snakemake
 from transplant import cli
 from transplant.capture import convert, load_cameras, read_depth_frame
 from transplant.io import read_points, write_mesh
+from transplant.settings import CaptureSettings
 
 #: depth image size of the test captures (the scanner's default is 256 x 192)
 RESOLUTION = (128, 96)
@@ -81,7 +82,7 @@ def test_the_capture_jobs_fuse_the_depth_images_and_convert_the_meshes(captures,
         got = read_points(work / "results" / "dep" / "capture" / "000-002" / f"{f}.ply")
         assert np.allclose(got.points, fused.points, atol=1e-6) and np.allclose(got.normals, fused.normals, atol=1e-6)
         obj = read_points(work / "results" / "obj" / "capture" / "000-002" / f"{f}.ply")
-        want = convert(read_points(work / "mesh" / f"f{f}.obj"), unit="mm", up_axis="Z")
+        want = convert(read_points(work / "mesh" / f"f{f}.obj"), settings=CaptureSettings(unit="mm", up_axis="Z"))
         assert np.allclose(obj.points, want.points, atol=1e-6)
         truth = captures["demo"].source_frames[int(f)]
         assert np.allclose(np.sort(obj.points, axis=0), np.sort(np.unique(truth, axis=0), axis=0), atol=1e-5)  # back in metres, Y up

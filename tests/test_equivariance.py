@@ -19,6 +19,7 @@ from transplant.demo import make_demo
 from transplant.mesh import bbox_diagonal, principal_diagonal
 from transplant.register import register
 from transplant.transfer import TargetTransfer
+from transplant.settings import TemplateSettings
 
 CACTUS = Path(__file__).resolve().parents[2] / "shared" / "data" / "cactus"
 
@@ -234,8 +235,8 @@ def test_scans_in_other_units_give_the_same_template(scanned):
     d, clouds = scanned
     truth = (d.source_frames[0], d.source_faces)
     size = bbox_diagonal(truth[0])
-    m1 = build_template(clouds[0].points, clouds[0].normals, target_vertices=800)
-    m2 = build_template(clouds[0].points * MM[0] + MM[1], clouds[0].normals, target_vertices=800)
+    m1 = build_template(clouds[0].points, clouds[0].normals, settings=TemplateSettings(target_vertices=800))
+    m2 = build_template(clouds[0].points * MM[0] + MM[1], clouds[0].normals, settings=TemplateSettings(target_vertices=800))
     V2 = (m2.V - MM[1]) / MM[0]
     e1 = surface_distance(m1.V, *truth).mean() / size
     e2 = surface_distance(V2, *truth).mean() / size

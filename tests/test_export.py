@@ -22,6 +22,7 @@ import pytest
 from transplant import export
 from transplant.asset import read_obj
 from transplant.io import read_mesh, write_mesh
+from transplant.settings import ExportSettings
 
 ROOT = Path(__file__).resolve().parents[1]
 NODE_MODULES = ROOT / ".tools" / "node_modules"
@@ -64,7 +65,7 @@ def anim(tmp_path_factory):
         p = tmp_path / "frames" / f"{t:03d}.ply"
         write_mesh(p, W, F)
         paths.append(p)
-    res = export.export_animation(tmp_path / "rest_in.obj", paths, tmp_path / "out", fps=FPS, formats=export.FORMATS, pca_components=3)
+    res = export.export_animation(tmp_path / "rest_in.obj", paths, tmp_path / "out", settings=ExportSettings(fps=FPS, formats=export.FORMATS, pca_components=3))
     truth = np.stack([read_mesh(p).V for p in paths])  # what the frame files hold
     return {"dir": tmp_path / "out", "V": V, "F": F, "uv": uv, "frames": truth, "paths": paths, "result": res, "rest": tmp_path / "rest_in.obj"}
 
@@ -288,14 +289,14 @@ def test_bad_inputs_name_the_file_and_the_fix(anim, tmp_path):
         export.export_animation(rest, [flipped], tmp_path / "x")
     with pytest.raises(ValueError, match="no frame files"):
         export.export_animation(rest, [], tmp_path / "x")
-    with pytest.raises(ValueError, match=r"unknown export format.*'fbx'.*choose from"):
-        export.export_animation(rest, paths, tmp_path / "x", formats=("glb", "fbx"))
-    with pytest.raises(ValueError, match="up_axis 'X'"):
-        export.export_animation(rest, paths, tmp_path / "x", up_axis="X")
+    with pytest.raises(ValueError, match=r"setting export.formats has bad value \('glb', 'fbx'\)"):
+        export.export_animation(rest, paths, tmp_path / "x", settings=ExportSettings(formats=("glb", "fbx")))
+    with pytest.raises(ValueError, match=r"setting export.up_axis has bad value 'X'"):
+        export.export_animation(rest, paths, tmp_path / "x", settings=ExportSettings(up_axis="X"))
     with pytest.raises(ValueError, match=r"setting export.fps has bad value 0; allowed: a number > 0"):
-        export.export_animation(rest, paths, tmp_path / "x", fps=0)
+        export.export_animation(rest, paths, tmp_path / "x", settings=ExportSettings(fps=0))
     with pytest.raises(ValueError, match=r"setting export.meters_per_unit has bad value -1; allowed: a number > 0"):
-        export.export_animation(rest, paths, tmp_path / "x", meters_per_unit=-1)
+        export.export_animation(rest, paths, tmp_path / "x", settings=ExportSettings(meters_per_unit=-1))
     with pytest.raises(ValueError, match="needs frames or a morph basis"):
         export.write_glb(tmp_path / "x.glb", anim["V"], anim["F"])
     with pytest.raises(ValueError, match="at least 1"):
@@ -406,7 +407,7 @@ def test_real_cactus_animation_through_the_validator_and_blender(shared_data, tm
         pytest.skip("the cactus poses are not in ../shared/data/cactus")
     truth = np.stack([read_mesh(p).V for p in poses])
     out = tmp_path / "cactus"
-    export.export_animation(poses[0], poses, out, formats=("obj", "pc2", "mdd", "usd", "glb"))
+    export.export_animation(poses[0], poses, out, settings=ExportSettings(formats=("obj", "pc2", "mdd", "usd", "glb")))
     np.testing.assert_allclose(read_pc2(out / "animation.pc2")[0], truth, atol=1e-6)
     np.testing.assert_allclose(read_mdd(out / "animation.mdd")[0], truth, atol=1e-6)
     assert _usd_validation_errors(out / "animation.usdc") == []
@@ -432,7 +433,7 @@ def test_real_cactus_animation_through_the_validator_and_blender(shared_data, tm
 
 
 def test_export_with_a_basis_tolerance(anim, tmp_path):
-    res = export.export_animation(anim["rest"], anim["paths"], tmp_path / "tol", formats=("glb-pca",), pca_components=6, pca_rms_tolerance=1e-3)
+    res = export.export_animation(anim["rest"], anim["paths"], tmp_path / "tol", settings=ExportSettings(formats=("glb-pca",), pca_components=6, pca_rms_tolerance=1e-3))
     info = json.loads((tmp_path / "tol" / "export.json").read_text())
     assert info["pca"]["rms_error_of_diagonal"] <= 1e-3
     K = info["pca"]["components"]

@@ -150,7 +150,7 @@ def test_noisy_positions_degrade_gracefully():
     Pn = P + rng.normal(scale=0.002 * diag, size=P.shape)
     # setting for noisy scans: stop at 4 spacings and regularise; every
     # sample is fitted (voxel averaging has its own test below)
-    f = HRBF.fit(Pn, N, regularization=1.0, finest_spacing=4 * mean_spacing(Pn), settings=HrbfSettings(voxel=None))
+    f = HRBF.fit(Pn, N, settings=HrbfSettings(voxel=None, regularization=1.0, finest_spacing=4 * mean_spacing(Pn)))
     v, g = f.evaluate(Q)
     # noise sigma is 0.2% of the diagonal; the fit averages it: measured max
     # |f| = 0.47% of the diagonal (2.3 sigma, the worst of 1000 samples) and
@@ -262,20 +262,20 @@ def test_dense_scan_fits_at_least_as_well_as_a_sparse_one():
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        ({"support": 1.0}, "support"),
-        ({"ratio": 1.0}, "ratio"),
-        ({"regularization": -1.0}, "regularization"),
-        ({"solver": "lu"}, "solver"),
-        ({"levels": 0}, "levels"),
-        ({"finest_spacing": 0.0}, "finest_spacing"),
-        ({"voxel": -0.1}, "voxel"),
-        ({"voxel": float("nan")}, "voxel"),
+        ({"support": 1.0}, "hrbf.support has bad value"),
+        ({"ratio": 1.0}, "hrbf.ratio has bad value"),
+        ({"regularization": -1.0}, "hrbf.regularization has bad value"),
+        ({"solver": "lu"}, "hrbf.solver has bad value"),
+        ({"levels": 0}, "hrbf.levels has bad value"),
+        ({"finest_spacing": 0.0}, "hrbf.finest_spacing has bad value"),
+        ({"voxel": -0.1}, "hrbf.voxel has bad value"),
+        ({"voxel": float("nan")}, "hrbf.voxel has bad value"),
     ],
 )
 def test_fit_rejects_bad_parameters(kwargs, match):
     P, N = sphere(100, np.random.default_rng(7))
-    with pytest.raises(ValueError, match=match):  # voxel: the settings object refuses it, or the fit
-        HRBF.fit(P, N, **{k: v for k, v in kwargs.items() if k != "voxel"}, settings=HrbfSettings(**{k: v for k, v in kwargs.items() if k == "voxel"}))
+    with pytest.raises(ValueError, match=match):  # the settings object refuses it
+        HRBF.fit(P, N, settings=HrbfSettings(**kwargs))
 
 
 def test_cg_and_cholesky_agree():
@@ -284,8 +284,8 @@ def test_cg_and_cholesky_agree():
     P, N = torus(3000, rng)
     Q, QN = torus(300, rng)
     X = Q + 0.05 * QN
-    a = HRBF.fit(P, N, solver="cholmod").evaluate(X)
-    b = HRBF.fit(P, N, solver="cg").evaluate(X)
+    a = HRBF.fit(P, N, settings=HrbfSettings(solver="cholmod")).evaluate(X)
+    b = HRBF.fit(P, N, settings=HrbfSettings(solver="cg")).evaluate(X)
     np.testing.assert_allclose(b.value, a.value, atol=1e-6)
     np.testing.assert_allclose(b.gradient, a.gradient, atol=1e-5)
 

@@ -1,5 +1,6 @@
 """The per-stage settings objects are the one source of truth: the config
-schema and the algorithms' keyword defaults must agree with them."""
+schema is generated from them, and each stage's entry point takes its
+options from its settings object only."""
 
 import dataclasses
 import importlib.util
@@ -77,33 +78,17 @@ def _algorithms():
 NO_SETTINGS_PARAMETER: set[str] = set()
 
 
-#: (stage, key): why the algorithm's own default differs from the workflow's
-DIFFERENT_ON_PURPOSE = {
-    ("template", "target_vertices"): "build_template's None leaves the size to edge_length; the workflow always sets one of them",
-}
-
-
 @pytest.mark.parametrize("stage", sorted(settings.STAGES))
-def test_algorithm_keyword_defaults_agree(stage):
+def test_entry_points_have_no_second_default(stage):
+    """The entry point has no parameter named after a setting; the helpers it calls (the demo's) default as the settings do."""
     cls = settings.STAGES[stage]
-    funcs = _algorithms()[stage]
-    seen = set()
-    for func in funcs:
+    entry, *helpers = _algorithms()[stage]
+    assert not {f.name for f in dataclasses.fields(cls)} & set(inspect.signature(entry).parameters), entry.__qualname__
+    for func in helpers:
         params = inspect.signature(func).parameters
-        if "settings" in params and not any(f.name in params for f in dataclasses.fields(cls)):
-            seen |= {f.name for f in dataclasses.fields(cls)}  # every option from the settings object: no second default
         for f in dataclasses.fields(cls):
-            if f.name in params and (stage, f.name) not in DIFFERENT_ON_PURPOSE:
-                seen.add(f.name)
-                default = settings.default_of(f)
-                # a tuple in a signature is the config's list
-                theirs = list(params[f.name].default) if isinstance(params[f.name].default, tuple) else params[f.name].default
-                assert theirs == default, f"{func.__qualname__}({f.name}=...) defaults to {theirs!r}, the settings to {default!r}"
-    # every algorithm setting reaches a function that takes it
-    algorithmic = {f.name for f in dataclasses.fields(cls)} - set(settings.WORKFLOW_KEYS) - {"normals_k", "seed"}
-    algorithmic -= {k for s, k in DIFFERENT_ON_PURPOSE if s == stage}
-    algorithmic -= {"frames", "stride"} if stage == "capture" else set()  # frame selection, in transplant.config
-    assert algorithmic <= seen | ({"n_frames", "source_vertices", "target_factor", "cameras", "noise", "extra_targets"} if stage == "demo" else set())
+            if f.name in params:
+                assert params[f.name].default == settings.default_of(f), f"{func.__qualname__}({f.name}=...)"
 
 
 def test_settings_are_frozen_and_validated():
@@ -118,7 +103,9 @@ def test_settings_are_frozen_and_validated():
     with pytest.raises(ValueError, match=r"setting register.coarse_levels_skip has bad value 'sometimes'; "
                                          r"allowed: a whole number >= 0, or 'auto'"):
         settings.for_stage("register", {"coarse_levels_skip": "sometimes"})
-    assert settings.for_stage("hrbf", {"frames_per_job": "auto"}).kwargs() == {"normals_k": 12, "voxel": 0.004}
+    assert settings.for_stage("hrbf", {"frames_per_job": "auto"}).kwargs() == {
+        "normals_k": 12, "voxel": 0.004, "levels": None, "support": 4.0, "ratio": 2.0, "regularization": 1e-6, "solver": "auto",
+        "base_spacing": None, "finest_spacing": None}
 
 
 @pytest.mark.parametrize(
@@ -157,43 +144,63 @@ def test_entry_points_take_their_settings_object(stage):
         assert param.kind is inspect.Parameter.KEYWORD_ONLY and param.default is None
 
 
+#: stage -> (entry point's positional arguments, a keyword option): the call a test makes to see the keyword refused
+_KEYWORD_CALLS = {
+    "demo": ((None,), "n_frames"), "hrbf": ((None, None), "levels"), "template": ((None, None), "poisson_depth"),
+    "track": ((None, None), "alpha"), "register": ((None, None, None, None), "max_steps"),
+    "retarget": ((None, None, None), "frames_per_job"), "transplant": ((None, None, None, None), "max_iterations"),
+    "export": ((None, None, None), "fps"), "capture": ((None,), "crop"),
+}
+
+
+@pytest.mark.parametrize("stage", sorted(settings.STAGES))
+def test_entry_points_refuse_keyword_options(stage):
+    """A setting passed as a keyword is refused, naming the settings class to pass instead (before any work is done)."""
+    cls = settings.STAGES[stage]
+    args, key = _KEYWORD_CALLS[stage]
+    with pytest.raises(TypeError, match=rf"takes its options from a transplant.settings.{cls.__name__} only: "
+                                        rf"pass settings={cls.__name__}\({key}=...\)"):
+        _algorithms()[stage][0](*args, **{key: getattr(cls(), key)})
+
+
 # --- settings.takes_settings ----------------------------------------------------------
 
 
-def test_takes_settings_fills_what_the_caller_does_not_pass():
+def test_takes_settings_passes_the_object_and_refuses_keyword_options():
     @settings.takes_settings(settings.TransplantSettings)
-    def solve(x, *, max_iterations=6, tolerance=1e-4, rotation_steps=2, other=None):
-        return x, max_iterations, tolerance, rotation_steps, other
+    def solve(x, *, other=None, settings=None):
+        return x, settings, other
 
     s = settings.TransplantSettings(max_iterations=9, tolerance=1e-6)
-    assert solve(1) == (1, 6, 1e-4, 2, None)  # no settings: the function's own defaults
-    assert solve(1, settings=s) == (1, 9, 1e-6, 2, None)
-    assert solve(1, settings=s, tolerance=0.5, other="o") == (1, 9, 0.5, 2, "o")  # a keyword wins
-    assert solve(1, settings=None, max_iterations=3) == (1, 3, 1e-4, 2, None)
-    assert list(inspect.signature(solve).parameters)[-1] == "settings"
+    assert solve(1) == (1, settings.TransplantSettings(), None)  # no settings: the class's defaults
+    assert solve(1, settings=s, other="o") == (1, s, "o")
+    assert solve.settings_class is settings.TransplantSettings
+    with pytest.raises(TypeError, match=r"solve takes its options from a transplant.settings.TransplantSettings only: pass "
+                                        r"settings=TransplantSettings\(max_iterations=...\) instead of the keyword\(s\) max_iterations, tolerance"):
+        solve(1, settings=s, tolerance=0.5, max_iterations=3)
     with pytest.raises(ValueError, match=r"solve: settings must be a transplant.settings.TransplantSettings, got TrackSettings; "
                                          r"build one with TransplantSettings\(...\) or settings.for_stage\('transplant', params\)"):
         solve(1, settings=settings.TrackSettings())
 
 
 def test_takes_settings_rejects_a_signature_that_disagrees_with_the_class():
-    with pytest.raises(TypeError, match=r"cannot take TransplantSettings: rotation_steps must be keyword-only"):
+    with pytest.raises(TypeError, match=r"cannot take TransplantSettings: rotation_steps, tolerance must be fields of it only"):
         @settings.takes_settings(settings.TransplantSettings)
-        def positional(x, rotation_steps=2, *, max_iterations=6, tolerance=1e-4):
+        def second_default(x, *, rotation_steps=2, tolerance=1e-4, settings=None):
             pass
 
-    with pytest.raises(TypeError, match=r"cannot take TransplantSettings: tolerance must be keyword-only"):
-        @settings.takes_settings(settings.TransplantSettings)
-        def missing(x, *, max_iterations=6, rotation_steps=2):
-            pass
-
-    with pytest.raises(TypeError, match=r"already has a 'settings' parameter"):
+    with pytest.raises(TypeError, match=r"cannot take RetargetSettings: it needs a keyword-only parameter settings=None"):
         @settings.takes_settings(settings.RetargetSettings)
-        def twice(x, *, settings=None):
+        def positional(x, settings=None):
+            pass
+
+    with pytest.raises(TypeError, match=r"it needs a keyword-only parameter settings=None"):
+        @settings.takes_settings(settings.RetargetSettings)
+        def missing(x):
             pass
 
 
-# --- the object gives what the equivalent keywords give --------------------------------
+# --- the object gives every option --------------------------------
 
 
 def _sphere(subdivisions):
@@ -203,7 +210,7 @@ def _sphere(subdivisions):
     return np.asarray(m.vertices), np.asarray(m.faces)
 
 
-def test_hrbf_settings_object_equals_keywords():
+def test_hrbf_fit_reads_its_settings_object():
     from transplant.hrbf import HRBF
 
     V, _ = _sphere(3)
@@ -213,9 +220,11 @@ def test_hrbf_settings_object_equals_keywords():
     b = HRBF.fit(V, V, settings=settings.HrbfSettings(voxel=0.1)).value(X)
     np.testing.assert_array_equal(a, b)  # normals_k is the normal estimation's, not the fit's
     assert not np.array_equal(a, HRBF.fit(V, V).value(X))  # the setting matters here
+    fine = HRBF.fit(V, V, settings=settings.HrbfSettings(voxel=None, levels=2, ratio=3.0, finest_spacing=0.2))
+    assert [lv.support for lv in fine.levels] == pytest.approx([4.0 * 0.6, 4.0 * 0.2])  # support spacings of h_l = 0.2 * 3**k
 
 
-def test_track_settings_object_equals_keywords():
+def test_tracker_reads_its_settings_object():
     from transplant.tracking import Tracker
 
     V, F = _sphere(3)
@@ -233,21 +242,17 @@ def test_track_settings_object_equals_keywords():
 
     kw = {"coarse": "none", "max_iterations": 2, "coverage": 0.5}
     a = Tracker(V, F, settings=settings.TrackSettings(**kw)).step(Sphere(), V)
-    b = Tracker(V, F, **kw).step(Sphere(), V)
-    np.testing.assert_array_equal(a.V, b.V)
-    assert a.iterations == b.iterations <= 2 and a.coarse_steps == 0
+    assert a.iterations <= 2 and a.coarse_steps == 0
     assert not np.array_equal(a.V, Tracker(V, F).step(Sphere(), V).V)  # the settings matter here
 
 
-def test_template_settings_object_equals_keywords():
+def test_build_template_reads_its_settings_object():
     from transplant.template import build_template
 
     V, _ = _sphere(4)
-    s = settings.TemplateSettings(target_vertices=300, poisson_depth=6, remesh_iterations=3)
-    a = build_template(V, V, settings=s)
-    b = build_template(V, V, target_vertices=300, poisson_depth=6, remesh_iterations=3, trim_spacings=3.0)
-    np.testing.assert_array_equal(a.V, b.V)
-    np.testing.assert_array_equal(a.F, b.F)
+    a = build_template(V, V, settings=settings.TemplateSettings(target_vertices=300, poisson_depth=6, remesh_iterations=3))
+    b = build_template(V, V, settings=settings.TemplateSettings(target_vertices=600, poisson_depth=6, remesh_iterations=3))
+    assert abs(len(a.V) - 300) < 60 and abs(len(b.V) - 600) < 120
 
 
 def test_register_takes_every_option_from_its_settings_object():
@@ -261,31 +266,27 @@ def test_register_takes_every_option_from_its_settings_object():
     b = register(Vs, Fs, Vt, Ft, transform=np.eye(4), settings=dataclasses.replace(s, w_rot=10.0))
     assert len(a.metrics["steps"]) <= 4 and a.metrics["n_nodes"] == 30 and "warp_iterations" not in a.metrics
     assert not np.array_equal(a.V, b.V)  # the settings matter here
-    with pytest.raises(TypeError, match="max_steps"):
-        register(Vs, Fs, Vt, Ft, transform=np.eye(4), max_steps=4)  # no second way in
 
 
-def test_retarget_and_transplant_settings_objects_equal_keywords():
+def test_retarget_and_transplant_read_their_settings_objects():
     from transplant.binding import bind
     from transplant.deformation_transfer import DeformationTransfer
     from transplant.transfer import TargetTransfer
 
     V, F = _sphere(2)
     frame = V * [1.3, 1.0, 0.8] + 0.1
-    dt = DeformationTransfer(V, F, 1.1 * V, settings=settings.RetargetSettings())
+    dt = DeformationTransfer(V, F, 1.1 * V, settings=settings.RetargetSettings(frames_per_job=3))  # only the workflow's chunking
     np.testing.assert_array_equal(dt.transfer(frame), DeformationTransfer(V, F, 1.1 * V).transfer(frame))
     VT, FT = _sphere(3)
     b = bind(V, F, VT)
     kw = {"max_iterations": 3, "tolerance": 1e-6, "rotation_steps": 1}
     a = TargetTransfer(VT, FT, b, V, settings=settings.TransplantSettings(**kw)).frame(frame)
-    c = TargetTransfer(VT, FT, b, V, **kw).frame(frame)
-    np.testing.assert_array_equal(a.V, c.V)
-    assert a.iterations == c.iterations == 3
+    assert a.iterations == 3 and not a.converged
     with pytest.raises(ValueError, match="settings must be a transplant.settings.TransplantSettings"):
         TargetTransfer(VT, FT, b, V, settings=settings.RetargetSettings())
 
 
-def test_export_settings_object_equals_keywords_and_the_command(tmp_path):
+def test_export_settings_object_equals_the_command(tmp_path):
     from transplant import cli, export
     from transplant.io import write_mesh
 
@@ -297,11 +298,10 @@ def test_export_settings_object_equals_keywords_and_the_command(tmp_path):
     write_mesh(tmp_path / "rest.ply", V, F)
     kw = {"fps": 30.0, "formats": ["pc2", "mdd"], "start_frame": 2.0}
     export.export_animation(tmp_path / "rest.ply", paths, tmp_path / "a", settings=settings.ExportSettings(**kw))
-    export.export_animation(tmp_path / "rest.ply", paths, tmp_path / "b", **kw)
     assert cli.main(["export", "--rest", str(tmp_path / "rest.ply"), "--frames", *map(str, paths), "--out-dir", str(tmp_path / "c"),
                      "--fps", "30", "--formats", "pc2", "mdd", "--start-frame", "2"]) == 0
     for name in ("animation.pc2", "animation.mdd"):
-        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes() == (tmp_path / "c" / name).read_bytes()
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "c" / name).read_bytes()
     # the command's options are validated as the settings: a bad value names the key
     assert cli.main(["export", "--rest", str(tmp_path / "rest.ply"), "--frames", *map(str, paths), "--out-dir", str(tmp_path / "d"),
                      "--fps", "0"]) == 2
@@ -319,12 +319,12 @@ def test_export_command_options_are_the_settings():
     assert (usage.up_axis, usage.formats, usage.pca_rms_tolerance, usage.pca_components) == ("Z", ["glb", "glb-pca"], 0.01, 8)
 
 
-def test_demo_settings_object_equals_keywords(tmp_path):
+def test_demo_reads_its_settings_object(tmp_path):
     from transplant.demo import write_demo_dataset
 
     kw = {"n_frames": 2, "source_vertices": 300, "target_factor": 1.5, "cameras": 1, "extra_targets": {"more": 2.0}}
     a = write_demo_dataset(tmp_path / "a", settings=settings.DemoSettings(**kw))
-    b = write_demo_dataset(tmp_path / "b", **kw)
-    assert a == b and a["n_frames"] == 2 and len(a["cameras"]) == 1
-    for rel in ("scans/000.ply", "target.ply", "targets/more/target.ply", "targets/more/target_truth/001.ply"):
-        assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
+    assert a["n_frames"] == 2 and len(a["cameras"]) == 1
+    for rel in ("scans/000.ply", "scans/001.ply", "target.ply", "targets/more/target.ply", "targets/more/target_truth/001.ply"):
+        assert (tmp_path / "a" / rel).is_file(), rel
+    assert not (tmp_path / "a" / "scans" / "002.ply").exists()

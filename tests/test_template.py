@@ -9,6 +9,7 @@ import scipy.sparse as sp
 
 from transplant.io import write_mesh
 from transplant.template import build_template, edge_length_for, largest_component, load_template, trim_to_points
+from transplant.settings import TemplateSettings
 
 
 def _cap_scan(rng, n=12000, z_min=-0.3, noise=0.001):
@@ -30,7 +31,7 @@ def _n_components(V, F):
 def cap_template():
     rng = np.random.default_rng(7)
     P, N = _cap_scan(rng)
-    return P, build_template(P, N, target_vertices=1500, poisson_depth=7)
+    return P, build_template(P, N, settings=TemplateSettings(target_vertices=1500, poisson_depth=7))
 
 
 def test_template_lies_on_the_scanned_sphere(cap_template):
@@ -63,7 +64,7 @@ def test_template_edge_length_option():
     rng = np.random.default_rng(7)
     P, N = _cap_scan(rng, n=6000)
     diag = float(np.linalg.norm(P.max(axis=0) - P.min(axis=0)))
-    V, F = build_template(P, N, edge_length=0.1 / diag, poisson_depth=6)  # a fraction of the diagonal
+    V, F = build_template(P, N, settings=TemplateSettings(edge_length=0.1 / diag, poisson_depth=6))  # a fraction of the diagonal
     e = np.linalg.norm(V[F[:, [1, 2, 0]]] - V[F], axis=2).ravel()
     # isotropic remeshing keeps edges within [4/5, 4/3] of the target
     assert 0.06 < np.median(e) < 0.14
@@ -88,12 +89,11 @@ def test_trim_and_largest_component():
     "kwargs, match",
     [
         (dict(normals_shape=(10, 3)), "normals must have the shape"),
-        (dict(edge_length=0.1, target_vertices=100), "either edge_length or target_vertices"),
         (dict(edge_length=-1.0), "edge_length must be a positive"),
-        (dict(target_vertices=2), "target_vertices must be >= 4"),
-        (dict(trim_spacings=0.0), "trim_spacings must be positive"),
-        (dict(poisson_depth=0), "poisson_depth must be >= 1"),
-        (dict(remesh_iterations=0), "remesh_iterations must be >= 1"),
+        (dict(target_vertices=2), "template.target_vertices has bad value 2"),
+        (dict(trim_spacings=0.0), "template.trim_spacings has bad value 0.0"),
+        (dict(poisson_depth=0), "template.poisson_depth has bad value 0"),
+        (dict(remesh_iterations=0), "template.remesh_iterations has bad value 0"),
         (dict(zero_normal=True), "normals are zero"),
     ],
 )
@@ -106,7 +106,7 @@ def test_build_template_rejects_bad_input(kwargs, match):
     if shape is not None:
         N = np.ones(shape)
     with pytest.raises(ValueError, match=match):
-        build_template(P, N, **kwargs)
+        build_template(P, N, settings=TemplateSettings(**kwargs))
 
 
 def test_build_template_rejects_tiny_scan():

@@ -24,6 +24,7 @@ from transplant.mesh import bbox_diagonal
 from transplant.scanner import default_cameras, scan
 from transplant.arap import fit_rotations
 from transplant.tracking import Tracker, TrackResult, track_sequence
+from transplant.settings import TrackSettings
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 
@@ -122,8 +123,8 @@ def test_pcg_matches_exact_cholesky(demo, demo_scans):
     sdf = MeshSDF(X[3], F, demo_scans[3].points)
     opts = dict(max_iterations=3, tolerance=1e-12, energy_tolerance=0.0, coarse="none")
     # exact inner solves: no forcing term, no cap short of convergence
-    a = Tracker(X[0], F, solver="pcg", cg_tolerance=1e-10, cg_forcing=0.0, cg_max_iterations=500, **opts).step(sdf, X[2])
-    b = Tracker(X[0], F, solver="cholesky", **opts).step(sdf, X[2])
+    a = Tracker(X[0], F, settings=TrackSettings(**opts, solver="pcg", cg_tolerance=1e-10, cg_forcing=0.0, cg_max_iterations=500)).step(sdf, X[2])
+    b = Tracker(X[0], F, settings=TrackSettings(**opts, solver="cholesky")).step(sdf, X[2])
     diag = bbox_diagonal(X[0])
     # both run the same 3 flip-flop iterations; PCG to 1e-10 relative residual
     assert np.abs(a.V - b.V).max() < 1e-6 * diag
@@ -136,7 +137,7 @@ def test_static_sequence_leaves_template_in_place(demo, demo_scans):
     sdf = MeshSDF(X[0], F, demo_scans[0].points)
     # the paper's energy: the coverage term biases a static frame by O(h^2
     # curvature) (test_coverage_term_follows_a_stretch)
-    results = track_sequence(X[0], F, [sdf] * 3, coverage=0.0)
+    results = track_sequence(X[0], F, [sdf] * 3, settings=TrackSettings(coverage=0.0))
     diag = bbox_diagonal(X[0])
     for r in results:
         assert np.abs(r.V - X[0]).max() < 1e-6 * diag
@@ -184,7 +185,7 @@ def test_rigidly_moved_sequence_gives_rigidly_moved_template():
     diag = bbox_diagonal(V0)
     frames = _rigid_sequence(V0, 8, np.radians(3.0), 0.01 * diag / np.linalg.norm([1.0, -0.5, 0.3]))
     # without the coverage term's O(h^2 curvature) bias (test_coverage_term_follows_a_stretch)
-    results = track_sequence(V0, F, _blob_sdfs(frames, F), coarse="graph", coverage=0.0)
+    results = track_sequence(V0, F, _blob_sdfs(frames, F), settings=TrackSettings(coarse="graph", coverage=0.0))
     err = _errors(results, np.array(frames))
     # bound from the brief: a rigid motion is reproduced to 0.05% of the diagonal
     assert err.max() < 5e-4
@@ -212,17 +213,17 @@ def test_auto_coarse_stage_runs_where_the_start_is_off_the_frame():
     for _ in range(3):
         frames.append((frames[-1] - c) @ R.T + c + t)
     sdfs = _blob_sdfs(frames, F)
-    results = track_sequence(V0, F, sdfs, coarse="auto", coverage=0.0)
+    results = track_sequence(V0, F, sdfs, settings=TrackSettings(coarse="auto", coverage=0.0))
     assert [r.coarse_steps > 0 for r in results] == [False, True, False, False]
     assert results[0].off_initial <= 0.05 and not results[0].predicted
     assert results[1].off_initial > 0.5 and results[1].distance_initial > 1.5
     assert all(r.predicted and r.off_initial <= 0.05 for r in results[2:])
     assert _errors(results, np.array(frames)).max() < 5e-4  # 0.05% of the diagonal
     # without the coarse stage the flip-flop does not reach the frame
-    plain = track_sequence(V0, F, sdfs, coarse="none", predict=False, coverage=0.0)
+    plain = track_sequence(V0, F, sdfs, settings=TrackSettings(coarse="none", predict=False, coverage=0.0))
     assert _errors(plain, np.array(frames)).max() > 10 * 5e-4
     # without a prediction the stage runs on every frame that starts off
-    unpredicted = track_sequence(V0, F, sdfs, coarse="auto", predict=False, coverage=0.0)
+    unpredicted = track_sequence(V0, F, sdfs, settings=TrackSettings(coarse="auto", predict=False, coverage=0.0))
     assert [r.coarse_steps > 0 for r in unpredicted] == [False, True, True, True]
     assert _errors(unpredicted, np.array(frames)).max() < 5e-4
 
@@ -243,7 +244,7 @@ def test_gentle_frames_start_from_the_previous_result():
     frames.append(move(frames[-1], 0.05, small))
     frames.append(move(frames[-1], 3.0, large))
     frames.append(move(frames[-1], 3.0, large))
-    res = track_sequence(V0, F, _blob_sdfs(frames, F), coarse="auto", coverage=0.0)
+    res = track_sequence(V0, F, _blob_sdfs(frames, F), settings=TrackSettings(coarse="auto", coverage=0.0))
     assert [r.predicted for r in res[:3]] == [False, False, False]
     assert [r.coarse_steps for r in res[:3]] == [0, 0, 0]
     assert all(r.off_initial <= 0.05 for r in res[:3])
@@ -268,7 +269,7 @@ def test_a_rejected_prediction_is_registered_too():
         def _probe(self, sdf, X):
             return np.zeros(len(X)), 1.0
 
-    tr = Rejecting(V0, F, coverage=0.0)
+    tr = Rejecting(V0, F, settings=TrackSettings(coverage=0.0))
     r0 = tr.step(sdfs[0], V0)
     r1 = tr.step(sdfs[1], r0.V)
     r2 = tr.step(sdfs[2], r1.V)
@@ -291,7 +292,7 @@ def test_prediction_carries_a_rigid_motion_on():
     diag = bbox_diagonal(V0)
     frames = _rigid_sequence(V0, 4, np.radians(12.0), 0.05 * diag / np.linalg.norm([1.0, -0.5, 0.3]))
     sdfs = _blob_sdfs(frames, F)
-    tr = Tracker(V0, F, coarse="graph", coverage=0.0)
+    tr = Tracker(V0, F, settings=TrackSettings(coarse="graph", coverage=0.0))
     r0 = tr.step(sdfs[0], V0)
     r1 = tr.step(sdfs[1], r0.V)
     assert r1.distance_initial > 1.5  # no history yet: starts from frame 0
@@ -336,8 +337,8 @@ def test_coverage_term_follows_a_stretch():
     sdfs = _blob_sdfs([V0, V1], F)
     diag = bbox_diagonal(V0)
     top = V1[:, 2].max()
-    plain = track_sequence(V0, F, sdfs, coarse="none", coverage=0.0)
-    cov = track_sequence(V0, F, sdfs, coarse="none", coverage=1.0)
+    plain = track_sequence(V0, F, sdfs, settings=TrackSettings(coarse="none", coverage=0.0))
+    cov = track_sequence(V0, F, sdfs, settings=TrackSettings(coarse="none", coverage=1.0))
     assert top - plain[1].V[:, 2].max() > 0.15 * diag
     assert abs(top - cov[1].V[:, 2].max()) < 0.02 * diag
     err = _errors(cov, np.array([V0, V1]))
@@ -355,7 +356,7 @@ def test_coverage_energy_and_system_are_consistent(demo, demo_scans):
 
     X, F = demo.source_frames, demo.source_faces
     sdf = MeshSDF(X[3], F, demo_scans[3].points)
-    tr = Tracker(X[0], F, coverage=1.0, coverage_samples=2000)
+    tr = Tracker(X[0], F, settings=TrackSettings(coverage=1.0, coverage_samples=2000))
     P, G = tr.solver.coverage_samples_of(sdf)
     assert len(P) == 2000
     cov = tr.solver.coverage_pairs(X[2], P, G)
@@ -367,8 +368,8 @@ def test_coverage_energy_and_system_are_consistent(demo, demo_scans):
     assert cov.pairs == int(keep.sum())
     assert cov.energy(Y) == pytest.approx(ref, rel=1e-9)
     opts = dict(max_iterations=3, tolerance=1e-12, energy_tolerance=0.0, coarse="none", coverage=1.0)
-    a = Tracker(X[0], F, solver="pcg", cg_tolerance=1e-10, cg_forcing=0.0, cg_max_iterations=1000, **opts).step(sdf, X[2])
-    b = Tracker(X[0], F, solver="cholesky", **opts).step(sdf, X[2])
+    a = Tracker(X[0], F, settings=TrackSettings(**opts, solver="pcg", cg_tolerance=1e-10, cg_forcing=0.0, cg_max_iterations=1000)).step(sdf, X[2])
+    b = Tracker(X[0], F, settings=TrackSettings(**opts, solver="cholesky")).step(sdf, X[2])
     assert np.abs(a.V - b.V).max() < 1e-6 * bbox_diagonal(X[0])
     # an sdf without scan points cannot give the term
     class NoPoints:
@@ -389,7 +390,7 @@ def test_cactus_rigidly_moved_gives_rigidly_moved_template():
     m = read_mesh(SHARED / "data" / "cactus" / "cactus0.ply")
     diag = bbox_diagonal(m.V)
     frames = _rigid_sequence(m.V, 6, np.radians(3.0), 0.01 * diag / np.linalg.norm([1.0, -0.5, 0.3]))
-    results = track_sequence(m.V, m.F, _blob_sdfs(frames, m.F), coarse="graph", coverage=0.0)
+    results = track_sequence(m.V, m.F, _blob_sdfs(frames, m.F), settings=TrackSettings(coarse="graph", coverage=0.0))
     assert _errors(results, np.array(frames)).max() < 5e-4  # 0.05% of the diagonal (the brief's bound)
 
 
@@ -568,13 +569,13 @@ def test_step_rejects_bad_input(demo, demo_scans):
 )
 def test_tracker_rejects_bad_options(demo, kwargs, match):
     with pytest.raises(ValueError, match=match):
-        Tracker(demo.source_frames[0], demo.source_faces, **kwargs)
+        Tracker(demo.source_frames[0], demo.source_faces, settings=TrackSettings(**kwargs))
 
 
 def test_tracker_rejects_more_coarse_nodes_than_template_vertices(demo):
     n = len(demo.source_frames[0])
     with pytest.raises(ValueError, match=rf"track.coarse_nodes must be at most the template's {n} vertices, got {n + 1}"):
-        Tracker(demo.source_frames[0], demo.source_faces, coarse_nodes=n + 1)
+        Tracker(demo.source_frames[0], demo.source_faces, settings=TrackSettings(coarse_nodes=n + 1))
 
 
 def test_tracker_rejects_bad_template(demo):
@@ -587,7 +588,7 @@ def test_tracker_rejects_bad_template(demo):
 def test_non_convergence_is_reported_not_raised(demo, demo_scans):
     X, F = demo.source_frames, demo.source_faces
     sdf = MeshSDF(X[6], F, demo_scans[6].points)
-    r = Tracker(X[0], F, max_iterations=1, tolerance=1e-12).step(sdf, X[0])
+    r = Tracker(X[0], F, settings=TrackSettings(max_iterations=1, tolerance=1e-12)).step(sdf, X[0])
     assert not r.converged and r.iterations == 1 and r.max_move > 0
     assert len(r.energies) == 2 and r.energies[1] < r.energies[0]
 
@@ -606,7 +607,7 @@ def test_an_energy_jump_is_recovered_from_the_template():
     wrong = (V0 - c) @ _rotation([0.2, 0.3, 1.0], np.radians(90.0)).T + c
     err = {}
     for recover, repair in ((2.0, True), (0.0, True), (0.0, False)):
-        tr = Tracker(V0, F, recover=recover, coverage=0.0, repair=repair)
+        tr = Tracker(V0, F, settings=TrackSettings(recover=recover, coverage=0.0, repair=repair))
         r0 = tr.step(sdfs[0], V0)
         assert not r0.recovered  # no previous frame: nothing to compare with
         r1 = tr.step(sdfs[1], wrong)

@@ -6,6 +6,7 @@ import trimesh
 
 from transplant.tracking import Tracker
 from transplant.tracking.check import FrameCheck
+from transplant.settings import TrackSettings
 
 
 class _Scan:
@@ -70,7 +71,7 @@ def test_bad_check_settings_are_refused(sphere):
         (dict(check_window=0), r"track.check_window has bad value 0; allowed: a whole number >= 1"),
     ):
         with pytest.raises(ValueError, match=match):
-            Tracker(V, F, **kwargs)
+            Tracker(V, F, settings=TrackSettings(**kwargs))
 
 
 def test_state_round_trip_and_bad_baseline(sphere, tmp_path):
@@ -115,7 +116,7 @@ def test_lost_frames_are_flagged_and_repaired(shared_data):
     paper = dict(coarse="none", predict=False, recover=0.0)
 
     def run(**opts):
-        tr, V, err, failed, repaired = Tracker(X[0], F, **opts), X[0], [], 0, 0
+        tr, V, err, failed, repaired = Tracker(X[0], F, settings=TrackSettings(**opts)), X[0], [], 0, 0
         for t in range(1, len(X)):
             r = tr.step(sdfs[t], V)
             V = r.V

@@ -14,6 +14,7 @@ from transplant.io import load_trimesh, read_mesh
 from transplant.mesh import bbox_diagonal, edges
 from transplant.solve import SPDSolver
 from transplant.transfer import TargetTransfer, TransferSetUp, transfer_animation, write_like
+from transplant.settings import TransplantSettings
 
 
 def _remesh(V, F, factor=3.0):
@@ -48,7 +49,7 @@ def test_matches_plain_flip_flop_reference(small):
     d, MR, b = small
     V, F = d.target_rest, d.target_faces
     frame = d.source_frames[-1] - d.source_frames[0] + MR  # some deformed frame with M_R's connectivity
-    tt = TargetTransfer(V, F, b, MR, max_iterations=5, tolerance=1e-300, rotation_steps=20)
+    tt = TargetTransfer(V, F, b, MR, settings=TransplantSettings(max_iterations=5, tolerance=1e-300, rotation_steps=20))
     got = tt.frame(frame)
     assert got.iterations == 5 and not got.converged
     # plain flip-flop: ARAPEnergy (per-edge sums, batched SVD), free-block solve
@@ -80,7 +81,7 @@ def test_rigid_motion_of_constraints_moves_target_rigidly(small):
     np.testing.assert_allclose(b.positions(MR), V[b.vertices], atol=1e-12)
     R = Rotation.from_rotvec([0.4, -0.8, 0.3]).as_matrix()
     t = np.array([1.0, 2.0, -0.5])
-    tt = TargetTransfer(V, F, b, MR, max_iterations=60, tolerance=1e-9)
+    tt = TargetTransfer(V, F, b, MR, settings=TransplantSettings(max_iterations=60, tolerance=1e-9))
     res = tt.frame(MR @ R.T + t)
     assert res.converged
     # the exact constrained ARAP solution is the rigid motion (zero energy);
@@ -267,11 +268,11 @@ def test_errors(small):
     with pytest.raises(ValueError, match="M_R"):
         TargetTransfer(V, F, b, MR[:-1])
     with pytest.raises(ValueError, match=r"setting transplant.max_iterations has bad value 0(\.0)?; allowed: "):
-        TargetTransfer(V, F, b, MR, max_iterations=0)
+        TargetTransfer(V, F, b, MR, settings=TransplantSettings(max_iterations=0))
     with pytest.raises(ValueError, match=r"setting transplant.tolerance has bad value 0(\.0)?; allowed: "):
-        TargetTransfer(V, F, b, MR, tolerance=0.0)
+        TargetTransfer(V, F, b, MR, settings=TransplantSettings(tolerance=0.0))
     with pytest.raises(ValueError, match=r"setting transplant.rotation_steps has bad value 0(\.0)?; allowed: "):
-        TargetTransfer(V, F, b, MR, rotation_steps=0)
+        TargetTransfer(V, F, b, MR, settings=TransplantSettings(rotation_steps=0))
     # a second, far-away copy of the target has no driving vertex
     far = V + 10.0 * bbox_diagonal(V)
     with pytest.raises(ValueError, match="no driving vertex"):

@@ -11,6 +11,7 @@ from PIL import Image
 from transplant import export, plots, render, viewer
 from transplant.gallery import gallery_images, write_gallery
 from transplant.io import write_mesh
+from transplant.settings import ExportSettings
 
 
 def _animation(tmp_path, name, scale):
@@ -25,7 +26,7 @@ def _animation(tmp_path, name, scale):
         write_mesh(p, W, F)
         paths.append(p)
     write_mesh(tmp_path / name / "rest.ply", V, F)
-    res = export.export_animation(tmp_path / name / "rest.ply", paths, tmp_path / name / "export", formats=("glb",), up_axis="Z")
+    res = export.export_animation(tmp_path / name / "rest.ply", paths, tmp_path / name / "export", settings=ExportSettings(formats=("glb",), up_axis="Z"))
     return paths, res.files["glb"]
 
 
@@ -101,7 +102,7 @@ def test_viewer_shows_the_textured_target_in_headless_chromium(tmp_path):
     for t in range(3):
         paths.append(tmp_path / "frames" / f"{t:03d}.ply")
         write_mesh(paths[-1], V * (1 + 0.05 * t), F)
-    res = export.export_animation(obj, paths, tmp_path / "export", formats=("glb",))
+    res = export.export_animation(obj, paths, tmp_path / "export", settings=ExportSettings(formats=("glb",)))
     page = viewer.write_viewer([viewer.Model("target", res.files["glb"], "textured")], tmp_path / "viewer")
     shot = tmp_path / "shot.png"
     run = _headless(exe, f"--screenshot={shot}", page.as_uri() + "?t=0")

@@ -761,36 +761,39 @@ def up_rotation(up: str, to: str) -> np.ndarray:
     return np.eye(3) + K + K @ K  # Rodrigues for a quarter turn
 
 
-@takes_settings(CaptureSettings, ignore=("frames", "stride"))
+@takes_settings(CaptureSettings)
 def convert(
     ps: PointSet,
     *,
-    crop: list | None = None,
-    unit: str | None = None,
-    up_axis: str | None = None,
     to_up_axis: str = "Y",
     meters_per_unit: float = 1.0,
     source: str = "scan",
+    settings: CaptureSettings | None = None,
 ) -> PointSet:
     """A capture's points in the pipeline's frame: cropped, scaled to its unit and turned to its up axis.
 
     Parameters
     ----------
     ps : PointSet
-    crop : [[x0, y0, z0], [x1, y1, z1]], optional
-        Keep the points inside this box, in the capture's own coordinates
-        and unit (before scaling and turning).
-    unit : {'mm', 'cm', 'm', 'in'}, optional
-        The capture's unit: coordinates are scaled to units of
-        ``meters_per_unit`` metres.
-    up_axis : {'X', 'Y', 'Z', '-X', '-Y', '-Z'}, optional
-        The capture's up direction: it is turned onto ``to_up_axis``.
     to_up_axis : {'Y', 'Z'}
         The pipeline's up axis (the export's ``up_axis``).
     meters_per_unit : float
         The pipeline's unit (the export's ``meters_per_unit``).
     source : str
         Name of the scan, for messages.
+    settings : transplant.settings.CaptureSettings, optional
+        The capture's settings (default ``CaptureSettings()``); the
+        conversion reads (``frames`` and ``stride`` choose the frames
+        elsewhere):
+
+        crop : [[x0, y0, z0], [x1, y1, z1]], optional
+            Keep the points inside this box, in the capture's own coordinates
+            and unit (before scaling and turning).
+        unit : {'mm', 'cm', 'm', 'in'}, optional
+            The capture's unit: coordinates are scaled to units of
+            ``meters_per_unit`` metres.
+        up_axis : {'X', 'Y', 'Z', '-X', '-Y', '-Z'}, optional
+            The capture's up direction: it is turned onto ``to_up_axis``.
 
     Returns
     -------
@@ -802,6 +805,7 @@ def convert(
         No point is inside the crop box (naming the scan, the box and the
         points' bounds).
     """
+    crop, unit, up_axis = settings.crop, settings.unit, settings.up_axis
     P, N = ps.points, ps.normals
     if crop is not None:
         lo, hi = np.asarray(crop, dtype=np.float64)

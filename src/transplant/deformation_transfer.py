@@ -195,8 +195,8 @@ class DeformationTransfer:
         least-squares similarity of ``V_src_ref`` onto ``V_tgt_ref``
         (module docstring, "Frame of the target").
     settings : transplant.settings.RetargetSettings, optional
-        The stage's settings object (:func:`transplant.settings.takes_settings`);
-        it holds no option of the transfer itself yet, only the workflow's chunking.
+        The stage's settings object; it holds no option of the transfer
+        itself yet, only the workflow's chunking.
 
     Raises
     ------
@@ -229,7 +229,8 @@ class DeformationTransfer:
     """
 
     @takes_settings(RetargetSettings)
-    def __init__(self, V_src_ref: np.ndarray, F: np.ndarray, V_tgt_ref: np.ndarray, frame=None):
+    def __init__(self, V_src_ref: np.ndarray, F: np.ndarray, V_tgt_ref: np.ndarray, frame=None, *,
+                 settings: RetargetSettings | None = None):
         V_src_ref = np.asarray(V_src_ref, dtype=np.float64)
         V_tgt_ref = np.asarray(V_tgt_ref, dtype=np.float64)
         F = np.asarray(F)

@@ -58,7 +58,6 @@ import os
 from dataclasses import asdict, dataclass, field
 from collections.abc import Mapping
 from pathlib import Path
-from types import MappingProxyType
 
 import numpy as np
 
@@ -900,15 +899,8 @@ def write_demo(
 def write_demo_dataset(
     out_dir: str | os.PathLike,
     *,
-    seed: int = 0,
-    n_frames: int = 40,
-    source_vertices: int = 3000,
-    target_factor: float = 3.0,
-    cameras: int = 2,
-    noise: float = 0.001,
-    extra_targets: Mapping[str, float] = MappingProxyType({}),
     reference_frame: int = 0,
-    capture: str = "points",
+    settings: DemoSettings | None = None,
 ) -> dict:
     """Generate and write the whole demo data set: what the workflow's ``demo_data`` job writes.
 
@@ -919,28 +911,31 @@ def write_demo_dataset(
     Parameters
     ----------
     out_dir : path
-    seed, n_frames, source_vertices, target_factor : see :func:`make_demo`
-    cameras, noise : see :func:`write_demo`
-    extra_targets : mapping of str to float
-        More targets: name -> vertex count as a multiple of the source's.
     reference_frame : int
         The target's pose (see :func:`make_demo`).
-    capture : {'points', 'depth'}
-        Also write the scans as depth images (see :func:`write_demo`).
     settings : transplant.settings.DemoSettings, optional
-        The stage's settings object: it gives every option above that is not
-        passed as a keyword (:func:`transplant.settings.takes_settings`).
+        Every option of the generator (default ``DemoSettings()``), its
+        fields:
+
+        seed, n_frames, source_vertices, target_factor : see :func:`make_demo`
+        cameras, noise : see :func:`write_demo`
+        extra_targets : mapping of str to float
+            More targets: name -> vertex count as a multiple of the source's.
+        capture : {'points', 'depth'}
+            Also write the scans as depth images (see :func:`write_demo`).
 
     Returns
     -------
     dict
         The metadata :func:`write_demo` wrote.
     """
-    d = make_demo(seed=seed, n_frames=n_frames, source_vertices=source_vertices, target_factor=target_factor,
+    s = settings
+    seed, n_frames, source_vertices = s.seed, s.n_frames, s.source_vertices
+    d = make_demo(seed=seed, n_frames=n_frames, source_vertices=source_vertices, target_factor=s.target_factor,
                   reference_frame=reference_frame)
-    meta = write_demo(out_dir, d, cameras=cameras, noise=noise, seed=seed, capture=capture)
+    meta = write_demo(out_dir, d, cameras=s.cameras, noise=s.noise, seed=seed, capture=s.capture)
     (Path(out_dir) / "targets").mkdir(parents=True, exist_ok=True)
-    for name, factor in extra_targets.items():
+    for name, factor in s.extra_targets.items():
         write_demo_target(Path(out_dir) / "targets" / name, factor, seed=seed, n_frames=n_frames,
                           source_vertices=source_vertices, reference_frame=reference_frame)
     return meta

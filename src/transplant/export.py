@@ -766,13 +766,7 @@ def export_animation(
     frame_paths: Sequence[str | os.PathLike],
     out_dir: str | os.PathLike,
     *,
-    fps: float = 25.0,
-    up_axis: str = "Y",
-    meters_per_unit: float = 1.0,
-    formats: Sequence[str] = DEFAULT_FORMATS,
-    start_frame: float = 0.0,
-    pca_components: int = 16,
-    pca_rms_tolerance: float | None = None,
+    settings: ExportSettings | None = None,
 ) -> ExportResult:
     """Write a mesh animation in the chosen formats into ``out_dir``.
 
@@ -785,26 +779,27 @@ def export_animation(
         The frame meshes, in playing order.
     out_dir : path-like
         Directory of the files (names in :data:`FILENAMES`).
-    fps : float
-        Frames per second (> 0).
-    up_axis : {'Y', 'Z'}
-        The data's up axis.
-    meters_per_unit : float
-        Size of one unit in metres (> 0).
-    formats : sequence of {'obj', 'pc2', 'mdd', 'usd', 'glb', 'glb-pca', 'abc'}
-        ``abc`` runs Blender (:func:`transplant.alembic.write_abc`).
-    start_frame : float
-        Frame number of the first frame in PC2 and USD. With 0, frame k of
-        every format plays at Blender's scene frame k (Mesh Cache frame
-        start 0, USD time code k, glTF time k / fps).
-    pca_components : int
-        Basis size K of ``glb-pca`` (the largest, with a tolerance).
-    pca_rms_tolerance : float, optional
-        Make ``glb-pca``'s K the smallest whose RMS vertex error is at most
-        this fraction of the rest mesh's bounding-box diagonal.
     settings : transplant.settings.ExportSettings, optional
-        The stage's settings object: it gives every option above that is
-        not passed as a keyword (:func:`transplant.settings.takes_settings`).
+        Every option of the export (default ``ExportSettings()``), its
+        fields:
+
+        fps : float
+            Frames per second (> 0).
+        up_axis : {'Y', 'Z'}
+            The data's up axis.
+        meters_per_unit : float
+            Size of one unit in metres (> 0).
+        formats : sequence of {'obj', 'pc2', 'mdd', 'usd', 'glb', 'glb-pca', 'abc'}
+            ``abc`` runs Blender (:func:`transplant.alembic.write_abc`).
+        start_frame : float
+            Frame number of the first frame in PC2 and USD. With 0, frame k of
+            every format plays at Blender's scene frame k (Mesh Cache frame
+            start 0, USD time code k, glTF time k / fps).
+        pca_components : int
+            Basis size K of ``glb-pca`` (the largest, with a tolerance).
+        pca_rms_tolerance : float, optional
+            Make ``glb-pca``'s K the smallest whose RMS vertex error is at most
+            this fraction of the rest mesh's bounding-box diagonal.
 
     Returns
     -------
@@ -816,9 +811,10 @@ def export_animation(
         Bad settings, an unknown format, or frames that do not fit the rest
         mesh (the message names the file).
     """
-    formats = _check_formats(formats)
-    up_axis = _check_up_axis(up_axis)
-    ExportSettings(fps=fps, meters_per_unit=meters_per_unit)  # the settings check the values (transplant.settings)
+    formats = _check_formats(settings.formats)
+    up_axis = _check_up_axis(settings.up_axis)
+    fps, meters_per_unit, start_frame = settings.fps, settings.meters_per_unit, settings.start_frame
+    pca_components, pca_rms_tolerance = settings.pca_components, settings.pca_rms_tolerance
     anim = load_animation(rest_mesh_path, frame_paths)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

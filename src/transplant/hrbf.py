@@ -68,7 +68,7 @@ from scipy.spatial import cKDTree
 from transplant.hrbf_kernel import Grid, PointGrid, build_grid, evaluate_grids
 from transplant.io import atomic_path
 from transplant.pointcloud import as_points, mean_spacing, occupied_voxels, poisson_disk_subsample, voxel_average
-from transplant.settings import HrbfSettings
+from transplant.settings import HrbfSettings, takes_settings
 
 try:  # CHOLMOD supernodal Cholesky; scipy's SuperLU is the fallback
     from sksparse.cholmod import cholesky as _cholmod
@@ -269,21 +269,8 @@ class HRBF:
 
     # ------------------------------------------------------------------ fit
     @classmethod
-    def fit(
-        cls,
-        points,
-        normals,
-        *,
-        settings: HrbfSettings | None = None,
-        levels: int | None = None,
-        base_spacing: float | None = None,
-        finest_spacing: float | None = None,
-        support: float = 4.0,
-        regularization: float = 1e-6,
-        ratio: float = 2.0,
-        solver: str = "auto",
-        source: str | None = None,
-    ) -> "HRBF":
+    @takes_settings(HrbfSettings)
+    def fit(cls, points, normals, *, source: str | None = None, settings: HrbfSettings | None = None) -> "HRBF":
         """Fit the hierarchy to points with normals.
 
         Parameters
@@ -292,10 +279,12 @@ class HRBF:
             Sample positions, n >= 2.
         normals : (n, 3) array_like
             Normals pointing to the outside (normalised here).
+        source : str, optional
+            Name of the input (a file path) used in error messages.
         settings : transplant.settings.HrbfSettings, optional
-            The stage's settings (default ``HrbfSettings()``); the fit reads
-            ``voxel``, the edge of the averaging grid as a fraction of the
-            bounding-box diagonal. When the occupied voxels hold at least 2
+            Every option of the fit (default ``HrbfSettings()``): ``voxel``,
+            the edge of the averaging grid as a fraction of the bounding-box
+            diagonal. When the occupied voxels hold at least 2
             points on average, the points and normals in each voxel (split by
             normal side) are replaced by their mean
             (:func:`transplant.pointcloud.voxel_average`), so a dense scan
@@ -308,43 +297,42 @@ class HRBF:
             means of voxels twice the default width. The default (1/250 of
             the diagonal) lies well below the edge of a template of a few
             thousand vertices (about 1/50 of the diagonal). :attr:`points`
-            holds the points fitted.
-        levels : int, optional
-            Number of levels. Default: as many as needed so that the
-            coarsest spacing is at least ``base_spacing``.
-        base_spacing : float, optional
-            Centre spacing ``h_0`` of the coarsest level. Default: half the
-            bounding-box diagonal, so that the coarsest support
-            ``support * h_0`` covers the region around the data.
-        finest_spacing : float, optional
-            Centre spacing of the finest level; coarser levels have spacing
-            ``finest_spacing * ratio**k``. Default: four times the mean
-            nearest-neighbour spacing of the input. Centres are a
-            Poisson-disk sample (pairwise distance >= the level spacing,
-            every point within one spacing of a centre), each level a sample
-            of the next finer level's centres. For noisy scans use a coarser
-            value (e.g. 6 spacings) together with regularisation.
-        support : float
-            Kernel support radius in units of the level spacing
-            (``s_l = support * h_l``), > 1. About 4 is needed for ``f`` to
-            stay within 10% of the signed distance up to 3 spacings (3 gives
-            ~40% on a torus); the work grows like ``support**2``.
-        regularization : float
-            Relative Tikhonov term added to every level's diagonal
-            (``lambda * diag(3, 56, 56, 56)`` per centre): ~1e-6 interpolates,
-            0.1 - 1 smooths noisy data.
-        ratio : float
-            Spacing ratio between consecutive levels, > 1. 2 is markedly more
-            accurate off the surface than 3 (each level then only corrects
-            what its parent could resolve).
-        solver : {'auto', 'cholmod', 'cg'}
-            Linear solver of the per-level systems: sparse Cholesky
-            (CHOLMOD), block-Jacobi preconditioned conjugate gradients to a
-            relative residual of 1e-6, or ``'auto'`` (CG for levels with
-            more than 2000 centres, whose factorisation fill grows
-            superlinearly; Cholesky below).
-        source : str, optional
-            Name of the input (a file path) used in error messages.
+            holds the points fitted. The other fields:
+
+            levels : int, optional
+                Number of levels. Default: as many as needed so that the
+                coarsest spacing is at least ``base_spacing``.
+            base_spacing : float, optional
+                Centre spacing ``h_0`` of the coarsest level. Default: half the
+                bounding-box diagonal, so that the coarsest support
+                ``support * h_0`` covers the region around the data.
+            finest_spacing : float, optional
+                Centre spacing of the finest level; coarser levels have spacing
+                ``finest_spacing * ratio**k``. Default: four times the mean
+                nearest-neighbour spacing of the input. Centres are a
+                Poisson-disk sample (pairwise distance >= the level spacing,
+                every point within one spacing of a centre), each level a sample
+                of the next finer level's centres. For noisy scans use a coarser
+                value (e.g. 6 spacings) together with regularisation.
+            support : float
+                Kernel support radius in units of the level spacing
+                (``s_l = support * h_l``), > 1. About 4 is needed for ``f`` to
+                stay within 10% of the signed distance up to 3 spacings (3 gives
+                ~40% on a torus); the work grows like ``support**2``.
+            regularization : float
+                Relative Tikhonov term added to every level's diagonal
+                (``lambda * diag(3, 56, 56, 56)`` per centre): ~1e-6 interpolates,
+                0.1 - 1 smooths noisy data.
+            ratio : float
+                Spacing ratio between consecutive levels, > 1. 2 is markedly more
+                accurate off the surface than 3 (each level then only corrects
+                what its parent could resolve).
+            solver : {'auto', 'cholmod', 'cg'}
+                Linear solver of the per-level systems: sparse Cholesky
+                (CHOLMOD), block-Jacobi preconditioned conjugate gradients to a
+                relative residual of 1e-6, or ``'auto'`` (CG for levels with
+                more than 2000 centres, whose factorisation fill grows
+                superlinearly; Cholesky below).
 
         Returns
         -------
@@ -362,9 +350,9 @@ class HRBF:
         RuntimeError
             If conjugate gradients do not converge on a level.
         """
-        voxel = (HrbfSettings() if settings is None else settings).voxel
+        voxel = settings.voxel
         where = "the points" if source is None else str(source)
-        _check_fit_options(support, ratio, regularization, solver, voxel)
+        _check_fit_options(settings.support, settings.ratio, settings.regularization, settings.solver, voxel)
         P, N, diag = _fit_input(points, normals, where)
         if voxel and P.shape[0] >= _AVERAGE_MIN * occupied_voxels(P, voxel * diag):
             P, N = _averaged(P, N, voxel, diag, where)
@@ -375,11 +363,9 @@ class HRBF:
                 where, P.shape[0],
             )
         spacing = mean_spacing(P)
-        spacings = _level_spacings(diag, spacing, levels, base_spacing, finest_spacing, ratio, where)
-        out = _fit_levels(P, N, _nested_centres(P, spacings), spacings, support, regularization, solver)
+        spacings = _level_spacings(diag, spacing, settings.levels, settings.base_spacing, settings.finest_spacing, settings.ratio, where)
+        out = _fit_levels(P, N, _nested_centres(P, spacings), spacings, settings.support, settings.regularization, settings.solver)
         return _outward(cls(P, spacing, out), where)
-
-    fit.__func__.settings_class = HrbfSettings  # the stage's settings class, as settings.takes_settings marks entry points
 
     def flipped(self) -> "HRBF":
         """The same surface with inside and outside exchanged: ``-f``.

@@ -234,7 +234,7 @@ from .mesh import bbox_diagonal, validate_mesh, vertex_normals
 from .pointcloud import mean_spacing
 from .rigid import PrealignResult, PrealignSettings, Similarity, prealign
 from .sdf import NormalisedSDF, SmoothedSDF, project_to_zero_set
-from .settings import HrbfSettings, RegisterSettings
+from .settings import HrbfSettings, RegisterSettings, TrackSettings, takes_settings
 from .tracking import Tracker
 
 __all__ = [
@@ -589,9 +589,7 @@ def final_warp(Y: np.ndarray, Fs: np.ndarray, sdf, s: RegisterSettings) -> tuple
     """
     if not s.final_warp:
         return Y, {}
-    tracker = Tracker(
-        Y,
-        Fs,
+    tracker = Tracker(Y, Fs, settings=TrackSettings(
         alpha=s.warp_alpha,
         max_iterations=s.warp_iterations,
         tolerance=s.warp_tolerance,
@@ -600,7 +598,7 @@ def final_warp(Y: np.ndarray, Fs: np.ndarray, sdf, s: RegisterSettings) -> tuple
         coarse="none",  # the graph stage is the coarse stage
         predict=False,
         coverage=0.0,
-    )
+    ))
     tr = tracker.step(sdf, Y)
     return np.asarray(tr.V, dtype=np.float64), {
         "warp_iterations": int(tr.iterations),
@@ -642,6 +640,7 @@ def landmark_metrics(vertices: np.ndarray, points: np.ndarray, V_coarse: np.ndar
     ]
 
 
+@takes_settings(RegisterSettings)
 def register(
     V_src,
     F_src,
@@ -702,7 +701,7 @@ def register(
         When the pre-alignment finds no acceptable alignment or every
         correspondence is pruned.
     """
-    s = RegisterSettings() if settings is None else settings
+    s = settings
     seconds: dict[str, float] = {}
     with timed(seconds, "total"):
         Vs = np.ascontiguousarray(V_src, dtype=np.float64)
@@ -745,7 +744,3 @@ def register(
         graph.n_nodes, len(coarse.steps), metrics["residual_mean"], metrics["residual_p95"], seconds["total"],
     )
     return RegistrationResult(V_out, pre, V_coarse, graph, metrics)
-
-
-#: ``register.settings_class``: the settings class the entry point takes (as :func:`transplant.settings.takes_settings` marks its entry points)
-register.settings_class = RegisterSettings

@@ -11,21 +11,22 @@ workflow's config schema (``workflow/schemas/config.schema.yaml``) is
 generated from these classes by ``scripts/gen_schema.py``
 (:func:`config_schema`: the stage sections, merged into the hand-written
 ``workflow/schemas/config.base.yaml``); ``tests/test_settings.py`` checks
-that the committed schema is the generated one, and that the keyword
-defaults of the functions the settings are passed to agree with them.
+that the committed schema is the generated one.
 
-The algorithms take the object: each stage's entry point (``HRBF.fit``,
-``build_template``, ``register``, ``DeformationTransfer``,
-``TargetTransfer``, ``export_animation``) is decorated with
-:func:`takes_settings`, which gives it a ``settings=`` keyword. The object
-fills every keyword option the caller does not pass; a keyword passed
-explicitly wins over it, so ``register(..., settings=s, w_rot=5.0)`` is ``s``
-with one option changed, and calls with keywords only work as before::
+The algorithms take the object, and their options from it only: each
+stage's entry point (``HRBF.fit``, ``build_template``, ``Tracker``,
+``register``, ``DeformationTransfer``, ``TargetTransfer``,
+``export_animation``, ``demo.write_demo_dataset``, ``capture.convert``) is
+decorated with :func:`takes_settings`, which gives it a ``settings=``
+keyword (the class's defaults when it is left out) and refuses a setting
+passed as a keyword, so each default lives in its class alone. One option
+changed is a changed object::
 
     s = RegisterSettings(max_steps=30)
-    register(V_src, F_src, V_tgt, F_tgt, settings=s)              # s's values
-    register(V_src, F_src, V_tgt, F_tgt, settings=s, k=6)         # s's values, k=6
-    register(V_src, F_src, V_tgt, F_tgt, max_steps=30)            # keywords only
+    register(V_src, F_src, V_tgt, F_tgt, settings=s)                             # s's values
+    register(V_src, F_src, V_tgt, F_tgt, settings=dataclasses.replace(s, k=6))  # s's values, k=6
+    register(V_src, F_src, V_tgt, F_tgt)                                         # RegisterSettings()
+    register(V_src, F_src, V_tgt, F_tgt, k=6)                                    # TypeError naming RegisterSettings
 """
 
 from __future__ import annotations
@@ -145,63 +146,62 @@ class _Settings:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in drop}
 
 
-def takes_settings(cls: type[_Settings], *, ignore: tuple[str, ...] = ()) -> Callable:
-    """Decorator: give an entry point a ``settings`` keyword taking a ``cls`` object.
+def takes_settings(cls: type[_Settings]) -> Callable:
+    """Decorator: tie an entry point to its settings class ``cls``, whose object gives every option.
 
-    The wrapped function (or ``__init__``) keeps its keyword options and their
-    defaults. Called with ``settings=obj``, every field of ``obj`` that the
-    caller did not pass as a keyword is passed with ``obj``'s value; keywords
-    the caller passes win. Without ``settings`` the call is unchanged.
+    The function (or ``__init__``) has a keyword-only ``settings`` parameter
+    (default None) and no parameter named after a field of ``cls``: each
+    option has its default in ``cls`` only. The wrapper passes ``cls()`` for
+    ``settings=None`` and marks the function with ``settings_class = cls``.
 
     Parameters
     ----------
     cls : type
-        The stage's settings class, e.g. :class:`RegisterSettings`.
-    ignore : tuple of str
-        Fields of ``cls`` the function does not take (used elsewhere in the
-        stage, e.g. ``HrbfSettings.normals_k`` by the normal estimation).
-        :data:`WORKFLOW_KEYS` are always left out.
+        The stage's settings class, e.g. :class:`TrackSettings`.
 
     Raises
     ------
     TypeError
-        At decoration, when a field of ``cls`` (not ignored) is not a
-        keyword-only parameter of the function, or the function already has
-        a ``settings`` parameter: the settings and the signature disagree.
+        At decoration, when the function has no keyword-only ``settings=None``
+        parameter or a parameter named after a field of ``cls``; at a call,
+        when a keyword named after a field of ``cls`` is passed (naming the
+        class: the options have one way in).
 
     Notes
     -----
     The wrapper raises ``ValueError`` when ``settings`` is not a ``cls``
     object, naming the class expected and how to build one.
     """
+    fields = {f.name for f in dataclasses.fields(cls)}
 
     def decorate(func: Callable) -> Callable:
-        sig = inspect.signature(func)
-        params = sig.parameters
-        names = tuple(f.name for f in dataclasses.fields(cls) if f.name not in WORKFLOW_KEYS and f.name not in ignore)
-        bad = [n for n in names if n not in params or params[n].kind is not inspect.Parameter.KEYWORD_ONLY]
-        if bad or "settings" in params:
+        params = inspect.signature(func).parameters
+        clash = sorted(fields & set(params))
+        own = params.get("settings")
+        if clash or own is None or own.kind is not inspect.Parameter.KEYWORD_ONLY or own.default is not None:
             raise TypeError(
                 f"{func.__qualname__} cannot take {cls.__name__}: "
-                + (f"{', '.join(bad)} must be keyword-only parameters of it" if bad else "it already has a 'settings' parameter")
+                + (f"{', '.join(clash)} must be fields of it only, not parameters" if clash
+                   else "it needs a keyword-only parameter settings=None")
             )
 
         @functools.wraps(func)
         def wrapper(*args, settings: _Settings | None = None, **kwargs):
-            if settings is not None:
-                if not isinstance(settings, cls):
-                    raise ValueError(
-                        f"{func.__qualname__}: settings must be a transplant.settings.{cls.__name__}, got "
-                        f"{type(settings).__name__}; build one with {cls.__name__}(...) or settings.for_stage({cls.stage!r}, params)"
-                    )
-                for name in names:
-                    kwargs.setdefault(name, getattr(settings, name))
-            return func(*args, **kwargs)
+            options = sorted(fields & set(kwargs))
+            if options:
+                raise TypeError(
+                    f"{func.__qualname__} takes its options from a transplant.settings.{cls.__name__} only: pass "
+                    f"settings={cls.__name__}({options[0]}=...) instead of the keyword(s) {', '.join(options)}"
+                )
+            if settings is None:
+                settings = cls()
+            elif not isinstance(settings, cls):
+                raise ValueError(
+                    f"{func.__qualname__}: settings must be a transplant.settings.{cls.__name__}, got "
+                    f"{type(settings).__name__}; build one with {cls.__name__}(...) or settings.for_stage({cls.stage!r}, params)"
+                )
+            return func(*args, settings=settings, **kwargs)
 
-        extra = inspect.Parameter("settings", inspect.Parameter.KEYWORD_ONLY, default=None, annotation=f"{cls.__name__} | None")
-        plist = list(params.values())
-        at = next((i for i, q in enumerate(plist) if q.kind is inspect.Parameter.VAR_KEYWORD), len(plist))
-        wrapper.__signature__ = sig.replace(parameters=[*plist[:at], extra, *plist[at:]])
         wrapper.settings_class = cls
         return wrapper
 
@@ -332,6 +332,41 @@ class HrbfSettings(_Settings):
         0.004,
         {"type": ["number", "null"], "minimum": 0, "exclusiveMaximum": 1},
         "Edge of the grid in which points and normals are averaged before the fit, as a fraction of the scan's bounding-box diagonal, when its occupied voxels hold 2 or more points on average (dense scans shrink to what this resolution needs; sparser scans and 0 or null fit every point).",
+    )
+    levels: int | None = setting(
+        None,
+        {"type": ["integer", "null"], "minimum": 1},
+        "Number of levels of the hierarchy; null: as many as make the coarsest spacing at least base_spacing.",
+    )
+    support: float = setting(
+        4.0,
+        {"type": "number", "exclusiveMinimum": 1},
+        "Kernel support radius in level spacings (about 4 keeps f near the signed distance up to 3 spacings off the surface; the work grows with its square).",
+    )
+    ratio: float = setting(
+        2.0,
+        {"type": "number", "exclusiveMinimum": 1},
+        "Spacing ratio between consecutive levels (each level corrects what its parent could not resolve).",
+    )
+    regularization: float = setting(
+        1e-06,
+        {"type": "number", "minimum": 0},
+        "Relative Tikhonov term added to every level's diagonal: about 1e-6 interpolates, 0.1 to 1 smooths noisy data.",
+    )
+    solver: str = setting(
+        "auto",
+        {"type": "string", "enum": ["auto", "cholmod", "cg"]},
+        "Linear solver of the per-level systems: sparse Cholesky (cholmod), block-Jacobi preconditioned conjugate gradients (cg), or auto (cg for levels of more than 2000 centres, cholmod below).",
+    )
+    base_spacing: float | None = setting(
+        None,
+        {"type": ["number", "null"], "exclusiveMinimum": 0},
+        "Centre spacing of the coarsest level, in the points' unit; null: half the bounding-box diagonal.",
+    )
+    finest_spacing: float | None = setting(
+        None,
+        {"type": ["number", "null"], "exclusiveMinimum": 0},
+        "Centre spacing of the finest level, in the points' unit (coarser levels multiply it by ratio); null: four mean nearest-neighbour spacings of the points fitted.",
     )
 
 

@@ -177,12 +177,8 @@ def build_template(
     points: np.ndarray,
     normals: np.ndarray,
     *,
-    edge_length: float | None = None,
-    target_vertices: int | None = None,
-    poisson_depth: int = 8,
-    trim_spacings: float = 3.0,
-    remesh_iterations: int = 10,
     name: str = "template",
+    settings: TemplateSettings | None = None,
 ) -> Mesh:
     """Template mesh from one scan (paper Sec. 2, first paragraph).
 
@@ -192,27 +188,27 @@ def build_template(
         Scan points of the first frame.
     normals : (p, 3) float64
         Their normals (oriented outward; need not be unit length).
-    edge_length : float, optional
-        Target edge length of the uniform remeshing as a fraction of the
-        scan's bounding-box diagonal (so the template does not depend on the
-        scan's unit).
-    target_vertices : int, optional
-        Alternative to ``edge_length``: approximate vertex count of the result.
-        The edge length is derived from the trimmed surface area and corrected
-        once from the count the first remeshing gives. When neither is given,
-        the edge length is twice the mean point spacing.
-    poisson_depth : int
-        Octree depth of the screened Poisson reconstruction (``>= 1``).
-    trim_spacings : float
-        Faces farther than ``trim_spacings * mean point spacing`` from every
-        scan point are invented by Poisson over holes and removed (``> 0``).
-    remesh_iterations : int
-        Iterations of the isotropic remeshing (``>= 1``).
     name : str
         Name used in error messages (e.g. the scan's path).
     settings : transplant.settings.TemplateSettings, optional
-        The stage's settings object: it gives every option above that is
-        not passed as a keyword (:func:`transplant.settings.takes_settings`).
+        Every option of the reconstruction (default ``TemplateSettings()``),
+        its fields:
+
+        edge_length : float, optional
+            Target edge length of the uniform remeshing as a fraction of the
+            scan's bounding-box diagonal (so the template does not depend on the
+            scan's unit).
+        target_vertices : int
+            Used when ``edge_length`` is None: approximate vertex count of the
+            result. The edge length is derived from the trimmed surface area and
+            corrected once from the count the first remeshing gives.
+        poisson_depth : int
+            Octree depth of the screened Poisson reconstruction (``>= 1``).
+        trim_spacings : float
+            Faces farther than ``trim_spacings * mean point spacing`` from every
+            scan point are invented by Poisson over holes and removed (``> 0``).
+        remesh_iterations : int
+            Iterations of the isotropic remeshing (``>= 1``).
 
     Returns
     -------
@@ -250,8 +246,8 @@ def build_template(
             f"{_MIN_POINTS} (a usable one thousands): make the first frame a complete scan or give "
             "a template mesh (the dataset's template: in the config)"
         )
-    if edge_length is not None and target_vertices is not None:
-        raise ValueError("give either edge_length or target_vertices, not both")
+    edge_length, target_vertices = settings.edge_length, settings.target_vertices
+    poisson_depth, trim_spacings, remesh_iterations = settings.poisson_depth, settings.trim_spacings, settings.remesh_iterations
     if edge_length is not None and not (np.isfinite(edge_length) and edge_length > 0):
         raise ValueError(f"edge_length must be a positive number, got {edge_length}")
     if target_vertices is not None and int(target_vertices) < 4:
@@ -287,13 +283,13 @@ def build_template(
         )
     V, F = largest_component(V, F)
 
-    if target_vertices is not None:
+    if edge_length is None:
         h = edge_length_for(_area(V, F), int(target_vertices))
         # a short trial remeshing measures how many vertices this length gives
         Vr, _ = _remesh(V, F, h, min(3, int(remesh_iterations)))
         h *= np.sqrt(len(Vr) / float(target_vertices))
     else:
-        h = float(edge_length) if edge_length is not None else 2.0 * spacing
+        h = float(edge_length)
     V, F = _remesh(V, F, h, int(remesh_iterations))
     V, F = largest_component(V, F)
     V = V * diag + centre

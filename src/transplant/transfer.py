@@ -435,23 +435,24 @@ class TargetTransfer:
         From :func:`transplant.binding.bind` on ``(V_R, F_R, V_T)``.
     V_R : (n, 3) float64
         Registered reference mesh ``M_R`` the binding was made on.
-    max_iterations : int
-        Cap on global steps per frame (each preceded by a rotation fit).
-    tolerance : float
-        Stop when the RMS vertex movement of a global step is below
-        ``tolerance * principal_diagonal(V_T)`` (a fraction of the target's
-        size, independent of its orientation).
-    rotation_steps : int
-        Newton steps per local step, warm-started from the previous
-        rotations (:func:`transplant.arap.rotations_newton`). The local step then increases
-        rather than maximises the rotation fit, which leaves the fixed points
-        of the flip-flop iteration (exact ARAP solutions) unchanged.
     setup : TransferSetUp, optional
         The target's precomputed set-up (:meth:`TransferSetUp.load`); computed
         here when not given.
     settings : transplant.settings.TransplantSettings, optional
-        The stage's settings object: it gives every option above that is
-        not passed as a keyword (:func:`transplant.settings.takes_settings`).
+        Every option of the transfer (default ``TransplantSettings()``),
+        its fields:
+
+        max_iterations : int
+            Cap on global steps per frame (each preceded by a rotation fit).
+        tolerance : float
+            Stop when the RMS vertex movement of a global step is below
+            ``tolerance * principal_diagonal(V_T)`` (a fraction of the target's
+            size, independent of its orientation).
+        rotation_steps : int
+            Newton steps per local step, warm-started from the previous
+            rotations (:func:`transplant.arap.rotations_newton`). The local step then increases
+            rather than maximises the rotation fit, which leaves the fixed points
+            of the flip-flop iteration (exact ARAP solutions) unchanged.
 
     Raises
     ------
@@ -481,10 +482,8 @@ class TargetTransfer:
         binding: Binding,
         V_R: np.ndarray,
         *,
-        max_iterations: int = 6,
-        tolerance: float = 1e-4,
-        rotation_steps: int = 2,
         setup: TransferSetUp | None = None,
+        settings: TransplantSettings | None = None,
     ):
         V_T, F_T = _checked_target(V_T, F_T, binding)
         V_R = np.ascontiguousarray(V_R, dtype=np.float64)
@@ -492,8 +491,6 @@ class TargetTransfer:
             raise ValueError(
                 f"V_R has shape {V_R.shape} but the binding was made on M_R with ({binding.n_reference}, 3) vertices"
             )
-        # the settings check the values (transplant.settings)
-        TransplantSettings(max_iterations=max_iterations, tolerance=tolerance, rotation_steps=rotation_steps)
         if setup is None:
             setup = TransferSetUp.compute(V_T, F_T, binding)
         elif not isinstance(setup, TransferSetUp) or not setup.matches(V_T, F_T, binding):
@@ -502,8 +499,8 @@ class TargetTransfer:
                 "and binding (TransferSetUp.compute, or the workflow's transfer set-up stage)"
             )
         self.V_T, self.F_T, self.binding, self.setup = V_T, F_T, binding, setup
-        self.max_iterations, self.tolerance = int(max_iterations), float(tolerance)
-        self.rotation_steps = int(rotation_steps)
+        self.max_iterations, self.tolerance = int(settings.max_iterations), float(settings.tolerance)
+        self.rotation_steps = int(settings.rotation_steps)
         self.diagonal = principal_diagonal(V_T)
         self.constrained, self.free = setup.constrained, setup.free
         self._bound_rest = binding.positions(V_R)  # B(V_R)
@@ -607,7 +604,7 @@ def transfer_animation(
 ) -> np.ndarray:
     """Transfer a retargeted animation (T, n, 3) onto the target; returns (T, nt, 3).
 
-    ``options`` are passed to :class:`TargetTransfer`.
+    ``options`` (``setup``, ``settings``) are passed to :class:`TargetTransfer`.
     """
     frames = np.asarray(frames, dtype=np.float64)
     if frames.ndim != 3:

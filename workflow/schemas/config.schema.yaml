@@ -290,6 +290,54 @@ properties:
         description: Edge of the grid in which points and normals are averaged before the fit, as a fraction of the scan's
           bounding-box diagonal, when its occupied voxels hold 2 or more points on average (dense scans shrink to what this
           resolution needs; sparser scans and 0 or null fit every point).
+      levels:
+        type:
+        - integer
+        - 'null'
+        minimum: 1
+        default: null
+        description: 'Number of levels of the hierarchy; null: as many as make the coarsest spacing at least base_spacing.'
+      support:
+        type: number
+        exclusiveMinimum: 1
+        default: 4.0
+        description: Kernel support radius in level spacings (about 4 keeps f near the signed distance up to 3 spacings off
+          the surface; the work grows with its square).
+      ratio:
+        type: number
+        exclusiveMinimum: 1
+        default: 2.0
+        description: Spacing ratio between consecutive levels (each level corrects what its parent could not resolve).
+      regularization:
+        type: number
+        minimum: 0
+        default: 1.0e-06
+        description: 'Relative Tikhonov term added to every level''s diagonal: about 1e-6 interpolates, 0.1 to 1 smooths noisy
+          data.'
+      solver:
+        type: string
+        enum:
+        - auto
+        - cholmod
+        - cg
+        default: auto
+        description: 'Linear solver of the per-level systems: sparse Cholesky (cholmod), block-Jacobi preconditioned conjugate
+          gradients (cg), or auto (cg for levels of more than 2000 centres, cholmod below).'
+      base_spacing:
+        type:
+        - number
+        - 'null'
+        exclusiveMinimum: 0
+        default: null
+        description: 'Centre spacing of the coarsest level, in the points'' unit; null: half the bounding-box diagonal.'
+      finest_spacing:
+        type:
+        - number
+        - 'null'
+        exclusiveMinimum: 0
+        default: null
+        description: 'Centre spacing of the finest level, in the points'' unit (coarser levels multiply it by ratio); null:
+          four mean nearest-neighbour spacings of the points fitted.'
   template:
     description: Template reconstruction from the first scan (screened Poisson, trimming, uniform remeshing).
     type: object

@@ -44,77 +44,6 @@ class Tracker:
         Template (rest) vertex positions; the ARAP energy is measured against them.
     F : (m, 3) int64
         Template faces.
-    alpha : float
-        Weight of the distance term (paper Eq. 3; the paper uses 1.0), ``> 0``.
-        It multiplies ``sum_i f_i^2`` directly, as in the paper: with
-        dimensionless cotangent weights both terms are squared lengths.
-    max_iterations : int
-        Cap on flip-flop iterations per frame, ``>= 1``. Default 8 (the
-        paper: "usually 3-5"): on fast motion every frame uses all of them,
-        and 5 leaves horse-gallop less converged (docs/measurements.md, Stage 2).
-    tolerance : float
-        Stop when the largest vertex move of an iteration is below
-        ``tolerance`` times the template's bounding-box diagonal, ``> 0``.
-    energy_tolerance : float
-        Stop when an iteration lowers the energy by less than this fraction
-        of it, ``>= 0`` (0 disables the test; an energy rise always stops).
-    prune_distance : float
-        Prune a vertex when its pseudo correspondence ``v - f n`` is farther
-        than ``prune_distance`` mean scan spacings from every scan point
-        (paper: 3), ``> 0``.
-    prune_angle : float
-        Prune a vertex when the angle between its normal and the gradient
-        exceeds this many degrees (paper: 45), in ``(0, 180]``.
-    solver : {'pcg', 'cholesky'}
-        Linear solver of Eq. 5 (:mod:`transplant.tracking.solver`).
-    cg_tolerance : float
-        PCG stops at the latest when ``|r| <= cg_tolerance |rhs|`` (Frobenius
-        norms over the three columns), ``> 0``.
-    cg_max_iterations : int
-        Cap on PCG iterations per solve, ``>= 1``.
-    cg_forcing : float
-        Largest forcing term of the inexact solves, in ``[0, 1)``: PCG also
-        stops when its residual is below ``eta |r_0|`` with ``eta =
-        min(cg_forcing, max(cg_forcing_min, previous relative energy
-        decrease))``; 0 solves every system to ``cg_tolerance``.
-    cg_forcing_min : float
-        Smallest forcing term (see ``cg_forcing``), ``>= 0``; 0 lets the
-        forcing term follow the energy decrease all the way down.
-    rigid_iterations : int
-        Gauss-Newton iterations of an optional 6-DOF point-to-plane
-        pre-alignment per frame (:meth:`StartChooser.rigid_align <transplant.tracking.start.StartChooser.rigid_align>`), ``>= 0``; 0 (the
-        default) is the paper's method.
-    rigid_samples : int
-        Vertices (an evenly spread fixed subset) used by the pre-alignment.
-    coarse : {'auto', 'graph', 'none'}
-        Deformation-graph stage before the flip-flop: on the frames that
-        need it (``'auto'``, the default: see ``coarse_fraction``), on every
-        frame (``'graph'``), or never (``'none'``, the paper's Sec. 2). A
-        deviation from the paper, see :mod:`transplant.tracking.start`.
-    coarse_threshold : float
-        Distance, in mean scan spacings, beyond which a starting vertex
-        counts as off the frame, ``> 0``. A frame whose median ``|f_P|`` at
-        the starting vertices exceeds it is far: the coarse stage registers
-        it with the full ``w_dist`` schedule of the registration (from
-        1/128, exact Gauss-Newton steps) instead of the quick run.
-    coarse_fraction : float
-        Fraction of the starting vertices outside the scan's holes (where
-        ``f_P`` is extrapolated and can be large at any pose) that may be
-        off the frame (farther than ``coarse_threshold`` spacings) for the
-        start to count as fitting it, in ``[0, 1)``. A previous result that
-        fits is the start, without a prediction; with ``coarse='auto'`` the
-        coarse stage is skipped on a frame whose start fits and runs on
-        every other frame. Gentle motion leaves almost no vertex off (noise
-        and thin parts: up to 2.4% on the demo, about 5% at the true pose
-        on horse-gallop's points-only scans); a limb that moves faster than
-        the prediction leaves its whole region off (18-34% on horse-gallop).
-    coarse_nodes : int, optional
-        Deformation-graph nodes (farthest-point samples of the template);
-        default 100 (at most ``n``): the stage only has to carry the
-        large-scale motion, the flip-flop adds the detail.
-    coarse_samples : int, optional
-        Data vertices of the coarse stage (farthest-point samples weighted by
-        the vertices they stand for); ``None``: all. Default 2000.
     coarse_options : dict, optional
         Keyword arguments of
         :class:`transplant.graph_registration.GraphRegistration` (default
@@ -125,63 +54,135 @@ class Tracker:
         the prediction, near the frame, so it needs neither the long
         schedule of the registration nor a new factorisation per step);
         pruning defaults to the tracker's tests.
-    coverage : float
-        Weight of the scan-to-mesh coverage term relative to the paper's
-        distance term (:mod:`transplant.tracking.solver`), ``>= 0``; default 1; 0 is the paper's
-        energy. Requires ``sdf.points``.
-    coverage_angle : float
-        The coverage term drops a pair whose vertex normal and scan gradient
-        differ by more than this many degrees, in ``(0, 180]``.
-    coverage_samples : int, optional
-        Scan points used by the coverage term per frame (an evenly spread
-        fixed subset when the scan has more), ``>= 1``; default ``n``, about
-        one pair per vertex.
-    predict : bool
-        Start a frame that the previous result does not fit
-        (``coarse_fraction``) from a constant-velocity prediction
-        (:meth:`StartChooser.predicted_start <transplant.tracking.start.StartChooser.predicted_start>`) when the previous two frames are known:
-        given as ``V_before`` to :meth:`step`, or this tracker's own last two
-        results. A deviation from the paper, which starts from the previous
-        frame. A prediction whose median ``|f_P|`` (over an evenly spread
-        fixed subset of 2000 vertices) is larger than the previous result's
-        is not the start; the coarse stage then also registers the frame
-        from it and keeps the better of the two (:mod:`transplant.tracking.solver`).
-    coarse_retry : float
-        When the fraction of the quick coarse run's data vertices failing the
-        hole test exceeds that of the previous frame's result (the scans'
-        own holes; on the tracker's first frame: that of the starting
-        vertices) by more than this, the frame is registered again from the
-        previous pose with the registration's full ``w_dist`` schedule (from
-        1/128), in ``[0, 1]``; 1 never retries.
-    recover : float
-        When a frame's final energy exceeds ``recover`` times the previous
-        frame's (and the energy of every vertex 0.1 spacings off), the
-        frame is registered again with the full schedule from the previous
-        pose and from the template, each followed by the flip-flop, and the
-        result of lowest truncated energy (:meth:`FrameSolver.score <transplant.tracking.solver.FrameSolver.score>`) is kept: a
-        deviation from the paper that recovers from a frame lost in a wrong
-        local minimum instead of carrying it on. 0 never does; else ``>= 1``.
-    check_residual : float
-        The check (:mod:`transplant.tracking.check`) fails a frame whose
-        residual (RMS of ``f_P`` over the vertices with scan support, in
-        spacings) exceeds this many times the median of the last good
-        frames'; 0 (no residual test) or ``>= 1``.
-    check_holes : float
-        ... whose share of vertices without scan support exceeds the good
-        frames' median by more than this, in ``(0, 1]`` (1: no test).
-    check_uncovered : float
-        ... whose share of scan points farther than ``prune_distance``
-        spacings from the tracked surface exceeds the good frames' median
-        by more than this, in ``(0, 1]`` (1: no test).
-    check_window : int
-        Good frames in the check's baseline, ``>= 1``.
-    repair : bool
-        Register a frame that fails its check again (the recovery's starts)
-        and keep the result the check prefers; after a frame that still
-        fails, the next frames are repaired again only once one passes.
     settings : transplant.settings.TrackSettings, optional
-        The stage's settings object: it gives every option above that is not
-        passed as a keyword (:func:`transplant.settings.takes_settings`).
+        Every option of the tracker (default ``TrackSettings()``), its
+        fields:
+
+        alpha : float
+            Weight of the distance term (paper Eq. 3; the paper uses 1.0), ``> 0``.
+            It multiplies ``sum_i f_i^2`` directly, as in the paper: with
+            dimensionless cotangent weights both terms are squared lengths.
+        max_iterations : int
+            Cap on flip-flop iterations per frame, ``>= 1``. Default 8 (the
+            paper: "usually 3-5"): on fast motion every frame uses all of them,
+            and 5 leaves horse-gallop less converged (docs/measurements.md, Stage 2).
+        tolerance : float
+            Stop when the largest vertex move of an iteration is below
+            ``tolerance`` times the template's bounding-box diagonal, ``> 0``.
+        energy_tolerance : float
+            Stop when an iteration lowers the energy by less than this fraction
+            of it, ``>= 0`` (0 disables the test; an energy rise always stops).
+        prune_distance : float
+            Prune a vertex when its pseudo correspondence ``v - f n`` is farther
+            than ``prune_distance`` mean scan spacings from every scan point
+            (paper: 3), ``> 0``.
+        prune_angle : float
+            Prune a vertex when the angle between its normal and the gradient
+            exceeds this many degrees (paper: 45), in ``(0, 180]``.
+        solver : {'pcg', 'cholesky'}
+            Linear solver of Eq. 5 (:mod:`transplant.tracking.solver`).
+        cg_tolerance : float
+            PCG stops at the latest when ``|r| <= cg_tolerance |rhs|`` (Frobenius
+            norms over the three columns), ``> 0``.
+        cg_max_iterations : int
+            Cap on PCG iterations per solve, ``>= 1``.
+        cg_forcing : float
+            Largest forcing term of the inexact solves, in ``[0, 1)``: PCG also
+            stops when its residual is below ``eta |r_0|`` with ``eta =
+            min(cg_forcing, max(cg_forcing_min, previous relative energy
+            decrease))``; 0 solves every system to ``cg_tolerance``.
+        cg_forcing_min : float
+            Smallest forcing term (see ``cg_forcing``), ``>= 0``; 0 lets the
+            forcing term follow the energy decrease all the way down.
+        rigid_iterations : int
+            Gauss-Newton iterations of an optional 6-DOF point-to-plane
+            pre-alignment per frame (:meth:`StartChooser.rigid_align <transplant.tracking.start.StartChooser.rigid_align>`), ``>= 0``; 0 (the
+            default) is the paper's method.
+        rigid_samples : int
+            Vertices (an evenly spread fixed subset) used by the pre-alignment.
+        coarse : {'auto', 'graph', 'none'}
+            Deformation-graph stage before the flip-flop: on the frames that
+            need it (``'auto'``, the default: see ``coarse_fraction``), on every
+            frame (``'graph'``), or never (``'none'``, the paper's Sec. 2). A
+            deviation from the paper, see :mod:`transplant.tracking.start`.
+        coarse_threshold : float
+            Distance, in mean scan spacings, beyond which a starting vertex
+            counts as off the frame, ``> 0``. A frame whose median ``|f_P|`` at
+            the starting vertices exceeds it is far: the coarse stage registers
+            it with the full ``w_dist`` schedule of the registration (from
+            1/128, exact Gauss-Newton steps) instead of the quick run.
+        coarse_fraction : float
+            Fraction of the starting vertices outside the scan's holes (where
+            ``f_P`` is extrapolated and can be large at any pose) that may be
+            off the frame (farther than ``coarse_threshold`` spacings) for the
+            start to count as fitting it, in ``[0, 1)``. A previous result that
+            fits is the start, without a prediction; with ``coarse='auto'`` the
+            coarse stage is skipped on a frame whose start fits and runs on
+            every other frame. Gentle motion leaves almost no vertex off (noise
+            and thin parts: up to 2.4% on the demo, about 5% at the true pose
+            on horse-gallop's points-only scans); a limb that moves faster than
+            the prediction leaves its whole region off (18-34% on horse-gallop).
+        coarse_nodes : int, optional
+            Deformation-graph nodes (farthest-point samples of the template);
+            default 100 (at most ``n``): the stage only has to carry the
+            large-scale motion, the flip-flop adds the detail.
+        coarse_samples : int, optional
+            Data vertices of the coarse stage (farthest-point samples weighted by
+            the vertices they stand for); ``None``: all. Default 2000.
+        coverage : float
+            Weight of the scan-to-mesh coverage term relative to the paper's
+            distance term (:mod:`transplant.tracking.solver`), ``>= 0``; default 1; 0 is the paper's
+            energy. Requires ``sdf.points``.
+        coverage_angle : float
+            The coverage term drops a pair whose vertex normal and scan gradient
+            differ by more than this many degrees, in ``(0, 180]``.
+        coverage_samples : int, optional
+            Scan points used by the coverage term per frame (an evenly spread
+            fixed subset when the scan has more), ``>= 1``; default ``n``, about
+            one pair per vertex.
+        predict : bool
+            Start a frame that the previous result does not fit
+            (``coarse_fraction``) from a constant-velocity prediction
+            (:meth:`StartChooser.predicted_start <transplant.tracking.start.StartChooser.predicted_start>`) when the previous two frames are known:
+            given as ``V_before`` to :meth:`step`, or this tracker's own last two
+            results. A deviation from the paper, which starts from the previous
+            frame. A prediction whose median ``|f_P|`` (over an evenly spread
+            fixed subset of 2000 vertices) is larger than the previous result's
+            is not the start; the coarse stage then also registers the frame
+            from it and keeps the better of the two (:mod:`transplant.tracking.solver`).
+        coarse_retry : float
+            When the fraction of the quick coarse run's data vertices failing the
+            hole test exceeds that of the previous frame's result (the scans'
+            own holes; on the tracker's first frame: that of the starting
+            vertices) by more than this, the frame is registered again from the
+            previous pose with the registration's full ``w_dist`` schedule (from
+            1/128), in ``[0, 1]``; 1 never retries.
+        recover : float
+            When a frame's final energy exceeds ``recover`` times the previous
+            frame's (and the energy of every vertex 0.1 spacings off), the
+            frame is registered again with the full schedule from the previous
+            pose and from the template, each followed by the flip-flop, and the
+            result of lowest truncated energy (:meth:`FrameSolver.score <transplant.tracking.solver.FrameSolver.score>`) is kept: a
+            deviation from the paper that recovers from a frame lost in a wrong
+            local minimum instead of carrying it on. 0 never does; else ``>= 1``.
+        check_residual : float
+            The check (:mod:`transplant.tracking.check`) fails a frame whose
+            residual (RMS of ``f_P`` over the vertices with scan support, in
+            spacings) exceeds this many times the median of the last good
+            frames'; 0 (no residual test) or ``>= 1``.
+        check_holes : float
+            ... whose share of vertices without scan support exceeds the good
+            frames' median by more than this, in ``(0, 1]`` (1: no test).
+        check_uncovered : float
+            ... whose share of scan points farther than ``prune_distance``
+            spacings from the tracked surface exceeds the good frames' median
+            by more than this, in ``(0, 1]`` (1: no test).
+        check_window : int
+            Good frames in the check's baseline, ``>= 1``.
+        repair : bool
+            Register a frame that fails its check again (the recovery's starts)
+            and keep the result the check prefers; after a frame that still
+            fails, the next frames are repaired again only once one passes.
 
     Examples
     --------
@@ -208,54 +209,25 @@ class Tracker:
         V_rest: np.ndarray,
         F: np.ndarray,
         *,
-        alpha: float = 1.0,
-        max_iterations: int = 8,
-        tolerance: float = 1e-4,
-        energy_tolerance: float = 1e-3,
-        prune_distance: float = 3.0,
-        prune_angle: float = 45.0,
-        solver: str = "pcg",
-        cg_tolerance: float = 1e-5,
-        cg_max_iterations: int = 30,
-        cg_forcing: float = 0.1,
-        cg_forcing_min: float = 0.05,
-        rigid_iterations: int = 0,
-        rigid_samples: int = 4000,
-        coarse: str = "auto",
-        coarse_threshold: float = 1.0,
-        coarse_fraction: float = 0.05,
-        coarse_nodes: int | None = None,
-        coarse_samples: int | None = 2000,
         coarse_options: dict | None = None,
-        coverage: float = 1.0,
-        coverage_angle: float = 90.0,
-        coverage_samples: int | None = None,
-        predict: bool = True,
-        coarse_retry: float = 0.04,
-        recover: float = 2.0,
-        check_residual: float = 2.5,
-        check_holes: float = 0.05,
-        check_uncovered: float = 0.02,
-        check_window: int = 10,
-        repair: bool = True,
+        settings: TrackSettings | None = None,
     ):
         V_rest = np.ascontiguousarray(V_rest, dtype=np.float64)
         F = np.ascontiguousarray(F, dtype=np.int64)
         validate_mesh(V_rest, F, "template")
-        # the settings check every value against its allowed values (transplant.settings); what depends on the mesh is checked here
-        settings = TrackSettings(**{k: v for k, v in locals().items() if k in TrackSettings.__dataclass_fields__})
+        # the settings checked every value against its allowed values (transplant.settings); what depends on the mesh is checked here
         n = len(V_rest)
-        if coarse_nodes is not None and int(coarse_nodes) > n:
-            raise ValueError(f"track.coarse_nodes must be at most the template's {n} vertices, got {coarse_nodes}")
+        if settings.coarse_nodes is not None and int(settings.coarse_nodes) > n:
+            raise ValueError(f"track.coarse_nodes must be at most the template's {n} vertices, got {settings.coarse_nodes}")
 
         self.V_rest, self.F, self.n = V_rest, F, n
         self.settings = settings
         self.solver = FrameSolver(V_rest, F, self.settings)
         self.start = StartChooser(self.solver, self.settings, coarse_options)
-        self.recover = float(recover)
-        self.repair = bool(repair)
-        self.check = FrameCheck(F, self.solver.prune_distance, residual=check_residual, holes=check_holes,
-                                uncovered=check_uncovered, window=check_window)
+        self.recover = float(settings.recover)
+        self.repair = bool(settings.repair)
+        self.check = FrameCheck(F, self.solver.prune_distance, residual=settings.check_residual, holes=settings.check_holes,
+                                uncovered=settings.check_uncovered, window=settings.check_window)
         self._E_last: float | None = None  # energy of the last step's result
         self._far_last: float | None = None  # fraction of vertices in the hole test at the end of the last step
         self._history: tuple[np.ndarray, np.ndarray] | None = None  # (start, result) of the last step
