@@ -390,7 +390,10 @@ def _nearest_kept(points, nodes, bounds, tol, c0, c1, c2, bound, v0, v1, v2, e, 
     its row of ``points`` and squared distance to ``c`` (-1 and inf if there is none).
 
     ``seed`` (a row, or -1) is tried first: a point near the answer (a
-    neighbouring vertex's) narrows the search from its start.
+    neighbouring vertex's) narrows the search from its start. The 15
+    parameters are what a compiled kernel takes instead of objects: the
+    tree's arrays, the query and excluded points as scalars (no temporary
+    arrays per call) and the caller's reusable stacks.
     """
     best, best_d2 = -1, np.inf
     limit = bound * bound * (1.0 + 1e-12)  # a node is skipped only when it is farther by more than rounding

@@ -563,6 +563,123 @@ def morph_basis(rest: np.ndarray, frames: np.ndarray, components: int, rms_toler
     return MorphBasis(targets, weights, float(np.sqrt(np.mean(err**2))), float(err.max()))
 
 
+class _GlbBuffer:
+    """The binary chunk of a glb being written: buffer views and accessors appended to one blob."""
+
+    def __init__(self, g):
+        self.g, self.blob, self.views, self.accessors = g, bytearray(), [], []
+
+    def view(self, raw: bytes, target: int | None = None) -> int:
+        """Append ``raw`` (4-byte aligned) as a buffer view; its index."""
+        self._pad()
+        self.views.append(self.g.BufferView(buffer=0, byteOffset=len(self.blob), byteLength=len(raw), target=target))
+        self.blob.extend(raw)
+        return len(self.views) - 1
+
+    def add(self, data: np.ndarray, kind: str, target: int | None = None, with_bounds: bool = False) -> int:
+        """Append ``data`` as a buffer view and its accessor of type ``kind`` (with min and max when asked); the accessor's index."""
+        g = self.g
+        v = self.view(np.ascontiguousarray(data).tobytes(), target)
+        ctype = {np.dtype(np.float32): g.FLOAT, np.dtype(np.uint16): g.UNSIGNED_SHORT, np.dtype(np.uint32): g.UNSIGNED_INT}[data.dtype]
+        acc = g.Accessor(bufferView=v, componentType=ctype, count=len(data), type=kind)
+        if with_bounds:
+            lo, hi = (data.min(axis=0), data.max(axis=0)) if data.ndim > 1 else (data.min(keepdims=True), data.max(keepdims=True))
+            acc.min, acc.max = [float(x) for x in np.atleast_1d(lo)], [float(x) for x in np.atleast_1d(hi)]
+        self.accessors.append(acc)
+        return len(self.accessors) - 1
+
+    def _pad(self) -> None:
+        while len(self.blob) % 4:
+            self.blob.append(0)
+
+    def padded(self) -> bytes:
+        """The blob padded to a multiple of 4 bytes."""
+        self._pad()
+        return bytes(self.blob)
+
+
+def _gltf_document(g, primitive, K: int, extras: dict, material_parts: tuple, animation: tuple, buf: _GlbBuffer):
+    """The glTF document of :func:`write_glb`: one node and mesh of ``primitive`` with ``K`` morph targets, played by one weights animation.
+
+    ``material_parts`` is (material, images, textures, samplers), ``animation``
+    the accessors of (times, weights); ``buf`` holds the binary chunk.
+    """
+    material, images, textures, samplers = material_parts
+    times, values = animation
+    gltf = g.GLTF2(
+        asset=g.Asset(version="2.0", generator="transplant.export"),
+        scene=0,
+        scenes=[g.Scene(nodes=[0])],
+        nodes=[g.Node(mesh=0, name="animation")],
+        meshes=[
+            g.Mesh(
+                name="animation",
+                primitives=[primitive],
+                weights=[0.0] * K,
+                extras=extras,
+            )
+        ],
+        materials=[material],
+        images=images,
+        textures=textures,
+        samplers=samplers,
+        animations=[
+            g.Animation(
+                name="play",
+                samplers=[g.AnimationSampler(input=times, output=values, interpolation="LINEAR")],
+                channels=[g.AnimationChannel(sampler=0, target=g.AnimationChannelTarget(node=0, path="weights"))],
+            )
+        ],
+        accessors=buf.accessors,
+        bufferViews=buf.views,
+        buffers=[g.Buffer(byteLength=0)],
+    )
+    blob = buf.padded()
+    gltf.buffers[0].byteLength = len(blob)
+    gltf.set_binary_blob(blob)
+    return gltf
+
+
+def _morph_targets(rest, frames, basis, names, vmap, cmap, normals_of, rest_normals):
+    """:func:`write_glb`'s morph targets (K, c, 3), weights (T, K), normal offsets (K, c, 3) or None, and target names.
+
+    One target per frame (weights the identity) without ``basis``; the
+    basis displacements, its weights and the names ``basis_k`` with it (the
+    frames' normal offsets then projected on the weights).
+    """
+    normal_deltas = None
+    if frames is not None:
+        normal_deltas = np.stack([normals_of(V).reshape(-1, 3)[cmap] - rest_normals for V in frames])
+    if basis is None:
+        return (frames - rest[None])[:, vmap], np.eye(len(frames)), normal_deltas, names
+    targets, weights = basis.targets[:, vmap], basis.weights
+    names = [f"basis_{k}" for k in range(len(targets))]
+    if normal_deltas is not None:  # least squares on the (orthonormal) weights
+        normal_deltas = np.einsum("tk,tni->kni", weights, normal_deltas)
+    return targets, weights, normal_deltas, names
+
+
+def _gltf_material(g, asset: Asset, view):
+    """The glTF material of ``asset`` (a plain grey one without) and its images, textures and samplers.
+
+    ``g`` is the pygltflib module; ``view(raw)`` stores the texture's bytes
+    as a buffer view of the binary and returns its index.
+    """
+    material = g.Material(name="default", doubleSided=True, pbrMetallicRoughness=g.PbrMetallicRoughness(
+        baseColorFactor=[0.78, 0.74, 0.66, 1.0], metallicFactor=0.0, roughnessFactor=0.7))
+    images, textures, samplers = [], [], []
+    mat = asset.material
+    if mat is not None:
+        pbr = g.PbrMetallicRoughness(baseColorFactor=[float(c) for c in mat.base_color], metallicFactor=0.0, roughnessFactor=0.7)
+        if mat.texture is not None and asset.uv is not None:
+            images.append(g.Image(bufferView=view(mat.texture), mimeType=mat.mime))
+            samplers.append(g.Sampler(magFilter=g.LINEAR, minFilter=g.LINEAR_MIPMAP_LINEAR, wrapS=g.REPEAT, wrapT=g.REPEAT))
+            textures.append(g.Texture(sampler=0, source=0))
+            pbr.baseColorTexture = g.TextureInfo(index=0)
+        material = g.Material(name=mat.name, doubleSided=True, alphaMode="BLEND" if mat.base_color[3] < 1 else "OPAQUE", pbrMetallicRoughness=pbr)
+    return material, images, textures, samplers
+
+
 def write_glb(
     path: str | os.PathLike,
     rest: np.ndarray,
@@ -641,43 +758,14 @@ def write_glb(
     vmap, cmap = corners.vertex, corners.corner
     normals_of = asset.normals_of_frames()
     rest_normals = normals_of(rest).reshape(-1, 3)[cmap]
-    normal_deltas = None
-    if frames is not None:
-        normal_deltas = np.stack([normals_of(V).reshape(-1, 3)[cmap] - rest_normals for V in frames])
-    if basis is None:
-        targets = (frames - rest[None])[:, vmap]
-        T = len(frames)
-        weights = np.eye(T)
-    else:
-        targets, weights = basis.targets[:, vmap], basis.weights
-        T = len(weights)
-        names = [f"basis_{k}" for k in range(len(targets))]
-        if normal_deltas is not None:  # least squares on the (orthonormal) weights
-            normal_deltas = np.einsum("tk,tni->kni", weights, normal_deltas)
+    targets, weights, normal_deltas, names = _morph_targets(rest, frames, basis, names, vmap, cmap, normals_of, rest_normals)
+    T = len(weights)
     base = to_gltf_space(rest[vmap], up_axis, meters_per_unit).astype(np.float32)
     targets = to_gltf_space(targets, up_axis, meters_per_unit).astype(np.float32)
     index_type = np.uint16 if len(vmap) < 65535 else np.uint32
 
-    blob = bytearray()
-    views: list = []
-    accessors: list = []
-
-    def view(raw: bytes, target: int | None = None) -> int:
-        while len(blob) % 4:
-            blob.append(0)
-        views.append(g.BufferView(buffer=0, byteOffset=len(blob), byteLength=len(raw), target=target))
-        blob.extend(raw)
-        return len(views) - 1
-
-    def add(data: np.ndarray, kind: str, target: int | None = None, with_bounds: bool = False) -> int:
-        v = view(np.ascontiguousarray(data).tobytes(), target)
-        ctype = {np.dtype(np.float32): g.FLOAT, np.dtype(np.uint16): g.UNSIGNED_SHORT, np.dtype(np.uint32): g.UNSIGNED_INT}[data.dtype]
-        acc = g.Accessor(bufferView=v, componentType=ctype, count=len(data), type=kind)
-        if with_bounds:
-            lo, hi = (data.min(axis=0), data.max(axis=0)) if data.ndim > 1 else (data.min(keepdims=True), data.max(keepdims=True))
-            acc.min, acc.max = [float(x) for x in np.atleast_1d(lo)], [float(x) for x in np.atleast_1d(hi)]
-        accessors.append(acc)
-        return len(accessors) - 1
+    buf = _GlbBuffer(g)
+    view, add = buf.view, buf.add
 
     def turn(N: np.ndarray) -> np.ndarray:  # directions: the up-axis turn only
         return to_gltf_space(N, up_axis, 1.0).astype(np.float32)
@@ -698,53 +786,11 @@ def write_glb(
     times = add((np.arange(T) / float(fps)).astype(np.float32), g.SCALAR, None, True)
     values = add(np.asarray(weights, dtype=np.float32).ravel(), g.SCALAR)
 
-    material = g.Material(name="default", doubleSided=True, pbrMetallicRoughness=g.PbrMetallicRoughness(
-        baseColorFactor=[0.78, 0.74, 0.66, 1.0], metallicFactor=0.0, roughnessFactor=0.7))
-    images, textures, samplers = [], [], []
-    mat = asset.material
-    if mat is not None:
-        pbr = g.PbrMetallicRoughness(baseColorFactor=[float(c) for c in mat.base_color], metallicFactor=0.0, roughnessFactor=0.7)
-        if mat.texture is not None and asset.uv is not None:
-            images.append(g.Image(bufferView=view(mat.texture), mimeType=mat.mime))
-            samplers.append(g.Sampler(magFilter=g.LINEAR, minFilter=g.LINEAR_MIPMAP_LINEAR, wrapS=g.REPEAT, wrapT=g.REPEAT))
-            textures.append(g.Texture(sampler=0, source=0))
-            pbr.baseColorTexture = g.TextureInfo(index=0)
-        material = g.Material(name=mat.name, doubleSided=True, alphaMode="BLEND" if mat.base_color[3] < 1 else "OPAQUE", pbrMetallicRoughness=pbr)
+    material, images, textures, samplers = _gltf_material(g, asset, view)
 
-    K = len(targets)
+    primitive = g.Primitive(attributes=attrs, indices=indices, targets=morphs, mode=g.TRIANGLES, material=0)
     extras = {"targetNames": [str(s) for s in names]} if names is not None else {}
-    gltf = g.GLTF2(
-        asset=g.Asset(version="2.0", generator="transplant.export"),
-        scene=0,
-        scenes=[g.Scene(nodes=[0])],
-        nodes=[g.Node(mesh=0, name="animation")],
-        meshes=[
-            g.Mesh(
-                name="animation",
-                primitives=[g.Primitive(attributes=attrs, indices=indices, targets=morphs, mode=g.TRIANGLES, material=0)],
-                weights=[0.0] * K,
-                extras=extras,
-            )
-        ],
-        materials=[material],
-        images=images,
-        textures=textures,
-        samplers=samplers,
-        animations=[
-            g.Animation(
-                name="play",
-                samplers=[g.AnimationSampler(input=times, output=values, interpolation="LINEAR")],
-                channels=[g.AnimationChannel(sampler=0, target=g.AnimationChannelTarget(node=0, path="weights"))],
-            )
-        ],
-        accessors=accessors,
-        bufferViews=views,
-        buffers=[g.Buffer(byteLength=0)],
-    )
-    while len(blob) % 4:
-        blob.append(0)
-    gltf.buffers[0].byteLength = len(blob)
-    gltf.set_binary_blob(bytes(blob))
+    gltf = _gltf_document(g, primitive, len(targets), extras, (material, images, textures, samplers), (times, values), buf)
     with atomic_path(path) as tmp:
         gltf.save_binary(tmp)
 

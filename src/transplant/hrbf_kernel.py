@@ -240,6 +240,13 @@ def evaluate_grids(grids: list[Grid], X: np.ndarray) -> tuple[np.ndarray, np.nda
 
 @njit(parallel=True, cache=True, nogil=True)
 def _kernel(X, C, K, coff, start, soff, dims, origin, cell, reach, support, f, g):  # pragma: no cover - compiled
+    """Values ``f`` (q,) and gradients ``g`` (q, 3) at ``X`` summed over every level, written in place.
+
+    The 13 parameters are the levels' flattened arrays (centres, coefficients,
+    cell offsets and starts, grid dimensions, origins, cell sizes, reaches,
+    supports) and the outputs: a compiled parallel kernel takes arrays, not
+    the level objects.
+    """
     q = X.shape[0]
     for i in prange(q):
         px, py, pz = X[i, 0], X[i, 1], X[i, 2]

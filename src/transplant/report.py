@@ -298,6 +298,12 @@ def write_table1(
 ) -> str:
     """Write Table 1 of ``dataset`` (markdown, CSV) and its per-frame timings; return the markdown.
 
+    The 13 parameters are the table's inputs (the per-target files, the
+    source's benchmarks and metrics, what the dataset is) and its four
+    output paths, each a file of the workflow's rule: every one is optional
+    but ``dataset`` and ``columns``, and a record of them would only move the
+    same list into a second place.
+
     Parameters
     ----------
     dataset : str

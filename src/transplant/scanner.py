@@ -373,36 +373,8 @@ def scan(
     >>> bool((res.points[:, 2] > 0).all())
     True
     """
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F)
-    if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0:
-        raise ValueError(f"mesh vertices must be a non-empty (n, 3) array, got shape {V.shape}")
-    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
-        raise ValueError(f"mesh faces must be a non-empty (m, 3) triangle array, got shape {F.shape}")
-    F = F.astype(np.int64)
-    if F.min() < 0 or F.max() >= len(V):
-        raise ValueError(f"face indices span [{F.min()}, {F.max()}] but the mesh has {len(V)} vertices")
-    if not np.isfinite(V).all():
-        raise ValueError("mesh vertices contain NaN or infinite coordinates")
-    if isinstance(cameras, Camera):
-        cameras = [cameras]
-    cameras = list(cameras)
-    if len(cameras) == 0:
-        raise ValueError("no cameras given; pass at least one Camera (see default_cameras)")
-    if not all(isinstance(c, Camera) for c in cameras):
-        raise ValueError("cameras must be Camera instances (see default_cameras)")
-    if not (np.isfinite(noise) and noise >= 0):
-        raise ValueError(f"noise={noise} must be a non-negative fraction of the bounding-box diagonal")
-    if not (np.isfinite(normal_noise) and normal_noise >= 0):
-        raise ValueError(f"normal_noise={normal_noise} must be a non-negative angle in radians")
-    if not (0.0 < max_angle <= 90.0):
-        raise ValueError(f"max_angle={max_angle} must be in (0, 90] degrees")
-    if not (0.0 <= holes < 1.0):
-        raise ValueError(f"holes={holes} must be a fraction of the points in [0, 1)")
-    if not (np.isfinite(hole_radius) and hole_radius > 0):
-        raise ValueError(f"hole_radius={hole_radius} must be a positive fraction of the bounding-box diagonal")
-    if not (np.isfinite(outliers) and outliers >= 0):
-        raise ValueError(f"outliers={outliers} must be a non-negative fraction of the points")
+    V, F, cameras = _scan_input(V, F, cameras)
+    _check_scan_options(noise, normal_noise, max_angle, holes, hole_radius, outliers)
     W, H = (int(x) for x in resolution)
     if W < 1 or H < 1:
         raise ValueError(f"resolution={resolution} must be two positive pixel counts (W, H)")
@@ -453,6 +425,45 @@ def scan(
             No = rng.normal(size=Po.shape)
             N = np.concatenate([N, No / np.linalg.norm(No, axis=1, keepdims=True)])
     return ScanResult(points=points, normals=N, viewpoints=np.ascontiguousarray(vp))
+
+
+def _scan_input(V, F, cameras) -> tuple[np.ndarray, np.ndarray, list]:
+    """:func:`scan`'s mesh (V float64, F int64) and list of cameras, checked (``ValueError`` naming what is wrong)."""
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F)
+    if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0:
+        raise ValueError(f"mesh vertices must be a non-empty (n, 3) array, got shape {V.shape}")
+    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
+        raise ValueError(f"mesh faces must be a non-empty (m, 3) triangle array, got shape {F.shape}")
+    F = F.astype(np.int64)
+    if F.min() < 0 or F.max() >= len(V):
+        raise ValueError(f"face indices span [{F.min()}, {F.max()}] but the mesh has {len(V)} vertices")
+    if not np.isfinite(V).all():
+        raise ValueError("mesh vertices contain NaN or infinite coordinates")
+    if isinstance(cameras, Camera):
+        cameras = [cameras]
+    cameras = list(cameras)
+    if len(cameras) == 0:
+        raise ValueError("no cameras given; pass at least one Camera (see default_cameras)")
+    if not all(isinstance(c, Camera) for c in cameras):
+        raise ValueError("cameras must be Camera instances (see default_cameras)")
+    return V, F, cameras
+
+
+def _check_scan_options(noise, normal_noise, max_angle, holes, hole_radius, outliers) -> None:
+    """Raise ``ValueError`` on an option of :func:`scan` outside its range."""
+    if not (np.isfinite(noise) and noise >= 0):
+        raise ValueError(f"noise={noise} must be a non-negative fraction of the bounding-box diagonal")
+    if not (np.isfinite(normal_noise) and normal_noise >= 0):
+        raise ValueError(f"normal_noise={normal_noise} must be a non-negative angle in radians")
+    if not (0.0 < max_angle <= 90.0):
+        raise ValueError(f"max_angle={max_angle} must be in (0, 90] degrees")
+    if not (0.0 <= holes < 1.0):
+        raise ValueError(f"holes={holes} must be a fraction of the points in [0, 1)")
+    if not (np.isfinite(hole_radius) and hole_radius > 0):
+        raise ValueError(f"hole_radius={hole_radius} must be a positive fraction of the bounding-box diagonal")
+    if not (np.isfinite(outliers) and outliers >= 0):
+        raise ValueError(f"outliers={outliers} must be a non-negative fraction of the points")
 
 
 def remove_patches(points: np.ndarray, fraction: float, radius: float, rng: np.random.Generator) -> np.ndarray:

@@ -229,35 +229,11 @@ def build_template(
     ----------
     Süßmuth, Zollhöfer & Greiner 2010, Sec. 2; Kazhdan & Hoppe 2013.
     """
-    P = as_points(points, "points")
-    N = np.ascontiguousarray(normals, dtype=np.float64)
-    if N.shape != P.shape:
-        raise ValueError(f"{name}: normals must have the shape of points {P.shape}, got {N.shape}; estimate them with transplant.pointcloud.estimate_normals")
-    length = np.linalg.norm(N, axis=1)
-    if not np.isfinite(N).all() or (length < 1e-12).any():
-        raise ValueError(
-            f"{name}: {int((~np.isfinite(length) | (length < 1e-12)).sum())} normals are zero or non-finite; "
-            "re-estimate them (transplant.pointcloud.estimate_normals) or drop those points"
-        )
-    N = N / length[:, None]
-    if len(P) < _MIN_POINTS:
-        raise ValueError(
-            f"{name}: the scan it is built from has only {len(P)} points; a template needs at least "
-            f"{_MIN_POINTS} (a usable one thousands): make the first frame a complete scan or give "
-            "a template mesh (the dataset's template: in the config)"
-        )
-    edge_length, target_vertices = settings.edge_length, settings.target_vertices
-    poisson_depth, trim_spacings, remesh_iterations = settings.poisson_depth, settings.trim_spacings, settings.remesh_iterations
+    P, N = _scan_input(points, normals, name)
+    edge_length = settings.edge_length
     if edge_length is not None and not (np.isfinite(edge_length) and edge_length > 0):
         raise ValueError(f"edge_length must be a positive number, got {edge_length}")
-    if target_vertices is not None and int(target_vertices) < 4:
-        raise ValueError(f"target_vertices must be >= 4, got {target_vertices}")
-    if int(poisson_depth) < 1:
-        raise ValueError(f"poisson_depth must be >= 1, got {poisson_depth}")
-    if not (np.isfinite(trim_spacings) and trim_spacings > 0):
-        raise ValueError(f"trim_spacings must be positive, got {trim_spacings}")
-    if int(remesh_iterations) < 1:
-        raise ValueError(f"remesh_iterations must be >= 1, got {remesh_iterations}")
+    poisson_depth, trim_spacings, remesh_iterations = settings.poisson_depth, settings.trim_spacings, settings.remesh_iterations
 
     # Poisson and the remesher run on the scan normalised to unit diagonal
     # about its box centre: their internal tolerances are absolute, and the
@@ -283,14 +259,7 @@ def build_template(
         )
     V, F = largest_component(V, F)
 
-    if edge_length is None:
-        h = edge_length_for(_area(V, F), int(target_vertices))
-        # a short trial remeshing measures how many vertices this length gives
-        Vr, _ = _remesh(V, F, h, min(3, int(remesh_iterations)))
-        h *= np.sqrt(len(Vr) / float(target_vertices))
-    else:
-        h = float(edge_length)
-    V, F = _remesh(V, F, h, int(remesh_iterations))
+    V, F = _remesh(V, F, _remesh_length(V, F, settings), int(remesh_iterations))
     V, F = largest_component(V, F)
     V = V * diag + centre
     validate_mesh(V, F, name)
@@ -301,6 +270,51 @@ def build_template(
             "mesh (the dataset's template: in the config)"
         )
     return Mesh(V, F)
+
+
+def _scan_input(points, normals, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """The scan's points (p, 3) and unit normals (p, 3), checked (:func:`build_template`'s input).
+
+    Raises
+    ------
+    ValueError
+        Normals of another shape, zero or non-finite normals, or fewer than
+        ``_MIN_POINTS`` points (the message names ``name``).
+    """
+    P = as_points(points, "points")
+    N = np.ascontiguousarray(normals, dtype=np.float64)
+    if N.shape != P.shape:
+        raise ValueError(f"{name}: normals must have the shape of points {P.shape}, got {N.shape}; estimate them with transplant.pointcloud.estimate_normals")
+    length = np.linalg.norm(N, axis=1)
+    if not np.isfinite(N).all() or (length < 1e-12).any():
+        raise ValueError(
+            f"{name}: {int((~np.isfinite(length) | (length < 1e-12)).sum())} normals are zero or non-finite; "
+            "re-estimate them (transplant.pointcloud.estimate_normals) or drop those points"
+        )
+    N = N / length[:, None]
+    if len(P) < _MIN_POINTS:
+        raise ValueError(
+            f"{name}: the scan it is built from has only {len(P)} points; a template needs at least "
+            f"{_MIN_POINTS} (a usable one thousands): make the first frame a complete scan or give "
+            "a template mesh (the dataset's template: in the config)"
+        )
+    return P, N
+
+
+def _remesh_length(V: np.ndarray, F: np.ndarray, settings: TemplateSettings) -> float:
+    """Edge length of the uniform remeshing of the trimmed surface ``(V, F)`` (unit diagonal).
+
+    ``settings.edge_length`` when set; else the length for
+    ``settings.target_vertices``, from the surface area and corrected once
+    from the vertex count a short trial remeshing gives.
+    """
+    if settings.edge_length is not None:
+        return float(settings.edge_length)
+    target_vertices = settings.target_vertices
+    h = edge_length_for(_area(V, F), int(target_vertices))
+    # a short trial remeshing measures how many vertices this length gives
+    Vr, _ = _remesh(V, F, h, min(3, int(settings.remesh_iterations)))
+    return h * np.sqrt(len(Vr) / float(target_vertices))
 
 
 def load_template(path: str | os.PathLike) -> Mesh:
