@@ -70,33 +70,32 @@ def test_bad_depth_inputs_name_the_file(capture, tmp_path):
         load_cameras(bad)
 
 
-def _track_errors(clouds, frames, d):
-    """Mean distance of the tracked vertices to the true surface per frame (fraction of the diagonal)."""
-    from transplant.evaluate import surface_distance
-    from transplant.hrbf import HRBF
-    from transplant.settings import HrbfSettings, TemplateSettings, TrackSettings
-    from transplant.template import build_template
-    from transplant.tracking import Tracker
+def _demo_run(root, capture):
+    """The shipped demo (its first target only) run by the workflow from ``capture``; its accuracy.json."""
+    import yaml
 
-    template = build_template(*clouds[0], settings=TemplateSettings())
-    tracker = Tracker(template.V, template.F, settings=TrackSettings())
-    V, errors = template.V, []
-    for i, (P, N) in zip(frames, clouds):
-        V = tracker.step(HRBF.fit(P, N, settings=HrbfSettings()), V).V
-        dist, _, _ = surface_distance(V, d.source_frames[i], d.source_faces)
-        errors.append(dist.mean() / bbox_diagonal(d.source_frames[i]))
-    return np.array(errors)
+    from test_workflow import REPO, _snakemake
+
+    cfg = yaml.safe_load((REPO / "config" / "config.yaml").read_text())
+    cfg["datasets"]["demo"]["demo"].update(capture=capture)
+    cfg["datasets"]["demo"]["demo"].pop("extra_targets", None)
+    work = root / capture
+    work.mkdir()
+    (work / "cfg.yaml").write_text(yaml.safe_dump(cfg))
+    _snakemake(work, "--configfile", "cfg.yaml", "--quiet", "all", "--", "results/demo/target/metrics/accuracy.json")
+    return json.loads((work / "results" / "demo" / "target" / "metrics" / "accuracy.json").read_text())
 
 
 @pytest.mark.slow
-def test_tracking_from_depth_images_is_close_to_the_point_cloud_run(capture):
-    """The demo's first 6 frames, tracked from the scans and from their depth images (estimated normals).
+def test_a_depth_image_run_of_the_demo_is_within_ten_percent_of_the_point_cloud_run(tmp_path):
+    """The demo through the workflow from its point clouds (the scanner's normals) and from depth images of the same scans.
 
-    Measured: 0.054% (points, exact normals) against 0.061% (depth images),
-    a ratio of 1.12-1.13.
+    The depth run's normals are fitted in the images by the capture stage.
+    Measured (seed 0): tracking 0.0672% / 0.0724% of the diagonal (1.077),
+    transplant 0.576% / 0.571% (0.991); ``bench/bench_depth_capture.py``
+    runs more seeds.
     """
-    d, frames = capture["demo"], capture["frames"]
-    points = _track_errors([(r.points, r.normals) for _, r in capture["scans"]], frames, d)
-    depth = _track_errors([tuple(read_depth_frame(capture["pattern"], n, capture["cameras"])) for n, _ in capture["scans"]], frames, d)
-    assert points.mean() < 0.001
-    assert depth.mean() < 1.2 * points.mean(), (points, depth)
+    points, depth = _demo_run(tmp_path, "points"), _demo_run(tmp_path, "depth")
+    assert points["track_mean"] < 0.001 and points["transplant_mean"] < 0.01, points
+    for key in ("track_mean", "transplant_mean"):
+        assert depth[key] <= 1.10 * points[key], (key, points[key], depth[key])
