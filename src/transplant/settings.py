@@ -142,7 +142,7 @@ class _Settings:
         return cls(**params)
 
     def kwargs(self, drop: tuple[str, ...] = WORKFLOW_KEYS) -> dict:
-        """The settings as keyword arguments of the stage's algorithm (workflow keys left out)."""
+        """The settings as a dict of their values by key (workflow keys left out)."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in drop}
 
 
