@@ -8,7 +8,7 @@ bounding-box diagonal by default) and carries the true normals, as a
 structured-light frame does; it is written as a binary PLY.
 
 Every fit runs in a fresh process under ``/usr/bin/time -v`` (read the PLY,
-estimate normals when the file has none, fit :class:`transplant.hrbf.HRBF`
+estimate normals when the file has none, fit :class:`transplant.implicit.hrbf.HRBF`
 with the given ``voxel``, save the .npz),
 so the printed wall time and peak resident memory are those of the whole
 job. Accuracy is measured on 20K held-out noise-free surface points: ``|f|``
@@ -42,8 +42,8 @@ def smooth_cactus(path: Path = CACTUS):
     """Vertices, faces and unit vertex normals of the twice Loop-subdivided cactus."""
     import trimesh
 
-    from transplant.io import read_mesh
-    from transplant.mesh import vertex_normals
+    from transplant.io.meshio import read_mesh
+    from transplant.geometry.mesh import vertex_normals
 
     m = read_mesh(path)
     V, F = trimesh.remesh.subdivide_loop(m.V, m.F, iterations=2)
@@ -66,9 +66,9 @@ def sample(V, F, VN, n: int, noise: float, seed: int):
 
 def fit_one(src: str, out: str, voxel: str) -> None:
     """One job: read, estimate normals if the file has none, fit, save; prints the stage times."""
-    from transplant.hrbf import HRBF
-    from transplant.io import read_points
-    from transplant.pointcloud import estimate_normals
+    from transplant.implicit.hrbf import HRBF
+    from transplant.io.meshio import read_points
+    from transplant.geometry.pointcloud import estimate_normals
     from transplant.settings import HrbfSettings
 
     t0 = time.perf_counter()
@@ -97,7 +97,7 @@ def _timed_job(src: Path, out: Path, voxel: str) -> dict:
 
 
 def accuracy(path: Path, Q: np.ndarray, QN: np.ndarray, diag: float) -> dict:
-    from transplant.hrbf import HRBF
+    from transplant.implicit.hrbf import HRBF
 
     v, g = HRBF.load(path).evaluate(Q)
     cos = np.einsum("ij,ij->i", g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-300), QN)
@@ -133,7 +133,7 @@ def main() -> None:
         for n, voxel, with_normals in runs:
             src = tmp / f"scan_{n}{'' if with_normals else '_no_normals'}.ply"
             if not src.exists():
-                from transplant.io import write_points
+                from transplant.io.meshio import write_points
 
                 P, N = sample(V, F, VN, n, args.noise, seed=1)
                 write_points(src, P, N if with_normals else None)

@@ -1,6 +1,6 @@
 """Benchmark of the transplant between shapes that differ (horse-like onto elephant-like, with truth).
 
-The pair of :func:`transplant.demo_parts.make_parts_demo`: a walking
+The pair of :func:`transplant.demo.parts.make_parts_demo`: a walking
 horse-like source and an elephant-like target with other limb proportions
 and a trunk the source lacks, whose true animation is the same walk on its
 own skeleton. The pipeline of the paper (Secs. 3-4) runs in-process:
@@ -8,7 +8,7 @@ own skeleton. The pipeline of the paper (Secs. 3-4) runs in-process:
 1. ``register`` of the source's rest frame onto the target with the
    automatic pre-alignment (no ``transform``);
 2. binding of the target to ``M_R``, the paper's rule and the rule with the
-   correspondence tests (:func:`transplant.binding.bind` with the target's
+   correspondence tests (:func:`transplant.transfer.binding.bind` with the target's
    faces);
 3. deformation transfer of every source frame onto ``M_R`` and the ARAP
    transfer onto the target.
@@ -31,12 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
-from transplant.binding import bind
-from transplant.deformation_transfer import DeformationTransfer
-from transplant.demo_parts import make_parts_demo
-from transplant.mesh import bbox_diagonal
-from transplant.register import register
-from transplant.transfer import TargetTransfer
+from transplant.transfer.binding import bind
+from transplant.transfer.retarget import DeformationTransfer
+from transplant.demo.parts import make_parts_demo
+from transplant.geometry.mesh import bbox_diagonal
+from transplant.registration.register import register
+from transplant.transfer.target import TargetTransfer
 
 OUT = Path(__file__).resolve().parent / "out" / "dissimilar.md"
 

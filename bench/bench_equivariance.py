@@ -7,7 +7,7 @@ mean vertex distance between S(result on T) and the result on S(T), in units
 of the (scaled) target diagonal. With the given transform (the matching
 ``target_transform``) and with the automatic pre-alignment.
 
-Data: the demo pair (``transplant.demo``, 800 -> 1600 vertices, 6 frames)
+Data: the demo pair (``transplant.demo.animation``, 800 -> 1600 vertices, 6 frames)
 and the cactus (poses 0-4 onto pose 4 remeshed; provided by Olga
 Sorkine-Hornung, from Botsch & Sorkine, IEEE TVCG 14(1), 2008).
 
@@ -25,13 +25,13 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from transplant.binding import bind
-from transplant.deformation_transfer import retarget
-from transplant.demo import make_demo
-from transplant.io import read_mesh
-from transplant.mesh import bbox_diagonal
-from transplant.register import register
-from transplant.transfer import TargetTransfer
+from transplant.transfer.binding import bind
+from transplant.transfer.retarget import retarget
+from transplant.demo.animation import make_demo
+from transplant.io.meshio import read_mesh
+from transplant.geometry.mesh import bbox_diagonal
+from transplant.registration.register import register
+from transplant.transfer.target import TargetTransfer
 
 CACTUS = Path(__file__).resolve().parents[2] / "shared" / "data" / "cactus"
 CASES = [(1.0, 0.0, 10.0), (100.0, 0.0, 0.0), (1000.0, 0.0, 1e4), (1.0, 90.0, 0.0), (0.01, 45.0, -3.0), (20.0, 70.0, 50.0)]

@@ -1,4 +1,4 @@
-"""Benchmark of the animation export (transplant.export): file sizes, writing times, the SVD-basis glb.
+"""Benchmark of the animation export (transplant.export.animation): file sizes, writing times, the SVD-basis glb.
 
 1. Real data: the galloping horse of Sumner & Popović, "Deformation Transfer
    for Triangle Meshes" (SIGGRAPH 2004; 48 frames, 8431 vertices, from
@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from transplant import export
-from transplant.io import write_mesh
-from transplant.mesh import bbox_diagonal
+from transplant.export import animation as export
+from transplant.io.meshio import write_mesh
+from transplant.geometry.mesh import bbox_diagonal
 from transplant.settings import ExportSettings
 
 HORSE = Path(os.environ.get("TRANSPLANT_DATA", "/work/shared/data")) / "horse-gallop" / "horse-gallop.npz"

@@ -2,7 +2,7 @@
 
 Samples a bumpy sphere (radius ``1 + 0.1 sin(5 theta) sin(5 phi)``-like
 displacement, normals from the analytic gradient) with 50K and 100K points,
-fits :class:`transplant.hrbf.HRBF` with its defaults and evaluates value and
+fits :class:`transplant.implicit.hrbf.HRBF` with its defaults and evaluates value and
 gradient at 100K points within a band of 3 sample spacings around the surface.
 Prints the median of ``--repeats`` runs and the 100K / 50K cost ratio.
 
@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from transplant.hrbf import HRBF
+from transplant.implicit.hrbf import HRBF
 
 
 def bumpy_sphere(n: int, rng: np.random.Generator, amp: float = 0.08, freq: int = 5):

@@ -1,11 +1,11 @@
 """Normal orientation of scans without normals, over a matrix of captures.
 
 A scan file without normals gets PCA normals oriented by
-:func:`transplant.pointcloud.estimate_normals` (no camera positions: a
+:func:`transplant.geometry.pointcloud.estimate_normals` (no camera positions: a
 file does not carry them). A frame whose normals come out pointing into the
 body gives an inside-out distance ``f_P`` and the tracking is lost there.
 This bench scans every sequence with the virtual scanner
-(:mod:`transplant.scanner`) in every cell of a capture matrix, keeps only
+(:mod:`transplant.demo.scanner`) in every cell of a capture matrix, keeps only
 the points (as a user's PLY or XYZ file has them), estimates and orients
 the normals exactly as the ``hrbf`` job does, and scores each normal
 against the true surface normal at the nearest point of the true mesh.
@@ -22,7 +22,7 @@ together cover the sequence.
 
 Sequences (``../shared/data``, see its README for credits): horse-gallop
 (48 frames), dance (201 frames), cactus (19 poses), and the demo animation
-(40 frames, :func:`transplant.demo.make_demo`).
+(40 frames, :func:`transplant.demo.animation.make_demo`).
 
 Per frame: the share of normals pointing against the truth ("wrong"). A
 frame is *inverted* when more than half are wrong; the table gives, per
@@ -73,7 +73,7 @@ def _sequences(names):
         X = np.stack([np.asarray(m.vertices, dtype=np.float64) for m in meshes])
         out["cactus"] = (X, np.asarray(meshes[0].faces, dtype=np.int64), None)
     if "demo" in names:
-        from transplant.demo import make_demo
+        from transplant.demo.animation import make_demo
 
         d = make_demo(seed=0, n_frames=40, source_vertices=3000)
         out["demo"] = (d.source_frames, d.source_faces, None)
@@ -100,8 +100,8 @@ def wrong_share(points: np.ndarray, normals: np.ndarray, V: np.ndarray, F: np.nd
 
 
 def main(argv=None) -> None:
-    from transplant.pointcloud import estimate_normals
-    from transplant.scanner import ring_cameras, scan
+    from transplant.geometry.pointcloud import estimate_normals
+    from transplant.demo.scanner import ring_cameras, scan
     from transplant.settings import HrbfSettings
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -1,6 +1,6 @@
 """Benchmark: deformable registration (transplant.register) vs trimesh's nricp_sumner.
 
-Two demo pairs (:func:`transplant.demo.make_demo`): the default 3K -> 9K
+Two demo pairs (:func:`transplant.demo.animation.make_demo`): the default 3K -> 9K
 vertices, and 11K -> 53K (the size of the paper's timing example: an
 11K-vertex source onto a 53K-vertex target, 2.1 min there). Both methods get
 the same placement (the demo's frames share one; ``transform=eye(4)``) and
@@ -27,10 +27,10 @@ import time
 
 import numpy as np
 
-from transplant.demo import make_demo
-from transplant.hrbf import HRBF
-from transplant.mesh import bbox_diagonal, vertex_normals
-from transplant.register import register
+from transplant.demo.animation import make_demo
+from transplant.implicit.hrbf import HRBF
+from transplant.geometry.mesh import bbox_diagonal, vertex_normals
+from transplant.registration.register import register
 
 
 def _errors(V, gt, diag):

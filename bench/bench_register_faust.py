@@ -4,7 +4,7 @@ The pair: the demo source with 6890 vertices (FAUST's template size) onto the
 demo target with its own triangulation of 10000 vertices (another creature of
 the same kind, same pose), no ``target_transform``: the automatic
 pre-alignment runs, as in a ``register`` job without a given alignment.
-Our time is the whole :func:`transplant.register.register` call with the
+Our time is the whole :func:`transplant.registration.register.register` call with the
 target's HRBF fit (the job's work); its phases are printed from the
 result's ``metrics['seconds']``. ``nricp_sumner`` gets the pair in the
 placement our pre-alignment found (it has no pre-alignment of its own), so
@@ -27,11 +27,11 @@ import time
 
 import numpy as np
 
-from transplant.demo import make_demo
-from transplant.hrbf import HRBF
-from transplant.mesh import bbox_diagonal, vertex_normals
-from transplant.register import register
-from transplant.rigid import apply_transform
+from transplant.demo.animation import make_demo
+from transplant.implicit.hrbf import HRBF
+from transplant.geometry.mesh import bbox_diagonal, vertex_normals
+from transplant.registration.register import register
+from transplant.geometry.rigid import apply_transform
 
 
 def _errors(V, gt, diag):

@@ -8,7 +8,7 @@ vertices are the source connectivity's vertices of that body (ground
 truth). No ``target_transform`` and no landmarks: the automatic
 pre-alignment runs, as in a ``register`` job with the default config.
 
-**Accuracy** (deterministic): :func:`transplant.register.register` with the
+**Accuracy** (deterministic): :func:`transplant.registration.register.register` with the
 shipped defaults (``RegisterSettings`` of an empty ``register:`` section)
 and the target HRBF fitted with the shipped ``hrbf`` settings, the code path
 of the ``register`` and ``hrbf_target`` jobs. Scored per pair: mean and 95th
@@ -18,7 +18,7 @@ target's bounding-box diagonal.
 **Job time** (``--timing K``: the first ``K`` pairs of the list): the two
 processes as the rules run them, ``python -m transplant.cli hrbf --mesh ...``
 then ``python -m transplant.cli register ...`` on PLY files (binary, in the
-layout :func:`transplant.io.write_mesh` writes), wall time of
+layout :func:`transplant.io.meshio.write_mesh` writes), wall time of
 each process from start to exit (what the workflow's benchmark files
 record), against a fresh process running
 ``trimesh.registration.nricp_sumner`` on the same pair (the source in the
@@ -93,9 +93,9 @@ def errors(V: np.ndarray, truth: np.ndarray, diag: float) -> np.ndarray:
 
 def accuracy(pairs, V, F, target, overrides: dict | None = None):
     """Register every pair in-process with the shipped defaults; rows of per-pair figures."""
-    from transplant.hrbf import HRBF
-    from transplant.mesh import bbox_diagonal, vertex_normals
-    from transplant.register import register
+    from transplant.implicit.hrbf import HRBF
+    from transplant.geometry.mesh import bbox_diagonal, vertex_normals
+    from transplant.registration.register import register
     from transplant.settings import for_stage
 
     rows = []
@@ -121,9 +121,9 @@ def _run(cmd) -> float:
 
 def timing(pairs, V, F, target, runs: int, work: Path, threads: int = 2):
     """Wall times of the two job processes and of an nricp_sumner process per pair (medians over ``runs``)."""
-    from transplant.io import write_mesh
-    from transplant.mesh import bbox_diagonal
-    from transplant.rigid import apply_transform
+    from transplant.io.meshio import write_mesh
+    from transplant.geometry.mesh import bbox_diagonal
+    from transplant.geometry.rigid import apply_transform
 
     py = sys.executable
     rows = []
@@ -150,7 +150,7 @@ def timing(pairs, V, F, target, runs: int, work: Path, threads: int = 2):
                                  capture_output=True, text=True)
             tn.append(time.perf_counter() - t0)
             tc.append(json.loads(out.stdout.strip().splitlines()[-1])["call"])
-        from transplant.io import read_mesh
+        from transplant.io.meshio import read_mesh
 
         diag = bbox_diagonal(Vt)
         e_ours = errors(read_mesh(str(d / "registered.ply")).V, Vt[: len(Vs)], diag)

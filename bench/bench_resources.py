@@ -1,4 +1,4 @@
-"""Measured cost of the per-target jobs at large target sizes, for the resource estimates (transplant.resources).
+"""Measured cost of the per-target jobs at large target sizes, for the resource estimates (transplant.cli.resources).
 
 Generates the demo (its source animation is the ground-truth frames), splits
 the target's triangles (4 per triangle per level, trimesh
@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     record = set(args.record or args.stages)
     import trimesh
 
-    from transplant.io import read_mesh, write_mesh
+    from transplant.io.meshio import read_mesh, write_mesh
 
     cli = [sys.executable, "-m", "transplant.cli"]
     rows = ["stage\ttarget_vertices\tframes\tseconds\tmax_rss_mb"]

@@ -3,7 +3,7 @@
 Three sequences with per-vertex ground truth, each shortened to three frames
 to keep the run affordable:
 
-* ``demo``: :func:`transplant.demo.make_demo` (3000 source vertices), frames
+* ``demo``: :func:`transplant.demo.animation.make_demo` (3000 source vertices), frames
   0, 4, 8 of its 40; the target is the demo's own target (9000 vertices) with
   its true correspondence and true animation;
 * ``horse``: horse-gallop frames 0-2 (Sumner & Popovic 2004, data distributed
@@ -15,7 +15,7 @@ For horse and cactus the target is the true last frame itself (same mesh):
 the registration's ground truth is then the identity correspondence and the
 transplant's the true frames.
 
-Each frame is scanned (:func:`transplant.scanner.scan`; 2 cameras on the
+Each frame is scanned (:func:`transplant.demo.scanner.scan`; 2 cameras on the
 demo, 3 on the others, framing the frame) with one kind of damage at a time:
 
 * depth noise 0, 0.1, 0.2, 0.5, 1.0% of the diagonal;
@@ -26,7 +26,7 @@ demo, 3 on the others, framing the frame) with one kind of damage at a time:
 * a target in other units: scaled by 0.001, 0.01, 1, 100 or 1000 and moved
   50 of its diagonals from the origin (0.1% scan noise). The registration
   then gets no transform and aligns the target itself
-  (:func:`transplant.rigid.prealign`); errors stay relative to the target's
+  (:func:`transplant.registration.prealign.prealign`); errors stay relative to the target's
   diagonal.
 
 Then the pipeline runs as the workflow does, with default settings (on horse
@@ -61,15 +61,15 @@ from pathlib import Path
 
 import numpy as np
 
-from transplant.binding import bind
-from transplant.deformation_transfer import DeformationTransfer
-from transplant.hrbf import HRBF
-from transplant.mesh import bbox_diagonal, vertex_normals
-from transplant.register import register
-from transplant.scanner import default_cameras, scan
+from transplant.transfer.binding import bind
+from transplant.transfer.retarget import DeformationTransfer
+from transplant.implicit.hrbf import HRBF
+from transplant.geometry.mesh import bbox_diagonal, vertex_normals
+from transplant.registration.register import register
+from transplant.demo.scanner import default_cameras, scan
 from transplant.settings import TrackSettings
 from transplant.tracking import track_sequence
-from transplant.transfer import transfer_animation
+from transplant.transfer.target import transfer_animation
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 OUT = Path(__file__).resolve().parent / "out"
@@ -86,7 +86,7 @@ FAR = 50.0  # "units": the target is also moved this many of its diagonals from 
 def load(name: str) -> dict:
     """Source frames (3, n, 3), faces, target mesh, its true correspondence and true frames."""
     if name == "demo":
-        from transplant.demo import make_demo
+        from transplant.demo.animation import make_demo
 
         d = make_demo(seed=0, n_frames=40, source_vertices=3000, reference_frame=8)
         X = d.source_frames[[0, 4, 8]]
@@ -97,7 +97,7 @@ def load(name: str) -> dict:
         X = np.asarray(z["vertices"][:3], dtype=np.float64)
         F = np.asarray(z["faces"], dtype=np.int64)
     elif name == "cactus":
-        from transplant.io import read_mesh
+        from transplant.io.meshio import read_mesh
 
         ms = [read_mesh(DATA / "cactus" / f"cactus{k}.ply") for k in range(3)]
         X = np.stack([m.V for m in ms])

@@ -17,7 +17,7 @@ writing the target's PLY included, and its log the seconds it took to read
 the set-up). ``--no-setup-job`` runs the transplant job without the stored
 set-up as well (each chunk job factorising the system itself, as before).
 
-The binding is :func:`transplant.binding.bind` without the target's faces
+The binding is :func:`transplant.transfer.binding.bind` without the target's faces
 (the paper's rule) unless ``--bind-faces``: the correspondence tests take
 tens of minutes at this size (the binding is its own job, not measured here).
 
@@ -83,8 +83,8 @@ def prepare(level: int, frames: int, bind_faces: bool) -> dict:
     """Target, ``M_R``, frames and binding files of a level (written once into the cache)."""
     import trimesh
 
-    from transplant.binding import bind
-    from transplant.io import write_mesh
+    from transplant.transfer.binding import bind
+    from transplant.io.meshio import write_mesh
 
     z = np.load(HORSE)
     F_R = z["faces"].astype(np.int64)
@@ -111,8 +111,8 @@ def prepare(level: int, frames: int, bind_faces: bool) -> dict:
 
 
 def workflow_mesh(path: Path):
-    """The target as the stage commands read it: welded along seams (:meth:`transplant.asset.Asset.mesh`)."""
-    from transplant.asset import read_asset
+    """The target as the stage commands read it: welded along seams (:meth:`transplant.io.asset.Asset.mesh`)."""
+    from transplant.io.asset import read_asset
 
     return read_asset(path, attributes=False).mesh()
 
@@ -149,7 +149,7 @@ def main(argv=None) -> int:
         "| target vertices | driving | set-up job: wall (CPU), peak | transplant job: frames, wall (CPU), peak | set-up read | per frame: median, max | iterations |",
         "|---|---|---|---|---|---|---|",
     ]
-    from transplant.binding import Binding
+    from transplant.transfer.binding import Binding
 
     for level, n in zip(args.levels, frames):
         files = prepare(level, n, args.bind_faces)

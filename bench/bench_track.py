@@ -53,9 +53,9 @@ VARIANTS = {
 
 
 def _setup(n_vertices: int, n_frames: int, resolution: tuple[int, int]):
-    from transplant.demo import make_demo
-    from transplant.hrbf import HRBF
-    from transplant.scanner import default_cameras, scan
+    from transplant.demo.animation import make_demo
+    from transplant.implicit.hrbf import HRBF
+    from transplant.demo.scanner import default_cameras, scan
 
     d = make_demo(seed=0, n_frames=n_frames, source_vertices=n_vertices, duration=40)
     X, F = d.source_frames, d.source_faces
@@ -69,7 +69,7 @@ def _setup(n_vertices: int, n_frames: int, resolution: tuple[int, int]):
 
 
 def _time_tracker(X, F, sdfs, runs: int, **opts):
-    from transplant.mesh import bbox_diagonal
+    from transplant.geometry.mesh import bbox_diagonal
     from transplant.settings import TrackSettings
     from transplant.tracking import Tracker
 

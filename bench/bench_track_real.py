@@ -1,13 +1,13 @@
 """Tracking accuracy and speed on real captured motion, one row per tracker setting.
 
 Three sequences with per-vertex ground truth, each scanned by the virtual
-scanner (:mod:`transplant.scanner`, 0.1% depth noise) and tracked from the
+scanner (:mod:`transplant.demo.scanner`, 0.1% depth noise) and tracked from the
 true first frame:
 
 * ``horse``: horse-gallop (Sumner & Popović 2004; ``../shared/data``), all
   48 frames, 8431 vertices; legs move 10-23% of the diagonal between frames.
   3 cameras framing the whole sequence, points only: the normals of the
-  HRBF fit are PCA normals (:func:`transplant.pointcloud.estimate_normals`)
+  HRBF fit are PCA normals (:func:`transplant.geometry.pointcloud.estimate_normals`)
   turned towards the camera that saw the point.
 * ``horse10k``: horse-gallop with its longest edges split at their
   midpoints (no two in one triangle) to 10000 vertices, scanned the same
@@ -115,7 +115,7 @@ def _load_horse10k():
 
 
 def _load_cactus():
-    from transplant.io import read_mesh
+    from transplant.io.meshio import read_mesh
 
     D = SHARED / "cactus"
     X = np.stack([read_mesh(D / f"cactus{k}.ply").V for k in range(19)])
@@ -123,7 +123,7 @@ def _load_cactus():
 
 
 def _load_demo():
-    from transplant.demo import make_demo
+    from transplant.demo.animation import make_demo
 
     d = make_demo(seed=0, n_frames=40, source_vertices=3000)
     return d.source_frames, d.source_faces
@@ -134,9 +134,9 @@ def sequence(name: str, cache: Path, seed: int = 7):
 
     ``seed`` draws the scanner's depth noise; seed 7 is the reference scan set.
     """
-    from transplant.hrbf import HRBF
-    from transplant.pointcloud import estimate_normals
-    from transplant.scanner import default_cameras, scan
+    from transplant.implicit.hrbf import HRBF
+    from transplant.geometry.pointcloud import estimate_normals
+    from transplant.demo.scanner import default_cameras, scan
 
     X, F = {"horse": _load_horse, "horse10k": _load_horse10k, "cactus": _load_cactus, "demo": _load_demo}[name]()
     folder = cache / (name if seed == 7 else f"{name}-seed{seed}")
@@ -166,7 +166,7 @@ def sequence(name: str, cache: Path, seed: int = 7):
 
 def run(X, F, sdfs, **options):
     """Track ``sdfs`` from ``X[0]``; per-frame errors (fraction of the diagonal), seconds and coarse flags."""
-    from transplant.mesh import bbox_diagonal
+    from transplant.geometry.mesh import bbox_diagonal
     from transplant.settings import TrackSettings
     from transplant.tracking import track_sequence
 

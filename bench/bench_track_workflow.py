@@ -1,7 +1,7 @@
 """Tracking through the product's path: scan files as a user has them, the workflow's own jobs.
 
 For each sequence and capture cell, every frame is scanned by the virtual
-scanner (:func:`transplant.scanner.ring_cameras` rigs: cameras on a ring,
+scanner (:func:`transplant.demo.scanner.ring_cameras` rigs: cameras on a ring,
 each at its own height and distance) and written as a binary PLY file:
 points only, or points with the scanner's normals (turned towards the
 camera that saw them, as a scanner exports them). No camera position goes
@@ -79,7 +79,7 @@ def load_sequence(name: str, frames: int | None):
         X = np.stack([np.asarray(m.vertices) for m in meshes])
         F, up = np.asarray(meshes[0].faces), (0.0, 0.0, 1.0)
     elif name == "demo":
-        from transplant.demo import make_demo
+        from transplant.demo.animation import make_demo
 
         d = make_demo(seed=0, n_frames=40, source_vertices=3000)
         X, F = d.source_frames, d.source_faces
@@ -106,8 +106,8 @@ def cell_name(c: dict) -> str:
 
 def write_scans(X, F, up, cell: dict, folder: Path, seq: str) -> int:
     """Scan every frame with the cell's rig and write ``f_NNN.ply``; returns the median point count."""
-    from transplant.io import write_points
-    from transplant.scanner import ring_cameras, scan
+    from transplant.io.meshio import write_points
+    from transplant.demo.scanner import ring_cameras, scan
 
     seed = [zlib.crc32(seq.encode()), cell["cameras"], int(round(cell["noise"] * 1e5)), cell["points"], cell["draw"]]
     cams = ring_cameras(X, cell["cameras"], up, np.random.default_rng(seed))
@@ -132,7 +132,7 @@ def track_chunks(n_frames: int) -> list[str]:
     """The track chunk names the workflow plans for frames ``000 .. n-1`` with the shipped defaults."""
     import yaml
 
-    from transplant import config as tconfig
+    from transplant.cli import config as tconfig
 
     frames = [frame_name(t, n_frames) for t in range(n_frames)]
     per_job = yaml.safe_load((REPO / "config" / "config.yaml").read_text())["track"]["frames_per_job"]
@@ -142,8 +142,8 @@ def track_chunks(n_frames: int) -> list[str]:
 
 
 def run_cell(seq: str, X, F, up, cell: dict, root: Path) -> dict:
-    from transplant.io import read_mesh, write_mesh
-    from transplant.mesh import bbox_diagonal
+    from transplant.io.meshio import read_mesh, write_mesh
+    from transplant.geometry.mesh import bbox_diagonal
 
     work = root / seq / cell_name(cell)
     if work.exists():

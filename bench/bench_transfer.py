@@ -26,11 +26,11 @@ import time
 
 import numpy as np
 
-from transplant.binding import bind
-from transplant.deformation_transfer import DeformationTransfer, _rigid_fits, naive_transfer
-from transplant.demo import make_demo
-from transplant.mesh import bbox_diagonal
-from transplant.transfer import TargetTransfer
+from transplant.transfer.binding import bind
+from transplant.transfer.retarget import DeformationTransfer, _rigid_fits, naive_transfer
+from transplant.demo.animation import make_demo
+from transplant.geometry.mesh import bbox_diagonal
+from transplant.transfer.target import TargetTransfer
 
 
 def _median_time(fn, repeats=3):
@@ -55,7 +55,7 @@ def _true_positions_on_target(d, points):
 
 def _source_descriptors(d):
     """Per frame: rigid angle (deg), bending (deg), mean |log area ratio| of the source."""
-    from transplant.deformation_transfer import triangle_frames
+    from transplant.transfer.retarget import triangle_frames
 
     V0, F = d.source_frames[d.reference_frame], d.source_faces
     inv0 = np.linalg.inv(triangle_frames(V0, F))

@@ -2,7 +2,7 @@
 
 Usage: ``python bench/bench_workflow.py [--frames 1000 [10000 ...]] [--cores 2] [--quick] [--workdir DIR]``
 
-Builds the case itself: the demo creature's true animation (``transplant.demo``,
+Builds the case itself: the demo creature's true animation (``transplant.demo.animation``,
 ``n_frames`` frames, about 3000 vertices) as an ``animation:`` dataset, onto
 the demo's 9000-vertex target, in a fresh working directory. Then it times
 the dry run (median of 3), runs the workflow once with ``--cores`` and reads
@@ -36,8 +36,8 @@ SNAKEMAKE = [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile")]
 
 
 def build_case(work: Path, n_frames: int) -> dict:
-    from transplant.demo import make_demo
-    from transplant.io import write_mesh
+    from transplant.demo.animation import make_demo
+    from transplant.io.meshio import write_mesh
 
     d = make_demo(seed=0, n_frames=n_frames, source_vertices=3000, target_factor=3.0)
     width = len(str(n_frames - 1))

@@ -11,8 +11,8 @@ exports, the report and Table 1 are.
 import sys
 from pathlib import Path
 
-from transplant.demo import write_demo_dataset
-from transplant.run import RunResult, run  # also transplant.run and transplant.RunResult
+from transplant.demo.animation import write_demo_dataset
+from transplant.cli.run import RunResult, run  # also transplant.run and transplant.RunResult
 from transplant.settings import DemoSettings
 
 

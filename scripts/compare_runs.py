@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from transplant.io import read_mesh
+from transplant.io.meshio import read_mesh
 
 
 def frames(run: Path, dataset: str, target: str | None = None) -> dict[str, Path]:

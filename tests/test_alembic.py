@@ -5,9 +5,9 @@ import sys
 import numpy as np
 import pytest
 
-from transplant import alembic, export
-from transplant.asset import read_asset
-from transplant.io import write_mesh
+from transplant.export import alembic, animation as export
+from transplant.io.asset import read_asset
+from transplant.io.meshio import write_mesh
 from transplant.settings import ExportSettings
 
 from test_asset import textured_sphere, write_textured_obj

@@ -37,7 +37,8 @@ def test_every_public_name_resolves_to_its_module_s_object():
 def test_import_transplant_loads_no_numerical_library_and_no_submodule():
     loaded = _run("import sys, json, transplant; print(json.dumps(sorted(sys.modules)))")
     assert not [m for m in loaded if m.split(".")[0] in HEAVY]
-    assert [m for m in loaded if m.startswith("transplant")] == ["transplant"]
+    # only the package and its lazy-name helper (transplant._util.lazy, standard library only)
+    assert [m for m in loaded if m.startswith("transplant")] == ["transplant", "transplant._util", "transplant._util.lazy"]
     # a settings class needs only the settings module
     loaded = _run("import sys, json, transplant; transplant.TrackSettings; print(json.dumps(sorted(sys.modules)))")
     assert not [m for m in loaded if m.split(".")[0] in HEAVY]
@@ -46,19 +47,19 @@ def test_import_transplant_loads_no_numerical_library_and_no_submodule():
 def test_register_stays_the_function_after_its_module_is_imported():
     # importing a submodule binds it on the package; `register` must stay the entry point
     got = _run(
-        "import json, transplant.register, transplant.transfer\n"
-        "from transplant.register import surface_distance\n"
+        "import json, transplant.registration.register, transplant.transfer.target\n"
+        "from transplant.registration.register import surface_distance\n"
         "import transplant\n"
         "print(json.dumps([type(transplant.register).__name__, transplant.register.__module__,\n"
-        "                  type(transplant.transfer).__name__, transplant.transfer_animation.__module__]))"
+        "                  type(transplant.transfer.target).__name__, transplant.transfer_animation.__module__]))"
     )
-    assert got == ["function", "transplant.register", "module", "transplant.transfer"]
+    assert got == ["function", "transplant.registration.register", "module", "transplant.transfer.target"]
 
 
 def test_the_entry_points_are_what_the_cli_commands_run():
-    cli = (REPO / "src" / "transplant" / "cli.py").read_text()
+    cli = (REPO / "src" / "transplant" / "cli" / "commands.py").read_text()
     for name in ("HRBF", "Tracker", "register", "DeformationTransfer", "TargetTransfer", "bind"):
-        assert re.search(rf"from \.\w+ import .*\b{name}\b", cli), name
+        assert re.search(rf"from \.+[\w.]+ import .*\b{name}\b", cli), name
 
 
 def _readme_example():
@@ -75,7 +76,7 @@ def test_readme_example_uses_only_the_public_api():
 
 @pytest.mark.slow
 def test_readme_example_runs_on_demo_data(tmp_path):
-    from transplant.demo import write_demo_dataset
+    from transplant.demo.animation import write_demo_dataset
     from transplant.settings import DemoSettings
 
     write_demo_dataset(tmp_path, settings=DemoSettings(seed=3, n_frames=3, source_vertices=800, target_factor=2.0))

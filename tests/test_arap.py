@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from transplant.arap import ARAPEnergy, ARAPKernel, fit_rotations, rotations_newton
-from transplant.demo import make_demo
+from transplant.deform.arap import ARAPEnergy, ARAPKernel, fit_rotations, rotations_newton
+from transplant.demo.animation import make_demo
 
 
 def _icosphere():

@@ -1,4 +1,4 @@
-"""The target asset as it was given (transplant.asset): corners, seams, welds, materials, and the files the workflow writes for it.
+"""The target asset as it was given (transplant.io.asset): corners, seams, welds, materials, and the files the workflow writes for it.
 
 The test asset is made here: an icosphere whose faces fall into four UV
 charts (by the signs of x and y of their centres), each mapped into one
@@ -20,9 +20,9 @@ import pytest
 import trimesh
 from PIL import Image
 
-from transplant import export
-from transplant.asset import read_asset, read_obj, weld_vertices
-from transplant.io import read_mesh, write_mesh
+from transplant.export import animation as export
+from transplant.io.asset import read_asset, read_obj, weld_vertices
+from transplant.io.meshio import read_mesh, write_mesh
 from transplant.settings import ExportSettings
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -145,7 +145,7 @@ def test_stl_and_gltf_targets_are_read(assets, tmp_path):
     s = read_mesh(tmp_path / "t.stl")  # a triangle soup: one vertex per distinct position, in order of first use
     assert len(s.V) == len(assets["V"]) and len(s.F) == len(assets["F"])
     np.testing.assert_allclose(s.V[s.F], assets["V"][assets["F"]], atol=1e-6)
-    from transplant.inputs import inspect_mesh
+    from transplant.io.inputs import inspect_mesh
 
     assert inspect_mesh(tmp_path / "t.stl", "target") == len(assets["V"])
     assert inspect_mesh(assets["glb"], "target") == len(assets["Vs"])
@@ -193,7 +193,7 @@ def transplant_onto(target: Path, folder: Path, T: int = 3):
     bound), so the transplanted frame is the twist. Returns the frame paths
     and the twisted welded positions (T, n_welded, 3).
     """
-    from transplant.cli import main
+    from transplant.cli.commands import main
 
     folder.mkdir(parents=True, exist_ok=True)
     m = read_asset(target, attributes=False).mesh()

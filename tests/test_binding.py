@@ -1,12 +1,12 @@
-"""Tests of transplant.binding (paper Sec. 4.2, binding of V_C to M_R)."""
+"""Tests of transplant.transfer.binding (paper Sec. 4.2, binding of V_C to M_R)."""
 
 import numpy as np
 import pytest
 import trimesh
 
-from transplant.binding import Binding, bind
-from transplant.demo import make_demo
-from transplant.mesh import bbox_diagonal
+from transplant.transfer.binding import Binding, bind
+from transplant.demo.animation import make_demo
+from transplant.geometry.mesh import bbox_diagonal
 
 
 @pytest.fixture(scope="module")
@@ -110,8 +110,8 @@ def test_errors(setup, tmp_path):
 def glued_leg():
     """A registration gone wrong: M_R is the trunkless elephant with its front-left leg swung
     forward against the trunk of the target (the elephant at rest). Parts of both are known."""
-    from transplant.demo_parts import Gait, PartsDemo, quadruped, skeleton_mesh, skin, without
-    from transplant.demo_parts import _rotation
+    from transplant.demo.parts import Gait, PartsDemo, quadruped, skeleton_mesh, skin, without
+    from transplant.demo.parts import _rotation
 
     E = quadruped("elephant")
     S = without(E, "trunk")
@@ -154,8 +154,8 @@ def test_rule_keeps_a_corresponding_target(setup):
 
 
 def test_each_test_of_the_rule():
-    from transplant.binding import correspondence_tests, medial_radius
-    from transplant.mesh import vertex_normals
+    from transplant.transfer.binding import correspondence_tests, medial_radius
+    from transplant.geometry.mesh import vertex_normals
 
     # medial radius: a sphere's inner ball is the sphere itself; a thin cylinder's its radius
     s = trimesh.creation.icosphere(4, radius=2.0)
@@ -220,8 +220,8 @@ def _reference_tests(V_R, F_R, V_T, F_T, max_distance=0.5, max_angle=60.0, max_j
     """binding.correspondence_tests with numpy and scipy.sparse only (edge arrays, k-ring matrix indexed by pairs)."""
     import scipy.sparse as sp
 
-    from transplant.binding import _closest
-    from transplant.mesh import edges, vertex_normals
+    from transplant.transfer.binding import _closest
+    from transplant.geometry.mesh import edges, vertex_normals
 
     nt = len(V_T)
     dist, tri, bary, _ = _closest(V_R, F_R, V_T)
@@ -263,7 +263,7 @@ def _reference_tests(V_R, F_R, V_T, F_T, max_distance=0.5, max_angle=60.0, max_j
 def _same_rule(V_R, F_R, V_T, F_T, ties=False):
     """The tests of both implementations agree; ``ties``: a regular mesh, whose points equidistant from a
     ball's centre may be taken in another order (the radii then differ by rounding)."""
-    from transplant.binding import correspondence_tests
+    from transplant.transfer.binding import correspondence_tests
 
     new = correspondence_tests(V_R, F_R, V_T, F_T)
     ref = _reference_tests(V_R, F_R, V_T, F_T)
@@ -310,8 +310,8 @@ def test_compiled_rule_equals_vectorised_rule(setup, glued_leg):
 def test_medial_radius_equals_the_scipy_loop():
     # thin and thick parts, no exclusion and a per-vertex one, a few steps only; the regular shapes jittered, so
     # that no two points are equidistant from a centre (which the two searches may take in either order)
-    from transplant.binding import medial_radius
-    from transplant.mesh import vertex_normals
+    from transplant.transfer.binding import medial_radius
+    from transplant.geometry.mesh import vertex_normals
 
     rng = np.random.default_rng(3)
     c = trimesh.creation.cylinder(radius=0.1, height=4.0, sections=48).subdivide()
@@ -333,8 +333,8 @@ def test_medial_radius_equals_the_scipy_loop():
 
 
 def test_edges_and_rings():
-    from transplant.binding import _edges, _hops
-    from transplant.mesh import edges
+    from transplant.transfer.binding import _edges, _hops
+    from transplant.geometry.mesh import edges
 
     d = make_demo(seed=1, n_frames=2, source_vertices=400)
     F = d.target_faces

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from transplant import capture
-from transplant.io import read_points
+from transplant.io import capture
+from transplant.io.meshio import read_points
 from transplant.settings import CaptureSettings
 
 
@@ -53,7 +53,7 @@ def test_an_open_mesh_keeps_the_winding_and_drops_vertices_in_no_face(tmp_path):
 
 
 def test_a_ply_point_cloud_is_still_read_as_points(tmp_path):
-    from transplant.io import write_points
+    from transplant.io.meshio import write_points
 
     P, N = _cloud()
     write_points(tmp_path / "s.ply", P, N)
@@ -251,7 +251,7 @@ def test_a_bad_cloudcompare_ascii_names_the_file(tmp_path):
 
 
 def test_convert_crops_in_file_coordinates_then_scales_and_turns():
-    from transplant.io import PointSet
+    from transplant.io.meshio import PointSet
 
     P = np.array([[0.0, 0.0, 1000.0], [10.0, 20.0, 30.0], [5000.0, 0.0, 0.0]])
     N = np.array([[0.0, 0.0, 1.0]] * 3)
@@ -276,7 +276,7 @@ def test_up_rotation_is_a_rotation_onto_the_axis(up, to):
 def _dataset(tmp_path, names, **keys):
     from pathlib import Path
 
-    from transplant import config as tconfig
+    from transplant.cli import config as tconfig
 
     (tmp_path / "scans").mkdir(exist_ok=True)
     for n in names:
@@ -313,7 +313,7 @@ def test_crop_unit_and_up_axis_make_the_scans_pass_the_capture_stage(tmp_path):
 def test_capture_keys_an_animation_or_a_bad_box_cannot_use_are_refused(tmp_path):
     from pathlib import Path
 
-    from transplant import config as tconfig
+    from transplant.cli import config as tconfig
 
     schema = Path(__file__).resolve().parents[1] / "workflow" / "schemas" / "config.schema.yaml"
     with pytest.raises(ValueError, match=r"dataset 'a': unit apply to scans .*not to an animation dataset.*remove it"):
@@ -324,8 +324,8 @@ def test_capture_keys_an_animation_or_a_bad_box_cannot_use_are_refused(tmp_path)
 
 def _depth_capture(tmp_path, frames=("000", "001"), cameras=2):
     """A depth capture written by the demo's scanner: ``depth/cam{k}/{frame}.png`` and ``depth/cameras.json``."""
-    from transplant.demo import make_demo
-    from transplant.scanner import default_cameras, scan, write_depth_capture
+    from transplant.demo.animation import make_demo
+    from transplant.demo.scanner import default_cameras, scan, write_depth_capture
 
     d = make_demo(seed=0, n_frames=8, source_vertices=600)
     cams = default_cameras(d.source_frames.reshape(-1, 3), n=cameras)
@@ -337,7 +337,7 @@ def _depth_capture(tmp_path, frames=("000", "001"), cameras=2):
 def _depth_dataset(tmp_path, images, check=True):
     from pathlib import Path
 
-    from transplant import config as tconfig
+    from transplant.cli import config as tconfig
 
     (tmp_path / "target.ply").write_text("x")
     schema = Path(__file__).resolve().parents[1] / "workflow" / "schemas" / "config.schema.yaml"
@@ -347,14 +347,14 @@ def _depth_dataset(tmp_path, images, check=True):
 
 
 def test_a_depth_dataset_finds_its_frames_in_the_first_cameras_images_and_checks_every_image(tmp_path):
-    from transplant.capture import load_cameras
+    from transplant.io.capture import load_cameras
 
     pattern, _ = _depth_capture(tmp_path)
     ds = _depth_dataset(tmp_path, pattern)
     assert ds.kind == "scans" and ds.frames == ["000", "001"] and ds.converted
     assert ds.inputs("001") == [str(tmp_path / "depth" / c / "001.png") for c in ("cam0", "cam1")]
     cams = load_cameras(tmp_path / "depth" / "cameras.json")
-    from transplant.inputs import inspect_depth_image
+    from transplant.io.inputs import inspect_depth_image
 
     assert inspect_depth_image(ds.inputs("000")[1], cams[1]) == 64 * 48
     (tmp_path / "depth" / "cam1" / "001.png").unlink()
@@ -386,8 +386,8 @@ def test_the_start_up_check_counts_every_capture_format_from_its_header(tmp_path
     import laspy
     import pye57
 
-    from transplant.inputs import inspect_points
-    from transplant.io import write_mesh
+    from transplant.io.inputs import inspect_points
+    from transplant.io.meshio import write_mesh
 
     P = np.random.default_rng(0).normal(size=(50, 3))
     _pcd(tmp_path / "s.pcd", P)

@@ -8,9 +8,9 @@ import pytest
 import yaml
 from test_workflow import _job_counts, _shell_commands, _snakemake
 
-from transplant import cli
-from transplant.capture import convert, load_cameras, read_depth_frame
-from transplant.io import read_points, write_mesh
+from transplant.cli import commands as cli
+from transplant.io.capture import convert, load_cameras, read_depth_frame
+from transplant.io.meshio import read_points, write_mesh
 from transplant.settings import CaptureSettings
 
 #: depth image size of the test captures (the scanner's default is 256 x 192)
@@ -23,8 +23,8 @@ def captures(tmp_path_factory):
     up, and as PCD point clouds; the target; the true frames."""
     from pypcd4 import PointCloud
 
-    from transplant.demo import make_demo
-    from transplant.scanner import default_cameras, scan, write_depth_capture
+    from transplant.demo.animation import make_demo
+    from transplant.demo.scanner import default_cameras, scan, write_depth_capture
 
     work = tmp_path_factory.mktemp("captures")
     d = make_demo(seed=0, n_frames=40, source_vertices=1500, target_factor=1.0)
@@ -118,9 +118,9 @@ def test_the_demo_runs_from_its_scanners_depth_images(tmp_path):
 def test_depth_images_and_mesh_frames_run_to_tracked_frames(captures):
     """Three frames of depth images and three OBJ frames (millimetres, Z up) through snakemake to tracked frames
     on the true surface."""
-    from transplant.evaluate import surface_distance
-    from transplant.io import read_mesh
-    from transplant.mesh import bbox_diagonal
+    from transplant.report.evaluate import surface_distance
+    from transplant.io.meshio import read_mesh
+    from transplant.geometry.mesh import bbox_diagonal
 
     work, d = captures["work"], captures["demo"]
     datasets = {k: DATASETS[k] for k in ("dep", "obj")}

@@ -7,7 +7,9 @@ import re
 import numpy as np
 import pytest
 
-from transplant import cli, io, report
+from transplant.cli import commands as cli
+from transplant.io import meshio as io
+from transplant.report import table as report
 
 
 def _sphere_points(n=800, seed=7):
@@ -33,7 +35,7 @@ def test_hrbf_fits_a_batch(tmp_path):
     code = cli.main(["hrbf", "--scans", str(tmp_path / "a.ply"), str(tmp_path / "b.ply"), "--out", *outs,
                      "--frames", "a", "b", "--metrics", str(metrics)])
     assert code == 0
-    from transplant.hrbf import HRBF
+    from transplant.implicit.hrbf import HRBF
 
     f = HRBF.load(outs[1])
     assert abs(f.value(np.array([[0.0, 0.0, 1.0]]))[0]) < 0.01
@@ -44,7 +46,7 @@ def test_scan_without_normals_gets_estimated_ones(tmp_path):
     io.write_points(tmp_path / "a.xyz", _sphere_points())
     out = tmp_path / "a.npz"
     assert cli.main(["hrbf", "--scans", str(tmp_path / "a.xyz"), "--out", str(out)]) == 0
-    from transplant.hrbf import HRBF
+    from transplant.implicit.hrbf import HRBF
 
     f = HRBF.load(out)
     # estimated normals are oriented consistently: inside and outside differ in sign
@@ -117,9 +119,9 @@ def test_params_are_passed_to_the_stage(tmp_path, caplog):
 
 
 def _register_inputs(tmp_path, shift):
-    from transplant.demo import make_demo
-    from transplant.hrbf import HRBF
-    from transplant.mesh import vertex_normals
+    from transplant.demo.animation import make_demo
+    from transplant.implicit.hrbf import HRBF
+    from transplant.geometry.mesh import vertex_normals
 
     d = make_demo(seed=0, n_frames=1, source_vertices=1500, target_factor=3.0)
     Vt = d.target_rest + shift
@@ -141,7 +143,7 @@ def test_register_uses_the_given_target_transform(tmp_path):
             "--metrics", str(tmp_path / "reg.json"), "--params", json.dumps({"target_transform": T.tolist()})]
     assert cli.main(args) == 0
     reg = io.read_mesh(tmp_path / "reg.ply").V
-    from transplant.mesh import bbox_diagonal
+    from transplant.geometry.mesh import bbox_diagonal
 
     # the registered reference lies on the (shifted) target, near the true
     # correspondence (measured 1.5% of the diagonal at this size, unshifted)
@@ -291,7 +293,7 @@ def test_report_rejects_bad_columns(tmp_path, caplog):
 def test_report_figures_without_glb_writes_the_rest_and_says_why(tmp_path, caplog):
     import trimesh
 
-    from transplant.gallery import gallery_images
+    from transplant.report.gallery import gallery_images
 
     m = trimesh.creation.icosphere(subdivisions=1)
     src, tgt = {}, {}
@@ -323,9 +325,9 @@ def test_chunked_tracking_starts_each_chunk_from_the_prediction(tmp_path):
     """
     import pandas as pd
 
-    from transplant.demo import make_demo
-    from transplant.hrbf import HRBF
-    from transplant.scanner import default_cameras, scan
+    from transplant.demo.animation import make_demo
+    from transplant.implicit.hrbf import HRBF
+    from transplant.demo.scanner import default_cameras, scan
 
     d = make_demo(seed=0, n_frames=6, source_vertices=600, duration=10)
     X, F = d.source_frames, d.source_faces
@@ -366,7 +368,7 @@ def _sphere_track_inputs(tmp_path):
     """A 42-vertex sphere template and an HRBF of its vertices: the smallest inputs of ``transplant track``."""
     import trimesh
 
-    from transplant.hrbf import HRBF
+    from transplant.implicit.hrbf import HRBF
 
     s = trimesh.creation.icosphere(subdivisions=1)
     tpl = tmp_path / "tpl.ply"
@@ -410,12 +412,12 @@ def test_before_needs_init(tmp_path, caplog):
 
 def test_threads_requested_before_numba_is_loaded_are_applied_when_it_is(monkeypatch):
     """A job that never loads numba (retarget) does not import it for --threads: the count is
-    recorded and set when transplant._numba loads numba; bad counts are still rejected, and
+    recorded and set when transplant._util._numba loads numba; bad counts are still rejected, and
     nothing goes into the environment of processes started later."""
     import os
     import sys
 
-    from transplant import _threads
+    from transplant._util import _threads
 
     monkeypatch.delitem(sys.modules, "numba", raising=False)
     monkeypatch.setattr(_threads, "requested", None)
@@ -447,7 +449,7 @@ def test_threads_requested_before_numba_reach_the_kernels():
     import subprocess
     import sys
 
-    code = "from transplant import cli\ncli._set_threads(1)\nimport transplant.arap, numba\nprint(numba.get_num_threads())"
+    code = "from transplant.cli import commands as cli\ncli._set_threads(1)\nimport transplant.deform.arap, numba\nprint(numba.get_num_threads())"
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "1"
 
 
@@ -469,7 +471,7 @@ def test_retarget_job_loads_only_what_it_uses(tmp_path):
             "--params", "{}", "--threads", "1"]
     code = textwrap.dedent(f"""
         import sys
-        from transplant import cli
+        from transplant.cli import commands as cli
         assert cli.main({argv!r}) == 0
         print(sorted(m for m in ("numba", "trimesh", "pandas", "scipy.sparse.csgraph", "scipy.spatial", "jsonschema") if m in sys.modules))
     """)

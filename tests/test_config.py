@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
-from transplant import config as tconfig
+from transplant.cli import config as tconfig
 
 SCHEMA = Path(__file__).resolve().parents[1] / "workflow" / "schemas" / "config.schema.yaml"
 
@@ -154,7 +154,7 @@ def test_similarity_transform_is_accepted():
 
 def _target_ply(path, n):
     """A valid closed target mesh with ``n`` (4: a tetrahedron, 5: a pyramid) vertices: the start-up checks read targets whole."""
-    from transplant.io import write_mesh
+    from transplant.io.meshio import write_mesh
 
     if n == 4:
         V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
@@ -299,7 +299,7 @@ def test_export_settings_have_defaults_and_are_checked(schema):
 def test_a_seam_split_target_is_welded_when_the_workflow_starts(tmp_path, schema):
     import trimesh
 
-    from transplant.io import write_mesh
+    from transplant.io.meshio import write_mesh
 
     pattern, _ = _scans(tmp_path)
     s = trimesh.creation.icosphere(2)
@@ -312,7 +312,7 @@ def test_a_seam_split_target_is_welded_when_the_workflow_starts(tmp_path, schema
         _ply(tmp_path / "scans" / f"scan_{f}.ply", 5)
     cfg = tconfig.validate({"datasets": {"d": {"scans": pattern, "target": str(tmp_path / "seam.ply")}}}, schema)
     ds = tconfig.check_inputs(tconfig.resolve_dataset("d", cfg["datasets"]["d"]))
-    # the jobs compute on the welded mesh (transplant.asset), so the seam is no warning
+    # the jobs compute on the welded mesh (transplant.io.asset), so the seam is no warning
     assert not any("split along seams" in w for w in ds.warnings), ds.warnings
 
 
@@ -343,7 +343,7 @@ def test_a_long_frame_name_keeps_chunk_folders_short():
 
 
 def test_config_files_read_yaml_1_2_scalars(tmp_path):
-    from transplant import configfile
+    from transplant.cli import configfile
 
     path = tmp_path / "my.yaml"
     path.write_text("datasets:\n  d:\n    reference_frame: 010\ntrack: {tolerance: 1e-300, alpha: 2}\nregister: {final_warp: yes}\n")
@@ -355,7 +355,7 @@ def test_config_files_read_yaml_1_2_scalars(tmp_path):
 
 def test_a_zero_padded_reference_frame_selects_that_frame(tmp_path, schema):
     pattern, target = _scans(tmp_path, names=("008", "009", "010"))
-    from transplant import configfile
+    from transplant.cli import configfile
 
     ds = configfile.load_text(f"scans: '{pattern}'\ntarget: '{target}'\nreference_frame: 010\n")
     cfg = tconfig.validate({"datasets": {"d": ds}}, schema)
@@ -371,7 +371,7 @@ def test_a_leading_zero_number_in_a_numeric_key_says_why(schema):
 
 
 def test_garbage_yaml_names_the_line(tmp_path):
-    from transplant import configfile
+    from transplant.cli import configfile
 
     path = tmp_path / "bad.yaml"
     path.write_text("datasets:\n  d:\n    scans: 'x/{frame}.ply'\n   target: t.ply\n")
@@ -382,7 +382,7 @@ def test_garbage_yaml_names_the_line(tmp_path):
 def test_a_yaml_alias_bomb_is_refused_at_once(tmp_path, schema):
     import time
 
-    from transplant import configfile
+    from transplant.cli import configfile
 
     text = "a0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\n"
     text += "".join(f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]\n" for i in range(1, 10))
@@ -427,7 +427,7 @@ def test_a_non_uniform_scale_is_refused_and_a_mirror_is_split_off(schema):
 
 
 def _targets_cfg(tmp_path, schema, V, F, name="target.obj"):
-    from transplant.io import write_mesh
+    from transplant.io.meshio import write_mesh
 
     tmp_path.mkdir(exist_ok=True)
     pattern, _ = _scans(tmp_path)
@@ -477,7 +477,7 @@ def test_ply_headers_a_comment_and_a_long_header(tmp_path):
 
 @pytest.mark.parametrize(
     "rows, message",
-    # a header line or commas make it a CloudCompare ASCII export (transplant.capture.read_ascii), checked as the job reads it
+    # a header line or commas make it a CloudCompare ASCII export (transplant.io.capture.read_ascii), checked as the job reads it
     [("0,0,0\n1,1,1\n", r"s\.xyz: has no header line; export it with CloudCompare's 'columns title' header"),
      ("0 0 0 1\n1 1 1 1\n", r"line 1 has 4 columns; an XYZ scan has 3 \(x y z\) or 6"),
      ("a b c\n0 0 0\n", r"s\.xyz: has no X, Y and Z columns in its header 'a b c'")],
@@ -535,7 +535,7 @@ def test_unreadable_inputs_are_named_for_a_user_without_access(tmp_path_factory)
     os.chmod(base / "scans" / "2.ply", 0o000)
     os.chmod(base / "hidden", 0o000)
     code = (
-        "import sys\nfrom transplant import config as c\n"
+        "import sys\nfrom transplant.cli import config as c\n"
         "cfg = {{'datasets': {{'d': {{'scans': {scans!r}, 'target': 'target.ply'}}}}}}\n"
         "try:\n    c.load(cfg, {schema!r})\nexcept ValueError as e:\n    print(e)\n"
     )

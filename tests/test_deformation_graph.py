@@ -1,4 +1,4 @@
-"""Tests of transplant.deformation_graph (Sumner, Schmid & Pauly 2007)."""
+"""Tests of transplant.deform.graph (Sumner, Schmid & Pauly 2007)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from transplant.deformation_graph import DeformationGraph, farthest_point_sampling
+from transplant.deform.graph import DeformationGraph, farthest_point_sampling
 
 
 @pytest.fixture

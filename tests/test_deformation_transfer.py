@@ -1,14 +1,14 @@
-"""Tests of transplant.deformation_transfer (paper Sec. 4.1; Sumner & Popović 2004)."""
+"""Tests of transplant.transfer.retarget (paper Sec. 4.1; Sumner & Popović 2004)."""
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from transplant.deformation_transfer import DeformationTransfer, naive_transfer, retarget, triangle_frames
-from transplant.demo import make_demo
-from transplant.io import read_mesh
-from transplant.mesh import bbox_diagonal
-from transplant.rigid import fit_similarity
+from transplant.transfer.retarget import DeformationTransfer, naive_transfer, retarget, triangle_frames
+from transplant.demo.animation import make_demo
+from transplant.io.meshio import read_mesh
+from transplant.geometry.mesh import bbox_diagonal
+from transplant.geometry.rigid import fit_similarity
 
 
 @pytest.fixture(scope="module")

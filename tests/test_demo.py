@@ -1,4 +1,4 @@
-"""Tests of the procedural demo data (transplant.demo)."""
+"""Tests of the procedural demo data (transplant.demo.animation)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from transplant.demo import CreatureShape, DemoData, creature_mesh, frame_names, make_demo, spiral_param, write_demo
-from transplant.io import read_mesh, read_points
-from transplant.mesh import bbox_diagonal
+from transplant.demo.animation import CreatureShape, DemoData, creature_mesh, frame_names, make_demo, spiral_param, write_demo
+from transplant.io.meshio import read_mesh, read_points
+from transplant.geometry.mesh import bbox_diagonal
 
 
 @pytest.fixture(scope="module")
@@ -239,7 +239,7 @@ def test_duration_slows_the_motion():
 def test_profile_and_centreline_match_plain_quadrature():
     from scipy.integrate import quad
 
-    from transplant.demo import _centreline
+    from transplant.demo.animation import _centreline
 
     shape = CreatureShape(meridian_length=3.0, elongation=0.85)
     s = np.array([0.0, 0.013, 0.2, 0.5, 0.77, 0.999, 1.0])

@@ -1,11 +1,11 @@
-"""Tests of transplant.demo_parts: the dissimilar demo pair (horse-like onto elephant-like) with truth."""
+"""Tests of transplant.demo.parts: the dissimilar demo pair (horse-like onto elephant-like) with truth."""
 
 import numpy as np
 import pytest
 import trimesh
 
-from transplant.demo_parts import Bone, Gait, Skeleton, make_parts_demo, part_of, quadruped, without
-from transplant.mesh import bbox_diagonal
+from transplant.demo.parts import Bone, Gait, Skeleton, make_parts_demo, part_of, quadruped, without
+from transplant.geometry.mesh import bbox_diagonal
 
 
 @pytest.fixture(scope="module")
@@ -83,10 +83,10 @@ def test_errors():
 def test_transplant_onto_the_dissimilar_target(pair):
     # the whole chain with the automatic pre-alignment: no refusal, no binding to a wrong part,
     # the transplanted elephant within 1% of the diagonal of its own walk (bench/bench_dissimilar.py: 0.5%)
-    from transplant.binding import bind
-    from transplant.deformation_transfer import DeformationTransfer
-    from transplant.register import register
-    from transplant.transfer import TargetTransfer
+    from transplant.transfer.binding import bind
+    from transplant.transfer.retarget import DeformationTransfer
+    from transplant.registration.register import register
+    from transplant.transfer.target import TargetTransfer
 
     d = pair
     V0, F = d.source_frames[0], d.source_faces

@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from transplant.capture import load_cameras, read_depth_frame
-from transplant.demo import make_demo
-from transplant.mesh import bbox_diagonal
-from transplant.scanner import default_cameras, scan, write_depth_capture
+from transplant.io.capture import load_cameras, read_depth_frame
+from transplant.demo.animation import make_demo
+from transplant.geometry.mesh import bbox_diagonal
+from transplant.demo.scanner import default_cameras, scan, write_depth_capture
 
 
 @pytest.fixture(scope="module")

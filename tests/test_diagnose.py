@@ -1,11 +1,11 @@
-"""Tests for transplant.diagnose: each input mistake gets its own verdict."""
+"""Tests for transplant.registration.diagnose: each input mistake gets its own verdict."""
 
 import numpy as np
 import pytest
 
-from transplant.diagnose import diagnose_pruning
-from transplant.hrbf import HRBF
-from transplant.mesh import vertex_normals
+from transplant.registration.diagnose import diagnose_pruning
+from transplant.implicit.hrbf import HRBF
+from transplant.geometry.mesh import vertex_normals
 
 
 @pytest.fixture(scope="module")

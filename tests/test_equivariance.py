@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from transplant.binding import bind
-from transplant.deformation_transfer import DeformationTransfer, retarget
-from transplant.demo import make_demo
-from transplant.mesh import bbox_diagonal, principal_diagonal
-from transplant.register import register
-from transplant.transfer import TargetTransfer
+from transplant.transfer.binding import bind
+from transplant.transfer.retarget import DeformationTransfer, retarget
+from transplant.demo.animation import make_demo
+from transplant.geometry.mesh import bbox_diagonal, principal_diagonal
+from transplant.registration.register import register
+from transplant.transfer.target import TargetTransfer
 from transplant.settings import TemplateSettings
 
 CACTUS = Path(__file__).resolve().parents[2] / "shared" / "data" / "cactus"
@@ -156,7 +156,7 @@ def test_automatic_prealignment_pipeline_is_equivariant():
     # Source animation: poses 0-4; target: pose 4 remeshed (its own triangulation)
     import pymeshlab
 
-    from transplant.io import read_mesh
+    from transplant.io.meshio import read_mesh
 
     poses = [read_mesh(CACTUS / f"cactus{i}.ply") for i in range(5)]
     ms = pymeshlab.MeshSet()
@@ -182,7 +182,7 @@ def test_automatic_prealignment_pipeline_is_equivariant():
 
 @pytest.fixture(scope="module")
 def scanned():
-    from transplant.scanner import default_cameras, scan
+    from transplant.demo.scanner import default_cameras, scan
 
     d = make_demo(seed=1, n_frames=3, source_vertices=1000)
     cams = default_cameras(d.source_frames[0], 3)
@@ -199,7 +199,7 @@ def test_scans_in_other_units_give_the_same_tracking(scanned):
     # the unit, vertex by vertex; far from the origin the relative stopping
     # test of the inner conjugate-gradient solves sees a larger right-hand
     # side, which changes the result slightly
-    from transplant.hrbf import HRBF
+    from transplant.implicit.hrbf import HRBF
     from transplant.tracking import Tracker
 
     d, clouds = scanned
@@ -229,8 +229,8 @@ def test_scans_in_other_units_give_the_same_template(scanned):
     # unit does), so the templates are compared with the true surface: from
     # scans in millimetres far from the origin the template is as accurate
     # and as fine as from scans in metres.
-    from transplant.register import surface_distance
-    from transplant.template import build_template
+    from transplant.registration.register import surface_distance
+    from transplant.tracking.template import build_template
 
     d, clouds = scanned
     truth = (d.source_frames[0], d.source_faces)

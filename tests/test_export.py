@@ -1,4 +1,4 @@
-"""Exports (transplant.export) read back by independent readers and real clients.
+"""Exports (transplant.export.animation) read back by independent readers and real clients.
 
 PC2 and MDD are parsed with ``struct`` from their format descriptions, USD
 is reopened with ``pxr.Usd``, the glb is parsed from its chunks (not with
@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from transplant import export
-from transplant.asset import read_obj
-from transplant.io import read_mesh, write_mesh
+from transplant.export import animation as export
+from transplant.io.asset import read_obj
+from transplant.io.meshio import read_mesh, write_mesh
 from transplant.settings import ExportSettings
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -311,7 +311,7 @@ def test_bad_inputs_name_the_file_and_the_fix(anim, tmp_path):
 
 
 def test_export_command(anim, tmp_path, capsys):
-    from transplant import cli
+    from transplant.cli import commands as cli
 
     out = tmp_path / "cli"
     rc = cli.main(["export", "--rest", str(anim["rest"]), "--frames", *map(str, anim["paths"]), "--out-dir", str(out), "--formats", "pc2", "glb", "--log", str(tmp_path / "e.log")])

@@ -1,10 +1,10 @@
-"""Tests for transplant.hrbf: accuracy against analytic signed distances."""
+"""Tests for transplant.implicit.hrbf: accuracy against analytic signed distances."""
 
 import numpy as np
 import pytest
 
-from transplant.hrbf import HRBF, wendland_c4
-from transplant.pointcloud import mean_spacing
+from transplant.implicit.hrbf import HRBF, wendland_c4
+from transplant.geometry.pointcloud import mean_spacing
 from transplant.settings import HrbfSettings
 
 R_TORUS, r_TORUS = 1.0, 0.4
@@ -203,7 +203,7 @@ def test_a_very_sparse_frame_is_logged(caplog):
     import logging
 
     P, N = sphere(50, np.random.default_rng(7))
-    with caplog.at_level(logging.WARNING, logger="transplant.hrbf"):
+    with caplog.at_level(logging.WARNING, logger="transplant.implicit.hrbf"):
         HRBF.fit(P, N, source="scans/010.ply")
     assert "scans/010.ply: only 50 points to fit" in caplog.text
 
@@ -334,7 +334,7 @@ def test_load_rejects_corrupt_and_missing(tmp_path):
 
 def _dense_reference(levels, X):
     """The HRBF sum of Eq. (1) over every centre of every level (no culling)."""
-    from transplant.hrbf import wendland_c4
+    from transplant.implicit.hrbf import wendland_c4
 
     f = np.zeros(len(X))
     g = np.zeros((len(X), 3))
@@ -369,7 +369,7 @@ def test_compiled_sum_matches_the_dense_sum(fitted):
 
 def test_compiled_sum_with_capped_grid_matches_the_dense_sum():
     # a support far below extent / 256 puts several supports in one cell
-    from transplant.hrbf import HRBF, _Level
+    from transplant.implicit.hrbf import HRBF, _Level
 
     rng = np.random.default_rng(5)
     C = rng.uniform(0.0, 1.0, size=(3000, 3))
@@ -395,7 +395,7 @@ def test_non_finite_queries_give_nan_and_leave_the_others(fitted):
 
 
 def test_max_level_evaluates_the_coarsest_levels(fitted):
-    from transplant.hrbf import _evaluate_levels
+    from transplant.implicit.hrbf import _evaluate_levels
 
     h = fitted[0]
     n = len(h.levels)
@@ -425,7 +425,7 @@ def test_max_level_evaluates_the_coarsest_levels(fitted):
 def test_point_grid_distances_are_exact_near_and_far():
     from scipy.spatial import cKDTree
 
-    from transplant.hrbf_kernel import PointGrid
+    from transplant.implicit.kernel import PointGrid
 
     rng = np.random.default_rng(4)
     P = rng.normal(size=(5000, 3))
@@ -451,7 +451,7 @@ def test_point_grid_distances_are_exact_near_and_far():
 
 def test_bucketing_is_a_stable_sort_by_cell():
     """The compiled counting sort gives the order of a stable argsort of the linear cell index."""
-    from transplant.hrbf_kernel import _bucket
+    from transplant.implicit.kernel import _bucket
 
     rng = np.random.default_rng(5)
     P = np.concatenate([rng.random((3000, 3)), np.zeros((20, 3)), np.ones((20, 3))])  # ties and the top corner
@@ -478,7 +478,7 @@ def test_noisier_dense_scans_get_wider_voxels(caplog):
     """
     import logging
 
-    with caplog.at_level(logging.INFO, logger="transplant.hrbf"):
+    with caplog.at_level(logging.INFO, logger="transplant.implicit.hrbf"):
         (f_sparse, a_sparse), (f_dense, a_dense) = _sparse_and_dense_errors(400_000, 0.002)
     assert f_dense * 3 < f_sparse and a_dense * 3 < a_sparse
     assert "depth noise" in caplog.text

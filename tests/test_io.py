@@ -3,7 +3,7 @@ import logging
 import numpy as np
 import pytest
 
-from transplant import io
+from transplant.io import meshio as io
 
 
 def _tetra():
@@ -123,7 +123,7 @@ def test_atomic_write_leaves_no_partial_file(tmp_path):
 def test_meshes_keep_double_precision_far_from_the_origin(tmp_path):
     # a mesh 1e7 units from the origin (georeferenced or millimetre data):
     # single precision would move its vertices by up to 0.5 units
-    from transplant.io import read_mesh, write_mesh
+    from transplant.io.meshio import read_mesh, write_mesh
 
     rng = np.random.default_rng(3)
     V = 1e7 + rng.random((20, 3))
@@ -138,8 +138,8 @@ def test_meshes_keep_double_precision_far_from_the_origin(tmp_path):
 def test_write_like_keeps_double_precision_and_attributes(tmp_path):
     import trimesh
 
-    from transplant.io import load_trimesh
-    from transplant.transfer import write_like
+    from transplant.io.meshio import load_trimesh
+    from transplant.transfer.target import write_like
 
     tm = trimesh.creation.icosphere(1)
     uv = np.column_stack([np.linspace(0, 1, len(tm.vertices)), np.linspace(1, 0, len(tm.vertices))])
@@ -157,7 +157,7 @@ def test_write_like_keeps_double_precision_and_attributes(tmp_path):
 def test_nan_rows_dropped_are_logged_with_count_and_file(tmp_path, caplog):
     P = np.array([[0, 0, 0], [np.nan, 1, 1], [1, 1, 1.0], [2, np.inf, 0]])
     np.save(tmp_path / "frame_007.npy", P)
-    with caplog.at_level(logging.WARNING, logger="transplant.io"):
+    with caplog.at_level(logging.WARNING, logger="transplant.io.meshio"):
         ps = io.read_points(tmp_path / "frame_007.npy")
     assert len(ps.points) == 2
     assert "dropped 2 of 4 points" in caplog.text and "frame_007.npy" in caplog.text
@@ -166,7 +166,7 @@ def test_nan_rows_dropped_are_logged_with_count_and_file(tmp_path, caplog):
 def test_zero_length_normals_are_logged_and_ignored(tmp_path, caplog):
     A = np.array([[0, 0, 0, 0, 0, 1], [1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 1.0]])
     np.save(tmp_path / "z.npy", A)
-    with caplog.at_level(logging.WARNING, logger="transplant.io"):
+    with caplog.at_level(logging.WARNING, logger="transplant.io.meshio"):
         ps = io.read_points(tmp_path / "z.npy")
     assert ps.normals is None
     assert "1 normals have zero length" in caplog.text and "z.npy" in caplog.text
@@ -349,7 +349,7 @@ def test_own_ply_without_faces_has_no_triangles(tmp_path):
 
 def test_write_like_with_an_own_ply_template(tmp_path):
     """The transplant command's path for targets in the own layout: colours kept as stored, PLY only."""
-    from transplant.transfer import write_like
+    from transplant.transfer.target import write_like
 
     rng = np.random.default_rng(7)
     V, F = _sphere()
@@ -400,7 +400,7 @@ def test_a_full_disk_names_the_output_and_the_fix(tmp_path):
     import shlex
 
     code = (
-        "import numpy as np; from transplant import io; "
+        "import numpy as np; from transplant.io import meshio as io; "
         f"io.write_mesh({str(full / 'big.ply')!r}, np.random.rand(20000, 3), np.array([[0, 1, 2]]))"
     )
     script = f"mount -t tmpfs -o size=64k tmpfs {full} && {sys.executable} -c {shlex.quote(code)}; ls -A {full}"

@@ -1,9 +1,9 @@
-"""Content stamps of the user's input files (transplant.manifest)."""
+"""Content stamps of the user's input files (transplant.cli.manifest)."""
 
 import os
 import time
 
-from transplant import manifest
+from transplant.cli import manifest
 
 
 def test_a_stamp_moves_only_when_the_content_changes(tmp_path):

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from transplant import mesh
-from transplant.solve import SPDSolver
+from transplant.geometry import mesh
+from transplant.geometry.solve import SPDSolver
 
 
 def _icosphere():
@@ -104,7 +104,7 @@ def test_check_target_mesh_names_the_file_and_the_fix(caplog):
     # two real components: a warning, not an error
     V3 = np.vstack([V, V + 3.0])
     F3 = np.vstack([F, F + len(V)])
-    with caplog.at_level(logging.WARNING, logger="transplant.mesh"):
+    with caplog.at_level(logging.WARNING, logger="transplant.geometry.mesh"):
         assert mesh.check_target_mesh(V3, F3, "two.ply") == 2
     assert "target two.ply has 2 connected components (162, 162 vertices)" in caplog.text
 
@@ -114,7 +114,7 @@ def test_seams_can_be_a_warning(caplog):
 
     import trimesh
 
-    from transplant.mesh import check_target_mesh
+    from transplant.geometry.mesh import check_target_mesh
 
     s = trimesh.creation.icosphere(2)
     V = np.vstack([s.vertices, s.vertices[:1]])  # vertex 0 split in two along a "seam"
@@ -123,7 +123,7 @@ def test_seams_can_be_a_warning(caplog):
     F[k][F[k] == 0] = len(V) - 1
     with pytest.raises(ValueError, match="split along seams"):
         check_target_mesh(V, F, "seam.obj")
-    with caplog.at_level(logging.WARNING, logger="transplant.mesh"):
+    with caplog.at_level(logging.WARNING, logger="transplant.geometry.mesh"):
         assert check_target_mesh(V, F, "seam.obj", seams="warn") == 1
     assert "seam.obj" in caplog.text and "part slightly" in caplog.text
     with pytest.raises(ValueError, match="seams must be"):
@@ -135,7 +135,7 @@ def test_vertex_components_match_scipy_csgraph():
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
-    from transplant.mesh import vertex_components
+    from transplant.geometry.mesh import vertex_components
 
     rng = np.random.default_rng(7)
     for n, m in [(1, 0), (5, 0), (50, 10), (200, 60), (300, 400), (1000, 2000)]:

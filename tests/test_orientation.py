@@ -2,8 +2,8 @@
 
 Scans written to files carry no camera positions; the normals the ``hrbf``
 and ``template`` jobs use are estimated and oriented from the points alone
-(:func:`transplant.pointcloud.scan_normals`), and every fit checks its sign
-outside the data (:func:`transplant.sdf.inside_out_share`).
+(:func:`transplant.geometry.pointcloud.scan_normals`), and every fit checks its sign
+outside the data (:func:`transplant.implicit.sdf.inside_out_share`).
 """
 
 import logging
@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from transplant.hrbf import HRBF
-from transplant.mesh import vertex_normals
-from transplant.pointcloud import estimate_normals, outside_probes, outward_score, scan_normals
-from transplant.scanner import ring_cameras, scan
-from transplant.sdf import inside_out_share
+from transplant.implicit.hrbf import HRBF
+from transplant.geometry.mesh import vertex_normals
+from transplant.geometry.pointcloud import estimate_normals, outside_probes, outward_score, scan_normals
+from transplant.demo.scanner import ring_cameras, scan
+from transplant.implicit.sdf import inside_out_share
 
 
 def _wrong_share(P, N, V, F) -> float:
@@ -65,7 +65,7 @@ def test_a_sharp_tip_does_not_decide_the_orientation():
 
 def test_given_normals_pointing_inwards_are_flipped_with_a_warning(caplog):
     P = _sphere()
-    with caplog.at_level(logging.WARNING, logger="transplant.pointcloud"):
+    with caplog.at_level(logging.WARNING, logger="transplant.geometry.pointcloud"):
         N = scan_normals(P, -P, name="inverted.ply")
     np.testing.assert_allclose(N, P)
     assert "inverted.ply" in caplog.text and "point into the body" in caplog.text
@@ -78,7 +78,7 @@ def test_given_normals_pointing_inwards_are_flipped_with_a_warning(caplog):
 
 def test_an_inside_out_fit_is_flipped_with_a_warning(caplog):
     P = _sphere(1500)
-    with caplog.at_level(logging.WARNING, logger="transplant.hrbf"):
+    with caplog.at_level(logging.WARNING, logger="transplant.implicit.hrbf"):
         f = HRBF.fit(P, -P, source="frame_007.ply")
     assert "frame_007.ply" in caplog.text and "inside out" in caplog.text
     assert f.inside_out > 0.9
@@ -133,8 +133,8 @@ def test_no_inverted_frame_over_random_captures(shared_data, name):
 
 def test_template_job_builds_an_outward_template_from_inverted_normals(tmp_path, caplog):
     """A scan file whose normals all point inwards: flipped on reading, the template is outward."""
-    from transplant.cli import main
-    from transplant.io import read_mesh, write_points
+    from transplant.cli.commands import main
+    from transplant.io.meshio import read_mesh, write_points
 
     m = trimesh.creation.icosphere(4)
     P = np.asarray(m.vertices)
@@ -149,8 +149,8 @@ def test_template_job_builds_an_outward_template_from_inverted_normals(tmp_path,
 
 
 def test_a_given_template_wound_inwards_is_refused(tmp_path):
-    from transplant.io import write_mesh
-    from transplant.template import load_template
+    from transplant.io.meshio import write_mesh
+    from transplant.tracking.template import load_template
 
     m = trimesh.creation.icosphere(3)
     path = tmp_path / "inverted.obj"

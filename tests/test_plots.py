@@ -1,4 +1,4 @@
-"""Per-frame plots from metrics CSVs (transplant.plots)."""
+"""Per-frame plots from metrics CSVs (transplant.report.plots)."""
 
 import json
 
@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from PIL import Image
 
-from transplant import plots
+from transplant.report import plots
 
 
 @pytest.fixture
@@ -53,8 +53,8 @@ def test_every_plot_is_written_with_its_caption(metrics, tmp_path):
 
 
 def test_plots_command(metrics, tmp_path):
-    from transplant import cli
-    from transplant.io import write_mesh
+    from transplant.cli import commands as cli
+    from transplant.io.meshio import write_mesh
 
     write_mesh(tmp_path / "t.ply", np.eye(3), np.array([[0, 1, 2]]))
     assert cli.main(["plots", "--metrics", str(metrics), "--out-dir", str(tmp_path / "o"), "--template", str(tmp_path / "t.ply")]) == 0
@@ -108,9 +108,9 @@ def test_worst_checked_frame_prefers_failed_frames(metrics):
 def test_scan_distance_heat_map_shows_where_the_scan_is_missing(tmp_path):
     import trimesh
 
-    from transplant import io
-    from transplant.hrbf import HRBF
-    from transplant.render import render_scan_distance
+    from transplant.io import meshio as io
+    from transplant.implicit.hrbf import HRBF
+    from transplant.report.render import render_scan_distance
 
     s = trimesh.creation.icosphere(3)
     V, F = np.asarray(s.vertices), np.asarray(s.faces)

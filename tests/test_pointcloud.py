@@ -1,11 +1,11 @@
-"""Tests for transplant.pointcloud."""
+"""Tests for transplant.geometry.pointcloud."""
 
 import numpy as np
 import pytest
 
 from scipy.spatial import cKDTree
 
-from transplant.pointcloud import (
+from transplant.geometry.pointcloud import (
     estimate_normals,
     mean_spacing,
     poisson_disk_subsample,
@@ -157,7 +157,7 @@ def test_dense_normals_come_from_voxel_means(monkeypatch):
     points, PCA blocks of 300): a noisy sphere of 20K points. Every normal
     must point outward and the median lie within 6 degrees of the radius
     (measured 4.3 degrees; per-point PCA 4.9), also with a viewpoint."""
-    import transplant.pointcloud as pc
+    import transplant.geometry.pointcloud as pc
 
     rng = np.random.default_rng(7)
     U = rng.normal(size=(20000, 3))
@@ -178,12 +178,12 @@ def test_sparse_frames_are_flagged_in_the_log(caplog):
 
     counts = [12000, 11800, 10, 12100, 5000]
     names = [f"scans/{i:03d}.ply" for i in range(len(counts))]
-    with caplog.at_level(logging.WARNING, logger="transplant.pointcloud"):
+    with caplog.at_level(logging.WARNING, logger="transplant.geometry.pointcloud"):
         flagged = sparse_frames(counts, names)
     assert flagged == [2]  # 5000 is above a quarter of the median (11800)
     assert "scans/002.ply has only 10 points" in caplog.text and "median frame" in caplog.text
     caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="transplant.pointcloud"):
+    with caplog.at_level(logging.WARNING, logger="transplant.geometry.pointcloud"):
         # every frame sparse against a 30K-vertex template
         assert sparse_frames([6000, 6100, 5900], names[:3], template_vertices=30000) == [0, 1, 2]
     assert "template" in caplog.text and "scans/001.ply" in caplog.text

@@ -1,10 +1,10 @@
-"""Per-frame progress lines (transplant.progress)."""
+"""Per-frame progress lines (transplant._util.progress)."""
 
 import logging
 
 import pytest
 
-from transplant.progress import Progress, progress_iter
+from transplant._util.progress import Progress, progress_iter
 
 
 class FakeClock:
@@ -62,7 +62,9 @@ def test_errors():
 def test_docstring_examples_of_the_export_and_report_modules():
     import doctest
 
-    from transplant import export, progress, render
+    from transplant.export import animation as export
+    from transplant._util import progress
+    from transplant.report import render
 
     for mod in (export, progress, render):
         failed, tried = doctest.testmod(mod)

@@ -11,11 +11,11 @@ import trimesh
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from transplant.deformation_graph import DeformationGraph
-from transplant.demo import make_demo
-from transplant.mesh import bbox_diagonal, vertex_normals
-from transplant.graph_registration import GraphRegistration, data_subset
-from transplant.register import register
+from transplant.deform.graph import DeformationGraph
+from transplant.demo.animation import make_demo
+from transplant.geometry.mesh import bbox_diagonal, vertex_normals
+from transplant.deform.graph_solver import GraphRegistration, data_subset
+from transplant.registration.register import register
 from transplant.settings import RegisterSettings
 
 
@@ -183,7 +183,7 @@ def test_coarse_registration_sphere_to_mesh():
     # the regularised coarse stage (Rot resists the 30% stretch, so it bends
     # rather than scales) must remove most of the initial distance (measured:
     # 84%; bound 75%)
-    from transplant.register import surface_distance
+    from transplant.registration.register import surface_distance
 
     start = float(np.mean(surface_distance(s.vertices, Vt, t.faces))) / bbox_diagonal(Vt)
     assert res.metrics["residual_mean"] < 0.25 * start
@@ -236,7 +236,7 @@ def _correspondence_error(V, gt, diag):
 
 @pytest.mark.slow
 def test_demo_accuracy():
-    from transplant.demo import make_demo
+    from transplant.demo.animation import make_demo
 
     d = make_demo(seed=0, n_frames=1)
     Vs = d.source_frames[d.reference_frame]
@@ -276,7 +276,7 @@ def _remeshed(V, F, target_edge):
 def test_cactus_remeshed_scaled_rotated():
     # cactus: provided by Olga Sorkine-Hornung; from Botsch & Sorkine, On Linear
     # Variational Surface Deformation Methods, IEEE TVCG 14(1) 2008
-    from transplant.io import read_mesh
+    from transplant.io.meshio import read_mesh
 
     rng = np.random.default_rng(7)
     src = read_mesh(CACTUS / "cactus0.ply")
@@ -311,7 +311,7 @@ def test_dense_target_default_settings():
     5.9%); projected onto the zero set none are pruned. Measured 0.90% /
     1.78%; bounds: the task's 1% / 2.5%.
     """
-    from transplant.hrbf import HRBF
+    from transplant.implicit.hrbf import HRBF
 
     d = make_demo(seed=0, n_frames=1, source_vertices=11000, target_factor=53.0 / 11.0)
     Vt, Ft = d.target_rest, d.target_faces
@@ -340,8 +340,8 @@ def test_coarse_meshes_register():
 
 
 def test_coarse_skip_keeps_the_zero_set_on_the_target():
-    from transplant.hrbf import HRBF
-    from transplant.register import coarse_skip
+    from transplant.implicit.hrbf import HRBF
+    from transplant.registration.register import coarse_skip
 
     for n, expected in ((600, 0), (3000, 1)):
         d = make_demo(seed=0, n_frames=1, source_vertices=n, target_factor=2.0 if n == 600 else 3.0)
@@ -458,7 +458,7 @@ def test_preconditioned_steps_reach_the_exact_steps_result(small_problem):
 
 def test_pruned_everything_is_diagnosed():
     # the registration says why nothing corresponds (the other causes, scale
-    # and no overlap, are tested on transplant.diagnose itself)
+    # and no overlap, are tested on transplant.registration.diagnose itself)
     s = trimesh.creation.icosphere(2)
     V, F = s.vertices * [1.0, 0.8, 0.6], np.asarray(s.faces)
     with pytest.raises(RuntimeError, match="Diagnosis: inverted normals"):
@@ -481,7 +481,7 @@ def test_landmarks_stop_the_arms_sliding(shared_data):
     # faust-dev body 0 onto body 20 (another subject, remeshed; its first 6890 vertices are the truth):
     # the arms lie against the torso and slide without landmarks; three pairs (the vertices of
     # the worst 5% of the run without them, farthest-point picked) fix it
-    from transplant.register import register
+    from transplant.registration.register import register
 
     Vs, Fs, Vt, Ft = _faust_pair(shared_data, 0, 20)
     diag = bbox_diagonal(Vt)
@@ -505,7 +505,7 @@ def test_two_way_test_keeps_the_hand_off_the_hip(shared_data):
     # faust-dev body 0 (arms down) onto body 20 (arms raised): without the two-way test the hand,
     # which starts beside the hip, is pulled onto the hip and the arm folds (3.16% / 22%, see
     # test_landmarks_stop_the_arms_sliding); with the default test: measured 0.78% / 2.72%
-    from transplant.register import register
+    from transplant.registration.register import register
 
     Vs, Fs, Vt, Ft = _faust_pair(shared_data, 0, 20)
     r = register(Vs, Fs, Vt, Ft)
@@ -515,7 +515,7 @@ def test_two_way_test_keeps_the_hand_off_the_hip(shared_data):
 
 
 def test_landmarks_pull_and_are_reported():
-    from transplant.register import register
+    from transplant.registration.register import register
 
     d = make_demo(seed=0, n_frames=1, source_vertices=400, target_factor=2.0)
     V0 = d.source_frames[0]
@@ -535,8 +535,8 @@ def test_landmarks_pull_and_are_reported():
 
 
 def test_landmark_errors():
-    from transplant.graph_registration import GraphRegistration
-    from transplant.register import landmark_pairs
+    from transplant.deform.graph_solver import GraphRegistration
+    from transplant.registration.register import landmark_pairs
 
     V = np.random.default_rng(0).normal(size=(10, 3))
     with pytest.raises(ValueError, match=r"landmarks\[0\].*not a pair"):
@@ -559,7 +559,7 @@ def test_landmark_errors():
 
 
 def test_weight_schedule_is_the_runs_w_dist_sequence(small_problem):
-    from transplant.graph_registration import weight_schedule
+    from transplant.deform.graph_solver import weight_schedule
 
     s = _graph_settings(w_dist_start=0.5, w_dist_factor=4.0, max_steps=6)
     assert [(x.w_dist, x.top) for x in weight_schedule(s)] == [
@@ -575,7 +575,7 @@ def test_weight_schedule_is_the_runs_w_dist_sequence(small_problem):
 def test_timed_adds_the_seconds_of_each_block():
     import time
 
-    from transplant.register import timed
+    from transplant.registration.register import timed
 
     seconds = {}
     with timed(seconds, "a"):
@@ -589,8 +589,8 @@ def test_timed_adds_the_seconds_of_each_block():
 
 
 def test_frame_maps_the_target_to_the_unit_box_and_back():
-    from transplant.register import Frame
-    from transplant.rigid import Similarity
+    from transplant.registration.register import Frame
+    from transplant.geometry.rigid import Similarity
 
     rng = np.random.default_rng(3)
     sim = Similarity(Rotation.random(random_state=3).as_matrix(), 2.5, np.array([1.0, -2.0, 3.0]))

@@ -1,4 +1,4 @@
-"""Headless strips (transplant.render) and the picture page (transplant.gallery)."""
+"""Headless strips (transplant.report.render) and the picture page (transplant.report.gallery)."""
 
 import json
 
@@ -7,9 +7,9 @@ import pytest
 import trimesh
 from PIL import Image
 
-from transplant import render
-from transplant.gallery import gallery_images, read_caption, record_caption, write_gallery
-from transplant.io import write_mesh, write_points
+from transplant.report import render
+from transplant.report.gallery import gallery_images, read_caption, record_caption, write_gallery
+from transplant.io.meshio import write_mesh, write_points
 
 BG = np.array([255, 255, 255])
 
@@ -84,7 +84,7 @@ def test_camera_frames_everything():
 
 
 def test_render_command_and_errors(files, capsys):
-    from transplant import cli
+    from transplant.cli import commands as cli
 
     out = files / "cli.png"
     rc = cli.main(["render", "--frames", "a", "--out", str(out), "--row", "mesh", "mesh", str(files / "mesh_{frame}.ply")])

@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from transplant import report
+from transplant.report import table as report
 
 HEADER = "s\th:m:s\tmax_rss\tmax_vms\tmax_uss\tmax_pss\tio_in\tio_out\tmean_load\tcpu_time\n"
 

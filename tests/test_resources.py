@@ -1,9 +1,9 @@
-"""Resource estimates of the workflow's jobs (transplant.resources) against measured costs."""
+"""Resource estimates of the workflow's jobs (transplant.cli.resources) against measured costs."""
 
 import pytest
 
-from transplant import resources
-from transplant.resources import Size, mem_mb, runtime
+from transplant.cli import resources
+from transplant.cli.resources import Size, mem_mb, runtime
 
 
 def test_every_stage_of_the_workflow_has_an_estimate(repo):

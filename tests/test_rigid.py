@@ -1,4 +1,4 @@
-"""Tests of transplant.rigid: Umeyama fit and automatic similarity pre-alignment."""
+"""Tests of transplant.geometry.rigid: Umeyama fit and automatic similarity pre-alignment."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from transplant.rigid import PrealignSettings, Similarity, apply_transform, fit_similarity, prealign
+from transplant.registration.prealign import PrealignSettings, prealign
+from transplant.geometry.rigid import Similarity, apply_transform, fit_similarity
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 CACTUS = SHARED / "data" / "cactus"
@@ -104,7 +105,7 @@ def test_prealign_recovers_similarity_on_blobs(scale):
 
 @pytest.mark.skipif(not CACTUS.exists(), reason="shared data not available")
 def test_prealign_cactus_other_units_and_pose():
-    from transplant.io import read_mesh
+    from transplant.io.meshio import read_mesh
 
     rng = np.random.default_rng(7)
     m0 = read_mesh(CACTUS / "cactus0.ply")
@@ -205,7 +206,7 @@ def test_prealign_errors():
 def test_prealign_identity_is_a_hypothesis_and_wins_near_ties():
     # the demo pair: the source creature onto a differently proportioned one,
     # both given in one placement; the input placement must win
-    from transplant.demo import make_demo
+    from transplant.demo.animation import make_demo
 
     d = make_demo(seed=0, n_frames=1)
     Vs = d.source_frames[d.reference_frame]
@@ -233,7 +234,7 @@ def test_prealign_accepts_other_proportions_and_a_refusal_says_what_to_add():
     # no placement overlaps within max_residual, but the best is clearly better than the worst
     import yaml
 
-    from transplant.demo_parts import make_parts_demo
+    from transplant.demo.parts import make_parts_demo
 
     d = make_parts_demo(n_frames=1, source_vertices=1000, target_vertices=1500, resolution=50)
     args = (d.source_frames[0], d.target_rest)
@@ -255,7 +256,7 @@ def test_prealign_accepts_other_proportions_and_a_refusal_says_what_to_add():
     T = np.asarray(yaml.safe_load(line)["target_transform"])
     # the line maps the target into the source's frame: the inverse of the accepted similarity
     np.testing.assert_allclose(np.linalg.inv(T), res.transform, rtol=1e-6, atol=1e-7)
-    from transplant.config import check_transform
+    from transplant.cli.config import check_transform
 
     check_transform(T.tolist(), "target_transform")
     with pytest.raises(ValueError, match="max_relative_residual"):
@@ -263,7 +264,7 @@ def test_prealign_accepts_other_proportions_and_a_refusal_says_what_to_add():
 
 
 def test_target_transform_line_and_rotation_text():
-    from transplant.rigid import _rotation_text, target_transform_line
+    from transplant.registration.prealign import _rotation_text, target_transform_line
 
     S = _random_similarity(np.random.default_rng(3), 2.5)
     import yaml

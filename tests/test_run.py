@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-trun = importlib.import_module("transplant.run")  # the module (transplant.run, the package's name, is the function)
+trun = importlib.import_module("transplant.cli.run")  # the module (transplant.run, the package's name, is the function)
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def _target(path):
-    from transplant.io import write_mesh
+    from transplant.io.meshio import write_mesh
 
     write_mesh(path, np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]), np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]))
     return path

@@ -1,4 +1,4 @@
-"""Tests of the virtual range scanner (transplant.scanner)."""
+"""Tests of the virtual range scanner (transplant.demo.scanner)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from transplant.demo import make_demo
-from transplant.mesh import bbox_diagonal
-from transplant.scanner import Camera, ScanResult, add_outliers, default_cameras, remove_patches, scan
+from transplant.demo.animation import make_demo
+from transplant.geometry.mesh import bbox_diagonal
+from transplant.demo.scanner import Camera, ScanResult, add_outliers, default_cameras, remove_patches, scan
 
 
 @pytest.fixture(scope="module")

@@ -57,15 +57,15 @@ def test_descriptions_say_what_a_setting_does_not_what_it_measured():
 
 
 def _algorithms():
-    from transplant.capture import convert
-    from transplant.demo import make_demo, write_demo, write_demo_dataset
-    from transplant.deformation_transfer import DeformationTransfer
-    from transplant.export import export_animation
-    from transplant.hrbf import HRBF
-    from transplant.register import register
-    from transplant.template import build_template
+    from transplant.io.capture import convert
+    from transplant.demo.animation import make_demo, write_demo, write_demo_dataset
+    from transplant.transfer.retarget import DeformationTransfer
+    from transplant.export.animation import export_animation
+    from transplant.implicit.hrbf import HRBF
+    from transplant.registration.register import register
+    from transplant.tracking.template import build_template
     from transplant.tracking import Tracker
-    from transplant.transfer import TargetTransfer
+    from transplant.transfer.target import TargetTransfer
 
     return {
         "demo": [write_demo_dataset, make_demo, write_demo], "hrbf": [HRBF.fit], "template": [build_template], "track": [Tracker],
@@ -211,7 +211,7 @@ def _sphere(subdivisions):
 
 
 def test_hrbf_fit_reads_its_settings_object():
-    from transplant.hrbf import HRBF
+    from transplant.implicit.hrbf import HRBF
 
     V, _ = _sphere(3)
     s = settings.HrbfSettings(voxel=0.1, normals_k=5)  # voxels of 0.1 diagonals average this sphere's points
@@ -247,7 +247,7 @@ def test_tracker_reads_its_settings_object():
 
 
 def test_build_template_reads_its_settings_object():
-    from transplant.template import build_template
+    from transplant.tracking.template import build_template
 
     V, _ = _sphere(4)
     a = build_template(V, V, settings=settings.TemplateSettings(target_vertices=300, poisson_depth=6, remesh_iterations=3))
@@ -256,7 +256,7 @@ def test_build_template_reads_its_settings_object():
 
 
 def test_register_takes_every_option_from_its_settings_object():
-    from transplant.register import register
+    from transplant.registration.register import register
 
     Vs, Fs = _sphere(2)
     Vt, Ft = _sphere(3)
@@ -269,9 +269,9 @@ def test_register_takes_every_option_from_its_settings_object():
 
 
 def test_retarget_and_transplant_read_their_settings_objects():
-    from transplant.binding import bind
-    from transplant.deformation_transfer import DeformationTransfer
-    from transplant.transfer import TargetTransfer
+    from transplant.transfer.binding import bind
+    from transplant.transfer.retarget import DeformationTransfer
+    from transplant.transfer.target import TargetTransfer
 
     V, F = _sphere(2)
     frame = V * [1.3, 1.0, 0.8] + 0.1
@@ -287,8 +287,9 @@ def test_retarget_and_transplant_read_their_settings_objects():
 
 
 def test_export_settings_object_equals_the_command(tmp_path):
-    from transplant import cli, export
-    from transplant.io import write_mesh
+    from transplant.cli import commands as cli
+    from transplant.export import animation as export
+    from transplant.io.meshio import write_mesh
 
     V, F = _sphere(1)
     paths = []
@@ -309,7 +310,7 @@ def test_export_settings_object_equals_the_command(tmp_path):
 
 
 def test_export_command_options_are_the_settings():
-    from transplant import cli
+    from transplant.cli import commands as cli
 
     args = cli.build_parser().parse_args(["export", "--rest", "r.ply", "--frames", "f.ply", "--out-dir", "o"])
     fields = dataclasses.fields(settings.ExportSettings)
@@ -320,7 +321,7 @@ def test_export_command_options_are_the_settings():
 
 
 def test_demo_reads_its_settings_object(tmp_path):
-    from transplant.demo import write_demo_dataset
+    from transplant.demo.animation import write_demo_dataset
 
     kw = {"n_frames": 2, "source_vertices": 300, "target_factor": 1.5, "cameras": 1, "extra_targets": {"more": 2.0}}
     a = write_demo_dataset(tmp_path / "a", settings=settings.DemoSettings(**kw))

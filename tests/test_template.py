@@ -1,4 +1,4 @@
-"""Tests of transplant.template: Poisson template from a partial scan, loading."""
+"""Tests of transplant.tracking.template: Poisson template from a partial scan, loading."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import pytest
 from scipy.sparse.csgraph import connected_components
 import scipy.sparse as sp
 
-from transplant.io import write_mesh
-from transplant.template import build_template, edge_length_for, largest_component, load_template, trim_to_points
+from transplant.io.meshio import write_mesh
+from transplant.tracking.template import build_template, edge_length_for, largest_component, load_template, trim_to_points
 from transplant.settings import TemplateSettings
 
 
@@ -148,8 +148,8 @@ def test_load_template(tmp_path):
 def test_slivers_and_their_lone_vertices_are_dropped():
     import trimesh
 
-    from transplant.io import Mesh
-    from transplant.template import _drop_slivers
+    from transplant.io.meshio import Mesh
+    from transplant.tracking.template import _drop_slivers
 
     s = trimesh.creation.icosphere(subdivisions=2)
     V, F = np.asarray(s.vertices), np.asarray(s.faces)

@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from transplant.arap import ARAPEnergy
-from transplant.demo import make_demo
-from transplant.mesh import bbox_diagonal
-from transplant.scanner import default_cameras, scan
-from transplant.arap import fit_rotations
+from transplant.deform.arap import ARAPEnergy
+from transplant.demo.animation import make_demo
+from transplant.geometry.mesh import bbox_diagonal
+from transplant.demo.scanner import default_cameras, scan
+from transplant.deform.arap import fit_rotations
 from transplant.tracking import Tracker, TrackResult, track_sequence
 from transplant.settings import TrackSettings
 
@@ -80,7 +80,7 @@ def _errors(results, X):
 
 # ---------------------------------------------------------------- kernels
 def test_kernels_match_reference_arap(demo):
-    """The sparse-product ARAP kernels equal the per-edge reference in transplant.arap."""
+    """The sparse-product ARAP kernels equal the per-edge reference in transplant.deform.arap."""
     X, F = demo.source_frames, demo.source_faces
     tr, ref = Tracker(X[0], F), ARAPEnergy(X[0], F)
     V = X[-1]
@@ -385,7 +385,7 @@ def test_coverage_energy_and_system_are_consistent(demo, demo_scans):
 @pytest.mark.skipif(not SHARED.exists(), reason="shared data folder not available")
 def test_cactus_rigidly_moved_gives_rigidly_moved_template():
     """The same invariant on the cactus (real, asymmetric geometry; exact distances)."""
-    from transplant.io import read_mesh
+    from transplant.io.meshio import read_mesh
 
     m = read_mesh(SHARED / "data" / "cactus" / "cactus0.ply")
     diag = bbox_diagonal(m.V)
@@ -426,7 +426,7 @@ def test_demo_tracking_exact_distance(demo, demo_scans):
 def test_demo_tracking_with_hrbf():
     """The issue's case: the 40-frame demo (3000 vertices), 2 cameras, 0.1% depth
     noise, an HRBF fitted to every scan, the true first frame as template."""
-    from transplant.hrbf import HRBF
+    from transplant.implicit.hrbf import HRBF
 
     d = make_demo(seed=0, n_frames=40, source_vertices=3000)
     X, F = d.source_frames, d.source_faces
@@ -463,8 +463,8 @@ def test_cactus_sequence_default_settings():
     1.5%, last 5 frames at most 1.5x the first 5 (measured: docs/measurements.md,
     ``python bench/bench_track_real.py --data cactus``).
     """
-    from transplant.hrbf import HRBF
-    from transplant.io import read_mesh
+    from transplant.implicit.hrbf import HRBF
+    from transplant.io.meshio import read_mesh
 
     D = SHARED / "data" / "cactus"
     X = np.stack([read_mesh(D / f"cactus{k}.ply").V for k in range(19)])
@@ -492,8 +492,8 @@ def test_horse_gallop_default_settings():
     first 10 (measured: docs/measurements.md, ``python bench/bench_track_real.py
     --data horse``).
     """
-    from transplant.hrbf import HRBF
-    from transplant.pointcloud import estimate_normals
+    from transplant.implicit.hrbf import HRBF
+    from transplant.geometry.pointcloud import estimate_normals
 
     z = np.load(SHARED / "data" / "horse-gallop" / "horse-gallop.npz")
     X, F = z["vertices"].astype(np.float64), z["faces"].astype(np.int64)

@@ -1,7 +1,7 @@
 """Tracking on the product's path: scan files as a user has them, the jobs' own commands, the shipped defaults.
 
 Every frame of a shared sequence is scanned by a rig the project was not
-tuned on (:func:`transplant.scanner.ring_cameras`), written as a binary PLY
+tuned on (:func:`transplant.demo.scanner.ring_cameras`), written as a binary PLY
 of points only (no normals, no camera), fitted by ``transplant hrbf`` and
 tracked by ``transplant track`` in two chained jobs, as the workflow's
 ``hrbf`` and ``track`` rules run them; the true first frame is the
@@ -16,8 +16,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from transplant import cli, io
-from transplant.scanner import ring_cameras, scan
+from transplant.cli import commands as cli
+from transplant.io import meshio as io
+from transplant.demo.scanner import ring_cameras, scan
 
 
 def _track_files(tmp_path, X, F, up, cameras, noise, points, seed):

@@ -101,9 +101,9 @@ def test_lost_frames_are_flagged_and_repaired(shared_data):
     failed, mean error 1.85% without the repair, 1.23% with it (none
     failing); the shipped defaults pass every frame at 0.68%.
     """
-    from transplant.hrbf import HRBF
-    from transplant.pointcloud import scan_normals
-    from transplant.scanner import ring_cameras, scan
+    from transplant.implicit.hrbf import HRBF
+    from transplant.geometry.pointcloud import scan_normals
+    from transplant.demo.scanner import ring_cameras, scan
 
     z = np.load(shared_data / "horse-gallop" / "horse-gallop.npz")
     X, F = z["vertices"][:14].astype(np.float64), z["faces"].astype(np.int64)

@@ -1,4 +1,4 @@
-"""Tests of transplant.transfer (paper Sec. 4.2): ARAP transfer onto the target, output."""
+"""Tests of transplant.transfer.target (paper Sec. 4.2): ARAP transfer onto the target, output."""
 
 import numpy as np
 import pymeshlab
@@ -6,14 +6,14 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from transplant.arap import ARAPEnergy, fit_rotations
-from transplant.binding import bind
-from transplant.deformation_transfer import DeformationTransfer, naive_transfer
-from transplant.demo import make_demo
-from transplant.io import load_trimesh, read_mesh
-from transplant.mesh import bbox_diagonal, edges
-from transplant.solve import SPDSolver
-from transplant.transfer import TargetTransfer, TransferSetUp, transfer_animation, write_like
+from transplant.deform.arap import ARAPEnergy, fit_rotations
+from transplant.transfer.binding import bind
+from transplant.transfer.retarget import DeformationTransfer, naive_transfer
+from transplant.demo.animation import make_demo
+from transplant.io.meshio import load_trimesh, read_mesh
+from transplant.geometry.mesh import bbox_diagonal, edges
+from transplant.geometry.solve import SPDSolver
+from transplant.transfer.target import TargetTransfer, TransferSetUp, transfer_animation, write_like
 from transplant.settings import TransplantSettings
 
 
@@ -153,8 +153,8 @@ def test_real_animation_onto_remeshed_cactus(shared_data):
 def _previous_transfer(V, F, b, MR, frames, max_iterations=6, tolerance=1e-4, rotation_steps=2):
     """The transfer as it was before the compiled kernels and the stored set-up: covariances and right-hand
     sides by sparse products (ARAPKernel), CHOLMOD's own solve, the rotations of a given V_init fitted from R = I."""
-    from transplant.arap import ARAPKernel, _newton_soa
-    from transplant.mesh import cotangent_weights, laplacian, principal_diagonal
+    from transplant.deform.arap import ARAPKernel, _newton_soa
+    from transplant.geometry.mesh import cotangent_weights, laplacian, principal_diagonal
 
     W = cotangent_weights(V, F)
     kernel, L = ARAPKernel(V, W), laplacian(W).tocsr()
@@ -223,7 +223,7 @@ def test_setup_solves_the_free_block():
     """The stored L D L^T factor solves L_ff x = b as a sparse direct solve does (three columns)."""
     import scipy.sparse.linalg as spla
 
-    from transplant.mesh import laplacian
+    from transplant.geometry.mesh import laplacian
 
     d = make_demo(seed=1, n_frames=1, source_vertices=300)
     V, F = d.target_rest, d.target_faces

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from transplant.binding import bind
-from transplant.demo import make_demo
-from transplant.io import read_mesh
-from transplant.mesh import bbox_diagonal
+from transplant.transfer.binding import bind
+from transplant.demo.animation import make_demo
+from transplant.io.meshio import read_mesh
+from transplant.geometry.mesh import bbox_diagonal
 
 
 @pytest.fixture(scope="module")
@@ -18,8 +18,8 @@ def small():
 
 def test_cli_setup_job_and_chunk_jobs_give_the_frames_of_one_job(small, tmp_path):
     """`transplant transfer-setup` once, then two chunk jobs reading it: the frames of one job that sets up itself."""
-    from transplant import cli
-    from transplant.io import write_mesh
+    from transplant.cli import commands as cli
+    from transplant.io.meshio import write_mesh
 
     d, MR, b = small
     write_mesh(tmp_path / "target.ply", d.target_rest, d.target_faces)

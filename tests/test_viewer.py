@@ -1,4 +1,4 @@
-"""The offline viewer page (transplant.viewer) in headless Chromium, and a whole report's pictures."""
+"""The offline viewer page (transplant.export.viewer) in headless Chromium, and a whole report's pictures."""
 
 import shutil
 import subprocess
@@ -8,9 +8,10 @@ import pytest
 import trimesh
 from PIL import Image
 
-from transplant import export, plots, render, viewer
-from transplant.gallery import gallery_images, write_gallery
-from transplant.io import write_mesh
+from transplant.export import animation as export, viewer
+from transplant.report import plots, render
+from transplant.report.gallery import gallery_images, write_gallery
+from transplant.io.meshio import write_mesh
 from transplant.settings import ExportSettings
 
 
@@ -53,7 +54,7 @@ def test_errors(tmp_path):
         viewer.write_viewer([viewer.Model("x", str(tmp_path / "nope.glb"))], tmp_path)
     with pytest.raises(ValueError, match="three.js not found in .*make setup"):
         viewer.find_three(tmp_path)
-    from transplant import cli
+    from transplant.cli import commands as cli
 
     assert cli.main(["viewer", "--model", "only-a-name", "--out-dir", str(tmp_path)]) == 2
 

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 import yaml
 
-from transplant.demo import make_demo, write_demo
-from transplant.io import read_mesh, write_mesh
-from transplant.mesh import bbox_diagonal
+from transplant.demo.animation import make_demo, write_demo
+from transplant.io.meshio import read_mesh, write_mesh
+from transplant.geometry.mesh import bbox_diagonal
 
 REPO = Path(__file__).resolve().parents[1]
 SNAKEMAKE = Path(sys.executable).parent / "snakemake"

@@ -113,7 +113,7 @@ class _Settings:
         for f, value in changed:
             plain = _plain(value)
             if not (_finite(plain) and jsonschema.Draft202012Validator(f.metadata["schema"]).is_valid(plain)):
-                from .config import allowed, short
+                from ._util.messages import allowed, short
 
                 raise ValueError(
                     f"setting {self.stage}.{f.name} has bad value {short(value)}{'' if _finite(plain) else ' (not finite)'}; "

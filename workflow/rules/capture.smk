@@ -1,7 +1,7 @@
 # The capture stage: a dataset's frames brought into the pipeline's frame, one hrbf chunk of frames a job.
 # Runs only for a dataset that needs it (`Dataset.converted`): depth images (`depth:`, or the demo's
 # `demo.capture: depth`) fused into one scan per frame, and `crop`, `unit` and `up_axis` applied
-# (transplant.capture.convert). The hrbf and template jobs and the report then read its scans
+# (transplant.io.capture.convert). The hrbf and template jobs and the report then read its scans
 # (`scan_file`); other datasets' jobs read their scan files where they are.
 
 

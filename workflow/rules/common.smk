@@ -12,7 +12,7 @@
 # mirror that.
 #
 # The user's input files count by content: each has a stamp
-# results/{dataset}/.inputs/{kind}/{name}.sha256 (transplant.manifest),
+# results/{dataset}/.inputs/{kind}/{name}.sha256 (transplant.cli.manifest),
 # refreshed here when the workflow starts; the rules depend on the stamps and
 # on the files themselves only as `ancient`. Every value on a job's command
 # line is passed as `--name=value` (`opt`), so none is read as an option.
@@ -25,8 +25,8 @@ from pathlib import Path
 
 from snakemake.exceptions import WorkflowError
 
-from transplant import config as tconfig
-from transplant import configfile, manifest
+from transplant.cli import config as tconfig
+from transplant.cli import configfile, manifest
 
 
 # The default config. Snakemake merges the files given to --configfile and the --config pairs over it,
@@ -35,7 +35,7 @@ configfile: Path(workflow.basedir) / "config" / "config.yaml"
 
 
 def _user_config():
-    """The files given to --configfile, read by transplant.configfile (YAML 1.2 scalars, bounded aliases), then --config."""
+    """The files given to --configfile, read by transplant.cli.configfile (YAML 1.2 scalars, bounded aliases), then --config."""
     settings = workflow.config_settings
     if not settings.configfiles:
         return dict(config)
@@ -43,7 +43,7 @@ def _user_config():
 
 
 def _run_config():
-    """`config` with the user's values as transplant.configfile reads them, and a user's `datasets:` in place of the
+    """`config` with the user's values as transplant.cli.configfile reads them, and a user's `datasets:` in place of the
     default ones (the demo) instead of merged with them (workflow/README.md, "The config")."""
     user = _user_config()
     if "datasets" in user:
@@ -60,7 +60,7 @@ def frame_stamps(d, frame):
 
 
 def _refresh_stamps(d):
-    """Bring the content stamps of dataset `d`'s input files up to date (transplant.manifest)."""
+    """Bring the content stamps of dataset `d`'s input files up to date (transplant.cli.manifest)."""
     if d.kind == "demo":
         return
     for f in d.frames:
@@ -75,7 +75,7 @@ def _refresh_stamps(d):
 
 
 try:
-    # the problems listed by transplant.config.check, the defaults filled by snakemake.utils.validate(set_default=True)
+    # the problems listed by transplant.cli.config.check, the defaults filled by snakemake.utils.validate(set_default=True)
     CFG, DATASETS = tconfig.load(_run_config(), Path(workflow.basedir) / "workflow" / "schemas" / "config.schema.yaml")
     for _ds in DATASETS.values():
         _refresh_stamps(_ds)
@@ -89,8 +89,8 @@ for _ds in DATASETS.values():
 
 def _benchmark_writer(write):
     """Snakemake's benchmark writer `write`, writing into a new file renamed onto the benchmark's path
-    (transplant.io.atomic_path): a link planted where a benchmark TSV goes is replaced, not written through."""
-    from transplant.io import atomic_path
+    (transplant.io.meshio.atomic_path): a link planted where a benchmark TSV goes is replaced, not written through."""
+    from transplant.io.meshio import atomic_path
 
     def write_benchmark_records(records, path, extended_fmt):
         with atomic_path(path) as tmp:
@@ -260,7 +260,7 @@ def raw_inputs(ds, frames):
     """The user's files of `frames` (or the generated demo scans): every
     per-frame stage depends on them, so a changed input file is always seen
     even when an intermediate result has been deleted. A file counts by its
-    content: the rules depend on its stamp (`transplant.manifest`), and on
+    content: the rules depend on its stamp (`transplant.cli.manifest`), and on
     the file itself only as `ancient` (it must exist; its time stamp does
     not count)."""
     d = DATASETS[ds]
@@ -390,9 +390,9 @@ def all_outputs():
 
 
 # --- resources from the data size ---------------------------------------------------------
-# The formulas are transplant.resources's (one place for every rule); the
+# The formulas are transplant.cli.resources's (one place for every rule); the
 # sizes come from the chunk table and the inputs' headers.
-from transplant import resources
+from transplant.cli import resources
 
 
 def _points(ds, frames):
@@ -433,7 +433,7 @@ def _frames_of_job(w, stage):
 
 
 def job_size(w, stage):
-    """The `transplant.resources.Size` of the job of `stage` with wildcards `w`."""
+    """The `transplant.cli.resources.Size` of the job of `stage` with wildcards `w`."""
     frames = _frames_of_job(w, stage)
     target = getattr(w, "target", None)
     if stage == "export" and target == "source":

@@ -1,4 +1,4 @@
-# Animation files for other programs (transplant.export): for every target, its rest mesh and transplanted
+# Animation files for other programs (transplant.export.animation): for every target, its rest mesh and transplanted
 # frames; for the reconstructed source (`source`), the template (or the animation's reference frame) and the
 # tracked frames. One job each, into results/{dataset}/export/{target}/.
 

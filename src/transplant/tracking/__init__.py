@@ -7,9 +7,21 @@
 * :mod:`.solver`: the per-frame ARAP + point-to-plane flip-flop (Eqs. 1-5);
 * :mod:`.check`: the frame's check and repair;
 * :mod:`.result`: :class:`TrackResult`.
+* :mod:`.template`: the template mesh from the first scan (:func:`build_template`).
+
+The names are imported on first use (PEP 562).
 """
 
-from .result import TrackResult
-from .tracker import Tracker, track_sequence
+from .._util.lazy import lazy_names
 
-__all__ = ["Tracker", "TrackResult", "track_sequence"]
+#: public name -> the module of this subpackage that defines it (imported on first use, PEP 562)
+_API = {
+    "TrackResult": "result",
+    "Tracker": "tracker",
+    "track_sequence": "tracker",
+}
+
+__all__ = list(_API)
+
+
+__getattr__, __dir__ = lazy_names(__name__, _API)

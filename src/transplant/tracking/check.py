@@ -47,7 +47,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..sdf import SignedDistance
+from ..implicit.sdf import SignedDistance
 from .solver import FlipFlop, FrameSolver
 from .start import Start, StartChooser
 

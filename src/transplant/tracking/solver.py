@@ -19,7 +19,7 @@ the distance to the frame's implicit surface ``f_P`` plus the ARAP energy
    normal disagrees with ``n_i``;
 2. fitting the rotations ``R_i`` (closest rotation to the covariance,
    Newton's method on SO(3) warm-started from the previous iteration's
-   rotations, :func:`transplant.arap.rotations_newton`);
+   rotations, :func:`transplant.deform.arap.rotations_newton`);
 3. solving the 3n x 3n SPD system of Eq. 5,
 
    .. math::
@@ -104,7 +104,7 @@ the 3n system's symbolic analysis is done once, its numeric factorisation is
 redone each iteration.
 
 The ARAP covariances and right-hand sides are those of
-:class:`transplant.arap.ARAPKernel` (sparse products of the weight matrix
+:class:`transplant.deform.arap.ARAPKernel` (sparse products of the weight matrix
 with (n, 12) arrays, no per-edge Python work). The energy needs no per-edge
 pass either:
 ``E_def = 2 tr(V̂^T L V̂) - 2 sum_i tr(R_i S_i) + sum_ij w_ij |e_ij|^2``.
@@ -129,10 +129,10 @@ import numpy as np
 import scipy.sparse as sp
 from sksparse.cholmod import analyze, cholesky
 
-from ..arap import ARAPKernel, fit_rotations, rotations_newton
-from ..hrbf_kernel import PointGrid
-from ..mesh import bbox_diagonal, boundary_vertices, cotangent_weights, laplacian, vertex_normals
-from ..sdf import SignedDistance, prune_masks
+from ..deform.arap import ARAPKernel, fit_rotations, rotations_newton
+from ..implicit.kernel import PointGrid
+from ..geometry.mesh import bbox_diagonal, boundary_vertices, cotangent_weights, laplacian, vertex_normals
+from ..implicit.sdf import SignedDistance, prune_masks
 
 __all__ = ["FrameSolver", "FlipFlop"]
 
@@ -243,7 +243,7 @@ class FrameSolver:
         self.W = W
         self.L = laplacian(W).tocsr()
         self._K = (4.0 * self.L).tocsr()  # the 4 w_ij (v_i - v_j) block of Eq. 5, per coordinate
-        # ARAP covariances and right-hand sides by sparse products (transplant.arap)
+        # ARAP covariances and right-hand sides by sparse products (transplant.deform.arap)
         self._arap = ARAPKernel(V_rest, W)
         i = np.repeat(np.arange(n), np.diff(W.indptr))
         j = W.indices.astype(np.int64)
@@ -276,14 +276,14 @@ class FrameSolver:
     def covariances(self, V: np.ndarray) -> np.ndarray:
         """ARAP covariances ``S_i = sum_j w_ij e_ij ê_ij^T`` of positions ``V`` (n, 3) -> (n, 3, 3).
 
-        :meth:`transplant.arap.ARAPKernel.covariances` (one sparse product).
+        :meth:`transplant.deform.arap.ARAPKernel.covariances` (one sparse product).
         """
         return self._arap.covariances(V).transpose(2, 0, 1)
 
     def rotations(self, V: np.ndarray, R0: np.ndarray | None = None) -> np.ndarray:
         """Optimal ARAP rotations for positions ``V`` (n, 3) -> (n, 3, 3).
 
-        Newton's method on SO(3) (:func:`transplant.arap.rotations_newton`),
+        Newton's method on SO(3) (:func:`transplant.deform.arap.rotations_newton`),
         warm-started from ``R0`` (n, 3, 3) when given; the result does not
         depend on the start beyond the iteration's tolerance.
         """
@@ -292,7 +292,7 @@ class FrameSolver:
     def arap_rhs(self, R: np.ndarray) -> np.ndarray:
         """``b_i = sum_j w_ij (R_i + R_j)(v_i - v_j)`` for rotations ``R`` (n, 3, 3) -> (n, 3).
 
-        :meth:`transplant.arap.ARAPKernel.rhs` (one sparse product).
+        :meth:`transplant.deform.arap.ARAPKernel.rhs` (one sparse product).
         """
         return self._arap.rhs(R.transpose(1, 2, 0))
 
@@ -420,7 +420,7 @@ class FrameSolver:
         if P is None:
             raise ValueError(
                 f"coverage > 0 needs the scan points: sdf {type(sdf).__name__} has no 'points' "
-                "(pass a transplant.hrbf.HRBF, or coverage=0)"
+                "(pass a transplant.implicit.hrbf.HRBF, or coverage=0)"
             )
         P = np.asarray(P, dtype=np.float64).reshape(-1, 3)
         if len(P) > self.coverage_samples:

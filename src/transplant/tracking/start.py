@@ -11,7 +11,7 @@ the recovery of :mod:`transplant.tracking.check`:
    ``coarse_fraction`` of an evenly spread subset of its vertices, outside
    the scan's holes, farther than ``coarse_threshold`` spacings), the last
    motion is fitted by one rigid motion per node of a deformation graph
-   (:meth:`transplant.deformation_graph.DeformationGraph.rigid_maps`) and
+   (:meth:`transplant.deform.graph.DeformationGraph.rigid_maps`) and
    applied once more: a constant-velocity guess in which rotating limbs
    keep their length. On gentle frames, which the previous result already
    fits, the frame starts from that result as in the paper: extrapolating
@@ -23,7 +23,7 @@ the recovery of :mod:`transplant.tracking.check`:
    significantly different shapes and registers them with a reduced
    deformation-graph model instead. Before the flip-flop, the frame is
    registered with the embedded deformation graph
-   (:class:`transplant.graph_registration.GraphRegistration`, Gauss-Newton
+   (:class:`transplant.deform.graph_solver.GraphRegistration`, Gauss-Newton
    with a short ``w_dist`` schedule) whose rest positions are the previous
    result and whose node maps start at the prediction, so ``Rot`` and
    ``Con`` measure the deviation from a rigid motion of the previous pose,
@@ -31,7 +31,7 @@ the recovery of :mod:`transplant.tracking.check`:
    the ARAP rest shape staying the template. The solver (nodes, blending
    weights, data vertices, block pattern, CHOLMOD analysis) is built once per
    tracker on the template and re-based onto the previous result every
-   frame (:meth:`~transplant.graph_registration.GraphRegistration.rebase`);
+   frame (:meth:`~transplant.deform.graph_solver.GraphRegistration.rebase`);
    within a frame one factorisation preconditions the inexact steps of a
    quick run from ``w_dist = 1`` (``refactor='run'``). A frame that starts
    far (median ``|f_P|`` above ``coarse_threshold`` spacings), or whose
@@ -66,9 +66,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..deformation_graph import DeformationGraph
-from ..graph_registration import GraphRegistration, data_subset
-from ..sdf import NormalisedSDF, SignedDistance, hole_mask
+from ..deform.graph import DeformationGraph
+from ..deform.graph_solver import GraphRegistration, data_subset
+from ..implicit.sdf import NormalisedSDF, SignedDistance, hole_mask
 from ..settings import RegisterSettings
 from .solver import FrameSolver, _State
 
@@ -106,7 +106,7 @@ class StartChooser:
         ``rigid_iterations``, ``rigid_samples``, ``coarse*``, ``predict``.
     coarse_options : dict, optional
         Keyword arguments of
-        :class:`transplant.graph_registration.GraphRegistration` and of its
+        :class:`transplant.deform.graph_solver.GraphRegistration` and of its
         ``run`` (see :class:`transplant.tracking.Tracker`).
     """
 
@@ -206,7 +206,7 @@ class StartChooser:
         -------
         V : (n, 3) float64
             Registered positions.
-        result : transplant.graph_registration.CoarseResult
+        result : transplant.deform.graph_solver.CoarseResult
             The Gauss-Newton record (normalised coordinates).
 
         References
@@ -241,7 +241,7 @@ class StartChooser:
         """Constant-velocity prediction of the next frame from ``V_before`` -> ``V_init``, or None without a history.
 
         The last motion is fitted by rigid motions of the coarse stage's
-        graph nodes (:meth:`transplant.deformation_graph.DeformationGraph.rigid_maps`
+        graph nodes (:meth:`transplant.deform.graph.DeformationGraph.rigid_maps`
         on the graph at ``V_before``) and applied once more to ``V_init``,
         so that rotating parts keep their length (a linear extrapolation of
         positions shortens them). ``V_before`` defaults to the start of the

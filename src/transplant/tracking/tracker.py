@@ -23,9 +23,9 @@ from typing import Iterable
 
 import numpy as np
 
-from .._blas import single_threaded_blas
-from ..mesh import validate_mesh
-from ..sdf import SignedDistance
+from .._util._blas import single_threaded_blas
+from ..geometry.mesh import validate_mesh
+from ..implicit.sdf import SignedDistance
 from ..settings import TrackSettings, takes_settings
 from .check import FrameCheck, energy_jumped, recover
 from .result import TrackResult
@@ -46,7 +46,7 @@ class Tracker:
         Template faces.
     coarse_options : dict, optional
         Keyword arguments of
-        :class:`transplant.graph_registration.GraphRegistration` (default
+        :class:`transplant.deform.graph_solver.GraphRegistration` (default
         ``w_rot=1, w_con=10``, the paper's Sec. 3 values in
         template-diagonal-normalised units)
         and of its ``run`` (default ``w_dist_start=1, w_dist_max=32,
@@ -273,7 +273,7 @@ class Tracker:
         """Write :meth:`state` as JSON to ``path`` (atomically): what the next chunk job of a chain resumes from."""
         import json
 
-        from ..io import atomic_path
+        from ..io.meshio import atomic_path
 
         with atomic_path(path) as tmp, open(tmp, "w") as fh:
             json.dump(self.state(), fh)
@@ -309,7 +309,7 @@ class Tracker:
             )
         for attr in ("evaluate", "nearest_point_distance", "spacing"):
             if not hasattr(sdf, attr):
-                raise ValueError(f"sdf {type(sdf).__name__} has no {attr!r}; pass a transplant.hrbf.HRBF or an object with the same methods")
+                raise ValueError(f"sdf {type(sdf).__name__} has no {attr!r}; pass a transplant.implicit.hrbf.HRBF or an object with the same methods")
         if not (np.isfinite(float(sdf.spacing)) and float(sdf.spacing) > 0):
             raise ValueError(f"sdf.spacing must be a positive number, got {sdf.spacing}")
         return np.array(V, copy=True)
