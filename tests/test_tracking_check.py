@@ -131,3 +131,37 @@ def test_lost_frames_are_flagged_and_repaired(shared_data):
     assert failed_plain >= 4 and e_plain > 0.015
     assert repaired >= 2 and e_repaired < 0.8 * e_plain
     assert failed_default == 0 and e_default < 0.01
+
+
+class _InsideOut:
+    """A frame's signed distance turned inside out: every normal-angle test of the coarse stage fails."""
+
+    def __init__(self, sdf):
+        self.sdf, self.spacing = sdf, sdf.spacing
+
+    def evaluate(self, X):
+        f, g = self.sdf.evaluate(X)
+        return -f, -g
+
+    def nearest_point_distance(self, X):
+        return self.sdf.nearest_point_distance(X)
+
+
+def test_a_frame_the_coarse_stage_cannot_meet_fails_the_check_and_the_chain_goes_on():
+    """No data vertex passes the coarse stage's pruning: the frame is flagged, the job does not stop.
+
+    (A 2000-frame capture stopped its tracking job there, losing the chunk.)
+    """
+    from test_track import _asymmetric_blob, _blob_sdfs
+
+    from transplant.geometry.mesh import bbox_diagonal
+    from transplant.settings import TrackSettings
+    from transplant.tracking import track_sequence
+
+    V0, F = _asymmetric_blob()
+    sdfs = _blob_sdfs([V0, V0 * 1.02, V0], F)
+    sdfs[1] = _InsideOut(sdfs[1])
+    results = track_sequence(V0, F, sdfs, settings=TrackSettings(coarse="graph", coverage=0.0))
+    assert [r.check_ok for r in results] == [True, False, True]
+    assert results[1].coarse_steps == 0 and results[1].check_reason.startswith("residual")
+    assert np.abs(results[2].V - V0).max() < 1e-4 * bbox_diagonal(V0)  # back on the next good frame

@@ -61,16 +61,19 @@ optimization for non-rigid registration of depth scans", SGP.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from typing import NamedTuple
 
 import numpy as np
 
 from ..deform.graph import DeformationGraph
-from ..deform.graph_solver import GraphRegistration, data_subset
+from ..deform.graph_solver import CoarseResult, GraphRegistration, NoCorrespondences, data_subset
 from ..implicit.sdf import NormalisedSDF, SignedDistance, hole_mask
 from ..settings import RegisterSettings
 from .solver import FrameSolver, _State
+
+log = logging.getLogger("transplant")
 
 __all__ = ["StartChooser", "Start"]
 
@@ -205,7 +208,10 @@ class StartChooser:
         Returns
         -------
         V : (n, 3) float64
-            Registered positions.
+            Registered positions; ``V`` itself, with a record of no steps,
+            when no data vertex meets the frame within the pruning tests (the
+            frame's check then judges the flip-flop's result, and the repair
+            tries its other starts, instead of the tracking job stopping).
         result : transplant.deform.graph_solver.CoarseResult
             The Gauss-Newton record (normalised coordinates).
 
@@ -218,7 +224,13 @@ class StartChooser:
         D = self.diagonal
         reg = self.coarse_solver()
         reg.rebase((V - self._centre) / D)
-        res = reg.run(NormalisedSDF(sdf, self._centre, D), X0, settings=self._coarse_full if full else self._coarse_settings, **solve)
+        try:
+            res = reg.run(NormalisedSDF(sdf, self._centre, D), X0, settings=self._coarse_full if full else self._coarse_settings, **solve)
+        except NoCorrespondences as exc:
+            log.info("coarse stage: no step (%s)", str(exc).split(";")[0])
+            X = np.zeros((reg.m, 3, 4))
+            X[:, 0, 0] = X[:, 1, 1] = X[:, 2, 2] = 1.0  # the identity: V as it was
+            return np.array(V, dtype=np.float64), CoarseResult(X, (V - self._centre) / D, [], False)
         return res.V * D + self._centre, res
 
     def coarse_solver(self) -> GraphRegistration:
