@@ -65,7 +65,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from transplant.implicit.kernel import Grid, PointGrid, build_grid, evaluate_grids
+from transplant.implicit.kernel import Grid, PointGrid, build_grid, evaluate_grids, wendland_c4_factors
 from transplant.io.meshio import atomic_path
 from transplant.geometry.pointcloud import as_points, mean_spacing, occupied_voxels, poisson_disk_subsample, voxel_average
 from transplant.settings import HrbfSettings, takes_settings
@@ -118,15 +118,7 @@ def wendland_c4(t: np.ndarray):
     >>> [float(v) for v in wendland_c4(np.array(0.0))]
     [3.0, -56.0, 1680.0]
     """
-    t = np.minimum(t, 1.0)
-    u = 1.0 - t
-    u2 = u * u
-    u4 = u2 * u2
-    u5 = u4 * u
-    psi = u5 * u * ((35.0 * t + 18.0) * t + 3.0)
-    A = -56.0 * u5 * (5.0 * t + 1.0)
-    B = 1680.0 * u4
-    return psi, A, B
+    return wendland_c4_factors(np.minimum(t, 1.0))
 
 
 @dataclass

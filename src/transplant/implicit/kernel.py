@@ -30,12 +30,34 @@ from scipy.spatial import cKDTree
 
 from .._util._numba import njit, prange
 
-__all__ = ["Grid", "PointGrid", "build_grid", "evaluate_grids"]
+__all__ = ["Grid", "PointGrid", "build_grid", "evaluate_grids", "wendland_c4_factors"]
 
 _CELLS_PER_SUPPORT = 2  # cell edge support / 2: 5^3 cells of (s/2)^3 hold fewer candidates than 3^3 of s^3
 _MAX_CELLS_PER_AXIS = 256  # caps the grid memory of levels with tiny supports
 _MAX_RING = 16  # nearest-point searches farther than this many cells go to a KD-tree
 _SORT_MIN = 50_000  # query sets this large are evaluated in cell order
+
+
+def wendland_c4_factors(t):
+    """Wendland C4 ``psi`` and the factors ``A``, ``B`` at ``0 <= t <= 1``.
+
+    ``psi = (1-t)^6 (35 t^2 + 18 t + 3)``, ``A = psi'(t) / t`` and
+    ``B = (psi'' - psi'/t) / t^2`` (:func:`transplant.implicit.hrbf.wendland_c4`,
+    which clamps ``t`` to 1 first). One definition for both callers: numpy
+    arrays (the fit's blocks) and, compiled as ``_wendland_c4_factors``, the
+    scalar inner loop of :func:`evaluate_grids`.
+    """
+    u = 1.0 - t
+    u2 = u * u
+    u4 = u2 * u2
+    u5 = u4 * u
+    psi = u5 * u * ((35.0 * t + 18.0) * t + 3.0)
+    A = -56.0 * u5 * (5.0 * t + 1.0)
+    B = 1680.0 * u4
+    return psi, A, B
+
+
+_wendland_c4_factors = njit(inline="always")(wendland_c4_factors)  # the same formula, inlined in the compiled kernel
 
 
 class Grid(NamedTuple):
@@ -296,14 +318,7 @@ def _kernel(X, C, K, coff, start, soff, dims, origin, cell, reach, support, f, g
                         x0 = dx * inv_s
                         x1 = dy * inv_s
                         x2 = dz * inv_s
-                        t = np.sqrt(d2) * inv_s
-                        u = 1.0 - t
-                        u2 = u * u
-                        u4 = u2 * u2
-                        u5 = u4 * u
-                        psi = u5 * u * ((35.0 * t + 18.0) * t + 3.0)
-                        A = -56.0 * u5 * (5.0 * t + 1.0)
-                        B = 1680.0 * u4
+                        psi, A, B = _wendland_c4_factors(np.sqrt(d2) * inv_s)
                         al = K[j, 0]
                         b0 = K[j, 1]
                         b1 = K[j, 2]
