@@ -582,7 +582,12 @@ class Command(NamedTuple):
 
 
 def _commands() -> dict[str, Command]:
-    """Every subcommand of ``transplant``, in the order ``--help`` lists them."""
+    """Every subcommand of ``transplant``, in the order ``--help`` lists them.
+
+    One table, one entry per command (its function, help line and options):
+    it is long because there are many commands, not because it does much;
+    :func:`build_parser` turns it into the parser.
+    """
     from ..settings import ExportSettings
 
     return {
