@@ -14,6 +14,7 @@ import os
 import shutil
 import struct
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -361,12 +362,26 @@ def _blender():
 BLENDER_FRAMES = [0, 1, 3, 5]
 
 
-@pytest.fixture(scope="module")
-def blender_result(anim, tmp_path_factory):
-    """Evaluated vertices of Blender's imports (tests/blender/evaluate_exports.py), one Blender run."""
-    exe = _blender()
+def _bpy_module():
+    """This interpreter runs Blender as the bpy module (4.2 has USD and Alembic; `make setup` installs it)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("bpy")
+    if spec is None or spec.origin in (None, "namespace"):
+        pytest.skip("the bpy module is not installed (make setup installs bpy 4.2.0)")
+    return [sys.executable]
+
+
+@pytest.fixture(scope="module", params=["blender", "bpy"])
+def blender_result(request, anim, tmp_path_factory):
+    """Evaluated vertices of Blender's imports (tests/blender/evaluate_exports.py), one run of each Blender.
+
+    ``blender``: Debian's Blender 3.4 executable (no USD importer);
+    ``bpy``: Blender 4.2 as this interpreter's Python module.
+    """
+    run = [_blender(), "-b", "--factory-startup", "--python"] if request.param == "blender" else _bpy_module()
     d, out = anim["dir"], tmp_path_factory.mktemp("blender") / "blender.npz"
-    cmd = [exe, "-b", "--factory-startup", "--python", str(ROOT / "tests" / "blender" / "evaluate_exports.py"), "--", str(out), str(FPS), ",".join(map(str, BLENDER_FRAMES))]
+    cmd = [*run, str(ROOT / "tests" / "blender" / "evaluate_exports.py"), "--", str(out), str(FPS), ",".join(map(str, BLENDER_FRAMES))]
     cmd += [str(d / export.FILENAMES[f]) for f in ("obj", "pc2", "mdd", "usd", "glb")]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert out.exists(), p.stdout[-3000:] + p.stderr[-3000:]
