@@ -103,6 +103,7 @@ def write_abc(
         Blender is missing, fails, or writes no file (its output's last
         lines are in the message).
     """
+    from ..io.meshio import atomic_path
     from .animation import write_pc2, write_rest_obj
 
     frames = np.asarray(frames, dtype=np.float64)
@@ -111,12 +112,11 @@ def write_abc(
         raise ValueError(f"frames of {frames.shape[1] if frames.ndim == 3 else '?'} vertices do not fit the rest mesh of {n}: "
                          f"give an array (n_frames, {n}, 3); got shape {frames.shape}")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=path.parent, prefix=".abc-") as tmp:
-        obj, pc2 = Path(tmp) / "rest.obj", Path(tmp) / "animation.pc2"
+    # the output replaces path only when Blender succeeded (atomic_path: a planted link, a full disk)
+    with atomic_path(path) as tmp_abc, tempfile.TemporaryDirectory(dir=path.parent, prefix=".abc-") as tmp:
+        obj, pc2, out = Path(tmp) / "rest.obj", Path(tmp) / "animation.pc2", Path(tmp_abc)
         write_rest_obj(obj, rest)
         write_pc2(pc2, frames)  # sample k at Mesh Cache frame start + k
-        out = Path(tmp) / "animation.abc"
         cmd = [*blender_command(), str(obj), str(pc2), str(out), repr(float(fps)), str(int(start_frame)),
                str(len(frames)), up_axis]
         if check is not None:
@@ -128,4 +128,3 @@ def write_abc(
         if run.returncode != 0 or not out.is_file() or out.stat().st_size == 0:
             tail = "\n".join((run.stdout + run.stderr).strip().splitlines()[-12:])
             raise RuntimeError(f"Blender could not write {path} (exit {run.returncode}):\n{tail}")
-        os.replace(out, path)
