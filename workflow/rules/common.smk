@@ -132,7 +132,8 @@ def chunk_name(frames):
     return frames[0] if len(frames) == 1 else f"{frames[0]}-{frames[-1]}"
 
 
-def _table(frames, stage, chained=False):
+def _table(frames, stage):
+    chained = stage in tconfig.CHAINED_STAGES
     per_job = tconfig.frames_per_job(CFG[stage]["frames_per_job"], len(frames), stage, jobs=CFG["parallel_jobs"])
     table = {}
     for part in tconfig.chunks(frames, per_job, chained=chained):
@@ -150,7 +151,7 @@ for _name, _ds in DATASETS.items():
         CHUNKS[_name, "hrbf"] = _table(_ds.frames, "hrbf")
         if _ds.converted:  # the capture stage reads the frames the hrbf job of the same chunk fits
             CHUNKS[_name, "capture"] = CHUNKS[_name, "hrbf"]
-        CHUNKS[_name, "track"] = _table(_ds.frames, "track", chained=True)
+        CHUNKS[_name, "track"] = _table(_ds.frames, "track")
     CHUNKS[_name, "retarget"] = _table(_ds.frames, "retarget")
     CHUNKS[_name, "transplant"] = _table(_ds.frames, "transplant")
 

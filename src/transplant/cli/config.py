@@ -403,8 +403,9 @@ MIN_FRAMES_PER_JOB = {"hrbf": 10, "track": 10, "retarget": 1000, "transplant": 2
 AUTO_JOBS = 4
 
 #: Stages whose jobs run one after the other (each resumes from the previous
-#: one's state): more jobs would not run at once, so ``parallel_jobs`` does not
-#: split them further than :data:`AUTO_JOBS`.
+#: one's state; ``rules/common.smk`` chains the chunks of exactly these): more
+#: jobs would not run at once, so ``parallel_jobs`` does not split them further
+#: than :data:`AUTO_JOBS`.
 CHAINED_STAGES = ("track",)
 
 
